@@ -1,0 +1,87 @@
+"""Every topic name, frame id and message convention of the pipeline, in one place.
+
+Units follow REP 103: metres, radians, seconds; the fixed frame is ``world`` (z up, floor at
+z = 0 for our synthetic rigs). Camera frames follow the optical convention of REP 103
+(x right, y down, z forward) and are named ``camN_optical``.
+
+How extrinsics travel
+---------------------
+There is no tf2_msgs wheel, so a bag carries each camera's pose in its ``sensor_msgs/CameraInfo``:
+``P`` is the full 3x4 world-to-pixel projection matrix ``K [R | t]`` of the *undistorted* camera
+(``R``, ``t`` map world points to the camera frame), and the message's ``header.frame_id`` is
+``world`` to say so. ``K`` and ``D`` carry the intrinsics and OpenCV plumb-bob distortion as usual,
+and ``R`` (the rectification rotation, unused by monocular cameras) is the identity.
+:func:`occ_msgs_py.conversions.camera_info_to_model` recovers ``R`` and ``t`` as
+``K^-1 P``. A ROS camera driver publishes ``P = K [I | 0]``; that bag would need the extrinsics
+from a rig file instead (``rig_file`` parameter of the fusion node).
+
+Background frames
+-----------------
+Empty-scene frames for the background model travel on ``/camN/background/image_raw`` with the
+same stamps scheme (they are recorded before the first capture frame), so a bag is
+self-contained: replaying it is all the fusion node needs.
+"""
+
+WORLD_FRAME = 'world'
+DEFAULT_NUM_CAMERAS = 8
+
+CLOCK_TOPIC = '/clock'
+
+# Outputs of the fusion node.
+OCCUPANCY_POINTS_TOPIC = '/occupancy/points'
+OCCUPANCY_GRID_TOPIC = '/occupancy/grid'
+FUSION_DIAGNOSTICS_TOPIC = '/occupancy/diagnostics'
+
+# Outputs of the tracker node.
+JOINT_STATES_TOPIC = '/joint_states'
+SKELETON_MARKERS_TOPIC = '/skeleton/markers'
+KEYPOINTS_TOPIC = '/skeleton/keypoints'
+TRACKER_DIAGNOSTICS_TOPIC = '/skeleton/diagnostics'
+
+# The 15 keypoints, in this order everywhere (ground truth TRC, tracker output, evaluation).
+KEYPOINT_NAMES = (
+    'pelvis', 'neck', 'head',
+    'l_shoulder', 'l_elbow', 'l_wrist',
+    'r_shoulder', 'r_elbow', 'r_wrist',
+    'l_hip', 'l_knee', 'l_ankle',
+    'r_hip', 'r_knee', 'r_ankle',
+)
+
+
+def camera_name(index: int) -> str:
+    """Name of camera ``index`` (0-based): ``camN``."""
+    if index < 0:
+        raise ValueError(f'camera index must be >= 0, got {index}')
+    return f'cam{index}'
+
+
+def camera_namespace(index: int) -> str:
+    return '/' + camera_name(index)
+
+
+def image_topic(index: int) -> str:
+    """``/camN/image_raw`` (sensor_msgs/Image)."""
+    return camera_namespace(index) + '/image_raw'
+
+
+def camera_info_topic(index: int) -> str:
+    """``/camN/camera_info`` (sensor_msgs/CameraInfo, world-to-pixel ``P``; see module doc)."""
+    return camera_namespace(index) + '/camera_info'
+
+
+def background_topic(index: int) -> str:
+    """``/camN/background/image_raw``: frames of the empty scene, before the capture."""
+    return camera_namespace(index) + '/background/image_raw'
+
+
+def silhouette_topic(index: int) -> str:
+    """``/camN/silhouette`` (mono8, 255 = foreground) for data that ships silhouettes."""
+    return camera_namespace(index) + '/silhouette'
+
+
+def optical_frame(index: int) -> str:
+    return camera_name(index) + '_optical'
+
+
+def default_image_topics(num_cameras: int = DEFAULT_NUM_CAMERAS) -> list[str]:
+    return [image_topic(i) for i in range(num_cameras)]
