@@ -261,7 +261,8 @@ def from_projection_matrix(P, width: int, height: int, name: str = '',
     M = P[:, :3]
     det = np.linalg.det(M)
     if abs(det) < 1e-12 * max(1.0, np.abs(M).max() ** 3):
-        raise CalibrationError(f'{where}projection matrix is singular (det of its 3x3 block = {det})')
+        raise CalibrationError(
+            f'{where}projection matrix is singular (det of its 3x3 block = {det})')
     # Choose the sign of P so that det(M) > 0: then R = sign-fixed RQ factor is a proper rotation.
     if det < 0:
         P = -P
@@ -363,7 +364,8 @@ def read_opencv_xml(path: os.PathLike | str, width: int, height: int, name: str 
     elif rot.shape == (3, 3):
         R = rot
     else:
-        raise CalibrationError(f'{path}: Rotation must be a Rodrigues 3-vector or 3x3, got {rot.shape}')
+        raise CalibrationError(
+            f'{path}: Rotation must be a Rodrigues 3-vector or 3x3, got {rot.shape}')
     try:
         return CameraModel(K=K, world2cam_R=R, world2cam_t=t, width=width, height=height,
                            dist=dist, name=name or path.parent.name)
