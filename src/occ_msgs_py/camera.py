@@ -222,7 +222,7 @@ def look_at(center_in_world, target_in_world, K, width, height, name='',
     if nz < 1e-9:
         raise ValueError('camera centre and target coincide')
     z /= nz
-    x = np.cross(z, -np.asarray(up, dtype=np.float64))
+    x = np.cross(z, np.asarray(up, dtype=np.float64))  # image right = forward x up
     if np.linalg.norm(x) < 1e-9:
         raise ValueError('viewing direction is parallel to the up vector')
     x /= np.linalg.norm(x)
