@@ -1,0 +1,287 @@
+"""``occ-replay``: multi-camera sequences (INRIA 4D Repository layout) to MCAP bags, and playback.
+
+Subcommands
+-----------
+``occ-replay convert SEQ_DIR BAG_DIR [--force] [--silhouettes auto|yes|no] [--fps F]``
+    A rosbag2 directory with one zstd chunk-compressed MCAP file holding, per camera ``N``:
+    ``/camN/image_raw`` (sensor_msgs/Image, rgb8) for every capture frame, every camera of a frame
+    sharing one stamp; ``/camN/camera_info`` (sensor_msgs/CameraInfo, extrinsics in ``P``, see
+    :mod:`occ_msgs_py.topics`) once before the background frames and again with every frame;
+    ``/camN/background/image_raw`` for the empty-scene frames, stamped before the first capture
+    frame; and ``/camN/silhouette`` (mono8, 255 = foreground) when the sequence ships silhouettes
+    and no background frames (real 4D Repository data), or when ``--silhouettes yes``.
+    Stamps: background frame ``j`` at ``1 s + j / fps``; capture frame ``i`` at
+    ``1 s + (num_background + 1 + i) / fps``.
+``occ-replay info BAG_DIR``
+    Topics, types, counts, duration, cameras, size.
+``occ-replay play BAG_DIR [--rate R | --fast] [--loop] [--wait-subscribers S] [--ros-args ...]``
+    Publishes every topic with its recorded timing (scaled by ``R``) or as fast as possible, and
+    ``/clock`` (rosgraph_msgs/Clock) so nodes can run on sim time. Images go out with sensor-data
+    QoS (best effort, keep last 5; ``--reliable`` for offline pipelines that must not drop);
+    camera_info reliable and transient local, so late subscribers still get the calibration.
+"""
+
+from __future__ import annotations
+
+import argparse
+import re
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from occ_msgs_py import topics
+from occ_msgs_py.bagio import AtomicBagWriter, BagExistsError, bag_info, message_class, read_raw
+
+START_NS = 1_000_000_000
+_CAM_TOPIC = re.compile(r'^/cam(\d+)/')
+
+
+# -- convert --------------------------------------------------------------------------------------
+class Progress:
+    """One stderr line per second: ``label i/N (rate/s, ETA s)``."""
+
+    def __init__(self, label: str, total: int, enabled: bool = True, interval: float = 1.0):
+        self.label, self.total = label, total
+        self.enabled = enabled
+        self.interval = interval
+        self.start = self.last = time.monotonic()
+
+    def update(self, done: int) -> None:
+        now = time.monotonic()
+        if not self.enabled or (now - self.last < self.interval and done < self.total):
+            return
+        self.last = now
+        rate = done / max(now - self.start, 1e-9)
+        eta = (self.total - done) / rate if rate > 0 else float('inf')
+        print(f'{self.label}: {done}/{self.total} ({rate:.1f}/s, ETA {eta:.0f} s)',
+              file=sys.stderr, flush=True)
+
+
+def convert(seq_dir, bag_dir, force: bool = False, silhouettes: str = 'auto',
+            fps: float | None = None, quiet: bool = False) -> dict:
+    """Convert a sequence to a bag; returns a summary (frames, cameras, bytes, seconds)."""
+    from occ_msgs_py.conversions import model_to_camera_info, numpy_to_image
+    from occ_msgs_py.seq4d import open_sequence
+
+    seq = open_sequence(seq_dir)
+    rate = fps or seq.fps or 25.0
+    if rate <= 0:
+        raise ValueError(f'--fps must be > 0, got {rate}')
+    n_cams = len(seq.cameras)
+    n_frames = len(seq.frame_numbers)
+    n_bg = seq.num_background_frames
+    if silhouettes not in ('auto', 'yes', 'no'):
+        raise ValueError(f'--silhouettes must be auto, yes or no, got {silhouettes}')
+    with_silh = silhouettes == 'yes' or (silhouettes == 'auto' and n_bg == 0)
+    if with_silh and not seq.has_silhouettes:
+        if silhouettes == 'yes':
+            raise ValueError(f'{seq_dir}: --silhouettes yes, but the sequence has no silhouettes')
+        with_silh = False
+    period_ns = int(round(1e9 / rate))
+    t_start = time.monotonic()
+    progress = Progress(f'convert {Path(seq_dir).name}', n_bg + n_frames, enabled=not quiet)
+    infos = [model_to_camera_info(c) for c in seq.cameras]
+    with AtomicBagWriter(bag_dir, overwrite=force) as bag:
+        for c in range(n_cams):
+            bag.add_topic(topics.camera_info_topic(c), 'sensor_msgs/msg/CameraInfo')
+            bag.add_topic(topics.image_topic(c), 'sensor_msgs/msg/Image')
+            if n_bg:
+                bag.add_topic(topics.background_topic(c), 'sensor_msgs/msg/Image')
+            if with_silh:
+                bag.add_topic(topics.silhouette_topic(c), 'sensor_msgs/msg/Image')
+        for c, info in enumerate(infos):
+            info.header.stamp = _stamp(START_NS - period_ns // 2)
+            bag.write(topics.camera_info_topic(c), info, START_NS - period_ns // 2)
+        for j in range(n_bg):
+            stamp = START_NS + j * period_ns
+            for c in range(n_cams):
+                img = numpy_to_image(seq.read_background(c, j), 'rgb8', stamp,
+                                     topics.optical_frame(c))
+                bag.write(topics.background_topic(c), img, stamp)
+            progress.update(j + 1)
+        for i in range(n_frames):
+            stamp = START_NS + (n_bg + 1 + i) * period_ns
+            for c in range(n_cams):
+                infos[c].header.stamp = _stamp(stamp)
+                bag.write(topics.camera_info_topic(c), infos[c], stamp)
+                img = numpy_to_image(seq.read_image(c, i), 'rgb8', stamp, topics.optical_frame(c))
+                bag.write(topics.image_topic(c), img, stamp)
+                if with_silh:
+                    silh = np.ascontiguousarray(seq.read_silhouette(c, i), dtype=np.uint8)
+                    bag.write(topics.silhouette_topic(c),
+                              numpy_to_image(silh, 'mono8', stamp, topics.optical_frame(c)), stamp)
+            progress.update(n_bg + i + 1)
+    elapsed = time.monotonic() - t_start
+    size = sum(p.stat().st_size for p in Path(bag_dir).iterdir() if p.is_file())
+    return {'frames': n_frames, 'background_frames': n_bg, 'cameras': n_cams,
+            'silhouettes': with_silh, 'bytes': size, 'seconds': elapsed,
+            'bytes_per_frame': size / max(n_frames + n_bg, 1),
+            'frames_per_second': (n_frames + n_bg) / max(elapsed, 1e-9)}
+
+
+def _stamp(ns):
+    from occ_msgs_py.conversions import ns_to_stamp
+
+    return ns_to_stamp(ns)
+
+
+# -- info -----------------------------------------------------------------------------------------
+def format_info(bag_dir) -> str:
+    info = bag_info(bag_dir)
+    cams = sorted({int(m.group(1)) for t in info.topics if (m := _CAM_TOPIC.match(t.name))})
+    frames = max((t.count for t in info.topics if t.name.endswith('/image_raw')
+                  and '/background/' not in t.name), default=0)
+    lines = [
+        f'bag:       {info.path}',
+        f'storage:   {info.storage}, {info.size_bytes / 1e6:.1f} MB',
+        f'duration:  {info.duration_s:.3f} s '
+        f'({info.start_ns / 1e9:.3f} .. {info.end_ns / 1e9:.3f})',
+        f'messages:  {info.message_count}',
+        f'cameras:   {len(cams)} ({", ".join(f"cam{c}" for c in cams)})',
+        f'frames:    {frames}',
+        'topics:',
+    ]
+    width = max((len(t.name) for t in info.topics), default=0)
+    for t in info.topics:
+        lines.append(f'  {t.name:<{width}}  {t.msgtype:<28} {t.count:>6}')
+    return '\n'.join(lines)
+
+
+# -- play -----------------------------------------------------------------------------------------
+def play(bag_dir, rate: float = 1.0, fast: bool = False, loop: bool = False,
+         wait_subscribers: float = 0.0, reliable: bool = False, args=None,
+         log=print) -> int:
+    """Publish a bag onto ROS topics (see module docstring). Returns messages published."""
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+    from rclpy.qos import (
+        DurabilityPolicy,
+        HistoryPolicy,
+        QoSProfile,
+        ReliabilityPolicy,
+        qos_profile_sensor_data,
+    )
+    from rosgraph_msgs.msg import Clock
+
+    if not fast and not rate > 0:
+        raise ValueError(f'--rate must be > 0, got {rate}')
+    info = bag_info(bag_dir)
+    rclpy.init(args=args)
+    node = rclpy.create_node('occ_replay')
+    published = 0
+    try:
+        latched = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                             reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        images = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50,
+                            reliability=ReliabilityPolicy.RELIABLE) if reliable \
+            else qos_profile_sensor_data
+        pubs = {}
+        for t in info.topics:
+            qos = latched if t.msgtype == 'sensor_msgs/msg/CameraInfo' else (
+                images if t.msgtype == 'sensor_msgs/msg/Image' else 10)
+            pubs[t.name] = node.create_publisher(message_class(t.msgtype), t.name, qos)
+        clock_pub = node.create_publisher(Clock, topics.CLOCK_TOPIC, 10)
+        if wait_subscribers > 0:
+            deadline = time.monotonic() + wait_subscribers
+            image_pubs = [p for n, p in pubs.items() if n.endswith('/image_raw')]
+            while time.monotonic() < deadline and not all(
+                    p.get_subscription_count() > 0 for p in image_pubs):
+                time.sleep(0.05)
+            missing = [p.topic_name for p in image_pubs if p.get_subscription_count() == 0]
+            if missing:
+                log(f'occ-replay: no subscriber after {wait_subscribers} s on '
+                    f'{", ".join(missing)}; playing anyway')
+        from occ_msgs_py.conversions import ns_to_stamp
+
+        while True:
+            wall0 = time.monotonic()
+            bag0 = None
+            last_clock = None
+            for topic, _msgtype, t_ns, data in read_raw(bag_dir):
+                if not rclpy.ok():
+                    return published
+                if bag0 is None:
+                    bag0 = t_ns
+                if not fast:
+                    due = wall0 + (t_ns - bag0) / 1e9 / rate
+                    delay = due - time.monotonic()
+                    if delay > 0:
+                        time.sleep(delay)
+                if t_ns != last_clock:
+                    clock_pub.publish(Clock(clock=ns_to_stamp(t_ns)))
+                    last_clock = t_ns
+                pubs[topic].publish(data)
+                published += 1
+            if not loop:
+                break
+        # Give best-effort and latched messages a moment to leave before the node goes away.
+        time.sleep(0.2)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return published
+
+
+# -- command line ---------------------------------------------------------------------------------
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog='occ-replay', description='Convert multi-camera sequences to MCAP bags and play them.')
+    sub = parser.add_subparsers(dest='command', required=True)
+    c = sub.add_parser('convert', help='4D Repository sequence -> rosbag2 (MCAP)')
+    c.add_argument('seq_dir', type=Path)
+    c.add_argument('bag_dir', type=Path)
+    c.add_argument('--force', action='store_true', help='overwrite an existing bag')
+    c.add_argument('--silhouettes', choices=('auto', 'yes', 'no'), default='auto',
+                   help='write /camN/silhouette (auto: when the sequence has no background)')
+    c.add_argument('--fps', type=float, default=None,
+                   help='frame rate when the sequence does not say (default 25)')
+    c.add_argument('--quiet', action='store_true', help='no progress lines')
+    i = sub.add_parser('info', help='topics, types, counts, duration, cameras')
+    i.add_argument('bag_dir', type=Path)
+    p = sub.add_parser('play', help='publish a bag on ROS topics with /clock')
+    p.add_argument('bag_dir', type=Path)
+    p.add_argument('--rate', type=float, default=1.0, help='playback speed factor')
+    p.add_argument('--fast', action='store_true', help='as fast as possible')
+    p.add_argument('--loop', action='store_true')
+    p.add_argument('--wait-subscribers', type=float, default=0.0, metavar='S',
+                   help='wait up to S seconds for a subscriber on every image topic')
+    p.add_argument('--reliable', action='store_true',
+                   help='reliable QoS for images (offline pipelines that must not drop)')
+    return parser
+
+
+def main(argv=None) -> int:
+    from rclpy.utilities import remove_ros_args
+
+    argv = sys.argv if argv is None else ['occ-replay', *argv]
+    args = build_parser().parse_args(remove_ros_args(argv)[1:])
+    try:
+        if args.command == 'convert':
+            s = convert(args.seq_dir, args.bag_dir, force=args.force,
+                        silhouettes=args.silhouettes, fps=args.fps, quiet=args.quiet)
+            print(f'wrote {args.bag_dir}: {s["frames"]} frames + {s["background_frames"]} '
+                  f'background x {s["cameras"]} cameras, {s["bytes"] / 1e6:.1f} MB '
+                  f'({s["bytes_per_frame"] / 1e6:.2f} MB per frame set) in {s["seconds"]:.1f} s '
+                  f'({s["frames_per_second"]:.1f} frame sets/s)')
+        elif args.command == 'info':
+            print(format_info(args.bag_dir))
+        elif args.command == 'play':
+            n = play(args.bag_dir, rate=args.rate, fast=args.fast, loop=args.loop,
+                     wait_subscribers=args.wait_subscribers, reliable=args.reliable, args=argv)
+            print(f'published {n} messages from {args.bag_dir}')
+    except BagExistsError as exc:
+        print(f'occ-replay: {exc}', file=sys.stderr)
+        return 1
+    except (ValueError, FileNotFoundError) as exc:
+        print(f'occ-replay: {exc}', file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,121 @@
+"""numpy <-> message conversions: round trips, step padding, and every bad-input case."""
+
+import array
+
+import numpy as np
+import pytest
+from sensor_msgs.msg import Image
+
+from occ_msgs_py import camera as cam
+from occ_msgs_py import conversions as conv
+
+
+@pytest.mark.parametrize('encoding, shape', [('rgb8', (5, 7, 3)), ('bgr8', (5, 7, 3)),
+                                             ('mono8', (5, 7))])
+def test_image_round_trip(encoding, shape):
+    a = np.random.default_rng(1).integers(0, 256, size=shape, dtype=np.uint8)
+    msg = conv.numpy_to_image(a, encoding, stamp=1_500_000_123, frame_id='cam0_optical')
+    assert msg.step == 7 * (3 if len(shape) == 3 else 1)
+    assert conv.stamp_to_ns(msg.header.stamp) == 1_500_000_123
+    np.testing.assert_array_equal(conv.image_to_numpy(msg), a)
+
+
+def test_image_decode_is_a_view():
+    a = np.arange(2 * 3 * 3, dtype=np.uint8).reshape(2, 3, 3)
+    msg = conv.numpy_to_image(a, 'rgb8')
+    view = conv.image_to_numpy(msg)
+    assert not view.flags.owndata
+
+
+def test_rgb_from_bgr_and_mono():
+    rgb = np.random.default_rng(2).integers(0, 256, size=(4, 6, 3), dtype=np.uint8)
+    bgr_msg = conv.numpy_to_image(np.ascontiguousarray(rgb[..., ::-1]), 'bgr8')
+    np.testing.assert_array_equal(conv.image_to_rgb(bgr_msg), rgb)
+    mono = rgb[..., 0].copy()
+    np.testing.assert_array_equal(conv.image_to_rgb(conv.numpy_to_image(mono, 'mono8')),
+                                  np.repeat(mono[..., None], 3, axis=2))
+
+
+def test_step_padding_is_dropped():
+    a = np.random.default_rng(3).integers(0, 256, size=(3, 4, 3), dtype=np.uint8)
+    padded = np.zeros((3, 16), dtype=np.uint8)
+    padded[:, :12] = a.reshape(3, 12)
+    msg = Image(height=3, width=4, encoding='rgb8', step=16)
+    msg.data = array.array('B', padded.tobytes())
+    np.testing.assert_array_equal(conv.image_to_numpy(msg), a)
+
+
+def test_bad_images():
+    msg = Image(height=2, width=2, encoding='yuv422', step=4)
+    msg.data = array.array('B', bytes(8))
+    with pytest.raises(ValueError, match='unsupported image encoding "yuv422"'):
+        conv.image_to_numpy(msg)
+    msg = Image(height=2, width=2, encoding='rgb8', step=6)
+    msg.data = array.array('B', bytes(11))
+    with pytest.raises(ValueError, match='11 bytes, expected height\\*step = 2\\*6 = 12'):
+        conv.image_to_numpy(msg)
+    msg = Image(height=2, width=2, encoding='rgb8', step=5)
+    msg.data = array.array('B', bytes(10))
+    with pytest.raises(ValueError, match='step 5 is smaller'):
+        conv.image_to_numpy(msg)
+    with pytest.raises(ValueError, match='needs shape'):
+        conv.numpy_to_image(np.zeros((2, 2), np.uint8), 'rgb8')
+    with pytest.raises(ValueError, match='dtype'):
+        conv.numpy_to_image(np.zeros((2, 2, 3), np.float32), 'rgb8')
+
+
+def test_camera_info_round_trip_carries_extrinsics():
+    c = cam.look_at([2.0, -3.0, 2.2], [0, 0, 1], cam.intrinsics(650, 640, 390, 291), 780, 582,
+                    name='cam3')
+    c = cam.CameraModel(K=c.K, world2cam_R=c.world2cam_R, world2cam_t=c.world2cam_t,
+                        width=780, height=582, dist=[-0.2, 0.05, 0.001, 0.0, 0.0], name='cam3')
+    msg = conv.model_to_camera_info(c, stamp=42)
+    assert msg.header.frame_id == 'world' and msg.distortion_model == 'plumb_bob'
+    back = conv.camera_info_to_model(msg, name='cam3')
+    np.testing.assert_allclose(back.K, c.K, atol=1e-9)
+    np.testing.assert_allclose(back.world2cam_R, c.world2cam_R, atol=1e-9)
+    np.testing.assert_allclose(back.world2cam_t, c.world2cam_t, atol=1e-9)
+    np.testing.assert_allclose(back.dist, c.dist)
+
+
+def test_bad_camera_info():
+    c = cam.look_at([2.0, -3.0, 2.2], [0, 0, 1], cam.intrinsics(650, 640, 390, 291), 780, 582)
+    msg = conv.model_to_camera_info(c)
+    msg.k = np.zeros(9)
+    with pytest.raises(cam.CalibrationError, match='cam5: K is singular'):
+        conv.camera_info_to_model(msg, name='cam5')
+    msg = conv.model_to_camera_info(c)
+    msg.p = np.arange(12, dtype=float)
+    with pytest.raises(cam.CalibrationError, match='not \\[R | t\\]'):
+        conv.camera_info_to_model(msg, name='cam5')
+
+
+def test_pointcloud2_round_trip():
+    rng = np.random.default_rng(4)
+    xyz = rng.normal(size=(100, 3)).astype(np.float32)
+    p = rng.uniform(size=100).astype(np.float32)
+    msg = conv.array_to_pointcloud2(xyz, stamp=7, probability=p)
+    assert [f.name for f in msg.fields] == ['x', 'y', 'z', 'probability']
+    assert msg.point_step == 16 and msg.width == 100
+    cloud = conv.pointcloud2_to_array(msg)
+    np.testing.assert_array_equal(cloud['probability'], p)
+    np.testing.assert_array_equal(conv.pointcloud2_xyz(msg), xyz.astype(np.float64))
+    empty = conv.array_to_pointcloud2(np.zeros((0, 3)), probability=np.zeros(0, np.float32))
+    assert conv.pointcloud2_to_array(empty).shape == (0,)
+
+
+def test_bad_pointclouds():
+    with pytest.raises(ValueError, match='shape \\(N, 3\\)'):
+        conv.array_to_pointcloud2(np.zeros((4, 2)))
+    with pytest.raises(ValueError, match='field "probability" must have shape \\(4,\\)'):
+        conv.array_to_pointcloud2(np.zeros((4, 3)), probability=np.zeros(3))
+    msg = conv.array_to_pointcloud2(np.zeros((4, 3)))
+    msg.data = array.array('B', bytes(40))
+    with pytest.raises(ValueError, match='40 bytes'):
+        conv.pointcloud2_to_array(msg)
+
+
+def test_stamps():
+    assert conv.stamp_to_ns(conv.ns_to_stamp(12_345_678_901)) == 12_345_678_901
+    with pytest.raises(ValueError):
+        conv.ns_to_stamp(-1)
