@@ -1,0 +1,168 @@
+"""Per-pixel Gaussian background model in YUV (the colour model of eq. 8 of the paper).
+
+Each pixel ``p`` of a camera gets a mean ``mu_p`` and a standard deviation ``sigma_p`` per YUV
+channel (diagonal covariance), estimated from ``N`` frames of the empty scene. ``sigma`` is
+floored (``sigma_floor``, in 8-bit intensity units): a rendered or very clean background has a
+near-zero spread, and without a floor every pixel of a new frame would be far from it in units of
+sigma and look like foreground.
+
+Colour space: BT.601 YUV on 0..255 RGB, ``Y = 0.299 R + 0.587 G + 0.114 B``,
+``U = 0.492 (B - Y) + 128``, ``V = 0.877 (R - Y) + 128``, a linear map computed in float32 (no
+8-bit rounding), so the fast fusion and the reference see exactly the same numbers.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+#: RGB (0..255) -> YUV, rows Y, U, V (BT.601, analogue scaling), applied as ``yuv = rgb @ M.T + o``.
+RGB2YUV = np.array([[0.299, 0.587, 0.114],
+                    [-0.14713, -0.28886, 0.436],
+                    [0.615, -0.51499, -0.10001]], dtype=np.float64)
+YUV_OFFSET = np.array([0.0, 128.0, 128.0])
+
+#: log of the uniform colour density of eq. 7: uniform over the 256^3 RGB cube, mapped to YUV
+#: (density divided by |det RGB2YUV|), per YUV unit^3.
+LOG_UNIFORM_YUV = float(-3.0 * np.log(256.0) - np.log(abs(np.linalg.det(RGB2YUV))))
+
+DEFAULT_SIGMA_FLOOR = 6.0
+
+
+def check_rgb(image, name: str = 'image', shape: tuple[int, int] | None = None) -> np.ndarray:
+    """Raise ValueError unless ``image`` is an (H, W, 3) uint8 RGB array (of ``shape`` if given)."""
+    a = np.asarray(image)
+    if a.ndim != 3 or a.shape[2] != 3:
+        raise ValueError(f'{name}: expected an (H, W, 3) RGB image, got shape {a.shape}')
+    if a.dtype != np.uint8:
+        raise ValueError(f'{name}: expected uint8 RGB, got dtype {a.dtype}')
+    if shape is not None and a.shape[:2] != tuple(shape):
+        raise ValueError(f'{name}: expected an image of {shape[1]}x{shape[0]} (width x height), '
+                         f'got {a.shape[1]}x{a.shape[0]}')
+    return a
+
+
+def rgb_to_yuv(image) -> np.ndarray:
+    """BT.601 YUV of an RGB image.
+
+    Parameters
+    ----------
+    image : array-like, shape (H, W, 3), uint8 or float
+        RGB, 0..255.
+
+    Returns
+    -------
+    ndarray, shape (H, W, 3), float32
+    """
+    a = np.asarray(image, dtype=np.float32)
+    return (a @ RGB2YUV.T.astype(np.float32) + YUV_OFFSET.astype(np.float32)).astype(np.float32)
+
+
+class BackgroundModel:
+    """Gaussian colour model of the empty scene for one camera.
+
+    Parameters
+    ----------
+    mean : ndarray, shape (H, W, 3)
+        YUV mean per pixel.
+    sigma : ndarray, shape (H, W, 3)
+        YUV standard deviation per pixel (already floored), > 0.
+    sigma_floor : float
+        The floor that was applied (recorded for the file).
+    num_frames : int
+        How many frames the model was learned from.
+    """
+
+    def __init__(self, mean, sigma, sigma_floor: float = DEFAULT_SIGMA_FLOOR, num_frames: int = 0):
+        mean = np.ascontiguousarray(mean, dtype=np.float32)
+        sigma = np.ascontiguousarray(sigma, dtype=np.float32)
+        if mean.ndim != 3 or mean.shape[2] != 3:
+            raise ValueError(f'background mean must have shape (H, W, 3), got {mean.shape}')
+        if sigma.shape != mean.shape:
+            raise ValueError(f'background sigma shape {sigma.shape} differs from mean {mean.shape}')
+        if not (np.all(np.isfinite(mean)) and np.all(np.isfinite(sigma))):
+            raise ValueError('background mean/sigma contain NaN or infinity')
+        if np.any(sigma <= 0):
+            raise ValueError('background sigma must be positive everywhere')
+        self.mean = mean
+        self.sigma = sigma
+        self.sigma_floor = float(sigma_floor)
+        self.num_frames = int(num_frames)
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """``(H, W)``."""
+        return self.mean.shape[0], self.mean.shape[1]
+
+    @classmethod
+    def from_frames(cls, frames, sigma_floor: float = DEFAULT_SIGMA_FLOOR) -> BackgroundModel:
+        """Learn the model from frames of the empty scene.
+
+        Parameters
+        ----------
+        frames : iterable of ndarray, shape (H, W, 3), uint8
+            RGB frames, all the same size (at least one).
+        sigma_floor : float
+            Lower bound on sigma, 8-bit intensity units (> 0).
+        """
+        if not (np.isfinite(sigma_floor) and sigma_floor > 0):
+            raise ValueError(f'sigma_floor must be positive, got {sigma_floor}')
+        total = total_sq = None
+        n = 0
+        for i, frame in enumerate(frames):
+            yuv = rgb_to_yuv(check_rgb(frame, f'background frame {i}',
+                                       None if total is None else total.shape[:2]))
+            y = yuv.astype(np.float64)
+            if total is None:
+                total = np.zeros_like(y)
+                total_sq = np.zeros_like(y)
+            total += y
+            total_sq += y * y
+            n += 1
+        if n == 0:
+            raise ValueError('a background model needs at least one frame')
+        mean = total / n
+        var = np.maximum(total_sq / n - mean * mean, 0.0)
+        sigma = np.maximum(np.sqrt(var), sigma_floor)
+        return cls(mean, sigma, sigma_floor=sigma_floor, num_frames=n)
+
+    def log_density(self, yuv) -> np.ndarray:
+        """``log N(I | mu, sigma)`` of eq. 8 per pixel, shape (H, W), for a YUV image (H, W, 3)."""
+        z = (np.asarray(yuv, dtype=np.float64) - self.mean) / self.sigma
+        return (-0.5 * np.sum(z * z, axis=-1) - np.sum(np.log(self.sigma.astype(np.float64)), -1)
+                - 1.5 * np.log(2.0 * np.pi))
+
+    def squared_distance(self, yuv) -> np.ndarray:
+        """Squared Mahalanobis distance to the mean, shape (H, W)."""
+        z = (np.asarray(yuv, dtype=np.float32) - self.mean) / self.sigma
+        return np.sum(z * z, axis=-1)
+
+    def save(self, path: os.PathLike | str) -> None:
+        """Write an ``.npz`` (to a temporary name, then renamed)."""
+        path = Path(path)
+        tmp = path.with_name(path.name + '.part.npz')
+        np.savez_compressed(tmp, mean=self.mean, sigma=self.sigma,
+                            sigma_floor=np.float64(self.sigma_floor),
+                            num_frames=np.int64(self.num_frames))
+        os.replace(tmp, path)
+
+    @classmethod
+    def load(cls, path: os.PathLike | str) -> BackgroundModel:
+        """Read a model written by :meth:`save`; ValueError naming the file if it is not one."""
+        path = Path(path)
+        try:
+            with np.load(path) as z:
+                missing = [k for k in ('mean', 'sigma') if k not in z.files]
+                if missing:
+                    raise ValueError(f'{path}: not a background model (missing {missing})')
+                return cls(z['mean'], z['sigma'], float(z['sigma_floor']) if 'sigma_floor' in
+                           z.files else DEFAULT_SIGMA_FLOOR,
+                           int(z['num_frames']) if 'num_frames' in z.files else 0)
+        except (OSError, EOFError) as exc:
+            raise ValueError(f'{path}: cannot read background model ({exc})') from None
+        except ValueError as exc:
+            if str(path) in str(exc):
+                raise
+            raise ValueError(f'{path}: {exc}') from None

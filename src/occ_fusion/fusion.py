@@ -1,0 +1,397 @@
+"""Bayesian 3D probabilistic occupancy grid (section III-A of de Bem et al., after Franco & Boyer).
+
+The model
+---------
+For a voxel ``X`` and a pixel ``p`` of camera ``i``, with a binary silhouette detection ``F``:
+
+- silhouette formation, eqs. 3-6, with ``U(F) = 1/2``, the sampling variable ``S`` and the
+  external-cause variable ``R``::
+
+      p(F=1 | G=1) = p(S=0) / 2 + p(S=1) P_D                                        (3), (5)
+      p(F=1 | G=0) = p(S=0) / 2 + p(S=1) [p(R=1) P_D + p(R=0) P_FA]                 (4), (6)
+
+- image formation, eqs. 7-8: ``p(I | F=1) = U(I)`` (uniform over colours) and
+  ``p(I | F=0) = N(I | mu_p, sigma_p)`` (the YUV background Gaussian of
+  :mod:`occ_fusion.background`);
+- the pixel sensor, eq. 2: ``p(I | G) = sum_F p(F | G) p(I | F)``;
+- the voxel, eq. 1 and Algorithm 1: the product over every camera and every pixel of the
+  ``k x k`` window around the voxel's projection (a sum of logs), normalised over ``G``, with
+  the voxel prior ``p(G=1)``.
+
+Why it is fast (and equal to the reference)
+-------------------------------------------
+Eq. 1 for a binary ``G`` is a logistic function of a sum of per-pixel log ratios::
+
+    p(G=1 | I) = sigmoid( logit(prior) + sum_i sum_{p in W_k(X, i)} d_p^i ),
+    d_p^i = log p(I_p^i | G=1) - log p(I_p^i | G=0)
+
+and ``d_p^i`` depends only on the pixel, not on the voxel. So per frame the work splits into
+
+1. per image, once: ``d`` for every pixel (one fused numba pass: RGB -> YUV, Mahalanobis
+   distance, eqs. 2-8 in closed form) and its ``k x k`` window sum (``cv2.boxFilter``,
+   unnormalised, zero outside the image: pixels outside the image carry no evidence), so the
+   window product of Algorithm 1 costs O(1) per pixel instead of O(k^2) per voxel;
+2. per voxel: a gather through the voxel -> pixel table computed once per rig and grid
+   (:class:`occ_fusion.lookup.VoxelLookup`, -1 where a camera does not see the voxel, which then
+   carries no evidence from it), a sum over cameras and a sigmoid (numba, parallel over voxels).
+
+Silhouette front end
+--------------------
+Data that ships silhouettes instead of background frames (the 4D Repository, GrImage) gives a
+per-pixel silhouette probability ``s_p = P(F=1 | data)``. It enters exactly where the image
+formation term did: ``p(I | F=1) : p(I | F=0) = s : (1 - s)``, so eq. 2 becomes
+``p(I | G) ∝ p(F=1 | G) s + p(F=0 | G) (1 - s)``; the background front end is the special case
+``s = U / (U + N)``. Both paths then share steps 1-2 above.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import cv2
+import numba
+import numpy as np
+
+from occ_fusion.background import LOG_UNIFORM_YUV, RGB2YUV, YUV_OFFSET, BackgroundModel, check_rgb
+from occ_fusion.grid import GridSpec
+from occ_fusion.lookup import VoxelLookup
+from occ_msgs_py.camera import CameraModel
+
+#: The log-odds is clipped to this before the sigmoid (exp overflows float32 near 88).
+_LOGIT_CLIP = 60.0
+
+
+@dataclasses.dataclass(frozen=True)
+class FusionParams:
+    """Sensor-model parameters of eqs. 1-8.
+
+    The defaults were chosen by measurement on the synthetic clean and hard sequences
+    (``occ-mocap bench-fusion --sweep``; see the README): they maximise the hard sequence's IoU
+    with the clean one's within 1 %.
+
+    Parameters
+    ----------
+    P_D : float
+        Detection probability, eq. 5: a pixel whose viewing line holds an occupied voxel reports a
+        silhouette with this probability.
+    P_FA : float
+        False-alarm probability, eq. 6: a pixel whose viewing line is empty reports a silhouette.
+    p_S : float
+        ``p(S=1)``, eqs. 3-4: probability that a pixel of the window samples the voxel.
+    p_R : float
+        ``p(R=1)``, eq. 4: probability that another object on the viewing line causes the
+        detection when the voxel is empty.
+    k : int
+        Side of the pixel window of Algorithm 1 (odd, >= 1).
+    prior : float
+        Voxel prior ``p(G=1)`` in eq. 1 (the paper's tau; 0.5 makes eq. 1 exactly as printed).
+    """
+
+    P_D: float = 0.9
+    P_FA: float = 0.05
+    p_S: float = 0.9
+    p_R: float = 0.1
+    k: int = 3
+    prior: float = 0.1
+
+    def __post_init__(self):
+        for name in ('P_D', 'P_FA', 'p_S', 'p_R'):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and 0.0 <= value <= 1.0):
+                raise ValueError(f'FusionParams.{name} must be a probability in [0, 1], '
+                                 f'got {value!r}')
+        if not (isinstance(self.prior, (int, float)) and 0.0 < self.prior < 1.0):
+            raise ValueError(f'FusionParams.prior must be in (0, 1), got {self.prior!r}')
+        if not (isinstance(self.k, (int, np.integer)) and self.k >= 1 and self.k % 2 == 1):
+            raise ValueError(f'FusionParams.k (window side) must be an odd integer >= 1, '
+                             f'got {self.k!r}')
+        f1, f0 = silhouette_formation(self)
+        for label, f in (('p(F=1|G=1)', f1), ('p(F=1|G=0)', f0)):
+            if not 0.0 < f < 1.0:
+                raise ValueError(f'FusionParams give {label} = {f}: a pixel would be certain, '
+                                 'and one contrary pixel would make eq. 1 undefined; '
+                                 'lower p_S or move P_D/P_FA off 0 and 1')
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+def silhouette_formation(params: FusionParams) -> tuple[float, float]:
+    """Silhouette formation term, eqs. 3-6.
+
+    .. math::
+        p(F=1|G=1) = p(S=0)\\,\\mathcal{U}(1) + p(S=1) P_D \\\\
+        p(F=1|G=0) = p(S=0)\\,\\mathcal{U}(1) + p(S=1)[p(R=1) P_D + p(R=0) P_{FA}]
+
+    with :math:`\\mathcal{U}(F) = 1/2`.
+
+    Returns
+    -------
+    f1, f0 : float
+        ``p(F=1 | G=1)`` and ``p(F=1 | G=0)``; the ``F=0`` terms are ``1 - f1`` and ``1 - f0``.
+    """
+    p_s1 = params.p_S
+    p_s0 = 1.0 - p_s1
+    f1 = p_s0 * 0.5 + p_s1 * params.P_D
+    f0 = p_s0 * 0.5 + p_s1 * (params.p_R * params.P_D + (1.0 - params.p_R) * params.P_FA)
+    return float(f1), float(f0)
+
+
+def pixel_log_likelihoods(log_e1, log_e0, params: FusionParams):
+    """The pixel sensor model, eq. 2, in logs.
+
+    Parameters
+    ----------
+    log_e1, log_e0 : array-like
+        Image formation terms ``log p(I | F=1)`` (eq. 7) and ``log p(I | F=0)`` (eq. 8).
+
+    Returns
+    -------
+    log_l1, log_l0 : ndarray
+        ``log p(I | G=1)`` and ``log p(I | G=0)``.
+    """
+    f1, f0 = silhouette_formation(params)
+    e1 = np.asarray(log_e1, dtype=np.float64)
+    e0 = np.asarray(log_e0, dtype=np.float64)
+    with np.errstate(divide='ignore'):
+        log_l1 = np.logaddexp(np.log(f1) + e1, np.log1p(-f1) + e0)
+        log_l0 = np.logaddexp(np.log(f0) + e1, np.log1p(-f0) + e0)
+    return log_l1, log_l0
+
+
+def silhouette_log_ratio(silhouette_prob, params: FusionParams) -> np.ndarray:
+    """``d = log p(I|G=1) - log p(I|G=0)`` for a silhouette probability ``s`` (eq. 2, 3-6).
+
+    .. math::
+        d = \\log\\frac{f_1 s + (1 - f_1)(1 - s)}{f_0 s + (1 - f_0)(1 - s)}
+    """
+    f1, f0 = silhouette_formation(params)
+    s = np.asarray(silhouette_prob, dtype=np.float64)
+    return np.log(f1 * s + (1 - f1) * (1 - s)) - np.log(f0 * s + (1 - f0) * (1 - s))
+
+
+# -- numba kernels ---------------------------------------------------------------------------
+
+@numba.njit(cache=True, inline='always')
+def _ratio_from_logit(t, f1, f0, log_f1, log_f0, log_g1, log_g0):
+    # log((1-f1) + f1 e^t) - log((1-f0) + f0 e^t), stable for either sign of t.
+    if t > 0.0:
+        e = math.exp(-t)
+        return math.log(f1 + (1.0 - f1) * e) - math.log(f0 + (1.0 - f0) * e)
+    e = math.exp(t)
+    return math.log((1.0 - f1) + f1 * e) - math.log((1.0 - f0) + f0 * e)
+
+
+@numba.njit(parallel=True, cache=True)
+def _image_log_ratio(rgb, mean, inv_sigma, log_const, m, o, f1, f0, out):
+    """d per pixel from an RGB image and the background (eqs. 2-8 in closed form).
+
+    ``logit s = log U(I) - log N(I | mu, sigma) = log_const + |(yuv - mu) / sigma|^2 / 2`` with
+    ``log_const = log U + sum log sigma + 1.5 log 2 pi`` precomputed per pixel.
+    """
+    h, w = out.shape
+    log_f1 = math.log(f1)
+    log_f0 = math.log(f0)
+    log_g1 = math.log(1.0 - f1)
+    log_g0 = math.log(1.0 - f0)
+    for r in numba.prange(h):
+        for c in range(w):
+            red = np.float32(rgb[r, c, 0])
+            green = np.float32(rgb[r, c, 1])
+            blue = np.float32(rgb[r, c, 2])
+            m2 = np.float32(0.0)
+            for ch in range(3):
+                y = m[ch, 0] * red + m[ch, 1] * green + m[ch, 2] * blue + o[ch]
+                z = (y - mean[r, c, ch]) * inv_sigma[r, c, ch]
+                m2 += z * z
+            t = log_const[r, c] + 0.5 * m2
+            out[r, c] = _ratio_from_logit(t, f1, f0, log_f1, log_f0, log_g1, log_g0)
+
+
+@numba.njit(parallel=True, cache=True)
+def _silhouette_log_ratio(s, scale, f1, f0, out):
+    h, w = out.shape
+    for r in numba.prange(h):
+        for c in range(w):
+            p = s[r, c] * scale
+            out[r, c] = (math.log(f1 * p + (1.0 - f1) * (1.0 - p))
+                         - math.log(f0 * p + (1.0 - f0) * (1.0 - p)))
+
+
+@numba.njit(parallel=True, cache=True)
+def _gather_sigmoid(flat_index, buffer, active, logit_prior, clip, out):
+    """out[v] = sigmoid(logit_prior + sum over active cameras that see v of buffer[index])."""
+    n, m = flat_index.shape
+    for v in numba.prange(n):
+        acc = np.float32(logit_prior)
+        for i in range(m):
+            j = flat_index[v, i]
+            if j >= 0 and active[i]:
+                acc += buffer[j]
+        if acc > clip:
+            acc = clip
+        elif acc < -clip:
+            acc = -clip
+        out[v] = 1.0 / (1.0 + math.exp(-acc))
+
+
+# -- the fusion ------------------------------------------------------------------------------
+
+class OccupancyFusion:
+    """The occupancy grid of eq. 1 for one rig and one grid.
+
+    Parameters
+    ----------
+    cameras : list of CameraModel
+    grid : GridSpec
+    params : FusionParams, optional
+    lookup : VoxelLookup, optional
+        A table already computed for these cameras and grid (it is the expensive part of the
+        construction: about a second per million voxels and camera).
+    """
+
+    def __init__(self, cameras: list[CameraModel], grid: GridSpec,
+                 params: FusionParams | None = None, lookup: VoxelLookup | None = None):
+        self.params = params if params is not None else FusionParams()
+        self.grid = grid
+        self.cameras = list(cameras)
+        if lookup is not None and (lookup.grid is not grid
+                                   or len(lookup.cameras) != len(self.cameras)):
+            raise ValueError('the lookup table was computed for another grid or rig')
+        self.lookup = lookup if lookup is not None else VoxelLookup(self.cameras, grid)
+        self._f1, self._f0 = silhouette_formation(self.params)
+        self._logit_prior = float(np.log(self.params.prior) - np.log1p(-self.params.prior))
+        self._backgrounds: list[BackgroundModel | None] = [None] * len(self.cameras)
+        self._bg_terms: list[tuple | None] = [None] * len(self.cameras)
+        self._buffer = np.zeros(self.lookup.buffer_size, dtype=np.float32)
+        self._scratch = [np.empty(s, dtype=np.float32) for s in self.lookup.image_shapes]
+        self._m = RGB2YUV.astype(np.float32)
+        self._o = YUV_OFFSET.astype(np.float32)
+
+    @property
+    def num_cameras(self) -> int:
+        return len(self.cameras)
+
+    def _camera_name(self, i: int) -> str:
+        name = self.cameras[i].name
+        return f'camera {i} ({name})' if name else f'camera {i}'
+
+    def set_background(self, cam_index: int, model: BackgroundModel) -> None:
+        """Use ``model`` as camera ``cam_index``'s background (eq. 8)."""
+        if not 0 <= cam_index < self.num_cameras:
+            raise ValueError(f'camera index {cam_index} out of range 0..{self.num_cameras - 1}')
+        if model.shape != self.lookup.image_shapes[cam_index]:
+            h, w = self.lookup.image_shapes[cam_index]
+            raise ValueError(f'{self._camera_name(cam_index)}: background model is '
+                             f'{model.shape[1]}x{model.shape[0]}, the camera is {w}x{h}')
+        sigma = model.sigma.astype(np.float64)
+        log_const = (LOG_UNIFORM_YUV + np.sum(np.log(sigma), axis=-1)
+                     + 1.5 * np.log(2.0 * np.pi)).astype(np.float32)
+        self._backgrounds[cam_index] = model
+        self._bg_terms[cam_index] = (model.mean, (1.0 / model.sigma).astype(np.float32),
+                                     log_const)
+
+    def background(self, cam_index: int) -> BackgroundModel | None:
+        return self._backgrounds[cam_index]
+
+    def _check_count(self, items, what: str):
+        if len(items) != self.num_cameras:
+            raise ValueError(f'expected {self.num_cameras} {what} (one per camera, None for a '
+                             f'missing one), got {len(items)}')
+
+    def _window_into_buffer(self, i: int, per_pixel: np.ndarray) -> None:
+        dst = self.lookup.camera_view(self._buffer, i)
+        k = self.params.k
+        if k == 1:
+            dst[...] = per_pixel
+        else:
+            cv2.boxFilter(per_pixel, -1, (k, k), dst=dst, normalize=False,
+                          borderType=cv2.BORDER_CONSTANT)
+
+    def pixel_log_ratios(self, cam_index: int, image) -> np.ndarray:
+        """Per-pixel ``d = log p(I|G=1) - log p(I|G=0)`` (eqs. 2-8) of one image, (H, W)."""
+        shape = self.lookup.image_shapes[cam_index]
+        rgb = check_rgb(image, self._camera_name(cam_index), shape)
+        terms = self._bg_terms[cam_index]
+        if terms is None:
+            raise ValueError(f'{self._camera_name(cam_index)}: no background model; call '
+                             'set_background() first')
+        mean, inv_sigma, log_const = terms
+        out = self._scratch[cam_index]
+        _image_log_ratio(np.ascontiguousarray(rgb), mean, inv_sigma, log_const, self._m,
+                         self._o, self._f1, self._f0, out)
+        return out
+
+    def _silhouette_ratios(self, cam_index: int, silhouette) -> np.ndarray:
+        shape = self.lookup.image_shapes[cam_index]
+        s = np.asarray(silhouette)
+        name = self._camera_name(cam_index)
+        if s.shape != shape:
+            raise ValueError(f'{name}: silhouette must have shape {shape} (H, W), got {s.shape}')
+        if s.dtype == np.uint8:
+            scale = 1.0 / 255.0
+        elif s.dtype == np.bool_:
+            s = s.view(np.uint8)
+            scale = 1.0
+        elif np.issubdtype(s.dtype, np.floating):
+            if not (np.all(np.isfinite(s)) and s.min() >= 0.0 and s.max() <= 1.0):
+                raise ValueError(f'{name}: silhouette probabilities must lie in [0, 1]')
+            scale = 1.0
+        else:
+            raise ValueError(f'{name}: silhouette must be float in [0, 1], bool or uint8 0..255, '
+                             f'got dtype {s.dtype}')
+        out = self._scratch[cam_index]
+        _silhouette_log_ratio(np.ascontiguousarray(s), scale, self._f1, self._f0, out)
+        return out
+
+    def _fuse_buffer(self, active: np.ndarray) -> np.ndarray:
+        out = np.empty(self.grid.num_voxels, dtype=np.float32)
+        _gather_sigmoid(self.lookup.flat_index, self._buffer, active, self._logit_prior,
+                        _LOGIT_CLIP, out)
+        return out.reshape(self.grid.shape)
+
+    def fuse(self, images) -> np.ndarray:
+        """Occupancy probability from one synchronised set of images (eq. 1, Algorithm 1).
+
+        Parameters
+        ----------
+        images : list of (ndarray, shape (H, W, 3), uint8 RGB) or None
+            One per camera, in the rig's order; None for a camera that is missing (it carries
+            no evidence).
+
+        Returns
+        -------
+        ndarray, shape (nx, ny, nz), float32
+            ``p(G_X = 1 | I, B)`` in [0, 1].
+        """
+        self._check_count(images, 'images')
+        active = np.zeros(self.num_cameras, dtype=np.bool_)
+        for i, image in enumerate(images):
+            if image is None:
+                continue
+            self._window_into_buffer(i, self.pixel_log_ratios(i, image))
+            active[i] = True
+        return self._fuse_buffer(active)
+
+    def fuse_silhouettes(self, silhouette_probs) -> np.ndarray:
+        """Occupancy probability from per-pixel silhouette probabilities (second front end).
+
+        Parameters
+        ----------
+        silhouette_probs : list of (ndarray, shape (H, W)) or None
+            ``P(F=1)`` per pixel as float in [0, 1], or bool, or uint8 0..255 (255 = silhouette);
+            None for a missing camera.
+
+        Returns
+        -------
+        ndarray, shape (nx, ny, nz), float32
+        """
+        self._check_count(silhouette_probs, 'silhouettes')
+        active = np.zeros(self.num_cameras, dtype=np.bool_)
+        for i, s in enumerate(silhouette_probs):
+            if s is None:
+                continue
+            self._window_into_buffer(i, self._silhouette_ratios(i, s))
+            active[i] = True
+        return self._fuse_buffer(active)

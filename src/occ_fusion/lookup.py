@@ -1,0 +1,108 @@
+"""Voxel -> pixel lookup tables, computed once per rig and grid.
+
+This is the first half of why the fusion is fast: projecting a million voxel centres through
+eight cameras (with distortion) costs far more than the fusion itself, and it depends only on the
+calibration and the grid, never on the frame. So it is done once here, and every frame is then a
+gather through these integer tables.
+
+All cameras' per-pixel buffers are laid end to end in one flat float32 array (camera ``i``'s
+pixel ``(row, col)`` at ``offsets[i] + row * width_i + col``), so a single int32 table of shape
+``(num_voxels, num_cameras)`` addresses every camera, whatever its image size, and a voxel's
+``num_cameras`` indices are contiguous in memory.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from occ_fusion.grid import GridSpec
+from occ_msgs_py.camera import CameraModel
+
+#: Voxels are projected in chunks to bound the temporary memory of CameraModel.project.
+_CHUNK = 1 << 18
+
+
+def project_to_pixel(camera: CameraModel, points_in_world) -> tuple[np.ndarray, np.ndarray]:
+    """Nearest pixel of each point's projection.
+
+    Parameters
+    ----------
+    camera : CameraModel
+    points_in_world : array-like, shape (n, 3)
+        World points (m).
+
+    Returns
+    -------
+    rows, cols : ndarray, shape (n,), int64
+        Pixel row and column (rounded to the nearest pixel centre); -1 for both where the point is
+        behind the camera or projects outside the image.
+    """
+    pixels, _ = camera.project(points_in_world)
+    u, v = pixels[:, 0], pixels[:, 1]
+    seen = camera.in_image(pixels)
+    cols = np.full(u.shape, -1, dtype=np.int64)
+    rows = np.full(u.shape, -1, dtype=np.int64)
+    # floor(x + 0.5): the pixel whose centre is nearest (pixel centres at integers, OpenCV).
+    cols[seen] = np.floor(u[seen] + 0.5).astype(np.int64)
+    rows[seen] = np.floor(v[seen] + 0.5).astype(np.int64)
+    ok = (cols >= 0) & (cols < camera.width) & (rows >= 0) & (rows < camera.height)
+    cols[~ok] = -1
+    rows[~ok] = -1
+    return rows, cols
+
+
+class VoxelLookup:
+    """Flat pixel index of every voxel centre in every camera.
+
+    Parameters
+    ----------
+    cameras : list of CameraModel
+    grid : GridSpec
+
+    Attributes
+    ----------
+    flat_index : ndarray, shape (num_voxels, num_cameras), int32
+        Index into the concatenated per-pixel buffer (see module docstring); -1 where the camera
+        does not see the voxel centre (behind it or outside its image).
+    offsets : ndarray, shape (num_cameras + 1,), int64
+        Start of each camera's block in the buffer; ``offsets[-1]`` is the buffer length.
+    image_shapes : list of (H, W)
+    """
+
+    def __init__(self, cameras: list[CameraModel], grid: GridSpec):
+        if len(cameras) == 0:
+            raise ValueError('the fusion needs at least one camera')
+        self.cameras = list(cameras)
+        self.grid = grid
+        self.image_shapes = [(c.height, c.width) for c in self.cameras]
+        sizes = [h * w for h, w in self.image_shapes]
+        self.offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+        if self.offsets[-1] >= np.iinfo(np.int32).max:
+            raise ValueError('the cameras have too many pixels in total for int32 indices')
+        n = grid.num_voxels
+        table = np.empty((n, len(self.cameras)), dtype=np.int32)
+        centers = grid.centers()
+        for start in range(0, n, _CHUNK):
+            pts = centers[start:start + _CHUNK]
+            for i, cam in enumerate(self.cameras):
+                rows, cols = project_to_pixel(cam, pts)
+                flat = self.offsets[i] + rows * cam.width + cols
+                table[start:start + len(pts), i] = np.where(rows >= 0, flat, -1)
+        self.flat_index = table
+
+    @property
+    def num_cameras(self) -> int:
+        return len(self.cameras)
+
+    @property
+    def buffer_size(self) -> int:
+        return int(self.offsets[-1])
+
+    def camera_view(self, buffer: np.ndarray, i: int) -> np.ndarray:
+        """Camera ``i``'s block of a flat buffer, as an (H, W) view."""
+        h, w = self.image_shapes[i]
+        return buffer[self.offsets[i]:self.offsets[i + 1]].reshape(h, w)
+
+    def seen_by(self) -> np.ndarray:
+        """Number of cameras that see each voxel centre, shape (num_voxels,)."""
+        return np.count_nonzero(self.flat_index >= 0, axis=1)
