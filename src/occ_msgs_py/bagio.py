@@ -159,6 +159,13 @@ def _check_bag_dir(bag_dir) -> Path:
     return bag_dir
 
 
+def _storage_identifier(bag_dir: Path) -> str:
+    import yaml
+
+    meta = yaml.safe_load((bag_dir / 'metadata.yaml').read_text()) or {}
+    return str(meta.get('rosbag2_bagfile_information', {}).get('storage_identifier', ''))
+
+
 def bag_info(bag_dir) -> BagInfo:
     bag_dir = _check_bag_dir(bag_dir)
     with Reader(bag_dir) as reader:
@@ -168,7 +175,7 @@ def bag_info(bag_dir) -> BagInfo:
         size = sum(p.stat().st_size for p in bag_dir.iterdir() if p.is_file())
         return BagInfo(path=bag_dir, topics=topics, start_ns=reader.start_time,
                        end_ns=reader.end_time, message_count=reader.message_count,
-                       storage=reader.metadata.get('storage_identifier', ''), size_bytes=size)
+                       storage=_storage_identifier(bag_dir), size_bytes=size)
 
 
 def read_raw(bag_dir, topics=None) -> Iterator[tuple[str, str, int, bytes]]:

@@ -1,0 +1,148 @@
+"""Bags: atomic MCAP writing, reading back with rosbags and mcap, info, and playback onto topics
+received by a subscriber in another process."""
+
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from occ_msgs_py import camera as cam
+from occ_msgs_py import conversions as conv
+from occ_msgs_py import topics
+from occ_msgs_py.bagio import AtomicBagWriter, BagExistsError, bag_info, read_messages
+from occ_msgs_py.replay import format_info
+
+VENV_BIN = Path(sys.executable).parent
+
+
+def write_small_bag(bag_dir, cameras=3, frames=4, overwrite=False):
+    rng = np.random.default_rng(0)
+    images = rng.integers(0, 256, size=(frames, cameras, 12, 16, 3), dtype=np.uint8)
+    c = cam.look_at([3, 0, 2], [0, 0, 1], cam.intrinsics(20, 20, 7.5, 5.5), 16, 12)
+    with AtomicBagWriter(bag_dir, overwrite=overwrite) as bag:
+        for i in range(frames):
+            stamp = 1_000_000_000 + i * 40_000_000
+            for k in range(cameras):
+                bag.write(topics.camera_info_topic(k), conv.model_to_camera_info(c, stamp), stamp)
+                bag.write(topics.image_topic(k), conv.numpy_to_image(images[i, k], 'rgb8', stamp),
+                          stamp)
+    return images
+
+
+def test_write_read_round_trip(tmp_path):
+    bag = tmp_path / 'small'
+    images = write_small_bag(bag)
+    assert not list(tmp_path.glob('*.part-*'))
+    got = {}
+    for topic, t, msg in read_messages(bag, topics=[topics.image_topic(1)]):
+        assert conv.stamp_to_ns(msg.header.stamp) == t
+        got[t] = conv.image_to_numpy(msg).copy()
+    assert len(got) == 4
+    for i, t in enumerate(sorted(got)):
+        np.testing.assert_array_equal(got[t], images[i, 1])
+    info = bag_info(bag)
+    assert info.storage == 'mcap'
+    assert {t.name: t.count for t in info.topics}[topics.image_topic(2)] == 4
+    text = format_info(bag)
+    assert 'cameras:   3' in text and 'frames:    4' in text
+
+
+def test_bag_opens_with_mcap_library(tmp_path):
+    from mcap.reader import make_reader
+
+    bag = tmp_path / 'small'
+    write_small_bag(bag, cameras=1, frames=2)
+    (mcap_file,) = bag.glob('*.mcap')
+    with open(mcap_file, 'rb') as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        schemas = {s.name: s for s in summary.schemas.values()}
+        assert schemas['sensor_msgs/msg/Image'].encoding == 'ros2msg'
+        assert all(ch.message_encoding == 'cdr' for ch in summary.channels.values())
+        # chunk compression is on
+        assert {c.compression for c in summary.chunk_indexes} == {'zstd'}
+        assert sum(1 for _ in reader.iter_messages()) == 4
+
+
+def test_refuses_overwrite_and_interrupted_write_leaves_nothing(tmp_path):
+    bag = tmp_path / 'small'
+    write_small_bag(bag, cameras=1, frames=1)
+    with pytest.raises(BagExistsError, match='--force'):
+        AtomicBagWriter(bag)
+    before = sorted(p.name for p in bag.iterdir())
+    with pytest.raises(RuntimeError):
+        with AtomicBagWriter(bag, overwrite=True) as w:
+            w.write(topics.image_topic(0), conv.numpy_to_image(np.zeros((2, 2, 3), np.uint8),
+                                                               'rgb8'), 5)
+            raise RuntimeError('interrupted')
+    assert sorted(p.name for p in bag.iterdir()) == before
+    assert not list(tmp_path.glob('*.part-*'))
+    # and --force replaces it once the new one is complete
+    write_small_bag(bag, cameras=2, frames=1, overwrite=True)
+    assert len(bag_info(bag).topics) == 4
+
+
+def test_info_errors(tmp_path):
+    with pytest.raises(FileNotFoundError, match='no such bag'):
+        bag_info(tmp_path / 'missing')
+    with pytest.raises(ValueError, match='not a rosbag2 directory'):
+        bag_info(tmp_path)
+
+
+@pytest.mark.ros
+def test_play_publishes_to_a_subscriber_in_another_process(tmp_path, ros_domain_id):
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.qos import qos_profile_sensor_data
+    from rosgraph_msgs.msg import Clock
+    from sensor_msgs.msg import CameraInfo, Image
+
+    bag = tmp_path / 'small'
+    images = write_small_bag(bag, cameras=3, frames=4)
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=ros_domain_id)
+    node = rclpy.create_node('probe', context=context)
+    received, infos, clocks = {}, [], []
+    for k in range(3):
+        node.create_subscription(
+            Image, topics.image_topic(k),
+            lambda m, k=k: received.setdefault(k, []).append(
+                (conv.stamp_to_ns(m.header.stamp), conv.image_to_numpy(m).copy())),
+            qos_profile_sensor_data)
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    node.create_subscription(CameraInfo, topics.camera_info_topic(0), infos.append, latched)
+    node.create_subscription(Clock, '/clock', clocks.append, 10)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    env = dict(os.environ, ROS_DOMAIN_ID=str(ros_domain_id))
+    proc = subprocess.Popen([str(VENV_BIN / 'occ-replay'), 'play', str(bag), '--rate', '0.5',
+                             '--wait-subscribers', '10', '--reliable'], env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and proc.poll() is None:
+            executor.spin_once(timeout_sec=0.05)
+        for _ in range(20):
+            executor.spin_once(timeout_sec=0.05)
+        out = proc.communicate(timeout=10)[0]
+        assert proc.returncode == 0, out
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+    # every camera got every frame, in order, pixels intact, stamps shared across cameras
+    for k in range(3):
+        stamps = [s for s, _ in received.get(k, [])]
+        assert stamps == [1_000_000_000 + i * 40_000_000 for i in range(4)], out
+        for i, (_, img) in enumerate(received[k]):
+            np.testing.assert_array_equal(img, images[i, k])
+    assert infos and clocks
+    assert max(conv.stamp_to_ns(c.clock) for c in clocks) == 1_120_000_000
