@@ -38,7 +38,7 @@ def test_write_read_round_trip(tmp_path):
     images = write_small_bag(bag)
     assert not list(tmp_path.glob('*.part-*'))
     got = {}
-    for topic, t, msg in read_messages(bag, topics=[topics.image_topic(1)]):
+    for _topic, t, msg in read_messages(bag, topics=[topics.image_topic(1)]):
         assert conv.stamp_to_ns(msg.header.stamp) == t
         got[t] = conv.image_to_numpy(msg).copy()
     assert len(got) == 4
