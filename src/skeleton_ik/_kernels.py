@@ -1,0 +1,414 @@
+"""Numba inner loops of forward kinematics and CCD (private; the public API is fk.py / ccd.py).
+
+Frame convention: frame 0 is the root, frame ``j + 1`` is joint ``j``; ``parents[j] + 1`` is the
+frame of joint ``j``'s parent. Arrays are float64 and C-contiguous.
+
+Two representations of forward kinematics live here so that they can be timed against each other
+(``occ-mocap bench-ik`` prints both): 3x3 rotation matrices and unit quaternions (w, x, y, z).
+The solver uses matrices; see :mod:`skeleton_ik.ccd` for the measured reason.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+# Goals whose current point and goal both lie within this distance (m) of a joint's axis
+# cannot be moved by that joint: they do not vote in its eq. 16 average.
+AXIS_EPS_M = 1e-6
+
+
+@njit(cache=True, inline='always')
+def _axis_angle_matrix(ax, ay, az, angle, out):
+    c = math.cos(angle)
+    s = math.sin(angle)
+    t = 1.0 - c
+    out[0, 0] = c + ax * ax * t
+    out[0, 1] = ax * ay * t - az * s
+    out[0, 2] = ax * az * t + ay * s
+    out[1, 0] = ay * ax * t + az * s
+    out[1, 1] = c + ay * ay * t
+    out[1, 2] = ay * az * t - ax * s
+    out[2, 0] = az * ax * t - ay * s
+    out[2, 1] = az * ay * t + ax * s
+    out[2, 2] = c + az * az * t
+
+
+@njit(cache=True)
+def fk_matrix(parents, order, axes, lengths, offsets, rests, has_rest, root_t, root_R, angles,
+              pos, rot, piv):
+    """Forward kinematics with rotation matrices (eqs. 11-13), results written in place.
+
+    ``pos``, ``piv`` (n + 1, 3) and ``rot`` (n + 1, 3, 3) receive every frame's end point, pivot
+    and global rotation; each frame reuses its parent's stored result (the paper's cached
+    intermediate calculations), so one pose costs one 3x3 product per joint.
+    """
+    local = np.empty((3, 3))
+    tmp = np.empty((3, 3))
+    for k in range(3):
+        pos[0, k] = root_t[k]
+        piv[0, k] = root_t[k]
+        for m in range(3):
+            rot[0, k, m] = root_R[k, m]
+    for idx in range(order.shape[0]):
+        j = order[idx]
+        f = j + 1
+        p = parents[j] + 1
+        # pivot = P_parent + R_parent @ offset
+        for k in range(3):
+            piv[f, k] = (pos[p, k] + rot[p, k, 0] * offsets[j, 0] + rot[p, k, 1] * offsets[j, 1]
+                         + rot[p, k, 2] * offsets[j, 2])
+        _axis_angle_matrix(axes[j, 0], axes[j, 1], axes[j, 2], angles[j], local)
+        if has_rest[j]:
+            for k in range(3):
+                for m in range(3):
+                    tmp[k, m] = (local[k, 0] * rests[j, 0, m] + local[k, 1] * rests[j, 1, m]
+                                 + local[k, 2] * rests[j, 2, m])
+            for k in range(3):
+                for m in range(3):
+                    local[k, m] = tmp[k, m]
+        # eq. 12: R_i = R_{i-1} r_i
+        for k in range(3):
+            for m in range(3):
+                rot[f, k, m] = (rot[p, k, 0] * local[0, m] + rot[p, k, 1] * local[1, m]
+                                + rot[p, k, 2] * local[2, m])
+        # eq. 11: P_i = pivot_i + R_i t_i with t_i = [l_i, 0, 0]
+        length = lengths[j]
+        for k in range(3):
+            pos[f, k] = piv[f, k] + rot[f, k, 0] * length
+
+
+@njit(cache=True, inline='always')
+def _qmul(a0, a1, a2, a3, b0, b1, b2, b3):
+    return (a0 * b0 - a1 * b1 - a2 * b2 - a3 * b3,
+            a0 * b1 + a1 * b0 + a2 * b3 - a3 * b2,
+            a0 * b2 - a1 * b3 + a2 * b0 + a3 * b1,
+            a0 * b3 + a1 * b2 - a2 * b1 + a3 * b0)
+
+
+@njit(cache=True, inline='always')
+def _qrotate(q0, q1, q2, q3, vx, vy, vz):
+    # v' = v + 2 q_w (q_v x v) + 2 q_v x (q_v x v)
+    tx = 2.0 * (q2 * vz - q3 * vy)
+    ty = 2.0 * (q3 * vx - q1 * vz)
+    tz = 2.0 * (q1 * vy - q2 * vx)
+    return (vx + q0 * tx + (q2 * tz - q3 * ty),
+            vy + q0 * ty + (q3 * tx - q1 * tz),
+            vz + q0 * tz + (q1 * ty - q2 * tx))
+
+
+@njit(cache=True)
+def fk_quaternion(parents, order, axes, lengths, offsets, rest_quats, has_rest, root_t,
+                  root_q, angles, pos, quat, piv):
+    """Forward kinematics with unit quaternions (w, x, y, z); same outputs as :func:`fk_matrix`
+    except ``quat`` (n + 1, 4) in place of the rotation matrices. Zero-length bones and zero
+    offsets skip their vector rotation, the saving the paper names for quaternions."""
+    for k in range(3):
+        pos[0, k] = root_t[k]
+        piv[0, k] = root_t[k]
+    for k in range(4):
+        quat[0, k] = root_q[k]
+    for idx in range(order.shape[0]):
+        j = order[idx]
+        f = j + 1
+        p = parents[j] + 1
+        p0, p1, p2, p3 = quat[p, 0], quat[p, 1], quat[p, 2], quat[p, 3]
+        ox, oy, oz = offsets[j, 0], offsets[j, 1], offsets[j, 2]
+        if ox != 0.0 or oy != 0.0 or oz != 0.0:
+            rx, ry, rz = _qrotate(p0, p1, p2, p3, ox, oy, oz)
+            piv[f, 0] = pos[p, 0] + rx
+            piv[f, 1] = pos[p, 1] + ry
+            piv[f, 2] = pos[p, 2] + rz
+        else:
+            piv[f, 0] = pos[p, 0]
+            piv[f, 1] = pos[p, 1]
+            piv[f, 2] = pos[p, 2]
+        half = 0.5 * angles[j]
+        s = math.sin(half)
+        l0, l1, l2, l3 = math.cos(half), axes[j, 0] * s, axes[j, 1] * s, axes[j, 2] * s
+        if has_rest[j]:
+            l0, l1, l2, l3 = _qmul(l0, l1, l2, l3, rest_quats[j, 0], rest_quats[j, 1],
+                                   rest_quats[j, 2], rest_quats[j, 3])
+        q0, q1, q2, q3 = _qmul(p0, p1, p2, p3, l0, l1, l2, l3)
+        quat[f, 0] = q0
+        quat[f, 1] = q1
+        quat[f, 2] = q2
+        quat[f, 3] = q3
+        length = lengths[j]
+        if length != 0.0:
+            rx, ry, rz = _qrotate(q0, q1, q2, q3, length, 0.0, 0.0)
+            pos[f, 0] = piv[f, 0] + rx
+            pos[f, 1] = piv[f, 1] + ry
+            pos[f, 2] = piv[f, 2] + rz
+        else:
+            pos[f, 0] = piv[f, 0]
+            pos[f, 1] = piv[f, 1]
+            pos[f, 2] = piv[f, 2]
+
+
+@njit(cache=True, inline='always')
+def ccd_step_angle(bx, by, bz, ax, ay, az, px, py, pz, gx, gy, gz):
+    """Eq. 14: the rotation about axis ``a`` through ``b`` that best aligns point ``p`` to ``g``.
+
+    With ``P = p - b`` and ``G = g - b``, ``dtheta = atan2(a . (P x G), G . P - (G . a)(P . a))``.
+    The quadrant-aware ``atan2`` is the exact minimiser of ``|rot(a, dtheta) P - G|`` over
+    ``(-pi, pi]``; the paper's plain arctan of the ratio picks the maximiser whenever the
+    denominator is negative. Returns ``(dtheta, movable)``; ``movable`` is False when ``P`` or
+    ``G`` lies on the axis (within ``AXIS_EPS_M``), where every angle is equally good.
+    """
+    Px = px - bx
+    Py = py - by
+    Pz = pz - bz
+    Gx = gx - bx
+    Gy = gy - by
+    Gz = gz - bz
+    pa = Px * ax + Py * ay + Pz * az
+    ga = Gx * ax + Gy * ay + Gz * az
+    # squared distances from the axis
+    p_perp2 = Px * Px + Py * Py + Pz * Pz - pa * pa
+    g_perp2 = Gx * Gx + Gy * Gy + Gz * Gz - ga * ga
+    if p_perp2 < AXIS_EPS_M * AXIS_EPS_M or g_perp2 < AXIS_EPS_M * AXIS_EPS_M:
+        return 0.0, False
+    cx = Py * Gz - Pz * Gy
+    cy = Pz * Gx - Px * Gz
+    cz = Px * Gy - Py * Gx
+    num = ax * cx + ay * cy + az * cz
+    den = Gx * Px + Gy * Py + Gz * Pz - ga * pa
+    return math.atan2(num, den), True
+
+
+@njit(cache=True)
+def _goal_points(goal_frames, goal_offsets, pos, rot, out):
+    for g in range(goal_frames.shape[0]):
+        f = goal_frames[g] + 1
+        for k in range(3):
+            out[g, k] = (pos[f, k] + rot[f, k, 0] * goal_offsets[g, 0]
+                         + rot[f, k, 1] * goal_offsets[g, 1] + rot[f, k, 2] * goal_offsets[g, 2])
+
+
+@njit(cache=True)
+def _max_residual(points, goals, weights):
+    worst = 0.0
+    for g in range(points.shape[0]):
+        if weights[g] <= 0.0:
+            continue
+        d = math.sqrt((points[g, 0] - goals[g, 0]) ** 2 + (points[g, 1] - goals[g, 1]) ** 2
+                      + (points[g, 2] - goals[g, 2]) ** 2)
+        if d > worst:
+            worst = d
+    return worst
+
+
+@njit(cache=True)
+def _root_step(goal_points, goals, weights, root_t, root_R, eta):
+    """Weighted least-squares rigid step of the root (Kabsch about the root), attenuated by eta.
+
+    Rotation: the R minimising sum w |R (p - c) - (g - c)|^2 about the weighted centroid c of
+    the current points, scaled to eta times its angle; translation: eta times the weighted mean
+    residual after that rotation. Updates ``root_t`` and ``root_R`` in place.
+    """
+    m = goal_points.shape[0]
+    wsum = 0.0
+    cp = np.zeros(3)
+    cg = np.zeros(3)
+    for g in range(m):
+        w = weights[g]
+        if w <= 0.0:
+            continue
+        wsum += w
+        for k in range(3):
+            cp[k] += w * goal_points[g, k]
+            cg[k] += w * goals[g, k]
+    if wsum <= 0.0:
+        return
+    for k in range(3):
+        cp[k] /= wsum
+        cg[k] /= wsum
+    H = np.zeros((3, 3))
+    for g in range(m):
+        w = weights[g]
+        if w <= 0.0:
+            continue
+        for k in range(3):
+            for n in range(3):
+                H[k, n] += w * (goal_points[g, k] - cp[k]) * (goals[g, n] - cg[n])
+    U, S, Vt = np.linalg.svd(H)
+    # Kabsch: R = V diag(1, 1, d) U^T with d = sign(det(V U^T))
+    Rk = np.empty((3, 3))
+    for k in range(3):
+        for n in range(3):
+            Rk[k, n] = Vt[0, k] * U[n, 0] + Vt[1, k] * U[n, 1] + Vt[2, k] * U[n, 2]
+    det = (Rk[0, 0] * (Rk[1, 1] * Rk[2, 2] - Rk[1, 2] * Rk[2, 1])
+           - Rk[0, 1] * (Rk[1, 0] * Rk[2, 2] - Rk[1, 2] * Rk[2, 0])
+           + Rk[0, 2] * (Rk[1, 0] * Rk[2, 1] - Rk[1, 1] * Rk[2, 0]))
+    if det < 0.0:
+        for k in range(3):
+            for n in range(3):
+                Rk[k, n] -= 2.0 * Vt[2, k] * U[n, 2]
+    # attenuate: the same axis, eta times the angle
+    cos_a = min(1.0, max(-1.0, 0.5 * (Rk[0, 0] + Rk[1, 1] + Rk[2, 2] - 1.0)))
+    angle = math.acos(cos_a)
+    R_step = np.eye(3)
+    if angle > 1e-12:
+        wx = Rk[2, 1] - Rk[1, 2]
+        wy = Rk[0, 2] - Rk[2, 0]
+        wz = Rk[1, 0] - Rk[0, 1]
+        norm = math.sqrt(wx * wx + wy * wy + wz * wz)
+        if norm < 1e-9:
+            # angle close to pi: the axis is the dominant column of (R + I)
+            best_col = 0
+            best_norm = -1.0
+            for c in range(3):
+                cn = ((Rk[0, c] + (c == 0)) ** 2 + (Rk[1, c] + (c == 1)) ** 2
+                      + (Rk[2, c] + (c == 2)) ** 2)
+                if cn > best_norm:
+                    best_norm = cn
+                    best_col = c
+            wx = Rk[0, best_col] + (best_col == 0)
+            wy = Rk[1, best_col] + (best_col == 1)
+            wz = Rk[2, best_col] + (best_col == 2)
+            norm = math.sqrt(wx * wx + wy * wy + wz * wz)
+        _axis_angle_matrix(wx / norm, wy / norm, wz / norm, eta * angle, R_step)
+    # rotate the whole body about cp, then translate: new point = cp + R_step (p - cp) + dt
+    new_t = np.empty(3)
+    for k in range(3):
+        new_t[k] = cp[k]
+        for n in range(3):
+            new_t[k] += R_step[k, n] * (root_t[n] - cp[n])
+    new_R = np.empty((3, 3))
+    for k in range(3):
+        for n in range(3):
+            new_R[k, n] = (R_step[k, 0] * root_R[0, n] + R_step[k, 1] * root_R[1, n]
+                           + R_step[k, 2] * root_R[2, n])
+    for k in range(3):
+        root_t[k] = new_t[k] + eta * (cg[k] - cp[k])
+    root_R[:, :] = new_R
+
+
+@njit(cache=True)
+def ccd_solve(parents, order, axes, lengths, offsets, rests, has_rest, limits, depth,
+              sub_ptr, sub_idx, goal_frames, goal_offsets, goals, weights, goal_ptr, goal_idx,
+              root_t, root_R, angles, eta, inverse_joints, tol_m, max_iterations,
+              min_improvement_m, stall_iterations, solve_root, best_angles, best_root_t,
+              best_root_R):
+    """Cyclic-Coordinate Descent (section III-C step iii, eqs. 14-16) in place on ``angles``.
+
+    One iteration sweeps the joints from the leaves to the root (reverse topological order).
+    Joint ``i`` computes eq. 14 for every goal attached to its subtree (``goal_ptr/goal_idx``,
+    CSR), averages them with eq. 16 (``lambda = 1 / (depth(goal joint) - depth(i) + 1)``, the
+    number of joints from ``i`` to the goal's joint, times the caller's weight; uniform when
+    ``inverse_joints`` is False), attenuates by ``eta`` (eq. 15) and clamps to the limits. Its
+    subtree (``sub_ptr/sub_idx``) is then rotated rigidly about the joint axis, so the cached
+    positions stay current without a new forward pass. The root, if solved, takes a rigid
+    weighted least-squares step last. A fresh forward pass after each sweep removes round-off
+    drift of the cached rotations.
+
+    Returns ``(iterations, best_residual, status)`` with status 0 converged, 1 iteration cap,
+    2 stalled. The best pose seen (smallest worst-goal residual) is left in ``best_*``.
+    """
+    n = angles.shape[0]
+    m = goals.shape[0]
+    pos = np.empty((n + 1, 3))
+    rot = np.empty((n + 1, 3, 3))
+    piv = np.empty((n + 1, 3))
+    pts = np.empty((m, 3))
+    R_step = np.empty((3, 3))
+    fk_matrix(parents, order, axes, lengths, offsets, rests, has_rest, root_t, root_R, angles,
+              pos, rot, piv)
+    _goal_points(goal_frames, goal_offsets, pos, rot, pts)
+    best = _max_residual(pts, goals, weights)
+    best_angles[:] = angles
+    best_root_t[:] = root_t
+    best_root_R[:, :] = root_R
+    if best <= tol_m:
+        return 0, best, 0
+    last_progress = best
+    since_progress = 0
+    for it in range(1, max_iterations + 1):
+        for idx in range(n - 1, -1, -1):
+            i = order[idx]
+            g0 = goal_ptr[i]
+            g1 = goal_ptr[i + 1]
+            if g0 == g1:
+                continue
+            p = parents[i] + 1
+            f = i + 1
+            bx, by, bz = piv[f, 0], piv[f, 1], piv[f, 2]
+            # the joint axis in the world: R_parent @ w_i
+            ax = rot[p, 0, 0] * axes[i, 0] + rot[p, 0, 1] * axes[i, 1] + rot[p, 0, 2] * axes[i, 2]
+            ay = rot[p, 1, 0] * axes[i, 0] + rot[p, 1, 1] * axes[i, 1] + rot[p, 1, 2] * axes[i, 2]
+            az = rot[p, 2, 0] * axes[i, 0] + rot[p, 2, 1] * axes[i, 1] + rot[p, 2, 2] * axes[i, 2]
+            num = 0.0
+            den = 0.0
+            for gg in range(g0, g1):
+                g = goal_idx[gg]
+                gf = goal_frames[g] + 1
+                off = goal_offsets[g]
+                px = pos[gf, 0] + rot[gf, 0, 0] * off[0] + rot[gf, 0, 1] * off[1] \
+                    + rot[gf, 0, 2] * off[2]
+                py = pos[gf, 1] + rot[gf, 1, 0] * off[0] + rot[gf, 1, 1] * off[1] \
+                    + rot[gf, 1, 2] * off[2]
+                pz = pos[gf, 2] + rot[gf, 2, 0] * off[0] + rot[gf, 2, 1] * off[1] \
+                    + rot[gf, 2, 2] * off[2]
+                dtheta, movable = ccd_step_angle(bx, by, bz, ax, ay, az, px, py, pz,
+                                                 goals[g, 0], goals[g, 1], goals[g, 2])
+                if not movable:
+                    continue
+                lam = weights[g]
+                if inverse_joints:
+                    lam = lam / (depth[goal_frames[g]] - depth[i] + 1)
+                num += lam * dtheta       # eq. 16
+                den += lam
+            if den <= 0.0:
+                continue
+            new = angles[i] + eta * num / den      # eq. 15
+            if new < limits[i, 0]:
+                new = limits[i, 0]
+            elif new > limits[i, 1]:
+                new = limits[i, 1]
+            delta = new - angles[i]
+            angles[i] = new
+            if delta == 0.0:
+                continue
+            _axis_angle_matrix(ax, ay, az, delta, R_step)
+            for ss in range(sub_ptr[i], sub_ptr[i + 1]):
+                k = sub_idx[ss] + 1
+                for frame_pt in range(2):
+                    arr = pos if frame_pt == 0 else piv
+                    vx = arr[k, 0] - bx
+                    vy = arr[k, 1] - by
+                    vz = arr[k, 2] - bz
+                    arr[k, 0] = bx + R_step[0, 0] * vx + R_step[0, 1] * vy + R_step[0, 2] * vz
+                    arr[k, 1] = by + R_step[1, 0] * vx + R_step[1, 1] * vy + R_step[1, 2] * vz
+                    arr[k, 2] = bz + R_step[2, 0] * vx + R_step[2, 1] * vy + R_step[2, 2] * vz
+                for c in range(3):
+                    r0 = rot[k, 0, c]
+                    r1 = rot[k, 1, c]
+                    r2 = rot[k, 2, c]
+                    rot[k, 0, c] = R_step[0, 0] * r0 + R_step[0, 1] * r1 + R_step[0, 2] * r2
+                    rot[k, 1, c] = R_step[1, 0] * r0 + R_step[1, 1] * r1 + R_step[1, 2] * r2
+                    rot[k, 2, c] = R_step[2, 0] * r0 + R_step[2, 1] * r1 + R_step[2, 2] * r2
+        if solve_root:
+            _goal_points(goal_frames, goal_offsets, pos, rot, pts)
+            _root_step(pts, goals, weights, root_t, root_R, eta)
+        fk_matrix(parents, order, axes, lengths, offsets, rests, has_rest, root_t, root_R,
+                  angles, pos, rot, piv)
+        _goal_points(goal_frames, goal_offsets, pos, rot, pts)
+        res = _max_residual(pts, goals, weights)
+        if res < best:
+            best = res
+            best_angles[:] = angles
+            best_root_t[:] = root_t
+            best_root_R[:, :] = root_R
+        if best <= tol_m:
+            return it, best, 0
+        if last_progress - best > min_improvement_m:
+            last_progress = best
+            since_progress = 0
+        else:
+            since_progress += 1
+            if since_progress >= stall_iterations:
+                return it, best, 2
+    return max_iterations, best, 1
