@@ -146,3 +146,60 @@ def test_play_publishes_to_a_subscriber_in_another_process(tmp_path, ros_domain_
             np.testing.assert_array_equal(img, images[i, k])
     assert infos and clocks
     assert max(conv.stamp_to_ns(c.clock) for c in clocks) == 1_120_000_000
+
+
+@pytest.mark.ros
+def test_paced_play_waits_for_the_pipeline(tmp_path, ros_domain_id):
+    """With --pace-topic the player sends frame i+1 only after an output stamped i arrived."""
+    import json
+
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import Image, JointState
+    from std_msgs.msg import Header
+
+    bag = tmp_path / 'small'
+    write_small_bag(bag, cameras=2, frames=5)
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=ros_domain_id)
+    node = rclpy.create_node('slow_pipeline', context=context)
+    reliable = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
+    out = node.create_publisher(JointState, '/joint_states', reliable)
+    seen, queue = [], []
+    # A slow pipeline: it answers each frame 0.3 s late. A player that did not wait would have
+    # sent all five frames before the first answer.
+    node.create_subscription(Image, topics.image_topic(0),
+                             lambda m: (seen.append(conv.stamp_to_ns(m.header.stamp)),
+                                        queue.append((time.monotonic() + 0.3, m.header.stamp))),
+                             reliable)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    env = dict(os.environ, ROS_DOMAIN_ID=str(ros_domain_id))
+    proc = subprocess.Popen([str(VENV_BIN / 'occ-replay'), 'play', str(bag), '--reliable',
+                             '--wait-subscribers', '10', '--pace-topic', '/joint_states',
+                             '--pace-timeout', '5'], env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True)
+    outstanding = []
+    try:
+        deadline = time.monotonic() + 40
+        while time.monotonic() < deadline and proc.poll() is None:
+            executor.spin_once(timeout_sec=0.02)
+            outstanding.append(len(seen) - sum(1 for q in queue if q[0] is None))
+            for i, (due, stamp) in enumerate(queue):
+                if due is not None and time.monotonic() >= due:
+                    out.publish(JointState(header=Header(stamp=stamp)))
+                    queue[i] = (None, stamp)
+        text = proc.communicate(timeout=10)[0]
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+    assert proc.returncode == 0, text
+    stats = json.loads(text.strip().splitlines()[-1])
+    assert stats['frames'] == 5 and stats['paced'] == 5 and stats['timed_out'] == 0, text
+    assert len(seen) == 5
+    # never more than one frame in flight
+    assert max(outstanding) <= 1

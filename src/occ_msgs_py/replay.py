@@ -14,16 +14,20 @@ Subcommands
     ``1 s + (num_background + 1 + i) / fps``.
 ``occ-replay info BAG_DIR``
     Topics, types, counts, duration, cameras, size.
-``occ-replay play BAG_DIR [--rate R | --fast] [--loop] [--wait-subscribers S] [--ros-args ...]``
+``occ-replay play BAG_DIR [--rate R | --fast] [--loop] [--wait-subscribers S] [--reliable]
+[--pace-topic TOPIC [--pace-type TYPE] [--pace-timeout S]] [--ros-args ...]``
     Publishes every topic with its recorded timing (scaled by ``R``) or as fast as possible, and
     ``/clock`` (rosgraph_msgs/Clock) so nodes can run on sim time. Images go out with sensor-data
     QoS (best effort, keep last 5; ``--reliable`` for offline pipelines that must not drop);
     camera_info reliable and transient local, so late subscribers still get the calibration.
+    ``--pace-topic`` makes playback wait, after each capture frame, for the pipeline's output with
+    that frame's stamp (offline runs: the player never outruns the pipeline).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import re
 import sys
 import time
@@ -152,8 +156,16 @@ def format_info(bag_dir) -> str:
 # -- play -----------------------------------------------------------------------------------------
 def play(bag_dir, rate: float = 1.0, fast: bool = False, loop: bool = False,
          wait_subscribers: float = 0.0, reliable: bool = False, args=None,
-         log=print) -> int:
-    """Publish a bag onto ROS topics (see module docstring). Returns messages published."""
+         pace_topic: str | None = None, pace_type: str = 'sensor_msgs/msg/JointState',
+         pace_timeout: float = 10.0, stats: dict | None = None, log=print) -> int:
+    """Publish a bag onto ROS topics (see module docstring). Returns messages published.
+
+    With ``pace_topic``, playback is as fast as the pipeline: after each capture frame set (the
+    messages sharing the stamp of a ``/camN/image_raw`` message) it waits until a message with a
+    header stamp at or after that stamp arrives on ``pace_topic`` (type ``pace_type``), or
+    ``pace_timeout`` seconds pass. ``stats`` (a dict) receives ``frames``, ``paced`` and
+    ``timed_out``.
+    """
     import rclpy
     from rclpy.executors import ExternalShutdownException
     from rclpy.qos import (
@@ -184,9 +196,21 @@ def play(bag_dir, rate: float = 1.0, fast: bool = False, loop: bool = False,
                 images if t.msgtype == 'sensor_msgs/msg/Image' else 10)
             pubs[t.name] = node.create_publisher(message_class(t.msgtype), t.name, qos)
         clock_pub = node.create_publisher(Clock, topics.CLOCK_TOPIC, 10)
+        stats = {} if stats is None else stats
+        stats.update(frames=0, paced=0, timed_out=0)
+        latest_output = [-1]
+        if pace_topic:
+            fast = True
+
+            def on_output(msg):
+                latest_output[0] = max(latest_output[0], stamp_to_ns(msg.header.stamp))
+
+            node.create_subscription(message_class(pace_type), pace_topic, on_output,
+                                     QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE))
         if wait_subscribers > 0:
             deadline = time.monotonic() + wait_subscribers
-            image_pubs = [p for n, p in pubs.items() if n.endswith('/image_raw')]
+            image_pubs = [pubs[t.name] for t in info.topics
+                          if t.msgtype == 'sensor_msgs/msg/Image']
             while time.monotonic() < deadline and not all(
                     p.get_subscription_count() > 0 for p in image_pubs):
                 time.sleep(0.05)
@@ -194,15 +218,31 @@ def play(bag_dir, rate: float = 1.0, fast: bool = False, loop: bool = False,
             if missing:
                 log(f'occ-replay: no subscriber after {wait_subscribers} s on '
                     f'{", ".join(missing)}; playing anyway')
-        from occ_msgs_py.conversions import ns_to_stamp
+        from occ_msgs_py.conversions import ns_to_stamp, stamp_to_ns
+
+        def wait_for_output(frame_ns):
+            stats['frames'] += 1
+            deadline = time.monotonic() + pace_timeout
+            while latest_output[0] < frame_ns and time.monotonic() < deadline and rclpy.ok():
+                rclpy.spin_once(node, timeout_sec=0.01)
+            if latest_output[0] >= frame_ns:
+                stats['paced'] += 1
+            else:
+                stats['timed_out'] += 1
+                log(f'occ-replay: no {pace_topic} for frame {frame_ns / 1e9:.3f} s after '
+                    f'{pace_timeout} s; going on')
 
         while True:
             wall0 = time.monotonic()
             bag0 = None
             last_clock = None
+            pending_frame = None
             for topic, _msgtype, t_ns, data in read_raw(bag_dir):
                 if not rclpy.ok():
                     return published
+                if pending_frame is not None and t_ns != pending_frame:
+                    wait_for_output(pending_frame)
+                    pending_frame = None
                 if bag0 is None:
                     bag0 = t_ns
                 if not fast:
@@ -215,6 +255,10 @@ def play(bag_dir, rate: float = 1.0, fast: bool = False, loop: bool = False,
                     last_clock = t_ns
                 pubs[topic].publish(data)
                 published += 1
+                if pace_topic and topic.endswith('/image_raw') and '/background/' not in topic:
+                    pending_frame = t_ns
+            if pending_frame is not None:
+                wait_for_output(pending_frame)
             if not loop:
                 break
         # Give best-effort and latched messages a moment to leave before the node goes away.
@@ -252,6 +296,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help='wait up to S seconds for a subscriber on every image topic')
     p.add_argument('--reliable', action='store_true',
                    help='reliable QoS for images (offline pipelines that must not drop)')
+    p.add_argument('--pace-topic', default=None, metavar='TOPIC',
+                   help='after each frame, wait for a message stamped with it on TOPIC')
+    p.add_argument('--pace-type', default='sensor_msgs/msg/JointState',
+                   help='message type of --pace-topic (default sensor_msgs/msg/JointState)')
+    p.add_argument('--pace-timeout', type=float, default=10.0, metavar='S',
+                   help='seconds to wait for the pace topic per frame (default 10)')
     return parser
 
 
@@ -271,9 +321,14 @@ def main(argv=None) -> int:
         elif args.command == 'info':
             print(format_info(args.bag_dir))
         elif args.command == 'play':
+            stats = {}
             n = play(args.bag_dir, rate=args.rate, fast=args.fast, loop=args.loop,
-                     wait_subscribers=args.wait_subscribers, reliable=args.reliable, args=argv)
+                     wait_subscribers=args.wait_subscribers, reliable=args.reliable, args=argv,
+                     pace_topic=args.pace_topic, pace_type=args.pace_type,
+                     pace_timeout=args.pace_timeout, stats=stats)
             print(f'published {n} messages from {args.bag_dir}')
+            if args.pace_topic:
+                print(json.dumps({'published': n, **stats}))
     except BagExistsError as exc:
         print(f'occ-replay: {exc}', file=sys.stderr)
         return 1
