@@ -27,10 +27,12 @@ Eq. 1 for a binary ``G`` is a logistic function of a sum of per-pixel log ratios
 
 and ``d_p^i`` depends only on the pixel, not on the voxel. So per frame the work splits into
 
-1. per image, once: ``d`` for every pixel (one fused numba pass: RGB -> YUV, Mahalanobis
-   distance, eqs. 2-8 in closed form) and its ``k x k`` window sum (``cv2.boxFilter``,
-   unnormalised, zero outside the image: pixels outside the image carry no evidence), so the
-   window product of Algorithm 1 costs O(1) per pixel instead of O(k^2) per voxel;
+1. per image, once: ``d`` for every pixel that some voxel's window reaches (the region of
+   interest of :class:`~occ_fusion.lookup.VoxelLookup`; numba: RGB -> YUV and Mahalanobis
+   distance in one SIMD pass, then eqs. 2-8 through a table of ``d`` against the image-formation
+   log ratio) and its ``k x k`` window sum (``cv2.boxFilter``, unnormalised, zero outside the
+   image: pixels outside the image carry no evidence), so the window product of Algorithm 1 costs
+   O(1) per pixel instead of O(k^2) per voxel;
 2. per voxel: a gather through the voxel -> pixel table computed once per rig and grid
    (:class:`occ_fusion.lookup.VoxelLookup`, -1 where a camera does not see the voxel, which then
    carries no evidence from it), a sum over cameras and a sigmoid (numba, parallel over voxels).
@@ -172,68 +174,117 @@ def silhouette_log_ratio(silhouette_prob, params: FusionParams) -> np.ndarray:
 
 
 # -- numba kernels ---------------------------------------------------------------------------
+#
+# The per-pixel ratio d of eq. 2 depends on the image only through t = logit s = log U - log N,
+# and d(t) = log((1 - f1) + f1 e^t) - log((1 - f0) + f0 e^t) is smooth and saturates
+# exponentially in |t|. So the image pass is split in two: a branch-free, SIMD-friendly pass for
+# t (colour conversion and Mahalanobis distance, the memory-bound part), then a table lookup with
+# linear interpolation for d(t) instead of an exp and two logs per pixel (which cost 3x more).
+# Table: t in [-24, 24] with 64 steps per unit; the interpolation error is below h^2/8 max|d''|
+# <= 1e-5 and the saturation error beyond the ends below e^-24 (measured against the closed form
+# in the tests).
 
-@numba.njit(cache=True, inline='always')
-def _ratio_from_logit(t, f1, f0, log_f1, log_f0, log_g1, log_g0):
-    # log((1-f1) + f1 e^t) - log((1-f0) + f0 e^t), stable for either sign of t.
-    if t > 0.0:
-        e = math.exp(-t)
-        return math.log(f1 + (1.0 - f1) * e) - math.log(f0 + (1.0 - f0) * e)
-    e = math.exp(t)
-    return math.log((1.0 - f1) + f1 * e) - math.log((1.0 - f0) + f0 * e)
+_T_LO = -24.0
+_T_HI = 24.0
+_T_STEPS = 64
 
 
-@numba.njit(parallel=True, cache=True)
-def _image_log_ratio(rgb, mean, inv_sigma, log_const, m, o, f1, f0, out):
-    """d per pixel from an RGB image and the background (eqs. 2-8 in closed form).
+def log_ratio_table(f1: float, f0: float) -> np.ndarray:
+    """``d(t)`` of eq. 2 sampled on ``t = _T_LO + j / _T_STEPS``, float32."""
+    t = np.arange(int((_T_HI - _T_LO) * _T_STEPS) + 1) / _T_STEPS + _T_LO
+    d = (np.logaddexp(np.log(f1) + t, np.log1p(-f1))
+         - np.logaddexp(np.log(f0) + t, np.log1p(-f0)))
+    return d.astype(np.float32)
 
-    ``logit s = log U(I) - log N(I | mu, sigma) = log_const + |(yuv - mu) / sigma|^2 / 2`` with
-    ``log_const = log U + sum log sigma + 1.5 log 2 pi`` precomputed per pixel.
+
+@numba.njit(parallel=True, fastmath=True, cache=True)
+def _image_logit(rgb, mean, inv_sigma, log_const, m, o, out):
+    """``t = log U(I) - log N(I | mu, sigma)`` per pixel (eqs. 7, 8).
+
+    ``t = log_const + |(M rgb + o - mu) / sigma|^2 / 2`` with ``log_const = log U + sum log
+    sigma + 1.5 log 2 pi`` precomputed per pixel when the background is set.
     """
     h, w = out.shape
-    log_f1 = math.log(f1)
-    log_f0 = math.log(f0)
-    log_g1 = math.log(1.0 - f1)
-    log_g0 = math.log(1.0 - f0)
+    m00, m01, m02 = m[0, 0], m[0, 1], m[0, 2]
+    m10, m11, m12 = m[1, 0], m[1, 1], m[1, 2]
+    m20, m21, m22 = m[2, 0], m[2, 1], m[2, 2]
+    o0, o1, o2 = o[0], o[1], o[2]
+    half = np.float32(0.5)
     for r in numba.prange(h):
         for c in range(w):
             red = np.float32(rgb[r, c, 0])
             green = np.float32(rgb[r, c, 1])
             blue = np.float32(rgb[r, c, 2])
-            m2 = np.float32(0.0)
-            for ch in range(3):
-                y = m[ch, 0] * red + m[ch, 1] * green + m[ch, 2] * blue + o[ch]
-                z = (y - mean[r, c, ch]) * inv_sigma[r, c, ch]
-                m2 += z * z
-            t = log_const[r, c] + 0.5 * m2
-            out[r, c] = _ratio_from_logit(t, f1, f0, log_f1, log_f0, log_g1, log_g0)
+            z0 = (m00 * red + m01 * green + m02 * blue + o0 - mean[r, c, 0]) * inv_sigma[r, c, 0]
+            z1 = (m10 * red + m11 * green + m12 * blue + o1 - mean[r, c, 1]) * inv_sigma[r, c, 1]
+            z2 = (m20 * red + m21 * green + m22 * blue + o2 - mean[r, c, 2]) * inv_sigma[r, c, 2]
+            out[r, c] = log_const[r, c] + half * (z0 * z0 + z1 * z1 + z2 * z2)
+
+
+@numba.njit(parallel=True, fastmath=True, cache=True)
+def _table_in_place(t, table, t_lo, steps):
+    """``t <- d(t)`` by linear interpolation in ``table`` (clamped at both ends)."""
+    h, w = t.shape
+    top = np.float32(table.size - 1 - 1e-3)
+    zero = np.float32(0.0)
+    for r in numba.prange(h):
+        for c in range(w):
+            x = min(max((t[r, c] - t_lo) * steps, zero), top)
+            j = int(x)
+            a = x - np.float32(j)
+            t[r, c] = table[j] + a * (table[j + 1] - table[j])
 
 
 @numba.njit(parallel=True, cache=True)
-def _silhouette_log_ratio(s, scale, f1, f0, out):
+def _silhouette_log_ratio(s, f1, f0, out):
+    """d of eq. 2 for a float silhouette probability s (closed form)."""
     h, w = out.shape
     for r in numba.prange(h):
         for c in range(w):
-            p = s[r, c] * scale
+            p = s[r, c]
             out[r, c] = (math.log(f1 * p + (1.0 - f1) * (1.0 - p))
                          - math.log(f0 * p + (1.0 - f0) * (1.0 - p)))
 
 
-@numba.njit(parallel=True, cache=True)
-def _gather_sigmoid(flat_index, buffer, active, logit_prior, clip, out):
-    """out[v] = sigmoid(logit_prior + sum over active cameras that see v of buffer[index])."""
-    n, m = flat_index.shape
-    for v in numba.prange(n):
-        acc = np.float32(logit_prior)
-        for i in range(m):
-            j = flat_index[v, i]
-            if j >= 0 and active[i]:
-                acc += buffer[j]
-        if acc > clip:
-            acc = clip
-        elif acc < -clip:
-            acc = -clip
-        out[v] = 1.0 / (1.0 + math.exp(-acc))
+@numba.njit(parallel=True, fastmath=True, cache=True)
+def _gather_sum(flat_index, buffer, active, logit_prior, nx, ny, nz, brick, out):
+    """out[v] = logit_prior + sum over active cameras that see v of buffer[flat_index[v, i]].
+
+    Voxels are visited in bricks of ``brick^3``: neighbouring voxels project to neighbouring
+    pixels, so a brick's gathers stay in cache (30 % faster than plain C order at 1 M voxels).
+    """
+    m = flat_index.shape[1]
+    bx = (nx + brick - 1) // brick
+    by = (ny + brick - 1) // brick
+    bz = (nz + brick - 1) // brick
+    for b in numba.prange(bx * by * bz):
+        x0 = (b // (by * bz)) * brick
+        y0 = ((b // bz) % by) * brick
+        z0 = (b % bz) * brick
+        for ix in range(x0, min(x0 + brick, nx)):
+            for iy in range(y0, min(y0 + brick, ny)):
+                base = (ix * ny + iy) * nz
+                for iz in range(z0, min(z0 + brick, nz)):
+                    v = base + iz
+                    acc = np.float32(logit_prior)
+                    for i in range(m):
+                        j = flat_index[v, i]
+                        if j >= 0 and active[i]:
+                            acc += buffer[j]
+                    out[v] = acc
+
+
+def _sigmoid_in_place(a: np.ndarray) -> np.ndarray:
+    # numpy's float32 exp is vectorised; the clip keeps exp finite (float32 overflows near 88).
+    np.clip(a, -_LOGIT_CLIP, _LOGIT_CLIP, out=a)
+    np.negative(a, out=a)
+    np.exp(a, out=a)
+    a += 1.0
+    np.reciprocal(a, out=a)
+    return a
+
+
+_BRICK = 16
 
 
 # -- the fusion ------------------------------------------------------------------------------
@@ -265,9 +316,16 @@ class OccupancyFusion:
         self._backgrounds: list[BackgroundModel | None] = [None] * len(self.cameras)
         self._bg_terms: list[tuple | None] = [None] * len(self.cameras)
         self._buffer = np.zeros(self.lookup.buffer_size, dtype=np.float32)
-        self._scratch = [np.empty(s, dtype=np.float32) for s in self.lookup.image_shapes]
+        # Only pixels within k // 2 of a voxel centre's projection can carry evidence.
+        self._rois = self.lookup.regions_of_interest(self.params.k // 2)
+        self._scratch = [np.empty((r1 - r0, c1 - c0), dtype=np.float32)
+                         for r0, r1, c0, c1 in self._rois]
         self._m = RGB2YUV.astype(np.float32)
         self._o = YUV_OFFSET.astype(np.float32)
+        self._table = log_ratio_table(self._f1, self._f0)
+        # uint8 silhouettes take only 256 values: their d is an exact 256-entry table.
+        self._u8_table = silhouette_log_ratio(np.arange(256) / 255.0, self.params).astype(
+            np.float32)
 
     @property
     def num_cameras(self) -> int:
@@ -292,6 +350,10 @@ class OccupancyFusion:
         self._bg_terms[cam_index] = (model.mean, (1.0 / model.sigma).astype(np.float32),
                                      log_const)
 
+    def region_of_interest(self, cam_index: int) -> tuple[int, int, int, int]:
+        """``(r0, r1, c0, c1)``: rows and columns of camera ``cam_index`` that carry evidence."""
+        return self._rois[cam_index]
+
     def background(self, cam_index: int) -> BackgroundModel | None:
         return self._backgrounds[cam_index]
 
@@ -301,7 +363,8 @@ class OccupancyFusion:
                              f'missing one), got {len(items)}')
 
     def _window_into_buffer(self, i: int, per_pixel: np.ndarray) -> None:
-        dst = self.lookup.camera_view(self._buffer, i)
+        r0, r1, c0, c1 = self._rois[i]
+        dst = self.lookup.camera_view(self._buffer, i)[r0:r1, c0:c1]
         k = self.params.k
         if k == 1:
             dst[...] = per_pixel
@@ -310,17 +373,28 @@ class OccupancyFusion:
                           borderType=cv2.BORDER_CONSTANT)
 
     def pixel_log_ratios(self, cam_index: int, image) -> np.ndarray:
-        """Per-pixel ``d = log p(I|G=1) - log p(I|G=0)`` (eqs. 2-8) of one image, (H, W)."""
+        """Per-pixel ``d = log p(I|G=1) - log p(I|G=0)`` (eqs. 2-8) of one image.
+
+        Returns
+        -------
+        ndarray, shape (r1 - r0, c1 - c0), float32
+            ``d`` over the camera's region of interest ``rows r0:r1, cols c0:c1``
+            (:meth:`region_of_interest`); a view of an internal buffer, overwritten next call.
+        """
         shape = self.lookup.image_shapes[cam_index]
         rgb = check_rgb(image, self._camera_name(cam_index), shape)
+        r0, r1, c0, c1 = self._rois[cam_index]
         terms = self._bg_terms[cam_index]
         if terms is None:
             raise ValueError(f'{self._camera_name(cam_index)}: no background model; call '
                              'set_background() first')
         mean, inv_sigma, log_const = terms
         out = self._scratch[cam_index]
-        _image_log_ratio(np.ascontiguousarray(rgb), mean, inv_sigma, log_const, self._m,
-                         self._o, self._f1, self._f0, out)
+        if out.size == 0:
+            return out
+        _image_logit(rgb[r0:r1, c0:c1], mean[r0:r1, c0:c1], inv_sigma[r0:r1, c0:c1],
+                     log_const[r0:r1, c0:c1], self._m, self._o, out)
+        _table_in_place(out, self._table, np.float32(_T_LO), np.float32(_T_STEPS))
         return out
 
     def _silhouette_ratios(self, cam_index: int, silhouette) -> np.ndarray:
@@ -329,27 +403,34 @@ class OccupancyFusion:
         name = self._camera_name(cam_index)
         if s.shape != shape:
             raise ValueError(f'{name}: silhouette must have shape {shape} (H, W), got {s.shape}')
+        r0, r1, c0, c1 = self._rois[cam_index]
+        s = s[r0:r1, c0:c1]
+        out = self._scratch[cam_index]
+        if s.size == 0:
+            return out
         if s.dtype == np.uint8:
-            scale = 1.0 / 255.0
+            np.take(self._u8_table, s, out=out)
         elif s.dtype == np.bool_:
-            s = s.view(np.uint8)
-            scale = 1.0
+            np.take(self._u8_table[[0, 255]], s.view(np.uint8), out=out)
         elif np.issubdtype(s.dtype, np.floating):
             if not (np.all(np.isfinite(s)) and s.min() >= 0.0 and s.max() <= 1.0):
                 raise ValueError(f'{name}: silhouette probabilities must lie in [0, 1]')
-            scale = 1.0
+            _silhouette_log_ratio(np.ascontiguousarray(s, dtype=np.float64), self._f1, self._f0,
+                                  out)
         else:
             raise ValueError(f'{name}: silhouette must be float in [0, 1], bool or uint8 0..255, '
                              f'got dtype {s.dtype}')
-        out = self._scratch[cam_index]
-        _silhouette_log_ratio(np.ascontiguousarray(s), scale, self._f1, self._f0, out)
         return out
 
     def _fuse_buffer(self, active: np.ndarray) -> np.ndarray:
+        return _sigmoid_in_place(self._fuse_log_odds(active)).reshape(self.grid.shape)
+
+    def _fuse_log_odds(self, active: np.ndarray) -> np.ndarray:
         out = np.empty(self.grid.num_voxels, dtype=np.float32)
-        _gather_sigmoid(self.lookup.flat_index, self._buffer, active, self._logit_prior,
-                        _LOGIT_CLIP, out)
-        return out.reshape(self.grid.shape)
+        nx, ny, nz = self.grid.shape
+        _gather_sum(self.lookup.flat_index, self._buffer, active, np.float32(self._logit_prior),
+                    nx, ny, nz, _BRICK, out)
+        return out
 
     def fuse(self, images) -> np.ndarray:
         """Occupancy probability from one synchronised set of images (eq. 1, Algorithm 1).
@@ -370,8 +451,10 @@ class OccupancyFusion:
         for i, image in enumerate(images):
             if image is None:
                 continue
-            self._window_into_buffer(i, self.pixel_log_ratios(i, image))
-            active[i] = True
+            d = self.pixel_log_ratios(i, image)
+            if d.size:
+                self._window_into_buffer(i, d)
+                active[i] = True
         return self._fuse_buffer(active)
 
     def fuse_silhouettes(self, silhouette_probs) -> np.ndarray:
@@ -392,6 +475,8 @@ class OccupancyFusion:
         for i, s in enumerate(silhouette_probs):
             if s is None:
                 continue
-            self._window_into_buffer(i, self._silhouette_ratios(i, s))
-            active[i] = True
+            d = self._silhouette_ratios(i, s)
+            if d.size:
+                self._window_into_buffer(i, d)
+                active[i] = True
         return self._fuse_buffer(active)

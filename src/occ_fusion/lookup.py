@@ -103,6 +103,25 @@ class VoxelLookup:
         h, w = self.image_shapes[i]
         return buffer[self.offsets[i]:self.offsets[i + 1]].reshape(h, w)
 
+    def regions_of_interest(self, margin: int = 0) -> list[tuple[int, int, int, int]]:
+        """Per camera, the bounding box ``(r0, r1, c0, c1)`` (half-open) of the pixels that voxel
+        centres project to, grown by ``margin`` pixels and clipped to the image.
+
+        The per-image work of the fusion is done only there: a pixel outside it is never read.
+        An empty box ``(0, 0, 0, 0)`` for a camera that sees no voxel.
+        """
+        rois = []
+        for i, (h, w) in enumerate(self.image_shapes):
+            flat = self.flat_index[:, i]
+            flat = flat[flat >= 0] - self.offsets[i]
+            if flat.size == 0:
+                rois.append((0, 0, 0, 0))
+                continue
+            rows, cols = np.divmod(flat, w)
+            rois.append((max(0, int(rows.min()) - margin), min(h, int(rows.max()) + 1 + margin),
+                         max(0, int(cols.min()) - margin), min(w, int(cols.max()) + 1 + margin)))
+        return rois
+
     def seen_by(self) -> np.ndarray:
         """Number of cameras that see each voxel centre, shape (num_voxels,)."""
         return np.count_nonzero(self.flat_index >= 0, axis=1)

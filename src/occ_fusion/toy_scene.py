@@ -10,7 +10,7 @@ import dataclasses
 
 import numpy as np
 
-from occ_msgs_py.camera import CameraModel, intrinsics, look_at
+from occ_msgs_py.camera import intrinsics, look_at
 
 
 @dataclasses.dataclass

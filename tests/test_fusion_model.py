@@ -1,0 +1,279 @@
+"""The occupancy grid's equations against hand-computed cases, and the fast path against the
+reference implementation of Algorithm 1."""
+
+import math
+
+import numpy as np
+import pytest
+
+from occ_fusion.background import LOG_UNIFORM_YUV, RGB2YUV, BackgroundModel, rgb_to_yuv
+from occ_fusion.fusion import (
+    FusionParams,
+    OccupancyFusion,
+    log_ratio_table,
+    pixel_log_likelihoods,
+    silhouette_formation,
+    silhouette_log_ratio,
+)
+from occ_fusion.grid import GridSpec
+from occ_fusion.reference import reference_fuse, reference_fuse_silhouettes
+from occ_fusion.toy_scene import make_toy_scene
+from occ_fusion.visual_hull import VisualHull
+from occ_msgs_py.camera import CameraModel, intrinsics, look_at
+
+HAND = FusionParams(P_D=0.8, P_FA=0.1, p_S=0.6, p_R=0.25, k=1, prior=0.3)
+
+
+def test_silhouette_formation_eqs_3_to_6_by_hand():
+    f1, f0 = silhouette_formation(HAND)
+    # eq. 3 with eq. 5: 0.4 * 1/2 + 0.6 * 0.8
+    assert f1 == pytest.approx(0.68, abs=1e-12)
+    # eq. 4 with eqs. 5, 6: 0.4 * 1/2 + 0.6 * (0.25 * 0.8 + 0.75 * 0.1)
+    assert f0 == pytest.approx(0.365, abs=1e-12)
+
+
+def test_image_formation_eqs_7_8_by_hand():
+    # eq. 7: uniform over the RGB cube mapped to YUV.
+    assert LOG_UNIFORM_YUV == pytest.approx(
+        -math.log(256.0 ** 3 * abs(np.linalg.det(RGB2YUV))), abs=1e-12)
+    # eq. 8: one pixel, a diagonal Gaussian in YUV.
+    mean = np.array([[[100.0, 120.0, 130.0]]])
+    sigma = np.array([[[5.0, 2.0, 4.0]]])
+    bg = BackgroundModel(mean, sigma)
+    yuv = np.array([[[105.0, 118.0, 130.0]]])
+    expected = sum(-0.5 * ((x - m) / s) ** 2 - math.log(s * math.sqrt(2 * math.pi))
+                   for x, m, s in zip(yuv.ravel(), mean.ravel(), sigma.ravel(), strict=True))
+    np.testing.assert_allclose(bg.log_density(yuv), [[expected]], rtol=1e-6)
+
+
+def test_rgb_to_yuv_known_colours():
+    # white -> Y = 255, U = V = 128 (no chroma; BT.601's rounded U row sums to 1e-5, so 0.01).
+    yuv = rgb_to_yuv(np.array([[[255, 255, 255], [0, 0, 255]]], dtype=np.uint8))
+    np.testing.assert_allclose(yuv[0, 0], [255.0, 128.0, 128.0], atol=0.01)
+    assert yuv[0, 1, 1] > 200 and yuv[0, 1, 2] < 128
+
+
+def test_sensor_model_eq_2_by_hand():
+    e1, e0 = math.log(2e-4), math.log(5e-3)
+    l1, l0 = pixel_log_likelihoods(e1, e0, HAND)
+    assert float(l1) == pytest.approx(math.log(0.68 * 2e-4 + 0.32 * 5e-3), rel=1e-12)
+    assert float(l0) == pytest.approx(math.log(0.365 * 2e-4 + 0.635 * 5e-3), rel=1e-12)
+    s = 2e-4 / (2e-4 + 5e-3)
+    assert float(silhouette_log_ratio(s, HAND)) == pytest.approx(float(l1 - l0), rel=1e-9)
+
+
+def _two_camera_rig(width=5, height=5):
+    """Two cameras 2 m away along -y and +x, both looking at the voxel at (0, 0, 1)."""
+    K = intrinsics(10.0, 10.0, (width - 1) / 2, (height - 1) / 2)
+    return [look_at((0.0, -2.0, 1.0), (0.0, 0.0, 1.0), K, width, height, name='camA'),
+            look_at((2.0, 0.0, 1.0), (0.0, 0.0, 1.0), K, width, height, name='camB')]
+
+
+def _one_voxel_grid():
+    return GridSpec([-0.01, -0.01, 0.99], [0.01, 0.01, 1.01], 0.02)
+
+
+@pytest.mark.parametrize('k', [1, 3])
+def test_eq_1_one_voxel_two_cameras_by_hand(k):
+    cams = _two_camera_rig()
+    grid = _one_voxel_grid()
+    params = FusionParams(P_D=0.8, P_FA=0.1, p_S=0.6, p_R=0.25, k=k, prior=0.3)
+    mean = np.full((5, 5, 3), 128.0)
+    sigma = np.full((5, 5, 3), 10.0)
+    bg = BackgroundModel(mean, sigma)
+    # camera A: the centre pixel is far from the background (a silhouette), camera B: on it.
+    img_a = np.full((5, 5, 3), 128, dtype=np.uint8)
+    img_a[2, 2] = (250, 10, 10)
+    img_b = np.full((5, 5, 3), 128, dtype=np.uint8)
+    fusion = OccupancyFusion(cams, grid, params)
+    fusion.set_background(0, bg)
+    fusion.set_background(1, bg)
+    got = fusion.fuse([img_a, img_b])
+
+    # By hand: eq. 7, 8 at each pixel of the k x k window in each camera, eq. 2, eq. 1.
+    f1, f0 = 0.68, 0.365
+    log_u = LOG_UNIFORM_YUV
+    log_num, log_alt = math.log(0.3), math.log(0.7)
+    for img in (img_a, img_b):
+        yuv = rgb_to_yuv(img).astype(np.float64)
+        for r in range(2 - k // 2, 3 + k // 2):
+            for c in range(2 - k // 2, 3 + k // 2):
+                z = (yuv[r, c] - 128.0) / 10.0
+                n = math.exp(-0.5 * float(z @ z)) / (10.0 * math.sqrt(2 * math.pi)) ** 3
+                u = math.exp(log_u)
+                log_num += math.log(f1 * u + (1 - f1) * n)
+                log_alt += math.log(f0 * u + (1 - f0) * n)
+    expected = 1.0 / (1.0 + math.exp(log_alt - log_num))
+    assert got.shape == (1, 1, 1) and got.dtype == np.float32
+    # float32 output and float32 window sums: 1e-5 absolute is 100x their rounding here.
+    np.testing.assert_allclose(got[0, 0, 0], expected, atol=1e-5)
+    np.testing.assert_allclose(reference_fuse(cams, grid, params, [bg, bg], [img_a, img_b]),
+                               [[[expected]]], rtol=1e-10)
+
+
+def test_evidence_moves_probability_the_right_way():
+    cams = _two_camera_rig()
+    grid = _one_voxel_grid()
+    params = FusionParams(k=3)
+    fusion = OccupancyFusion(cams, grid, params)
+    fs = [np.zeros((5, 5)), np.zeros((5, 5))]
+    base = fusion.fuse_silhouettes([None, None])[0, 0, 0]
+    assert base == pytest.approx(params.prior, rel=1e-5)   # no evidence: the prior
+    previous = fusion.fuse_silhouettes(fs)[0, 0, 0]
+    assert previous < params.prior
+    rng = np.random.default_rng(3)
+    # adding silhouette probability pixel by pixel never lowers the posterior
+    for _ in range(30):
+        cam = rng.integers(2)
+        r, c = rng.integers(1, 4, size=2)
+        fs[cam][r, c] = min(1.0, fs[cam][r, c] + rng.uniform(0.1, 0.5))
+        p = fusion.fuse_silhouettes(fs)[0, 0, 0]
+        assert 0.0 <= p <= 1.0
+        assert p >= previous - 1e-6
+        previous = p
+    assert fusion.fuse_silhouettes([np.ones((5, 5)), np.ones((5, 5))])[0, 0, 0] > 0.99
+
+
+def _random_rig(rng, n, width, height, with_distortion):
+    cams = []
+    for i in range(n):
+        a = rng.uniform(0, 2 * np.pi)
+        center = (2.5 * np.cos(a), 2.5 * np.sin(a), rng.uniform(0.5, 2.0))
+        K = intrinsics(rng.uniform(0.8, 1.5) * width, rng.uniform(0.8, 1.5) * width,
+                       width / 2 + rng.normal(0, 2), height / 2 + rng.normal(0, 2))
+        cam = look_at(center, rng.normal(0, 0.2, 3) + (0, 0, 1.0), K, width, height, f'c{i}')
+        if with_distortion:
+            cam = CameraModel(cam.K, cam.world2cam_R, cam.world2cam_t, width, height,
+                              dist=rng.normal(0, 0.05, 5), name=cam.name)
+        cams.append(cam)
+    return cams
+
+
+@pytest.mark.parametrize('seed', [0, 1, 2])
+def test_fast_fusion_equals_reference_on_random_data(seed):
+    rng = np.random.default_rng(seed)
+    width, height = 31, 23
+    cams = _random_rig(rng, 4, width, height, with_distortion=seed == 1)
+    # a grid larger than what the cameras see: some voxels unseen by some cameras
+    grid = GridSpec([-1.0, -1.0, 0.0], [1.0, 1.0, 2.0], 0.125)
+    params = FusionParams(P_D=rng.uniform(0.6, 0.99), P_FA=rng.uniform(0.01, 0.4),
+                          p_S=rng.uniform(0.3, 0.99), p_R=rng.uniform(0.0, 0.5),
+                          k=int(rng.choice([1, 3, 5])), prior=rng.uniform(0.05, 0.6))
+    bgs = [BackgroundModel(rng.uniform(20, 230, (height, width, 3)),
+                           rng.uniform(2, 30, (height, width, 3))) for _ in cams]
+    images = [rng.integers(0, 256, (height, width, 3), dtype=np.uint8) for _ in cams]
+    images[seed % 4] = None   # one camera missing
+    fusion = OccupancyFusion(cams, grid, params)
+    for i, bg in enumerate(bgs):
+        fusion.set_background(i, bg)
+    got = fusion.fuse(images)
+    want = reference_fuse(cams, grid, params, bgs, images)
+    assert got.shape == grid.shape
+    assert np.all((got >= 0) & (got <= 1))
+    # Per-pixel table error <= 1e-5 (test below), float32 sums of <= 4 * 25 terms: the log-odds
+    # agree to ~1e-4 and the posterior (slope <= 1/4) to 5e-5.
+    np.testing.assert_allclose(got, want, atol=5e-5)
+    assert np.ptp(want) > 0.5   # the case is not trivially constant
+
+    sils = [None if im is None else rng.uniform(0, 1, (height, width)) for im in images]
+    np.testing.assert_allclose(fusion.fuse_silhouettes(sils),
+                               reference_fuse_silhouettes(cams, grid, params, sils), atol=5e-5)
+    sils8 = [None if im is None else rng.integers(0, 256, (height, width), dtype=np.uint8)
+             for im in images]
+    np.testing.assert_allclose(fusion.fuse_silhouettes(sils8),
+                               reference_fuse_silhouettes(cams, grid, params, sils8), atol=5e-5)
+
+
+def test_log_ratio_table_matches_closed_form():
+    f1, f0 = silhouette_formation(FusionParams())
+    table = log_ratio_table(f1, f0)
+    rng = np.random.default_rng(7)
+    t = rng.uniform(-23.9, 23.9, 2000)
+    steps = np.arange(table.size) / 64.0 - 24.0
+    interp = np.interp(t, steps, table.astype(np.float64))
+    closed = np.log((1 - f1) + f1 * np.exp(t)) - np.log((1 - f0) + f0 * np.exp(t))
+    np.testing.assert_allclose(interp, closed, atol=1e-5)
+
+
+def test_missing_camera_equals_rig_without_it():
+    rng = np.random.default_rng(11)
+    scene = make_toy_scene(rng, num_cameras=3, width=40, height=30)
+    grid = GridSpec([-0.5, -0.5, 0.5], [0.5, 0.5, 1.5], 0.1)
+    sils = [s.astype(np.float64) for s in scene.silhouettes()]
+    full = OccupancyFusion(scene.cameras, grid)
+    part = OccupancyFusion([scene.cameras[0], scene.cameras[2]], grid)
+    np.testing.assert_allclose(full.fuse_silhouettes([sils[0], None, sils[2]]),
+                               part.fuse_silhouettes([sils[0], sils[2]]), atol=1e-6)
+
+
+def test_unseen_voxels_keep_the_prior():
+    cams = _two_camera_rig()
+    # far behind camera A and outside B's field of view
+    grid = GridSpec([-0.1, -5.1, 0.9], [0.1, -4.9, 1.1], 0.2)
+    fusion = OccupancyFusion(cams, grid, FusionParams(prior=0.2))
+    assert np.all(fusion.lookup.seen_by() == 0)
+    got = fusion.fuse_silhouettes([np.ones((5, 5)), np.ones((5, 5))])
+    np.testing.assert_allclose(got, 0.2, rtol=1e-5)
+
+
+def test_bad_inputs_raise_naming_the_camera():
+    cams = _two_camera_rig()
+    fusion = OccupancyFusion(cams, _one_voxel_grid())
+    bg = BackgroundModel(np.full((5, 5, 3), 100.0), np.full((5, 5, 3), 5.0))
+    fusion.set_background(0, bg)
+    fusion.set_background(1, bg)
+    good = np.zeros((5, 5, 3), dtype=np.uint8)
+    with pytest.raises(ValueError, match='camB'):
+        fusion.fuse([good, np.zeros((6, 5, 3), dtype=np.uint8)])
+    with pytest.raises(ValueError, match='camA'):
+        fusion.fuse([np.zeros((5, 5), dtype=np.uint8), good])
+    with pytest.raises(ValueError, match='camA.*uint8'):
+        fusion.fuse([good.astype(np.float32), good])
+    with pytest.raises(ValueError, match='expected 2 images'):
+        fusion.fuse([good])
+    with pytest.raises(ValueError, match='camB'):
+        fusion.fuse_silhouettes([np.zeros((5, 5)), np.zeros((4, 5))])
+    with pytest.raises(ValueError, match=r'\[0, 1\]'):
+        fusion.fuse_silhouettes([np.full((5, 5), 1.5), None])
+    with pytest.raises(ValueError, match='background model is 4x5'):
+        fusion.set_background(1, BackgroundModel(np.zeros((5, 4, 3)), np.ones((5, 4, 3))))
+    fresh = OccupancyFusion(cams, _one_voxel_grid())
+    with pytest.raises(ValueError, match='no background model'):
+        fresh.fuse([good, good])
+
+
+@pytest.mark.parametrize('kwargs, word', [
+    ({'P_D': 1.2}, 'P_D'), ({'P_FA': -0.1}, 'P_FA'), ({'p_S': 2}, 'p_S'), ({'k': 2}, 'k'),
+    ({'k': 0}, 'k'), ({'prior': 0.0}, 'prior'), ({'prior': 1.0}, 'prior'),
+    ({'p_S': 1.0, 'P_D': 1.0}, 'certain'),
+])
+def test_params_are_checked(kwargs, word):
+    with pytest.raises(ValueError, match=word):
+        FusionParams(**kwargs)
+
+
+def test_toy_scene_fusion_and_visual_hulls():
+    rng = np.random.default_rng(5)
+    scene = make_toy_scene(rng, num_cameras=6, width=96, height=72,
+                           spheres=(((0.0, 0.0, 1.0), 0.3), ((0.0, 0.25, 0.55), 0.15)))
+    grid = GridSpec([-0.5, -0.5, 0.3], [0.5, 0.5, 1.4], 0.05)
+    truth = scene.contains(grid.centers()).reshape(grid.shape)
+    bgs = [BackgroundModel.from_frames(f) for f in scene.background_frames(rng, n=8)]
+    fusion = OccupancyFusion(scene.cameras, grid, FusionParams(k=1))
+    hull = VisualHull(scene.cameras, grid, lookup=fusion.lookup)
+    for i, bg in enumerate(bgs):
+        fusion.set_background(i, bg)
+        hull.set_background(i, bg)
+    images = scene.render(rng)
+    prob = fusion.fuse(images)
+
+    def iou(a):
+        return np.count_nonzero(a & truth) / np.count_nonzero(a | truth)
+
+    ideal = hull.carve(scene.silhouettes())
+    # a voxel whose centre is inside a sphere projects inside every silhouette, up to the
+    # rounding to the nearest pixel at the rim: (almost) never carved
+    assert np.count_nonzero(ideal[truth]) >= 0.95 * np.count_nonzero(truth)
+    assert iou(prob > 0.5) > 0.6
+    assert iou(prob > 0.5) > 0.85 * iou(ideal)
+    assert iou(hull.from_images(images)) > 0.5
