@@ -56,10 +56,14 @@ def fk_matrix(parents, order, axes, lengths, offsets, rests, has_rest, root_t, r
         j = order[idx]
         f = j + 1
         p = parents[j] + 1
-        # pivot = P_parent + R_parent @ offset
-        for k in range(3):
-            piv[f, k] = (pos[p, k] + rot[p, k, 0] * offsets[j, 0] + rot[p, k, 1] * offsets[j, 1]
-                         + rot[p, k, 2] * offsets[j, 2])
+        # pivot = P_parent + R_parent @ offset (most offsets are zero: skip the product)
+        ox, oy, oz = offsets[j, 0], offsets[j, 1], offsets[j, 2]
+        if ox != 0.0 or oy != 0.0 or oz != 0.0:
+            for k in range(3):
+                piv[f, k] = pos[p, k] + rot[p, k, 0] * ox + rot[p, k, 1] * oy + rot[p, k, 2] * oz
+        else:
+            for k in range(3):
+                piv[f, k] = pos[p, k]
         _axis_angle_matrix(axes[j, 0], axes[j, 1], axes[j, 2], angles[j], local)
         if has_rest[j]:
             for k in range(3):
@@ -76,8 +80,12 @@ def fk_matrix(parents, order, axes, lengths, offsets, rests, has_rest, root_t, r
                                 + rot[p, k, 2] * local[2, m])
         # eq. 11: P_i = pivot_i + R_i t_i with t_i = [l_i, 0, 0]
         length = lengths[j]
-        for k in range(3):
-            pos[f, k] = piv[f, k] + rot[f, k, 0] * length
+        if length != 0.0:
+            for k in range(3):
+                pos[f, k] = piv[f, k] + rot[f, k, 0] * length
+        else:
+            for k in range(3):
+                pos[f, k] = piv[f, k]
 
 
 @njit(cache=True, inline='always')
@@ -177,6 +185,24 @@ def ccd_step_angle(bx, by, bz, ax, ay, az, px, py, pz, gx, gy, gz):
     num = ax * cx + ay * cy + az * cz
     den = Gx * Px + Gy * Py + Gz * Pz - ga * pa
     return math.atan2(num, den), True
+
+
+@njit(cache=True)
+def rotate_vectors_matrix(R, v, out):
+    """``out[i] = R @ v[i]`` for (n, 3) vectors (timed against the quaternion form)."""
+    for i in range(v.shape[0]):
+        x, y, z = v[i, 0], v[i, 1], v[i, 2]
+        out[i, 0] = R[0, 0] * x + R[0, 1] * y + R[0, 2] * z
+        out[i, 1] = R[1, 0] * x + R[1, 1] * y + R[1, 2] * z
+        out[i, 2] = R[2, 0] * x + R[2, 1] * y + R[2, 2] * z
+
+
+@njit(cache=True)
+def rotate_vectors_quaternion(q, v, out):
+    """``out[i] = q v[i] q*`` for (n, 3) vectors, q = (w, x, y, z)."""
+    for i in range(v.shape[0]):
+        out[i, 0], out[i, 1], out[i, 2] = _qrotate(q[0], q[1], q[2], q[3], v[i, 0], v[i, 1],
+                                                   v[i, 2])
 
 
 @njit(cache=True)
@@ -290,9 +316,9 @@ def _root_step(goal_points, goals, weights, root_t, root_R, eta):
 @njit(cache=True)
 def ccd_solve(parents, order, axes, lengths, offsets, rests, has_rest, limits, depth,
               sub_ptr, sub_idx, goal_frames, goal_offsets, goals, weights, goal_ptr, goal_idx,
-              root_t, root_R, angles, eta, inverse_joints, tol_m, max_iterations,
-              min_improvement_m, stall_iterations, solve_root, best_angles, best_root_t,
-              best_root_R):
+              root_weights, root_t, root_R, angles, eta, root_eta, inverse_joints, tol_m,
+              max_iterations, min_improvement_m, stall_iterations, solve_root, best_angles,
+              best_root_t, best_root_R):
     """Cyclic-Coordinate Descent (section III-C step iii, eqs. 14-16) in place on ``angles``.
 
     One iteration sweeps the joints from the leaves to the root (reverse topological order).
@@ -301,9 +327,11 @@ def ccd_solve(parents, order, axes, lengths, offsets, rests, has_rest, limits, d
     number of joints from ``i`` to the goal's joint, times the caller's weight; uniform when
     ``inverse_joints`` is False), attenuates by ``eta`` (eq. 15) and clamps to the limits. Its
     subtree (``sub_ptr/sub_idx``) is then rotated rigidly about the joint axis, so the cached
-    positions stay current without a new forward pass. The root, if solved, takes a rigid
-    weighted least-squares step last. A fresh forward pass after each sweep removes round-off
-    drift of the cached rotations.
+    positions stay current without a new forward pass (the round-off this accumulates is about
+    1e-16 per update, 1e-13 m after thousands of updates; the caller recomputes the final
+    residuals by a fresh forward pass). The root, if solved, takes a rigid weighted
+    least-squares step last (weights ``root_weights``, attenuation ``root_eta``), followed by a
+    forward pass.
 
     Returns ``(iterations, best_residual, status)`` with status 0 converged, 1 iteration cap,
     2 stalled. The best pose seen (smallest worst-goal residual) is left in ``best_*``.
@@ -392,9 +420,9 @@ def ccd_solve(parents, order, axes, lengths, offsets, rests, has_rest, limits, d
                     rot[k, 2, c] = R_step[2, 0] * r0 + R_step[2, 1] * r1 + R_step[2, 2] * r2
         if solve_root:
             _goal_points(goal_frames, goal_offsets, pos, rot, pts)
-            _root_step(pts, goals, weights, root_t, root_R, eta)
-        fk_matrix(parents, order, axes, lengths, offsets, rests, has_rest, root_t, root_R,
-                  angles, pos, rot, piv)
+            _root_step(pts, goals, root_weights, root_t, root_R, root_eta)
+            fk_matrix(parents, order, axes, lengths, offsets, rests, has_rest, root_t, root_R,
+                      angles, pos, rot, piv)
         _goal_points(goal_frames, goal_offsets, pos, rot, pts)
         res = _max_residual(pts, goals, weights)
         if res < best:

@@ -1,0 +1,373 @@
+"""Inverse kinematics by Cyclic-Coordinate Descent (paper section III-C, step iii, eqs. 14-16).
+
+Each iteration visits the joints from the leaves to the root. Joint ``J_i`` rotates about its
+world axis ``w_i`` through its pivot; for every goal ``G_{i,j}`` attached to its subtree it
+computes the closed-form best angle (eq. 14)
+
+.. math::
+
+    \\Delta\\theta_{i,j} = \\operatorname{atan2}\\big(w_i \\cdot (\\vec P \\wedge \\vec G),\\;
+        \\vec G \\cdot \\vec P - (\\vec G \\cdot w_i)(\\vec P \\cdot w_i)\\big)
+
+(``P`` and ``G``: the current point and its goal relative to the pivot; the quadrant-aware
+``atan2`` is the exact minimiser, where the paper's plain arctan of the ratio would turn the point
+away from its goal when the denominator is negative), combines them (eq. 16)
+
+.. math::
+
+    \\Delta\\theta_i = \\frac{\\sum_j \\lambda_{i,j} \\Delta\\theta_{i,j}}{\\sum_j \\lambda_{i,j}},
+    \\qquad \\lambda_{i,j} = \\frac{c_j}{\\text{joints from } J_i \\text{ to the goal's joint}}
+
+(``c_j``: the caller's weight of goal ``j``; ``weighting='uniform'`` drops the joint count),
+attenuates it (eq. 15, ``theta_i += eta * dtheta_i``, ``eta = 0.3`` by default) and clamps the
+angle to ``[theta-, theta+]``. Goals lying on a joint's axis cannot be moved by it and do not vote.
+
+Rotation matrices rather than quaternions: the sweep rotates whole subtrees (every point and
+frame below the joint) after each joint update, which is one 3x3 matrix-vector product per point
+with matrices and about twice the arithmetic per point with quaternions; for forward kinematics
+alone the two kernels time within a few percent of each other (``occ-mocap bench-ik`` prints
+both), so the matrix form, which the tracker needs anyway (eq. 17), is used throughout.
+
+With ``solve_root=True`` the 6-DOF root takes, after each sweep (the root is the last joint from
+the leaves), a rigid weighted least-squares step: the Kabsch rotation about the goals' centroid
+plus the mean residual, each goal weighted by eq. 16's lambda with the root as the joint,
+attenuated by ``root_eta`` (default 1).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from skeleton_ik import _kernels
+from skeleton_ik.fk import kernel_arrays
+from skeleton_ik.model import ROOT_NAME, SkeletonModel
+from skeleton_ik.pose import Pose
+
+WEIGHTINGS = ('inverse_joints', 'uniform')
+
+
+@dataclass(frozen=True)
+class IKResult:
+    """Outcome of one :meth:`CCDSolver.solve` call.
+
+    Attributes
+    ----------
+    pose : Pose
+        The best pose found (smallest worst-goal residual); the start pose if the input was
+        unusable.
+    success : bool
+        Whether every goal is within ``tol_m`` of its point.
+    iterations : int
+        CCD sweeps run (0 when the start pose already met the tolerance).
+    residual_m : float
+        Largest distance between a goal and its point on the skeleton, m (NaN if unusable input).
+    reason : str
+        ``'converged'``, ``'max_iterations'``, ``'stalled'`` (no progress for
+        ``stall_iterations`` sweeps), ``'no goals'`` or a description of the unusable input.
+    residuals_m : ndarray, shape (m,)
+        Distance per goal, in the order the goals were given, m.
+    """
+
+    pose: Pose
+    success: bool
+    iterations: int
+    residual_m: float
+    reason: str
+    residuals_m: np.ndarray
+
+    @property
+    def angles(self) -> np.ndarray:
+        return self.pose.angles
+
+
+@dataclass(frozen=True)
+class _GoalSet:
+    frames: np.ndarray
+    offsets: np.ndarray
+    ptr: np.ndarray
+    idx: np.ndarray
+
+
+class CCDSolver:
+    """Cyclic-Coordinate-Descent IK solver for one skeleton model.
+
+    Parameters
+    ----------
+    model : SkeletonModel
+    eta : float
+        Attenuation of each joint step, eq. 15, in (0, 1]. The paper's value is 0.3.
+    weighting : {'inverse_joints', 'uniform'}
+        ``lambda`` of eq. 16: the inverse of the number of joints between the joint and the
+        goal's joint (the paper), or 1 for every goal.
+    tol_m : float
+        Success when every goal is within this distance, m.
+    max_iterations : int
+        Cap on CCD sweeps per solve.
+    stall_iterations : int
+        Stop after this many sweeps without the worst residual improving by ``min_improvement_m``.
+    min_improvement_m : float
+        Progress that counts, m.
+    restarts : int
+        When the descent stalls above ``tol_m`` (a local minimum, typically a joint pinned at a
+        limit), kick the joints that move the unmet goals by a random angle in
+        ``[-restart_kick_rad, restart_kick_rad]`` and descend again, at most this many times.
+        All sweeps count against ``max_iterations``; the best pose over all attempts is kept.
+        ``0`` is the paper's plain CCD.
+    restart_kick_rad : float
+        Size of a restart kick, rad.
+    root_eta : float
+        Attenuation of the root step (``solve_root=True``). The root's rigid least-squares step
+        is exact for the current posture; attenuating it like the joints lets the limbs absorb
+        the root's error instead (measured with ``bench-ik --solve-root``: 86 % success with
+        0.3, 94 % with the default 1.0, 300 trials, 200 sweeps).
+    seed : int or None
+        Seed of the solver's private generator (restart kicks and :meth:`random_pose`).
+        Without restarts the solve is deterministic.
+    """
+
+    def __init__(self, model: SkeletonModel, eta: float = 0.3, weighting: str = 'inverse_joints',
+                 tol_m: float = 1e-3, max_iterations: int = 200, stall_iterations: int = 40,
+                 min_improvement_m: float = 1e-5, restarts: int = 3,
+                 restart_kick_rad: float = 0.5, root_eta: float = 1.0, seed: int | None = None):
+        eta = float(eta)
+        if not (0.0 < eta <= 1.0):
+            raise ValueError(f'eta must be in (0, 1], got {eta}')
+        root_eta = float(root_eta)
+        if not (0.0 < root_eta <= 1.0):
+            raise ValueError(f'root_eta must be in (0, 1], got {root_eta}')
+        self.root_eta = root_eta
+        if weighting not in WEIGHTINGS:
+            raise ValueError(f'weighting must be one of {WEIGHTINGS}, got {weighting!r}')
+        tol_m = float(tol_m)
+        if not (math.isfinite(tol_m) and tol_m > 0.0):
+            raise ValueError(f'tol_m must be a positive number of metres, got {tol_m}')
+        if int(max_iterations) < 1:
+            raise ValueError(f'max_iterations must be >= 1, got {max_iterations}')
+        if int(stall_iterations) < 1:
+            raise ValueError(f'stall_iterations must be >= 1, got {stall_iterations}')
+        if not float(min_improvement_m) >= 0.0:
+            raise ValueError(f'min_improvement_m must be >= 0, got {min_improvement_m}')
+        self.model = model
+        self.eta = eta
+        self.weighting = weighting
+        self.tol_m = tol_m
+        self.max_iterations = int(max_iterations)
+        self.stall_iterations = int(stall_iterations)
+        self.min_improvement_m = float(min_improvement_m)
+        if int(restarts) < 0:
+            raise ValueError(f'restarts must be >= 0, got {restarts}')
+        if not float(restart_kick_rad) >= 0.0:
+            raise ValueError(f'restart_kick_rad must be >= 0, got {restart_kick_rad}')
+        self.restarts = int(restarts)
+        self.restart_kick_rad = float(restart_kick_rad)
+        self.rng = np.random.default_rng(seed)
+        self._k = kernel_arrays(model)
+        n = model.num_joints
+        subtrees = [model.subtree(j) for j in range(n)]
+        self._sub_ptr = np.concatenate([[0], np.cumsum([len(s) for s in subtrees])]
+                                       ).astype(np.int64)
+        self._sub_idx = (np.concatenate(subtrees) if n else np.zeros(0)).astype(np.int64)
+        self._goal_sets: dict = {}
+
+    # --- goals ------------------------------------------------------------------------------
+    def _resolve(self, key) -> tuple[int, np.ndarray]:
+        """(frame, offset) of a goal key: joint name/index (its end point), keypoint or 'root'."""
+        model = self.model
+        if isinstance(key, str):
+            if key == ROOT_NAME:
+                return -1, np.zeros(3)
+            if key in model.keypoint_names:
+                k = model.keypoint_names.index(key)
+                return int(model.keypoint_frames[k]), model.keypoint_offsets[k]
+            if key in model.joint_names:
+                return model.joint_names.index(key), np.zeros(3)
+            raise ValueError(f'goal "{key}" is neither a joint nor a keypoint of model '
+                             f'"{model.name}"')
+        return model.joint_index(key), np.zeros(3)
+
+    def _goal_set(self, keys: tuple) -> _GoalSet:
+        cached = self._goal_sets.get(keys)
+        if cached is not None:
+            return cached
+        model = self.model
+        frames = np.empty(len(keys), dtype=np.int64)
+        offsets = np.empty((len(keys), 3))
+        for g, key in enumerate(keys):
+            frames[g], offsets[g] = self._resolve(key)
+        per_joint = [[] for _ in range(model.num_joints)]
+        for g, f in enumerate(frames):
+            j = int(f)
+            while j >= 0:          # the goal is in the subtree of every ancestor of its joint
+                per_joint[j].append(g)
+                j = int(model.parents[j])
+        ptr = np.concatenate([[0], np.cumsum([len(p) for p in per_joint])]).astype(np.int64)
+        idx = np.array([g for p in per_joint for g in p], dtype=np.int64)
+        goal_set = _GoalSet(frames=frames, offsets=offsets, ptr=ptr, idx=idx)
+        if len(self._goal_sets) < 256:
+            self._goal_sets[keys] = goal_set
+        return goal_set
+
+    # --- solving ----------------------------------------------------------------------------
+    def solve(self, start_pose: Pose, goals: dict, weights=None, solve_root: bool = False
+              ) -> IKResult:
+        """Move the skeleton so that the named points reach their goals.
+
+        Parameters
+        ----------
+        start_pose : Pose
+            Where the descent starts; angles are clamped into the limits first.
+        goals : dict
+            ``{key: (3,) world position, m}``; a key is a joint name or index (the joint's end
+            point ``P_i``), a keypoint name (e.g. ``'l_wrist'``) or ``'root'``.
+        weights : dict or sequence, optional
+            Non-negative weight per goal (same keys, or a sequence in the goals' order);
+            default 1. A zero weight ignores the goal.
+        solve_root : bool
+            Also move the 6-DOF root; otherwise the root stays where ``start_pose`` puts it.
+
+        Returns
+        -------
+        IKResult
+            Never raises for unreachable, non-finite or degenerate goals: ``success`` is False
+            and ``reason`` says why. Unknown goal names and wrong shapes (programming errors)
+            raise ``ValueError``.
+        """
+        model = self.model
+        if start_pose.joint_names is not None and start_pose.joint_names != model.joint_names:
+            raise ValueError(f'start pose joints do not match model "{model.name}"')
+        model.check_angles(start_pose.angles, 'start_pose.angles')
+        keys = tuple(goals)
+        goal_set = self._goal_set(keys)
+        m = len(keys)
+        goal_pos = np.empty((m, 3))
+        for g, key in enumerate(keys):
+            value = np.asarray(goals[key], dtype=float)
+            if value.shape != (3,):
+                raise ValueError(f'goal "{key}" must have shape (3,), got {value.shape}')
+            goal_pos[g] = value
+        w = self._weights(weights, keys)
+        start = start_pose.replace(angles=model.clamp(start_pose.angles),
+                                   joint_names=model.joint_names)
+        if not np.all(np.isfinite(goal_pos)):
+            bad = keys[int(np.flatnonzero(~np.all(np.isfinite(goal_pos), axis=1))[0])]
+            return self._unusable(start, m, f'goal "{bad}" is not finite')
+        if not np.all(np.isfinite(w)) or np.any(w < 0.0):
+            return self._unusable(start, m, 'weights must be finite and >= 0')
+        if m == 0 or not np.any(w > 0.0):
+            return IKResult(pose=start, success=True, iterations=0, residual_m=0.0,
+                            reason='no goals', residuals_m=np.zeros(m))
+        return self._descend(start, keys, goal_set, goal_pos, w, bool(solve_root))
+
+    def _descend(self, start: Pose, keys, goal_set: _GoalSet, goal_pos, w, solve_root
+                 ) -> IKResult:
+        k = self._k
+        angles = np.array(start.angles, dtype=float)
+        root_t = np.array(start.root_translation, dtype=float)
+        root_R = np.array(start.root_rotation, dtype=float)
+        best_angles = np.empty_like(angles)
+        best_t = np.empty(3)
+        best_R = np.empty((3, 3))
+        keep = (np.inf, angles.copy(), root_t.copy(), root_R.copy())
+        remaining = self.max_iterations
+        total = 0
+        restarts_done = 0
+        while True:
+            iterations, residual, status = _kernels.ccd_solve(
+                k.parents, k.order, k.axes, k.lengths, k.offsets, k.rests, k.has_rest,
+                k.limits, k.depth, self._sub_ptr, self._sub_idx, goal_set.frames,
+                goal_set.offsets, goal_pos, w, goal_set.ptr, goal_set.idx,
+                self._root_weights(goal_set, w), root_t, root_R,
+                angles, self.eta, self.root_eta, self.weighting == 'inverse_joints', self.tol_m,
+                remaining,
+                self.min_improvement_m, self.stall_iterations, solve_root, best_angles,
+                best_t, best_R)
+            total += iterations
+            remaining -= iterations
+            if residual < keep[0]:
+                keep = (residual, best_angles.copy(), best_t.copy(), best_R.copy())
+            if status != 2 or restarts_done >= self.restarts or remaining <= 0:
+                break
+            # Stalled in a local minimum (typically a joint pinned at a limit): kick the joints
+            # that move an unmet goal and descend again from there, keeping the best pose.
+            restarts_done += 1
+            angles = self._kick(keep[1], goal_set, goal_pos, w, keep)
+            root_t = keep[2].copy()
+            root_R = keep[3].copy()
+        residual, best_angles, best_t, best_R = keep
+        # limits are enforced inside the loop; clip only removes any last-ulp excursion
+        pose = Pose(root_translation=best_t, root_rotation=best_R,
+                    angles=self.model.clamp(best_angles), joint_names=self.model.joint_names)
+        residuals = self.residuals(pose, goal_set, goal_pos)
+        success = residual <= self.tol_m
+        if success:
+            reason = 'converged'
+        elif remaining <= 0:
+            reason = 'max_iterations'
+        else:
+            reason = 'stalled'
+        if restarts_done:
+            reason += f' after {restarts_done} restart{"s" if restarts_done > 1 else ""}'
+        return IKResult(pose=pose, success=bool(success), iterations=int(total),
+                        residual_m=float(residual), reason=reason, residuals_m=residuals)
+
+    def _root_weights(self, goal_set: _GoalSet, w) -> np.ndarray:
+        """Weights of the root step: eq. 16's lambda with the root as the joint (depth 0)."""
+        if self.weighting == 'uniform':
+            return w
+        depth = np.where(goal_set.frames >= 0, self.model.depth[goal_set.frames], 0)
+        return w / (depth + 1.0)
+
+    def _kick(self, angles, goal_set: _GoalSet, goal_pos, w, keep) -> np.ndarray:
+        model = self.model
+        pose = Pose(root_translation=keep[2], root_rotation=keep[3], angles=angles)
+        unmet = (self.residuals(pose, goal_set, goal_pos) > self.tol_m) & (w > 0.0)
+        movers = np.zeros(model.num_joints, dtype=bool)
+        for g in np.flatnonzero(unmet):
+            j = int(goal_set.frames[g])
+            while j >= 0:
+                movers[j] = True
+                j = int(model.parents[j])
+        kick = self.rng.uniform(-self.restart_kick_rad, self.restart_kick_rad, model.num_joints)
+        return np.ascontiguousarray(model.clamp(angles + np.where(movers, kick, 0.0)))
+
+    def _weights(self, weights, keys) -> np.ndarray:
+        m = len(keys)
+        if weights is None:
+            return np.ones(m)
+        if isinstance(weights, dict):
+            unknown = [k for k in weights if k not in keys]
+            if unknown:
+                raise ValueError(f'weights given for goals that are not goals: {unknown}')
+            return np.array([float(weights.get(k, 1.0)) for k in keys])
+        w = np.asarray(weights, dtype=float)
+        if w.shape != (m,):
+            raise ValueError(f'weights must be a dict or have shape ({m},), got {w.shape}')
+        return np.array(w, dtype=float)
+
+    def _unusable(self, start: Pose, m: int, reason: str) -> IKResult:
+        return IKResult(pose=start, success=False, iterations=0, residual_m=math.nan,
+                        reason=reason, residuals_m=np.full(m, math.nan))
+
+    def residuals(self, pose: Pose, goal_set: _GoalSet, goal_pos: np.ndarray) -> np.ndarray:
+        """Distance of each goal from its point on the skeleton in ``pose``, shape (m,), m."""
+        k = self._k
+        n = self.model.num_joints
+        pos = np.empty((n + 1, 3))
+        rot = np.empty((n + 1, 3, 3))
+        piv = np.empty((n + 1, 3))
+        _kernels.fk_matrix(k.parents, k.order, k.axes, k.lengths, k.offsets, k.rests,
+                           k.has_rest, np.ascontiguousarray(pose.root_translation),
+                           np.ascontiguousarray(pose.root_rotation),
+                           np.ascontiguousarray(pose.angles), pos, rot, piv)
+        pts = pos[goal_set.frames + 1] + np.einsum('gij,gj->gi', rot[goal_set.frames + 1],
+                                                   goal_set.offsets)
+        return np.linalg.norm(pts - goal_pos, axis=1)
+
+    def random_pose(self, root_translation=(0.0, 0.0, 0.0)) -> Pose:
+        """A pose with angles uniform within the limits, from the solver's own generator."""
+        lo, hi = self.model.limits.T
+        return Pose.for_model(self.model, angles=self.rng.uniform(lo, hi),
+                              root_translation=root_translation)
