@@ -1,0 +1,260 @@
+"""Tracker output against ground truth: MPJPE, per-keypoint error, PCK, lost frames, plots.
+
+Pure numpy (and matplotlib, Agg backend, for the plot). The definitions:
+
+- Frames are matched by **frame index**: row ``i`` of the output (``keypoints.trc`` of
+  ``occ-mocap run``, one row per capture frame of the bag, in stamp order) is ground-truth frame
+  ``i``. :func:`match_frames` checks that the two time columns agree (each relative to its first
+  frame, within half a frame period) and raises ``ValueError`` otherwise, so a shifted or
+  resampled output is an error, not a silent mismatch. An output shorter than the ground truth
+  leaves the remaining frames without output.
+- A frame is **lost** when it has no output keypoints (a NaN row: no pose, or no message at all)
+  or when the tracker said it was not tracking (``state`` other than ``'tracking'``, from
+  ``frames.csv``). Lost frames are counted, never dropped: ``lost_frames`` is their share of
+  all ground-truth frames.
+- **MPJPE** (mean per-joint position error, mm) is the mean Euclidean distance over the 15
+  keypoints of the frames that have output keypoints (a pose given while re-initialising counts
+  with its error). ``per_keypoint_mm`` is the same mean per keypoint.
+- **PCK@d** is the share of (frame, keypoint) pairs of *all* frames whose error is at most ``d``
+  mm; a keypoint of a frame without output counts as a miss. So a tracker cannot improve PCK by
+  dropping hard frames.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from pathlib import Path
+
+import numpy as np
+
+from occ_msgs_py.topics import KEYPOINT_NAMES
+
+PCK_THRESHOLDS_MM = (50.0, 100.0)
+
+
+def check_keypoint_array(a, name: str) -> np.ndarray:
+    """Coerce to float64 shape (F, 15, 3) or raise ``ValueError`` naming ``name``."""
+    a = np.asarray(a, dtype=np.float64)
+    if a.ndim != 3 or a.shape[1:] != (len(KEYPOINT_NAMES), 3):
+        raise ValueError(f'{name} must have shape (frames, {len(KEYPOINT_NAMES)}, 3), '
+                         f'got {a.shape}')
+    return a
+
+
+def match_frames(out_times, gt_times, period_s: float | None = None) -> np.ndarray:
+    """Ground-truth frame index of each output row (row ``i`` -> frame ``i``), checked by time.
+
+    Parameters
+    ----------
+    out_times, gt_times : array-like, shape (Fo,), (Fg,)
+        Seconds, each relative to any origin (both are shifted to start at 0).
+    period_s : float, optional
+        Frame period, s; default the median ground-truth step.
+
+    Returns
+    -------
+    ndarray of int, shape (min(Fo, Fg),)
+
+    Raises
+    ------
+    ValueError
+        When the output has more rows than the ground truth, or a row's time differs from its
+        frame's by half a period or more.
+    """
+    to = np.asarray(out_times, dtype=np.float64)
+    tg = np.asarray(gt_times, dtype=np.float64)
+    if to.ndim != 1 or tg.ndim != 1:
+        raise ValueError('frame times must be 1-D')
+    if to.size > tg.size:
+        raise ValueError(f'the output has {to.size} frames, the ground truth only {tg.size}')
+    n = to.size
+    if n == 0:
+        return np.zeros(0, dtype=np.int64)
+    if period_s is None:
+        period_s = float(np.median(np.diff(tg))) if tg.size > 1 else 1.0
+    dt = np.abs((to - to[0]) - (tg[:n] - tg[0]))
+    bad = np.flatnonzero(dt >= 0.5 * period_s)
+    if bad.size:
+        i = int(bad[0])
+        raise ValueError(f'output frame {i} is at {to[i] - to[0]:.4f} s but ground-truth frame '
+                         f'{i} at {tg[i] - tg[0]:.4f} s: the two do not line up frame by frame')
+    return np.arange(n, dtype=np.int64)
+
+
+@dataclasses.dataclass(frozen=True)
+class Evaluation:
+    """Metrics of one run (see the module docstring for the definitions).
+
+    Attributes
+    ----------
+    frames : int
+        Ground-truth frames.
+    frames_with_output : int
+    lost_frames : float
+        Share of frames lost, [0, 1].
+    mpjpe_mm : float
+        NaN when no frame has output.
+    per_keypoint_mm : dict
+        Keypoint name -> mean error, mm.
+    pck : dict
+        Threshold (mm) -> fraction in [0, 1].
+    errors_mm : ndarray, shape (frames, 15)
+        Per frame and keypoint, NaN where there is no output.
+    lost : ndarray of bool, shape (frames,)
+    """
+
+    frames: int
+    frames_with_output: int
+    lost_frames: float
+    mpjpe_mm: float
+    per_keypoint_mm: dict
+    pck: dict
+    errors_mm: np.ndarray
+    lost: np.ndarray
+
+    @property
+    def pck50(self) -> float:
+        return self.pck[50.0]
+
+    @property
+    def pck100(self) -> float:
+        return self.pck[100.0]
+
+    def to_dict(self) -> dict:
+        """JSON-ready summary (no per-frame arrays except the per-frame mean error)."""
+        def num(x):
+            return None if not np.isfinite(x) else round(float(x), 6)
+
+        per_frame = np.full(self.frames, np.nan)
+        has = np.any(np.isfinite(self.errors_mm), axis=1)
+        per_frame[has] = np.nanmean(self.errors_mm[has], axis=1)
+        return {
+            'mpjpe_mm': num(self.mpjpe_mm),
+            'pck50': num(self.pck50),
+            'pck100': num(self.pck100),
+            'lost_frames': num(self.lost_frames),
+            'lost_frame_count': int(self.lost.sum()),
+            'frames': self.frames,
+            'frames_with_output': self.frames_with_output,
+            'per_keypoint_mm': {k: num(v) for k, v in self.per_keypoint_mm.items()},
+            'per_frame_mm': [num(v) for v in per_frame],
+        }
+
+
+def evaluate(predicted, ground_truth, not_tracking=None,
+             thresholds_mm=PCK_THRESHOLDS_MM) -> Evaluation:
+    """Compare predicted keypoints with the ground truth, frame ``i`` with frame ``i``.
+
+    Parameters
+    ----------
+    predicted : array-like, shape (Fp, 15, 3)
+        m, NaN rows for frames without output; ``Fp <= Fg`` (missing tail frames are lost).
+    ground_truth : array-like, shape (Fg, 15, 3)
+        m. A NaN ground-truth keypoint is left out of every mean and of the PCK denominator.
+    not_tracking : array-like of bool, shape (Fp,) or (Fg,), optional
+        Frames whose tracker state was not ``'tracking'``.
+    thresholds_mm : sequence of float
+        PCK thresholds, mm.
+
+    Returns
+    -------
+    Evaluation
+    """
+    pred = check_keypoint_array(predicted, 'predicted keypoints')
+    gt = check_keypoint_array(ground_truth, 'ground-truth keypoints')
+    F = gt.shape[0]
+    if pred.shape[0] > F:
+        raise ValueError(f'{pred.shape[0]} predicted frames for {F} ground-truth frames')
+    full = np.full_like(gt, np.nan)
+    full[:pred.shape[0]] = pred
+    errors = np.linalg.norm(full - gt, axis=-1) * 1e3           # (F, 15) mm, NaN if missing
+    has_output = np.all(np.isfinite(full), axis=(1, 2))
+    errors[~has_output] = np.nan
+    lost = ~has_output
+    if not_tracking is not None:
+        nt = np.asarray(not_tracking, dtype=bool)
+        if nt.ndim != 1 or nt.size > F:
+            raise ValueError(f'not_tracking must have at most {F} entries, got {nt.shape}')
+        lost[:nt.size] |= nt
+    gt_valid = np.all(np.isfinite(gt), axis=-1)                 # (F, 15)
+    scored = errors[has_output[:, None] & gt_valid]
+    mpjpe = float(scored.mean()) if scored.size else float('nan')
+    per_kp = {}
+    for k, name in enumerate(KEYPOINT_NAMES):
+        e = errors[has_output & gt_valid[:, k], k]
+        per_kp[name] = float(e.mean()) if e.size else float('nan')
+    denominator = int(gt_valid.sum())
+    pck = {}
+    for d in thresholds_mm:
+        hits = int(np.sum((errors <= d) & gt_valid))           # NaN <= d is False: a miss
+        pck[float(d)] = hits / denominator if denominator else float('nan')
+    return Evaluation(frames=F, frames_with_output=int(has_output.sum()),
+                      lost_frames=float(lost.mean()) if F else float('nan'), mpjpe_mm=mpjpe,
+                      per_keypoint_mm=per_kp, pck=pck, errors_mm=errors, lost=lost)
+
+
+def plot_evaluation(ev: Evaluation, path, title: str = '', frame_rate: float | None = None
+                    ) -> Path:
+    """PNG with the mean error per frame (lost frames shaded) and the error per keypoint.
+
+    Written to a temporary name and renamed. Returns the path.
+    """
+    import matplotlib
+
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    path = Path(path)
+    fig, (ax_t, ax_k) = plt.subplots(2, 1, figsize=(9, 7), gridspec_kw={'height_ratios': [3, 2]})
+    x = np.arange(ev.frames, dtype=float)
+    xlabel = 'frame'
+    if frame_rate:
+        x = x / frame_rate
+        xlabel = 'time (s)'
+    per_frame = np.full(ev.frames, np.nan)
+    has = np.any(np.isfinite(ev.errors_mm), axis=1)
+    per_frame[has] = np.nanmean(ev.errors_mm[has], axis=1)
+    worst = np.full(ev.frames, np.nan)
+    worst[has] = np.nanmax(ev.errors_mm[has], axis=1)
+    ax_t.plot(x, per_frame, color='tab:blue', lw=1.2, label='mean over keypoints')
+    ax_t.plot(x, worst, color='tab:orange', lw=0.8, alpha=0.7, label='worst keypoint')
+    step = (x[1] - x[0]) if ev.frames > 1 else 1.0
+    for i in np.flatnonzero(ev.lost):
+        ax_t.axvspan(x[i] - 0.5 * step, x[i] + 0.5 * step, color='tab:red', alpha=0.2, lw=0)
+    for d in PCK_THRESHOLDS_MM:
+        ax_t.axhline(d, color='grey', lw=0.6, ls='--')
+    ax_t.set_xlabel(xlabel)
+    ax_t.set_ylabel('error (mm)')
+    mp = f'{ev.mpjpe_mm:.1f}' if np.isfinite(ev.mpjpe_mm) else 'n/a'
+    ax_t.set_title((title + ': ' if title else '') + f'MPJPE {mp} mm, '
+                   f'PCK50 {ev.pck50:.2f}, PCK100 {ev.pck100:.2f}, '
+                   f'lost {ev.lost.sum()}/{ev.frames} (shaded)')
+    ax_t.legend(loc='upper right', fontsize=8)
+    names = list(ev.per_keypoint_mm)
+    values = [ev.per_keypoint_mm[n] for n in names]
+    ax_k.bar(np.arange(len(names)), np.nan_to_num(values), color='tab:blue')
+    ax_k.set_xticks(np.arange(len(names)), names, rotation=45, ha='right', fontsize=8)
+    ax_k.set_ylabel('MPJPE (mm)')
+    fig.tight_layout()
+    tmp = path.with_name(path.name + '.part')
+    fig.savefig(tmp, format='png', dpi=100)
+    plt.close(fig)
+    os.replace(tmp, path)
+    return path
+
+
+def format_table(ev: Evaluation) -> str:
+    """Plain-text table of the metrics, one keypoint per line."""
+    def mm(v):
+        return f'{v:8.1f}' if np.isfinite(v) else '     n/a'
+
+    lines = [f'frames        {ev.frames} ({ev.frames_with_output} with output)',
+             f'lost frames   {ev.lost.sum()} ({100 * ev.lost_frames:.1f} %)',
+             f'MPJPE         {mm(ev.mpjpe_mm).strip()} mm',
+             f'PCK@50 mm     {ev.pck50:.3f}',
+             f'PCK@100 mm    {ev.pck100:.3f}',
+             'per keypoint (mm):']
+    for name, v in ev.per_keypoint_mm.items():
+        lines.append(f'  {name:<12}{mm(v)}')
+    return '\n'.join(lines)
