@@ -230,8 +230,10 @@ def _background(root: Path, n: int) -> list[list[Path]]:
     if sorted(dirs) != list(range(n)):
         raise ValueError(f'{bg}: expected camera folders cam-000..cam-{n - 1:03d}, found '
                          f'{", ".join(d.name for _, d in sorted(dirs.items())) or "none"}')
-    _, paths = _frames_per_camera([dirs[k] for k in range(n)], r'img_(\d+)\.png',
-                                  'background image')
+    cam_dirs = [dirs[k] for k in range(n)]
+    if not any(_numbered(d, r'img_(\d+)\.png') for d in cam_dirs):
+        return [[] for _ in range(n)]
+    _, paths = _frames_per_camera(cam_dirs, r'img_(\d+)\.png', 'background image')
     return paths
 
 

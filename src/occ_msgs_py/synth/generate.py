@@ -193,7 +193,7 @@ def _write_all(root: Path, config, options, body, offset, src_fps, cameras, seq,
     silhs = root / seq / 'SilhouettesPictures'
     bgs = root / 'Background'
     for i in range(N):
-        for d in (pics, silhs, bgs):
+        for d in (pics, silhs) + ((bgs,) if B else ()):
             (d / f'cam-{i:03d}').mkdir(parents=True)
 
     renderer = Renderer(cameras, options, config.seed)

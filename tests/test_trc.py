@@ -1,0 +1,70 @@
+"""OpenSim TRC writer/reader: round trip with missing markers, header, bad input."""
+
+import numpy as np
+import pytest
+
+from occ_msgs_py.topics import KEYPOINT_NAMES
+from occ_msgs_py.trc import read_trc, write_trc
+
+
+def test_round_trip_with_missing_markers(tmp_path):
+    rng = np.random.default_rng(3)
+    pos = rng.uniform(-2.0, 2.0, size=(7, len(KEYPOINT_NAMES), 3))
+    pos[2, 4] = np.nan            # one missing marker
+    pos[6, -1] = np.nan           # the last marker of the last frame (trailing empty fields)
+    path = tmp_path / 'gt.trc'
+    write_trc(path, pos, KEYPOINT_NAMES, data_rate=25.0)
+    data = read_trc(path)
+    assert data.marker_names == list(KEYPOINT_NAMES)
+    assert data.units == 'm'
+    assert data.data_rate == 25.0
+    np.testing.assert_array_equal(data.frame_numbers, np.arange(1, 8))
+    np.testing.assert_allclose(data.times, np.arange(7) / 25.0, atol=5e-7)
+    # Written with 6 decimals: round-off below 0.5 um.
+    np.testing.assert_allclose(data.positions, pos, atol=5e-7)
+    assert np.isnan(data.positions[2, 4]).all() and np.isnan(data.positions[6, -1]).all()
+    assert np.isfinite(data.positions[2, 3]).all()
+    lines = path.read_text().splitlines()
+    assert lines[0].split('\t')[:3] == ['PathFileType', '4', '(X/Y/Z)']
+    header = dict(zip(lines[1].split('\t'), lines[2].split('\t'), strict=True))
+    assert header['NumFrames'] == '7' and header['NumMarkers'] == '15'
+    assert header['Units'] == 'm' and float(header['DataRate']) == 25.0
+    assert lines[4].split('\t')[2:5] == ['X1', 'Y1', 'Z1']
+    assert '\t\t\t' in lines[5 + 1 + 2]  # frame 3 holds three empty fields
+    assert not list(tmp_path.glob('*.part'))
+
+
+def test_units_conversion(tmp_path):
+    path = tmp_path / 'mm.trc'
+    write_trc(path, np.full((2, 1, 3), 1500.0), ['a'], 100.0, units='mm')
+    np.testing.assert_allclose(read_trc(path).in_metres(), 1.5)
+
+
+@pytest.mark.parametrize('kwargs, match', [
+    (dict(positions=np.zeros((2, 3)), marker_names=['a', 'b']), 'shape'),
+    (dict(positions=np.zeros((2, 2, 3)), marker_names=['a']), '1 marker names for 2'),
+    (dict(positions=np.zeros((2, 2, 3)), marker_names=['a', 'a']), 'repeat'),
+    (dict(positions=np.zeros((2, 1, 3)), marker_names=['a\tb']), 'tab'),
+    (dict(positions=np.zeros((2, 1, 3)), marker_names=['a'], data_rate=0.0), 'data_rate'),
+    (dict(positions=np.zeros((2, 1, 3)), marker_names=['a'], units='in'), 'units'),
+])
+def test_write_rejects_bad_input(tmp_path, kwargs, match):
+    kwargs.setdefault('data_rate', 25.0)
+    with pytest.raises(ValueError, match=match):
+        write_trc(tmp_path / 'x.trc', **kwargs)
+
+
+def test_read_names_file_and_line(tmp_path):
+    path = tmp_path / 'bad.trc'
+    write_trc(path, np.zeros((3, 2, 3)), ['a', 'b'], 25.0)
+    lines = path.read_text().splitlines()
+    lines[7] = lines[7].replace('0.000000', 'zero', 1)
+    path.write_text('\n'.join(lines) + '\n')
+    with pytest.raises(ValueError, match=r'bad\.trc:8: a field is not a number'):
+        read_trc(path)
+    path.write_text('\n'.join(lines[:-1]) + '\n')
+    with pytest.raises(ValueError, match='header says 3 frames, file has 2'):
+        read_trc(path)
+    path.write_text('hello\n')
+    with pytest.raises(ValueError, match='not a TRC file'):
+        read_trc(path)
