@@ -1,0 +1,186 @@
+"""Offline development loop: sequence -> fusion -> tracker -> error against the ground truth.
+
+Not the ROS pipeline (that is ``occ-mocap run`` / ``occ-mocap eval``): this drives the pure
+classes directly, so that the tracker can be measured and tuned in seconds. The fused grids are
+cached (sparse: voxels above 0.05) under ``--cache`` (default ``/tmp/blob_tracker_cache``).
+
+Usage::
+
+    python -m blob_tracker.devloop SEQ_DIR [--drop-camera I] [--set NAME=VALUE ...] [--json]
+
+prints MPJPE (mm) per keypoint and overall, PCK at 50 and 100 mm, lost frames and the tracker's
+time per frame (mean, median, 95th percentile, and per stage).
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from blob_tracker.tracker import Tracker, TrackerParams
+from occ_fusion.background import BackgroundModel
+from occ_fusion.fusion import OccupancyFusion
+from occ_fusion.grid import GridSpec
+from occ_msgs_py.seq4d import open_sequence
+from occ_msgs_py.topics import KEYPOINT_NAMES
+from occ_msgs_py.trc import read_trc
+
+#: The synthetic capture space (occ_msgs_py.synth.rig) with a margin, 2 cm voxels.
+DEFAULT_GRID = GridSpec((-1.6, -1.6, 0.0), (1.6, 1.6, 2.1), 0.02)
+CACHE_THRESHOLD = 0.05
+
+
+def fused_frames(seq_dir, grid: GridSpec = DEFAULT_GRID, drop_camera: int | None = None,
+                 cache_dir='/tmp/blob_tracker_cache', frames: int | None = None,
+                 silhouettes: bool = False, progress=None):
+    """Per frame ``(points (N, 3), weights (N,))`` of the fused grid (voxels above 0.05).
+
+    Colour images are fused against background models learned from the sequence's empty-scene
+    frames (``silhouettes=False``), or the sequence's silhouettes are fused.
+    """
+    seq = open_sequence(seq_dir)
+    n = seq.num_frames if frames is None else min(frames, seq.num_frames)
+    key = hashlib.sha1(json.dumps([str(Path(seq_dir).resolve()), grid.to_dict(), drop_camera,
+                                   silhouettes]).encode()).hexdigest()[:12]
+    cache = Path(cache_dir) / f'{Path(seq_dir).name}_{key}'
+    cache.mkdir(parents=True, exist_ok=True)
+    fusion = None
+    centres = None
+    out = []
+    for f in range(n):
+        path = cache / f'{f:06d}.npz'
+        if path.exists():
+            with np.load(path) as d:
+                out.append((d['points'], d['weights']))
+            continue
+        if fusion is None:
+            fusion = OccupancyFusion(seq.cameras, grid)
+            if not silhouettes:
+                for i in range(seq.num_cameras):
+                    bg = BackgroundModel.from_frames(
+                        seq.read_background(i, j) for j in range(seq.num_background_frames))
+                    fusion.set_background(i, bg)
+            centres = grid.centers(dtype=np.float32)
+        cams = range(seq.num_cameras)
+        if silhouettes:
+            occ = fusion.fuse_silhouettes([None if i == drop_camera else seq.read_silhouette(i, f)
+                                           for i in cams])
+        else:
+            occ = fusion.fuse([None if i == drop_camera else seq.read_image(i, f) for i in cams])
+        flat = occ.reshape(-1)
+        sel = np.flatnonzero(flat > CACHE_THRESHOLD)
+        pts, w = centres[sel].astype(np.float64), flat[sel].astype(np.float64)
+        tmp = cache / f'{f:06d}.part.npz'
+        np.savez(tmp, points=pts.astype(np.float32), weights=w.astype(np.float32))
+        tmp.replace(path)
+        out.append((pts, w))
+        if progress:
+            progress(f'fused frame {f + 1}/{n}')
+    return [(p.astype(np.float64), w.astype(np.float64)) for p, w in out], seq
+
+
+def mpjpe_table(pred, truth) -> dict:
+    """Errors of predicted keypoints (F, 15, 3) against the truth, NaN rows are lost frames."""
+    err = np.linalg.norm(pred - truth, axis=-1) * 1e3
+    ok = np.all(np.isfinite(err), axis=1)
+    e = err[ok]
+    return {
+        'frames': int(len(err)), 'lost_frames': int(np.sum(~ok)),
+        'mpjpe_mm': float(np.mean(e)) if e.size else float('nan'),
+        'median_mm': float(np.median(e)) if e.size else float('nan'),
+        'pck50': float(np.mean(e < 50.0)) if e.size else 0.0,
+        'pck100': float(np.mean(e < 100.0)) if e.size else 0.0,
+        'per_keypoint_mm': {k: float(np.mean(e[:, i])) if e.size else float('nan')
+                            for i, k in enumerate(KEYPOINT_NAMES)},
+        'per_frame_mm': [float(v) for v in np.where(ok, np.nanmean(err, axis=1), np.nan)],
+    }
+
+
+def run_tracker(frames, params: TrackerParams, fps: float):
+    """Track every frame; returns (keypoints (F, 15, 3) with NaN where not tracking, results)."""
+    tracker = Tracker(params)
+    kps = np.full((len(frames), len(KEYPOINT_NAMES), 3), np.nan)
+    results = []
+    for f, (p, w) in enumerate(frames):
+        r = tracker.update(p, w, int(round(f / fps * 1e9)))
+        results.append(r)
+        if r.state == 'tracking' and r.keypoints is not None:
+            kps[f] = r.keypoints
+    return kps, results, tracker
+
+
+def timing_table(results) -> dict:
+    steady = [r for r in results if not r.reinitialised and r.state == 'tracking']
+    if not steady:
+        return {}
+    total = np.array([r.timings_ms['total'] for r in steady])
+    table = {'mean_ms': float(total.mean()), 'median_ms': float(np.median(total)),
+             'p95_ms': float(np.percentile(total, 95)), 'max_ms': float(total.max())}
+    for key in ('em', 'goals', 'ik', 'realign', 'quality'):
+        table[f'{key}_ms'] = float(np.mean([r.timings_ms.get(key, 0.0) for r in steady]))
+    inits = [r.timings_ms['total'] for r in results if r.reinitialised]
+    if inits:
+        table['init_ms'] = float(np.mean(inits))
+    return table
+
+
+def _parse_set(items) -> dict:
+    out = {}
+    for item in items:
+        if '=' not in item:
+            raise ValueError(f'--set expects NAME=VALUE, got {item!r}')
+        name, value = item.split('=', 1)
+        out[name] = yaml.safe_load(value)
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog='python -m blob_tracker.devloop', description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument('seq_dir', type=Path)
+    ap.add_argument('--drop-camera', type=int, default=None)
+    ap.add_argument('--frames', type=int, default=None)
+    ap.add_argument('--silhouettes', action='store_true',
+                    help='fuse the true silhouettes instead of the colour images')
+    ap.add_argument('--set', action='append', default=[], metavar='NAME=VALUE',
+                    help='tracker parameter override (repeatable)')
+    ap.add_argument('--cache', default='/tmp/blob_tracker_cache')
+    ap.add_argument('--json', action='store_true')
+    args = ap.parse_args(argv)
+    params = TrackerParams.from_dict(_parse_set(args.set))
+    t0 = time.perf_counter()
+    frames, seq = fused_frames(args.seq_dir, drop_camera=args.drop_camera, cache_dir=args.cache,
+                               frames=args.frames, silhouettes=args.silhouettes,
+                               progress=None if args.json else
+                               lambda m: print(m, file=sys.stderr, end='\r'))
+    t_fuse = time.perf_counter() - t0
+    truth = read_trc(seq.ground_truth_path).in_metres()[:len(frames)]
+    kps, results, _ = run_tracker(frames, params, seq.fps or 25.0)
+    table = mpjpe_table(kps, truth)
+    table['timing'] = timing_table(results)
+    table['reinitialisations'] = int(sum(r.reinitialised for r in results))
+    table['fit_quality_min'] = float(min(r.fit_quality for r in results))
+    table['fuse_or_cache_s'] = t_fuse
+    if args.json:
+        print(json.dumps(table))
+        return 0
+    print(f'{args.seq_dir}: {table["frames"]} frames, lost {table["lost_frames"]}, '
+          f're-initialisations {table["reinitialisations"]}')
+    print(f'MPJPE {table["mpjpe_mm"]:.1f} mm (median {table["median_mm"]:.1f}), '
+          f'PCK50 {table["pck50"]:.3f}, PCK100 {table["pck100"]:.3f}')
+    for k, v in table['per_keypoint_mm'].items():
+        print(f'  {k:12s} {v:6.1f} mm')
+    for k, v in table['timing'].items():
+        print(f'  {k:10s} {v:6.2f}')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,322 @@
+"""Step ii of the paper: Expectation-Maximization of the blobs on the occupied voxels.
+
+Every voxel ``x_n`` carries its occupancy probability ``w_n`` as a weight. Three E-steps:
+
+- ``'mahalanobis'`` (the paper): each voxel goes to the blob of smallest Mahalanobis distance
+  ``d_k^2 = (x - mu_k)^T Sigma_k^{-1} (x - mu_k)``;
+- ``'hard'``: each voxel goes to the blob of highest Gaussian density
+  ``log N(x | mu_k, Sigma_k) = -(d_k^2 + log det Sigma_k + 3 log 2 pi) / 2`` (classification EM);
+- ``'soft'``: responsibilities ``r_nk`` proportional to ``pi_k N(x | mu_k, Sigma_k)``.
+
+Voxels far from every blob are outliers: an outlier class of constant density ``c`` (fixed for one
+EM run) takes a voxel in the hard modes when no blob's density beats it (in ``'mahalanobis'``
+mode: when ``min_k d_k^2 > gate^2``), and is a mixture component in ``'soft'`` mode. This keeps
+a second person, a shadow or noise from dragging the blobs.
+
+M-step (weighted by ``w_n`` and, in soft mode, ``r_nk``): ``mu_k = sum w x / sum w``,
+``Sigma_k = sum w (x - mu)(x - mu)^T / sum w``, with the covariance's eigenvalues clipped from below
+at ``min_sigma^2`` (the constrained maximum-likelihood estimate, so the likelihood still never
+decreases). A blob that gets fewer than ``min_voxels`` voxels keeps its previous estimate (the
+issue's rule; it does not lower the likelihood either).
+
+What never decreases
+--------------------
+``'soft'``: the weighted mixture log-likelihood ``sum_n w_n log(sum_k pi_k N_k(x_n) + pi_0 c)``.
+``'hard'``: the weighted classification log-likelihood ``sum_n w_n log N_{z_n}(x_n)`` (``log c``
+for outliers). Both are what :class:`EMResult` reports per iteration. The paper's
+``'mahalanobis'`` assignment ignores ``log det Sigma``, so it does not maximise either criterion
+and carries no such guarantee (its classification log-likelihood is still reported).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+
+E_STEPS = ('mahalanobis', 'hard', 'soft')
+_LOG_2PI_3 = 3.0 * math.log(2.0 * math.pi)
+
+
+@dataclass(frozen=True)
+class EMResult:
+    """Outcome of :func:`run_em`.
+
+    Attributes
+    ----------
+    means : ndarray, shape (K, 3)
+        Blob means, m.
+    covs : ndarray, shape (K, 3, 3)
+        Blob covariances, m^2.
+    mix : ndarray, shape (K,)
+        Share of the total voxel weight each blob explains (hard: assigned weight; soft: sum of
+        ``w r``), in [0, 1].
+    counts : ndarray, shape (K,)
+        Voxels assigned to each blob in the last E-step (soft: sum of responsibilities).
+    updated : ndarray of bool, shape (K,)
+        Whether each blob was re-estimated in the last M-step (False: too few voxels).
+    labels : ndarray of int, shape (N,)
+        Hard modes: blob of each voxel in the last E-step, -1 for outliers. Soft: the arg max.
+    log_likelihoods : ndarray, shape (iterations + 1,)
+        The weighted criterion (see the module docstring) before the first and after each
+        iteration, evaluated at the E-step of the following iteration.
+    iterations : int
+    """
+
+    means: np.ndarray
+    covs: np.ndarray
+    mix: np.ndarray
+    counts: np.ndarray
+    updated: np.ndarray
+    labels: np.ndarray
+    log_likelihoods: np.ndarray
+    iterations: int
+
+
+@numba.njit(cache=True)
+def _hard_estep(points, weights, means, inv_covs, logdets, density, log_c, gate2, labels,
+                s0, s1, s2, counts):
+    """Hard E-step and the M-step sums in one pass; returns the classification log-likelihood."""
+    n = points.shape[0]
+    k_count = means.shape[0]
+    for k in range(k_count):
+        s0[k] = 0.0
+        counts[k] = 0.0
+        for a in range(3):
+            s1[k, a] = 0.0
+            for b in range(3):
+                s2[k, a, b] = 0.0
+    total = 0.0
+    for i in range(n):
+        x0 = points[i, 0]
+        x1 = points[i, 1]
+        x2 = points[i, 2]
+        best = 1e300
+        best_k = -1
+        best_d2 = 0.0
+        for k in range(k_count):
+            d0 = x0 - means[k, 0]
+            d1 = x1 - means[k, 1]
+            d2_ = x2 - means[k, 2]
+            L = inv_covs[k]
+            d2 = (L[0, 0] * d0 * d0 + L[1, 1] * d1 * d1 + L[2, 2] * d2_ * d2_
+                  + 2.0 * (L[0, 1] * d0 * d1 + L[0, 2] * d0 * d2_ + L[1, 2] * d1 * d2_))
+            score = d2 + logdets[k] if density else d2
+            if score < best:
+                best = score
+                best_k = k
+                best_d2 = d2
+        w = weights[i]
+        if density:
+            log_n = -0.5 * (best + _LOG_2PI_3)
+            if log_n < log_c:
+                best_k = -1
+                log_n = log_c
+        else:
+            if best_d2 > gate2:
+                best_k = -1
+                log_n = log_c
+            else:
+                log_n = -0.5 * (best_d2 + logdets[best_k] + _LOG_2PI_3)
+        labels[i] = best_k
+        total += w * log_n
+        if best_k >= 0:
+            k = best_k
+            s0[k] += w
+            counts[k] += 1.0
+            s1[k, 0] += w * x0
+            s1[k, 1] += w * x1
+            s1[k, 2] += w * x2
+            s2[k, 0, 0] += w * x0 * x0
+            s2[k, 0, 1] += w * x0 * x1
+            s2[k, 0, 2] += w * x0 * x2
+            s2[k, 1, 1] += w * x1 * x1
+            s2[k, 1, 2] += w * x1 * x2
+            s2[k, 2, 2] += w * x2 * x2
+    for k in range(k_count):
+        s2[k, 1, 0] = s2[k, 0, 1]
+        s2[k, 2, 0] = s2[k, 0, 2]
+        s2[k, 2, 1] = s2[k, 1, 2]
+    return total
+
+
+def _inverse_and_logdet(covs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    sign, logdet = np.linalg.slogdet(covs)
+    if np.any(sign <= 0):
+        raise ValueError('blob covariances must be positive definite')
+    return np.ascontiguousarray(np.linalg.inv(covs)), np.ascontiguousarray(logdet)
+
+
+def clip_covariances(covs: np.ndarray, min_sigma: float) -> np.ndarray:
+    """Covariances with eigenvalues clipped from below at ``min_sigma^2`` (m^2), (K, 3, 3).
+
+    This is the maximum-likelihood covariance under the constraint ``eigenvalues >= min_sigma^2``
+    given the sample covariance, so the M-step keeps its guarantee.
+    """
+    vals, vecs = np.linalg.eigh(0.5 * (covs + np.swapaxes(covs, -1, -2)))
+    vals = np.maximum(vals, min_sigma ** 2)
+    return np.einsum('kij,kj,klj->kil', vecs, vals, vecs)
+
+
+def outlier_log_density(covs: np.ndarray, gate: float) -> float:
+    """Log density ``log c`` of the outlier class: a blob's density at ``gate`` sigmas.
+
+    The blob is a geometric-mean blob of ``covs`` (median log-determinant), so ``c`` does not
+    depend on which blob a voxel is near.
+    """
+    _, logdet = np.linalg.slogdet(covs)
+    return float(-0.5 * (gate ** 2 + np.median(logdet) + _LOG_2PI_3))
+
+
+def _soft_estep(points, weights, means, covs, mix, mix_out, log_c):
+    inv, logdet = _inverse_and_logdet(covs)
+    diff = points[:, None, :] - means[None]
+    d2 = np.einsum('nki,kij,nkj->nk', diff, inv, diff)
+    log_p = np.empty((points.shape[0], means.shape[0] + 1))
+    with np.errstate(divide='ignore'):
+        log_p[:, :-1] = np.log(mix)[None] - 0.5 * (d2 + logdet[None] + _LOG_2PI_3)
+        log_p[:, -1] = math.log(mix_out) + log_c if mix_out > 0 else -np.inf
+    top = np.max(log_p, axis=1, keepdims=True)
+    log_sum = top[:, 0] + np.log(np.sum(np.exp(log_p - top), axis=1))
+    resp = np.exp(log_p - log_sum[:, None])
+    return resp, float(np.sum(weights * log_sum))
+
+
+def run_em(points, weights, means, covs, e_step: str = 'mahalanobis', iterations: int = 3,
+           min_voxels: int = 20, min_sigma: float = 0.01, gate: float = 3.5,
+           tol: float = 1e-4, log_c: float | None = None) -> EMResult:
+    """Fit the blobs to the weighted voxels (paper step ii).
+
+    Parameters
+    ----------
+    points : ndarray, shape (N, 3)
+        Occupied voxel centres, world, m.
+    weights : ndarray, shape (N,)
+        Occupancy probability of each voxel, in [0, 1].
+    means : ndarray, shape (K, 3)
+        Starting blob means (the realigned blobs of the previous step), m.
+    covs : ndarray, shape (K, 3, 3)
+        Starting covariances, m^2, positive definite.
+    e_step : {'mahalanobis', 'hard', 'soft'}
+        See the module docstring; ``'mahalanobis'`` is the paper's.
+    iterations : int
+        Maximum E/M iterations (>= 1).
+    min_voxels : int
+        A blob with fewer voxels (soft: sum of responsibilities) keeps its estimate.
+    min_sigma : float
+        Lower bound of every covariance axis, m (about half a voxel keeps a thin limb alive).
+    gate : float
+        Outlier gate in Mahalanobis units (see the module docstring).
+    tol : float
+        Stop when the criterion rises by less than ``tol`` times the total weight.
+    log_c : float, optional
+        Outlier log density; default :func:`outlier_log_density` of the starting blobs.
+
+    Returns
+    -------
+    EMResult
+    """
+    if e_step not in E_STEPS:
+        raise ValueError(f'e_step must be one of {E_STEPS}, got {e_step!r}')
+    if int(iterations) < 1:
+        raise ValueError(f'iterations must be >= 1, got {iterations}')
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    weights = np.ascontiguousarray(weights, dtype=np.float64)
+    means = np.array(means, dtype=np.float64)
+    covs = np.array(covs, dtype=np.float64)
+    k_count = means.shape[0]
+    if means.shape != (k_count, 3) or covs.shape != (k_count, 3, 3):
+        raise ValueError(f'means must be (K, 3) and covs (K, 3, 3), got {means.shape} and '
+                         f'{covs.shape}')
+    if log_c is None:
+        log_c = outlier_log_density(covs, gate)
+    total_w = float(np.sum(weights))
+    n = points.shape[0]
+    updated = np.zeros(k_count, dtype=bool)
+    history = []
+    if e_step == 'soft':
+        return _run_soft(points, weights, means, covs, int(iterations), min_voxels, min_sigma,
+                         tol, log_c, total_w)
+    labels = np.full(n, -1, dtype=np.int64)
+    s0 = np.zeros(k_count)
+    s1 = np.zeros((k_count, 3))
+    s2 = np.zeros((k_count, 3, 3))
+    counts = np.zeros(k_count)
+    density = e_step == 'hard'
+    it = 0
+    for it in range(1, int(iterations) + 2):
+        inv, logdet = _inverse_and_logdet(covs)
+        crit = _hard_estep(points, weights, means, inv, logdet, density, log_c, gate * gate,
+                           labels, s0, s1, s2, counts)
+        history.append(crit)
+        if it > int(iterations) or (len(history) > 1
+                                    and history[-1] - history[-2] <= tol * max(total_w, 1e-12)):
+            break
+        updated = (counts >= min_voxels) & (s0 > 0.0)
+        if np.any(updated):
+            mu = s1[updated] / s0[updated, None]
+            cov = s2[updated] / s0[updated, None, None] - np.einsum('ki,kj->kij', mu, mu)
+            means[updated] = mu
+            covs[updated] = clip_covariances(cov, min_sigma)
+    iterations_run = len(history) - 1
+    mix = s0 / total_w if total_w > 0 else np.zeros(k_count)
+    return EMResult(means=means, covs=covs, mix=mix, counts=counts.copy(), updated=updated,
+                    labels=labels, log_likelihoods=np.array(history), iterations=iterations_run)
+
+
+def _run_soft(points, weights, means, covs, iterations, min_voxels, min_sigma, tol, log_c,
+              total_w) -> EMResult:
+    k_count = means.shape[0]
+    mix = np.full(k_count, 0.95 / k_count)
+    mix_out = 0.05
+    history = []
+    updated = np.zeros(k_count, dtype=bool)
+    resp = np.zeros((points.shape[0], k_count + 1))
+    for it in range(1, iterations + 2):
+        resp, crit = _soft_estep(points, weights, means, covs, mix, mix_out, log_c)
+        history.append(crit)
+        if it > iterations or (len(history) > 1
+                               and history[-1] - history[-2] <= tol * max(total_w, 1e-12)):
+            break
+        wr = weights[:, None] * resp
+        s0 = wr.sum(axis=0)
+        if total_w > 0:
+            mix = np.maximum(s0[:-1] / total_w, 1e-12)
+            mix_out = s0[-1] / total_w
+        counts = resp[:, :-1].sum(axis=0)
+        updated = (counts >= min_voxels) & (s0[:-1] > 0.0)
+        for k in np.flatnonzero(updated):
+            mu = wr[:, k] @ points / s0[k]
+            d = points - mu
+            cov = (wr[:, k, None] * d).T @ d / s0[k]
+            means[k] = mu
+            covs[k] = clip_covariances(cov[None], min_sigma)[0]
+    counts = resp[:, :-1].sum(axis=0)
+    labels = np.argmax(resp, axis=1)
+    labels[labels == k_count] = -1
+    share = (weights[:, None] * resp[:, :-1]).sum(axis=0) / total_w if total_w > 0 \
+        else np.zeros(k_count)
+    return EMResult(means=means, covs=covs, mix=share, counts=counts, updated=updated,
+                    labels=labels, log_likelihoods=np.array(history),
+                    iterations=len(history) - 1)
+
+
+def explained_share(points, weights, means, covs, gate: float) -> float:
+    """Share of the voxel weight within ``gate`` Mahalanobis units of some blob, in [0, 1].
+
+    The tracker's fit quality: it looks at the voxels, not at the solver's residual.
+    """
+    total = float(np.sum(weights))
+    if total <= 0.0 or means.shape[0] == 0:
+        return 0.0
+    inv, logdet = _inverse_and_logdet(np.asarray(covs, dtype=np.float64))
+    k_count = means.shape[0]
+    labels = np.empty(points.shape[0], dtype=np.int64)
+    s0 = np.zeros(k_count)
+    _hard_estep(np.ascontiguousarray(points), np.ascontiguousarray(weights),
+                np.ascontiguousarray(means, dtype=np.float64), inv, logdet, False, 0.0,
+                gate * gate, labels, s0, np.zeros((k_count, 3)), np.zeros((k_count, 3, 3)),
+                np.zeros(k_count))
+    return float(np.sum(s0) / total)

@@ -1,0 +1,200 @@
+"""Step iii, first phase: goal positions of the joints from the blobs (the paper's Algorithm 2).
+
+Each ``'bone'`` blob is a virtual spring on its bone: the blob's mean pulls the bone's attachment
+point and the blob's main axis pulls the bone's direction. The joints are the bones' end points
+(base: the end point of the parent frame, tip: the bone's own end point), shared between a bone
+and its children. Algorithm 2, for every bone, with the current goals of its base ``B`` and tip
+``T``, its blob's mean ``mu`` and main axis ``v`` (oriented like ``T - B``) and its length ``l``:
+
+1. the tip goal turns about the base onto the blob axis: ``T = B + l v``;
+2. base and tip translate together by the part of ``mu - (B + alpha v)`` perpendicular to the
+   bone (the projection error of the mean onto the bone), plus ``along_gain`` times the part along
+   it (``alpha``: the blob's attachment point along the bone);
+3. the base goal turns about the tip onto the blob axis: ``B = T - l v`` (with one axis per blob
+   this keeps the bone on the axis after step 2);
+4. the goals that several bones propose for one joint (a bone's tip, its children's bases) are
+   merged into their weighted mean;
+
+repeated while the goals still move (sum of squared displacements above ``tol_m^2``), at most
+``max_iterations`` times. A blob whose covariance is nearly isotropic in the plane of its two
+largest axes (``ratio < min_axis_ratio``) has no reliable main axis: its bone keeps its current
+direction and only translates. A blob that EM could not update (too few voxels) gives no goal.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from blob_tracker.blobs import BlobLayout
+from skeleton_ik.model import ROOT_NAME, SkeletonModel
+
+
+@dataclass(frozen=True)
+class GoalSet:
+    """Goals for the CCD solver.
+
+    Attributes
+    ----------
+    keys : tuple of str
+        Goal keys of :meth:`skeleton_ik.ccd.CCDSolver.solve`: joint names (their end points) or
+        ``'root'``.
+    positions : ndarray, shape (m, 3)
+        Goal positions, world, m.
+    weights : ndarray, shape (m,)
+        Sum of the weights of the blobs that proposed each goal.
+    iterations : int
+        Algorithm 2 iterations run.
+    """
+
+    keys: tuple
+    positions: np.ndarray
+    weights: np.ndarray
+    iterations: int
+
+    def as_dict(self) -> dict:
+        return {k: p for k, p in zip(self.keys, self.positions, strict=True)}
+
+
+@dataclass(frozen=True)
+class BoneTable:
+    """The bones that carry ``'bone'`` blobs, as frame rows of the forward-kinematics arrays."""
+
+    blob_index: np.ndarray   # (b,) blob of each bone
+    base_frame: np.ndarray   # (b,) FK row of the bone's base (its parent's end point)
+    tip_frame: np.ndarray    # (b,) FK row of the bone's tip (its own end point)
+    lengths: np.ndarray      # (b,) bone lengths, m
+    alphas: np.ndarray       # (b,) attachment point along the bone, m
+
+
+def bone_table(model: SkeletonModel, layout: BlobLayout) -> BoneTable:
+    """Bones of the ``'bone'`` blobs; ValueError names a blob on a bone it cannot pull.
+
+    A bone's base must be its parent's end point (zero pivot offset), which holds for every bone
+    with a length in the default model (the offsets sit on zero-length shoulder and hip joints).
+    """
+    rows = []
+    for k in np.flatnonzero(layout.is_bone):
+        j = int(layout.joints[k])
+        name = layout.names[k]
+        if model.lengths[j] <= 0.0:
+            raise ValueError(f'blob "{name}" is on joint "{model.joint_names[j]}", which has no '
+                             'bone (length 0)')
+        if np.any(model.offsets[j] != 0.0):
+            raise ValueError(f'blob "{name}": joint "{model.joint_names[j]}" has a pivot offset; '
+                             'its base is not a joint end point')
+        rows.append((k, model.parents[j] + 1, j + 1, model.lengths[j], layout.attach[k, 0]))
+    if not rows:
+        z = np.zeros(0, dtype=np.int64)
+        return BoneTable(z, z, z, np.zeros(0), np.zeros(0))
+    a = list(zip(*rows, strict=True))
+    return BoneTable(blob_index=np.array(a[0], dtype=np.int64),
+                     base_frame=np.array(a[1], dtype=np.int64),
+                     tip_frame=np.array(a[2], dtype=np.int64), lengths=np.array(a[3], float),
+                     alphas=np.array(a[4], float))
+
+
+def main_axes(covs) -> tuple[np.ndarray, np.ndarray]:
+    """Unit main axis of each covariance and the ratio of its two largest standard deviations.
+
+    Returns
+    -------
+    axes : ndarray, shape (K, 3)
+    ratios : ndarray, shape (K,)
+        ``sigma_1 / sigma_2`` (>= 1).
+    """
+    vals, vecs = np.linalg.eigh(np.asarray(covs))
+    vals = np.maximum(vals, 1e-18)
+    return vecs[..., :, 2], np.sqrt(vals[..., 2] / vals[..., 1])
+
+
+def compute_goals(model: SkeletonModel, bones: BoneTable, joint_positions, means, covs,
+                  usable, blob_weights=None, min_axis_ratio: float = 1.3,
+                  along_gain: float = 0.5, tol_m: float = 1e-3, max_iterations: int = 10
+                  ) -> GoalSet:
+    """Algorithm 2: goal positions of the joints from the blobs (see the module docstring).
+
+    Parameters
+    ----------
+    model : SkeletonModel
+    bones : BoneTable
+        From :func:`bone_table`.
+    joint_positions : ndarray, shape (n + 1, 3)
+        Current end points of every frame (``FKResult.joint_positions``), m: the starting goals.
+    means : ndarray, shape (K, 3)
+        Blob means after EM, m.
+    covs : ndarray, shape (K, 3, 3)
+        Blob covariances after EM, m^2.
+    usable : ndarray of bool, shape (K,)
+        Blobs that EM re-estimated from enough voxels.
+    blob_weights : ndarray, shape (K,), optional
+        Merge weight of each blob (default 1).
+    min_axis_ratio : float
+        Below this ``sigma_1 / sigma_2`` a blob's axis is not used (step 1 and 3 skipped).
+    along_gain : float
+        Share of the along-bone error of step 2 that is corrected, in [0, 1].
+    tol_m : float
+        Stop when the goals moved by less than this (root of the sum of squares), m.
+    max_iterations : int
+
+    Returns
+    -------
+    GoalSet
+        Only the joints some usable blob proposed a goal for.
+    """
+    pos = np.asarray(joint_positions, dtype=float)
+    active = np.asarray(usable, dtype=bool)[bones.blob_index]
+    if not np.any(active):
+        return GoalSet(keys=(), positions=np.zeros((0, 3)), weights=np.zeros(0), iterations=0)
+    bi = bones.blob_index[active]
+    base_f = bones.base_frame[active]
+    tip_f = bones.tip_frame[active]
+    lengths = bones.lengths[active]
+    alphas = bones.alphas[active]
+    w = np.ones(bi.size) if blob_weights is None else np.asarray(blob_weights, float)[bi]
+    mu = np.asarray(means, dtype=float)[bi]
+    axes, ratios = main_axes(np.asarray(covs, dtype=float)[bi])
+    use_axis = ratios >= min_axis_ratio
+    frames = np.unique(np.concatenate([base_f, tip_f]))
+    goals = pos.copy()
+    iterations = 0
+    for _ in range(int(max_iterations)):
+        iterations += 1
+        B = goals[base_f]
+        T = goals[tip_f]
+        bone = T - B
+        norm = np.linalg.norm(bone, axis=1, keepdims=True)
+        current = np.where(norm > 1e-9, bone / np.maximum(norm, 1e-12), axes)
+        sign = np.where(np.sum(axes * current, axis=1, keepdims=True) < 0.0, -1.0, 1.0)
+        v = np.where(use_axis[:, None], axes * sign, current)
+        # 1. the tip turns about the base onto the blob axis
+        T = B + lengths[:, None] * v
+        # 2. translate by the projection error of the mean onto the bone (and part of the
+        #    along-bone error of the attachment point)
+        err = mu - (B + alphas[:, None] * v)
+        along = np.sum(err * v, axis=1, keepdims=True)
+        shift = err - along * v + along_gain * along * v
+        B = B + shift
+        T = T + shift
+        # 3. the base turns about the tip onto the blob axis
+        B = T - lengths[:, None] * v
+        # 4. merge the proposals for each joint (a bone's tip, its children's bases)
+        acc = np.zeros_like(goals)
+        wsum = np.zeros(goals.shape[0])
+        np.add.at(acc, base_f, w[:, None] * B)
+        np.add.at(acc, tip_f, w[:, None] * T)
+        np.add.at(wsum, base_f, w)
+        np.add.at(wsum, tip_f, w)
+        new = goals.copy()
+        new[frames] = acc[frames] / wsum[frames, None]
+        moved = float(np.sum((new - goals) ** 2))
+        goals = new
+        if moved < tol_m ** 2:
+            break
+    wsum = np.zeros(goals.shape[0])
+    np.add.at(wsum, base_f, w)
+    np.add.at(wsum, tip_f, w)
+    keys = tuple(ROOT_NAME if f == 0 else model.joint_names[f - 1] for f in frames)
+    return GoalSet(keys=keys, positions=goals[frames], weights=wsum[frames],
+                   iterations=iterations)

@@ -1,0 +1,190 @@
+"""Automatic initialisation (the paper's step i is manual; this goes past it).
+
+From one frame's occupied voxels, with no hand adjustment:
+
+1. **Find the person**: the occupied voxels are binned into cells of ``cell_m`` (default 4 cm),
+   the cells are labelled into 26-connected components and the component with the largest
+   occupancy weight wins, provided it is at least ``min_height_m`` tall (a person, not a
+   speck or a shadow).
+2. **Subject size**: the height ``H`` is the component's vertical extent (top of the head to the
+   soles); the skeleton is the default model scaled to ``H`` (``SkeletonModel.scaled``).
+3. **Facing direction**: the lateral axis is the main horizontal axis of the voxels at shoulder
+   height (0.70-0.82 ``H``), where the shoulders make the body widest; front and back are told
+   apart by the feet, which reach forward of the ankles: the centroid of the voxels below
+   0.045 ``H`` lies in front of the centroid of the shins (0.10-0.22 ``H``).
+4. **Start pose**: upright, facing that way, root (pelvis) above the centroid of the voxels at hip
+   height, legs straight and a little apart, arms hanging a little away from the trunk. The
+   tracker then runs steps ii-iv on the frame until the fit settles, and measures the blob sizes
+   from the fitted voxels.
+
+Supported starting poses: a person standing upright (walking, standing, the start of most
+dances) with the arms anywhere from hanging down to a T pose, feet visible on the floor. Not
+supported: lying, sitting, crouching, or a handstand (the vertical extent is not the height and
+"upright" is wrong), and starts where the person touches another large object (it joins their
+component). When the feet cannot tell front from back (both feet hidden, or a component shorter
+than the feet band), the facing is taken as the one that makes the torso's depth axis point away
+from the centroid of the arms' voxels below the shoulders, which is a guess; tracking then
+corrects a wrong guess only if the motion makes it obvious.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import ndimage
+
+from skeleton_ik.model import SkeletonModel
+from skeleton_ik.pose import Pose
+
+
+@dataclass(frozen=True)
+class PersonEstimate:
+    """What one frame tells about the subject.
+
+    Attributes
+    ----------
+    mask : ndarray of bool, shape (N,)
+        The voxels of the person's component.
+    height_m : float
+        Standing height, m.
+    floor_z : float
+        Height of the soles (lowest voxel's bottom face), m.
+    forward : ndarray, shape (3,)
+        Unit facing direction (horizontal), world.
+    center_xy : ndarray, shape (2,)
+        Horizontal position of the hip-height voxels' centroid, m.
+    facing_from_feet : bool
+        Whether the feet decided front from back (else the arm-side fallback guessed).
+    """
+
+    mask: np.ndarray
+    height_m: float
+    floor_z: float
+    forward: np.ndarray
+    center_xy: np.ndarray
+    facing_from_feet: bool
+
+
+def person_component(points, weights, cell_m: float = 0.04, min_height_m: float = 0.8,
+                     min_weight: float = 50.0) -> np.ndarray | None:
+    """Mask (N,) of the voxels of the heaviest connected cluster, or None if none is a person.
+
+    Parameters
+    ----------
+    points : ndarray, shape (N, 3)
+        Occupied voxel centres, m.
+    weights : ndarray, shape (N,)
+        Occupancy probabilities.
+    cell_m : float
+        Cell size for the connectivity, m: voxels closer than about a cell are connected.
+    min_height_m : float
+        A component shorter than this is not a person.
+    min_weight : float
+        Nor is one with less total occupancy weight (about a voxel count).
+    """
+    if points.shape[0] == 0:
+        return None
+    lo = points.min(axis=0)
+    idx = np.floor((points - lo) / cell_m).astype(np.int64)
+    shape = idx.max(axis=0) + 1
+    if np.prod(shape) > 64_000_000:
+        # Far-apart clusters would need a huge dense array: keep the cells near the weighted
+        # median (the bulk of the occupancy), which is where a person would be.
+        centre = np.median(points, axis=0)
+        keep = np.all(np.abs(points - centre) < 2.5, axis=1)
+        sub = person_component(points[keep], weights[keep], cell_m, min_height_m, min_weight)
+        if sub is None:
+            return None
+        out = np.zeros(points.shape[0], dtype=bool)
+        out[np.flatnonzero(keep)[sub]] = True
+        return out
+    occ = np.zeros(tuple(shape), dtype=bool)
+    occ[idx[:, 0], idx[:, 1], idx[:, 2]] = True
+    labels, count = ndimage.label(occ, structure=np.ones((3, 3, 3), dtype=bool))
+    if count == 0:
+        return None
+    point_labels = labels[idx[:, 0], idx[:, 1], idx[:, 2]]
+    mass = np.bincount(point_labels, weights=weights, minlength=count + 1)
+    mass[0] = 0.0
+    for label in np.argsort(mass)[::-1]:
+        if label == 0 or mass[label] < min_weight:
+            return None
+        mask = point_labels == label
+        z = points[mask, 2]
+        if z.max() - z.min() >= min_height_m:
+            return mask
+    return None
+
+
+def _band(points, z0, h, lo, hi):
+    z = points[:, 2] - z0
+    return points[(z >= lo * h) & (z <= hi * h)]
+
+
+def estimate_person(points, weights, voxel_size_m: float, cell_m: float = 0.04,
+                    min_height_m: float = 0.8) -> PersonEstimate | None:
+    """Steps 1-3 of the module docstring; None when no person-like cluster is found."""
+    mask = person_component(points, weights, cell_m, min_height_m)
+    if mask is None:
+        return None
+    p = points[mask]
+    floor_z = float(p[:, 2].min() - 0.5 * voxel_size_m)
+    height = float(p[:, 2].max() + 0.5 * voxel_size_m - floor_z)
+    shoulders = _band(p, floor_z, height, 0.70, 0.82)
+    if shoulders.shape[0] < 3:
+        shoulders = p
+    xy = shoulders[:, :2] - shoulders[:, :2].mean(axis=0)
+    _, vecs = np.linalg.eigh(xy.T @ xy)
+    lateral = vecs[:, 1]
+    forward = np.array([-lateral[1], lateral[0]])
+    feet = _band(p, floor_z, height, 0.0, 0.045)
+    shins = _band(p, floor_z, height, 0.10, 0.22)
+    from_feet = feet.shape[0] >= 5 and shins.shape[0] >= 5
+    if from_feet:
+        lead = float((feet[:, :2].mean(axis=0) - shins[:, :2].mean(axis=0)) @ forward)
+        from_feet = abs(lead) > 0.25 * voxel_size_m
+    if from_feet:
+        sign = 1.0 if lead > 0 else -1.0
+    else:
+        arms = _band(p, floor_z, height, 0.45, 0.70)
+        trunk = shoulders[:, :2].mean(axis=0)
+        lead = float((arms[:, :2].mean(axis=0) - trunk) @ forward) if arms.shape[0] else 0.0
+        sign = 1.0 if lead >= 0 else -1.0
+    forward = sign * forward
+    hips = _band(p, floor_z, height, 0.45, 0.58)
+    center = (hips if hips.shape[0] else p)[:, :2].mean(axis=0)
+    return PersonEstimate(mask=mask, height_m=height, floor_z=floor_z,
+                          forward=np.array([forward[0], forward[1], 0.0]), center_xy=center,
+                          facing_from_feet=bool(from_feet))
+
+
+def start_pose(model: SkeletonModel, estimate: PersonEstimate, arm_abduction: float = 0.25,
+               leg_abduction: float = 0.05) -> Pose:
+    """Step 4: the upright start pose of a model already scaled to the subject.
+
+    The root is placed so that the straight legs end an ankle height (4.5 % of the height, the
+    anthropometric ankle height) above the floor.
+    """
+    f = estimate.forward / np.linalg.norm(estimate.forward)
+    up = np.array([0.0, 0.0, 1.0])
+    left = np.cross(up, f)
+    R = np.column_stack([f, left, up])
+    angles = model.zero_angles()
+    for name, value in (('l_shoulder_abduction', arm_abduction),
+                        ('r_shoulder_abduction', arm_abduction),
+                        ('l_hip_abduction', leg_abduction), ('r_hip_abduction', leg_abduction),
+                        ('l_elbow_flexion', 0.15), ('r_elbow_flexion', 0.15)):
+        if name in model.joint_names:
+            angles[model.joint_index(name)] = value
+    angles = model.clamp(angles)
+    leg = 0.0
+    for name in ('l_hip_rotation', 'l_knee_flexion'):
+        if name in model.joint_names:
+            leg += float(model.lengths[model.joint_index(name)])
+    hip_drop = 0.0
+    if 'l_hip_flexion' in model.joint_names:
+        hip_drop = -float(model.offsets[model.joint_index('l_hip_flexion')][2])
+    z = estimate.floor_z + 0.045 * estimate.height_m + leg * np.cos(leg_abduction) + hip_drop
+    t = np.array([estimate.center_xy[0], estimate.center_xy[1], z])
+    return Pose.for_model(model, angles=angles, root_translation=t, root_rotation=R)

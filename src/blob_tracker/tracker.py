@@ -1,0 +1,513 @@
+"""The tracking algorithm of section III-C (steps i-iv), with what the paper leaves out.
+
+Per frame (:meth:`Tracker.update`)::
+
+    start pose  = motion-model prediction (or the last pose)
+    blobs       = realigned to the start pose                  (eqs. 17, 18)
+    repeat `repeats` times:
+        ii   EM of the blobs on the voxels near the skeleton    (blob_tracker.em)
+        iii  goals from the blobs (Algorithm 2)                 (blob_tracker.goals)
+             + CCD inverse kinematics, root included            (skeleton_ik.ccd, eqs. 14-16)
+        iv   blobs realigned to the bones                       (eqs. 17, 18)
+    fit quality = share of the voxel weight near the skeleton that the blobs explain
+
+Initialisation is the paper's saved pose and blob file (:meth:`Tracker.load_initial`, mechanism
+(a)) or automatic (:mod:`blob_tracker.init`, mechanism (b)) on the first frame with a person.
+When the fit quality stays below ``lost_threshold`` for ``lost_frames`` frames the track is
+declared lost and the next frame re-initialises automatically.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from blob_tracker.blobs import (
+    Blob,
+    BlobLayout,
+    check_points,
+    default_layout,
+    realign,
+    sigmas_in_bone_frames,
+)
+from blob_tracker.em import E_STEPS, EMResult, explained_share, run_em
+from blob_tracker.goals import bone_table, compute_goals
+from blob_tracker.init import estimate_person, start_pose
+from blob_tracker.motion import ConstantVelocity
+from skeleton_ik.ccd import CCDSolver
+from skeleton_ik.fk import FKResult, forward_kinematics
+from skeleton_ik.model import SkeletonModel, load_model
+from skeleton_ik.pose import Pose, load_pose, save_pose
+
+STATES = ('searching', 'tracking', 'lost')
+
+
+@dataclass(frozen=True)
+class TrackerParams:
+    """Every parameter of the tracker (units in brackets, defaults measured on the synthetic walk).
+
+    Attributes
+    ----------
+    e_step : str
+        EM assignment: ``'mahalanobis'`` (the paper: smallest Mahalanobis distance), ``'hard'``
+        (highest density) or ``'soft'`` (responsibilities). Default ``'mahalanobis'``.
+    em_iterations : int
+        EM iterations per repeat (>= 1). Default 2.
+    repeats : int
+        Steps ii-iv per frame (>= 1). Default 3.
+    eta : float
+        CCD attenuation coefficient of eq. 15, in (0, 1]. Default 0.3 (the paper's).
+    ccd_iterations : int
+        Cap on CCD sweeps per solve. Default 60.
+    min_voxels : int
+        A blob with fewer voxels keeps its previous estimate [voxels]. Default 15.
+    min_sigma_m : float
+        Lower bound of every blob axis in EM [m]. Default 0.012.
+    gate : float
+        Outlier gate of EM and of the fit quality [Mahalanobis units]. Default 3.5.
+    occupancy_threshold : float
+        Voxels with a lower occupancy probability are ignored, in [0, 1). Default 0.5.
+    voxel_size_m : float
+        Edge of the grid's voxels [m]. Default 0.02.
+    crop_margin_m : float
+        Voxels farther than this from the box around the predicted skeleton are ignored while
+        tracking [m]. Default 0.3.
+    goal_min_axis_ratio : float
+        Algorithm 2 ignores the main axis of a blob whose two largest axes have a smaller ratio.
+        Default 1.3.
+    goal_along_gain : float
+        Share of the along-bone error corrected by Algorithm 2 step 2, in [0, 1]. Default 0.5.
+    goal_tol_m : float
+        Algorithm 2 stops when the goals move less than this [m]. Default 0.001.
+    goal_iterations : int
+        Cap on Algorithm 2 iterations. Default 10.
+    motion_model : bool
+        Start each frame from the damped constant-velocity prediction (:mod:`.motion`) instead
+        of the last pose. Default True.
+    motion_damping : float
+        Share of the last velocity carried over, in [0, 1]. Default 0.5.
+    lost_threshold : float
+        Fit quality below which a frame counts as badly fitted, in [0, 1]. Default 0.6.
+    lost_frames : int
+        Consecutive badly fitted frames that declare the track lost. Default 3.
+    init_repeats : int
+        Steps ii-iv run on the initialisation frame. Default 30.
+    min_person_height_m : float
+        Automatic initialisation ignores clusters shorter than this [m]. Default 0.8.
+    cluster_cell_m : float
+        Cell of the connectivity analysis that finds the person [m]. Default 0.04.
+    estimate_blob_sizes : bool
+        Measure the blob axes from the fitted voxels at initialisation. Default True.
+    pelvis_keypoint_height : float
+        Height of the reported ``pelvis`` keypoint above the hip-joint line, as a share of the
+        subject's height. The skeleton's root is the mid-point of the hip joints; motion-capture
+        conventions (CMU's ``Hips``, the ground truth of the synthetic sequences) put the pelvis
+        marker higher. Default 0.07.
+    """
+
+    e_step: str = 'mahalanobis'
+    em_iterations: int = 2
+    repeats: int = 3
+    eta: float = 0.3
+    ccd_iterations: int = 60
+    min_voxels: int = 15
+    min_sigma_m: float = 0.012
+    gate: float = 3.5
+    occupancy_threshold: float = 0.5
+    voxel_size_m: float = 0.02
+    crop_margin_m: float = 0.3
+    goal_min_axis_ratio: float = 1.3
+    goal_along_gain: float = 0.5
+    goal_tol_m: float = 0.001
+    goal_iterations: int = 10
+    motion_model: bool = True
+    motion_damping: float = 0.5
+    lost_threshold: float = 0.6
+    lost_frames: int = 3
+    init_repeats: int = 30
+    min_person_height_m: float = 0.8
+    cluster_cell_m: float = 0.04
+    estimate_blob_sizes: bool = True
+    pelvis_keypoint_height: float = 0.07
+
+    def __post_init__(self):
+        if self.e_step not in E_STEPS:
+            raise ValueError(f'TrackerParams.e_step must be one of {E_STEPS}, got '
+                             f'{self.e_step!r}')
+        for name in ('em_iterations', 'repeats', 'ccd_iterations', 'goal_iterations',
+                     'lost_frames', 'init_repeats'):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+                raise ValueError(f'TrackerParams.{name} must be an integer >= 1, got {value!r}')
+        if isinstance(self.min_voxels, bool) or not isinstance(self.min_voxels, (int, np.integer)) \
+                or self.min_voxels < 0:
+            raise ValueError(f'TrackerParams.min_voxels must be an integer >= 0, '
+                             f'got {self.min_voxels!r}')
+        positive = ('min_sigma_m', 'gate', 'voxel_size_m', 'goal_min_axis_ratio', 'goal_tol_m',
+                    'min_person_height_m', 'cluster_cell_m')
+        for name in positive:
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and not isinstance(value, bool)
+                    and math.isfinite(value) and value > 0):
+                raise ValueError(f'TrackerParams.{name} must be a positive number, '
+                                 f'got {value!r}')
+        unit = ('goal_along_gain', 'motion_damping', 'lost_threshold')
+        for name in unit:
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and 0.0 <= value <= 1.0):
+                raise ValueError(f'TrackerParams.{name} must be in [0, 1], got {value!r}')
+        if not (isinstance(self.eta, (int, float)) and 0.0 < self.eta <= 1.0):
+            raise ValueError(f'TrackerParams.eta must be in (0, 1], got {self.eta!r}')
+        if not (isinstance(self.occupancy_threshold, (int, float))
+                and 0.0 <= self.occupancy_threshold < 1.0):
+            raise ValueError('TrackerParams.occupancy_threshold must be in [0, 1), got '
+                             f'{self.occupancy_threshold!r}')
+        for name in ('crop_margin_m', 'pelvis_keypoint_height'):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+                raise ValueError(f'TrackerParams.{name} must be a number >= 0, got {value!r}')
+        for name in ('motion_model', 'estimate_blob_sizes'):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f'TrackerParams.{name} must be true or false, '
+                                 f'got {getattr(self, name)!r}')
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict | None) -> TrackerParams:
+        """Build from a mapping (e.g. a YAML section); ValueError names an unknown key."""
+        data = dict(data or {})
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ValueError(f'unknown tracker parameters {unknown}; known: {sorted(known)}')
+        return cls(**data)
+
+
+@dataclass(frozen=True, eq=False)
+class TrackResult:
+    """What the tracker reports for one frame.
+
+    Attributes
+    ----------
+    stamp_ns : int
+        The grid's stamp, ns.
+    state : str
+        ``'searching'`` (no person yet), ``'tracking'``, ``'lost'`` (re-initialising).
+    pose : Pose or None
+        Root and joint angles (None unless tracking).
+    keypoints : ndarray, shape (15, 3) or None
+        ``occ_msgs_py.topics.KEYPOINT_NAMES`` order, world, m.
+    joint_positions : ndarray, shape (J + 1, 3) or None
+        Root and every joint's end point, m (for drawing bones).
+    bones : list of (ndarray (3,), ndarray (3,)) or None
+        Start and end of every bone with a length, m.
+    blobs : list of Blob or None
+        The blobs realigned to the final pose (ellipsoid markers).
+    fit_quality : float
+        Share of the occupancy weight near the skeleton explained by the blobs, [0, 1].
+    reinitialised : bool
+        True on a frame where the model was (re)initialised.
+    timings_ms : dict of str to float
+        ``'em'``, ``'goals'``, ``'ik'``, ``'realign'``, ``'init'``, ``'total'``, ms.
+    """
+
+    stamp_ns: int
+    state: str
+    pose: Pose | None = None
+    keypoints: np.ndarray | None = None
+    joint_positions: np.ndarray | None = None
+    bones: list | None = None
+    blobs: list | None = None
+    fit_quality: float = 0.0
+    reinitialised: bool = False
+    timings_ms: dict = field(default_factory=dict)
+
+
+def subject_model(base: SkeletonModel, height_m: float, pelvis_keypoint_height: float
+                  ) -> SkeletonModel:
+    """The base model scaled to a subject of ``height_m``, pelvis keypoint raised (see params)."""
+    model = base.scaled(height_m)
+    if 'pelvis' in model.keypoint_names and pelvis_keypoint_height > 0:
+        k = model.keypoint_index('pelvis')
+        offsets = np.array(model.keypoint_offsets)
+        if model.keypoint_frames[k] == -1:
+            offsets[k] = [0.0, 0.0, pelvis_keypoint_height * height_m]
+            model = dataclasses.replace(model, keypoint_offsets=offsets)
+    return model
+
+
+class _Timer:
+    def __init__(self):
+        self.ms: dict[str, float] = {}
+
+    def add(self, key: str, t0: float) -> float:
+        t1 = time.perf_counter()
+        self.ms[key] = self.ms.get(key, 0.0) + 1e3 * (t1 - t0)
+        return t1
+
+
+class Tracker:
+    """Frame-by-frame tracker of one person in an occupancy grid.
+
+    Parameters
+    ----------
+    params : TrackerParams, optional
+    model : SkeletonModel, optional
+        The skeleton; None loads the default adult model. Automatic initialisation scales it to
+        the subject.
+    """
+
+    def __init__(self, params: TrackerParams | None = None, model: SkeletonModel | None = None):
+        self.params = params if params is not None else TrackerParams()
+        self.base_model = model if model is not None else load_model()
+        self.state = 'searching'
+        self.model: SkeletonModel | None = None
+        self.layout: BlobLayout | None = None
+        self.pose: Pose | None = None
+        self._solver: CCDSolver | None = None
+        self._bones = None
+        self._motion: ConstantVelocity | None = None
+        self._bad_frames = 0
+        self._pending: tuple | None = None
+
+    # --- set-up -----------------------------------------------------------------------------
+    def _install(self, model: SkeletonModel, layout: BlobLayout, pose: Pose) -> None:
+        p = self.params
+        self.model = model
+        self.layout = layout
+        self.pose = pose
+        self._solver = CCDSolver(model, eta=p.eta, max_iterations=p.ccd_iterations,
+                                 stall_iterations=max(5, p.ccd_iterations // 4))
+        self._bones = bone_table(model, layout)
+        self._motion = ConstantVelocity(model, p.motion_damping)
+        self._motion.observe(pose)
+        self._bad_frames = 0
+
+    def load_initial(self, pose_file: os.PathLike | str, blob_file: os.PathLike | str | None
+                     = None) -> None:
+        """The paper's initialisation (a): a saved pose and, optionally, a blob file.
+
+        The blob file (written by :meth:`save_initial`) also holds the subject's bone lengths, so
+        the pose is read against the subject's model; without it the default blobs of the base
+        model are used. The next :meth:`update` tracks from this pose (no automatic start).
+        """
+        model = self.base_model
+        layout = None
+        if blob_file is not None:
+            path = Path(blob_file)
+            try:
+                data = yaml.safe_load(path.read_text())
+            except OSError as exc:
+                raise ValueError(f'{path}: cannot read blob file: {exc}') from None
+            except yaml.YAMLError as exc:
+                raise ValueError(f'{path}: not valid YAML: {exc}') from None
+            if not isinstance(data, dict):
+                raise ValueError(f'{path}: expected a mapping at the top level')
+            if 'height_m' in data:
+                model = model.scaled(float(data['height_m']))
+            if 'lengths' in data:
+                if not isinstance(data['lengths'], dict):
+                    raise ValueError(f'{path}: "lengths" must map joint names to metres')
+                try:
+                    model = model.with_bone_lengths(data['lengths'])
+                except ValueError as exc:
+                    raise ValueError(f'{path}: {exc}') from None
+            model = subject_model(model, model.height_m, self.params.pelvis_keypoint_height)
+            layout = BlobLayout.from_dict(data, model, source=str(path))
+        pose = load_pose(pose_file, model)
+        if layout is None:
+            layout = default_layout(model)
+        self._install(model, layout, pose)
+        self.state = 'tracking'
+        self._pending = ('loaded',)
+
+    def save_initial(self, pose_file: os.PathLike | str, blob_file: os.PathLike | str) -> None:
+        """Write the pose and blobs (and the subject's dimensions) for :meth:`load_initial`."""
+        if self.pose is None or self.model is None or self.layout is None:
+            raise ValueError('nothing to save: the tracker has no pose yet')
+        save_pose(pose_file, self.pose, self.model)
+        data = {'height_m': self.model.height_m,
+                'lengths': {n: float(v) for n, v in zip(self.model.joint_names,
+                                                         self.model.lengths, strict=True)}}
+        data.update(self.layout.to_dict(self.model))
+        path = Path(blob_file)
+        tmp = path.with_name(path.name + '.part')
+        tmp.write_text('# occ_mocap blob file: subject height and bone lengths (m), blobs '
+                       '(attach point in the bone frame, axis sigmas, m)\n'
+                       + yaml.safe_dump(data, sort_keys=False, default_flow_style=None))
+        os.replace(tmp, path)
+
+    def reset(self) -> None:
+        """Forget the person: the next frame initialises automatically."""
+        self.state = 'searching'
+        self.model = self.layout = self.pose = None
+        self._pending = None
+
+    # --- the fit ----------------------------------------------------------------------------
+    def _em(self, points, weights, means, covs) -> EMResult:
+        p = self.params
+        return run_em(points, weights, means, covs, e_step=p.e_step, iterations=p.em_iterations,
+                      min_voxels=p.min_voxels, min_sigma=p.min_sigma_m, gate=p.gate)
+
+    def _fit(self, points, weights, pose: Pose, repeats: int, timer: _Timer):
+        """Steps ii-iv ``repeats`` times from ``pose``; returns (pose, fk, means, covs, em)."""
+        p = self.params
+        t = time.perf_counter()
+        fk = forward_kinematics(self.model, pose)
+        means, covs = realign(self.layout, fk.pivot_positions, fk.joint_rotations)
+        t = timer.add('realign', t)
+        em = None
+        for _ in range(repeats):
+            em = self._em(points, weights, means, covs)
+            t = timer.add('em', t)
+            goals = compute_goals(self.model, self._bones, fk.joint_positions, em.means,
+                                  em.covs, em.updated, min_axis_ratio=p.goal_min_axis_ratio,
+                                  along_gain=p.goal_along_gain, tol_m=p.goal_tol_m,
+                                  max_iterations=p.goal_iterations)
+            t = timer.add('goals', t)
+            if goals.keys:
+                ik = self._solver.solve(pose, goals.as_dict(), weights=goals.weights,
+                                        solve_root=True)
+                pose = ik.pose
+            t = timer.add('ik', t)
+            fk = forward_kinematics(self.model, pose)
+            means, covs = realign(self.layout, fk.pivot_positions, fk.joint_rotations)
+            t = timer.add('realign', t)
+        return pose, fk, means, covs, em
+
+    def _initialise(self, points, weights, timer: _Timer) -> bool:
+        """Automatic initialisation (mechanism (b), :mod:`blob_tracker.init`)."""
+        p = self.params
+        t = time.perf_counter()
+        est = estimate_person(points, weights, p.voxel_size_m, p.cluster_cell_m,
+                              p.min_person_height_m)
+        if est is None:
+            timer.add('init', t)
+            return False
+        model = subject_model(self.base_model, est.height_m, p.pelvis_keypoint_height)
+        layout = default_layout(model)
+        pose = start_pose(model, est)
+        self._install(model, layout, pose)
+        pts, w = points[est.mask], weights[est.mask]
+        sub = _Timer()
+        half = max(1, p.init_repeats // 2)
+        pose, fk, means, covs, em = self._fit(pts, w, pose, half, sub)
+        if p.estimate_blob_sizes and em is not None:
+            R = fk.joint_rotations[layout.joints + 1]
+            measured = sigmas_in_bone_frames(em.covs, R)
+            prior = layout.sigmas
+            sig = np.where(em.updated[:, None], np.clip(measured, 0.6 * prior, 1.6 * prior),
+                           prior)
+            self.layout = layout = layout.replace(sigmas=sig)
+        pose, fk, means, covs, em = self._fit(pts, w, pose, max(1, p.init_repeats - half), sub)
+        self.pose = pose
+        self._motion.reset()
+        self._motion.observe(pose)
+        timer.add('init', t)
+        return True
+
+    def _crop(self, points, weights, fk: FKResult):
+        if points.shape[0] == 0:
+            return points, weights
+        m = self.params.crop_margin_m
+        lo = fk.joint_positions.min(axis=0) - m
+        hi = fk.joint_positions.max(axis=0) + m
+        keep = np.all((points >= lo) & (points <= hi), axis=1)
+        return points[keep], weights[keep]
+
+    # --- per frame --------------------------------------------------------------------------
+    def update(self, points, weights, stamp_ns: int) -> TrackResult:
+        """Track one frame.
+
+        Parameters
+        ----------
+        points : array-like, shape (N, 3)
+            Occupied voxel centres, world, m (N may be 0).
+        weights : array-like, shape (N,)
+            Occupancy probabilities in [0, 1].
+        stamp_ns : int
+            The grid's stamp, ns.
+
+        Returns
+        -------
+        TrackResult
+            Never raises on data (an empty or odd grid gives ``'searching'`` / ``'lost'``);
+            malformed arrays (wrong shapes, NaN, weights outside [0, 1]) raise ``ValueError``.
+        """
+        t_start = time.perf_counter()
+        timer = _Timer()
+        points, weights = check_points(points, weights)
+        keep = weights >= self.params.occupancy_threshold
+        points, weights = points[keep], weights[keep]
+        reinit = False
+        if self._pending is not None:
+            reinit = True
+            self._pending = None
+        if self.pose is None:
+            if not self._initialise(points, weights, timer):
+                state = 'searching' if self.state == 'searching' else 'lost'
+                self.state = state
+                return self._result(stamp_ns, state, None, None, None, 0.0, False, timer,
+                                    t_start)
+            reinit = True
+            self.state = 'tracking'
+            fk = forward_kinematics(self.model, self.pose)
+            means, covs = realign(self.layout, fk.pivot_positions, fk.joint_rotations)
+            mix = None
+            crop_p, crop_w = self._crop(points, weights, fk)
+        else:
+            start = self.pose
+            if self.params.motion_model:
+                start = self._motion.predict() or self.pose
+            fk0 = forward_kinematics(self.model, start)
+            crop_p, crop_w = self._crop(points, weights, fk0)
+            pose, fk, means, covs, em = self._fit(crop_p, crop_w, start, self.params.repeats,
+                                                  timer)
+            mix = em.mix if em is not None else None
+            self.pose = pose
+            self._motion.observe(pose)
+        t = time.perf_counter()
+        quality = explained_share(crop_p, crop_w, means, covs, self.params.gate) \
+            if crop_w.size and np.sum(crop_w) >= self.params.min_voxels else 0.0
+        timer.add('quality', t)
+        state = 'tracking'
+        if quality < self.params.lost_threshold:
+            self._bad_frames += 1
+            if self._bad_frames >= self.params.lost_frames:
+                state = 'lost'
+                self.state = 'lost'
+                self.pose = None
+                return self._result(stamp_ns, state, None, None, None, quality, reinit,
+                                    timer, t_start)
+        else:
+            self._bad_frames = 0
+        return self._result(stamp_ns, state, fk, means, covs, quality, reinit, timer, t_start,
+                             mix)
+
+    def _result(self, stamp_ns, state, fk, means, covs, quality, reinit, timer, t_start,
+                mix=None) -> TrackResult:
+        timer.ms['total'] = 1e3 * (time.perf_counter() - t_start)
+        for key in ('em', 'goals', 'ik', 'realign', 'init', 'quality'):
+            timer.ms.setdefault(key, 0.0)
+        if fk is None:
+            return TrackResult(stamp_ns=int(stamp_ns), state=state, fit_quality=float(quality),
+                               reinitialised=bool(reinit), timings_ms=dict(timer.ms))
+        segs = fk.bone_segments()
+        bones = [(s.copy(), e.copy()) for s, e in zip(segs.start, segs.end, strict=True)]
+        if mix is None:
+            mix = np.zeros(self.layout.num_blobs)
+        blobs = [Blob(name=n, mean=m.copy(), cov=c.copy(), weight=float(x))
+                 for n, m, c, x in zip(self.layout.names, means, covs, mix, strict=True)]
+        return TrackResult(stamp_ns=int(stamp_ns), state=state, pose=self.pose,
+                           keypoints=fk.keypoints(), joint_positions=fk.joint_positions.copy(),
+                           bones=bones, blobs=blobs, fit_quality=float(quality),
+                           reinitialised=bool(reinit), timings_ms=dict(timer.ms))
