@@ -1,0 +1,84 @@
+# Parameters of the occ_mocap nodes (ROS 2 params file: ros2 run ... --ros-args --params-file).
+# Units: metres, seconds. Doubles must be written with a decimal point (1.0, not 1): ROS
+# parameters are typed, and an integer given for a double is refused at start-up.
+
+# occ-fusion: the Bayesian occupancy grid (occ_fusion/node.py; meanings in occ_fusion/params.py).
+occ_fusion:
+  ros__parameters:
+    # One image topic per camera; the namespace names the camera (/cam3/image_raw is cam3).
+    image_topics: [/cam0/image_raw, /cam1/image_raw, /cam2/image_raw, /cam3/image_raw,
+                   /cam4/image_raw, /cam5/image_raw, /cam6/image_raw, /cam7/image_raw]
+    # The three lists below default to the topic beside each image topic; leave them out of
+    # this file to keep that default when image_topics changes.
+    camera_info_topics: [/cam0/camera_info, /cam1/camera_info, /cam2/camera_info,
+                         /cam3/camera_info, /cam4/camera_info, /cam5/camera_info,
+                         /cam6/camera_info, /cam7/camera_info]
+    background_topics: [/cam0/background/image_raw, /cam1/background/image_raw,
+                        /cam2/background/image_raw, /cam3/background/image_raw,
+                        /cam4/background/image_raw, /cam5/background/image_raw,
+                        /cam6/background/image_raw, /cam7/background/image_raw]
+    silhouette_topics: [/cam0/silhouette, /cam1/silhouette, /cam2/silhouette, /cam3/silhouette,
+                        /cam4/silhouette, /cam5/silhouette, /cam6/silhouette, /cam7/silhouette]
+    input_mode: images             # images (against a background model) or silhouettes (mono8)
+    background_frames: 20          # empty-scene frames learned per camera
+    background_sigma_floor: 6.0    # lower bound of the background sigma (8-bit units)
+    background_file: ''            # '' = learn; 'bg/{name}.npz' or a directory of <name>.npz
+    background_save_dir: ''        # '' = do not save the learned models
+    rig_file: ''                   # '' = cameras from CameraInfo (extrinsics in P)
+    grid_min: [-1.0, -1.0, 0.0]    # grid box, world frame (m)
+    grid_max: [1.0, 1.0, 2.0]
+    voxel_size: 0.02               # m: 100 x 100 x 100 voxels
+    sync_slop: 0.0                 # s; 0 = exact stamps (our bags), else below half a frame
+    sync_queue_size: 10            # images kept per camera while waiting for the others
+    camera_timeout: 1.0            # s of stamp time before a silent camera is fused without
+    publish_threshold: 0.5         # /occupancy/points holds the voxels above this
+    publish_grid: true             # /occupancy/grid: every voxel, 4 bytes each
+    fusion:                        # sensor model, eqs. 1-8 (occ_fusion.fusion.FusionParams)
+      P_D: 0.9                     # detection probability (eq. 5)
+      P_FA: 0.05                   # false-alarm probability (eq. 6)
+      p_S: 0.9                     # p(S=1): a window pixel samples the voxel (eqs. 3-4)
+      p_R: 0.1                     # p(R=1): another object causes the detection (eq. 4)
+      k: 3                         # k x k pixel window of Algorithm 1 (odd)
+      prior: 0.1                   # voxel prior p(G=1) (eq. 1)
+
+# blob-tracker: Gaussian blobs + CCD skeleton tracking (blob_tracker/node.py; meanings in
+# blob_tracker/params.py and blob_tracker/tracker.py TrackerParams).
+blob_tracker:
+  ros__parameters:
+    input_topic: /occupancy/points # PointCloud2 x, y, z (+ probability) of occupied voxels
+    input_reliable: true           # reliable (offline: no drop); false = best effort (live)
+    queue_depth: 10                # subscription queue (messages)
+    min_probability: 0.0           # drop voxels below this before tracking (0 = keep all)
+    model_file: ''                 # '' = default adult skeleton (skeleton_ik)
+    pose_file: ''                  # '' = automatic initialisation; else a saved pose (paper (a))
+    blob_file: ''                  # blobs + subject bone lengths saved with the pose
+    frame_id: world                # frame of the outputs when the input has none
+    publish_markers: true          # /skeleton/markers: bones, joints, blob ellipsoids
+    marker_sigma: 2.0              # ellipsoid semi-axes in standard deviations
+    bone_width: 0.02               # m
+    joint_diameter: 0.04           # m
+    tracker:                       # the algorithm (blob_tracker.tracker.TrackerParams)
+      e_step: mahalanobis          # mahalanobis (the paper), hard or soft
+      em_iterations: 2             # EM iterations per repeat
+      repeats: 3                   # steps ii-iv per frame
+      eta: 0.3                     # CCD attenuation (eq. 15)
+      ccd_iterations: 60           # CCD sweeps per solve, at most
+      min_voxels: 15               # a blob with fewer keeps its previous estimate
+      min_sigma_m: 0.012           # m, smallest blob axis
+      gate: 3.5                    # Mahalanobis outlier gate (EM and fit quality)
+      occupancy_threshold: 0.5     # ignore voxels below this probability
+      voxel_size_m: 0.02           # m: keep equal to occ_fusion voxel_size
+      crop_margin_m: 0.3           # m around the predicted skeleton
+      goal_min_axis_ratio: 1.3     # Algorithm 2 uses a blob's main axis above this ratio
+      goal_along_gain: 0.5         # share of the along-bone error corrected (Algorithm 2)
+      goal_tol_m: 0.001            # m, Algorithm 2 convergence
+      goal_iterations: 10          # Algorithm 2 iterations, at most
+      motion_model: true           # damped constant-velocity prediction
+      motion_damping: 0.5          # share of the last velocity carried over
+      lost_threshold: 0.6          # fit quality below this is a bad frame
+      lost_frames: 3               # bad frames in a row = lost, re-initialise
+      init_repeats: 30             # steps ii-iv on the initialisation frame
+      min_person_height_m: 0.8     # m, smaller clusters are not a person
+      cluster_cell_m: 0.04         # m, connectivity cell for finding the person
+      estimate_blob_sizes: true    # measure blob axes at initialisation
+      pelvis_keypoint_height: 0.07 # pelvis keypoint above the hip line, share of height

@@ -1,0 +1,448 @@
+"""``blob-tracker``: the ROS 2 node around :class:`blob_tracker.tracker.Tracker`.
+
+Glue only: it turns the fusion node's occupied voxels into numpy arrays, calls
+``Tracker.update`` and turns the :class:`~blob_tracker.tracker.TrackResult` back into messages.
+Every output of a frame carries the input cloud's ``header.stamp`` (the images' capture stamp)
+and its frame (``world``).
+
+Subscribes
+----------
+``/occupancy/points`` (``input_topic``; sensor_msgs/PointCloud2)
+    Occupied voxel centres ``x, y, z`` (float32, m) and, when present, ``probability`` (float32
+    in [0, 1]): the weight of each voxel in EM. A cloud without a probability field weighs every
+    point 1. Reliable by default (offline runs must not drop); ``input_reliable: false`` makes it
+    best effort for live use.
+
+Publishes (one message of each per input cloud, in this order)
+--------------------------------------------------------------
+``/skeleton/keypoints`` (sensor_msgs/PointCloud2)
+    The 15 keypoints of :data:`occ_msgs_py.topics.KEYPOINT_NAMES`, in that order, world frame,
+    m: fields ``x, y, z`` (float32) and ``keypoint`` (uint8, the index into KEYPOINT_NAMES, so a
+    consumer that filters points still knows which is which). A PointCloud2 rather than a
+    MarkerArray or a PoseArray because it is the standard message for "N named 3D points" that
+    every viewer (RViz, Foxglove) draws and that stays a flat float array for numpy. Width 0
+    when there is no pose (no person yet).
+``/skeleton/markers`` (visualization_msgs/MarkerArray)
+    Namespace ``bones`` id 0 (LINE_LIST, one segment per non-zero-length bone), ``joints`` id 0
+    (SPHERE_LIST at the joint end points and the root), ``blobs`` id ``i`` (one SPHERE per
+    blob, scaled and oriented by its covariance's eigen-decomposition: semi-axes
+    ``marker_sigma`` standard deviations along the eigenvectors). Ids are stable, so viewers
+    update in place. On the frame where the tracker (re)initialised, the array starts with a
+    DELETEALL marker; when the person is lost (no pose) one DELETEALL clears the view.
+``/skeleton/diagnostics`` (diagnostic_msgs/DiagnosticArray)
+    One status ``blob_tracker: tracking`` with level OK (tracking), WARN (searching, lost) or
+    ERROR (the tracker raised: a bug, logged with its traceback); message = the state; values:
+    ``state``, ``fit_quality``, ``reinitialised``, ``points``, ``frames``, ``frames_lost``,
+    ``reinitialisations``, ``node_ms`` (callback wall time) and ``<stage>_ms`` for every entry
+    of ``TrackResult.timings_ms`` (``em_ms``, ``goals_ms``, ``ik_ms``, ``realign_ms``,
+    ``total_ms``...).
+``/joint_states`` (sensor_msgs/JointState), published last
+    The model's joint angles (rad) followed by the root as six virtual joints ``root_x``,
+    ``root_y``, ``root_z`` (m, world) and ``root_roll``, ``root_pitch``, ``root_yaw`` (rad,
+    fixed-axis XYZ, REP 103): :func:`blob_tracker.joint_state.joint_state_to_pose` rebuilds the
+    full pose from this one message. With no pose, a JointState with empty ``name`` and
+    ``position`` says "frame processed, no person" -- published last so that a player pacing on
+    ``/joint_states`` (``occ-replay play --pace-topic``) knows every output of the frame is out.
+``/skeleton/model`` (std_msgs/String, reliable, transient local)
+    The skeleton model in use (skeleton_ik YAML, the subject's estimated bone lengths after
+    automatic initialisation), republished when it changes: with the joint states it gives the
+    keypoints and bones (``forward_kinematics``), as ``/robot_description`` does for
+    robot_state_publisher.
+
+Parameters
+----------
+See :mod:`blob_tracker.params` and the ``blob_tracker`` section of ``config/occ_mocap.yaml``:
+``ros2 run``-style ``--ros-args --params-file config/occ_mocap.yaml``.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+import traceback
+
+import numpy as np
+
+from occ_msgs_py import topics
+
+#: Topic of the model description; beside the other tracker outputs (see the module docstring).
+SKELETON_MODEL_TOPIC = '/skeleton/model'
+STATUS_NAME = 'blob_tracker: tracking'
+_BLOB_COLOURS = np.array([
+    (0.90, 0.30, 0.30), (0.30, 0.70, 0.30), (0.30, 0.45, 0.90), (0.90, 0.75, 0.20),
+    (0.70, 0.35, 0.85), (0.25, 0.80, 0.80), (0.95, 0.55, 0.20), (0.60, 0.60, 0.60),
+])
+
+
+# -- numpy <-> messages (pure functions of messages; no graph needed) ----------------------------
+def cloud_to_points(msg, min_probability: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """Points (N, 3) float64 m and weights (N,) float64 in [0, 1] from an occupancy cloud.
+
+    Raises ``ValueError`` for a cloud without x, y, z or with a probability outside [0, 1] or
+    non-finite coordinates; points below ``min_probability`` are dropped.
+    """
+    from occ_msgs_py.conversions import pointcloud2_to_array
+
+    cloud = pointcloud2_to_array(msg)
+    names = cloud.dtype.names or ()
+    for axis in 'xyz':
+        if axis not in names:
+            raise ValueError(f'input cloud has no "{axis}" field (fields: {names})')
+    points = np.stack([cloud['x'], cloud['y'], cloud['z']], axis=1).astype(np.float64)
+    if 'probability' in names:
+        weights = np.asarray(cloud['probability'], dtype=np.float64)
+        if weights.size and not (np.all(np.isfinite(weights)) and weights.min() >= 0.0
+                                 and weights.max() <= 1.0):
+            raise ValueError('input cloud: "probability" values must lie in [0, 1]')
+    else:
+        weights = np.ones(points.shape[0])
+    if points.size and not np.all(np.isfinite(points)):
+        raise ValueError('input cloud: x, y, z must be finite')
+    if min_probability > 0.0:
+        keep = weights >= min_probability
+        points, weights = points[keep], weights[keep]
+    return points, weights
+
+
+def keypoints_message(keypoints, stamp, frame_id: str):
+    """The keypoints cloud (see the module docstring); ``keypoints`` (15, 3) m or None."""
+    from occ_msgs_py.conversions import array_to_pointcloud2
+
+    n = len(topics.KEYPOINT_NAMES)
+    if keypoints is None:
+        xyz = np.zeros((0, 3), dtype=np.float32)
+    else:
+        xyz = np.asarray(keypoints, dtype=np.float64)
+        if xyz.shape != (n, 3):
+            raise ValueError(f'keypoints must have shape ({n}, 3), got {xyz.shape}')
+    index = np.arange(xyz.shape[0], dtype=np.uint8)
+    return array_to_pointcloud2(xyz, stamp=stamp, frame_id=frame_id, keypoint=index)
+
+
+def keypoints_from_message(msg) -> np.ndarray:
+    """(15, 3) float64 m from a keypoints cloud, NaN rows for keypoints absent from it."""
+    from occ_msgs_py.conversions import pointcloud2_to_array
+
+    cloud = pointcloud2_to_array(msg)
+    out = np.full((len(topics.KEYPOINT_NAMES), 3), np.nan)
+    if cloud.shape[0] == 0:
+        return out
+    index = np.asarray(cloud['keypoint'], dtype=np.int64)
+    if index.min() < 0 or index.max() >= out.shape[0]:
+        raise ValueError(f'keypoint index out of range 0..{out.shape[0] - 1}')
+    out[index] = np.stack([cloud['x'], cloud['y'], cloud['z']], axis=1)
+    return out
+
+
+def joint_state_message(pose, model, stamp, frame_id: str):
+    """JointState of ``pose`` (names/positions from :func:`pose_to_joint_state`); empty when
+    ``pose`` is None."""
+    from sensor_msgs.msg import JointState
+
+    from occ_msgs_py.conversions import ns_to_stamp
+
+    msg = JointState()
+    msg.header.stamp = stamp if not isinstance(stamp, int) else ns_to_stamp(stamp)
+    msg.header.frame_id = frame_id
+    if pose is not None:
+        from blob_tracker.joint_state import pose_to_joint_state
+
+        names, positions = pose_to_joint_state(pose, model)
+        msg.name = list(names)
+        msg.position = [float(p) for p in positions]
+    return msg
+
+
+def ellipsoid_axes(cov, sigma: float = 2.0) -> tuple[np.ndarray, np.ndarray]:
+    """Marker scale and orientation of a Gaussian blob.
+
+    Parameters
+    ----------
+    cov : array-like, shape (3, 3)
+        Covariance in the world frame, m^2 (``R diag(s^2) R^T``, eq. 18 with its transpose).
+    sigma : float
+        Semi-axes in standard deviations.
+
+    Returns
+    -------
+    scale : ndarray, shape (3,)
+        Full axis lengths (diameters) ``2 sigma sqrt(lambda_k)``, m, along the eigenvectors.
+    quaternion_xyzw : ndarray, shape (4,)
+        Rotation whose columns are the eigenvectors (right-handed), ROS order x, y, z, w.
+    """
+    from scipy.spatial.transform import Rotation
+
+    cov = np.asarray(cov, dtype=np.float64)
+    if cov.shape != (3, 3) or not np.all(np.isfinite(cov)):
+        raise ValueError(f'blob covariance must be a finite (3, 3) array, got {cov.shape}')
+    eigvals, eigvecs = np.linalg.eigh(0.5 * (cov + cov.T))
+    if np.linalg.det(eigvecs) < 0:
+        eigvecs[:, 2] = -eigvecs[:, 2]
+    scale = 2.0 * sigma * np.sqrt(np.maximum(eigvals, 0.0))
+    return scale, Rotation.from_matrix(eigvecs).as_quat()
+
+
+def markers_message(result, stamp, frame_id: str, clear: bool, sigma: float = 2.0,
+                    bone_width: float = 0.02, joint_diameter: float = 0.04):
+    """MarkerArray of a TrackResult (see the module docstring); ``clear`` puts a DELETEALL
+    first. With no pose only the DELETEALL (if ``clear``) is in the array."""
+    from geometry_msgs.msg import Point
+    from visualization_msgs.msg import Marker, MarkerArray
+
+    from occ_msgs_py.conversions import ns_to_stamp
+
+    stamp = stamp if not isinstance(stamp, int) else ns_to_stamp(stamp)
+    out = MarkerArray()
+
+    def marker(ns, mid, mtype):
+        m = Marker()
+        m.header.stamp = stamp
+        m.header.frame_id = frame_id
+        m.ns, m.id, m.type, m.action = ns, int(mid), mtype, Marker.ADD
+        m.pose.orientation.w = 1.0
+        m.frame_locked = False
+        return m
+
+    if clear:
+        m = Marker()
+        m.header.stamp = stamp
+        m.header.frame_id = frame_id
+        m.action = Marker.DELETEALL
+        out.markers.append(m)
+    if result is None or result.pose is None:
+        return out
+    if result.bones:
+        bones = marker('bones', 0, Marker.LINE_LIST)
+        bones.scale.x = float(bone_width)
+        bones.color.r, bones.color.g, bones.color.b, bones.color.a = 0.95, 0.95, 0.95, 1.0
+        for start, end in result.bones:
+            bones.points.append(Point(x=float(start[0]), y=float(start[1]), z=float(start[2])))
+            bones.points.append(Point(x=float(end[0]), y=float(end[1]), z=float(end[2])))
+        out.markers.append(bones)
+    if result.joint_positions is not None:
+        joints = marker('joints', 0, Marker.SPHERE_LIST)
+        joints.scale.x = joints.scale.y = joints.scale.z = float(joint_diameter)
+        joints.color.r, joints.color.g, joints.color.b, joints.color.a = 1.0, 0.85, 0.1, 1.0
+        for p in np.asarray(result.joint_positions, dtype=np.float64):
+            joints.points.append(Point(x=float(p[0]), y=float(p[1]), z=float(p[2])))
+        out.markers.append(joints)
+    for i, blob in enumerate(result.blobs or ()):
+        scale, q = ellipsoid_axes(blob.cov, sigma)
+        m = marker('blobs', i, Marker.SPHERE)
+        m.pose.position.x, m.pose.position.y, m.pose.position.z = (float(v) for v in blob.mean)
+        (m.pose.orientation.x, m.pose.orientation.y, m.pose.orientation.z,
+         m.pose.orientation.w) = (float(v) for v in q)
+        m.scale.x, m.scale.y, m.scale.z = (max(float(v), 1e-4) for v in scale)
+        r, g, b = _BLOB_COLOURS[i % len(_BLOB_COLOURS)]
+        m.color.r, m.color.g, m.color.b, m.color.a = float(r), float(g), float(b), 0.45
+        m.text = str(blob.name)
+        out.markers.append(m)
+    return out
+
+
+def diagnostics_message(result, stamp, counters: dict, error: str = ''):
+    """DiagnosticArray with the tracker's state, fit quality and timings (module docstring)."""
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+
+    from occ_msgs_py.conversions import ns_to_stamp
+
+    msg = DiagnosticArray()
+    msg.header.stamp = stamp if not isinstance(stamp, int) else ns_to_stamp(stamp)
+    status = DiagnosticStatus(name=STATUS_NAME, hardware_id='blob_tracker')
+    values = []
+    if error:
+        status.level = DiagnosticStatus.ERROR
+        status.message = f'tracker error: {error}'
+        values.append(('state', 'error'))
+    else:
+        state = result.state
+        status.level = DiagnosticStatus.OK if state == 'tracking' else DiagnosticStatus.WARN
+        status.message = state
+        values += [('state', state), ('fit_quality', f'{float(result.fit_quality):.4f}'),
+                   ('reinitialised', str(bool(result.reinitialised)).lower())]
+        for stage, ms in sorted((result.timings_ms or {}).items()):
+            values.append((f'{stage}_ms', f'{float(ms):.3f}'))
+    for key, value in counters.items():
+        values.append((key, f'{value:.3f}' if isinstance(value, float) else str(value)))
+    status.values = [KeyValue(key=k, value=v) for k, v in values]
+    msg.status = [status]
+    return msg
+
+
+def diagnostics_values(msg) -> dict[str, str]:
+    """``{key: value}`` of the tracker's status in a DiagnosticArray (empty if absent)."""
+    for status in msg.status:
+        if status.name == STATUS_NAME:
+            return {kv.key: kv.value for kv in status.values}
+    return {}
+
+
+def model_yaml(model) -> str:
+    import yaml
+
+    return yaml.safe_dump(model.to_dict(), sort_keys=False, default_flow_style=None)
+
+
+# -- the node -------------------------------------------------------------------------------------
+def _make_node_class():
+    from rclpy.node import Node
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import JointState, PointCloud2
+    from std_msgs.msg import String
+
+    from blob_tracker.params import (
+        NODE_NAME,
+        TRACKER_PREFIX,
+        TrackerNodeConfig,
+        tracker_param_meta,
+        tracker_params_from_values,
+    )
+    from blob_tracker.tracker import Tracker, TrackerParams
+    from occ_msgs_py.conversions import stamp_to_ns
+    from occ_msgs_py.node_util import LogThrottle, declare_dataclass, read_dataclass
+
+    class BlobTrackerNode(Node):
+        """Occupancy points in, skeleton out (see the module docstring)."""
+
+        def __init__(self, **kwargs):
+            from diagnostic_msgs.msg import DiagnosticArray
+            from visualization_msgs.msg import MarkerArray
+
+            super().__init__(NODE_NAME, **kwargs)
+            self.config = read_dataclass(self, TrackerNodeConfig)
+            values = declare_dataclass(self, TrackerParams, TRACKER_PREFIX,
+                                       tracker_param_meta(TrackerParams))
+            self.tracker_params = tracker_params_from_values(values, TrackerParams)
+            cfg = self.config
+            model = None
+            if cfg.model_file:
+                from skeleton_ik.model import load_model
+
+                model = load_model(cfg.model_file)
+            self.tracker = Tracker(self.tracker_params, model=model)
+            if cfg.pose_file:
+                self.tracker.load_initial(cfg.pose_file, cfg.blob_file or None)
+                self.get_logger().info(f'initial pose from {cfg.pose_file}'
+                                       + (f' and blobs from {cfg.blob_file}'
+                                          if cfg.blob_file else ''))
+            elif cfg.blob_file:
+                raise ValueError('parameter blob_file needs pose_file as well')
+            reliable = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=cfg.queue_depth,
+                                  reliability=ReliabilityPolicy.RELIABLE)
+            latched = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                                 reliability=ReliabilityPolicy.RELIABLE,
+                                 durability=DurabilityPolicy.TRANSIENT_LOCAL)
+            in_qos = reliable if cfg.input_reliable else QoSProfile(
+                history=HistoryPolicy.KEEP_LAST, depth=cfg.queue_depth,
+                reliability=ReliabilityPolicy.BEST_EFFORT)
+            self.keypoints_pub = self.create_publisher(PointCloud2, topics.KEYPOINTS_TOPIC,
+                                                       reliable)
+            self.markers_pub = (self.create_publisher(MarkerArray, topics.SKELETON_MARKERS_TOPIC,
+                                                      reliable) if cfg.publish_markers else None)
+            self.diag_pub = self.create_publisher(DiagnosticArray,
+                                                  topics.TRACKER_DIAGNOSTICS_TOPIC, reliable)
+            self.joint_pub = self.create_publisher(JointState, topics.JOINT_STATES_TOPIC,
+                                                   reliable)
+            self.model_pub = self.create_publisher(String, SKELETON_MODEL_TOPIC, latched)
+            self.subscription = self.create_subscription(PointCloud2, cfg.input_topic,
+                                                         self.on_points, in_qos)
+            self.throttle = LogThrottle(5.0)
+            self.counters = {'frames': 0, 'frames_lost': 0, 'reinitialisations': 0,
+                             'bad_inputs': 0}
+            self._markers_shown = False
+            self._published_model = None
+            self._last_state = None
+            self._publish_model()
+            self.get_logger().info(
+                f'tracking {cfg.input_topic} -> {topics.JOINT_STATES_TOPIC}, '
+                f'{topics.SKELETON_MARKERS_TOPIC}, {topics.KEYPOINTS_TOPIC}, '
+                f'{topics.TRACKER_DIAGNOSTICS_TOPIC}')
+
+        def _current_model(self):
+            return getattr(self.tracker, 'model', None)
+
+        def _publish_model(self):
+            model = self._current_model()
+            if model is None or model is self._published_model:
+                return
+            self.model_pub.publish(String(data=model_yaml(model)))
+            self._published_model = model
+
+        def on_points(self, msg):
+            t0 = time.perf_counter()
+            stamp = msg.header.stamp
+            frame_id = msg.header.frame_id or self.config.frame_id
+            try:
+                points, weights = cloud_to_points(msg, self.config.min_probability)
+            except ValueError as exc:
+                self.counters['bad_inputs'] += 1
+                if self.throttle.ready('input'):
+                    self.get_logger().error(f'{self.config.input_topic}: {exc} (frame skipped)')
+                self.diag_pub.publish(diagnostics_message(None, stamp, self._counts(t0),
+                                                          error=f'bad input: {exc}'))
+                self.joint_pub.publish(joint_state_message(None, None, stamp, frame_id))
+                return
+            try:
+                result = self.tracker.update(points, weights, stamp_to_ns(stamp))
+            except Exception as exc:  # a bug in the tracker: say it loudly, keep the node up
+                self.get_logger().error(f'Tracker.update raised on frame '
+                                        f'{stamp_to_ns(stamp) / 1e9:.3f} s:\n'
+                                        + traceback.format_exc())
+                self.diag_pub.publish(diagnostics_message(None, stamp, self._counts(t0),
+                                                          error=repr(exc)))
+                self.joint_pub.publish(joint_state_message(None, None, stamp, frame_id))
+                return
+            self.counters['frames'] += 1
+            if result.state != 'tracking':
+                self.counters['frames_lost'] += 1
+            if result.reinitialised:
+                self.counters['reinitialisations'] += 1
+            if result.state != self._last_state:
+                self.get_logger().info(f'state {self._last_state} -> {result.state} at '
+                                       f'{stamp_to_ns(stamp) / 1e9:.3f} s')
+                self._last_state = result.state
+            self._publish_model()
+            model = self._current_model()
+            self.keypoints_pub.publish(keypoints_message(
+                result.keypoints if result.pose is not None else None, stamp, frame_id))
+            if self.markers_pub is not None:
+                has_pose = result.pose is not None
+                clear = bool(result.reinitialised) or (self._markers_shown and not has_pose)
+                if has_pose or clear:
+                    cfg = self.config
+                    self.markers_pub.publish(markers_message(
+                        result, stamp, frame_id, clear, cfg.marker_sigma, cfg.bone_width,
+                        cfg.joint_diameter))
+                self._markers_shown = has_pose
+            self.diag_pub.publish(diagnostics_message(result, stamp, self._counts(t0)))
+            self.joint_pub.publish(joint_state_message(result.pose, model, stamp, frame_id))
+
+        def _counts(self, t0):
+            return {**self.counters, 'node_ms': (time.perf_counter() - t0) * 1e3}
+
+    return BlobTrackerNode
+
+
+def main(args=None) -> int:
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = _make_node_class()()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except Exception as exc:  # bad parameters or files: one clear line, non-zero exit
+        print(f'blob-tracker: {exc}', file=sys.stderr)
+        return 2
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,161 @@
+"""Configuration of the tracker node ``blob-tracker``: every parameter, its default and meaning.
+
+Pure (no rclpy): :class:`TrackerNodeConfig` is the frozen dataclass the node reads its own ROS
+parameters into (:func:`occ_msgs_py.node_util.read_dataclass`); the algorithm's parameters are
+:class:`blob_tracker.tracker.TrackerParams`, declared under the ``tracker.`` prefix. Their
+descriptions and ranges come from the dataclass itself: a field's ``metadata`` when it carries
+them, else its entry in the class docstring's numpydoc ``Attributes`` / ``Parameters`` section
+(:func:`tracker_param_meta`). ``config/occ_mocap.yaml`` (section ``blob_tracker``) lists them
+all; :func:`default_yaml_section` writes that section from the code, so the two cannot drift.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import inspect
+import re
+
+from occ_msgs_py.node_util import ParamMeta, dataclass_parameters, param_field
+from occ_msgs_py.topics import OCCUPANCY_POINTS_TOPIC, WORLD_FRAME
+
+NODE_NAME = 'blob_tracker'
+TRACKER_PREFIX = 'tracker'
+
+
+@dataclasses.dataclass(frozen=True)
+class TrackerNodeConfig:
+    """Parameters of the tracker node (read once at start; see the module docstring)."""
+
+    input_topic: str = param_field(
+        OCCUPANCY_POINTS_TOPIC,
+        description='sensor_msgs/PointCloud2 of occupied voxel centres (x, y, z float32, world '
+                    'frame, m) with an optional "probability" field in [0, 1] used as weight')
+    input_reliable: bool = param_field(
+        True, description='subscribe reliable (offline runs: no drop) instead of best effort '
+                          '(live: never block the fusion node; matches any publisher)')
+    queue_depth: int = param_field(
+        10, description='subscription queue depth (messages)', range=(1, 1000))
+    min_probability: float = param_field(
+        0.0, description='voxels whose probability is below this are dropped before tracking '
+                         '(0 keeps all that the fusion node published)', range=(0.0, 1.0))
+    model_file: str = param_field(
+        '', description='skeleton model YAML (skeleton_ik format); empty: the default adult model')
+    pose_file: str = param_field(
+        '', description="initial pose YAML (skeleton_ik.pose format), the paper's mechanism (a); "
+                        'empty: automatic initialisation from the first frames')
+    blob_file: str = param_field(
+        '', description='initial blob file written by the tracker, used with pose_file; empty: '
+                        "blobs from the model's radius hints")
+    frame_id: str = param_field(
+        WORLD_FRAME, description="frame of the outputs when the input has none (the input's "
+                                 'frame_id is kept otherwise)')
+    publish_markers: bool = param_field(
+        True, description='publish /skeleton/markers (bones, joints, blob ellipsoids)')
+    marker_sigma: float = param_field(
+        2.0, description='blob ellipsoid semi-axes in standard deviations of the blob',
+        range=(0.1, 10.0))
+    bone_width: float = param_field(
+        0.02, description='line width of the bones in the markers, m', range=(0.001, 0.5))
+    joint_diameter: float = param_field(
+        0.04, description='sphere diameter of the joints in the markers, m', range=(0.001, 0.5))
+
+
+# -- the algorithm's parameters -------------------------------------------------------------------
+_SECTION = re.compile(r'^\s*(Attributes|Parameters)\s*\n\s*-{3,}\s*$', re.MULTILINE)
+_ENTRY = re.compile(r'^(\s*)([A-Za-z_]\w*)\s*:\s*(.*)$')
+
+
+def docstring_fields(cls) -> dict[str, str]:
+    """One-line descriptions of a dataclass's fields from its numpydoc docstring.
+
+    Reads the ``Attributes`` or ``Parameters`` section: ``name : type`` lines followed by an
+    indented description. Returns ``{field: 'description (type)'}``; fields without an entry are
+    absent.
+    """
+    doc = inspect.getdoc(cls) or ''
+    match = _SECTION.search(doc)
+    if not match:
+        return {}
+    out: dict[str, list[str]] = {}
+    types_: dict[str, str] = {}
+    current, indent = None, None
+    for line in doc[match.end():].splitlines():
+        if re.match(r'^\s*-{3,}\s*$', line) and current is not None and out[current]:
+            # the next section starts: its title was taken as a description line
+            out[current].pop()
+            break
+        entry = _ENTRY.match(line)
+        if entry and (indent is None or len(entry.group(1)) <= indent):
+            current, indent = entry.group(2), len(entry.group(1))
+            out[current] = []
+            types_[current] = entry.group(3).strip()
+        elif current is not None and line.strip():
+            out[current].append(line.strip())
+    result = {}
+    for name, words in out.items():
+        text = ' '.join(words).strip()
+        result[name] = f'{text} ({types_[name]})' if types_[name] else text
+    return result
+
+
+def tracker_param_meta(cls=None) -> dict[str, ParamMeta]:
+    """ROS descriptions and ranges of :class:`~blob_tracker.tracker.TrackerParams` fields.
+
+    A field's own ``metadata`` (``description``, ``range``, ``constraints``) wins; else its
+    docstring entry; else its name.
+    """
+    if cls is None:
+        from blob_tracker.tracker import TrackerParams as cls
+    docs = docstring_fields(cls)
+    meta = {}
+    for f in dataclasses.fields(cls):
+        md = f.metadata or {}
+        description = md.get('description') or md.get('doc') or docs.get(f.name) \
+            or f'{cls.__name__}.{f.name}'
+        meta[f.name] = ParamMeta(description=description, range=md.get('range'),
+                                 constraints=md.get('constraints', ''))
+    return meta
+
+
+def tracker_params_from_values(values: dict, cls=None):
+    """A ``TrackerParams`` from declared parameter values (``{field: value}``)."""
+    if cls is None:
+        from blob_tracker.tracker import TrackerParams as cls
+    if hasattr(cls, 'from_dict'):
+        return cls.from_dict(dict(values))
+    return cls(**values)
+
+
+def all_parameters(tracker_cls=None) -> list[tuple]:
+    """``[(parameter name, field, type name, default, ParamMeta)]`` for the node's own
+    parameters followed by the tracker's (``tracker.`` prefix), in declaration order."""
+    if tracker_cls is None:
+        from blob_tracker.tracker import TrackerParams as tracker_cls
+    return (dataclass_parameters(TrackerNodeConfig)
+            + dataclass_parameters(tracker_cls, TRACKER_PREFIX, tracker_param_meta(tracker_cls)))
+
+
+def default_yaml_section(tracker_cls=None) -> dict:
+    """The ``blob_tracker`` section of the params file with every default, as plain data:
+    ``{'blob_tracker': {'ros__parameters': {..., 'tracker': {...}}}}``."""
+    params: dict = {}
+    for name, _field, _type, default, _meta in all_parameters(tracker_cls):
+        value = list(default) if isinstance(default, tuple) else default
+        node = params
+        *parents, leaf = name.split('.')
+        for p in parents:
+            node = node.setdefault(p, {})
+        node[leaf] = value
+    return {NODE_NAME: {'ros__parameters': params}}
+
+
+def flatten_section(section: dict, prefix: str = '') -> dict:
+    """``{'a': {'b': 1}}`` -> ``{'a.b': 1}`` (how ROS reads nested YAML parameter names)."""
+    out = {}
+    for key, value in section.items():
+        name = f'{prefix}.{key}' if prefix else str(key)
+        if isinstance(value, dict):
+            out.update(flatten_section(value, name))
+        else:
+            out[name] = value
+    return out

@@ -1,0 +1,221 @@
+"""Recording the pipeline's outputs: a raw-CDR MCAP writer and the in-process recorder node.
+
+:class:`McapFile` writes one MCAP file with ``ros2msg`` schemas (from the rosbags Jazzy type
+store) and ``cdr`` channels, zstd chunks, written to ``<name>.part`` and renamed on
+:meth:`McapFile.close` -- so ``output.mcap`` opens in Foxglove, ``ros2 bag`` (as a single-file
+bag) and the ``mcap`` library, and a crashed run never leaves a file under the final name.
+
+:class:`OutputRecorder` subscribes *raw* (no deserialisation on the hot path) to every output
+topic and to ``/clock``, writes each message to the MCAP file and keeps what the offline run's
+summary needs, keyed by the frame stamp:
+
+- ``log_time`` of a recorded message is its header stamp (the capture stamp of the frame it
+  belongs to; for a MarkerArray, its first marker's, else the frame being played), so
+  ``output.mcap`` lines up with the input bag in Foxglove; ``publish_time`` is the wall time
+  (ns since the epoch) at which the recorder received it.
+- ``clock_wall_ns[stamp]``: when the player's ``/clock`` tick for ``stamp`` arrived. The player
+  publishes that tick just before the first message of the frame, so it is when the frame
+  entered the pipeline.
+- ``joint_wall_ns[stamp]``: when that frame's ``/joint_states`` arrived (the tracker's last
+  output of a frame); ``joint_has_pose[stamp]``: whether it carried a pose.
+- ``keypoints[stamp]``: (15, 3) m from ``/skeleton/keypoints`` (NaN rows when absent);
+  ``tracker_diag[stamp]`` / ``fusion_diag[stamp]``: the diagnostics key-value pairs.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+
+from occ_msgs_py import topics
+
+#: Every output topic of the pipeline and its type. ``/occupancy/grid`` (the full grid, megabytes
+#: a frame) is left out unless asked for.
+OUTPUT_TOPICS = {
+    topics.OCCUPANCY_POINTS_TOPIC: 'sensor_msgs/msg/PointCloud2',
+    topics.FUSION_DIAGNOSTICS_TOPIC: 'diagnostic_msgs/msg/DiagnosticArray',
+    topics.JOINT_STATES_TOPIC: 'sensor_msgs/msg/JointState',
+    topics.SKELETON_MARKERS_TOPIC: 'visualization_msgs/msg/MarkerArray',
+    topics.KEYPOINTS_TOPIC: 'sensor_msgs/msg/PointCloud2',
+    topics.TRACKER_DIAGNOSTICS_TOPIC: 'diagnostic_msgs/msg/DiagnosticArray',
+}
+GRID_TOPICS = {topics.OCCUPANCY_GRID_TOPIC: 'sensor_msgs/msg/PointCloud2'}
+#: Latched topics (transient local): recorded with a matching QoS so late joining works.
+LATCHED_TOPICS = {'/skeleton/model': 'std_msgs/msg/String',
+                  '/occupancy/grid_info': 'nav_msgs/msg/MapMetaData'}
+
+
+class McapFile:
+    """A ROS 2 MCAP file of raw CDR messages, written atomically.
+
+    Parameters
+    ----------
+    path : path-like
+        Final file name; the data goes to ``<path>.part`` until :meth:`close`.
+    """
+
+    def __init__(self, path):
+        from mcap.writer import CompressionType, Writer
+
+        self.path = Path(path)
+        self.tmp = self.path.with_name(self.path.name + '.part')
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._file = open(self.tmp, 'wb')
+        self._writer = Writer(self._file, compression=CompressionType.ZSTD)
+        self._writer.start(profile='ros2', library='occ-mocap')
+        self._schemas: dict[str, int] = {}
+        self._channels: dict[str, int] = {}
+        self._sequence = 0
+        self.counts: dict[str, int] = {}
+
+    def add_topic(self, topic: str, msgtype: str) -> int:
+        """Register ``topic`` (type ``pkg/msg/Name``); returns its channel id."""
+        from occ_msgs_py.bagio import typestore
+
+        if topic in self._channels:
+            return self._channels[topic]
+        if msgtype not in self._schemas:
+            try:
+                msgdef, _ = typestore().generate_msgdef(msgtype, ros_version=2)
+            except KeyError:
+                raise ValueError(f'no ros2msg definition for {msgtype} in the Jazzy type store'
+                                 ) from None
+            self._schemas[msgtype] = self._writer.register_schema(
+                name=msgtype, encoding='ros2msg', data=msgdef.encode())
+        self._channels[topic] = self._writer.register_channel(
+            topic=topic, message_encoding='cdr', schema_id=self._schemas[msgtype])
+        self.counts[topic] = 0
+        return self._channels[topic]
+
+    def write(self, topic: str, data: bytes, log_time_ns: int, publish_time_ns: int) -> None:
+        if topic not in self._channels:
+            raise ValueError(f'topic {topic} was not added to {self.path}')
+        self._writer.add_message(self._channels[topic], log_time=int(log_time_ns),
+                                 data=bytes(data), publish_time=int(publish_time_ns),
+                                 sequence=self._sequence)
+        self._sequence += 1
+        self.counts[topic] += 1
+
+    def close(self) -> Path:
+        """Finish the file and rename it to its final name."""
+        self._writer.finish()
+        self._file.close()
+        os.replace(self.tmp, self.path)
+        return self.path
+
+    def abort(self) -> None:
+        """Drop the partial file."""
+        try:
+            self._file.close()
+        finally:
+            self.tmp.unlink(missing_ok=True)
+
+
+def _stamp_ns(stamp) -> int:
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+class OutputRecorder:
+    """Records the pipeline's outputs from inside a ROS context (see the module docstring).
+
+    Parameters
+    ----------
+    node : rclpy.node.Node
+        The node to subscribe with (its context must be initialised).
+    mcap : McapFile or None
+        Where to write; None records only the summary data.
+    topics_to_record : dict, optional
+        ``{topic: msgtype}``; default :data:`OUTPUT_TOPICS`.
+    """
+
+    def __init__(self, node, mcap: McapFile | None, topics_to_record=None):
+        from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+        from rosgraph_msgs.msg import Clock
+
+        from occ_msgs_py.bagio import message_class
+
+        self.node = node
+        self.mcap = mcap
+        self.topics = dict(OUTPUT_TOPICS if topics_to_record is None else topics_to_record)
+        self.clock_wall_ns: dict[int, int] = {}
+        self.joint_wall_ns: dict[int, int] = {}
+        self.joint_has_pose: dict[int, bool] = {}
+        self.keypoints: dict = {}
+        self.tracker_diag: dict[int, dict] = {}
+        self.fusion_diag: dict[int, dict] = {}
+        self.points_count: dict[int, int] = {}
+        self.latest_clock_ns = 0
+        self.first_wall_ns = None
+        self.last_wall_ns = None
+        self.received: dict[str, int] = {}
+        reliable = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
+                              reliability=ReliabilityPolicy.RELIABLE)
+        latched = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                             reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self._classes = {}
+        for topic, msgtype in {**self.topics, **LATCHED_TOPICS}.items():
+            try:
+                cls = message_class(msgtype)
+            except ValueError:
+                continue        # e.g. nav_msgs missing: that optional topic is not recorded
+            self._classes[topic] = cls
+            if mcap is not None:
+                mcap.add_topic(topic, msgtype)
+            qos = latched if topic in LATCHED_TOPICS else reliable
+            node.create_subscription(cls, topic, lambda data, t=topic: self._on_raw(t, data),
+                                     qos, raw=True)
+        node.create_subscription(Clock, topics.CLOCK_TOPIC, self._on_clock,
+                                 QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
+
+    # -- callbacks ----------------------------------------------------------------------------
+    def _on_clock(self, msg) -> None:
+        t = _stamp_ns(msg.clock)
+        self.clock_wall_ns.setdefault(t, time.time_ns())
+        self.latest_clock_ns = max(self.latest_clock_ns, t)
+
+    def _on_raw(self, topic: str, data: bytes) -> None:
+        from rclpy.serialization import deserialize_message
+
+        wall = time.time_ns()
+        self.received[topic] = self.received.get(topic, 0) + 1
+        msg = deserialize_message(data, self._classes[topic])
+        stamp = self._message_stamp(topic, msg)
+        if topic == topics.JOINT_STATES_TOPIC:
+            self.joint_wall_ns.setdefault(stamp, wall)
+            self.joint_has_pose[stamp] = len(msg.position) > 0
+            self.first_wall_ns = self.first_wall_ns or wall
+            self.last_wall_ns = wall
+        elif topic == topics.KEYPOINTS_TOPIC:
+            from blob_tracker.node import keypoints_from_message
+
+            self.keypoints[stamp] = keypoints_from_message(msg)
+        elif topic == topics.TRACKER_DIAGNOSTICS_TOPIC:
+            self.tracker_diag[stamp] = _diag_values(msg)
+        elif topic == topics.FUSION_DIAGNOSTICS_TOPIC:
+            self.fusion_diag[stamp] = _diag_values(msg)
+        elif topic == topics.OCCUPANCY_POINTS_TOPIC:
+            self.points_count[stamp] = int(msg.width) * int(msg.height)
+        if self.mcap is not None:
+            self.mcap.write(topic, data, stamp, wall)
+
+    def _message_stamp(self, topic: str, msg) -> int:
+        header = getattr(msg, 'header', None)
+        if header is not None:
+            return _stamp_ns(header.stamp)
+        markers = getattr(msg, 'markers', None)
+        if markers:
+            return _stamp_ns(markers[0].header.stamp)
+        return self.latest_clock_ns
+
+
+def _diag_values(msg) -> dict:
+    """All key-value pairs of a DiagnosticArray, ``status name/key`` when several statuses."""
+    out = {}
+    for status in msg.status:
+        for kv in status.values:
+            key = kv.key if len(msg.status) == 1 else f'{status.name}/{kv.key}'
+            out[key] = kv.value
+        out.setdefault('_message', status.message)
+    return out
