@@ -324,13 +324,14 @@ def _open_flat(root: Path) -> Sequence:
     frames = sorted(found[order[0]])
     images, silhouettes, cameras = [], [], []
     have_silh = any(root.glob('silh_cam*.pbm'))
-    for k, n in enumerate(order):
+    for n in order:
         missing = sorted(set(frames) - set(found[n]))
         extra = sorted(set(found[n]) - set(frames))
         if missing or extra:
             f = (missing or extra)[0]
             raise ValueError(f'{root / f"cam{n:02d}_{take}_{f:010d}.png"}: camera {n} '
                              f'{"lacks" if missing else "has an extra"} frame {f}')
+    for k, n in enumerate(order):
         images.append([found[n][f] for f in frames])
         if have_silh:
             paths = []
