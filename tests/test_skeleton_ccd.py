@@ -1,0 +1,191 @@
+"""skeleton_ik.ccd: eq. 14 against brute force, eq. 16 weighting, reaching FK targets, limits."""
+
+import math
+
+import numpy as np
+import pytest
+
+from occ_msgs_py.topics import KEYPOINT_NAMES
+from skeleton_ik._kernels import ccd_step_angle
+from skeleton_ik.ccd import CCDSolver
+from skeleton_ik.fk import forward_kinematics, forward_kinematics_batch
+from skeleton_ik.model import chain_model, load_model, rotation_about_axis
+from skeleton_ik.pose import Pose
+
+
+@pytest.fixture(scope='module')
+def model():
+    return load_model()
+
+
+def within_limits(model, angles):
+    return bool(np.all(angles >= model.limits[:, 0]) and np.all(angles <= model.limits[:, 1]))
+
+
+def test_eq14_matches_a_brute_force_search_over_the_angle():
+    rng = np.random.default_rng(14)
+    grid = np.linspace(-math.pi, math.pi, 400001)     # 1.6e-5 rad steps
+    for _ in range(40):
+        axis = rng.normal(size=3)
+        axis /= np.linalg.norm(axis)
+        pivot, p, g = rng.normal(size=(3, 3))
+        dtheta, movable = ccd_step_angle(*pivot, *axis, *p, *g)
+        assert movable
+        # distance from the goal of p rotated about the axis through the pivot, for every angle
+        v = p - pivot
+        v_par = axis * (v @ axis)
+        v_perp = v - v_par
+        rotated = (pivot + v_par + np.cos(grid)[:, None] * v_perp
+                   + np.sin(grid)[:, None] * np.cross(axis, v_perp))
+        dist = np.linalg.norm(rotated - g, axis=1)
+        best = grid[np.argmin(dist)]
+        # the two angles agree to the grid step (modulo 2 pi at the ends of the grid)
+        diff = (dtheta - best + math.pi) % (2 * math.pi) - math.pi
+        assert abs(diff) < 2e-5
+        # and eq. 14's angle is at least as good as the best grid angle
+        ours = pivot + rotation_about_axis(axis, dtheta) @ v
+        assert np.linalg.norm(ours - g) <= dist.min() + 1e-9
+
+
+def test_eq14_ignores_points_on_the_axis():
+    dtheta, movable = ccd_step_angle(0, 0, 0, 0, 0, 1, 0, 0, 2.0, 1, 0, 0)
+    assert not movable and dtheta == 0.0
+
+
+@pytest.mark.parametrize('eta, weighting, expected', [
+    # goals at +0.4 rad (own tip, lambda 1) and +0.2 rad (child's tip, lambda 1/2)
+    (1.0, 'inverse_joints', (1.0 * 0.4 + 0.5 * 0.2) / 1.5),
+    (1.0, 'uniform', (0.4 + 0.2) / 2),
+    (0.3, 'inverse_joints', 0.3 * (1.0 * 0.4 + 0.5 * 0.2) / 1.5),
+])
+def test_one_sweep_combines_child_goals_with_eq15_and_eq16(eta, weighting, expected):
+    # joint 2 is locked at 0 by its limits, so joint 1 sees two goals on one rigid straight bar
+    chain = chain_model(axes=[[0, 0, 1], [0, 0, 1]], lengths=[1.0, 1.0],
+                        limits=[[-3, 3], [0, 0]])
+    solver = CCDSolver(chain, eta=eta, weighting=weighting, max_iterations=1, restarts=0,
+                       tol_m=1e-9)
+    goals = {'j1': [math.cos(0.4), math.sin(0.4), 0.0],
+             'j2': [2 * math.cos(0.2), 2 * math.sin(0.2), 0.0]}
+    result = solver.solve(Pose.for_model(chain), goals)
+    assert result.iterations == 1
+    np.testing.assert_allclose(result.angles, [expected, 0.0], atol=1e-12)
+
+
+def test_ik_reaches_fk_targets_of_a_three_link_chain():
+    chain = chain_model(axes=[[0, 0, 1], [0, 1, 0], [0, 1, 0]], lengths=[0.4, 0.3, 0.2],
+                        limits=[[-2, 2], [-2, 2], [0, 2.5]])
+    solver = CCDSolver(chain, tol_m=1e-3, max_iterations=500, seed=1)
+    rng = np.random.default_rng(21)
+    for _ in range(20):
+        truth = rng.uniform(chain.limits[:, 0], chain.limits[:, 1])
+        target = forward_kinematics(chain, Pose.for_model(chain, truth)).position('j3')
+        start = chain.clamp(truth + rng.uniform(-0.5, 0.5, 3))
+        result = solver.solve(Pose.for_model(chain, start), {'j3': target})
+        assert result.success, result.reason
+        assert result.residual_m <= 1e-3
+        reached = forward_kinematics(chain, result.pose).position('j3')
+        assert np.linalg.norm(reached - target) <= 1e-3
+        assert within_limits(chain, result.angles)
+
+
+def test_ik_reaches_fk_keypoints_of_the_default_model(model):
+    """Residuals, not angles: IK is not unique. Start within 30 degrees per joint."""
+    rng = np.random.default_rng(4)
+    n = 40
+    truth = rng.uniform(model.limits[:, 0], model.limits[:, 1], size=(n, model.num_joints))
+    start = model.clamp(truth + rng.uniform(-np.pi / 6, np.pi / 6, size=truth.shape))
+    targets = forward_kinematics_batch(model, truth, [0.3, -0.2, 1.0]).keypoints()
+    solver = CCDSolver(model, seed=4)
+    reached = 0
+    for i in range(n):
+        goals = dict(zip(KEYPOINT_NAMES, targets[i], strict=True))
+        result = solver.solve(Pose.for_model(model, start[i], [0.3, -0.2, 1.0]), goals)
+        assert within_limits(model, result.angles)
+        # the reported residual is the worst goal of the returned pose, recomputed by FK
+        kp = forward_kinematics(model, result.pose).keypoints()
+        worst = np.max(np.linalg.norm(kp - targets[i], axis=1))
+        np.testing.assert_allclose(result.residual_m, worst, atol=1e-9)
+        np.testing.assert_allclose(result.residuals_m, np.linalg.norm(kp - targets[i], axis=1),
+                                   atol=1e-9)
+        assert result.success == (result.residual_m <= solver.tol_m)
+        reached += worst < 0.005
+    # bench-ik measures about 96 % over 500 trials; 40 trials at 90 % leave room for chance
+    assert reached >= 0.9 * n
+
+
+def test_limits_are_never_violated_even_when_goals_ask_for_it(model):
+    rng = np.random.default_rng(8)
+    solver = CCDSolver(model, max_iterations=60, seed=8)
+    for _ in range(15):
+        # goals scattered around the body: mostly unreachable within the limits
+        goals = {name: rng.normal([0, 0, 1], 0.6) for name in KEYPOINT_NAMES[1:]}
+        result = solver.solve(Pose.for_model(model, root_translation=[0, 0, 1]), goals)
+        assert within_limits(model, result.angles)
+        assert not result.success and result.reason
+        assert np.isfinite(result.residual_m)
+
+
+def test_unreachable_goal_reports_instead_of_raising():
+    chain = chain_model(axes=[[0, 0, 1], [0, 0, 1]], lengths=[1.0, 1.0])
+    solver = CCDSolver(chain, max_iterations=300, seed=0)
+    result = solver.solve(Pose.for_model(chain, [0.5, 1.0]), {'j2': [3.0, 0.0, 0.0]})
+    assert not result.success
+    assert result.reason.startswith(('stalled', 'max_iterations'))
+    # the best it can do is stretch towards the goal: 1 m short
+    np.testing.assert_allclose(result.residual_m, 1.0, atol=1e-3)
+
+
+def test_unusable_goals_report_and_bad_names_raise(model):
+    solver = CCDSolver(model)
+    start = Pose.for_model(model)
+    result = solver.solve(start, {'l_wrist': [np.nan, 0.0, 1.0]})
+    assert not result.success and 'l_wrist' in result.reason
+    np.testing.assert_array_equal(result.angles, start.angles)
+    result = solver.solve(start, {'l_wrist': [0, 0, 1]}, weights={'l_wrist': -1.0})
+    assert not result.success and 'weights' in result.reason
+    assert solver.solve(start, {}).reason == 'no goals'
+    with pytest.raises(ValueError, match='"l_wing" is neither a joint nor a keypoint'):
+        solver.solve(start, {'l_wing': [0, 0, 1]})
+    with pytest.raises(ValueError, match=r'goal "head" must have shape \(3,\)'):
+        solver.solve(start, {'head': [0, 1]})
+    with pytest.raises(ValueError, match='eta'):
+        CCDSolver(model, eta=0.0)
+    with pytest.raises(ValueError, match='weighting'):
+        CCDSolver(model, weighting='cubic')
+
+
+def test_goals_by_joint_name_and_index_and_zero_weights(model):
+    rng = np.random.default_rng(12)
+    truth = rng.uniform(model.limits[:, 0], model.limits[:, 1])
+    fk = forward_kinematics(model, Pose.for_model(model, truth))
+    wrist = model.joint_index('l_elbow_flexion')
+    goals = {wrist: fk.position('l_elbow_flexion'), 'l_shoulder_rotation':
+             fk.position('l_shoulder_rotation'), 'r_wrist': [5.0, 5.0, 5.0]}
+    start = Pose.for_model(model, model.clamp(truth + 0.3))
+    result = CCDSolver(model, seed=0).solve(start, goals, weights=[1.0, 1.0, 0.0])
+    assert result.success, result.reason
+    assert result.residuals_m[2] > 1.0          # the ignored goal stays far away
+
+
+def test_solve_root_recovers_a_moved_and_turned_body(model):
+    rng = np.random.default_rng(31)
+    solver = CCDSolver(model, max_iterations=400, seed=31)
+    reached = 0
+    for _ in range(10):
+        truth = rng.uniform(model.limits[:, 0], model.limits[:, 1])
+        true_R = rotation_about_axis([0, 0, 1], rng.uniform(-np.pi, np.pi))
+        targets = forward_kinematics(model, Pose.for_model(model, truth, [0, 0, 1], true_R)
+                                     ).keypoints()
+        axis = rng.normal(size=3)
+        start_R = rotation_about_axis(axis / np.linalg.norm(axis), np.radians(8)) @ true_R
+        start = Pose.for_model(model, model.clamp(truth + rng.uniform(-0.17, 0.17, 21)),
+                               rng.uniform(-0.04, 0.04, 3) + [0, 0, 1], start_R)
+        result = solver.solve(start, dict(zip(KEYPOINT_NAMES, targets, strict=True)),
+                              solve_root=True)
+        R = result.pose.root_rotation
+        np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-9)
+        reached += result.residual_m < 0.005
+        # without solve_root the root does not move
+        fixed = solver.solve(start, dict(zip(KEYPOINT_NAMES, targets, strict=True)))
+        np.testing.assert_array_equal(fixed.pose.root_translation, start.root_translation)
+    assert reached >= 8
