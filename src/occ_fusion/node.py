@@ -1,0 +1,546 @@
+"""``occ-fusion``: the Bayesian occupancy grid (occ_fusion.fusion) as a ROS 2 node.
+
+Glue only: messages -> numpy -> :class:`occ_fusion.fusion.OccupancyFusion` -> messages. Parameters
+are in :mod:`occ_fusion.params` (and ``config/occ_mocap.yaml``); topic names in
+:mod:`occ_msgs_py.topics`.
+
+Inputs
+------
+- ``image_topics`` (sensor_msgs/Image rgb8, bgr8 or mono8; best effort, so reliable publishers
+  match too), or with ``input_mode: silhouettes`` the mono8 ``silhouette_topics``;
+- ``camera_info_topics`` (sensor_msgs/CameraInfo, reliable + transient local, extrinsics in
+  ``P``), unless ``rig_file`` gives the cameras;
+- ``background_topics``: the first ``background_frames`` empty-scene frames per camera are the
+  background model (or ``background_file`` loads saved ones). If a camera's capture images have
+  run for ``camera_timeout`` of stamp time and fewer frames came (a bag played fast over best
+  effort loses some), its model is learned from those it has, with a warning.
+
+The node waits, and says what it waits for every few seconds (log and diagnostics), until it has
+every camera's calibration and background; the newest ``sync_queue_size`` images per camera that
+arrive meanwhile are kept and fused once it is ready (an executor may serve the image topic before
+background frames still queued on another). Then it synchronises the images by stamp
+(:class:`occ_fusion.sync.StampSynchronizer`, exact or within ``sync_slop``) and fuses each set.
+
+Outputs (frame ``world``, stamped with the set's stamp: the newest image stamp in it)
+-------------------------------------------------------------------------------------------
+- ``/occupancy/points`` (sensor_msgs/PointCloud2): float32 fields ``x, y, z, probability``, one
+  point per voxel centre whose probability is above ``publish_threshold`` (RViz, Foxglove).
+- ``/occupancy/grid`` (sensor_msgs/PointCloud2): the whole grid, lossless: one float32 field
+  ``probability``, ``height = 1``, ``width = nx * ny * nz``, voxels in the grid convention's C
+  order (flat index ``(ix * ny + iy) * nz + iz``, see :mod:`occ_fusion.grid`). Its geometry is
+- ``/occupancy/grid_info`` (nav_msgs/MapMetaData, reliable + transient local, published once):
+  ``resolution`` = voxel edge (m, float32: read it back with 7 significant digits),
+  ``width`` = nx, ``height`` = ny, ``origin.position`` = the grid's min *corner* (not a voxel
+  centre), identity orientation; ``nz = grid.width / (nx * ny)``. :func:`grid_from_messages`
+  decodes the pair.
+- ``/occupancy/diagnostics`` (diagnostic_msgs/DiagnosticArray), per fused set and every 2 s while
+  waiting: ``state``, ``cameras_active``, ``cameras_absent``, ``cameras_fused``, drop counts by
+  reason, rejected images, fusion time (ms), occupied voxels.
+
+Dropout and bad input
+---------------------
+A camera whose stamps fall ``camera_timeout`` behind the newest stamp of the others is fused
+without (said once: a warning and ``cameras_absent``) and taken back with its first fresh image
+(said once too). Time is stamp time, so a bag replayed at any rate behaves alike. An image of the
+wrong size or encoding is rejected with a warning naming its topic (at most one per topic every
+5 s, with the count of those held back) and counts as no image at all.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from collections import deque
+from pathlib import Path
+
+import numpy as np
+import rclpy
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import Pose
+from nav_msgs.msg import MapMetaData
+from rclpy.event_handler import SubscriptionEventCallbacks
+from rclpy.exceptions import ParameterException
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from sensor_msgs.msg import CameraInfo, Image, PointCloud2
+
+from occ_fusion.background import BackgroundModel
+from occ_fusion.fusion import FusionParams, OccupancyFusion
+from occ_fusion.grid import GridSpec
+from occ_fusion.params import (
+    FUSION_PARAM_META,
+    FUSION_PREFIX,
+    NODE_NAME,
+    FusionNodeConfig,
+    background_paths,
+    check_config,
+)
+from occ_fusion.sync import StampSynchronizer, seconds_to_ns
+from occ_msgs_py import topics
+from occ_msgs_py.camera import CalibrationError
+from occ_msgs_py.conversions import (
+    array_to_pointcloud2,
+    camera_info_to_model,
+    image_to_numpy,
+    image_to_rgb,
+    ns_to_stamp,
+    pointcloud2_to_array,
+    stamp_to_ns,
+)
+from occ_msgs_py.node_util import (
+    LogThrottle,
+    latched_qos,
+    read_dataclass,
+    reliable_qos,
+    sensor_qos,
+)
+from occ_msgs_py.rig import load_rig
+
+#: Topic of the grid geometry (the consumer's key to /occupancy/grid).
+OCCUPANCY_GRID_INFO_TOPIC = topics.OCCUPANCY_GRID_TOPIC + '_info'
+WARN_PERIOD_S = 5.0
+
+
+# -- grid <-> messages (pure functions, also for consumers of /occupancy/grid) ---------------------
+def grid_info_message(grid: GridSpec, stamp_ns: int = 0) -> MapMetaData:
+    """The ``/occupancy/grid_info`` message of ``grid`` (see the module docstring)."""
+    nx, ny, _ = grid.shape
+    info = MapMetaData()
+    info.map_load_time = ns_to_stamp(stamp_ns)
+    info.resolution = float(grid.voxel_size)
+    info.width, info.height = nx, ny
+    info.origin = Pose()
+    info.origin.position.x, info.origin.position.y, info.origin.position.z = (
+        float(v) for v in grid.min_xyz)
+    info.origin.orientation.w = 1.0
+    return info
+
+
+def grid_message(prob: np.ndarray, stamp_ns: int) -> PointCloud2:
+    """``/occupancy/grid``: every voxel's probability, float32, C order of (nx, ny, nz)."""
+    flat = np.ascontiguousarray(prob, dtype=np.float32).reshape(-1)
+    return array_to_pointcloud2(None, stamp=stamp_ns, frame_id=topics.WORLD_FRAME,
+                                probability=flat)
+
+
+def points_message(prob: np.ndarray, centers: np.ndarray, threshold: float,
+                   stamp_ns: int) -> PointCloud2:
+    """``/occupancy/points``: voxel centres (float32, m) with probability above ``threshold``.
+
+    ``centers`` is :meth:`GridSpec.centers` of ``prob``'s grid, shape (nx*ny*nz, 3).
+    """
+    flat = prob.reshape(-1)
+    idx = np.flatnonzero(flat > threshold)
+    return array_to_pointcloud2(centers[idx], stamp=stamp_ns, frame_id=topics.WORLD_FRAME,
+                                probability=flat[idx].astype(np.float32, copy=False))
+
+
+def grid_from_messages(cloud: PointCloud2, info: MapMetaData) -> tuple[np.ndarray, GridSpec]:
+    """Decode ``/occupancy/grid`` with its ``/occupancy/grid_info``.
+
+    Returns
+    -------
+    prob : ndarray, shape (nx, ny, nz), float32
+    grid : GridSpec
+
+    Raises ValueError when the cloud has no ``probability`` field or its size is not a multiple
+    of ``width * height`` of the info.
+    """
+    a = pointcloud2_to_array(cloud)
+    if a.dtype.names is None or 'probability' not in a.dtype.names:
+        raise ValueError('occupancy grid cloud has no "probability" field')
+    nx, ny = int(info.width), int(info.height)
+    if nx <= 0 or ny <= 0 or a.size % (nx * ny) != 0:
+        raise ValueError(f'occupancy grid has {a.size} voxels, not a multiple of grid_info '
+                         f'width*height = {nx}*{ny}')
+    nz = a.size // (nx * ny)
+    voxel = float(f'{info.resolution:.7g}')  # MapMetaData.resolution is float32
+    lo = np.array([info.origin.position.x, info.origin.position.y, info.origin.position.z])
+    grid = GridSpec(lo, lo + np.array([nx, ny, nz]) * voxel, voxel)
+    return np.array(a['probability'], dtype=np.float32).reshape(nx, ny, nz), grid
+
+
+# -- the node -------------------------------------------------------------------------------------
+class FusionNode(Node):
+    """The fusion node (see the module docstring). ``kwargs`` go to :class:`rclpy.node.Node`
+    (``context``, ``parameter_overrides``, ...)."""
+
+    def __init__(self, **kwargs):
+        super().__init__(NODE_NAME, **kwargs)
+        self.config: FusionNodeConfig = read_dataclass(self, FusionNodeConfig)
+        self.fusion_params: FusionParams = read_dataclass(self, FusionParams, FUSION_PREFIX,
+                                                          FUSION_PARAM_META)
+        self.cameras, self.grid = check_config(self.config)
+        cfg = self.config
+        n = len(self.cameras)
+        self._silhouettes = cfg.input_mode == 'silhouettes'
+        self._models = [None] * n
+        self._info_p = [None] * n
+        if cfg.rig_file:
+            self._models = self._models_from_rig(cfg.rig_file)
+        self._backgrounds: list[BackgroundModel | None] = [None] * n
+        self._bg_frames: list[list] = [[] for _ in range(n)]
+        self._learn_background = not self._silhouettes and not cfg.background_file
+        if not self._silhouettes and cfg.background_file:
+            for i, path in enumerate(background_paths(cfg, self.cameras)):
+                self._backgrounds[i] = BackgroundModel.load(path)
+        self.fusion: OccupancyFusion | None = None
+        self._centers = None
+        self._timeout_ns = seconds_to_ns(cfg.camera_timeout)
+        self.sync = StampSynchronizer(n, slop_ns=seconds_to_ns(cfg.sync_slop),
+                                      queue_size=cfg.sync_queue_size, timeout_ns=self._timeout_ns)
+        self._pending = [deque(maxlen=cfg.sync_queue_size) for _ in range(n)]
+        self._first_capture_ns: list[int | None] = [None] * n
+        # Counters the diagnostics and the tests read.
+        self.rejected = [0] * n
+        self.not_ready = [0] * n
+        self.lost = [0] * n
+        self.sets_fused = 0
+        self.dropout_events = 0
+        self.return_events = 0
+        self.last_fused: tuple[int, ...] = ()
+        self._fusion_ms: list[float] = []
+        self._throttle = LogThrottle(WARN_PERIOD_S)
+        self._reported_drops = 0
+
+        self.points_pub = self.create_publisher(PointCloud2, topics.OCCUPANCY_POINTS_TOPIC,
+                                                reliable_qos(2))
+        self.grid_pub = (self.create_publisher(PointCloud2, topics.OCCUPANCY_GRID_TOPIC,
+                                               reliable_qos(2)) if cfg.publish_grid else None)
+        self.grid_info_pub = self.create_publisher(MapMetaData, OCCUPANCY_GRID_INFO_TOPIC,
+                                                   latched_qos())
+        self.diag_pub = self.create_publisher(DiagnosticArray, topics.FUSION_DIAGNOSTICS_TOPIC,
+                                              reliable_qos(10))
+        for cam in self.cameras:
+            i = cam.index
+            events = SubscriptionEventCallbacks(
+                message_lost=lambda event, i=i: self._on_lost(i, event))
+            self.create_subscription(Image, cam.input_topic,
+                                     lambda msg, i=i: self._on_image(i, msg),
+                                     sensor_qos(max(5, cfg.sync_queue_size)),
+                                     event_callbacks=events)
+            if not cfg.rig_file:
+                self.create_subscription(CameraInfo, cam.camera_info,
+                                         lambda msg, i=i: self._on_camera_info(i, msg),
+                                         latched_qos())
+            if self._learn_background:
+                self.create_subscription(Image, cam.background,
+                                         lambda msg, i=i: self._on_background(i, msg),
+                                         sensor_qos(max(5, cfg.background_frames)))
+        self._wait_timer = self.create_timer(2.0, self._report_waiting)
+        sync = 'exact stamps' if cfg.sync_slop == 0 else f'slop {cfg.sync_slop} s'
+        self.get_logger().info(
+            f'{n} cameras ({", ".join(c.name for c in self.cameras)}), {self.grid}, '
+            f'input {cfg.input_mode}, sync {sync}, camera_timeout {cfg.camera_timeout} s')
+
+    # -- set-up ------------------------------------------------------------------------------
+    def _models_from_rig(self, path):
+        rig = {c.name: c for c in load_rig(path)}
+        missing = [c.name for c in self.cameras if c.name not in rig]
+        if missing:
+            raise ValueError(f'parameter rig_file={path!r}: no camera named '
+                             f'{", ".join(missing)} (the rig has {", ".join(rig)})')
+        return [rig[c.name] for c in self.cameras]
+
+    @property
+    def ready(self) -> bool:
+        return self.fusion is not None
+
+    def _missing(self) -> list[str]:
+        out = []
+        for cam in self.cameras:
+            i = cam.index
+            if self._models[i] is None:
+                out.append(f'camera_info on {cam.camera_info}')
+            if not self._silhouettes and self._backgrounds[i] is None:
+                out.append(f'background of {cam.name} ({len(self._bg_frames[i])}/'
+                           f'{self.config.background_frames} frames on {cam.background})')
+        return out
+
+    def _try_build(self) -> None:
+        if self.fusion is not None or self._missing():
+            return
+        n = len(self.cameras)
+        t0 = time.perf_counter()
+        self.get_logger().info(f'building the voxel lookup: {self.grid.num_voxels} voxels x '
+                               f'{n} cameras')
+        try:
+            fusion = OccupancyFusion(list(self._models), self.grid, self.fusion_params)
+        except ValueError as exc:
+            self.get_logger().error(f'cannot build the fusion: {exc}')
+            return
+        for i in range(n):
+            if self._backgrounds[i] is None:
+                continue
+            try:
+                fusion.set_background(i, self._backgrounds[i])
+            except ValueError as exc:
+                # A learned model is learned again; a loaded one cannot be fixed from here.
+                self.get_logger().error(f'{self.cameras[i].background}: {exc}')
+                if self._learn_background:
+                    self._backgrounds[i] = None
+                return
+        self._centers = self.grid.centers(dtype=np.float32)
+        self.fusion = fusion
+        self.grid_info_pub.publish(grid_info_message(self.grid))
+        self.get_logger().info(
+            f'ready after {time.perf_counter() - t0:.1f} s of set-up: fusing {n} cameras into '
+            f'{self.grid.shape} voxels; publishing {topics.OCCUPANCY_POINTS_TOPIC}'
+            + (f' and {topics.OCCUPANCY_GRID_TOPIC}' if self.grid_pub else ''))
+        self._replay_pending()
+
+    def _report_waiting(self) -> None:
+        if self.ready:
+            self._wait_timer.cancel()
+            return
+        missing = self._missing()
+        if missing and self._throttle.ready('waiting'):
+            self.get_logger().info('waiting for ' + '; '.join(missing))
+        self._publish_diagnostics(self.get_clock().now().nanoseconds, state='waiting',
+                                  detail='waiting for ' + '; '.join(missing))
+
+    # -- callbacks ---------------------------------------------------------------------------
+    def _warn(self, key: str, text: str) -> None:
+        if self._throttle.ready(key):
+            held = self._throttle.take_suppressed(key)
+            self.get_logger().warning(text + (f' ({held} more since the last warning)'
+                                              if held else ''))
+
+    def _reject(self, i: int, topic: str, reason: str) -> None:
+        self.rejected[i] += 1
+        self._warn(topic, f'{topic}: image rejected: {reason}')
+
+    def _on_lost(self, i: int, event) -> None:
+        self.lost[i] += int(event.total_count_change)
+        self._warn(f'lost {i}', f'{self.cameras[i].input_topic}: the middleware lost '
+                                f'{self.lost[i]} messages so far (fusion too slow, or network)')
+
+    def _on_camera_info(self, i: int, msg: CameraInfo) -> None:
+        p = tuple(msg.p)
+        if self._info_p[i] is not None:
+            if p != self._info_p[i] and self._throttle.ready(f'info changed {i}'):
+                self.get_logger().warning(f'{self.cameras[i].camera_info}: calibration changed; '
+                                          'keeping the first one (restart the node to use it)')
+            return
+        try:
+            model = camera_info_to_model(msg, name=self.cameras[i].name)
+        except (CalibrationError, ValueError) as exc:
+            self._warn(self.cameras[i].camera_info, f'{self.cameras[i].camera_info}: {exc}')
+            return
+        self._info_p[i] = p
+        self._models[i] = model
+        self.get_logger().info(f'{self.cameras[i].camera_info}: {model.width}x{model.height}')
+        self._try_build()
+
+    def _to_rgb(self, i: int, topic: str, msg: Image):
+        try:
+            rgb = image_to_rgb(msg)
+        except ValueError as exc:
+            self._reject(i, topic, str(exc))
+            return None
+        model = self._models[i]
+        if model is not None and rgb.shape[:2] != model.image_shape:
+            self._reject(i, topic, f'{rgb.shape[1]}x{rgb.shape[0]}, the camera is '
+                                   f'{model.width}x{model.height}')
+            return None
+        return rgb
+
+    def _on_background(self, i: int, msg: Image) -> None:
+        if self._backgrounds[i] is not None or self.fusion is not None:
+            return
+        rgb = self._to_rgb(i, self.cameras[i].background, msg)
+        if rgb is None:
+            return
+        frames = self._bg_frames[i]
+        if frames and frames[0].shape != rgb.shape:
+            self._reject(i, self.cameras[i].background,
+                         f'{rgb.shape[1]}x{rgb.shape[0]}, earlier frames were '
+                         f'{frames[0].shape[1]}x{frames[0].shape[0]}')
+            return
+        frames.append(np.array(rgb))
+        if len(frames) >= self.config.background_frames:
+            self._finish_background(i)
+
+    def _finish_background(self, i: int) -> None:
+        cam = self.cameras[i]
+        frames = self._bg_frames[i]
+        model = BackgroundModel.from_frames(frames, sigma_floor=self.config.background_sigma_floor)
+        self._bg_frames[i] = []
+        self._backgrounds[i] = model
+        self.get_logger().info(f'{cam.name}: background learned from {model.num_frames} frames '
+                               f'of {cam.background}')
+        if self.config.background_save_dir:
+            path = Path(self.config.background_save_dir) / f'{cam.name}.npz'
+            try:
+                path.parent.mkdir(parents=True, exist_ok=True)
+                model.save(path)
+            except OSError as exc:
+                self.get_logger().error(f'cannot save the background to {path}: {exc}')
+        self._try_build()
+
+    def _on_image(self, i: int, msg: Image) -> None:
+        if self.fusion is not None:
+            self._process_image(i, msg)
+            return
+        # Not ready: keep the newest images (the executor may serve this topic before the
+        # background frames still queued on another), fused once the node is ready.
+        pending = self._pending[i]
+        if len(pending) == pending.maxlen:
+            self.not_ready[i] += 1
+        pending.append(msg)
+        stamp = stamp_to_ns(msg.header.stamp)
+        if self._first_capture_ns[i] is None:
+            self._first_capture_ns[i] = stamp
+        if (self._learn_background and self._backgrounds[i] is None and self._bg_frames[i]
+                and stamp - self._first_capture_ns[i] > self._timeout_ns):
+            self.get_logger().warning(
+                f'{self.cameras[i].name}: capture images for {self.config.camera_timeout} s but '
+                f'only {len(self._bg_frames[i])} of {self.config.background_frames} background '
+                'frames; learning from those')
+            self._finish_background(i)
+
+    def _replay_pending(self) -> None:
+        queued = sorted(((stamp_to_ns(m.header.stamp), i, m)
+                         for i, q in enumerate(self._pending) for m in q), key=lambda e: e[:2])
+        for q in self._pending:
+            q.clear()
+        for _, i, msg in queued:
+            self._process_image(i, msg)
+
+    def _process_image(self, i: int, msg: Image) -> None:
+        cam = self.cameras[i]
+        if self._silhouettes:
+            try:
+                data = image_to_numpy(msg)
+            except ValueError as exc:
+                self._reject(i, cam.input_topic, str(exc))
+                return
+            if msg.encoding != 'mono8':
+                self._reject(i, cam.input_topic, f'silhouettes must be mono8, got {msg.encoding}')
+                return
+            model = self._models[i]
+            if data.shape != model.image_shape:
+                self._reject(i, cam.input_topic, f'{data.shape[1]}x{data.shape[0]}, the camera '
+                                                 f'is {model.width}x{model.height}')
+                return
+        else:
+            data = self._to_rgb(i, cam.input_topic, msg)
+            if data is None:
+                return
+        update = self.sync.add(i, stamp_to_ns(msg.header.stamp), data)
+        for j in update.came_back:
+            self.return_events += 1
+            self.get_logger().info(f'{self.cameras[j].name} is back: fusing '
+                                   f'{sum(self.sync.active)} of {len(self.cameras)} cameras')
+        for j in update.went_absent:
+            self.dropout_events += 1
+            self.get_logger().warning(
+                f'{self.cameras[j].name}: no image on {self.cameras[j].input_topic} for more '
+                f'than {self.config.camera_timeout} s (stamp time): fusing the '
+                f'{sum(self.sync.active)} other cameras until it returns')
+        for synced in update.sets:
+            self._fuse(synced)
+        self._report_drops()
+
+    def _report_drops(self) -> None:
+        drops = self.sync.drops
+        total = sum(drops.values())
+        if total > self._reported_drops and self._throttle.ready('sync drops'):
+            self._reported_drops = total
+            per_cam = ', '.join(f'{c.name} {sum(self.sync.drops_by_input[c.index].values())}'
+                                for c in self.cameras
+                                if sum(self.sync.drops_by_input[c.index].values()))
+            reasons = ', '.join(f'{k} {v}' for k, v in drops.items() if v)
+            self.get_logger().info(f'synchroniser dropped {total} images so far ({reasons}; '
+                                   f'{per_cam})')
+
+    def _fuse(self, synced) -> None:
+        t0 = time.perf_counter()
+        try:
+            if self._silhouettes:
+                prob = self.fusion.fuse_silhouettes(list(synced.items))
+            else:
+                prob = self.fusion.fuse(list(synced.items))
+        except ValueError as exc:  # the checks above make this a bug, not bad input
+            self.get_logger().error(f'fusion failed for the set at {synced.stamp_ns} ns: {exc}')
+            return
+        ms = (time.perf_counter() - t0) * 1e3
+        self._fusion_ms = (self._fusion_ms + [ms])[-100:]
+        self.sets_fused += 1
+        self.last_fused = synced.present
+        stamp = synced.stamp_ns
+        points = points_message(prob, self._centers, self.config.publish_threshold, stamp)
+        self.points_pub.publish(points)
+        if self.grid_pub is not None:
+            self.grid_pub.publish(grid_message(prob, stamp))
+        self._publish_diagnostics(stamp, state='running', occupied=int(points.width),
+                                  fused=synced.present, fusion_ms=ms)
+
+    # -- diagnostics -------------------------------------------------------------------------
+    def _publish_diagnostics(self, stamp_ns: int, state: str, detail: str = '',
+                             occupied: int | None = None, fused=(), fusion_ms=None) -> None:
+        names = [c.name for c in self.cameras]
+        active = [n for n, a in zip(names, self.sync.active, strict=True) if a]
+        absent = [n for n, a in zip(names, self.sync.active, strict=True) if not a]
+        drops = self.sync.drops
+        status = DiagnosticStatus()
+        status.name = f'{NODE_NAME}: occupancy fusion'
+        status.hardware_id = NODE_NAME
+        if state == 'waiting':
+            status.level = DiagnosticStatus.WARN
+            status.message = detail
+        elif absent:
+            status.level = DiagnosticStatus.WARN
+            status.message = f'fusing {len(active)} of {len(names)} cameras ({", ".join(absent)} ' \
+                             'absent)'
+        else:
+            status.level = DiagnosticStatus.OK
+            status.message = f'fusing {len(names)} cameras'
+        values = {
+            'state': state,
+            'cameras_active': ','.join(active),
+            'cameras_absent': ','.join(absent),
+            'cameras_fused': ','.join(names[i] for i in fused),
+            'sets_fused': self.sets_fused,
+            'dropout_events': self.dropout_events,
+            'rejected_images': sum(self.rejected),
+            'not_ready_images': sum(self.not_ready),
+            'lost_by_middleware': sum(self.lost),
+            **{f'sync_drops_{k}': v for k, v in drops.items()},
+            'voxels': self.grid.num_voxels,
+        }
+        if occupied is not None:
+            values['occupied_voxels'] = occupied
+        if fusion_ms is not None:
+            values['fusion_ms'] = f'{fusion_ms:.2f}'
+            values['fusion_ms_mean_last_100'] = f'{np.mean(self._fusion_ms):.2f}'
+        status.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
+        msg = DiagnosticArray()
+        msg.header.stamp = ns_to_stamp(stamp_ns) if stamp_ns >= 0 else Time()
+        msg.header.frame_id = topics.WORLD_FRAME
+        msg.status = [status]
+        self.diag_pub.publish(msg)
+
+
+def main(args=None):
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = FusionNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except (ValueError, ParameterException) as exc:
+        # A bad parameter or file: say which, without a traceback.
+        print(f'occ-fusion: {exc}', file=sys.stderr)
+        return 1
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

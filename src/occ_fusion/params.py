@@ -1,0 +1,248 @@
+"""Configuration of the fusion node ``occ-fusion``: every parameter, its default, range and meaning.
+
+Pure (no rclpy): :class:`FusionNodeConfig` is the frozen dataclass the node reads its ROS
+parameters into (:func:`occ_msgs_py.node_util.read_dataclass`); the sensor-model parameters are
+:class:`occ_fusion.fusion.FusionParams`, declared under the ``fusion.`` prefix with the
+descriptions and ranges of :data:`FUSION_PARAM_META`. ``config/occ_mocap.yaml`` shows them all.
+
+Per-camera topics
+-----------------
+``image_topics`` names the cameras (``/cam3/image_raw`` is camera ``cam3``: the first name of
+the topic's namespace, or ``camI`` for a topic without one). Its siblings default to the same
+namespace: ``/cam3/camera_info``, ``/cam3/background/image_raw``, ``/cam3/silhouette``.
+
+Background source (``background_file``)
+---------------------------------------
+- ``''``: learn from the background topics, the first ``background_frames`` frames per camera;
+- a path holding ``{name}`` or ``{index}`` (``bg/{name}.npz``): one
+  :class:`~occ_fusion.background.BackgroundModel` file per camera, the placeholder filled with the
+  camera's name (``cam3``) or index (``3``);
+- a directory: ``<directory>/<name>.npz`` per camera (what ``background_save_dir`` writes).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from pathlib import Path
+
+from occ_fusion.background import DEFAULT_SIGMA_FLOOR
+from occ_fusion.fusion import FusionParams
+from occ_fusion.grid import GridSpec
+from occ_msgs_py.node_util import ParamMeta, dataclass_parameters, param_field
+from occ_msgs_py.topics import default_image_topics
+
+NODE_NAME = 'occ_fusion'
+FUSION_PREFIX = 'fusion'
+INPUT_MODES = ('images', 'silhouettes')
+
+
+def camera_namespace_of(topic: str) -> str:
+    """``/cam3/image_raw`` -> ``/cam3``; ``/image_raw`` -> ``''``."""
+    return topic.rstrip('/').rsplit('/', 1)[0]
+
+
+def sibling_topic(topic: str, leaf: str) -> str:
+    """The topic ``leaf`` in the namespace of ``topic`` (``/cam3/image_raw``, ``camera_info`` ->
+    ``/cam3/camera_info``), as image_transport pairs an image with its camera_info."""
+    return f'{camera_namespace_of(topic)}/{leaf}'
+
+
+def camera_name_of(topic: str, index: int) -> str:
+    """Camera name for ``topic``: the first element of its namespace, else ``cam<index>``."""
+    parts = [p for p in camera_namespace_of(topic).split('/') if p]
+    return parts[0] if parts else f'cam{index}'
+
+
+def _derive(leaf):
+    return lambda values: tuple(sibling_topic(t, leaf) for t in values['image_topics'])
+
+
+@dataclasses.dataclass(frozen=True)
+class FusionNodeConfig:
+    """Parameters of the fusion node (read once at start; see the module docstring)."""
+
+    image_topics: tuple[str, ...] = param_field(
+        tuple(default_image_topics()),
+        description='sensor_msgs/Image topics, one per camera; they name the cameras and their '
+                    'order (/cam3/image_raw is cam3)',
+        constraints='at least one, no duplicates')
+    camera_info_topics: tuple[str, ...] = param_field(
+        (), description='sensor_msgs/CameraInfo topics (world-to-pixel P, see topics.py), one per '
+                        'image topic; default: camera_info beside each image topic',
+        derive=_derive('camera_info'), constraints='same length as image_topics')
+    background_topics: tuple[str, ...] = param_field(
+        (), description='empty-scene image topics to learn the background from; default: '
+                        'background/image_raw beside each image topic',
+        derive=_derive('background/image_raw'), constraints='same length as image_topics')
+    silhouette_topics: tuple[str, ...] = param_field(
+        (), description='mono8 silhouette topics (255 = foreground) used when input_mode is '
+                        'silhouettes; default: silhouette beside each image topic',
+        derive=_derive('silhouette'), constraints='same length as image_topics')
+    input_mode: str = param_field(
+        'images', description='images: fuse colour images against the background model; '
+                              'silhouettes: fuse the silhouette topics (no background needed)',
+        constraints='images or silhouettes')
+    background_frames: int = param_field(
+        20, description='frames per camera the background model is learned from', range=(1, 10000))
+    background_sigma_floor: float = param_field(
+        DEFAULT_SIGMA_FLOOR, description='lower bound of the background sigma (8-bit intensity '
+                                         'units)', range=(0.01, 255.0))
+    background_file: str = param_field(
+        '', description="'' = learn from background_topics; else saved models: a path with "
+                        '{name} or {index} (one .npz per camera) or a directory of <name>.npz')
+    background_save_dir: str = param_field(
+        '', description="'' = do not save; else write each learned model to <dir>/<name>.npz")
+    rig_file: str = param_field(
+        '', description="'' = cameras from CameraInfo (extrinsics in P); else a rig YAML "
+                        '(occ_msgs_py.rig) whose cameras are matched by name; camera_info is '
+                        'then not needed')
+    grid_min: tuple[float, ...] = param_field(
+        (-1.0, -1.0, 0.0), description='grid box min corner x, y, z in world (m)',
+        constraints='3 values, each below grid_max')
+    grid_max: tuple[float, ...] = param_field(
+        (1.0, 1.0, 2.0), description='grid box max corner x, y, z in world (m); snapped to a '
+                                     'whole number of voxels', constraints='3 values')
+    voxel_size: float = param_field(
+        0.02, description='voxel edge (m)', range=(0.001, 1.0))
+    sync_slop: float = param_field(
+        0.0, description='largest stamp spread inside a synchronised set (s); 0 = exact stamps',
+        range=(0.0, 10.0), constraints='below half the frame period')
+    sync_queue_size: int = param_field(
+        10, description='images kept per camera while waiting for the others', range=(1, 1000))
+    camera_timeout: float = param_field(
+        1.0, description='stamp-time silence after which a camera is fused without (s)',
+        range=(0.001, 3600.0))
+    publish_threshold: float = param_field(
+        0.5, description='voxels with probability above this go to /occupancy/points',
+        range=(0.0, 1.0))
+    publish_grid: bool = param_field(
+        True, description='publish the full grid on /occupancy/grid (4 bytes per voxel)')
+
+
+#: Descriptions and ranges of the ``fusion.*`` parameters (FusionParams' own defaults).
+FUSION_PARAM_META = {
+    'P_D': ParamMeta('detection probability P_D of eq. 5', (0.0, 1.0)),
+    'P_FA': ParamMeta('false-alarm probability P_FA of eq. 6', (0.0, 1.0)),
+    'p_S': ParamMeta('p(S=1) of eqs. 3-4: a window pixel samples the voxel', (0.0, 1.0)),
+    'p_R': ParamMeta('p(R=1) of eq. 4: another object on the viewing line causes the '
+                     'detection', (0.0, 1.0)),
+    'k': ParamMeta('side of the k x k pixel window of Algorithm 1 (pixels, odd)', (1, 31, 2)),
+    'prior': ParamMeta('voxel prior p(G=1) of eq. 1', (1e-6, 1.0 - 1e-6)),
+}
+
+
+def parameter_table() -> list[tuple[str, str, object]]:
+    """Every parameter of the node: ``(name, type name, default)``; array defaults that follow
+    ``image_topics`` are derived from its default."""
+    rows = []
+    values = {}
+    for name, field, type_name, default, meta in dataclass_parameters(FusionNodeConfig):
+        if meta.derive is not None and default == ():
+            default = meta.derive(values)
+        values[field] = default
+        rows.append((name, type_name, default))
+    for name, _, type_name, default, _ in dataclass_parameters(FusionParams, FUSION_PREFIX,
+                                                              FUSION_PARAM_META):
+        rows.append((name, type_name, default))
+    return rows
+
+
+@dataclasses.dataclass(frozen=True)
+class CameraTopics:
+    """One camera's name and topics."""
+
+
+    index: int
+    name: str
+    image: str
+    camera_info: str
+    background: str
+    silhouette: str
+    input_topic: str  # what the node fuses: the image topic, or the silhouette topic
+
+
+def _check_list(config: FusionNodeConfig, name: str, n: int) -> tuple[str, ...]:
+    values = getattr(config, name)
+    if len(values) != n:
+        raise ValueError(f'parameter {name} has {len(values)} topics, image_topics has {n}: '
+                         'give one per camera (or leave it empty for the default)')
+    return values
+
+
+def resolve_cameras(config: FusionNodeConfig) -> list[CameraTopics]:
+    """The cameras of ``config`` with their topics (derived defaults filled in).
+
+    Raises ValueError naming the parameter for an empty or duplicated ``image_topics``, sibling
+    lists of another length, duplicate camera names, or an unknown ``input_mode``.
+    """
+    images = config.image_topics
+    if not images:
+        raise ValueError('parameter image_topics is empty: give one image topic per camera')
+    if len(set(images)) != len(images):
+        raise ValueError(f'parameter image_topics names a topic twice: {list(images)}')
+    if config.input_mode not in INPUT_MODES:
+        raise ValueError(f'parameter input_mode must be one of {INPUT_MODES}, '
+                         f'got {config.input_mode!r}')
+    n = len(images)
+    lists = {}
+    for name, leaf in (('camera_info_topics', 'camera_info'),
+                       ('background_topics', 'background/image_raw'),
+                       ('silhouette_topics', 'silhouette')):
+        given = getattr(config, name)
+        lists[name] = (_check_list(config, name, n) if given
+                       else tuple(sibling_topic(t, leaf) for t in images))
+    names = [camera_name_of(t, i) for i, t in enumerate(images)]
+    if len(set(names)) != n:
+        raise ValueError(f'parameter image_topics gives cameras the same name: {names} '
+                         '(put each camera in its own namespace)')
+    out = []
+    for i in range(n):
+        cam = CameraTopics(index=i, name=names[i], image=images[i],
+                           camera_info=lists['camera_info_topics'][i],
+                           background=lists['background_topics'][i],
+                           silhouette=lists['silhouette_topics'][i],
+                           input_topic=(images[i] if config.input_mode == 'images'
+                                   else lists['silhouette_topics'][i]))
+        out.append(cam)
+    return out
+
+
+def grid_spec(config: FusionNodeConfig) -> GridSpec:
+    """The grid of ``config``; ValueError naming grid_min/grid_max/voxel_size when bad."""
+    try:
+        return GridSpec(config.grid_min, config.grid_max, config.voxel_size)
+    except ValueError as exc:
+        raise ValueError(f'parameters grid_min/grid_max/voxel_size: {exc}') from None
+
+
+def background_paths(config: FusionNodeConfig, cameras: list[CameraTopics]) -> list[Path] | None:
+    """Per camera, the background file to load; None when the background is learned.
+
+    Raises ValueError naming ``background_file`` when a file is missing.
+    """
+    spec = config.background_file
+    if not spec:
+        return None
+    if '{name}' in spec or '{index}' in spec:
+        paths = [Path(spec.format(name=c.name, index=c.index)) for c in cameras]
+    elif Path(spec).is_dir():
+        paths = [Path(spec) / f'{c.name}.npz' for c in cameras]
+    else:
+        raise ValueError(f'parameter background_file={spec!r} is neither a directory nor a path '
+                         'with {name} or {index} (one .npz per camera)')
+    missing = [str(p) for p in paths if not p.is_file()]
+    if missing:
+        raise ValueError(f'parameter background_file={spec!r}: no such file: '
+                         f'{", ".join(missing)}')
+    return paths
+
+
+def check_config(config: FusionNodeConfig) -> tuple[list[CameraTopics], GridSpec]:
+    """Validate everything that does not need a camera; return the cameras and the grid."""
+    cameras = resolve_cameras(config)
+    grid = grid_spec(config)
+    if config.rig_file and not os.path.isfile(config.rig_file):
+        raise ValueError(f'parameter rig_file={config.rig_file!r}: no such file')
+    background_paths(config, cameras)
+    return cameras, grid

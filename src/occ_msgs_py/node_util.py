@@ -1,0 +1,233 @@
+"""Small helpers the project's ROS 2 nodes share: parameters, QoS profiles, throttling, waiting.
+
+Parameters from a frozen dataclass
+----------------------------------
+A node's configuration is a frozen dataclass whose fields carry their ROS side in
+``dataclasses.field(metadata=...)`` (build them with :func:`param_field`): a description, a
+range, constraints in words, and optionally ``derive``, a function of the values read so far that
+gives the default when the dataclass default is empty (``camera_info_topics`` follow
+``image_topics``). :func:`declare_dataclass` declares every field with a typed
+``ParameterDescriptor`` (read-only: a node reads its parameters once, as ros/joint_state_publisher
+does), applies overrides, and returns the values; :func:`read_dataclass` builds the frozen
+instance. A dataclass owned by a pure module (``FusionParams``) is declared the same way with its
+descriptions and ranges passed in ``meta``.
+
+Only :func:`declare_dataclass` and the QoS profiles import rclpy, and only when called: the
+module stays importable by pure code and tests (the metadata helpers, :class:`LogThrottle`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+import types
+import typing
+from collections.abc import Callable, Mapping
+
+# -- parameter metadata ---------------------------------------------------------------------------
+
+
+def param_field(default=dataclasses.MISSING, *, description: str, range=None,
+                constraints: str = '', derive: Callable | None = None, default_factory=None):
+    """A dataclass field with its ROS parameter metadata.
+
+    Parameters
+    ----------
+    default : object
+        Default value (use tuples for arrays: the dataclass is frozen).
+    description : str
+        One line for ``ros2 param describe`` (say the unit).
+    range : tuple, optional
+        ``(low, high)`` or ``(low, high, step)`` for an int or float parameter, inclusive.
+    constraints : str
+        Further constraints in words.
+    derive : callable, optional
+        ``derive(values) -> default``, called with the values of the fields declared before this
+        one when the declared default is empty.
+    """
+    meta = {'description': description, 'range': range, 'constraints': constraints,
+            'derive': derive}
+    if default_factory is not None:
+        return dataclasses.field(default_factory=default_factory, metadata=meta)
+    return dataclasses.field(default=default, metadata=meta)
+
+
+@dataclasses.dataclass(frozen=True)
+class ParamMeta:
+    """ROS-side metadata of one field, for dataclasses that do not carry it themselves."""
+
+    description: str
+    range: tuple | None = None
+    constraints: str = ''
+    derive: Callable | None = None
+
+
+_SCALARS = {bool: 'BOOL', int: 'INTEGER', float: 'DOUBLE', str: 'STRING'}
+_ARRAYS = {bool: 'BOOL_ARRAY', int: 'INTEGER_ARRAY', float: 'DOUBLE_ARRAY', str: 'STRING_ARRAY'}
+
+
+def parameter_type_name(annotation) -> str:
+    """The ``rclpy.Parameter.Type`` name for a field annotation (``float`` -> ``DOUBLE``,
+    ``tuple[str, ...]`` -> ``STRING_ARRAY``); ValueError for anything else."""
+    if annotation in _SCALARS:
+        return _SCALARS[annotation]
+    origin = typing.get_origin(annotation)
+    if origin in (tuple, list):
+        args = [a for a in typing.get_args(annotation) if a is not Ellipsis]
+        if len(set(args)) == 1 and args[0] in _ARRAYS:
+            return _ARRAYS[args[0]]
+    if origin in (typing.Union, types.UnionType):
+        raise ValueError(f'optional parameters are not supported ({annotation})')
+    raise ValueError(f'no ROS parameter type for {annotation!r}')
+
+
+def dataclass_parameters(cls, prefix: str = '', meta: Mapping[str, ParamMeta] | None = None):
+    """``[(parameter name, field name, type name, default, ParamMeta)]`` for a dataclass, in
+    field order. Pure: the tests compare the YAML params file against this."""
+    hints = typing.get_type_hints(cls)
+    instance_defaults = {}
+    out = []
+    for f in dataclasses.fields(cls):
+        if f.default is not dataclasses.MISSING:
+            default = f.default
+        elif f.default_factory is not dataclasses.MISSING:
+            default = f.default_factory()
+        else:
+            if not instance_defaults:
+                instance_defaults = dataclasses.asdict(cls())
+            default = instance_defaults[f.name]
+        if meta is not None and f.name in meta:
+            m = meta[f.name]
+        elif 'description' in f.metadata:
+            m = ParamMeta(f.metadata['description'], f.metadata.get('range'),
+                          f.metadata.get('constraints', ''), f.metadata.get('derive'))
+        else:
+            m = ParamMeta(f'{cls.__name__}.{f.name}')
+        name = f'{prefix}.{f.name}' if prefix else f.name
+        out.append((name, f.name, parameter_type_name(hints[f.name]), default, m))
+    return out
+
+
+def _to_field_value(value, annotation):
+    """ROS parameter values (lists, array.array) to the dataclass's types (tuples)."""
+    if typing.get_origin(annotation) in (tuple, list):
+        (item,) = {a for a in typing.get_args(annotation) if a is not Ellipsis}
+        return tuple(item(v) for v in value)
+    return value
+
+
+def declare_dataclass(node, cls, prefix: str = '', meta: Mapping[str, ParamMeta] | None = None
+                      ) -> dict:
+    """Declare one read-only parameter per field of ``cls``; return ``{field: value}``.
+
+    Raises rclpy's ``InvalidParameterValueException`` (out of range) or
+    ``InvalidParameterTypeException`` (e.g. ``1`` given for a double) naming the parameter.
+    """
+    from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+    from rclpy.parameter import Parameter
+
+    hints = typing.get_type_hints(cls)
+    values = {}
+    for name, field_name, type_name, default, m in dataclass_parameters(cls, prefix, meta):
+        ptype = getattr(Parameter.Type, type_name)
+        if m.derive is not None and (default is None or default == () or default == ''):
+            default = m.derive(dict(values))
+        descriptor = ParameterDescriptor(description=m.description, type=ptype.value,
+                                         additional_constraints=m.constraints, read_only=True)
+        if m.range is not None:
+            lo, hi, *step = m.range
+            if type_name == 'INTEGER':
+                descriptor.integer_range = [IntegerRange(from_value=int(lo), to_value=int(hi),
+                                                         step=int(step[0]) if step else 1)]
+            elif type_name == 'DOUBLE':
+                descriptor.floating_point_range = [FloatingPointRange(
+                    from_value=float(lo), to_value=float(hi),
+                    step=float(step[0]) if step else 0.0)]
+            else:
+                raise ValueError(f'parameter {name}: a range needs an int or float field')
+        if type_name.endswith('_ARRAY') and len(default) == 0:
+            # rclpy cannot infer an empty list's type: declare it typed and unset.
+            param = node.declare_parameter(name, ptype, descriptor)
+            value = (param.value if param.type_ != Parameter.Type.NOT_SET else ())
+        else:
+            value = node.declare_parameter(name, list(default) if isinstance(default, tuple)
+                                           else default, descriptor).value
+        values[field_name] = _to_field_value(value, hints[field_name])
+    return values
+
+
+def read_dataclass(node, cls, prefix: str = '', meta: Mapping[str, ParamMeta] | None = None):
+    """Declare ``cls``'s parameters on ``node`` and return the frozen instance they make."""
+    return cls(**declare_dataclass(node, cls, prefix, meta))
+
+
+# -- QoS ------------------------------------------------------------------------------------------
+def sensor_qos(depth: int = 5):
+    """Best effort, volatile, keep last ``depth`` (rclpy's ``qos_profile_sensor_data``): a
+    best-effort subscriber matches reliable and best-effort publishers alike."""
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=int(depth),
+                      reliability=ReliabilityPolicy.BEST_EFFORT,
+                      durability=DurabilityPolicy.VOLATILE)
+
+
+def latched_qos(depth: int = 1):
+    """Reliable, transient local, keep last ``depth``: late joiners get the last message
+    (calibration, grid geometry)."""
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=int(depth),
+                      reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+def reliable_qos(depth: int = 10):
+    """Reliable, volatile, keep last ``depth``: ROS's default, for outputs and diagnostics."""
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=int(depth),
+                      reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.VOLATILE)
+
+
+# -- logging and waiting --------------------------------------------------------------------------
+class LogThrottle:
+    """Per-key throttle: :meth:`ready` is true at most once per ``period_s`` for each key (a
+    topic name), so one bad camera cannot hide another's message, as rclpy's per-call-site
+    ``throttle_duration_sec`` would."""
+
+    def __init__(self, period_s: float, clock: Callable[[], float] = time.monotonic):
+        self.period_s = float(period_s)
+        self._clock = clock
+        self._last: dict = {}
+        self.suppressed: dict = {}
+
+    def ready(self, key) -> bool:
+        now = self._clock()
+        last = self._last.get(key)
+        if last is None or now - last >= self.period_s:
+            self._last[key] = now
+            return True
+        self.suppressed[key] = self.suppressed.get(key, 0) + 1
+        return False
+
+    def take_suppressed(self, key) -> int:
+        """How many messages for ``key`` were held back since the last call."""
+        return self.suppressed.pop(key, 0)
+
+
+def wait_for(predicate: Callable[[], bool], timeout: float, executor=None,
+             period: float = 0.02) -> bool:
+    """Spin ``executor`` (or sleep) until ``predicate()`` is true or ``timeout`` seconds pass on
+    the monotonic clock; return the predicate's last value (after rosbag2_py test/common.py)."""
+    deadline = time.monotonic() + float(timeout)
+    while not predicate():
+        remaining = deadline - time.monotonic()
+        if remaining <= 0:
+            return bool(predicate())
+        if executor is not None:
+            executor.spin_once(timeout_sec=min(period, remaining))
+        else:
+            time.sleep(min(period, remaining))
+    return True

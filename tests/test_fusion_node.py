@@ -1,0 +1,407 @@
+"""The fusion node end to end: in-process ROS graph (private context and domain), a short bag
+played by occ-replay, camera dropout, bad images, parameters; plus the params file.
+
+A toy scene (occ_fusion.toy_scene: a sphere of 0.3 m at (0, 0, 1) seen by three 160x120
+cameras) keeps every test fast; the grid is 1.2 m wide at 10 cm (12^3 voxels).
+"""
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from occ_fusion.params import NODE_NAME, FusionNodeConfig, check_config, parameter_table
+from occ_fusion.toy_scene import make_toy_scene
+
+ROOT = Path(__file__).resolve().parents[1]
+VENV_BIN = Path(sys.executable).parent
+PERIOD_NS = 100_000_000
+T0_NS = 2_000_000_000
+GRID = {'grid_min': [-0.6, -0.6, 0.4], 'grid_max': [0.6, 0.6, 1.6], 'voxel_size': 0.1}
+
+
+# -- the params file (pure) ------------------------------------------------------------------------
+def _flatten(d, prefix=''):
+    out = {}
+    for k, v in d.items():
+        name = f'{prefix}.{k}' if prefix else k
+        if isinstance(v, dict):
+            out.update(_flatten(v, name))
+        else:
+            out[name] = v
+    return out
+
+
+def test_params_file_lists_every_parameter_with_its_default():
+    data = yaml.safe_load((ROOT / 'config' / 'occ_mocap.yaml').read_text())
+    params = _flatten(data[NODE_NAME]['ros__parameters'])
+    table = {name: (type_name, default) for name, type_name, default in parameter_table()}
+    assert set(params) == set(table)
+    for name, (type_name, default) in table.items():
+        value = params[name]
+        assert (tuple(value) if isinstance(value, list) else value) == default, name
+        if type_name in ('DOUBLE', 'DOUBLE_ARRAY'):  # ROS refuses 1 for a double
+            assert all(isinstance(v, float) for v in np.atleast_1d(value)), name
+    config = FusionNodeConfig(**{k: tuple(v) if isinstance(v, list) else v
+                                 for k, v in params.items() if not k.startswith('fusion.')})
+    cameras, grid = check_config(config)
+    assert [c.name for c in cameras] == [f'cam{i}' for i in range(8)]
+    assert grid.shape == (100, 100, 100)
+
+
+def test_config_checks_name_the_parameter(tmp_path):
+    with pytest.raises(ValueError, match='camera_info_topics'):
+        check_config(FusionNodeConfig(image_topics=('/a/image_raw', '/b/image_raw'),
+                                      camera_info_topics=('/a/camera_info',)))
+    with pytest.raises(ValueError, match='image_topics gives cameras the same name'):
+        check_config(FusionNodeConfig(image_topics=('/a/left/image_raw', '/a/right/image_raw')))
+    with pytest.raises(ValueError, match='input_mode'):
+        check_config(FusionNodeConfig(input_mode='depth'))
+    with pytest.raises(ValueError, match='grid_min/grid_max/voxel_size'):
+        check_config(FusionNodeConfig(grid_min=(0.0, 0.0, 0.0), grid_max=(1.0, 1.0, 0.0)))
+    with pytest.raises(ValueError, match='background_file.*no such file'):
+        check_config(FusionNodeConfig(background_file=str(tmp_path / '{name}.npz')))
+    with pytest.raises(ValueError, match='rig_file'):
+        check_config(FusionNodeConfig(rig_file=str(tmp_path / 'rig.yaml')))
+    cams, _ = check_config(FusionNodeConfig(image_topics=('/left/image_raw', '/image_raw'),
+                                            input_mode='silhouettes'))
+    assert [(c.name, c.camera_info, c.input_topic) for c in cams] == [
+        ('left', '/left/camera_info', '/left/silhouette'), ('cam1', '/camera_info', '/silhouette')]
+
+
+# -- in-process ROS harness ------------------------------------------------------------------------
+@pytest.fixture
+def scene():
+    rng = np.random.default_rng(11)
+    return make_toy_scene(rng, num_cameras=3, width=160, height=120), rng
+
+
+@pytest.fixture
+def context(ros_domain_id):
+    import rclpy
+
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=ros_domain_id)
+    yield ctx
+    rclpy.try_shutdown(context=ctx)
+
+
+def overrides(**extra):
+    from rclpy.parameter import Parameter
+
+    values = {'image_topics': [f'/cam{i}/image_raw' for i in range(3)], 'background_frames': 3,
+              'camera_timeout': 0.25, **GRID, **extra}
+    return [Parameter(k, value=v) for k, v in values.items()]
+
+
+class Harness:
+    """The node under test, a feeder node publishing like a camera rig, and probes of the
+    outputs, spun by one executor. Every wait is bounded by a monotonic deadline."""
+
+    def __init__(self, context, scene, **params):
+        from diagnostic_msgs.msg import DiagnosticArray
+        from nav_msgs.msg import MapMetaData
+        from rclpy.executors import SingleThreadedExecutor
+        from sensor_msgs.msg import CameraInfo, Image, PointCloud2
+
+        from occ_fusion.node import OCCUPANCY_GRID_INFO_TOPIC, FusionNode
+        from occ_msgs_py import topics
+        from occ_msgs_py.node_util import latched_qos, reliable_qos
+
+        self.scene, self.rng = scene
+        self.node = FusionNode(context=context, parameter_overrides=overrides(**params))
+        self.feeder = __import__('rclpy').create_node('feeder', context=context)
+        n = len(self.scene.cameras)
+        self.info_pubs = [self.feeder.create_publisher(CameraInfo, topics.camera_info_topic(i),
+                                                       latched_qos()) for i in range(n)]
+        self.bg_pubs = [self.feeder.create_publisher(Image, topics.background_topic(i),
+                                                     reliable_qos(20)) for i in range(n)]
+        self.image_pubs = [self.feeder.create_publisher(Image, topics.image_topic(i),
+                                                        reliable_qos(20)) for i in range(n)]
+        self.points, self.grids, self.diags, self.infos = [], [], [], []
+        self.feeder.create_subscription(PointCloud2, topics.OCCUPANCY_POINTS_TOPIC,
+                                        self.points.append, reliable_qos(50))
+        self.feeder.create_subscription(PointCloud2, topics.OCCUPANCY_GRID_TOPIC,
+                                        self.grids.append, reliable_qos(50))
+        self.feeder.create_subscription(DiagnosticArray, topics.FUSION_DIAGNOSTICS_TOPIC,
+                                        self.diags.append, reliable_qos(50))
+        self.feeder.create_subscription(MapMetaData, OCCUPANCY_GRID_INFO_TOPIC,
+                                        self.infos.append, latched_qos())
+        self.executor = SingleThreadedExecutor(context=context)
+        self.executor.add_node(self.node)
+        self.executor.add_node(self.feeder)
+        self.published = 0
+
+    def close(self):
+        self.executor.shutdown()
+        self.node.destroy_node()
+        self.feeder.destroy_node()
+
+    def wait(self, predicate, timeout=10.0, what='condition'):
+        from occ_msgs_py.node_util import wait_for
+
+        assert wait_for(predicate, timeout, self.executor), f'timed out waiting for {what}'
+
+    def start(self):
+        """Calibration and background; returns once the node is ready."""
+        from occ_msgs_py.conversions import model_to_camera_info, numpy_to_image
+
+        pubs = self.info_pubs + self.bg_pubs + self.image_pubs
+        self.wait(lambda: all(p.get_subscription_count() > 0 for p in pubs), what='discovery')
+        for i, cam in enumerate(self.scene.cameras):
+            self.info_pubs[i].publish(model_to_camera_info(cam, stamp=T0_NS - PERIOD_NS))
+        for j, frames in enumerate(zip(*self.scene.background_frames(self.rng, n=3),
+                                       strict=True)):
+            for i, frame in enumerate(frames):
+                self.bg_pubs[i].publish(numpy_to_image(frame, 'rgb8', T0_NS - 10 * PERIOD_NS
+                                                       + j * PERIOD_NS))
+        self.wait(lambda: self.node.ready, what='the node to be ready')
+        self.wait(lambda: self.infos, what='grid_info')
+
+    def publish_frame(self, frame: int, cameras=None, images=None):
+        """Publish one frame on ``cameras`` (default all) and spin until the node took them."""
+        from occ_msgs_py.conversions import numpy_to_image
+
+        images = images if images is not None else self.scene.render(self.rng)
+        cameras = range(len(self.scene.cameras)) if cameras is None else cameras
+        for i in cameras:
+            img = images[i]
+            msg = img if not isinstance(img, np.ndarray) else numpy_to_image(
+                img, 'rgb8', T0_NS + frame * PERIOD_NS)
+            self.image_pubs[i].publish(msg)
+            self.published += 1
+        node = self.node
+        self.wait(lambda: sum(node.sync.received) + sum(node.rejected) == self.published,
+                  what=f'frame {frame} to reach the node')
+        for _ in range(3):  # let the outputs of this frame reach the probes
+            self.executor.spin_once(timeout_sec=0.01)
+
+    def stamps(self, msgs):
+        from occ_msgs_py.conversions import stamp_to_ns
+
+        return [stamp_to_ns(m.header.stamp) for m in msgs]
+
+    def diag_values(self, i=-1):
+        return {kv.key: kv.value for kv in self.diags[i].status[0].values}
+
+
+@pytest.fixture
+def harness(context, scene, request):
+    h = Harness(context, scene, **getattr(request, 'param', {}))
+    yield h
+    h.close()
+
+
+def _inside_outside(harness, prob, grid):
+    centers = grid.centers()
+    inside = harness.scene.contains(centers)
+    far = np.linalg.norm(centers - np.array([0.0, 0.0, 1.0]), axis=1) > 0.55
+    flat = prob.reshape(-1)
+    return flat[inside], flat[far]
+
+
+@pytest.mark.ros
+def test_node_fuses_a_set_and_publishes_it_with_the_images_stamp(harness):
+    from occ_fusion.node import grid_from_messages
+    from occ_msgs_py.conversions import pointcloud2_to_array
+
+    harness.start()
+    harness.publish_frame(0)
+    harness.publish_frame(1)
+    harness.wait(lambda: len(harness.grids) >= 2 and len(harness.points) >= 2, what='grids')
+    assert harness.stamps(harness.grids) == [T0_NS, T0_NS + PERIOD_NS]
+    assert harness.stamps(harness.points) == [T0_NS, T0_NS + PERIOD_NS]
+    assert harness.grids[0].header.frame_id == 'world'
+    prob, grid = grid_from_messages(harness.grids[-1], harness.infos[0])
+    assert grid.shape == (12, 12, 12)
+    np.testing.assert_allclose(grid.min_xyz, GRID['grid_min'], atol=1e-12)
+    assert grid.voxel_size == GRID['voxel_size']
+    assert np.all((prob >= 0) & (prob <= 1))
+    inside, far = _inside_outside(harness, prob, grid)
+    assert inside.min() > 0.9  # every voxel of the sphere is found
+    assert np.mean(far > 0.5) < 0.2  # three cameras leave some phantom volume, not much
+    # /occupancy/points: exactly the voxels above publish_threshold, at their centres
+    pts = pointcloud2_to_array(harness.points[-1])
+    assert pts.dtype.names == ('x', 'y', 'z', 'probability')
+    above = prob.reshape(-1) > 0.5
+    assert len(pts) == int(above.sum())
+    np.testing.assert_allclose(np.stack([pts['x'], pts['y'], pts['z']], 1),
+                               grid.centers()[above], atol=1e-6)  # float32 of metres
+    values = harness.diag_values()
+    assert values['state'] == 'running'
+    assert values['cameras_fused'] == 'cam0,cam1,cam2' and values['cameras_absent'] == ''
+    assert int(values['occupied_voxels']) == len(pts)
+
+
+@pytest.mark.ros
+def test_camera_dropout_fuses_the_others_and_takes_it_back(harness):
+    harness.start()
+    for f in range(3):
+        harness.publish_frame(f)
+    for f in range(3, 9):  # cam2 stops
+        harness.publish_frame(f, cameras=(0, 1))
+    assert harness.node.sync.active == (True, True, False)
+    for f in range(9, 12):  # cam2 returns
+        harness.publish_frame(f)
+    harness.wait(lambda: len(harness.grids) == 12 and sum(
+        d.status[0].values[0].value == 'running' for d in harness.diags) == 12,
+        what='12 grids and their diagnostics')
+    assert harness.stamps(harness.grids) == [T0_NS + f * PERIOD_NS for f in range(12)]
+    assert harness.node.dropout_events == 1 and harness.node.return_events == 1  # said once
+    by_stamp = {}
+    for d in harness.diags:
+        values = {kv.key: kv.value for kv in d.status[0].values}
+        if values['state'] == 'running':
+            by_stamp[harness.stamps([d])[0]] = values
+    fused = [by_stamp[T0_NS + f * PERIOD_NS]['cameras_fused'] for f in range(12)]
+    # Frames 3-4 waited for cam2 until its timeout (0.25 s of stamps), then went out without it;
+    # frame 9 went out before cam2's first image back arrived (it came last), which took it back.
+    assert fused == ['cam0,cam1,cam2'] * 3 + ['cam0,cam1'] * 7 + ['cam0,cam1,cam2'] * 2
+    assert by_stamp[T0_NS + 5 * PERIOD_NS]['cameras_absent'] == 'cam2'
+    assert by_stamp[T0_NS + 11 * PERIOD_NS]['cameras_absent'] == ''
+    # The sets really were fused from two views: with the voxel prior of 0.1, two cameras give
+    # less evidence than three, so fewer voxels pass 0.5 -- but the sphere's centre still does.
+    occupied = [int(by_stamp[T0_NS + f * PERIOD_NS]['occupied_voxels']) for f in range(12)]
+    assert max(occupied[3:10]) < min(occupied[:3] + occupied[10:])
+    from occ_msgs_py.conversions import pointcloud2_xyz
+
+    for cloud in harness.points[3:10]:
+        xyz = pointcloud2_xyz(cloud)
+        assert np.min(np.linalg.norm(xyz - [0.0, 0.0, 1.0], axis=1)) < 0.1
+
+
+@pytest.mark.ros
+def test_bad_images_are_rejected_with_the_topic_named_and_fusion_goes_on(harness):
+    from occ_msgs_py.conversions import numpy_to_image
+
+    harness.start()
+    good = harness.scene.render(harness.rng)
+    small = numpy_to_image(np.zeros((30, 40, 3), np.uint8), 'rgb8', T0_NS)
+    odd = numpy_to_image(np.zeros((120, 160), np.uint16), 'mono16', T0_NS)
+    truncated = numpy_to_image(good[1], 'rgb8', T0_NS)
+    truncated.height = 121  # data no longer height * step
+    for bad in (small, odd, truncated):
+        harness.publish_frame(0, cameras=(1,), images=[None, bad, None])
+    harness.publish_frame(0, cameras=(0, 2), images=good)
+    assert harness.node.rejected == [0, 3, 0]
+    harness.publish_frame(1)
+    harness.wait(lambda: harness.grids, what='a grid')
+    assert harness.stamps(harness.grids) == [T0_NS + PERIOD_NS]  # frame 0 lacked cam1
+    assert harness.diag_values()['rejected_images'] == '3'
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize('harness', [{'input_mode': 'silhouettes'}], indirect=True)
+def test_silhouette_input(harness):
+    from sensor_msgs.msg import Image
+
+    from occ_fusion.node import grid_from_messages
+    from occ_msgs_py import topics
+    from occ_msgs_py.conversions import model_to_camera_info, numpy_to_image
+    from occ_msgs_py.node_util import reliable_qos
+
+    harness.image_pubs = [harness.feeder.create_publisher(Image, topics.silhouette_topic(i),
+                                                          reliable_qos(20)) for i in range(3)]
+    harness.wait(lambda: all(p.get_subscription_count() > 0
+                             for p in harness.image_pubs + harness.info_pubs), what='discovery')
+    for i, cam in enumerate(harness.scene.cameras):
+        harness.info_pubs[i].publish(model_to_camera_info(cam))
+    harness.wait(lambda: harness.node.ready, what='ready without a background')
+    sil = [numpy_to_image(s.astype(np.uint8) * 255, 'mono8', T0_NS)
+           for s in harness.scene.silhouettes()]
+    harness.publish_frame(0, images=sil)
+    harness.wait(lambda: harness.grids and harness.infos, what='a grid')
+    prob, grid = grid_from_messages(harness.grids[0], harness.infos[0])
+    inside, far = _inside_outside(harness, prob, grid)
+    assert inside.min() > 0.9 and np.mean(far > 0.5) < 0.2
+
+
+@pytest.mark.ros
+def test_out_of_range_and_mistyped_parameters_are_refused(context):
+    from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
+
+    from occ_fusion.node import FusionNode
+
+    for bad, exc in (({'publish_threshold': 1.5}, InvalidParameterValueException),
+                     ({'fusion.k': 4}, InvalidParameterValueException),
+                     ({'voxel_size': 1}, InvalidParameterTypeException)):
+        with pytest.raises(exc, match=next(iter(bad)).split('.')[-1]):
+            FusionNode(context=context, parameter_overrides=overrides(**bad))
+    with pytest.raises(ValueError, match='background_topics'):
+        FusionNode(context=context, parameter_overrides=overrides(background_topics=['/x']))
+
+
+@pytest.mark.ros
+def test_grid_messages_round_trip():
+    from occ_fusion.grid import GridSpec
+    from occ_fusion.node import grid_from_messages, grid_info_message, grid_message
+
+    rng = np.random.default_rng(3)
+    grid = GridSpec([-1.0, -0.5, 0.0], [1.0, 0.5, 1.8], 0.02)
+    prob = rng.random(grid.shape, dtype=np.float32)
+    back, spec = grid_from_messages(grid_message(prob, 5), grid_info_message(grid))
+    np.testing.assert_array_equal(back, prob)  # lossless
+    assert spec.shape == grid.shape and spec.voxel_size == grid.voxel_size
+    np.testing.assert_allclose(spec.min_xyz, grid.min_xyz, atol=0)
+    np.testing.assert_allclose(spec.max_xyz, grid.max_xyz, atol=1e-12)
+
+
+# -- a short bag, played by occ-replay in another process ------------------------------------------
+def write_toy_bag(bag_dir, scene, rng, frames=4, background=3):
+    from occ_msgs_py import topics
+    from occ_msgs_py.bagio import AtomicBagWriter
+    from occ_msgs_py.conversions import model_to_camera_info, numpy_to_image
+
+    stamps = [T0_NS + f * PERIOD_NS for f in range(frames)]
+    with AtomicBagWriter(bag_dir) as bag:
+        for i in range(len(scene.cameras)):
+            bag.add_topic(topics.camera_info_topic(i), 'sensor_msgs/msg/CameraInfo')
+            bag.add_topic(topics.background_topic(i), 'sensor_msgs/msg/Image')
+            bag.add_topic(topics.image_topic(i), 'sensor_msgs/msg/Image')
+        for i, cam in enumerate(scene.cameras):
+            bag.write(topics.camera_info_topic(i), model_to_camera_info(cam, T0_NS // 2),
+                      T0_NS // 2)
+        for j, frames_j in enumerate(zip(*scene.background_frames(rng, n=background),
+                                         strict=True)):
+            # Half a second after the first message: the player's publishers and the node's
+            # subscriptions have matched both ways by then (a publisher seeing its subscriber
+            # does not mean the subscriber already accepts its samples).
+            t = T0_NS // 2 + 5 * PERIOD_NS + j * PERIOD_NS
+            for i, frame in enumerate(frames_j):
+                bag.write(topics.background_topic(i), numpy_to_image(frame, 'rgb8', t), t)
+        for t in stamps:
+            for i, img in enumerate(scene.render(rng)):
+                bag.write(topics.image_topic(i), numpy_to_image(img, 'rgb8', t), t)
+    return stamps
+
+
+@pytest.mark.ros
+def test_node_end_to_end_on_a_short_bag(tmp_path, context, scene, ros_domain_id):
+    from occ_fusion.node import grid_from_messages
+
+    bag = tmp_path / 'toy'
+    stamps = write_toy_bag(bag, *scene)
+    h = Harness(context, scene)
+    env = dict(os.environ, ROS_DOMAIN_ID=str(ros_domain_id))
+    proc = subprocess.Popen(
+        [str(VENV_BIN / 'occ-replay'), 'play', str(bag), '--wait-subscribers', '10',
+         '--reliable'],
+        env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        h.wait(lambda: proc.poll() is not None, timeout=40, what='occ-replay to finish')
+        out = proc.communicate(timeout=5)[0]
+        assert proc.returncode == 0, out
+        h.wait(lambda: len(h.grids) == len(stamps), timeout=5, what=f'every grid ({out})')
+        assert h.stamps(h.grids) == stamps
+        prob, grid = grid_from_messages(h.grids[-1], h.infos[0])
+        inside, far = _inside_outside(h, prob, grid)
+        assert inside.min() > 0.9 and np.mean(far > 0.5) < 0.2
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+        h.close()
