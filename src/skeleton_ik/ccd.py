@@ -249,8 +249,8 @@ class CCDSolver:
                 raise ValueError(f'goal "{key}" must have shape (3,), got {value.shape}')
             goal_pos[g] = value
         w = self._weights(weights, keys)
-        start = start_pose.replace(angles=model.clamp(start_pose.angles),
-                                   joint_names=model.joint_names)
+        start = Pose._trusted(start_pose.root_translation, start_pose.root_rotation,
+                              model.clamp(start_pose.angles), model.joint_names)
         if not np.all(np.isfinite(goal_pos)):
             bad = keys[int(np.flatnonzero(~np.all(np.isfinite(goal_pos), axis=1))[0])]
             return self._unusable(start, m, f'goal "{bad}" is not finite')
@@ -298,8 +298,8 @@ class CCDSolver:
             root_R = keep[3].copy()
         residual, best_angles, best_t, best_R = keep
         # limits are enforced inside the loop; clip only removes any last-ulp excursion
-        pose = Pose(root_translation=best_t, root_rotation=best_R,
-                    angles=self.model.clamp(best_angles), joint_names=self.model.joint_names)
+        pose = Pose._trusted(best_t, best_R, self.model.clamp(best_angles),
+                             self.model.joint_names)
         residuals = self.residuals(pose, goal_set, goal_pos)
         success = residual <= self.tol_m
         if success:
@@ -322,7 +322,7 @@ class CCDSolver:
 
     def _kick(self, angles, goal_set: _GoalSet, goal_pos, w, keep) -> np.ndarray:
         model = self.model
-        pose = Pose(root_translation=keep[2], root_rotation=keep[3], angles=angles)
+        pose = Pose._trusted(keep[2], keep[3], angles, None)
         unmet = (self.residuals(pose, goal_set, goal_pos) > self.tol_m) & (w > 0.0)
         movers = np.zeros(model.num_joints, dtype=bool)
         for g in np.flatnonzero(unmet):

@@ -80,6 +80,19 @@ class Pose:
         object.__setattr__(self, 'joint_names', names)
 
     @classmethod
+    def _trusted(cls, root_translation, root_rotation, angles, joint_names) -> Pose:
+        """Build without the checks, for arrays the solver has just produced (float64, right
+        shapes, orthonormal). Not for user input."""
+        pose = object.__new__(cls)
+        for attr, value in (('root_translation', root_translation),
+                            ('root_rotation', root_rotation), ('angles', angles)):
+            value = np.array(value, dtype=float, copy=True)
+            value.setflags(write=False)
+            object.__setattr__(pose, attr, value)
+        object.__setattr__(pose, 'joint_names', joint_names)
+        return pose
+
+    @classmethod
     def for_model(cls, model: SkeletonModel, angles=None, root_translation=(0.0, 0.0, 0.0),
                   root_rotation=None) -> Pose:
         """A pose of ``model``; angles default to zero (clamped into the limits)."""
