@@ -22,11 +22,14 @@ away from its goal when the denominator is negative), combines them (eq. 16)
 attenuates it (eq. 15, ``theta_i += eta * dtheta_i``, ``eta = 0.3`` by default) and clamps the
 angle to ``[theta-, theta+]``. Goals lying on a joint's axis cannot be moved by it and do not vote.
 
-Rotation matrices rather than quaternions: the sweep rotates whole subtrees (every point and
-frame below the joint) after each joint update, which is one 3x3 matrix-vector product per point
-with matrices and about twice the arithmetic per point with quaternions; for forward kinematics
-alone the two kernels time within a few percent of each other (``occ-mocap bench-ik`` prints
-both), so the matrix form, which the tracker needs anyway (eq. 17), is used throughout.
+Rotation matrices rather than quaternions, measured with ``occ-mocap bench-ik`` on this machine
+(2 shared cores): one forward-kinematics pass of the 21-joint model takes about 2.0 us with
+matrices and 1.5 us with quaternions (a quaternion product is 16 multiplications against 27, and
+zero-length bones skip their rotation). But the solver runs that pass once per solve, not per
+joint update: after each joint step it rotates the cached points and frames of the joint's
+subtree in place, and applying one rotation to many vectors costs 2.1 us per 1000 vectors with a
+3x3 matrix against 3.4 us with a quaternion. That inner loop dominates a solve, and the blob
+tracker needs the matrices anyway (eq. 17), so matrices are used throughout.
 
 With ``solve_root=True`` the 6-DOF root takes, after each sweep (the root is the last joint from
 the leaves), a rigid weighted least-squares step: the Kabsch rotation about the goals' centroid
