@@ -5,7 +5,8 @@ the repository, yet ``make demo`` has to run on a machine without it. This modul
 BVH file of our own: a person walking on a circle (so that they stay inside a 3 m x 3 m capture
 space) with leg swing, knee flexion, pelvis bob and sway, counter-rotating arm swing and bent
 elbows. It uses the 3ds-Max-friendly CMU joint names (Hips, LeftHip, LeftKnee, LeftAnkle, Chest,
-Neck, Head, LeftShoulder, LeftElbow, LeftWrist, ...), metres, Y up, like cmu_131_01.bvh, so it
+Chest2, lowerneck, Neck, Head, LeftCollar, LeftShoulder, LeftElbow, LeftWrist, LFingers, ...),
+metres, Y up, like cmu_131_01.bvh, so it
 goes through the same BVH reader as the real files.
 
 It is a kinematic sketch, not a biomechanical gait model (feet slide a little), which is all a
@@ -25,27 +26,32 @@ import numpy as np
 _JOINTS = [
     ('Hips', None, (0.0, 0.0, 0.0)),
     ('LeftHip', 'Hips', (0.09, -0.06, 0.0)),
-    ('LeftKnee', 'LeftHip', (0.0, -0.42, 0.0)),
-    ('LeftAnkle', 'LeftKnee', (0.0, -0.41, 0.0)),
+    ('LeftKnee', 'LeftHip', (0.0, -0.44, 0.0)),
+    ('LeftAnkle', 'LeftKnee', (0.0, -0.43, 0.0)),
     ('LeftToe', 'LeftAnkle', (0.0, -0.06, 0.13)),
     ('RightHip', 'Hips', (-0.09, -0.06, 0.0)),
-    ('RightKnee', 'RightHip', (0.0, -0.42, 0.0)),
-    ('RightAnkle', 'RightKnee', (0.0, -0.41, 0.0)),
+    ('RightKnee', 'RightHip', (0.0, -0.44, 0.0)),
+    ('RightAnkle', 'RightKnee', (0.0, -0.43, 0.0)),
     ('RightToe', 'RightAnkle', (0.0, -0.06, 0.13)),
     ('Chest', 'Hips', (0.0, 0.12, 0.0)),
     ('Chest2', 'Chest', (0.0, 0.14, 0.0)),
-    ('Neck', 'Chest2', (0.0, 0.22, 0.0)),
+    ('lowerneck', 'Chest2', (0.0, 0.18, 0.0)),
+    ('Neck', 'lowerneck', (0.0, 0.04, 0.0)),
     ('Head', 'Neck', (0.0, 0.10, 0.01)),
-    ('LeftShoulder', 'Chest2', (0.18, 0.18, 0.0)),
+    ('LeftCollar', 'Chest2', (0.0, 0.18, 0.0)),
+    ('LeftShoulder', 'LeftCollar', (0.18, 0.0, 0.0)),
     ('LeftElbow', 'LeftShoulder', (0.0, -0.29, 0.0)),
     ('LeftWrist', 'LeftElbow', (0.0, -0.25, 0.0)),
-    ('RightShoulder', 'Chest2', (-0.18, 0.18, 0.0)),
+    ('LFingers', 'LeftWrist', (0.0, -0.08, 0.0)),
+    ('RightCollar', 'Chest2', (0.0, 0.18, 0.0)),
+    ('RightShoulder', 'RightCollar', (-0.18, 0.0, 0.0)),
     ('RightElbow', 'RightShoulder', (0.0, -0.29, 0.0)),
     ('RightWrist', 'RightElbow', (0.0, -0.25, 0.0)),
+    ('RFingers', 'RightWrist', (0.0, -0.08, 0.0)),
 ]
 _END_SITES = {'LeftToe': (0.0, 0.0, 0.06), 'RightToe': (0.0, 0.0, 0.06),
-              'Head': (0.0, 0.12, 0.0), 'LeftWrist': (0.0, -0.08, 0.0),
-              'RightWrist': (0.0, -0.08, 0.0)}
+              'Head': (0.0, 0.15, 0.0), 'LFingers': (0.0, -0.06, 0.0),
+              'RFingers': (0.0, -0.06, 0.0)}
 _ROTATION_ORDER = 'Zrotation Xrotation Yrotation'
 
 
@@ -66,7 +72,7 @@ def walk_angles(num_frames: int, fps: float, radius: float = 0.8, speed: float =
     x = radius * np.sin(heading)
     z = radius * np.cos(heading) - radius
     # Pelvis bob (twice per cycle) and sway (once per cycle).
-    y = 0.93 + 0.02 * np.cos(2 * phase)
+    y = 0.97 + 0.02 * np.cos(2 * phase)
     root = np.stack([x, y, z], axis=1)
     put('Hips', 'Z', 3.0 * np.sin(phase))
     put('Hips', 'Y', np.degrees(heading) + 90.0 + 5.0 * np.sin(phase))
@@ -128,7 +134,7 @@ def write_walk_bvh(path, seconds: float = 8.0, fps: float = 60.0, **walk) -> Pat
 
     collect('Hips')
     idx = {name: i for i, (name, _, _) in enumerate(_JOINTS)}
-    lines += ['MOTION', f'Frames: {num_frames}', f'Frame Time: {1.0 / fps:.8f}']
+    lines += ['MOTION', f'Frames: {num_frames}', f'Frame Time: {1.0 / fps:.10f}']
     for f in range(num_frames):
         values = list(root[f])
         for name in order:
