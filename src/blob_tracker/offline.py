@@ -27,11 +27,12 @@
     pacing counts and the run's wall time.
 
 Latency
-    From the moment a frame enters the pipeline to the moment its ``/joint_states`` arrives, both
-    measured on this process's wall clock: the entry moment is the arrival of the player's
-    ``/clock`` tick for the frame's stamp, which the player publishes just before the frame's
-    first image. It covers image transport, synchronisation, fusion, cloud transport and
-    tracking; with pacing there is no queueing in it (one frame in flight).
+    From the moment a frame enters the pipeline to the moment the tracker publishes its
+    ``/joint_states``, on the machine's wall clock (DDS source timestamps of the two messages,
+    see :mod:`blob_tracker.recorder`): the entry moment is the player's ``/clock`` tick for the
+    frame's stamp, which it publishes just before the frame's first image. It covers image
+    transport, synchronisation, fusion, cloud transport and tracking; with pacing there is no
+    queueing in it (one frame in flight).
 
 ``occ-mocap eval OUT_DIR SEQ_DIR [--json] [--plot FILE]``
     Compares ``OUT_DIR/keypoints.trc`` with ``SEQ_DIR/ground_truth.trc`` frame by frame (row
@@ -145,11 +146,73 @@ def _tool(name: str) -> str:
     return str(path)
 
 
-def node_command(name: str, params_file: Path | None) -> list[str]:
+def node_command(name: str, params_file: Path | None, overrides=()) -> list[str]:
+    """``NAME --ros-args [--params-file FILE] [-p key:=value ...]``."""
     cmd = [_tool(name)]
+    if params_file is not None or overrides:
+        cmd.append('--ros-args')
     if params_file is not None:
-        cmd += ['--ros-args', '--params-file', str(params_file)]
+        cmd += ['--params-file', str(params_file)]
+    for key, value in overrides:
+        cmd += ['-p', f'{key}:={value}']
     return cmd
+
+
+# -- backgrounds ----------------------------------------------------------------------------------
+def learn_backgrounds(bag_dir, params_file, out_dir) -> tuple[Path | None, list[str]]:
+    """Learn the fusion node's background models from the bag, before the run.
+
+    The fusion node learns them from the background topics, which it reads best effort; the
+    player sends those frames in one burst at start-up, while DDS discovery may still be
+    matching its subscriptions, and a lost background frame stalls the node. So the offline run
+    learns them here, exactly as the node would (:meth:`BackgroundModel.from_frames` on the
+    first ``background_frames`` frames of each camera's background topic, the same
+    ``background_sigma_floor``), saves ``OUT_DIR/background/<camera>.npz`` and gives the node
+    that directory as ``background_file``.
+
+    Returns the directory (None when the node does not learn a background: silhouette input, a
+    ``background_file`` already set, or no background topics in the bag) and the background
+    topics of the bag.
+    """
+    import yaml
+
+    from occ_fusion.background import BackgroundModel
+    from occ_fusion.params import NODE_NAME as FUSION_NODE
+    from occ_fusion.params import FusionNodeConfig, resolve_cameras
+    from occ_msgs_py.bagio import bag_info, read_messages
+    from occ_msgs_py.conversions import image_to_rgb
+
+    section = {}
+    if params_file is not None:
+        data = yaml.safe_load(Path(params_file).read_text()) or {}
+        section = dict((data.get(FUSION_NODE) or {}).get('ros__parameters') or {})
+    section.pop('fusion', None)
+    try:
+        config = FusionNodeConfig(**{k: tuple(v) if isinstance(v, list) else v
+                                     for k, v in section.items()})
+        cameras = resolve_cameras(config)
+    except (TypeError, ValueError) as exc:
+        raise RunError(f'{params_file}: section {FUSION_NODE}: {exc}') from None
+    in_bag = {t.name for t in bag_info(bag_dir).topics}
+    bg_topics = [c.background for c in cameras if c.background in in_bag]
+    if config.input_mode != 'images' or config.background_file or not bg_topics:
+        return None, bg_topics
+    missing = [c.background for c in cameras if c.background not in in_bag]
+    if missing:
+        raise RunError(f'{bag_dir}: no background frames on {", ".join(missing)}')
+    frames = {c.background: [] for c in cameras}
+    for topic, _t, msg in read_messages(bag_dir, topics=bg_topics):
+        if len(frames[topic]) < config.background_frames:
+            frames[topic].append(np.array(image_to_rgb(msg)))
+    out = Path(out_dir) / 'background'
+    out.mkdir(parents=True, exist_ok=True)
+    for c in cameras:
+        BackgroundModel.from_frames(frames[c.background],
+                                    sigma_floor=config.background_sigma_floor
+                                    ).save(out / f'{c.name}.npz')
+    log(f'learned {len(cameras)} background models from {len(frames[cameras[0].background])} '
+        f'frames each -> {out}')
+    return out, bg_topics
 
 
 # -- summary --------------------------------------------------------------------------------------
@@ -225,9 +288,9 @@ def summarise(stamps, recorder, rows, wall_s: float, pace: dict | None) -> dict:
         'latency_ms_p95': r3(percentile(latencies, 95)),
         'latency_ms_mean': r3(float(np.mean(latencies)) if latencies else None),
         'latency_ms_max': r3(float(np.max(latencies)) if latencies else None),
-        'latency_definition': "wall time from the player's /clock tick of a frame (just before "
-                              'its first image) to the arrival of its /joint_states, both seen '
-                              'by the recorder; one frame in flight (paced playback)',
+        'latency_definition': "wall time from the player's publication of a frame's /clock "
+                              'tick (just before its first image) to the publication of its '
+                              '/joint_states (DDS source timestamps); one frame in flight',
         'stages_ms': {**stage_statistics({s: recorder.tracker_diag[s]
                                           for s in stamps if s in recorder.tracker_diag},
                                          'tracker'),
@@ -336,10 +399,17 @@ def run(bag_dir, out_dir, params_file=None, timeout: float = 3600.0, pace_timeou
     player = None
     ok = False
     try:
+        background_dir, bg_topics = learn_backgrounds(bag_dir, params_file, out_dir)
+        # The player waits for a subscriber on every image topic of the bag, background topics
+        # included: listen to those here, since the fusion node loads the learned models.
         recorder = OutputRecorder(node, mcap, {**OUTPUT_TOPICS,
-                                               **(GRID_TOPICS if record_grid else {})})
+                                               **(GRID_TOPICS if record_grid else {})},
+                                  listen_only=bg_topics if background_dir else ())
+        overrides = {'occ-fusion': [('background_file', background_dir)] if background_dir
+                     else []}
         for name in NODE_COMMANDS:
-            nodes.append(ManagedProcess(name, node_command(name, params_file),
+            nodes.append(ManagedProcess(name, node_command(name, params_file,
+                                                           overrides.get(name, ())),
                                         logs / f'{name}.log', env))
         log(f'started {", ".join(f"{p.name} (pid {p.proc.pid})" for p in nodes)}')
 
@@ -357,16 +427,16 @@ def run(bag_dir, out_dir, params_file=None, timeout: float = 3600.0, pace_timeou
         player = ManagedProcess('occ-replay', player_cmd, logs / 'occ-replay.log', env)
         log('playing: ' + ' '.join(player_cmd))
         deadline = t_start + timeout
-        last_report = 0.0
+        last_report, last_done = 0.0, -1
         while player.alive():
             if time.monotonic() > deadline:
                 raise RunError(f'timed out after {timeout} s with '
                                f'{len(recorder.joint_wall_ns)} of {len(stamps)} frames out')
             _spin_until(executor, lambda: False, 0.2, nodes)
             now = time.monotonic()
-            if now - last_report >= 1.0:
-                last_report = now
-                done = sum(1 for s in stamps if s in recorder.joint_wall_ns)
+            done = sum(1 for s in stamps if s in recorder.joint_wall_ns)
+            if (done != last_done and now - last_report >= 1.0) or now - last_report >= 10.0:
+                last_report, last_done = now, done
                 log(f'{done}/{len(stamps)} frames out ({now - t_start:.0f} s)')
         if player.proc.returncode != 0:
             raise RunError(f'occ-replay exited with code {player.proc.returncode}:\n'

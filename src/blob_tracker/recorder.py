@@ -9,14 +9,17 @@ bag) and the ``mcap`` library, and a crashed run never leaves a file under the f
 topic and to ``/clock``, writes each message to the MCAP file and keeps what the offline run's
 summary needs, keyed by the frame stamp:
 
+Wall times are DDS *source timestamps*: the publisher's system clock when it published the
+message (rclpy's ``MessageInfo``), so they do not depend on when this process's executor got
+round to the callback. All processes run on one machine, one clock.
+
 - ``log_time`` of a recorded message is its header stamp (the capture stamp of the frame it
   belongs to; for a MarkerArray, its first marker's, else the frame being played), so
-  ``output.mcap`` lines up with the input bag in Foxglove; ``publish_time`` is the wall time
-  (ns since the epoch) at which the recorder received it.
-- ``clock_wall_ns[stamp]``: when the player's ``/clock`` tick for ``stamp`` arrived. The player
-  publishes that tick just before the first message of the frame, so it is when the frame
-  entered the pipeline.
-- ``joint_wall_ns[stamp]``: when that frame's ``/joint_states`` arrived (the tracker's last
+  ``output.mcap`` lines up with the input bag in Foxglove; ``publish_time`` is its source
+  timestamp (wall ns since the epoch).
+- ``clock_wall_ns[stamp]``: when the player published its ``/clock`` tick for ``stamp``, just
+  before the first message of the frame: when the frame entered the pipeline.
+- ``joint_wall_ns[stamp]``: when the tracker published that frame's ``/joint_states`` (its last
   output of a frame); ``joint_has_pose[stamp]``: whether it carried a pose.
 - ``keypoints[stamp]``: (15, 3) m from ``/skeleton/keypoints`` (NaN rows when absent);
   ``tracker_diag[stamp]`` / ``fusion_diag[stamp]``: the diagnostics key-value pairs.
@@ -112,6 +115,12 @@ class McapFile:
             self.tmp.unlink(missing_ok=True)
 
 
+def _source_ns(info) -> int:
+    """The DDS source timestamp of a received message (ns), else the time now."""
+    t = info.get('source_timestamp') if isinstance(info, dict) else None
+    return int(t) if t else time.time_ns()
+
+
 def _stamp_ns(stamp) -> int:
     return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
 
@@ -127,9 +136,12 @@ class OutputRecorder:
         Where to write; None records only the summary data.
     topics_to_record : dict, optional
         ``{topic: msgtype}``; default :data:`OUTPUT_TOPICS`.
+    listen_only : sequence of str
+        sensor_msgs/Image topics to subscribe to (best effort, raw) without recording, so that a
+        player waiting for subscribers on every image topic starts.
     """
 
-    def __init__(self, node, mcap: McapFile | None, topics_to_record=None):
+    def __init__(self, node, mcap: McapFile | None, topics_to_record=None, listen_only=()):
         from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
         from rosgraph_msgs.msg import Clock
 
@@ -164,21 +176,29 @@ class OutputRecorder:
             if mcap is not None:
                 mcap.add_topic(topic, msgtype)
             qos = latched if topic in LATCHED_TOPICS else reliable
-            node.create_subscription(cls, topic, lambda data, t=topic: self._on_raw(t, data),
+            node.create_subscription(cls, topic,
+                                     lambda data, info, t=topic: self._on_raw(t, data, info),
                                      qos, raw=True)
+        from sensor_msgs.msg import Image
+
+        for topic in listen_only:
+            node.create_subscription(Image, topic, lambda _data: None,
+                                     QoSProfile(depth=1,
+                                                reliability=ReliabilityPolicy.BEST_EFFORT),
+                                     raw=True)
         node.create_subscription(Clock, topics.CLOCK_TOPIC, self._on_clock,
                                  QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
 
     # -- callbacks ----------------------------------------------------------------------------
-    def _on_clock(self, msg) -> None:
+    def _on_clock(self, msg, info) -> None:
         t = _stamp_ns(msg.clock)
-        self.clock_wall_ns.setdefault(t, time.time_ns())
+        self.clock_wall_ns.setdefault(t, _source_ns(info))
         self.latest_clock_ns = max(self.latest_clock_ns, t)
 
-    def _on_raw(self, topic: str, data: bytes) -> None:
+    def _on_raw(self, topic: str, data: bytes, info) -> None:
         from rclpy.serialization import deserialize_message
 
-        wall = time.time_ns()
+        wall = _source_ns(info)
         self.received[topic] = self.received.get(topic, 0) + 1
         msg = deserialize_message(data, self._classes[topic])
         stamp = self._message_stamp(topic, msg)
