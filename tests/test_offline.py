@@ -1,0 +1,124 @@
+"""``occ-mocap run``: the fusion and tracker nodes as processes on a tiny synthetic bag, paced
+playback, the recorded MCAP, TRC, frames.csv and summary; its errors; and the summary maths."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from blob_tracker.offline import percentile, run_main, stage_statistics
+from occ_msgs_py import topics
+
+ROOT = Path(__file__).resolve().parents[1]
+VENV_BIN = Path(sys.executable).parent
+CAMERAS = 4
+FRAMES = 5
+
+
+def test_stage_statistics_and_percentiles():
+    diags = {1: {'em_ms': '1.0', 'total_ms': '4.0', 'state': 'tracking'},
+             2: {'em_ms': '3.0', 'total_ms': '6.0', 'fit_quality': '0.9'}}
+    stats = stage_statistics(diags, 'tracker')
+    assert set(stats) == {'tracker.em', 'tracker.total'}
+    assert stats['tracker.em'] == {'mean': 2.0, 'p50': 2.0, 'p95': 2.9, 'n': 2}
+    assert percentile([None, 1.0, 3.0, float('nan')], 50) == 2.0
+    assert percentile([], 95) is None
+
+
+def small_params(path: Path, cameras: int = CAMERAS, background_frames: int = 3,
+                 voxel: float = 0.04, **tracker) -> Path:
+    """The project's params file cut down to ``cameras`` cameras and a coarse grid."""
+    data = yaml.safe_load((ROOT / 'config' / 'occ_mocap.yaml').read_text())
+    fusion = data['occ_fusion']['ros__parameters']
+    for key, leaf in (('image_topics', 'image_raw'), ('camera_info_topics', 'camera_info'),
+                      ('background_topics', 'background/image_raw'),
+                      ('silhouette_topics', 'silhouette')):
+        fusion[key] = [f'/cam{i}/{leaf}' for i in range(cameras)]
+    fusion.update(background_frames=background_frames, voxel_size=voxel, publish_grid=False)
+    data['blob_tracker']['ros__parameters']['tracker'].update(voxel_size_m=voxel, **tracker)
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+@pytest.fixture(scope='module')
+def tiny_bag(tmp_path_factory):
+    """A 4-camera, 160x120, 5-frame synthetic sequence of the embedded walk, and its bag."""
+    from occ_msgs_py.procedural_motion import write_walk_bvh
+
+    root = tmp_path_factory.mktemp('tiny')
+    motion = write_walk_bvh(root / 'walk.bvh', seconds=1.0, fps=25.0)
+    seq, bag = root / 'seq', root / 'bag'
+    subprocess.run([str(VENV_BIN / 'occ-synth'), str(seq), '--motion', str(motion),
+                    '--cameras', str(CAMERAS), '--frames', str(FRAMES), '--width', '160',
+                    '--height', '120', '--background-frames', '3'],
+                   check=True, capture_output=True)
+    subprocess.run([str(VENV_BIN / 'occ-replay'), 'convert', str(seq), str(bag), '--quiet'],
+                   check=True, capture_output=True)
+    return seq, bag
+
+
+@pytest.mark.ros
+def test_run_writes_every_output_for_every_frame(tiny_bag, tmp_path, ros_domain_id, capsys):
+    from mcap.reader import make_reader
+
+    from occ_msgs_py.trc import read_trc
+
+    seq, bag = tiny_bag
+    out = tmp_path / 'out'
+    params = small_params(tmp_path / 'params.yaml')
+    assert run_main([str(bag), '--out', str(out), '--params', str(params),
+                     '--timeout', '120']) == 0
+    printed = capsys.readouterr()
+    summary = json.loads((out / 'summary.json').read_text())
+    for key in ('frames_in', 'frames_out', 'fps', 'latency_ms_p50', 'latency_ms_p95',
+                'stages_ms'):
+        assert key in summary
+    # paced playback: every frame went through both nodes, none timed out
+    assert summary['frames_in'] == FRAMES
+    assert summary['frames_processed'] == FRAMES, printed.err
+    assert summary['pacing']['paced'] == FRAMES and summary['pacing']['timed_out'] == 0
+    assert summary['fps'] > 0 and summary['latency_ms_p50'] > 0
+    assert summary['latency_ms_p95'] >= summary['latency_ms_p50']
+    assert 'tracker.total' in summary['stages_ms']
+    # the MCAP opens with the mcap library, ros2msg schemas, every output topic, one per frame
+    with open(out / 'output.mcap', 'rb') as f:
+        reader = make_reader(f)
+        summary_mcap = reader.get_summary()
+        assert {s.encoding for s in summary_mcap.schemas.values()} == {'ros2msg'}
+        counts = {}
+        for _schema, channel, _message in reader.iter_messages():
+            counts[channel.topic] = counts.get(channel.topic, 0) + 1
+    for topic in (topics.OCCUPANCY_POINTS_TOPIC, topics.JOINT_STATES_TOPIC,
+                  topics.KEYPOINTS_TOPIC, topics.TRACKER_DIAGNOSTICS_TOPIC):
+        assert counts.get(topic) == FRAMES, counts
+    trc = read_trc(out / 'keypoints.trc')
+    assert trc.positions.shape == (FRAMES, len(topics.KEYPOINT_NAMES), 3)
+    assert tuple(trc.marker_names) == topics.KEYPOINT_NAMES
+    gt = read_trc(seq / 'ground_truth.trc')
+    np.testing.assert_allclose(trc.times, gt.times, atol=1e-6)
+    rows = (out / 'frames.csv').read_text().splitlines()
+    assert len(rows) == FRAMES + 1
+    assert not list(out.glob('*.part'))
+
+
+def test_run_errors_are_clear(tmp_path, capsys):
+    assert run_main([str(tmp_path / 'missing'), '--out', str(tmp_path / 'o')]) == 1
+    assert 'no such bag directory' in capsys.readouterr().err
+    (tmp_path / 'empty').mkdir()
+    assert run_main([str(tmp_path / 'empty'), '--out', str(tmp_path / 'o')]) == 1
+    assert 'not a rosbag2 directory' in capsys.readouterr().err
+
+
+@pytest.mark.ros
+def test_run_reports_a_node_that_dies(tiny_bag, tmp_path, ros_domain_id, capsys):
+    _, bag = tiny_bag
+    params = small_params(tmp_path / 'params.yaml', e_step='nonsense')
+    assert run_main([str(bag), '--out', str(tmp_path / 'out'), '--params', str(params),
+                     '--start-timeout', '30']) == 1
+    err = capsys.readouterr().err
+    assert 'blob-tracker exited' in err and 'e_step' in err
+    assert not (tmp_path / 'out' / 'output.mcap').exists()

@@ -1,0 +1,375 @@
+"""The tracker node: message building (pure), parameters and the params file, and the node end
+to end in another process on a short bag of occupancy clouds."""
+
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from blob_tracker.blobs import Blob
+from blob_tracker.node import (
+    SKELETON_MODEL_TOPIC,
+    cloud_to_points,
+    diagnostics_message,
+    diagnostics_values,
+    ellipsoid_axes,
+    joint_state_message,
+    keypoints_from_message,
+    keypoints_message,
+    markers_message,
+)
+from blob_tracker.params import (
+    NODE_NAME,
+    TrackerNodeConfig,
+    all_parameters,
+    docstring_fields,
+    flatten_section,
+)
+from blob_tracker.tracker import TrackerParams, TrackResult
+from occ_msgs_py import conversions as conv
+from occ_msgs_py import topics
+
+ROOT = Path(__file__).resolve().parents[1]
+VENV_BIN = Path(sys.executable).parent
+K = len(topics.KEYPOINT_NAMES)
+
+
+def _rotation(seed):
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.random(random_state=seed).as_matrix()
+
+
+def _result(reinitialised=False, with_pose=True, seed=0):
+    """A TrackResult of the default model in a random pose, with three blobs."""
+    from skeleton_ik.fk import forward_kinematics
+    from skeleton_ik.model import load_model
+    from skeleton_ik.pose import Pose
+
+    rng = np.random.default_rng(seed)
+    model = load_model()
+    if not with_pose:
+        return model, TrackResult(stamp_ns=5, state='lost', fit_quality=0.2,
+                                  reinitialised=reinitialised, timings_ms={'total': 1.0})
+    angles = model.clamp(rng.uniform(-0.4, 0.4, model.num_joints))
+    pose = Pose.for_model(model, angles, root_translation=[0.3, -0.2, 0.95],
+                          root_rotation=_rotation(seed))
+    fk = forward_kinematics(model, pose)
+    segs = fk.bone_segments()
+    blobs = [Blob(name=f'part{i}', mean=rng.normal(size=3),
+                  cov=_rotation(seed + i) @ np.diag(rng.uniform(0.01, 0.2, 3) ** 2)
+                  @ _rotation(seed + i).T, weight=0.3) for i in range(3)]
+    return model, TrackResult(
+        stamp_ns=5, state='tracking', pose=pose, keypoints=fk.keypoints(),
+        joint_positions=fk.joint_positions, bones=list(zip(segs.start, segs.end, strict=True)),
+        blobs=blobs, fit_quality=0.93, reinitialised=reinitialised,
+        timings_ms={'em': 1.5, 'ik': 2.25, 'total': 4.0})
+
+
+# -- pure message building --------------------------------------------------------------------
+def test_ellipsoid_axes_rebuild_the_covariance():
+    rng = np.random.default_rng(3)
+    for seed in range(20):
+        R = _rotation(seed)
+        s = rng.uniform(0.01, 0.3, 3)
+        cov = R @ np.diag(s ** 2) @ R.T
+        scale, q = ellipsoid_axes(cov, sigma=2.0)
+        from scipy.spatial.transform import Rotation
+
+        Rq = Rotation.from_quat(q).as_matrix()
+        np.testing.assert_allclose(np.linalg.det(Rq), 1.0, atol=1e-9)
+        # the marker's local axes carry (scale / 2 sigma)^2 as variances: the same covariance
+        rebuilt = Rq @ np.diag((scale / 4.0) ** 2) @ Rq.T
+        np.testing.assert_allclose(rebuilt, cov, atol=1e-12)
+        np.testing.assert_allclose(np.sort(scale), np.sort(4.0 * s), rtol=1e-9)
+    with pytest.raises(ValueError, match='covariance'):
+        ellipsoid_axes(np.eye(2))
+
+
+def test_keypoints_cloud_round_trip():
+    rng = np.random.default_rng(1)
+    kp = rng.normal(size=(K, 3))
+    msg = keypoints_message(kp, 1_500_000_000, 'world')
+    assert [f.name for f in msg.fields] == ['x', 'y', 'z', 'keypoint']
+    assert msg.width == K and msg.header.frame_id == 'world'
+    assert conv.stamp_to_ns(msg.header.stamp) == 1_500_000_000
+    # float32 transport: 1e-7 relative
+    np.testing.assert_allclose(keypoints_from_message(msg), kp, rtol=1e-6, atol=1e-7)
+    empty = keypoints_message(None, 7, 'world')
+    assert empty.width == 0 and np.all(np.isnan(keypoints_from_message(empty)))
+    with pytest.raises(ValueError, match='keypoints must have shape'):
+        keypoints_message(kp[:3], 7, 'world')
+
+
+def test_cloud_to_points_weights_and_errors():
+    rng = np.random.default_rng(2)
+    xyz = rng.uniform(-1, 1, size=(50, 3))
+    p = rng.uniform(0, 1, size=50).astype(np.float32)
+    pts, w = cloud_to_points(conv.array_to_pointcloud2(xyz, probability=p))
+    np.testing.assert_allclose(pts, xyz, atol=1e-6)            # float32 positions
+    np.testing.assert_array_equal(w, p.astype(np.float64))
+    pts, w = cloud_to_points(conv.array_to_pointcloud2(xyz, probability=p), 0.5)
+    assert w.size == int(np.sum(p >= 0.5)) and np.all(w >= 0.5)
+    _, w = cloud_to_points(conv.array_to_pointcloud2(xyz))
+    np.testing.assert_array_equal(w, np.ones(50))
+    with pytest.raises(ValueError, match='probability'):
+        cloud_to_points(conv.array_to_pointcloud2(xyz, probability=p + 1.5))
+    with pytest.raises(ValueError, match='"z"'):
+        cloud_to_points(conv.array_to_pointcloud2(None, x=p, y=p))
+    empty_pts, empty_w = cloud_to_points(conv.array_to_pointcloud2(np.zeros((0, 3)),
+                                                                   probability=p[:0]))
+    assert empty_pts.shape == (0, 3) and empty_w.shape == (0,)
+
+
+def test_markers_ids_namespaces_and_deleteall():
+    from visualization_msgs.msg import Marker
+
+    _, result = _result(reinitialised=True)
+    msg = markers_message(result, 5, 'world', clear=True)
+    assert msg.markers[0].action == Marker.DELETEALL
+    body = msg.markers[1:]
+    assert [(m.ns, m.id, m.type) for m in body] == (
+        [('bones', 0, Marker.LINE_LIST), ('joints', 0, Marker.SPHERE_LIST)]
+        + [('blobs', i, Marker.SPHERE) for i in range(3)])
+    assert len(body[0].points) == 2 * len(result.bones)
+    assert len(body[1].points) == result.joint_positions.shape[0]
+    np.testing.assert_allclose([body[2].pose.position.x, body[2].pose.position.y,
+                                body[2].pose.position.z], result.blobs[0].mean)
+    assert all(m.header.frame_id == 'world' for m in msg.markers)
+    # the next frame: same ids, no DELETEALL
+    again = markers_message(result, 6, 'world', clear=False)
+    assert [(m.ns, m.id) for m in again.markers] == [(m.ns, m.id) for m in body]
+    # no pose: only the DELETEALL
+    _, lost = _result(with_pose=False)
+    cleared = markers_message(lost, 7, 'world', clear=True)
+    assert [m.action for m in cleared.markers] == [Marker.DELETEALL]
+
+
+def test_joint_state_rebuilds_the_pose():
+    from blob_tracker.joint_state import ROOT_JOINT_NAMES, joint_state_to_pose
+    from skeleton_ik.fk import forward_kinematics
+
+    model, result = _result()
+    msg = joint_state_message(result.pose, model, 5, 'world')
+    assert list(msg.name[-6:]) == list(ROOT_JOINT_NAMES)
+    assert len(msg.name) == model.num_joints + 6 == len(msg.position)
+    pose = joint_state_to_pose(list(msg.name), list(msg.position), model)
+    # angles pass through as float64; the root through Euler angles: ~1e-12 m
+    np.testing.assert_allclose(forward_kinematics(model, pose).keypoints(), result.keypoints,
+                               atol=1e-9)
+    empty = joint_state_message(None, model, 5, 'world')
+    assert list(empty.name) == [] and list(empty.position) == []
+
+
+def test_diagnostics_levels_and_values():
+    from diagnostic_msgs.msg import DiagnosticStatus
+
+    _, result = _result()
+    msg = diagnostics_message(result, 5, {'frames': 3, 'node_ms': 1.25})
+    (status,) = msg.status
+    assert status.level == DiagnosticStatus.OK and status.message == 'tracking'
+    values = diagnostics_values(msg)
+    assert values['state'] == 'tracking' and float(values['fit_quality']) == pytest.approx(0.93)
+    assert float(values['em_ms']) == pytest.approx(1.5) and values['frames'] == '3'
+    _, lost = _result(with_pose=False)
+    assert diagnostics_message(lost, 5, {}).status[0].level == DiagnosticStatus.WARN
+    err = diagnostics_message(None, 5, {}, error='boom')
+    assert err.status[0].level == DiagnosticStatus.ERROR and 'boom' in err.status[0].message
+
+
+# -- parameters and the params file -----------------------------------------------------------
+def test_params_file_section_matches_the_code():
+    section = yaml.safe_load((ROOT / 'config' / 'occ_mocap.yaml').read_text())[NODE_NAME]
+    in_file = flatten_section(section['ros__parameters'])
+    declared = {name: (type_name, default) for name, _f, type_name, default, _m
+                in all_parameters()}
+    assert set(in_file) == set(declared)
+    py_types = {'BOOL': bool, 'INTEGER': int, 'DOUBLE': float, 'STRING': str}
+    for name, value in in_file.items():
+        type_name, default = declared[name]
+        # ROS parameters are typed: 1 for a double is refused at start-up
+        assert type(value) is py_types[type_name], name
+        assert value == default, f'{name}: file {value!r}, code default {default!r}'
+    tracker = {k.split('.', 1)[1]: v for k, v in in_file.items() if k.startswith('tracker.')}
+    assert TrackerParams.from_dict(tracker) == TrackerParams()
+
+
+def test_every_tracker_parameter_has_a_description():
+    docs = docstring_fields(TrackerParams)
+    for f in TrackerParams.__dataclass_fields__:
+        assert docs.get(f), f'TrackerParams.{f} has no docstring entry'
+    assert 'Default 0.3' in docs['eta']
+    for _name, _f, _t, _d, meta in all_parameters():
+        assert meta.description
+
+
+# -- ROS --------------------------------------------------------------------------------------
+@pytest.mark.ros
+def test_node_declares_typed_read_only_parameters(ros_domain_id):
+    import rclpy
+    from rclpy.exceptions import InvalidParameterTypeException
+    from rclpy.parameter import Parameter
+
+    from blob_tracker.node import _make_node_class
+
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=ros_domain_id)
+    cls = _make_node_class()
+    try:
+        node = cls(context=context, parameter_overrides=[
+            Parameter('tracker.em_iterations', value=4), Parameter('marker_sigma', value=3.0)])
+        try:
+            assert node.tracker_params.em_iterations == 4
+            assert node.config.marker_sigma == 3.0
+            assert node.config == TrackerNodeConfig(marker_sigma=3.0)
+            desc = node.describe_parameter('tracker.eta')
+            assert desc.read_only and 'CCD' in desc.description
+            assert node.describe_parameter('marker_sigma').floating_point_range
+        finally:
+            node.destroy_node()
+        with pytest.raises(InvalidParameterTypeException, match='tracker.eta'):
+            cls(context=context, parameter_overrides=[Parameter('tracker.eta', value=1)])
+        with pytest.raises(ValueError, match='e_step'):
+            cls(context=context, parameter_overrides=[Parameter('tracker.e_step', value='x')])
+    finally:
+        rclpy.try_shutdown(context=context)
+
+
+# -- end to end: bag -> player process -> node process -> this test's subscriber --------------
+FRAMES = 10
+VOXEL_M = 0.03
+START_NS = 1_000_000_000
+PERIOD_NS = 40_000_000
+
+
+def _voxelise(body, frame, voxel):
+    """Centres of the voxels of a grid aligned to ``voxel`` that lie inside the body."""
+    lo, hi = body.bounds(frame)
+    g0 = np.floor((lo - 2 * voxel) / voxel) * voxel
+    axes = [np.arange(g0[k] + voxel / 2, hi[k] + 2 * voxel, voxel) for k in range(3)]
+    centres = np.stack(np.meshgrid(*axes, indexing='ij'), axis=-1).reshape(-1, 3)
+    return centres[body.contains(centres, frame)]
+
+
+def write_points_bag(bag_dir, motion, frames=FRAMES, voxel=VOXEL_M, seed=0):
+    """A bag of /occupancy/points clouds of the synthetic body driven by ``motion`` (BVH), as
+    the fusion node would publish them, and the ground-truth keypoints (frames, 15, 3)."""
+    from std_msgs.msg import String
+
+    from occ_msgs_py.bagio import AtomicBagWriter
+    from occ_msgs_py.synth.generate import SynthConfig, placed_body
+
+    rng = np.random.default_rng(seed)
+    body, _, _ = placed_body(SynthConfig(motion=Path(motion), frames=frames))
+    clouds = []
+    with AtomicBagWriter(bag_dir) as bag:
+        # The player paces itself on the bag's first message: a lead-in 0.5 s (bag time) before
+        # the first cloud gives DDS time to match the node's subscription.
+        bag.write('/lead_in', String(data='lead-in'), START_NS - 500_000_000)
+        for f in range(frames):
+            pts = _voxelise(body, f, voxel)
+            prob = rng.uniform(0.6, 1.0, size=len(pts)).astype(np.float32)
+            stamp = START_NS + f * PERIOD_NS
+            bag.write(topics.OCCUPANCY_POINTS_TOPIC,
+                      conv.array_to_pointcloud2(pts, stamp, probability=prob), stamp)
+            clouds.append((pts.astype(np.float32).astype(np.float64), prob.astype(np.float64)))
+    return body.keypoints, clouds
+
+
+@pytest.mark.ros
+def test_node_in_another_process_tracks_a_short_bag(tmp_path, ros_domain_id):
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import JointState, PointCloud2
+    from std_msgs.msg import String
+
+    from blob_tracker.joint_state import joint_state_to_pose
+    from occ_msgs_py.procedural_motion import write_walk_bvh
+    from skeleton_ik.fk import forward_kinematics
+    from skeleton_ik.model import model_from_dict
+
+    bag = tmp_path / 'points'
+    motion = write_walk_bvh(tmp_path / 'walk.bvh', seconds=1.0, fps=25.0)
+    truth, _ = write_points_bag(bag, motion)
+    stamps = [START_NS + f * PERIOD_NS for f in range(FRAMES)]
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=ros_domain_id)
+    probe = rclpy.create_node('tracker_probe', context=context)
+    joints, keypoints, models = {}, {}, []
+    reliable = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
+    probe.create_subscription(JointState, topics.JOINT_STATES_TOPIC,
+                              lambda m: joints.setdefault(conv.stamp_to_ns(m.header.stamp),
+                                                          []).append(m), reliable)
+    probe.create_subscription(PointCloud2, topics.KEYPOINTS_TOPIC,
+                              lambda m: keypoints.setdefault(conv.stamp_to_ns(m.header.stamp),
+                                                             keypoints_from_message(m)),
+                              reliable)
+    probe.create_subscription(String, SKELETON_MODEL_TOPIC, lambda m: models.append(m.data),
+                              QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                                         durability=DurabilityPolicy.TRANSIENT_LOCAL))
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(probe)
+    env = dict(os.environ, ROS_DOMAIN_ID=str(ros_domain_id))
+    node = subprocess.Popen(
+        [str(VENV_BIN / 'blob-tracker'), '--ros-args', '--params-file',
+         str(ROOT / 'config' / 'occ_mocap.yaml'), '-p', f'tracker.voxel_size_m:={VOXEL_M}'],
+        env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    player = None
+    try:
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and node.poll() is None and not (
+                probe.count_publishers(topics.JOINT_STATES_TOPIC)
+                and probe.count_subscribers(topics.OCCUPANCY_POINTS_TOPIC)):
+            executor.spin_once(timeout_sec=0.05)
+        assert node.poll() is None, node.communicate()[0]
+        # a quarter of real time: 160 ms between clouds, fewer than the queue depth in flight
+        player = subprocess.Popen([str(VENV_BIN / 'occ-replay'), 'play', str(bag),
+                                   '--rate', '0.25'], env=env, stdout=subprocess.PIPE,
+                                  stderr=subprocess.STDOUT, text=True)
+        deadline = time.monotonic() + 90     # includes the tracker's JIT compilation
+        while time.monotonic() < deadline and node.poll() is None and not all(
+                s in joints and s in keypoints for s in stamps):
+            executor.spin_once(timeout_sec=0.05)
+        assert player.wait(timeout=30) == 0, player.communicate()[0]
+    finally:
+        for proc in (player, node):
+            if proc is not None and proc.poll() is None:
+                proc.send_signal(2)
+                try:
+                    proc.wait(timeout=10)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+        log = node.communicate()[0]
+        executor.shutdown()
+        probe.destroy_node()
+        rclpy.try_shutdown(context=context)
+    assert node.returncode == 0, log
+    # one joint state and one keypoints cloud per frame, none dropped, none doubled
+    assert sorted(joints) == stamps, log
+    assert all(len(v) == 1 for v in joints.values())
+    assert sorted(keypoints) == stamps
+    assert models, 'no skeleton model on ' + SKELETON_MODEL_TOPIC
+    model = model_from_dict(yaml.safe_load(models[-1]))
+    errors = []
+    for f, s in enumerate(stamps):
+        msg = joints[s][0]
+        if not msg.name:
+            errors.append(np.inf)       # no pose: counts against "nearly every frame"
+            continue
+        pose = joint_state_to_pose(list(msg.name), list(msg.position), model)
+        rebuilt = forward_kinematics(model, pose).keypoints()
+        # the joint states alone give the published keypoints (float32 transport: 1e-6 m)
+        np.testing.assert_allclose(rebuilt, keypoints[s], atol=1e-5)
+        errors.append(float(np.linalg.norm(rebuilt - truth[f], axis=1).mean()))
+    errors = np.array(errors)
+    # Tolerance: 0.12 m mean keypoint error per frame on 3 cm voxels, about twice what the
+    # tracker gives here in-process. The model is another skeleton than the ground-truth body
+    # (whose keypoints are BVH joint centres), and this test checks the node's plumbing, not
+    # the tracker's accuracy (occ-mocap eval measures that).
+    assert np.sum(errors < 0.12) >= FRAMES - 1, f'per-frame errors (m): {np.round(errors, 3)}'
