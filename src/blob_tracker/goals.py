@@ -18,7 +18,9 @@ and its children. Algorithm 2, for every bone, with the current goals of its bas
 repeated while the goals still move (sum of squared displacements above ``tol_m^2``), at most
 ``max_iterations`` times. A blob whose covariance is nearly isotropic in the plane of its two
 largest axes (``ratio < min_axis_ratio``) has no reliable main axis: its bone keeps its current
-direction and only translates. A blob that EM could not update (too few voxels) gives no goal.
+direction and only translates; so does a blob the layout does not make longer along its bone
+than across it (the caller's ``axis_blobs``). A blob that EM could not update (too few voxels)
+gives no goal.
 """
 
 from __future__ import annotations
@@ -110,7 +112,7 @@ def main_axes(covs) -> tuple[np.ndarray, np.ndarray]:
 
 
 def compute_goals(model: SkeletonModel, bones: BoneTable, joint_positions, means, covs,
-                  usable, blob_weights=None, min_axis_ratio: float = 1.3,
+                  usable, blob_weights=None, axis_blobs=None, min_axis_ratio: float = 1.3,
                   along_gain: float = 0.5, tol_m: float = 1e-3, max_iterations: int = 10
                   ) -> GoalSet:
     """Algorithm 2: goal positions of the joints from the blobs (see the module docstring).
@@ -130,6 +132,10 @@ def compute_goals(model: SkeletonModel, bones: BoneTable, joint_positions, means
         Blobs that EM re-estimated from enough voxels.
     blob_weights : ndarray, shape (K,), optional
         Merge weight of each blob (default 1).
+    axis_blobs : ndarray of bool, shape (K,), optional
+        Blobs whose main axis may steer their bone (default all). Blobs that are not longer
+        along their bone than across it (pelvis, chest, head) should be left out: their largest
+        axis is lateral, and following it would lay the spine on its side.
     min_axis_ratio : float
         Below this ``sigma_1 / sigma_2`` a blob's axis is not used (step 1 and 3 skipped).
     along_gain : float
@@ -156,6 +162,8 @@ def compute_goals(model: SkeletonModel, bones: BoneTable, joint_positions, means
     mu = np.asarray(means, dtype=float)[bi]
     axes, ratios = main_axes(np.asarray(covs, dtype=float)[bi])
     use_axis = ratios >= min_axis_ratio
+    if axis_blobs is not None:
+        use_axis &= np.asarray(axis_blobs, dtype=bool)[bi]
     frames = np.unique(np.concatenate([base_f, tip_f]))
     goals = pos.copy()
     iterations = 0

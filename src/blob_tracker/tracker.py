@@ -57,11 +57,13 @@ class TrackerParams:
     ----------
     e_step : str
         EM assignment: ``'mahalanobis'`` (the paper: smallest Mahalanobis distance), ``'hard'``
-        (highest density) or ``'soft'`` (responsibilities). Default ``'mahalanobis'``.
+        (highest density) or ``'soft'`` (responsibilities). Default ``'soft'``: on the fat
+        visual hull of the synthetic walk it roughly halves the error of the paper's
+        assignment (README table).
     em_iterations : int
-        EM iterations per repeat (>= 1). Default 2.
+        EM iterations per repeat (>= 1). Default 3.
     repeats : int
-        Steps ii-iv per frame (>= 1). Default 3.
+        Steps ii-iv per frame (>= 1). Default 4.
     eta : float
         CCD attenuation coefficient of eq. 15, in (0, 1]. Default 0.3 (the paper's).
     ccd_iterations : int
@@ -90,7 +92,8 @@ class TrackerParams:
         Cap on Algorithm 2 iterations. Default 10.
     motion_model : bool
         Start each frame from the damped constant-velocity prediction (:mod:`.motion`) instead
-        of the last pose. Default True.
+        of the last pose. Default False: on the synthetic walk at 25 fps it made the error
+        worse (the measured comparison is in the README table).
     motion_damping : float
         Share of the last velocity carried over, in [0, 1]. Default 0.5.
     lost_threshold : float
@@ -105,6 +108,9 @@ class TrackerParams:
         Cell of the connectivity analysis that finds the person [m]. Default 0.04.
     estimate_blob_sizes : bool
         Measure the blob axes from the fitted voxels at initialisation. Default True.
+    init_facings : bool
+        Automatic initialisation fits from the estimated facing and its three quarter turns and
+        keeps the best fit (else only the estimate). Default True.
     pelvis_keypoint_height : float
         Height of the reported ``pelvis`` keypoint above the hip-joint line, as a share of the
         subject's height. The skeleton's root is the mid-point of the hip joints; motion-capture
@@ -112,9 +118,9 @@ class TrackerParams:
         marker higher. Default 0.07.
     """
 
-    e_step: str = 'mahalanobis'
-    em_iterations: int = 2
-    repeats: int = 3
+    e_step: str = 'soft'
+    em_iterations: int = 3
+    repeats: int = 4
     eta: float = 0.3
     ccd_iterations: int = 60
     min_voxels: int = 15
@@ -127,7 +133,7 @@ class TrackerParams:
     goal_along_gain: float = 0.5
     goal_tol_m: float = 0.001
     goal_iterations: int = 10
-    motion_model: bool = True
+    motion_model: bool = False
     motion_damping: float = 0.5
     lost_threshold: float = 0.6
     lost_frames: int = 3
@@ -135,6 +141,7 @@ class TrackerParams:
     min_person_height_m: float = 0.8
     cluster_cell_m: float = 0.04
     estimate_blob_sizes: bool = True
+    init_facings: bool = True
     pelvis_keypoint_height: float = 0.07
 
     def __post_init__(self):
@@ -173,7 +180,7 @@ class TrackerParams:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
                 raise ValueError(f'TrackerParams.{name} must be a number >= 0, got {value!r}')
-        for name in ('motion_model', 'estimate_blob_sizes'):
+        for name in ('motion_model', 'estimate_blob_sizes', 'init_facings'):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f'TrackerParams.{name} must be true or false, '
                                  f'got {getattr(self, name)!r}')
@@ -288,6 +295,8 @@ class Tracker:
         self._solver = CCDSolver(model, eta=p.eta, max_iterations=p.ccd_iterations,
                                  stall_iterations=max(5, p.ccd_iterations // 4))
         self._bones = bone_table(model, layout)
+        sig = layout.sigmas
+        self._axis_blobs = sig[:, 0] >= 1.2 * np.max(sig[:, 1:], axis=1)
         self._motion = ConstantVelocity(model, p.motion_damping)
         self._motion.observe(pose)
         self._bad_frames = 0
@@ -370,7 +379,8 @@ class Tracker:
             em = self._em(points, weights, means, covs)
             t = timer.add('em', t)
             goals = compute_goals(self.model, self._bones, fk.joint_positions, em.means,
-                                  em.covs, em.updated, min_axis_ratio=p.goal_min_axis_ratio,
+                                  em.covs, em.updated, axis_blobs=self._axis_blobs,
+                                  min_axis_ratio=p.goal_min_axis_ratio,
                                   along_gain=p.goal_along_gain, tol_m=p.goal_tol_m,
                                   max_iterations=p.goal_iterations)
             t = timer.add('goals', t)
@@ -395,12 +405,27 @@ class Tracker:
             return False
         model = subject_model(self.base_model, est.height_m, p.pelvis_keypoint_height)
         layout = default_layout(model)
-        pose = start_pose(model, est)
-        self._install(model, layout, pose)
         pts, w = points[est.mask], weights[est.mask]
         sub = _Timer()
         half = max(1, p.init_repeats // 2)
-        pose, fk, means, covs, em = self._fit(pts, w, pose, half, sub)
+        # The facing estimate can be a quarter or half turn off (arms or a fat visual hull widen
+        # the shoulder band the wrong way): fit from the four quarter turns and keep the fit
+        # whose skeleton-bound blobs explain the voxels best (hard-assignment log-likelihood).
+        best = None
+        for quarter in range(4 if p.init_facings else 1):
+            c, s_ = math.cos(quarter * math.pi / 2), math.sin(quarter * math.pi / 2)
+            f = est.forward
+            turned = dataclasses.replace(est, forward=np.array([c * f[0] - s_ * f[1],
+                                                                s_ * f[0] + c * f[1], 0.0]))
+            self._install(model, layout, start_pose(model, turned))
+            fit = self._fit(pts, w, self.pose, half, sub)
+            _, _, means, covs, _ = fit
+            score = run_em(pts, w, means, covs, e_step='hard', iterations=1,
+                           gate=p.gate).log_likelihoods[0]
+            if best is None or score > best[0]:
+                best = (score, fit)
+        pose, fk, means, covs, em = best[1]
+        self.pose = pose
         if p.estimate_blob_sizes and em is not None:
             R = fk.joint_rotations[layout.joints + 1]
             measured = sigmas_in_bone_frames(em.covs, R)

@@ -1,0 +1,35 @@
+"""Synthetic frames for the tracker tests: the procedural walk's volumetric body, voxelised exactly.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+
+import numpy as np
+
+from occ_msgs_py.bvh import canonical_positions, read_bvh
+from occ_msgs_py.procedural_motion import write_walk_bvh
+from occ_msgs_py.synth.body import Body
+
+VOXEL_M = 0.03
+
+
+@lru_cache(maxsize=1)
+def walk_body(tmp_root: str = '/tmp') -> Body:
+    """The procedural walk (2 s at 25 fps) as a volumetric body, feet on the floor."""
+    import tempfile
+    with tempfile.TemporaryDirectory(dir=tmp_root) as d:
+        path = write_walk_bvh(f'{d}/walk.bvh', seconds=2.0, fps=25.0)
+        bvh = read_bvh(path)
+        body = Body.from_joints(canonical_positions(bvh), bvh.fps)
+    return body.translated([0.0, 0.0, -float(body.lowest_point().min())])
+
+
+def voxelise(body: Body, frame: int, voxel_m: float = VOXEL_M, offset=(0.0, 0.0, 0.0)):
+    """Centres (N, 3) of the voxels of a ``voxel_m`` grid whose centre lies inside the body."""
+    lo, hi = body.bounds(frame)
+    lo = np.floor(lo / voxel_m) * voxel_m
+    hi = np.ceil(hi / voxel_m) * voxel_m
+    axes = [np.arange(lo[i] + 0.5 * voxel_m, hi[i], voxel_m) for i in range(3)]
+    grid = np.stack(np.meshgrid(*axes, indexing='ij'), axis=-1).reshape(-1, 3)
+    return grid[body.contains(grid, frame)] + np.asarray(offset)

@@ -1,0 +1,105 @@
+"""EM of the blobs (paper step ii): recovery of known Gaussians, monotone likelihood, the rules."""
+
+import numpy as np
+import pytest
+
+from blob_tracker.em import clip_covariances, explained_share, run_em
+
+
+def _random_spd(rng, scale):
+    A = rng.normal(size=(3, 3))
+    Q, _ = np.linalg.qr(A)
+    sig = rng.uniform(0.5, 1.5, size=3) * scale
+    return Q @ np.diag(sig ** 2) @ Q.T
+
+
+def _clouds(rng, k=3, n=3000, spacing=1.0, scale=0.08):
+    means = np.array([[i * spacing, (i % 2) * spacing, 0.5 * i] for i in range(k)], float)
+    covs = np.array([_random_spd(rng, scale) for _ in range(k)])
+    pts = np.concatenate([rng.multivariate_normal(m, c, size=n)
+                          for m, c in zip(means, covs, strict=True)])
+    return pts, means, covs
+
+
+@pytest.mark.parametrize('e_step', ['mahalanobis', 'hard', 'soft'])
+def test_em_recovers_separated_blobs(e_step):
+    rng = np.random.default_rng(5)
+    pts, means, covs = _clouds(rng)
+    w = rng.uniform(0.5, 1.0, size=len(pts))
+    start_means = means + rng.normal(scale=0.05, size=means.shape)
+    start_covs = np.array([np.eye(3) * 0.1 ** 2] * len(means))
+    res = run_em(pts, w, start_means, start_covs, e_step=e_step, iterations=20, gate=6.0,
+                 min_sigma=1e-3)
+    # 3000 samples of a blob with sigma <= 0.12 m: the sample mean is within ~3 sigma/sqrt(n)
+    # = 7 mm; the covariance within ~10 % (sqrt(2/n) relative, plus the weights' spread).
+    np.testing.assert_allclose(res.means, means, atol=0.01)
+    np.testing.assert_allclose(res.covs, covs, atol=0.15 * np.max(np.abs(covs)))
+    assert np.all(res.updated)
+    np.testing.assert_allclose(res.mix.sum(), 1.0, atol=0.02)
+
+
+@pytest.mark.parametrize('e_step', ['hard', 'soft'])
+def test_em_never_lowers_the_weighted_likelihood(e_step):
+    rng = np.random.default_rng(11)
+    for trial in range(8):
+        # overlapping clouds, uniform clutter, random occupancy weights, poor starts
+        pts, means, covs = _clouds(rng, k=4, n=400, spacing=0.25, scale=0.1)
+        clutter = rng.uniform(-0.5, 1.5, size=(200, 3))
+        pts = np.concatenate([pts, clutter])
+        w = rng.uniform(0.0, 1.0, size=len(pts))
+        start = means + rng.normal(scale=0.15, size=means.shape)
+        res = run_em(pts, w, start, np.array([np.eye(3) * 0.05] * 4), e_step=e_step,
+                     iterations=25, min_voxels=30, min_sigma=0.02, gate=3.0, tol=0.0)
+        ll = res.log_likelihoods
+        assert ll.size >= 2, trial
+        # float round-off of sums over ~2000 terms of size ~10
+        assert np.all(np.diff(ll) >= -1e-9 * np.abs(ll[:-1]).max()), (trial, np.diff(ll))
+        assert ll[-1] > ll[0], trial
+
+
+def test_blob_with_too_few_voxels_keeps_its_estimate():
+    rng = np.random.default_rng(2)
+    pts = rng.normal(scale=0.05, size=(500, 3))
+    far_mean = np.array([5.0, 0.0, 0.0])
+    means = np.array([[0.02, 0.0, 0.0], far_mean])
+    covs = np.array([np.eye(3) * 0.01, np.eye(3) * 0.003])
+    for e_step in ('mahalanobis', 'hard', 'soft'):
+        res = run_em(pts, np.ones(len(pts)), means, covs, e_step=e_step, min_voxels=10)
+        assert not res.updated[1]
+        np.testing.assert_array_equal(res.means[1], far_mean)
+        np.testing.assert_array_equal(res.covs[1], covs[1])
+        assert res.updated[0]
+
+
+def test_outliers_do_not_drag_a_blob():
+    rng = np.random.default_rng(3)
+    blob = rng.normal(scale=0.05, size=(2000, 3))
+    second_person = rng.normal(scale=0.05, size=(2000, 3)) + [1.0, 0.0, 0.0]
+    pts = np.concatenate([blob, second_person])
+    for e_step in ('mahalanobis', 'hard', 'soft'):
+        res = run_em(pts, np.ones(len(pts)), np.zeros((1, 3)), np.eye(3)[None] * 0.05 ** 2,
+                     e_step=e_step, iterations=10)
+        # the second cloud is 20 sigma away: without the outlier class the mean would be at 0.5
+        assert np.linalg.norm(res.means[0]) < 0.01, e_step
+        assert 0.4 < res.mix[0] < 0.6
+
+
+def test_clip_covariances_floors_the_axes():
+    covs = np.array([np.diag([1e-6, 0.04, 0.09])])
+    out = clip_covariances(covs, 0.01)
+    np.testing.assert_allclose(np.linalg.eigvalsh(out[0]), [1e-4, 0.04, 0.09], rtol=1e-9)
+
+
+def test_explained_share_counts_weight_inside_the_gate():
+    pts = np.array([[0.0, 0, 0], [0.1, 0, 0], [2.0, 0, 0]])
+    w = np.array([1.0, 0.5, 0.5])
+    share = explained_share(pts, w, np.zeros((1, 3)), np.eye(3)[None] * 0.05 ** 2, gate=3.0)
+    np.testing.assert_allclose(share, 1.5 / 2.0)
+    assert explained_share(pts[:0], w[:0], np.zeros((1, 3)), np.eye(3)[None], 3.0) == 0.0
+
+
+def test_em_rejects_bad_arguments():
+    with pytest.raises(ValueError, match='e_step'):
+        run_em(np.zeros((1, 3)), np.ones(1), np.zeros((1, 3)), np.eye(3)[None], e_step='x')
+    with pytest.raises(ValueError, match='iterations'):
+        run_em(np.zeros((1, 3)), np.ones(1), np.zeros((1, 3)), np.eye(3)[None], iterations=0)

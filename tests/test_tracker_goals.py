@@ -1,0 +1,127 @@
+"""Algorithm 2 goals and the realignment of eqs. 17-18 on hand-built skeletons."""
+
+import math
+
+import numpy as np
+import pytest
+
+from blob_tracker.blobs import BlobLayout, default_layout, realign, sigmas_in_bone_frames
+from blob_tracker.goals import bone_table, compute_goals
+from skeleton_ik.fk import forward_kinematics
+from skeleton_ik.model import chain_model, load_model, rotation_about_axis
+from skeleton_ik.pose import Pose
+
+
+def _chain():
+    # two bones along x, the first turning about z, the second about z too
+    return chain_model([[0, 0, 1], [0, 0, 1]], [0.4, 0.3])
+
+
+def _layout(model, sig=(0.1, 0.03, 0.02)):
+    return BlobLayout(names=('a', 'b'), joints=np.array([0, 1]),
+                      attach=np.array([[0.2, 0, 0], [0.15, 0, 0]]),
+                      sigmas=np.array([sig, sig]), roles=('bone', 'bone'))
+
+
+def test_realign_places_the_mean_on_the_bone_and_rotates_the_covariance():
+    model = _chain()
+    layout = _layout(model)
+    pose = Pose.for_model(model, angles=[math.pi / 2, 0.0], root_translation=[1.0, 2.0, 3.0])
+    fk = forward_kinematics(model, pose)
+    means, covs = realign(layout, fk.pivot_positions, fk.joint_rotations)
+    # the first bone now points along +y from (1, 2, 3): eq. 17 puts its blob 0.2 m along it
+    np.testing.assert_allclose(means[0], [1.0, 2.2, 3.0], atol=1e-12)
+    np.testing.assert_allclose(means[1], [1.0, 2.55, 3.0], atol=1e-12)
+    # eq. 18 with the transpose: symmetric, eigenvalues sigma^2, main axis along the bone (y)
+    np.testing.assert_allclose(covs[0], covs[0].T, atol=1e-15)
+    np.testing.assert_allclose(np.diag(covs[0]), [0.03 ** 2, 0.1 ** 2, 0.02 ** 2], atol=1e-15)
+    R = fk.joint_rotations[layout.joints + 1]
+    np.testing.assert_allclose(sigmas_in_bone_frames(covs, R), layout.sigmas, atol=1e-12)
+
+
+def test_goals_stay_put_when_the_blobs_sit_on_the_bones():
+    model = _chain()
+    layout = _layout(model)
+    pose = Pose.for_model(model, angles=[0.3, -0.5])
+    fk = forward_kinematics(model, pose)
+    means, covs = realign(layout, fk.pivot_positions, fk.joint_rotations)
+    goals = compute_goals(model, bone_table(model, layout), fk.joint_positions, means, covs,
+                          np.ones(2, bool))
+    assert goals.keys == ('root', 'j1', 'j2')
+    np.testing.assert_allclose(goals.positions, fk.joint_positions, atol=1e-9)
+    assert goals.iterations == 1
+
+
+def test_goals_follow_a_translated_blob_and_a_turned_axis():
+    model = chain_model([[0, 0, 1]], [0.4])
+    layout = BlobLayout(names=('a',), joints=np.array([0]), attach=np.array([[0.2, 0, 0]]),
+                        sigmas=np.array([[0.1, 0.02, 0.02]]), roles=('bone',))
+    fk = forward_kinematics(model, Pose.for_model(model))
+    bones = bone_table(model, layout)
+    # the blob moved 5 cm sideways (perpendicular to the bone): both goals translate by it
+    mean = np.array([[0.2, 0.05, 0.0]])
+    cov = np.diag([0.1, 0.02, 0.02])[None] ** 2
+    g = compute_goals(model, bones, fk.joint_positions, mean, cov, [True]).as_dict()
+    np.testing.assert_allclose(g['root'], [0, 0.05, 0], atol=1e-9)
+    np.testing.assert_allclose(g['j1'], [0.4, 0.05, 0], atol=1e-9)
+    # the blob's main axis turned by 30 deg about z through its mean: the goals lie on that axis
+    # at the bone's length, with the mean at the attachment point (along_gain = 1)
+    R = rotation_about_axis([0, 0, 1], math.radians(30))
+    cov = R @ cov[0] @ R.T
+    mean = np.array([0.2, 0.0, 0.0])
+    g = compute_goals(model, bones, fk.joint_positions, mean[None], cov[None], [True],
+                      along_gain=1.0).as_dict()
+    v = R[:, 0]
+    np.testing.assert_allclose(g['root'], mean - 0.2 * v, atol=1e-9)
+    np.testing.assert_allclose(g['j1'], mean + 0.2 * v, atol=1e-9)
+    np.testing.assert_allclose(np.linalg.norm(g['j1'] - g['root']), 0.4, atol=1e-12)
+
+
+def test_goals_of_a_shared_joint_are_merged():
+    model = _chain()
+    layout = _layout(model)
+    fk = forward_kinematics(model, Pose.for_model(model))
+    # the first blob moved up 4 cm, the second down 4 cm: the elbow between them stays
+    # in the middle, the outer ends follow their blobs
+    means = np.array([[0.2, 0.04, 0.0], [0.55, -0.04, 0.0]])
+    covs = np.array([np.diag([0.1, 0.03, 0.02]) ** 2] * 2)
+    g = compute_goals(model, bone_table(model, layout), fk.joint_positions, means, covs,
+                      np.ones(2, bool), max_iterations=1).as_dict()
+    np.testing.assert_allclose(g['j1'], [0.4, 0.0, 0.0], atol=1e-9)
+    np.testing.assert_allclose(g['root'], [0.0, 0.04, 0.0], atol=1e-9)
+    np.testing.assert_allclose(g['j2'], [0.7, -0.04, 0.0], atol=1e-9)
+
+
+def test_unusable_blobs_give_no_goal_and_round_blobs_do_not_turn_their_bone():
+    model = _chain()
+    layout = _layout(model)
+    fk = forward_kinematics(model, Pose.for_model(model))
+    means, covs = realign(layout, fk.pivot_positions, fk.joint_rotations)
+    bones = bone_table(model, layout)
+    g = compute_goals(model, bones, fk.joint_positions, means, covs, [False, False])
+    assert g.keys == ()
+    R = rotation_about_axis([0, 0, 1], 1.0)
+    covs_turned = np.array([R @ c @ R.T for c in covs])
+    g = compute_goals(model, bones, fk.joint_positions, means, covs_turned, [True, True],
+                      axis_blobs=[False, False])
+    np.testing.assert_allclose(g.positions, fk.joint_positions, atol=1e-9)
+
+
+def test_default_layout_covers_the_default_model():
+    model = load_model()
+    layout = default_layout(model)
+    bones = bone_table(model, layout)
+    assert len(bones.blob_index) == 13
+    assert {'l_hand', 'r_foot'} <= set(layout.names)
+    fk = forward_kinematics(model, Pose.for_model(model))
+    means, covs = realign(layout, fk.pivot_positions, fk.joint_rotations)
+    assert np.all(np.linalg.eigvalsh(covs) > 0)
+    # standing upright: the head blob is the highest, the feet blobs the lowest
+    assert layout.names[int(np.argmax(means[:, 2]))] == 'head'
+    assert layout.names[int(np.argmin(means[:, 2]))].endswith('_foot')
+    data = layout.to_dict(model)
+    again = BlobLayout.from_dict(data, model)
+    np.testing.assert_allclose(again.sigmas, layout.sigmas)
+    with pytest.raises(ValueError, match='no joint "nope"'):
+        BlobLayout.from_dict({'blobs': [{'name': 'x', 'joint': 'nope', 'attach': [0, 0, 0],
+                                         'sigmas': [1, 1, 1]}]}, model)

@@ -1,0 +1,106 @@
+"""Automatic initialisation on a synthetic frame, the saved-pose start, and the joint states."""
+
+import numpy as np
+import pytest
+
+from _tracker_scenes import VOXEL_M, voxelise, walk_body
+from blob_tracker.init import estimate_person
+from blob_tracker.joint_state import ROOT_JOINT_NAMES, joint_state_to_pose, pose_to_joint_state
+from blob_tracker.tracker import Tracker, TrackerParams
+from skeleton_ik.fk import forward_kinematics
+from skeleton_ik.model import load_model
+from skeleton_ik.pose import Pose
+
+PARAMS = TrackerParams(voxel_size_m=VOXEL_M)
+
+
+def test_person_estimate_finds_height_and_facing():
+    body = walk_body()
+    pts = voxelise(body, 0)
+    est = estimate_person(pts, np.ones(len(pts)), VOXEL_M)
+    assert est is not None and est.mask.all()
+    # the body's top minus its lowest point, to a voxel
+    assert abs(est.height_m - body.height(0)) <= VOXEL_M
+    # facing: the body's forward is the cross product of its lateral (right -> left hip) and up
+    kp = body.keypoints[0]
+    lateral = kp[9] - kp[12]
+    forward = np.cross(lateral, [0, 0, 1.0])
+    forward[2] = 0
+    forward /= np.linalg.norm(forward)
+    assert est.forward @ forward > np.cos(np.radians(30))
+
+
+def test_automatic_initialisation_on_a_synthetic_frame():
+    body = walk_body()
+    pts = voxelise(body, 0)
+    tracker = Tracker(PARAMS)
+    r = tracker.update(pts, np.ones(len(pts)), 0)
+    assert r.state == 'tracking' and r.reinitialised
+    err = np.linalg.norm(r.keypoints - body.keypoints[0], axis=1)
+    # a different body (capsules on BVH joints) under a 21-joint skeleton scaled from the
+    # height alone, 3 cm voxels: 6 cm mean and no keypoint off by more than 15 cm
+    assert err.mean() < 0.06, err
+    assert err.max() < 0.15, err
+    assert r.fit_quality > 0.9
+    # the skeleton lies inside the occupied volume: every joint within 1.5 voxels of a voxel
+    d = np.linalg.norm(r.joint_positions[:, None] - pts[None], axis=-1).min(axis=1)
+    assert np.all(d < 1.5 * VOXEL_M * np.sqrt(3)), d
+    names = [b.name for b in r.blobs]
+    assert 'head' in names and len(r.bones) == 13
+    for key in ('em', 'goals', 'ik', 'realign', 'total'):
+        assert key in r.timings_ms
+    # the next frames track
+    for f in (1, 2, 3):
+        pts = voxelise(body, f)
+        r = tracker.update(pts, np.ones(len(pts)), f)
+        assert r.state == 'tracking' and not r.reinitialised
+        assert np.linalg.norm(r.keypoints - body.keypoints[f], axis=1).mean() < 0.06
+
+
+def test_saved_pose_and_blobs_restart_the_track(tmp_path):
+    body = walk_body()
+    pts = voxelise(body, 0)
+    tracker = Tracker(PARAMS)
+    first = tracker.update(pts, np.ones(len(pts)), 0)
+    tracker.save_initial(tmp_path / 'pose.yaml', tmp_path / 'blobs.yaml')
+    again = Tracker(PARAMS)
+    again.load_initial(tmp_path / 'pose.yaml', tmp_path / 'blobs.yaml')
+    r = again.update(pts, np.ones(len(pts)), 0)
+    assert r.state == 'tracking' and r.reinitialised
+    np.testing.assert_allclose(again.model.lengths, tracker.model.lengths, atol=1e-12)
+    # a refit of the same frame from the saved fit stays within a couple of centimetres
+    assert np.linalg.norm(r.keypoints - first.keypoints, axis=1).mean() < 0.03
+    with pytest.raises(ValueError, match='cannot read'):
+        Tracker(PARAMS).load_initial(tmp_path / 'missing.yaml')
+
+
+def test_joint_state_round_trip():
+    model = load_model()
+    rng = np.random.default_rng(4)
+    lo, hi = model.limits.T
+    from scipy.spatial.transform import Rotation
+    for _ in range(10):
+        pose = Pose.for_model(model, angles=rng.uniform(lo, hi),
+                              root_translation=rng.normal(size=3),
+                              root_rotation=Rotation.random(random_state=rng).as_matrix())
+        names, positions = pose_to_joint_state(pose, model)
+        assert tuple(names[:6]) == ROOT_JOINT_NAMES and len(names) == 27
+        order = rng.permutation(len(names))
+        back = joint_state_to_pose([names[i] for i in order], [positions[i] for i in order],
+                                   model)
+        a = forward_kinematics(model, pose).keypoints()
+        b = forward_kinematics(model, back).keypoints()
+        np.testing.assert_allclose(b, a, atol=1e-9)
+    with pytest.raises(ValueError, match='root_yaw'):
+        joint_state_to_pose(names[:5] + names[6:], positions[:5] + positions[6:], model)
+
+
+def test_params_round_trip_and_errors():
+    p = TrackerParams(repeats=2, e_step='hard')
+    assert TrackerParams.from_dict(p.to_dict()) == p
+    with pytest.raises(ValueError, match='unknown tracker parameters'):
+        TrackerParams.from_dict({'repeat': 2})
+    with pytest.raises(ValueError, match='e_step'):
+        TrackerParams(e_step='fuzzy')
+    with pytest.raises(ValueError, match='lost_threshold'):
+        TrackerParams(lost_threshold=1.5)

@@ -1,0 +1,65 @@
+"""The tracker on awkward grids: empty, two people, a jump; and on malformed input."""
+
+import numpy as np
+import pytest
+
+from _tracker_scenes import VOXEL_M, voxelise, walk_body
+from blob_tracker.tracker import Tracker, TrackerParams
+
+PARAMS = TrackerParams(voxel_size_m=VOXEL_M)
+
+
+def test_empty_grid_is_searching():
+    tracker = Tracker(PARAMS)
+    for stamp in range(3):
+        r = tracker.update(np.zeros((0, 3)), np.zeros(0), stamp)
+        assert r.state == 'searching' and r.pose is None and r.keypoints is None
+        assert r.fit_quality == 0.0
+    # a speck is not a person either
+    r = tracker.update(np.array([[0.0, 0.0, 1.0]]), np.array([0.9]), 4)
+    assert r.state == 'searching'
+
+
+def test_two_people_track_one_of_them():
+    body = walk_body()
+    a = voxelise(body, 0)
+    b = voxelise(body, 5, offset=(1.2, 0.0, 0.0))
+    b = b[: int(0.8 * len(b))]          # the second person is partly hidden: lighter
+    pts = np.concatenate([a, b])
+    tracker = Tracker(PARAMS)
+    for f in range(3):
+        r = tracker.update(pts, np.ones(len(pts)), f)
+        assert r.state == 'tracking'
+        # the heavier person is the one tracked; the other one's voxels are outside the crop
+        err = np.linalg.norm(r.keypoints - body.keypoints[0], axis=1).mean()
+        assert err < 0.06, err
+        assert r.fit_quality > 0.9
+
+
+def test_a_jumping_grid_is_lost_then_found_again():
+    body = walk_body()
+    tracker = Tracker(PARAMS.__class__(**{**PARAMS.to_dict(), 'lost_frames': 2}))
+    pts = voxelise(body, 0)
+    assert tracker.update(pts, np.ones(len(pts)), 0).state == 'tracking'
+    jumped = voxelise(body, 1, offset=(1.5, 0.5, 0.0))
+    states = []
+    for f in range(1, 6):
+        r = tracker.update(jumped, np.ones(len(jumped)), f)
+        states.append((r.state, r.reinitialised))
+    assert ('lost', False) in states
+    assert states[-1][0] == 'tracking'
+    assert any(s == 'tracking' and re for s, re in states)
+    err = np.linalg.norm(r.keypoints - (body.keypoints[1] + [1.5, 0.5, 0.0]), axis=1).mean()
+    assert err < 0.06
+
+
+def test_malformed_input_raises_naming_it():
+    tracker = Tracker(PARAMS)
+    with pytest.raises(ValueError, match='points'):
+        tracker.update(np.zeros((4, 2)), np.ones(4), 0)
+    with pytest.raises(ValueError, match='weights'):
+        tracker.update(np.zeros((4, 3)), np.ones(3), 0)
+    with pytest.raises(ValueError, match='weights'):
+        tracker.update(np.zeros((2, 3)), np.array([0.5, 1.5]), 0)
+    with pytest.raises(ValueError, match='NaN'):
+        tracker.update(np.full((2, 3), np.nan), np.ones(2), 0)
