@@ -58,9 +58,9 @@ blob_tracker:
     bone_width: 0.02               # m
     joint_diameter: 0.04           # m
     tracker:                       # the algorithm (blob_tracker.tracker.TrackerParams)
-      e_step: mahalanobis          # mahalanobis (the paper), hard or soft
-      em_iterations: 2             # EM iterations per repeat
-      repeats: 3                   # steps ii-iv per frame
+      e_step: soft                 # mahalanobis (the paper), hard or soft
+      em_iterations: 3             # EM iterations per repeat
+      repeats: 4                   # steps ii-iv per frame
       eta: 0.3                     # CCD attenuation (eq. 15)
       ccd_iterations: 60           # CCD sweeps per solve, at most
       min_voxels: 15               # a blob with fewer keeps its previous estimate
@@ -73,7 +73,7 @@ blob_tracker:
       goal_along_gain: 0.5         # share of the along-bone error corrected (Algorithm 2)
       goal_tol_m: 0.001            # m, Algorithm 2 convergence
       goal_iterations: 10          # Algorithm 2 iterations, at most
-      motion_model: true           # damped constant-velocity prediction
+      motion_model: false          # damped constant-velocity prediction
       motion_damping: 0.5          # share of the last velocity carried over
       lost_threshold: 0.6          # fit quality below this is a bad frame
       lost_frames: 3               # bad frames in a row = lost, re-initialise
@@ -81,4 +81,5 @@ blob_tracker:
       min_person_height_m: 0.8     # m, smaller clusters are not a person
       cluster_cell_m: 0.04         # m, connectivity cell for finding the person
       estimate_blob_sizes: true    # measure blob axes at initialisation
+      init_facings: true           # automatic start also tries three quarter turns
       pelvis_keypoint_height: 0.07 # pelvis keypoint above the hip line, share of height

@@ -156,7 +156,7 @@ def test_joint_state_rebuilds_the_pose():
 
     model, result = _result()
     msg = joint_state_message(result.pose, model, 5, 'world')
-    assert list(msg.name[-6:]) == list(ROOT_JOINT_NAMES)
+    assert list(msg.name[:6]) == list(ROOT_JOINT_NAMES)
     assert len(msg.name) == model.num_joints + 6 == len(msg.position)
     pose = joint_state_to_pose(list(msg.name), list(msg.position), model)
     # angles pass through as float64; the root through Euler angles: ~1e-12 m

@@ -37,10 +37,10 @@ Publishes (one message of each per input cloud, in this order)
     of ``TrackResult.timings_ms`` (``em_ms``, ``goals_ms``, ``ik_ms``, ``realign_ms``,
     ``total_ms``...).
 ``/joint_states`` (sensor_msgs/JointState), published last
-    The model's joint angles (rad) followed by the root as six virtual joints ``root_x``,
-    ``root_y``, ``root_z`` (m, world) and ``root_roll``, ``root_pitch``, ``root_yaw`` (rad,
-    fixed-axis XYZ, REP 103): :func:`blob_tracker.joint_state.joint_state_to_pose` rebuilds the
-    full pose from this one message. With no pose, a JointState with empty ``name`` and
+    The root as six virtual joints ``root_x``, ``root_y``, ``root_z`` (m, world) and
+    ``root_roll``, ``root_pitch``, ``root_yaw`` (rad, fixed-axis XYZ, REP 103), then the model's
+    joint angles (rad): :func:`blob_tracker.joint_state.joint_state_to_pose` rebuilds the full
+    pose from this one message (with the model of ``/skeleton/model``). With no pose, a JointState with empty ``name`` and
     ``position`` says "frame processed, no person" -- published last so that a player pacing on
     ``/joint_states`` (``occ-replay play --pace-topic``) knows every output of the frame is out.
 ``/skeleton/model`` (std_msgs/String, reliable, transient local)
@@ -428,18 +428,21 @@ def main(args=None) -> int:
     from rclpy.executors import ExternalShutdownException
 
     rclpy.init(args=args)
-    node = None
     try:
         node = _make_node_class()()
+    except KeyboardInterrupt:
+        rclpy.try_shutdown()
+        return 0
+    except Exception as exc:  # bad parameters or files: one clear line, non-zero exit
+        print(f'blob-tracker: {exc}', file=sys.stderr)
+        rclpy.try_shutdown()
+        return 2
+    try:
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except Exception as exc:  # bad parameters or files: one clear line, non-zero exit
-        print(f'blob-tracker: {exc}', file=sys.stderr)
-        return 2
     finally:
-        if node is not None:
-            node.destroy_node()
+        node.destroy_node()
         rclpy.try_shutdown()
     return 0
 
