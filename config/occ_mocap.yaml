@@ -20,8 +20,9 @@ occ_fusion:
     silhouette_topics: [/cam0/silhouette, /cam1/silhouette, /cam2/silhouette, /cam3/silhouette,
                         /cam4/silhouette, /cam5/silhouette, /cam6/silhouette, /cam7/silhouette]
     input_mode: images             # images (against a background model) or silhouettes (mono8)
+    reliable_images: false         # true for offline runs (occ-replay play --reliable): no drops
     background_frames: 20          # empty-scene frames learned per camera
-    background_sigma_floor: 6.0    # lower bound of the background sigma (8-bit units)
+    background_sigma_floor: [6.0, 6.0, 6.0]  # floor of the background sigma, Y U V (8-bit)
     background_file: ''            # '' = learn; 'bg/{name}.npz' or a directory of <name>.npz
     background_save_dir: ''        # '' = do not save the learned models
     rig_file: ''                   # '' = cameras from CameraInfo (extrinsics in P)

@@ -192,6 +192,8 @@ class FusionNode(Node):
                                       queue_size=cfg.sync_queue_size, timeout_ns=self._timeout_ns)
         self._pending = [deque(maxlen=cfg.sync_queue_size) for _ in range(n)]
         self._first_capture_ns: list[int | None] = [None] * n
+        self._first_capture_wall: list[float | None] = [None] * n
+        self._bg_stamps: list[set] = [set() for _ in range(n)]
         # Counters the diagnostics and the tests read.
         self.rejected = [0] * n
         self.not_ready = [0] * n
@@ -212,22 +214,31 @@ class FusionNode(Node):
                                                    latched_qos())
         self.diag_pub = self.create_publisher(DiagnosticArray, topics.FUSION_DIAGNOSTICS_TOPIC,
                                               reliable_qos(10))
+        image_qos = (reliable_qos if cfg.reliable_images else sensor_qos)
+        self._bg_subs: list[list] = [[] for _ in range(n)]
         for cam in self.cameras:
             i = cam.index
             events = SubscriptionEventCallbacks(
                 message_lost=lambda event, i=i: self._on_lost(i, event))
             self.create_subscription(Image, cam.input_topic,
                                      lambda msg, i=i: self._on_image(i, msg),
-                                     sensor_qos(max(5, cfg.sync_queue_size)),
+                                     image_qos(max(5, cfg.sync_queue_size)),
                                      event_callbacks=events)
             if not cfg.rig_file:
                 self.create_subscription(CameraInfo, cam.camera_info,
                                          lambda msg, i=i: self._on_camera_info(i, msg),
                                          latched_qos())
             if self._learn_background:
-                self.create_subscription(Image, cam.background,
-                                         lambda msg, i=i: self._on_background(i, msg),
-                                         sensor_qos(max(5, cfg.background_frames)))
+                # Best effort matches every publisher but loses frames in a burst (a bag played
+                # fast); the reliable twin gets them all from a reliable publisher and keeps
+                # quiet about best-effort ones. Duplicates are told apart by stamp.
+                depth = max(5, cfg.background_frames)
+                qos_list = [reliable_qos] if cfg.reliable_images else [sensor_qos, reliable_qos]
+                for qos in qos_list:
+                    self._bg_subs[i].append(self.create_subscription(
+                        Image, cam.background, lambda msg, i=i: self._on_background(i, msg),
+                        qos(depth), event_callbacks=SubscriptionEventCallbacks(
+                            incompatible_qos=lambda event: None)))
         self._wait_timer = self.create_timer(2.0, self._report_waiting)
         sync = 'exact stamps' if cfg.sync_slop == 0 else f'slop {cfg.sync_slop} s'
         self.get_logger().info(
@@ -248,14 +259,17 @@ class FusionNode(Node):
         return self.fusion is not None
 
     def _missing(self) -> list[str]:
+        """What the node still waits for, one entry per kind (empty when it has everything)."""
         out = []
-        for cam in self.cameras:
-            i = cam.index
-            if self._models[i] is None:
-                out.append(f'camera_info on {cam.camera_info}')
-            if not self._silhouettes and self._backgrounds[i] is None:
-                out.append(f'background of {cam.name} ({len(self._bg_frames[i])}/'
-                           f'{self.config.background_frames} frames on {cam.background})')
+        infos = [c.camera_info for c in self.cameras if self._models[c.index] is None]
+        if infos:
+            out.append('camera_info on ' + ', '.join(infos))
+        if not self._silhouettes:
+            bgs = [f'{c.name} {len(self._bg_frames[c.index])}/{self.config.background_frames}'
+                   for c in self.cameras if self._backgrounds[c.index] is None]
+            if bgs:
+                out.append(f'background frames ({self.cameras[0].background}, ...): '
+                           + ', '.join(bgs))
         return out
 
     def _try_build(self) -> None:
@@ -294,6 +308,10 @@ class FusionNode(Node):
         if self.ready:
             self._wait_timer.cancel()
             return
+        for i in range(len(self.cameras)):
+            self._finish_background_early(i)
+            if self.ready:
+                return
         missing = self._missing()
         if missing and self._throttle.ready('waiting'):
             self.get_logger().info('waiting for ' + '; '.join(missing))
@@ -352,6 +370,10 @@ class FusionNode(Node):
         rgb = self._to_rgb(i, self.cameras[i].background, msg)
         if rgb is None:
             return
+        stamp = stamp_to_ns(msg.header.stamp)
+        if stamp in self._bg_stamps[i]:
+            return  # the same frame through the other subscription
+        self._bg_stamps[i].add(stamp)
         frames = self._bg_frames[i]
         if frames and frames[0].shape != rgb.shape:
             self._reject(i, self.cameras[i].background,
@@ -368,6 +390,9 @@ class FusionNode(Node):
         model = BackgroundModel.from_frames(frames, sigma_floor=self.config.background_sigma_floor)
         self._bg_frames[i] = []
         self._backgrounds[i] = model
+        for sub in self._bg_subs[i]:
+            self.destroy_subscription(sub)
+        self._bg_subs[i] = []
         self.get_logger().info(f'{cam.name}: background learned from {model.num_frames} frames '
                                f'of {cam.background}')
         if self.config.background_save_dir:
@@ -392,13 +417,33 @@ class FusionNode(Node):
         stamp = stamp_to_ns(msg.header.stamp)
         if self._first_capture_ns[i] is None:
             self._first_capture_ns[i] = stamp
-        if (self._learn_background and self._backgrounds[i] is None and self._bg_frames[i]
-                and stamp - self._first_capture_ns[i] > self._timeout_ns):
-            self.get_logger().warning(
-                f'{self.cameras[i].name}: capture images for {self.config.camera_timeout} s but '
-                f'only {len(self._bg_frames[i])} of {self.config.background_frames} background '
-                'frames; learning from those')
-            self._finish_background(i)
+            self._first_capture_wall[i] = time.monotonic()
+        self._finish_background_early(i, stamp)
+
+    def _finish_background_early(self, i: int, stamp_ns: int | None = None) -> None:
+        """Learn camera ``i``'s background from the frames it has once its capture images have
+        run for ``camera_timeout``, in stamp time or in wall time (a paced player that waits
+        for our output advances the stamps only as fast as we answer)."""
+        if (not self._learn_background or self._backgrounds[i] is not None
+                or self._first_capture_ns[i] is None):
+            return
+        ran_stamp = stamp_ns is not None and (stamp_ns - self._first_capture_ns[i]
+                                              > self._timeout_ns)
+        ran_wall = time.monotonic() - self._first_capture_wall[i] > self.config.camera_timeout
+        if not (ran_stamp or ran_wall):
+            return
+        cam = self.cameras[i]
+        if not self._bg_frames[i]:
+            self._warn(f'no background {i}',
+                       f'{cam.name}: capture images arrive but no background frame came on '
+                       f'{cam.background}; play the bag reliably (occ-replay --reliable) or '
+                       'set background_file')
+            return
+        self.get_logger().warning(
+            f'{cam.name}: capture images for {self.config.camera_timeout} s but only '
+            f'{len(self._bg_frames[i])} of {self.config.background_frames} background frames; '
+            'learning from those')
+        self._finish_background(i)
 
     def _replay_pending(self) -> None:
         queued = sorted(((stamp_to_ns(m.header.stamp), i, m)

@@ -26,7 +26,7 @@ import dataclasses
 import os
 from pathlib import Path
 
-from occ_fusion.background import DEFAULT_SIGMA_FLOOR
+from occ_fusion.background import DEFAULT_SIGMA_FLOOR, check_sigma_floor
 from occ_fusion.fusion import FusionParams
 from occ_fusion.grid import GridSpec
 from occ_msgs_py.node_util import ParamMeta, dataclass_parameters, param_field
@@ -83,11 +83,16 @@ class FusionNodeConfig:
         'images', description='images: fuse colour images against the background model; '
                               'silhouettes: fuse the silhouette topics (no background needed)',
         constraints='images or silhouettes')
+    reliable_images: bool = param_field(
+        False, description='subscribe to images reliably (offline: occ-replay play --reliable); '
+                           'a reliable subscriber does not match best-effort publishers such as '
+                           'camera drivers')
     background_frames: int = param_field(
         20, description='frames per camera the background model is learned from', range=(1, 10000))
-    background_sigma_floor: float = param_field(
-        DEFAULT_SIGMA_FLOOR, description='lower bound of the background sigma (8-bit intensity '
-                                         'units)', range=(0.01, 255.0))
+    background_sigma_floor: tuple[float, ...] = param_field(
+        tuple(float(v) for v in DEFAULT_SIGMA_FLOOR),
+        description='lower bound of the background sigma, Y, U, V (8-bit intensity units)',
+        constraints='1 or 3 positive values')
     background_file: str = param_field(
         '', description="'' = learn from background_topics; else saved models: a path with "
                         '{name} or {index} (one .npz per camera) or a directory of <name>.npz')
@@ -245,4 +250,8 @@ def check_config(config: FusionNodeConfig) -> tuple[list[CameraTopics], GridSpec
     if config.rig_file and not os.path.isfile(config.rig_file):
         raise ValueError(f'parameter rig_file={config.rig_file!r}: no such file')
     background_paths(config, cameras)
+    try:
+        check_sigma_floor(config.background_sigma_floor)
+    except ValueError as exc:
+        raise ValueError(f'parameter background_sigma_floor: {exc}') from None
     return cameras, grid
