@@ -57,21 +57,28 @@ def prepare(out: Path, frames: int, cameras: int, motion: Path | None, preset: s
     return seq_dir, bag_dir
 
 
-def probe_playback(bag_dir: Path, cameras: int, timeout: float = 120.0) -> dict[int, int]:
-    """Play the bag in another process and count images per camera topic here."""
+def probe_playback(bag_dir: Path, cameras: int, timeout: float = 120.0) -> dict[str, int]:
+    """Play the bag in another process and count the images arriving per topic here.
+
+    The probe subscribes raw (no deserialisation) and reliably, so that what it counts is what
+    the transport delivered, not what a slow Python callback kept up with.
+    """
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
-    from rclpy.qos import qos_profile_sensor_data
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import Image
 
-    counts = dict.fromkeys(range(cameras), 0)
+    names = [topics.image_topic(k) for k in range(cameras)]
+    names += [topics.background_topic(k) for k in range(cameras)]
+    counts = dict.fromkeys(names, 0)
     context = rclpy.Context()
     rclpy.init(context=context)
     node = rclpy.create_node('occ_demo_probe', context=context)
-    for k in range(cameras):
-        node.create_subscription(Image, topics.image_topic(k),
-                                 lambda _m, k=k: counts.__setitem__(k, counts[k] + 1),
-                                 qos_profile_sensor_data)
+    qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+    for name in names:
+        node.create_subscription(Image, name,
+                                 lambda _m, name=name: counts.__setitem__(name, counts[name] + 1),
+                                 qos, raw=True)
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
     cmd = [_tool('occ-replay'), 'play', str(bag_dir), '--wait-subscribers', '20', '--reliable']
@@ -113,13 +120,13 @@ def main(argv=None) -> int:
     counts = probe_playback(bag_dir, args.cameras)
     from occ_msgs_py.bagio import bag_info
 
-    expected = max(t.count for t in bag_info(bag_dir).topics if t.name == topics.image_topic(0))
-    print(f'\nimages received per camera topic (expected {expected} each):')
-    for k, n in counts.items():
-        print(f'  {topics.image_topic(k)}: {n}')
-    ok = all(n == expected for n in counts.values())
+    expected = {t.name: t.count for t in bag_info(bag_dir).topics}
+    print('\nimages received per topic (received / in the bag):')
+    for name, n in counts.items():
+        print(f'  {name}: {n} / {expected.get(name, 0)}')
+    ok = all(n == expected.get(name, 0) for name, n in counts.items())
     print(f'\nsequence: {seq_dir}\nbag:      {bag_dir}')
-    print('demo: OK, every frame of every camera arrived' if ok else
+    print('demo: OK, every image of every camera arrived' if ok else
           'demo: FAILED, some images did not arrive')
     return 0 if ok else 1
 

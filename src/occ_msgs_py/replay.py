@@ -187,7 +187,9 @@ def play(bag_dir, rate: float = 1.0, fast: bool = False, loop: bool = False,
         latched = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                              reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
-        images = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50,
+        # --reliable: keep every sample until acknowledged, so a slow subscriber slows the
+        # player down (back-pressure) instead of losing frames.
+        images = QoSProfile(history=HistoryPolicy.KEEP_ALL,
                             reliability=ReliabilityPolicy.RELIABLE) if reliable \
             else qos_profile_sensor_data
         pubs = {}
@@ -261,7 +263,13 @@ def play(bag_dir, rate: float = 1.0, fast: bool = False, loop: bool = False,
                 wait_for_output(pending_frame)
             if not loop:
                 break
-        # Give best-effort and latched messages a moment to leave before the node goes away.
+        # Reliable samples still in flight are lost if the writer goes away: wait until every
+        # subscriber acknowledged them (bounded), then give best-effort ones a moment too.
+        from rclpy.duration import Duration
+
+        for pub in pubs.values():
+            if pub.qos_profile.reliability == ReliabilityPolicy.RELIABLE:
+                pub.wait_for_all_acked(Duration(seconds=10))
         time.sleep(0.2)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
