@@ -14,8 +14,10 @@ From one frame's occupied voxels, with no hand adjustment:
    0.045 ``H`` lies in front of the centroid of the shins (0.10-0.22 ``H``).
 4. **Start pose**: upright, facing that way, root (pelvis) above the centroid of the voxels at hip
    height, legs straight and a little apart, arms hanging a little away from the trunk. The
-   tracker then runs steps ii-iv on the frame until the fit settles, and measures the blob sizes
-   from the fitted voxels.
+   tracker fits (steps ii-iv) from the four quarter turns of that facing with the arms
+   hanging, keeps the best (hard-assignment log-likelihood of the skeleton-bound blobs), then
+   tries each arm raised to the side from that facing and keeps a raised arm where it fits
+   better; it finally measures the blob sizes from the fitted voxels and refits.
 
 Supported starting poses: a person standing upright (walking, standing, the start of most
 dances) with the arms anywhere from hanging down to a T pose, feet visible on the floor. Not
@@ -159,9 +161,12 @@ def estimate_person(points, weights, voxel_size_m: float, cell_m: float = 0.04,
                           facing_from_feet=bool(from_feet))
 
 
-def start_pose(model: SkeletonModel, estimate: PersonEstimate, arm_abduction: float = 0.25,
+def start_pose(model: SkeletonModel, estimate: PersonEstimate, arm_abduction=(0.25, 0.25),
                leg_abduction: float = 0.05) -> Pose:
     """Step 4: the upright start pose of a model already scaled to the subject.
+
+    ``arm_abduction`` is the (left, right) shoulder abduction, rad: 0.25 hangs an arm a little
+    away from the trunk, about 1.5 raises it to the side (T pose).
 
     The root is placed so that the straight legs end an ankle height (4.5 % of the height, the
     anthropometric ankle height) above the floor.
@@ -171,8 +176,8 @@ def start_pose(model: SkeletonModel, estimate: PersonEstimate, arm_abduction: fl
     left = np.cross(up, f)
     R = np.column_stack([f, left, up])
     angles = model.zero_angles()
-    for name, value in (('l_shoulder_abduction', arm_abduction),
-                        ('r_shoulder_abduction', arm_abduction),
+    for name, value in (('l_shoulder_abduction', arm_abduction[0]),
+                        ('r_shoulder_abduction', arm_abduction[1]),
                         ('l_hip_abduction', leg_abduction), ('r_hip_abduction', leg_abduction),
                         ('l_elbow_flexion', 0.15), ('r_elbow_flexion', 0.15)):
         if name in model.joint_names:

@@ -111,6 +111,9 @@ class TrackerParams:
     init_facings : bool
         Automatic initialisation fits from the estimated facing and its three quarter turns and
         keeps the best fit (else only the estimate). Default True.
+    init_raised_arms : bool
+        Automatic initialisation also tries each arm raised to the side (T pose) and keeps what
+        fits best. Default True.
     pelvis_keypoint_height : float
         Height of the reported ``pelvis`` keypoint above the hip-joint line, as a share of the
         subject's height. The skeleton's root is the mid-point of the hip joints; motion-capture
@@ -142,6 +145,7 @@ class TrackerParams:
     cluster_cell_m: float = 0.04
     estimate_blob_sizes: bool = True
     init_facings: bool = True
+    init_raised_arms: bool = True
     pelvis_keypoint_height: float = 0.07
 
     def __post_init__(self):
@@ -180,7 +184,8 @@ class TrackerParams:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
                 raise ValueError(f'TrackerParams.{name} must be a number >= 0, got {value!r}')
-        for name in ('motion_model', 'estimate_blob_sizes', 'init_facings'):
+        for name in ('motion_model', 'estimate_blob_sizes', 'init_facings',
+                     'init_raised_arms'):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f'TrackerParams.{name} must be true or false, '
                                  f'got {getattr(self, name)!r}')
@@ -411,19 +416,28 @@ class Tracker:
         # The facing estimate can be a quarter or half turn off (arms or a fat visual hull widen
         # the shoulder band the wrong way): fit from the four quarter turns and keep the fit
         # whose skeleton-bound blobs explain the voxels best (hard-assignment log-likelihood).
-        best = None
-        for quarter in range(4 if p.init_facings else 1):
-            c, s_ = math.cos(quarter * math.pi / 2), math.sin(quarter * math.pi / 2)
-            f = est.forward
-            turned = dataclasses.replace(est, forward=np.array([c * f[0] - s_ * f[1],
-                                                                s_ * f[0] + c * f[1], 0.0]))
-            self._install(model, layout, start_pose(model, turned))
+        def attempt(forward, arms):
+            turned = dataclasses.replace(est, forward=forward)
+            self._install(model, layout, start_pose(model, turned, arm_abduction=arms))
             fit = self._fit(pts, w, self.pose, half, sub)
             _, _, means, covs, _ = fit
             score = run_em(pts, w, means, covs, e_step='hard', iterations=1,
                            gate=p.gate).log_likelihoods[0]
-            if best is None or score > best[0]:
-                best = (score, fit)
+            return score, fit, forward, arms
+
+        best = None
+        f = est.forward
+        for quarter in range(4 if p.init_facings else 1):
+            c, s_ = math.cos(quarter * math.pi / 2), math.sin(quarter * math.pi / 2)
+            forward = np.array([c * f[0] - s_ * f[1], s_ * f[0] + c * f[1], 0.0])
+            trial = attempt(forward, (0.25, 0.25))
+            if best is None or trial[0] > best[0]:
+                best = trial
+        if p.init_raised_arms:
+            for arms in ((1.5, 0.25), (0.25, 1.5), (1.5, 1.5)):
+                trial = attempt(best[2], arms)
+                if trial[0] > best[0]:
+                    best = trial
         pose, fk, means, covs, em = best[1]
         self.pose = pose
         if p.estimate_blob_sizes and em is not None:
