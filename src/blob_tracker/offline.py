@@ -14,7 +14,10 @@
        ``OUT_DIR/keypoints.trc`` (the 15 keypoints per capture frame, m, one row per capture
        frame of the bag, empty fields where there was no pose), ``OUT_DIR/frames.csv`` (per
        frame: stamp, tracker state, fit quality, latency) and ``OUT_DIR/summary.json``.
-    Progress goes to stderr. A node that dies is an error showing its last log lines.
+    Progress goes to stderr. A node that dies is an error showing its last log lines. Every
+    process runs with the Fast DDS profile :data:`FASTDDS_PROFILE` (large shared-memory
+    segments, so best-effort full-size images are not lost; ``--no-dds-profile`` to skip), and
+    the fusion node gets background models learned from the bag (:func:`learn_backgrounds`).
 
 ``summary.json``
     ``frames_in`` (capture frames in the bag), ``frames_processed`` (frames whose
@@ -65,6 +68,39 @@ BIN = Path(sys.executable).parent
 REPO_CONFIG = Path(__file__).resolve().parents[2] / 'config' / 'occ_mocap.yaml'
 NODE_COMMANDS = ('occ-fusion', 'blob-tracker')
 LOG_TAIL_LINES = 25
+
+
+#: Fast DDS profile of the offline run: a shared-memory transport whose segment holds a whole
+#: frame set. The fusion node reads images best effort; with Fast DDS's default 512 KB segment a
+#: 780x582 RGB image (1.4 MB) goes out as UDP fragments, and a burst of eight of them overflows
+#: the socket buffer: images are lost and their frames never fused. A 64 MB segment keeps every
+#: same-host sample in shared memory (measured: 0 of 80 images lost, against most frames lost
+#: with the default transports). UDP stays for discovery.
+FASTDDS_PROFILE = """<?xml version="1.0" encoding="UTF-8" ?>
+<profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <transport_descriptors>
+    <transport_descriptor>
+      <transport_id>occ_mocap_shm</transport_id>
+      <type>SHM</type>
+      <segment_size>67108864</segment_size>
+    </transport_descriptor>
+    <transport_descriptor>
+      <transport_id>occ_mocap_udp</transport_id>
+      <type>UDPv4</type>
+    </transport_descriptor>
+  </transport_descriptors>
+  <participant profile_name="occ_mocap_offline" is_default_profile="true">
+    <rtps>
+      <userTransports>
+        <transport_id>occ_mocap_shm</transport_id>
+        <transport_id>occ_mocap_udp</transport_id>
+      </userTransports>
+      <useBuiltinTransports>false</useBuiltinTransports>
+    </rtps>
+  </participant>
+</profiles>
+"""
+PROFILE_ENV = 'FASTRTPS_DEFAULT_PROFILES_FILE'
 
 
 class RunError(RuntimeError):
@@ -367,8 +403,12 @@ def _spin_until(executor, predicate, timeout: float, watch=(), period: float = 0
 
 
 def run(bag_dir, out_dir, params_file=None, timeout: float = 3600.0, pace_timeout: float = 30.0,
-        start_timeout: float = 60.0, record_grid: bool = False) -> dict:
-    """The offline run (module docstring). Returns the summary; raises RunError."""
+        start_timeout: float = 60.0, record_grid: bool = False, dds_profile: bool = True) -> dict:
+    """The offline run (module docstring). Returns the summary; raises RunError.
+
+    ``dds_profile``: run every process with :data:`FASTDDS_PROFILE` (unless the environment
+    already names a profile file).
+    """
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
 
@@ -389,6 +429,12 @@ def run(bag_dir, out_dir, params_file=None, timeout: float = 3600.0, pace_timeou
     logs.mkdir(exist_ok=True)
     log(f'{bag_dir}: {len(stamps)} capture frames on {image_topic}; outputs in {out_dir}')
     env = dict(os.environ)
+    if dds_profile and PROFILE_ENV not in env:
+        profile = logs / 'fastdds_profile.xml'
+        _write_atomic(profile, FASTDDS_PROFILE)
+        env[PROFILE_ENV] = str(profile)
+        # Read when this process's first participant is made: only if none exists yet.
+        os.environ.setdefault(PROFILE_ENV, str(profile))
     context = rclpy.Context()
     rclpy.init(context=context)
     node = rclpy.create_node('occ_mocap_recorder', context=context)
@@ -492,6 +538,8 @@ def build_run_parser() -> argparse.ArgumentParser:
                         '(default 30; the first frame includes JIT compilation)')
     p.add_argument('--start-timeout', type=float, default=60.0, metavar='S',
                    help='longest wait for the nodes to come up (default 60)')
+    p.add_argument('--no-dds-profile', action='store_true',
+                   help='keep Fast DDS default transports (see FASTDDS_PROFILE in the code)')
     p.add_argument('--record-grid', action='store_true',
                    help=f'also record {topics.OCCUPANCY_GRID_TOPIC} (large)')
     return p
@@ -505,7 +553,7 @@ def run_main(argv=None) -> int:
     try:
         s = run(args.bag_dir, args.out, params, timeout=args.timeout,
                 pace_timeout=args.pace_timeout, start_timeout=args.start_timeout,
-                record_grid=args.record_grid)
+                record_grid=args.record_grid, dds_profile=not args.no_dds_profile)
     except RunError as exc:
         print(f'occ-mocap run: error: {exc}', file=sys.stderr)
         return 1
