@@ -12,8 +12,10 @@ Inputs
   ``P``), unless ``rig_file`` gives the cameras;
 - ``background_topics``: the first ``background_frames`` empty-scene frames per camera are the
   background model (or ``background_file`` loads saved ones). If a camera's capture images have
-  run for ``camera_timeout`` of stamp time and fewer frames came (a bag played fast over best
-  effort loses some), its model is learned from those it has, with a warning.
+  run for ``camera_timeout`` of stamp time (or 10 s of wall time) and fewer frames came (a bag
+  played fast over best effort loses some), its model is learned from those it has, with a
+  warning. With ``reliable_images`` every image subscription is reliable (offline runs with
+  ``occ-replay play --reliable``: nothing dropped, but best-effort publishers do not match).
 
 The node waits, and says what it waits for every few seconds (log and diagnostics), until it has
 every camera's calibration and background; the newest ``sync_queue_size`` images per camera that
@@ -100,6 +102,9 @@ from occ_msgs_py.rig import load_rig
 #: Topic of the grid geometry (the consumer's key to /occupancy/grid).
 OCCUPANCY_GRID_INFO_TOPIC = topics.OCCUPANCY_GRID_TOPIC + '_info'
 WARN_PERIOD_S = 5.0
+#: Wall-clock seconds of capture images after which a camera's background is learned from the
+#: frames it has (see FusionNode._finish_background_early).
+BACKGROUND_GRACE_S = 10.0
 
 
 # -- grid <-> messages (pure functions, also for consumers of /occupancy/grid) ---------------------
@@ -422,14 +427,16 @@ class FusionNode(Node):
 
     def _finish_background_early(self, i: int, stamp_ns: int | None = None) -> None:
         """Learn camera ``i``'s background from the frames it has once its capture images have
-        run for ``camera_timeout``, in stamp time or in wall time (a paced player that waits
-        for our output advances the stamps only as fast as we answer)."""
+        run for ``camera_timeout`` of stamp time, or for ``BACKGROUND_GRACE_S`` of wall time (a
+        paced player that waits for our output advances the stamps only as fast as we answer;
+        the grace is long because frames still queued behind a busy executor must get in)."""
         if (not self._learn_background or self._backgrounds[i] is not None
                 or self._first_capture_ns[i] is None):
             return
         ran_stamp = stamp_ns is not None and (stamp_ns - self._first_capture_ns[i]
                                               > self._timeout_ns)
-        ran_wall = time.monotonic() - self._first_capture_wall[i] > self.config.camera_timeout
+        ran_wall = time.monotonic() - self._first_capture_wall[i] > max(
+            BACKGROUND_GRACE_S, self.config.camera_timeout)
         if not (ran_stamp or ran_wall):
             return
         cam = self.cameras[i]
