@@ -31,6 +31,7 @@ import json
 import re
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -98,31 +99,53 @@ def convert(seq_dir, bag_dir, force: bool = False, silhouettes: str = 'auto',
         for c, info in enumerate(infos):
             info.header.stamp = _stamp(START_NS - period_ns // 2)
             bag.write(topics.camera_info_topic(c), info, START_NS - period_ns // 2)
-        for j in range(n_bg):
-            stamp = START_NS + j * period_ns
-            for c in range(n_cams):
-                img = numpy_to_image(seq.read_background(c, j), 'rgb8', stamp,
-                                     topics.optical_frame(c))
-                bag.write(topics.background_topic(c), img, stamp)
-            progress.update(j + 1)
-        for i in range(n_frames):
-            stamp = START_NS + (n_bg + 1 + i) * period_ns
-            for c in range(n_cams):
-                infos[c].header.stamp = _stamp(stamp)
-                bag.write(topics.camera_info_topic(c), infos[c], stamp)
-                img = numpy_to_image(seq.read_image(c, i), 'rgb8', stamp, topics.optical_frame(c))
-                bag.write(topics.image_topic(c), img, stamp)
-                if with_silh:
-                    silh = np.ascontiguousarray(seq.read_silhouette(c, i), dtype=np.uint8)
-                    bag.write(topics.silhouette_topic(c),
-                              numpy_to_image(silh, 'mono8', stamp, topics.optical_frame(c)), stamp)
-            progress.update(n_bg + i + 1)
+        # Image decoding (cv2 releases the GIL) runs in threads one frame set ahead, while this
+        # thread serialises and compresses: decoding and zstd each take about half the time.
+        def load_background(j):
+            return [seq.read_background(c, j) for c in range(n_cams)]
+
+        def load_frame(i):
+            return ([seq.read_image(c, i) for c in range(n_cams)],
+                    [seq.read_silhouette(c, i) for c in range(n_cams)] if with_silh else None)
+
+        with ThreadPoolExecutor(max_workers=2) as pool:
+            for j, pixels in enumerate(_prefetch(pool, load_background, range(n_bg))):
+                stamp = START_NS + j * period_ns
+                for c in range(n_cams):
+                    img = numpy_to_image(pixels[c], 'rgb8', stamp, topics.optical_frame(c))
+                    bag.write(topics.background_topic(c), img, stamp)
+                progress.update(j + 1)
+            for i, (pixels, silhs) in enumerate(_prefetch(pool, load_frame, range(n_frames))):
+                stamp = START_NS + (n_bg + 1 + i) * period_ns
+                for c in range(n_cams):
+                    infos[c].header.stamp = _stamp(stamp)
+                    bag.write(topics.camera_info_topic(c), infos[c], stamp)
+                    img = numpy_to_image(pixels[c], 'rgb8', stamp, topics.optical_frame(c))
+                    bag.write(topics.image_topic(c), img, stamp)
+                    if silhs is not None:
+                        silh = np.ascontiguousarray(silhs[c], dtype=np.uint8)
+                        bag.write(topics.silhouette_topic(c),
+                                  numpy_to_image(silh, 'mono8', stamp, topics.optical_frame(c)),
+                                  stamp)
+                progress.update(n_bg + i + 1)
     elapsed = time.monotonic() - t_start
     size = sum(p.stat().st_size for p in Path(bag_dir).iterdir() if p.is_file())
     return {'frames': n_frames, 'background_frames': n_bg, 'cameras': n_cams,
             'silhouettes': with_silh, 'bytes': size, 'seconds': elapsed,
             'bytes_per_frame': size / max(n_frames + n_bg, 1),
             'frames_per_second': (n_frames + n_bg) / max(elapsed, 1e-9)}
+
+
+def _prefetch(pool, load, indices, ahead: int = 2):
+    """Yield ``load(i)`` for each index, keeping ``ahead`` loads running in ``pool``."""
+    indices = list(indices)
+    futures = [pool.submit(load, i) for i in indices[:ahead]]
+    for k in range(len(indices)):
+        result = futures[k].result()
+        if k + ahead < len(indices):
+            futures.append(pool.submit(load, indices[k + ahead]))
+        futures[k] = None
+        yield result
 
 
 def _stamp(ns):
