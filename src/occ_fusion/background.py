@@ -28,7 +28,19 @@ YUV_OFFSET = np.array([0.0, 128.0, 128.0])
 #: (density divided by |det RGB2YUV|), per YUV unit^3.
 LOG_UNIFORM_YUV = float(-3.0 * np.log(256.0) - np.log(abs(np.linalg.det(RGB2YUV))))
 
-DEFAULT_SIGMA_FLOOR = 6.0
+#: Default floor (Y, U, V), 8-bit units; chosen by measurement (``python -m occ_fusion.tune``).
+DEFAULT_SIGMA_FLOOR = (6.0, 6.0, 6.0)
+
+
+def check_sigma_floor(sigma_floor) -> np.ndarray:
+    """The floor as a (3,) float64 array (Y, U, V); ValueError unless positive and finite."""
+    f = np.asarray(sigma_floor, dtype=np.float64).reshape(-1)
+    if f.size == 1:
+        f = np.repeat(f, 3)
+    if f.size != 3 or not (np.all(np.isfinite(f)) and np.all(f > 0)):
+        raise ValueError(f'sigma_floor must be one positive value or three (Y, U, V), '
+                         f'got {sigma_floor!r}')
+    return f
 
 
 def check_rgb(image, name: str = 'image', shape: tuple[int, int] | None = None) -> np.ndarray:
@@ -69,8 +81,8 @@ class BackgroundModel:
         YUV mean per pixel.
     sigma : ndarray, shape (H, W, 3)
         YUV standard deviation per pixel (already floored), > 0.
-    sigma_floor : float
-        The floor that was applied (recorded for the file).
+    sigma_floor : float or sequence of 3 floats
+        The floor that was applied (recorded for the file), Y, U, V.
     num_frames : int
         How many frames the model was learned from.
     """
@@ -88,7 +100,7 @@ class BackgroundModel:
             raise ValueError('background sigma must be positive everywhere')
         self.mean = mean
         self.sigma = sigma
-        self.sigma_floor = float(sigma_floor)
+        self.sigma_floor = check_sigma_floor(sigma_floor)
         self.num_frames = int(num_frames)
 
     @property
@@ -104,11 +116,10 @@ class BackgroundModel:
         ----------
         frames : iterable of ndarray, shape (H, W, 3), uint8
             RGB frames, all the same size (at least one).
-        sigma_floor : float
-            Lower bound on sigma, 8-bit intensity units (> 0).
+        sigma_floor : float or sequence of 3 floats
+            Lower bound on sigma, 8-bit intensity units (> 0), for all channels or per Y, U, V.
         """
-        if not (np.isfinite(sigma_floor) and sigma_floor > 0):
-            raise ValueError(f'sigma_floor must be positive, got {sigma_floor}')
+        floor = check_sigma_floor(sigma_floor)
         total = total_sq = None
         n = 0
         for i, frame in enumerate(frames):
@@ -125,8 +136,18 @@ class BackgroundModel:
             raise ValueError('a background model needs at least one frame')
         mean = total / n
         var = np.maximum(total_sq / n - mean * mean, 0.0)
-        sigma = np.maximum(np.sqrt(var), sigma_floor)
-        return cls(mean, sigma, sigma_floor=sigma_floor, num_frames=n)
+        model = cls(mean, np.maximum(np.sqrt(var), 1e-3), sigma_floor=floor, num_frames=n)
+        return model.with_floor(floor)
+
+    def with_floor(self, sigma_floor) -> BackgroundModel:
+        """The same model with sigma raised to at least ``sigma_floor`` (Y, U, V or one value).
+
+        Raising is all a floor can do: sigma already at or above it is unchanged (so the floor
+        of a model learned with a higher one cannot be lowered afterwards).
+        """
+        floor = check_sigma_floor(sigma_floor)
+        return BackgroundModel(self.mean, np.maximum(self.sigma, floor.astype(np.float32)),
+                               sigma_floor=floor, num_frames=self.num_frames)
 
     def log_density(self, yuv) -> np.ndarray:
         """``log N(I | mu, sigma)`` of eq. 8 per pixel, shape (H, W), for a YUV image (H, W, 3)."""
@@ -144,7 +165,7 @@ class BackgroundModel:
         path = Path(path)
         tmp = path.with_name(path.name + '.part.npz')
         np.savez_compressed(tmp, mean=self.mean, sigma=self.sigma,
-                            sigma_floor=np.float64(self.sigma_floor),
+                            sigma_floor=self.sigma_floor,
                             num_frames=np.int64(self.num_frames))
         os.replace(tmp, path)
 
@@ -157,7 +178,7 @@ class BackgroundModel:
                 missing = [k for k in ('mean', 'sigma') if k not in z.files]
                 if missing:
                     raise ValueError(f'{path}: not a background model (missing {missing})')
-                return cls(z['mean'], z['sigma'], float(z['sigma_floor']) if 'sigma_floor' in
+                return cls(z['mean'], z['sigma'], z['sigma_floor'] if 'sigma_floor' in
                            z.files else DEFAULT_SIGMA_FLOOR,
                            int(z['num_frames']) if 'num_frames' in z.files else 0)
         except (OSError, EOFError) as exc:

@@ -198,11 +198,14 @@ def log_ratio_table(f1: float, f0: float) -> np.ndarray:
 
 
 @numba.njit(parallel=True, fastmath=True, cache=True)
-def _image_logit(rgb, mean, inv_sigma, log_const, m, o, out):
+def _image_logit(rgb, mean, inv_sigma, log_const, m, o, r0, c0, out):
     """``t = log U(I) - log N(I | mu, sigma)`` per pixel (eqs. 7, 8).
 
     ``t = log_const + |(M rgb + o - mu) / sigma|^2 / 2`` with ``log_const = log U + sum log
-    sigma + 1.5 log 2 pi`` precomputed per pixel when the background is set.
+    sigma + 1.5 log 2 pi`` precomputed per pixel when the background is set. ``out`` covers rows
+    ``r0:r0 + out.shape[0]`` and columns ``c0:c0 + out.shape[1]`` of the full (C-contiguous)
+    arrays: passing the arrays whole rather than sliced keeps numba's contiguous, vectorised
+    specialisation (a sliced view compiles to a strided loop 10x slower).
     """
     h, w = out.shape
     m00, m01, m02 = m[0, 0], m[0, 1], m[0, 2]
@@ -210,15 +213,17 @@ def _image_logit(rgb, mean, inv_sigma, log_const, m, o, out):
     m20, m21, m22 = m[2, 0], m[2, 1], m[2, 2]
     o0, o1, o2 = o[0], o[1], o[2]
     half = np.float32(0.5)
-    for r in numba.prange(h):
-        for c in range(w):
+    for rr in numba.prange(h):
+        r = rr + r0
+        for cc in range(w):
+            c = cc + c0
             red = np.float32(rgb[r, c, 0])
             green = np.float32(rgb[r, c, 1])
             blue = np.float32(rgb[r, c, 2])
             z0 = (m00 * red + m01 * green + m02 * blue + o0 - mean[r, c, 0]) * inv_sigma[r, c, 0]
             z1 = (m10 * red + m11 * green + m12 * blue + o1 - mean[r, c, 1]) * inv_sigma[r, c, 1]
             z2 = (m20 * red + m21 * green + m22 * blue + o2 - mean[r, c, 2]) * inv_sigma[r, c, 2]
-            out[r, c] = log_const[r, c] + half * (z0 * z0 + z1 * z1 + z2 * z2)
+            out[rr, cc] = log_const[r, c] + half * (z0 * z0 + z1 * z1 + z2 * z2)
 
 
 @numba.njit(parallel=True, fastmath=True, cache=True)
@@ -392,8 +397,8 @@ class OccupancyFusion:
         out = self._scratch[cam_index]
         if out.size == 0:
             return out
-        _image_logit(rgb[r0:r1, c0:c1], mean[r0:r1, c0:c1], inv_sigma[r0:r1, c0:c1],
-                     log_const[r0:r1, c0:c1], self._m, self._o, out)
+        _image_logit(np.ascontiguousarray(rgb), mean, inv_sigma, log_const, self._m, self._o,
+                     r0, c0, out)
         _table_in_place(out, self._table, np.float32(_T_LO), np.float32(_T_STEPS))
         return out
 

@@ -1,0 +1,271 @@
+"""``occ-mocap bench-fusion SEQ_DIR``: speed and 3D IoU of the occupancy grid, side by side.
+
+On a synthetic sequence (``occ-synth``) it measures, on the same in-memory inputs:
+
+- ``fps``: our fusion, :meth:`OccupancyFusion.fuse` from RGB images and background models
+  (everything per frame: eqs. 2-8 per pixel, window sums, gather and sum, sigmoid);
+- ``reference_fps``: :func:`occ_fusion.reference.reference_fuse`, the straightforward
+  Algorithm 1 (on ``--reference-frames`` frames: it is slow), and the largest difference between
+  the two grids (they compute the same thing);
+- ``visual_hull_fps``: the binary visual hull (threshold background subtraction, then carving);
+- ``iou``, ``visual_hull_iou``, ``ideal_visual_hull_iou``: 3D IoU against the true body volume
+  (:meth:`Body.contains` at the voxel centres), ours thresholded at ``--threshold`` (0.5), the
+  visual hull, and the visual hull carved from the true silhouettes (the ceiling of any
+  silhouette-based method); means over the frames;
+- ``profile``: where our time goes per frame (ms): per-pixel terms, window sums, gather + sigmoid.
+
+Images and silhouettes are read before any timing starts; the first call of each method is a
+warm-up (numba compiles or loads its cache) and is not timed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+
+import numba
+import numpy as np
+
+from occ_fusion.background import DEFAULT_SIGMA_FLOOR, BackgroundModel
+from occ_fusion.fusion import FusionParams, OccupancyFusion
+from occ_fusion.grid import GridSpec
+from occ_fusion.lookup import VoxelLookup
+from occ_fusion.reference import reference_fuse
+from occ_fusion.visual_hull import DEFAULT_THRESHOLD, VisualHull
+
+DEFAULT_MIN = (-1.0, -1.0, 0.0)
+DEFAULT_MAX = (1.0, 1.0, 2.0)
+
+
+def iou(a: np.ndarray, b: np.ndarray) -> float:
+    """Intersection over union of two boolean grids (1.0 when both are empty)."""
+    union = np.count_nonzero(a | b)
+    return 1.0 if union == 0 else np.count_nonzero(a & b) / union
+
+
+def true_occupancy(body, grid: GridSpec, frame: int) -> np.ndarray:
+    """Voxels whose centre lies inside the body in ``frame``, shape grid.shape, bool.
+
+    Only the voxels inside the body's bounding box (grown by a voxel) are tested.
+    """
+    lo, hi = body.bounds(frame)
+    xs, ys, zs = grid.axis_centers()
+    sel = [np.nonzero((c >= lo[a] - grid.voxel_size) & (c <= hi[a] + grid.voxel_size))[0]
+           for a, c in enumerate((xs, ys, zs))]
+    out = np.zeros(grid.shape, dtype=bool)
+    if any(s.size == 0 for s in sel):
+        return out
+    gx, gy, gz = np.meshgrid(xs[sel[0]], ys[sel[1]], zs[sel[2]], indexing='ij')
+    pts = np.stack([gx.ravel(), gy.ravel(), gz.ravel()], axis=1)
+    inside = body.contains(pts, frame).reshape(gx.shape)
+    out[np.ix_(sel[0], sel[1], sel[2])] = inside
+    return out
+
+
+class BenchData:
+    """A sequence's cameras, background models, frames, true silhouettes and true volumes."""
+
+    def __init__(self, seq_dir, grid: GridSpec, frames: int | None,
+                 sigma_floor=DEFAULT_SIGMA_FLOOR):
+        from occ_msgs_py.seq4d import open_sequence
+        from occ_msgs_py.synth.body import load_body
+
+        seq = open_sequence(seq_dir)
+        self.seq_dir = seq_dir
+        self.cameras = list(seq.cameras)
+        self.grid = grid
+        n = len(seq.frame_numbers) if frames is None else min(frames, len(seq.frame_numbers))
+        if n < 1:
+            raise ValueError(f'{seq_dir}: the sequence has no frames')
+        if seq.num_background_frames < 1:
+            raise ValueError(f'{seq_dir}: the sequence has no background frames')
+        # learned with a negligible floor, so that other floors can be tried without re-reading
+        self.raw_backgrounds = [
+            BackgroundModel.from_frames(
+                (seq.read_background(i, j) for j in range(seq.num_background_frames)),
+                sigma_floor=0.25)
+            for i in range(len(self.cameras))]
+        self.backgrounds = [b.with_floor(sigma_floor) for b in self.raw_backgrounds]
+        self.images = [[seq.read_image(i, f) for i in range(len(self.cameras))] for f in range(n)]
+        self.silhouettes = [[seq.read_silhouette(i, f) for i in range(len(self.cameras))]
+                            for f in range(n)]
+        body = load_body(seq.body_path)
+        self.truth = [true_occupancy(body, grid, f) for f in range(n)]
+        self.lookup = VoxelLookup(self.cameras, grid)
+
+    @property
+    def num_frames(self) -> int:
+        return len(self.images)
+
+
+def _timed(fn, items):
+    """Call ``fn`` on each item after one untimed warm-up; return (results, seconds per call)."""
+    fn(items[0])
+    results, total = [], 0.0
+    for item in items:
+        t0 = time.perf_counter()
+        results.append(fn(item))
+        total += time.perf_counter() - t0
+    return results, total / len(items)
+
+
+def profile_fusion(fusion: OccupancyFusion, images_per_frame) -> dict:
+    """Milliseconds per frame in each stage of :meth:`OccupancyFusion.fuse`."""
+    stages = {'pixel_terms_ms': 0.0, 'window_sums_ms': 0.0, 'gather_sigmoid_ms': 0.0}
+    active = np.ones(fusion.num_cameras, dtype=np.bool_)
+    fusion.fuse(images_per_frame[0])
+    for images in images_per_frame:
+        for i, image in enumerate(images):
+            t0 = time.perf_counter()
+            d = fusion.pixel_log_ratios(i, image)
+            t1 = time.perf_counter()
+            fusion._window_into_buffer(i, d)
+            t2 = time.perf_counter()
+            stages['pixel_terms_ms'] += t1 - t0
+            stages['window_sums_ms'] += t2 - t1
+        t0 = time.perf_counter()
+        fusion._fuse_buffer(active)
+        stages['gather_sigmoid_ms'] += time.perf_counter() - t0
+    n = len(images_per_frame)
+    return {k: 1e3 * v / n for k, v in stages.items()}
+
+
+def run_bench(data: BenchData, params: FusionParams, threshold: float = 0.5,
+              vh_threshold: float = DEFAULT_THRESHOLD, reference_frames: int = 1) -> dict:
+    """Every figure of the module docstring, as a dict."""
+    fusion = OccupancyFusion(data.cameras, data.grid, params, lookup=data.lookup)
+    hull = VisualHull(data.cameras, data.grid, vh_threshold, lookup=data.lookup)
+    for i, bg in enumerate(data.backgrounds):
+        fusion.set_background(i, bg)
+        hull.set_background(i, bg)
+
+    probs, t_ours = _timed(lambda ims: fusion.fuse(ims).copy(), data.images)
+    hulls, t_vh = _timed(hull.from_images, data.images)
+    ideal = [hull.carve([s > 0 for s in sils]) for sils in data.silhouettes]
+    profile = profile_fusion(fusion, data.images)
+
+    nref = max(1, min(reference_frames, data.num_frames))
+    t_ref = 0.0
+    ref_diff = 0.0
+    for f in range(nref):
+        t0 = time.perf_counter()
+        ref = reference_fuse(data.cameras, data.grid, params, data.backgrounds, data.images[f])
+        t_ref += time.perf_counter() - t0
+        ref_diff = max(ref_diff, float(np.abs(ref - probs[f]).max()))
+    t_ref /= nref
+
+    truth = data.truth
+    return {
+        'sequence': str(data.seq_dir),
+        'frames': data.num_frames,
+        'cameras': len(data.cameras),
+        'image_size': [data.cameras[0].width, data.cameras[0].height],
+        'voxels': data.grid.num_voxels,
+        'grid': data.grid.to_dict(),
+        'params': params.to_dict(),
+        'threshold': threshold,
+        'visual_hull_threshold': vh_threshold,
+        'fps': 1.0 / t_ours,
+        'reference_fps': 1.0 / t_ref,
+        'reference_frames': nref,
+        'speedup_vs_reference': t_ref / t_ours,
+        'reference_max_abs_diff': ref_diff,
+        'visual_hull_fps': 1.0 / t_vh,
+        'iou': float(np.mean([iou(p > threshold, t) for p, t in zip(probs, truth, strict=True)])),
+        'visual_hull_iou': float(np.mean([iou(h, t) for h, t in zip(hulls, truth, strict=True)])),
+        'ideal_visual_hull_iou': float(np.mean([iou(h, t) for h, t in zip(ideal, truth,
+                                                                           strict=True)])),
+        'true_voxels_mean': float(np.mean([np.count_nonzero(t) for t in truth])),
+        'profile': profile,
+        'threads': numba.get_num_threads(),
+        'load_average_1min': os.getloadavg()[0],
+    }
+
+
+def format_table(r: dict) -> str:
+    p = r['profile']
+    lines = [
+        f"sequence {r['sequence']}: {r['frames']} frames, {r['cameras']} cameras "
+        f"{r['image_size'][0]}x{r['image_size'][1]}, {r['voxels']} voxels "
+        f"({r['grid']['voxel_size']} m)",
+        f"{'method':<28}{'fps':>10}{'IoU':>10}",
+        f"{'occupancy grid (ours)':<28}{r['fps']:>10.1f}{r['iou']:>10.3f}",
+        f"{'reference Algorithm 1':<28}{r['reference_fps']:>10.2f}{'(same)':>10}",
+        f"{'binary visual hull':<28}{r['visual_hull_fps']:>10.1f}{r['visual_hull_iou']:>10.3f}",
+        f"{'ideal visual hull (true)':<28}{'':>10}{r['ideal_visual_hull_iou']:>10.3f}",
+        f"speed-up vs reference: {r['speedup_vs_reference']:.0f}x "
+        f"(max |difference| {r['reference_max_abs_diff']:.1e})",
+        f"IoU / ideal: {r['iou'] / max(r['ideal_visual_hull_iou'], 1e-12):.3f}",
+        f"numba threads {r['threads']}, load average {r['load_average_1min']:.1f} "
+        f"(other processes on the cores slow the parallel kernels)",
+        f"profile per frame: pixel terms {p['pixel_terms_ms']:.1f} ms, window sums "
+        f"{p['window_sums_ms']:.1f} ms, gather + sigmoid {p['gather_sigmoid_ms']:.1f} ms",
+    ]
+    return '\n'.join(lines)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    d = FusionParams()
+    p = argparse.ArgumentParser(
+        prog='occ-mocap bench-fusion',
+        description='Occupancy-grid fusion on a synthetic sequence: our fps, the reference '
+                    'Algorithm 1 and a binary visual hull on the same inputs, and 3D IoU '
+                    'against the true body volume.')
+    p.add_argument('seq_dir', metavar='SEQ_DIR', help='sequence written by occ-synth')
+    p.add_argument('--voxel', type=float, default=0.02, help='voxel size, m (default 0.02)')
+    p.add_argument('--min', type=float, nargs=3, default=DEFAULT_MIN, metavar=('X', 'Y', 'Z'),
+                   help='grid minimum corner, m (default -1 -1 0)')
+    p.add_argument('--max', type=float, nargs=3, default=DEFAULT_MAX, metavar=('X', 'Y', 'Z'),
+                   help='grid maximum corner, m (default 1 1 2)')
+    p.add_argument('--frames', type=int, default=10, help='frames to use (default 10)')
+    p.add_argument('--reference-frames', type=int, default=1,
+                   help='frames on which to time the slow reference (default 1)')
+    p.add_argument('--threshold', type=float, default=0.5,
+                   help='occupancy threshold for our IoU (default 0.5)')
+    p.add_argument('--vh-threshold', type=float, default=DEFAULT_THRESHOLD,
+                   help='visual hull: squared Mahalanobis threshold (default %(default)s)')
+    p.add_argument('--sigma-floor', type=float, nargs='+', default=list(DEFAULT_SIGMA_FLOOR),
+                   metavar='S', help='background sigma floor, 8-bit units: one value or Y U V '
+                                     '(default %(default)s)')
+    p.add_argument('--threads', type=int, default=None,
+                   help='numba threads (default: all cores; 1 is steadier on a busy machine)')
+    for name, help_ in (('P_D', 'detection probability'), ('P_FA', 'false-alarm probability'),
+                        ('p_S', 'p(S=1), sampling'), ('p_R', 'p(R=1), external cause'),
+                        ('prior', 'voxel prior')):
+        p.add_argument(f'--{name}', type=float, default=getattr(d, name),
+                       help=f'{help_} (default %(default)s)')
+    p.add_argument('--k', type=int, default=d.k, help='window side (default %(default)s)')
+    p.add_argument('--json', action='store_true', help='print one JSON object')
+    return p
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        if args.threads is not None:
+            if args.threads < 1:
+                raise ValueError(f'--threads must be >= 1, got {args.threads}')
+            numba.set_num_threads(min(args.threads, numba.config.NUMBA_NUM_THREADS))
+        params = FusionParams(P_D=args.P_D, P_FA=args.P_FA, p_S=args.p_S, p_R=args.p_R,
+                              k=args.k, prior=args.prior)
+        grid = GridSpec(args.min, args.max, args.voxel)
+        if args.frames < 1:
+            raise ValueError(f'--frames must be >= 1, got {args.frames}')
+        data = BenchData(args.seq_dir, grid, args.frames, sigma_floor=args.sigma_floor)
+        result = run_bench(data, params, args.threshold, args.vh_threshold,
+                           args.reference_frames)
+    except (ValueError, FileNotFoundError) as exc:
+        print(f'occ-mocap bench-fusion: {exc}', file=sys.stderr)
+        return 2
+    if args.json:
+        print(json.dumps(result))
+    else:
+        print(format_table(result))
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
