@@ -100,7 +100,6 @@ from occ_msgs_py.node_util import (
 from occ_msgs_py.rig import load_rig
 
 #: Topic of the grid geometry (the consumer's key to /occupancy/grid).
-OCCUPANCY_GRID_INFO_TOPIC = topics.OCCUPANCY_GRID_TOPIC + '_info'
 WARN_PERIOD_S = 5.0
 #: Wall-clock seconds of capture images after which a camera's background is learned from the
 #: frames it has (see FusionNode._finish_background_early).
@@ -215,7 +214,7 @@ class FusionNode(Node):
                                                 reliable_qos(2))
         self.grid_pub = (self.create_publisher(PointCloud2, topics.OCCUPANCY_GRID_TOPIC,
                                                reliable_qos(2)) if cfg.publish_grid else None)
-        self.grid_info_pub = self.create_publisher(MapMetaData, OCCUPANCY_GRID_INFO_TOPIC,
+        self.grid_info_pub = self.create_publisher(MapMetaData, topics.OCCUPANCY_GRID_INFO_TOPIC,
                                                    latched_qos())
         self.diag_pub = self.create_publisher(DiagnosticArray, topics.FUSION_DIAGNOSTICS_TOPIC,
                                               reliable_qos(10))

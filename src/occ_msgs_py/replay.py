@@ -243,6 +243,13 @@ def play(bag_dir, rate: float = 1.0, fast: bool = False, loop: bool = False,
             if missing:
                 log(f'occ-replay: no subscriber after {wait_subscribers} s on '
                     f'{", ".join(missing)}; playing anyway')
+            # The pipeline's first answer is lost if our pace subscription has not matched its
+            # publisher yet: wait for that too.
+            while pace_topic and time.monotonic() < deadline \
+                    and node.count_publishers(pace_topic) == 0:
+                rclpy.spin_once(node, timeout_sec=0.05)
+            # Matching is seen on our side first; give the other side a moment to match too.
+            time.sleep(0.3)
         from occ_msgs_py.conversions import ns_to_stamp, stamp_to_ns
 
         def wait_for_output(frame_ns):

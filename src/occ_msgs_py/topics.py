@@ -27,9 +27,19 @@ DEFAULT_NUM_CAMERAS = 8
 
 CLOCK_TOPIC = '/clock'
 
-# Outputs of the fusion node.
+# Outputs of the fusion node, all stamped with the images' capture stamp, frame ``world``:
+# - OCCUPANCY_POINTS_TOPIC: sensor_msgs/PointCloud2, float32 fields x, y, z (voxel centre, m) and
+#   probability, for the voxels above the node's ``publish_threshold`` (what RViz/Foxglove show and
+#   what the tracker consumes).
+# - OCCUPANCY_GRID_TOPIC: the full grid, lossless: sensor_msgs/PointCloud2 with one float32 field
+#   ``probability``, height 1, width nx*ny*nz, in the grid's C order (index [ix, iy, iz] along x, y,
+#   z; see occ_fusion.grid).
+# - OCCUPANCY_GRID_INFO_TOPIC: its geometry, latched (transient local): nav_msgs/MapMetaData with
+#   resolution = voxel size (m), width = nx, height = ny, origin = the grid's min corner;
+#   nz = grid width / (nx * ny).
 OCCUPANCY_POINTS_TOPIC = '/occupancy/points'
 OCCUPANCY_GRID_TOPIC = '/occupancy/grid'
+OCCUPANCY_GRID_INFO_TOPIC = '/occupancy/grid_info'
 FUSION_DIAGNOSTICS_TOPIC = '/occupancy/diagnostics'
 
 # Outputs of the tracker node.
