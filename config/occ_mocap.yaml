@@ -83,4 +83,5 @@ blob_tracker:
       cluster_cell_m: 0.04         # m, connectivity cell for finding the person
       estimate_blob_sizes: true    # measure blob axes at initialisation
       init_facings: true           # automatic start also tries three quarter turns
+      init_raised_arms: true       # automatic start also tries raised-arm poses
       pelvis_keypoint_height: 0.07 # pelvis keypoint above the hip line, share of height
