@@ -6,7 +6,7 @@ import pytest
 from _tracker_scenes import VOXEL_M, voxelise, walk_body
 from blob_tracker.tracker import Tracker, TrackerParams
 
-PARAMS = TrackerParams(voxel_size_m=VOXEL_M)
+PARAMS = TrackerParams(voxel_size_m=VOXEL_M, init_raised_arms=False)
 
 
 def test_empty_grid_is_searching():

@@ -58,7 +58,8 @@ class EMResult:
     updated : ndarray of bool, shape (K,)
         Whether each blob was re-estimated in the last M-step (False: too few voxels).
     labels : ndarray of int, shape (N,)
-        Hard modes: blob of each voxel in the last E-step, -1 for outliers. Soft: the arg max.
+        Hard modes: blob of each voxel in the last E-step, -1 for outliers. Soft: the blob of
+        highest responsibility, -1 where the outlier class has the highest.
     log_likelihoods : ndarray, shape (iterations + 1,)
         The weighted criterion (see the module docstring) before the first and after each
         iteration, evaluated at the E-step of the following iteration.
@@ -142,6 +143,76 @@ def _hard_estep(points, weights, means, inv_covs, logdets, density, log_c, gate2
     return total
 
 
+@numba.njit(cache=True)
+def _soft_estep_sums(points, weights, means, inv_covs, log_terms, log_out, s0, s1, s2, counts,
+                     s_out, labels):
+    """Soft E-step and the weighted M-step sums in one pass; returns the mixture log-likelihood.
+
+    ``log_terms[k] = log pi_k - (log det Sigma_k + 3 log 2 pi) / 2``; ``log_out`` is
+    ``log pi_0 + log c`` of the outlier class. ``s0, s1, s2`` receive ``sum w r``,
+    ``sum w r x`` and ``sum w r x x^T``; ``counts`` the sum of responsibilities; ``s_out`` the
+    outlier class's ``sum w r``.
+    """
+    n = points.shape[0]
+    k_count = means.shape[0]
+    for k in range(k_count):
+        s0[k] = 0.0
+        counts[k] = 0.0
+        for a in range(3):
+            s1[k, a] = 0.0
+            for b in range(3):
+                s2[k, a, b] = 0.0
+    s_out[0] = 0.0
+    lp = np.empty(k_count)
+    total = 0.0
+    for i in range(n):
+        x0 = points[i, 0]
+        x1 = points[i, 1]
+        x2 = points[i, 2]
+        top = log_out
+        best_k = -1
+        for k in range(k_count):
+            d0 = x0 - means[k, 0]
+            d1 = x1 - means[k, 1]
+            d2_ = x2 - means[k, 2]
+            L = inv_covs[k]
+            d2 = (L[0, 0] * d0 * d0 + L[1, 1] * d1 * d1 + L[2, 2] * d2_ * d2_
+                  + 2.0 * (L[0, 1] * d0 * d1 + L[0, 2] * d0 * d2_ + L[1, 2] * d1 * d2_))
+            lp[k] = log_terms[k] - 0.5 * d2
+            if lp[k] > top:
+                top = lp[k]
+                best_k = k
+        acc = math.exp(log_out - top)
+        for k in range(k_count):
+            acc += math.exp(lp[k] - top)
+        log_sum = top + math.log(acc)
+        w = weights[i]
+        total += w * log_sum
+        labels[i] = best_k
+        s_out[0] += w * math.exp(log_out - log_sum)
+        for k in range(k_count):
+            r = math.exp(lp[k] - log_sum)
+            if r < 1e-12:
+                continue
+            wr = w * r
+            counts[k] += r
+            s0[k] += wr
+            s1[k, 0] += wr * x0
+            s1[k, 1] += wr * x1
+            s1[k, 2] += wr * x2
+            s2[k, 0, 0] += wr * x0 * x0
+            s2[k, 0, 1] += wr * x0 * x1
+            s2[k, 0, 2] += wr * x0 * x2
+            s2[k, 1, 1] += wr * x1 * x1
+            s2[k, 1, 2] += wr * x1 * x2
+            s2[k, 2, 2] += wr * x2 * x2
+    for k in range(k_count):
+        s2[k, 1, 0] = s2[k, 0, 1]
+        s2[k, 2, 0] = s2[k, 0, 2]
+        s2[k, 2, 1] = s2[k, 1, 2]
+    return total
+
+
 def _inverse_and_logdet(covs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     sign, logdet = np.linalg.slogdet(covs)
     if np.any(sign <= 0):
@@ -168,20 +239,6 @@ def outlier_log_density(covs: np.ndarray, gate: float) -> float:
     """
     _, logdet = np.linalg.slogdet(covs)
     return float(-0.5 * (gate ** 2 + np.median(logdet) + _LOG_2PI_3))
-
-
-def _soft_estep(points, weights, means, covs, mix, mix_out, log_c):
-    inv, logdet = _inverse_and_logdet(covs)
-    diff = points[:, None, :] - means[None]
-    d2 = np.einsum('nki,kij,nkj->nk', diff, inv, diff)
-    log_p = np.empty((points.shape[0], means.shape[0] + 1))
-    with np.errstate(divide='ignore'):
-        log_p[:, :-1] = np.log(mix)[None] - 0.5 * (d2 + logdet[None] + _LOG_2PI_3)
-        log_p[:, -1] = math.log(mix_out) + log_c if mix_out > 0 else -np.inf
-    top = np.max(log_p, axis=1, keepdims=True)
-    log_sum = top[:, 0] + np.log(np.sum(np.exp(log_p - top), axis=1))
-    resp = np.exp(log_p - log_sum[:, None])
-    return resp, float(np.sum(weights * log_sum))
 
 
 def run_em(points, weights, means, covs, e_step: str = 'mahalanobis', iterations: int = 3,
@@ -273,32 +330,33 @@ def _run_soft(points, weights, means, covs, iterations, min_voxels, min_sigma, t
     mix_out = 0.05
     history = []
     updated = np.zeros(k_count, dtype=bool)
-    resp = np.zeros((points.shape[0], k_count + 1))
+    labels = np.full(points.shape[0], -1, dtype=np.int64)
+    s0 = np.zeros(k_count)
+    s1 = np.zeros((k_count, 3))
+    s2 = np.zeros((k_count, 3, 3))
+    counts = np.zeros(k_count)
+    s_out = np.zeros(1)
     for it in range(1, iterations + 2):
-        resp, crit = _soft_estep(points, weights, means, covs, mix, mix_out, log_c)
+        inv, logdet = _inverse_and_logdet(covs)
+        log_terms = np.log(np.maximum(mix, 1e-300)) - 0.5 * (logdet + _LOG_2PI_3)
+        log_out = math.log(mix_out) + log_c if mix_out > 0 else -1e300
+        crit = _soft_estep_sums(points, weights, means, inv, log_terms, log_out, s0, s1, s2,
+                                counts, s_out, labels)
         history.append(crit)
         if it > iterations or (len(history) > 1
                                and history[-1] - history[-2] <= tol * max(total_w, 1e-12)):
             break
-        wr = weights[:, None] * resp
-        s0 = wr.sum(axis=0)
         if total_w > 0:
-            mix = np.maximum(s0[:-1] / total_w, 1e-12)
-            mix_out = s0[-1] / total_w
-        counts = resp[:, :-1].sum(axis=0)
-        updated = (counts >= min_voxels) & (s0[:-1] > 0.0)
-        for k in np.flatnonzero(updated):
-            mu = wr[:, k] @ points / s0[k]
-            d = points - mu
-            cov = (wr[:, k, None] * d).T @ d / s0[k]
-            means[k] = mu
-            covs[k] = clip_covariances(cov[None], min_sigma)[0]
-    counts = resp[:, :-1].sum(axis=0)
-    labels = np.argmax(resp, axis=1)
-    labels[labels == k_count] = -1
-    share = (weights[:, None] * resp[:, :-1]).sum(axis=0) / total_w if total_w > 0 \
-        else np.zeros(k_count)
-    return EMResult(means=means, covs=covs, mix=share, counts=counts, updated=updated,
+            mix = np.maximum(s0 / total_w, 1e-12)
+            mix_out = float(s_out[0] / total_w)
+        updated = (counts >= min_voxels) & (s0 > 0.0)
+        if np.any(updated):
+            mu = s1[updated] / s0[updated, None]
+            cov = s2[updated] / s0[updated, None, None] - np.einsum('ki,kj->kij', mu, mu)
+            means[updated] = mu
+            covs[updated] = clip_covariances(cov, min_sigma)
+    share = s0 / total_w if total_w > 0 else np.zeros(k_count)
+    return EMResult(means=means, covs=covs, mix=share, counts=counts.copy(), updated=updated,
                     labels=labels, log_likelihoods=np.array(history),
                     iterations=len(history) - 1)
 
