@@ -184,16 +184,18 @@ def _soft_estep_sums(points, weights, means, inv_covs, log_terms, log_out, s0, s
                 best_k = k
         acc = math.exp(log_out - top)
         for k in range(k_count):
-            acc += math.exp(lp[k] - top)
+            # exp(-40) < 1e-17: such a blob takes no share of this voxel
+            lp[k] = math.exp(lp[k] - top) if lp[k] - top > -40.0 else 0.0
+            acc += lp[k]
         log_sum = top + math.log(acc)
         w = weights[i]
         total += w * log_sum
         labels[i] = best_k
-        s_out[0] += w * math.exp(log_out - log_sum)
+        s_out[0] += w * math.exp(log_out - top) / acc
         for k in range(k_count):
-            r = math.exp(lp[k] - log_sum)
-            if r < 1e-12:
+            if lp[k] == 0.0:
                 continue
+            r = lp[k] / acc
             wr = w * r
             counts[k] += r
             s0[k] += wr
