@@ -14,7 +14,8 @@ Per frame (:meth:`Tracker.update`)::
 Initialisation is the paper's saved pose and blob file (:meth:`Tracker.load_initial`, mechanism
 (a)) or automatic (:mod:`blob_tracker.init`, mechanism (b)) on the first frame with a person.
 When the fit quality stays below ``lost_threshold`` for ``lost_frames`` frames the track is
-declared lost and the next frame re-initialises automatically.
+declared lost and re-initialised automatically on that frame (``reinitialised`` is True); the
+frame reports ``'lost'`` when no person is found, and so do the next ones until one is.
 """
 
 from __future__ import annotations
@@ -97,9 +98,11 @@ class TrackerParams:
     motion_damping : float
         Share of the last velocity carried over, in [0, 1]. Default 0.5.
     lost_threshold : float
-        Fit quality below which a frame counts as badly fitted, in [0, 1]. Default 0.6.
+        Fit quality below which a frame counts as badly fitted, in [0, 1]. Default 0.9 (a
+        good fit of the synthetic walk explains 0.95-0.99 of the weight near the skeleton).
     lost_frames : int
-        Consecutive badly fitted frames that declare the track lost. Default 3.
+        Consecutive badly fitted frames that declare the track lost. Default 2. The frame that
+        declares it re-initialises at once; it reports ``'lost'`` only when no person is found.
     init_repeats : int
         Steps ii-iv run on the initialisation frame. Default 30.
     min_person_height_m : float
@@ -138,8 +141,8 @@ class TrackerParams:
     goal_iterations: int = 10
     motion_model: bool = False
     motion_damping: float = 0.5
-    lost_threshold: float = 0.6
-    lost_frames: int = 3
+    lost_threshold: float = 0.9
+    lost_frames: int = 2
     init_repeats: int = 30
     min_person_height_m: float = 0.8
     cluster_cell_m: float = 0.04
@@ -522,10 +525,19 @@ class Tracker:
         if quality < self.params.lost_threshold:
             self._bad_frames += 1
             if self._bad_frames >= self.params.lost_frames:
-                state = 'lost'
+                # lost: re-initialise on this very frame; report 'lost' only if that fails
                 self.state = 'lost'
                 self.pose = None
-                return self._result(stamp_ns, state, None, None, None, quality, reinit,
+                if not self._initialise(points, weights, timer):
+                    return self._result(stamp_ns, 'lost', None, None, None, quality, reinit,
+                                        timer, t_start)
+                self.state = 'tracking'
+                fk = forward_kinematics(self.model, self.pose)
+                means, covs = realign(self.layout, fk.pivot_positions, fk.joint_rotations)
+                crop_p, crop_w = self._crop(points, weights, fk)
+                quality = explained_share(crop_p, crop_w, means, covs, self.params.gate) \
+                    if crop_w.size else 0.0
+                return self._result(stamp_ns, 'tracking', fk, means, covs, quality, True,
                                     timer, t_start)
         else:
             self._bad_frames = 0
