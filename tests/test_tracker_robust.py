@@ -45,12 +45,25 @@ def test_a_jumping_grid_is_lost_then_found_again():
     states = []
     for f in range(1, 6):
         r = tracker.update(jumped, np.ones(len(jumped)), f)
-        states.append((r.state, r.reinitialised))
-    assert ('lost', False) in states
-    assert states[-1][0] == 'tracking'
-    assert any(s == 'tracking' and re for s, re in states)
+        states.append((r.state, r.reinitialised, r.fit_quality))
+    # the first frame after the jump fits badly; the second declares the loss and
+    # re-initialises on the spot
+    assert states[0][2] < 0.9 and not states[0][1]
+    assert states[1][:2] == ('tracking', True)
+    assert all(s == 'tracking' and not re for s, re, _ in states[2:])
     err = np.linalg.norm(r.keypoints - (body.keypoints[1] + [1.5, 0.5, 0.0]), axis=1).mean()
     assert err < 0.06
+
+
+def test_a_vanished_person_is_lost_until_found():
+    body = walk_body()
+    tracker = Tracker(PARAMS)
+    pts = voxelise(body, 0)
+    assert tracker.update(pts, np.ones(len(pts)), 0).state == 'tracking'
+    states = [tracker.update(np.zeros((0, 3)), np.zeros(0), f).state for f in range(1, 5)]
+    assert states[-1] == 'lost' and 'searching' not in states
+    r = tracker.update(pts, np.ones(len(pts)), 5)
+    assert r.state == 'tracking' and r.reinitialised
 
 
 def test_malformed_input_raises_naming_it():
