@@ -277,3 +277,48 @@ def test_toy_scene_fusion_and_visual_hulls():
     assert iou(prob > 0.5) > 0.6
     assert iou(prob > 0.5) > 0.85 * iou(ideal)
     assert iou(hull.from_images(images)) > 0.5
+
+
+def test_grid_convention_and_round_trip():
+    grid = GridSpec([-1.0, 0.0, 0.5], [1.0, 0.5, 1.0], 0.25)
+    assert grid.shape == (8, 2, 2)
+    centers = grid.centers()
+    # C order over (ix, iy, iz): flat index (ix * ny + iy) * nz + iz
+    ix, iy, iz = 3, 1, 0
+    np.testing.assert_allclose(centers[(ix * 2 + iy) * 2 + iz],
+                               [-1.0 + 3.5 * 0.25, 0.0 + 1.5 * 0.25, 0.5 + 0.5 * 0.25])
+    np.testing.assert_array_equal(grid.index_of(centers[[5]]), [np.unravel_index(5, grid.shape)])
+    again = GridSpec.from_dict(grid.to_dict())
+    assert again.shape == grid.shape and np.all(again.min_xyz == grid.min_xyz)
+    with pytest.raises(ValueError, match='voxel_size'):
+        GridSpec([0, 0, 0], [1, 1, 1], 0.0)
+    with pytest.raises(ValueError, match='must exceed'):
+        GridSpec([0, 0, 0], [1, -1, 1], 0.1)
+    with pytest.raises(ValueError, match='missing'):
+        GridSpec.from_dict({'min_xyz': [0, 0, 0]})
+
+
+def test_background_model_learn_floor_save_load(tmp_path):
+    rng = np.random.default_rng(2)
+    frames = [rng.integers(100, 104, (6, 7, 3), dtype=np.uint8) for _ in range(5)]
+    model = BackgroundModel.from_frames(frames, sigma_floor=(6.0, 3.0, 3.0))
+    yuv = np.stack([rgb_to_yuv(f) for f in frames]).astype(np.float64)
+    np.testing.assert_allclose(model.mean, yuv.mean(axis=0), atol=1e-3)
+    # the spread of 4 grey levels is ~1.1 < every floor: sigma is the floor, channel by channel
+    np.testing.assert_allclose(model.sigma[..., 0], 6.0)
+    np.testing.assert_allclose(model.sigma[..., 1:], 3.0)
+    path = tmp_path / 'bg.npz'
+    model.save(path)
+    loaded = BackgroundModel.load(path)
+    np.testing.assert_array_equal(loaded.mean, model.mean)
+    np.testing.assert_array_equal(loaded.sigma, model.sigma)
+    np.testing.assert_array_equal(loaded.sigma_floor, [6.0, 3.0, 3.0])
+    assert loaded.num_frames == 5
+    assert not list(tmp_path.glob('*.part*'))
+    np.savez(tmp_path / 'other.npz', x=np.zeros(3))
+    with pytest.raises(ValueError, match='other.npz.*not a background model'):
+        BackgroundModel.load(tmp_path / 'other.npz')
+    with pytest.raises(ValueError, match='background frame 1'):
+        BackgroundModel.from_frames([frames[0], frames[1][:5]])
+    with pytest.raises(ValueError, match='sigma_floor'):
+        BackgroundModel.from_frames(frames, sigma_floor=0.0)

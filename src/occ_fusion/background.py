@@ -28,8 +28,9 @@ YUV_OFFSET = np.array([0.0, 128.0, 128.0])
 #: (density divided by |det RGB2YUV|), per YUV unit^3.
 LOG_UNIFORM_YUV = float(-3.0 * np.log(256.0) - np.log(abs(np.linalg.det(RGB2YUV))))
 
-#: Default floor (Y, U, V), 8-bit units; chosen by measurement (``python -m occ_fusion.tune``).
-DEFAULT_SIGMA_FLOOR = (6.0, 6.0, 6.0)
+#: Default floor (Y, U, V), 8-bit units; chosen by measurement (``python -m occ_fusion.tune``:
+#: best of Y in 4, 6, 10, 16, 24 x U, V in 3, 4, 6 for both the fusion and the visual hull).
+DEFAULT_SIGMA_FLOOR = (6.0, 3.0, 3.0)
 
 
 def check_sigma_floor(sigma_floor) -> np.ndarray:

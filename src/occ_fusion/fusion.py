@@ -68,9 +68,15 @@ _LOGIT_CLIP = 60.0
 class FusionParams:
     """Sensor-model parameters of eqs. 1-8.
 
-    The defaults were chosen by measurement on the synthetic clean and hard sequences
-    (``occ-mocap bench-fusion --sweep``; see the README): they maximise the hard sequence's IoU
-    with the clean one's within 1 %.
+    The defaults were chosen by measurement (``python -m occ_fusion.tune``, 2 x 4 frames of
+    synthetic clean and hard sequences of a motion the benchmark does not use, 8 cameras, 2 cm):
+    the best mean IoU of 96 settings x 15 sigma floors was 0.701 (clean 0.856, hard 0.545); these
+    values, a refinement of it, give 0.703 (0.858, 0.549) and are one of the few that also work
+    with 4 cameras. In words: a detection is weak evidence (``log f1/f0 = 0.63``), a miss strong
+    evidence (``log (1-f0)/(1-f1) = 3.9``), and the prior ``logit 0.2 = -1.4`` then asks every
+    camera that sees a voxel to agree, softly (a pixel of uncertain colour counts in part), for
+    4 to 8 cameras. The window ``k = 1``: at 2 cm a voxel covers about one pixel in these rigs,
+    and wider windows dilate thin limbs (k = 3 lost 0.02-0.04 IoU in every setting).
 
     Parameters
     ----------
@@ -90,12 +96,12 @@ class FusionParams:
         Voxel prior ``p(G=1)`` in eq. 1 (the paper's tau; 0.5 makes eq. 1 exactly as printed).
     """
 
-    P_D: float = 0.9
-    P_FA: float = 0.05
-    p_S: float = 0.9
-    p_R: float = 0.1
-    k: int = 3
-    prior: float = 0.1
+    P_D: float = 0.995
+    P_FA: float = 0.5
+    p_S: float = 0.99
+    p_R: float = 0.05
+    k: int = 1
+    prior: float = 0.2
 
     def __post_init__(self):
         for name in ('P_D', 'P_FA', 'p_S', 'p_R'):

@@ -23,8 +23,9 @@ from occ_fusion.lookup import VoxelLookup
 from occ_msgs_py.camera import CameraModel
 
 #: Default threshold on the squared Mahalanobis distance (3 degrees of freedom); chosen by
-#: measurement on the synthetic sequences like the fusion's parameters (``bench-fusion --sweep``).
-DEFAULT_THRESHOLD = 16.0
+#: measurement on the synthetic sequences like the fusion's parameters (``python -m
+#: occ_fusion.tune``: best of 9, 16, 25 with the best sigma floor, IoU clean 0.858, hard 0.533).
+DEFAULT_THRESHOLD = 9.0
 
 
 def threshold_silhouette(image, background: BackgroundModel,
