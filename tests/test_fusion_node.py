@@ -108,7 +108,7 @@ class Harness:
         from rclpy.executors import SingleThreadedExecutor
         from sensor_msgs.msg import CameraInfo, Image, PointCloud2
 
-        from occ_fusion.node import OCCUPANCY_GRID_INFO_TOPIC, FusionNode
+        from occ_fusion.node import FusionNode
         from occ_msgs_py import topics
         from occ_msgs_py.node_util import latched_qos, reliable_qos
 
@@ -129,7 +129,7 @@ class Harness:
                                         self.grids.append, reliable_qos(50))
         self.feeder.create_subscription(DiagnosticArray, topics.FUSION_DIAGNOSTICS_TOPIC,
                                         self.diags.append, reliable_qos(50))
-        self.feeder.create_subscription(MapMetaData, OCCUPANCY_GRID_INFO_TOPIC,
+        self.feeder.create_subscription(MapMetaData, topics.OCCUPANCY_GRID_INFO_TOPIC,
                                         self.infos.append, latched_qos())
         self.executor = SingleThreadedExecutor(context=context)
         self.executor.add_node(self.node)

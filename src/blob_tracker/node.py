@@ -67,7 +67,7 @@ import numpy as np
 from occ_msgs_py import topics
 
 #: Topic of the model description; beside the other tracker outputs (see the module docstring).
-SKELETON_MODEL_TOPIC = '/skeleton/model'
+SKELETON_MODEL_TOPIC = topics.SKELETON_MODEL_TOPIC
 STATUS_NAME = 'blob_tracker: tracking'
 _BLOB_COLOURS = np.array([
     (0.90, 0.30, 0.30), (0.30, 0.70, 0.30), (0.30, 0.45, 0.90), (0.90, 0.75, 0.20),

@@ -63,6 +63,7 @@ from pathlib import Path
 import numpy as np
 
 from occ_msgs_py import topics
+from occ_msgs_py.dds import FASTDDS_PROFILE, PROFILE_ENV
 
 BIN = Path(sys.executable).parent
 REPO_CONFIG = Path(__file__).resolve().parents[2] / 'config' / 'occ_mocap.yaml'
@@ -70,37 +71,6 @@ NODE_COMMANDS = ('occ-fusion', 'blob-tracker')
 LOG_TAIL_LINES = 25
 
 
-#: Fast DDS profile of the offline run: a shared-memory transport whose segment holds a whole
-#: frame set. The fusion node reads images best effort; with Fast DDS's default 512 KB segment a
-#: 780x582 RGB image (1.4 MB) goes out as UDP fragments, and a burst of eight of them overflows
-#: the socket buffer: images are lost and their frames never fused. A 64 MB segment keeps every
-#: same-host sample in shared memory (measured: 0 of 80 images lost, against most frames lost
-#: with the default transports). UDP stays for discovery.
-FASTDDS_PROFILE = """<?xml version="1.0" encoding="UTF-8" ?>
-<profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
-  <transport_descriptors>
-    <transport_descriptor>
-      <transport_id>occ_mocap_shm</transport_id>
-      <type>SHM</type>
-      <segment_size>67108864</segment_size>
-    </transport_descriptor>
-    <transport_descriptor>
-      <transport_id>occ_mocap_udp</transport_id>
-      <type>UDPv4</type>
-    </transport_descriptor>
-  </transport_descriptors>
-  <participant profile_name="occ_mocap_offline" is_default_profile="true">
-    <rtps>
-      <userTransports>
-        <transport_id>occ_mocap_shm</transport_id>
-        <transport_id>occ_mocap_udp</transport_id>
-      </userTransports>
-      <useBuiltinTransports>false</useBuiltinTransports>
-    </rtps>
-  </participant>
-</profiles>
-"""
-PROFILE_ENV = 'FASTRTPS_DEFAULT_PROFILES_FILE'
 
 
 class RunError(RuntimeError):

@@ -45,8 +45,8 @@ OUTPUT_TOPICS = {
 }
 GRID_TOPICS = {topics.OCCUPANCY_GRID_TOPIC: 'sensor_msgs/msg/PointCloud2'}
 #: Latched topics (transient local): recorded with a matching QoS so late joining works.
-LATCHED_TOPICS = {'/skeleton/model': 'std_msgs/msg/String',
-                  '/occupancy/grid_info': 'nav_msgs/msg/MapMetaData'}
+LATCHED_TOPICS = {topics.SKELETON_MODEL_TOPIC: 'std_msgs/msg/String',
+                  topics.OCCUPANCY_GRID_INFO_TOPIC: 'nav_msgs/msg/MapMetaData'}
 
 
 class McapFile:

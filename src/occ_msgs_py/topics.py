@@ -47,6 +47,10 @@ JOINT_STATES_TOPIC = '/joint_states'
 SKELETON_MARKERS_TOPIC = '/skeleton/markers'
 KEYPOINTS_TOPIC = '/skeleton/keypoints'
 TRACKER_DIAGNOSTICS_TOPIC = '/skeleton/diagnostics'
+# The skeleton model in use (std_msgs/String holding the model YAML), latched: automatic
+# initialisation estimates the subject's bone lengths, and rebuilding keypoints from
+# /joint_states needs them.
+SKELETON_MODEL_TOPIC = '/skeleton/model'
 
 # The 15 keypoints, in this order everywhere (ground truth TRC, tracker output, evaluation).
 KEYPOINT_NAMES = (
