@@ -4,11 +4,16 @@
    ``--motion`` names another file;
 2. synthesises an eight-camera sequence with ground truth from it (``occ-synth``);
 3. converts it to a bag (``occ-replay convert``);
-4. replays the bag onto ROS topics while a probe counts the images arriving on every camera
-   topic.
+4. runs the pipeline on it (``occ-mocap run``: occ-fusion and blob-tracker as processes, the
+   bag replayed paced, every output recorded to ``output.mcap``, ``keypoints.trc``,
+   ``summary.json``);
+5. evaluates the result against the ground truth (``occ-mocap eval``: MPJPE, PCK, a plot);
+6. prints MPJPE and frames per second and where the outputs are.
 
-Generated files are kept under ``--out`` (default ``bags/``) and reused on the next run; pass
-``--fresh`` to regenerate. Every step is the same console script a user would run.
+``--probe-only`` replaces steps 4-6 by a replay during which a probe counts the images arriving on
+every camera topic (the transport check of the foundation). Generated files are kept under
+``--out`` (default ``bags/``) and reused on the next run; pass ``--fresh`` to regenerate. Every
+step is the same console script a user would run.
 """
 
 from __future__ import annotations
@@ -101,6 +106,28 @@ def probe_playback(bag_dir: Path, cameras: int, timeout: float = 120.0) -> dict[
     return counts
 
 
+def run_pipeline(bag_dir: Path, seq_dir: Path, out_dir: Path) -> int:
+    """``occ-mocap run`` then ``occ-mocap eval``; print the headline figures."""
+    import json
+
+    _run([_tool('occ-mocap'), 'run', bag_dir, '--out', out_dir])
+    result = subprocess.run([_tool('occ-mocap'), 'eval', str(out_dir), str(seq_dir), '--json'],
+                            check=True, capture_output=True, text=True)
+    ev = json.loads(result.stdout)
+    summary = json.loads((out_dir / 'summary.json').read_text())
+    print('\n== occ-mocap demo ==')
+    print(f'frames:            {summary["frames_out"]} of {summary["frames_in"]} with a pose, '
+          f'{ev["lost_frames"] * 100:.0f} % lost')
+    print(f'MPJPE:             {ev["mpjpe_mm"]:.1f} mm over the 15 keypoints '
+          f'(PCK@50 mm {ev["pck50"]:.2f}, PCK@100 mm {ev["pck100"]:.2f})')
+    print(f'speed:             {summary["fps"]:.2f} frames per second end to end '
+          f'(latency p50 {summary["latency_ms_p50"]} ms)')
+    print(f'outputs:           {out_dir}/output.mcap (open in Foxglove), keypoints.trc, '
+          f'summary.json, {Path(ev["plot"]).name}')
+    print(f'sequence + truth:  {seq_dir}')
+    return 0
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog='occ-mocap demo', description=__doc__.split('\n')[0])
     parser.add_argument('--out', type=Path, default=Path('bags'))
@@ -110,6 +137,8 @@ def main(argv=None) -> int:
                         help='BVH file (default: the embedded procedural walk)')
     parser.add_argument('--preset', choices=('clean', 'hard'), default='clean')
     parser.add_argument('--fresh', action='store_true', help='regenerate sequence and bag')
+    parser.add_argument('--probe-only', action='store_true',
+                        help='only replay the bag and count the images that arrive')
     args = parser.parse_args(argv)
     if args.motion is not None and not args.motion.is_file():
         print(f'occ-mocap demo: --motion {args.motion}: no such file', file=sys.stderr)
@@ -117,6 +146,13 @@ def main(argv=None) -> int:
     seq_dir, bag_dir = prepare(args.out, args.frames, args.cameras, args.motion, args.preset,
                                args.fresh)
     _run([_tool('occ-replay'), 'info', bag_dir])
+    if not args.probe_only:
+        try:
+            return run_pipeline(bag_dir, seq_dir, args.out / 'demo_out')
+        except subprocess.CalledProcessError as exc:
+            print(f'occ-mocap demo: {exc.cmd[0]} failed (exit {exc.returncode})'
+                  + (f': {exc.stderr.strip()}' if exc.stderr else ''), file=sys.stderr)
+            return 1
     counts = probe_playback(bag_dir, args.cameras)
     from occ_msgs_py.bagio import bag_info
 
