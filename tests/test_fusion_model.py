@@ -204,6 +204,13 @@ def test_missing_camera_equals_rig_without_it():
     part = OccupancyFusion([scene.cameras[0], scene.cameras[2]], grid)
     np.testing.assert_allclose(full.fuse_silhouettes([sils[0], None, sils[2]]),
                                part.fuse_silhouettes([sils[0], sils[2]]), atol=1e-6)
+    # bool, uint8 0/255 and float 0/1 silhouettes are the same evidence
+    as_bool = [s > 0.5 for s in sils]
+    as_u8 = [np.where(s > 0.5, 255, 0).astype(np.uint8) for s in sils]
+    np.testing.assert_allclose(full.fuse_silhouettes(as_bool), full.fuse_silhouettes(sils),
+                               atol=1e-6)
+    np.testing.assert_allclose(full.fuse_silhouettes(as_u8), full.fuse_silhouettes(sils),
+                               atol=1e-6)
 
 
 def test_unseen_voxels_keep_the_prior():

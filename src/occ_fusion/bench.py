@@ -102,14 +102,18 @@ class BenchData:
 
 
 def _timed(fn, items):
-    """Call ``fn`` on each item after one untimed warm-up; return (results, seconds per call)."""
+    """Call ``fn`` on each item after one untimed warm-up.
+
+    Returns (results, mean seconds per call, fastest call in seconds): on a machine shared with
+    other processes the fastest call is the closer estimate of the uncontended speed.
+    """
     fn(items[0])
-    results, total = [], 0.0
+    results, times = [], []
     for item in items:
         t0 = time.perf_counter()
         results.append(fn(item))
-        total += time.perf_counter() - t0
-    return results, total / len(items)
+        times.append(time.perf_counter() - t0)
+    return results, float(np.mean(times)), float(np.min(times))
 
 
 def profile_fusion(fusion: OccupancyFusion, images_per_frame) -> dict:
@@ -142,8 +146,8 @@ def run_bench(data: BenchData, params: FusionParams, threshold: float = 0.5,
         fusion.set_background(i, bg)
         hull.set_background(i, bg)
 
-    probs, t_ours = _timed(lambda ims: fusion.fuse(ims).copy(), data.images)
-    hulls, t_vh = _timed(hull.from_images, data.images)
+    probs, t_ours, t_ours_best = _timed(lambda ims: fusion.fuse(ims).copy(), data.images)
+    hulls, t_vh, _ = _timed(hull.from_images, data.images)
     ideal = [hull.carve([s > 0 for s in sils]) for sils in data.silhouettes]
     profile = profile_fusion(fusion, data.images)
 
@@ -169,6 +173,7 @@ def run_bench(data: BenchData, params: FusionParams, threshold: float = 0.5,
         'threshold': threshold,
         'visual_hull_threshold': vh_threshold,
         'fps': 1.0 / t_ours,
+        'fps_fastest_frame': 1.0 / t_ours_best,
         'reference_fps': 1.0 / t_ref,
         'reference_frames': nref,
         'speedup_vs_reference': t_ref / t_ours,
@@ -192,7 +197,8 @@ def format_table(r: dict) -> str:
         f"{r['image_size'][0]}x{r['image_size'][1]}, {r['voxels']} voxels "
         f"({r['grid']['voxel_size']} m)",
         f"{'method':<28}{'fps':>10}{'IoU':>10}",
-        f"{'occupancy grid (ours)':<28}{r['fps']:>10.1f}{r['iou']:>10.3f}",
+        f"{'occupancy grid (ours)':<28}{r['fps']:>10.1f}{r['iou']:>10.3f}"
+        f"   (fastest frame {r['fps_fastest_frame']:.1f} fps)",
         f"{'reference Algorithm 1':<28}{r['reference_fps']:>10.2f}{'(same)':>10}",
         f"{'binary visual hull':<28}{r['visual_hull_fps']:>10.1f}{r['visual_hull_iou']:>10.3f}",
         f"{'ideal visual hull (true)':<28}{'':>10}{r['ideal_visual_hull_iou']:>10.3f}",
