@@ -22,7 +22,7 @@ occ_fusion:
     input_mode: images             # images (against a background model) or silhouettes (mono8)
     reliable_images: false         # true for offline runs (occ-replay play --reliable): no drops
     background_frames: 20          # empty-scene frames learned per camera
-    background_sigma_floor: [6.0, 6.0, 6.0]  # floor of the background sigma, Y U V (8-bit)
+    background_sigma_floor: [6.0, 3.0, 3.0]  # floor of the background sigma, Y U V (8-bit)
     background_file: ''            # '' = learn; 'bg/{name}.npz' or a directory of <name>.npz
     background_save_dir: ''        # '' = do not save the learned models
     rig_file: ''                   # '' = cameras from CameraInfo (extrinsics in P)
@@ -35,12 +35,13 @@ occ_fusion:
     publish_threshold: 0.5         # /occupancy/points holds the voxels above this
     publish_grid: true             # /occupancy/grid: every voxel, 4 bytes each
     fusion:                        # sensor model, eqs. 1-8 (occ_fusion.fusion.FusionParams)
-      P_D: 0.9                     # detection probability (eq. 5)
-      P_FA: 0.05                   # false-alarm probability (eq. 6)
-      p_S: 0.9                     # p(S=1): a window pixel samples the voxel (eqs. 3-4)
-      p_R: 0.1                     # p(R=1): another object causes the detection (eq. 4)
-      k: 3                         # k x k pixel window of Algorithm 1 (odd)
-      prior: 0.1                   # voxel prior p(G=1) (eq. 1)
+      # Defaults chosen by the sweep in occ_fusion/tune.py (4-8 cameras, clean and hard).
+      P_D: 0.995                   # detection probability (eq. 5)
+      P_FA: 0.5                    # false-alarm probability (eq. 6)
+      p_S: 0.99                    # p(S=1): a window pixel samples the voxel (eqs. 3-4)
+      p_R: 0.05                    # p(R=1): another object causes the detection (eq. 4)
+      k: 1                         # k x k pixel window of Algorithm 1 (odd)
+      prior: 0.2                   # voxel prior p(G=1) (eq. 1)
 
 # blob-tracker: Gaussian blobs + CCD skeleton tracking (blob_tracker/node.py; meanings in
 # blob_tracker/params.py and blob_tracker/tracker.py TrackerParams).

@@ -90,11 +90,17 @@ def context(ros_domain_id):
     rclpy.try_shutdown(context=ctx)
 
 
+CONFIDENT_FUSION = {'fusion.P_D': 0.9, 'fusion.P_FA': 0.05, 'fusion.p_S': 0.9, 'fusion.p_R': 0.1,
+                    'fusion.k': 3, 'fusion.prior': 0.1}
+
+
 def overrides(**extra):
     from rclpy.parameter import Parameter
 
+    # Three cameras see the toy scene: the default sensor model is tuned for 4-8 cameras (a
+    # voxel all three agree on scores only ~0.63), so these tests use a confident one.
     values = {'image_topics': [f'/cam{i}/image_raw' for i in range(3)], 'background_frames': 3,
-              'camera_timeout': 0.25, **GRID, **extra}
+              'camera_timeout': 0.25, **GRID, **CONFIDENT_FUSION, **extra}
     return [Parameter(k, value=v) for k, v in values.items()]
 
 
