@@ -77,7 +77,7 @@ blob_tracker:
       goal_iterations: 10          # Algorithm 2 iterations, at most
       motion_model: false          # damped constant-velocity prediction
       motion_damping: 0.5          # share of the last velocity carried over
-      lost_threshold: 0.6          # fit quality below this is a bad frame
+      lost_threshold: 0.9          # fit quality below this is a bad frame
       lost_frames: 3               # bad frames in a row = lost, re-initialise
       init_repeats: 30             # steps ii-iv on the initialisation frame
       min_person_height_m: 0.8     # m, smaller clusters are not a person
