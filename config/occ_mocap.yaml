@@ -78,7 +78,7 @@ blob_tracker:
       motion_model: false          # damped constant-velocity prediction
       motion_damping: 0.5          # share of the last velocity carried over
       lost_threshold: 0.9          # fit quality below this is a bad frame
-      lost_frames: 3               # bad frames in a row = lost, re-initialise
+      lost_frames: 2               # bad frames in a row = lost, re-initialise
       init_repeats: 30             # steps ii-iv on the initialisation frame
       min_person_height_m: 0.8     # m, smaller clusters are not a person
       cluster_cell_m: 0.04         # m, connectivity cell for finding the person
