@@ -1,0 +1,55 @@
+"""BVH export of tracked poses: read back with the project's BVH reader, every joint lands where
+forward kinematics puts it, in the world frame, for random poses within the limits."""
+
+import numpy as np
+import pytest
+
+from occ_msgs_py.bvh import read_bvh
+from skeleton_ik.bvh_export import write_skeleton_bvh
+from skeleton_ik.fk import forward_kinematics
+from skeleton_ik.model import load_model
+from skeleton_ik.pose import Pose
+
+
+def random_poses(model, count, rng):
+    lo, hi = np.asarray(model.limits).T
+    poses = []
+    for _ in range(count):
+        angles = rng.uniform(lo, hi)
+        rotvec = rng.normal(scale=0.6, size=3)
+        poses.append(Pose.for_model(model, root_translation=rng.uniform(-1, 1, 3) + [0, 0, 1],
+                                    root_rotation=rotvec, angles=angles))
+    return poses
+
+
+def test_bvh_round_trip_puts_every_joint_where_fk_does(tmp_path):
+    rng = np.random.default_rng(11)
+    model = load_model().scaled(1.68)
+    poses = random_poses(model, 6, rng)
+    path = write_skeleton_bvh(tmp_path / 'track.bvh', model, poses, fps=25.0)
+    bvh = read_bvh(path)
+    assert bvh.num_frames == 6 and abs(bvh.fps - 25.0) < 1e-6
+    positions = bvh.global_positions()  # world frame, z up
+    names = bvh.joint_names
+    for f, pose in enumerate(poses):
+        fk = forward_kinematics(model, pose)
+        for i, name in enumerate(model.frame_names):
+            # BVH joints sit at the pivots; end sites at the ends of leaf bones
+            np.testing.assert_allclose(positions[f, names.index(name)], fk.pivot_positions[i],
+                                       atol=2e-5, err_msg=f'frame {f} joint {name}')
+            if name + '_End' in names:
+                np.testing.assert_allclose(positions[f, names.index(name + '_End')],
+                                           fk.joint_positions[i], atol=2e-5)
+
+
+def test_missing_frames_repeat_the_last_pose_and_bad_input(tmp_path):
+    model = load_model()
+    pose = random_poses(model, 1, np.random.default_rng(2))[0]
+    path = write_skeleton_bvh(tmp_path / 'gap.bvh', model, [None, pose, None], fps=30.0)
+    p = read_bvh(path).global_positions()
+    np.testing.assert_allclose(p[2], p[1], atol=1e-6)
+    with pytest.raises(ValueError, match='no poses'):
+        write_skeleton_bvh(tmp_path / 'x.bvh', model, [], fps=30.0)
+    with pytest.raises(ValueError, match='fps'):
+        write_skeleton_bvh(tmp_path / 'x.bvh', model, [pose], fps=0.0)
+    assert not (tmp_path / 'x.bvh').exists()
