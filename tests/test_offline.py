@@ -102,6 +102,12 @@ def test_run_writes_every_output_for_every_frame(tiny_bag, tmp_path, ros_domain_
     np.testing.assert_allclose(trc.times, gt.times, atol=1e-6)
     rows = (out / 'frames.csv').read_text().splitlines()
     assert len(rows) == FRAMES + 1
+    # skeleton.bvh exactly when some frame had a pose (a tiny rig may never find the person;
+    # the run then says so)
+    if any(r.split(',')[5] == '1' for r in rows[1:]):
+        assert (out / 'skeleton.bvh').is_file()
+    else:
+        assert 'skeleton.bvh not written' in printed.err
     assert not list(out.glob('*.part'))
 
 
@@ -122,3 +128,39 @@ def test_run_reports_a_node_that_dies(tiny_bag, tmp_path, ros_domain_id, capsys)
     err = capsys.readouterr().err
     assert 'blob-tracker exited' in err and 'e_step' in err
     assert not (tmp_path / 'out' / 'output.mcap').exists()
+
+
+def test_skeleton_motion_is_rebuilt_from_joint_states(tmp_path):
+    """skeleton.bvh comes from the recorded /joint_states and /skeleton/model: its joints are
+    where forward kinematics of the published poses puts them; frames without a pose hold."""
+    from types import SimpleNamespace
+
+    from blob_tracker.joint_state import pose_to_joint_state
+    from blob_tracker.node import model_yaml
+    from blob_tracker.offline import write_skeleton_motion
+    from occ_msgs_py.bvh import read_bvh
+    from skeleton_ik.fk import forward_kinematics
+    from skeleton_ik.model import load_model
+    from skeleton_ik.pose import Pose
+
+    model = load_model().scaled(1.6)
+    rng = np.random.default_rng(5)
+    lo, hi = np.asarray(model.limits).T
+    poses = [Pose.for_model(model, root_translation=[0.1 * i, 0.0, 0.9],
+                            root_rotation=[0.0, 0.0, 0.3 * i], angles=rng.uniform(lo, hi) * 0.5)
+             for i in range(3)]
+    stamps = [1_000, 2_000, 3_000, 4_000]
+    states = {s: pose_to_joint_state(p, model) for s, p in zip(stamps, poses, strict=False)}
+    states[4_000] = ([], [])  # the last frame had no pose
+    recorder = SimpleNamespace(model_yaml=model_yaml(model), joint_states=states,
+                               joint_has_pose={s: bool(v[1]) for s, v in states.items()})
+    path = write_skeleton_motion(tmp_path / 'skeleton.bvh', stamps, recorder, 25.0)
+    bvh = read_bvh(path)
+    assert bvh.num_frames == 4
+    joints = bvh.global_positions()
+    wrist = bvh.joint_names.index('l_elbow_flexion_End')
+    for f, pose in enumerate(poses):
+        np.testing.assert_allclose(joints[f, wrist],
+                                   forward_kinematics(model, pose).position('l_elbow_flexion'),
+                                   atol=1e-4)
+    np.testing.assert_allclose(joints[3], joints[2], atol=1e-6)

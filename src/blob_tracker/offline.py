@@ -13,7 +13,8 @@
     4. waits for the last frame's output, stops the nodes (SIGINT, then waits), and writes
        ``OUT_DIR/keypoints.trc`` (the 15 keypoints per capture frame, m, one row per capture
        frame of the bag, empty fields where there was no pose), ``OUT_DIR/frames.csv`` (per
-       frame: stamp, tracker state, fit quality, latency) and ``OUT_DIR/summary.json``.
+       frame: stamp, tracker state, fit quality, latency), ``OUT_DIR/skeleton.bvh`` (the tracked
+       skeleton for Blender, :mod:`skeleton_ik.bvh_export`) and ``OUT_DIR/summary.json``.
     Progress goes to stderr. A node that dies is an error showing its last log lines. Every
     process runs with the Fast DDS profile :data:`FASTDDS_PROFILE` (large shared-memory
     segments, so best-effort full-size images are not lost; ``--no-dds-profile`` to skip), and
@@ -343,6 +344,28 @@ def read_frames_csv(path: Path) -> list[dict]:
     return rows
 
 
+def write_skeleton_motion(path: Path, stamps, recorder, fps: float) -> Path | None:
+    """The tracked skeleton as BVH (for Blender), rebuilt from the recorded /joint_states with
+    the subject model the tracker published on /skeleton/model. Frames without a pose hold the
+    previous one (BVH has no missing frames; frames.csv says which they are)."""
+    import yaml
+
+    from blob_tracker.joint_state import joint_state_to_pose
+    from skeleton_ik.bvh_export import write_skeleton_bvh
+    from skeleton_ik.model import model_from_dict
+
+    if recorder.model_yaml is None or not any(recorder.joint_has_pose.values()):
+        log(f'no pose (or no skeleton model on {topics.SKELETON_MODEL_TOPIC}) received: '
+            f'{path.name} not written')
+        return None
+    model = model_from_dict(yaml.safe_load(recorder.model_yaml), source='/skeleton/model')
+    poses = []
+    for s in stamps:
+        names, positions = recorder.joint_states.get(s, ([], []))
+        poses.append(joint_state_to_pose(names, positions, model) if positions else None)
+    return write_skeleton_bvh(path, model, poses, fps)
+
+
 def write_outputs(out_dir: Path, stamps, recorder, wall_s: float, pace) -> dict:
     from occ_msgs_py.trc import write_trc
 
@@ -352,6 +375,7 @@ def write_outputs(out_dir: Path, stamps, recorder, wall_s: float, pace) -> dict:
     write_trc(out_dir / 'keypoints.trc', positions, topics.KEYPOINT_NAMES,
               data_rate=1.0 / period, times=[r['time_s'] for r in rows])
     write_frames_csv(out_dir / 'frames.csv', rows)
+    write_skeleton_motion(out_dir / 'skeleton.bvh', stamps, recorder, 1.0 / period)
     summary = summarise(stamps, recorder, rows, wall_s, pace)
     _write_atomic(out_dir / 'summary.json', json.dumps(summary, indent=2) + '\n')
     return summary

@@ -153,6 +153,8 @@ class OutputRecorder:
         self.clock_wall_ns: dict[int, int] = {}
         self.joint_wall_ns: dict[int, int] = {}
         self.joint_has_pose: dict[int, bool] = {}
+        self.joint_states: dict[int, tuple[list[str], list[float]]] = {}
+        self.model_yaml: str | None = None
         self.keypoints: dict = {}
         self.tracker_diag: dict[int, dict] = {}
         self.fusion_diag: dict[int, dict] = {}
@@ -205,8 +207,11 @@ class OutputRecorder:
         if topic == topics.JOINT_STATES_TOPIC:
             self.joint_wall_ns.setdefault(stamp, wall)
             self.joint_has_pose[stamp] = len(msg.position) > 0
+            self.joint_states[stamp] = (list(msg.name), list(msg.position))
             self.first_wall_ns = self.first_wall_ns or wall
             self.last_wall_ns = wall
+        elif topic == topics.SKELETON_MODEL_TOPIC:
+            self.model_yaml = msg.data
         elif topic == topics.KEYPOINTS_TOPIC:
             from blob_tracker.node import keypoints_from_message
 
