@@ -423,6 +423,10 @@ def run(bag_dir, out_dir, params_file=None, timeout: float = 3600.0, pace_timeou
     logs.mkdir(exist_ok=True)
     log(f'{bag_dir}: {len(stamps)} capture frames on {image_topic}; outputs in {out_dir}')
     env = dict(os.environ)
+    # The fusion and tracker processes run side by side: numba's parallel loops with a thread per
+    # core then wait on each other (measured on the 2-core demo: fusion p50 179 ms with 2
+    # threads, 50 ms with 1). One thread each, unless the user says otherwise.
+    env.setdefault('NUMBA_NUM_THREADS', '1')
     if dds_profile and PROFILE_ENV not in env:
         profile = logs / 'fastdds_profile.xml'
         _write_atomic(profile, FASTDDS_PROFILE)
