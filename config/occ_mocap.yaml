@@ -42,6 +42,11 @@ occ_fusion:
       p_R: 0.05                    # p(R=1): another object causes the detection (eq. 4)
       k: 1                         # k x k pixel window of Algorithm 1 (odd)
       prior: 0.2                   # voxel prior p(G=1) (eq. 1)
+      # Beyond the paper: below shadow_height (m) the background may be darker/brighter by a
+      # factor in [shadow_alpha_min, shadow_alpha_max] (cast shadows); 0.0 = eq. 8 everywhere.
+      shadow_height: 0.1
+      shadow_alpha_min: 0.5
+      shadow_alpha_max: 1.1
 
 # blob-tracker: Gaussian blobs + CCD skeleton tracking (blob_tracker/node.py; meanings in
 # blob_tracker/params.py and blob_tracker/tracker.py TrackerParams).

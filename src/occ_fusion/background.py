@@ -9,6 +9,25 @@ sigma and look like foreground.
 Colour space: BT.601 YUV on 0..255 RGB, ``Y = 0.299 R + 0.587 G + 0.114 B``,
 ``U = 0.492 (B - Y) + 128``, ``V = 0.877 (R - Y) + 128``, a linear map computed in float32 (no
 8-bit rounding), so the fast fusion and the reference see exactly the same numbers.
+
+Beyond the paper: a shadow- and illumination-tolerant background density
+------------------------------------------------------------------------
+Eq. 8 is a Gaussian around one colour ``mu``. A cast shadow or a change of illumination scales
+the light the background reflects: in RGB the pixel becomes ``alpha * rgb`` (the brightness
+distortion of Horprasert, Harwood and Davis, "A statistical approach for real-time robust
+background subtraction and shadow detection", ICCV FRAME-RATE workshop 1999), which in this YUV
+is ``o + alpha (mu - o)`` with ``o = (0, 128, 128)``. :meth:`BackgroundModel.log_density_shadow`
+marginalises eq. 8 over ``alpha`` uniform on ``[alpha_min, alpha_max]``; in whitened
+coordinates ``z = (I - o) / sigma``, ``m = (mu - o) / sigma`` the integral is closed-form::
+
+    p(I | F=0) = (2 pi)^-1 / (prod sigma) / (|m| (alpha_max - alpha_min))
+                 * exp(-d_perp^2 / 2) * [Phi(b) - Phi(a)]
+    alpha* = z.m / |m|^2,  d_perp^2 = |z|^2 - |m|^2 alpha*^2,
+    a = |m| (alpha_min - alpha*),  b = |m| (alpha_max - alpha*)
+
+(``Phi`` the standard normal CDF): a colour on the segment of darker/brighter versions of the
+background keeps the chromatic part of eq. 8 (``d_perp``) and pays only the spread of the
+brightness range. ``alpha_min = alpha_max = 1`` is eq. 8 exactly.
 """
 
 from __future__ import annotations
@@ -17,6 +36,7 @@ import os
 from pathlib import Path
 
 import numpy as np
+from scipy.special import log_ndtr
 
 #: RGB (0..255) -> YUV, rows Y, U, V (BT.601, analogue scaling), applied as ``yuv = rgb @ M.T + o``.
 RGB2YUV = np.array([[0.299, 0.587, 0.114],
@@ -31,6 +51,31 @@ LOG_UNIFORM_YUV = float(-3.0 * np.log(256.0) - np.log(abs(np.linalg.det(RGB2YUV)
 #: Default floor (Y, U, V), 8-bit units; chosen by measurement (``python -m occ_fusion.tune``:
 #: best of Y in 4, 6, 10, 16, 24 x U, V in 3, 4, 6 for both the fusion and the visual hull).
 DEFAULT_SIGMA_FLOOR = (6.0, 3.0, 3.0)
+
+
+def check_alpha_range(alpha_min, alpha_max) -> tuple[float, float]:
+    """``(alpha_min, alpha_max)`` as floats; ValueError unless ``0 < alpha_min <= alpha_max``."""
+    lo, hi = float(alpha_min), float(alpha_max)
+    if not (np.isfinite(lo) and np.isfinite(hi) and 0.0 < lo <= hi):
+        raise ValueError(f'brightness range must satisfy 0 < alpha_min <= alpha_max, '
+                         f'got alpha_min={alpha_min!r}, alpha_max={alpha_max!r}')
+    return lo, hi
+
+
+def log_normal_cdf_diff(a, b) -> np.ndarray:
+    """``log(Phi(b) - Phi(a))`` for ``a <= b``, accurate in both tails (float64).
+
+    Where ``a + b > 0`` it uses ``Phi(b) - Phi(a) = Phi(-a) - Phi(-b)``, so the larger term is
+    never within rounding of 1.
+    """
+    a = np.asarray(a, dtype=np.float64)
+    b = np.asarray(b, dtype=np.float64)
+    flip = (a + b) > 0
+    hi = np.where(flip, -a, b)
+    lo = np.where(flip, -b, a)
+    lhi = log_ndtr(hi)
+    with np.errstate(divide='ignore'):
+        return lhi + np.log1p(-np.exp(np.minimum(log_ndtr(lo) - lhi, 0.0)))
 
 
 def check_sigma_floor(sigma_floor) -> np.ndarray:
@@ -155,6 +200,48 @@ class BackgroundModel:
         z = (np.asarray(yuv, dtype=np.float64) - self.mean) / self.sigma
         return (-0.5 * np.sum(z * z, axis=-1) - np.sum(np.log(self.sigma.astype(np.float64)), -1)
                 - 1.5 * np.log(2.0 * np.pi))
+
+    def log_density_shadow(self, yuv, alpha_min: float, alpha_max: float) -> np.ndarray:
+        """Eq. 8 marginalised over a brightness factor, shape (H, W) (see the module docstring).
+
+        .. math::
+            p(I \\mid F=0) = \\frac{1}{\\alpha_{max} - \\alpha_{min}}
+            \\int_{\\alpha_{min}}^{\\alpha_{max}}
+            \\mathcal{N}(I \\mid o + \\alpha (\\mu - o), \\sigma)\\, d\\alpha
+
+        Parameters
+        ----------
+        yuv : array-like, shape (H, W, 3)
+        alpha_min, alpha_max : float
+            Range of the factor on the background's RGB (``0 < alpha_min <= alpha_max``;
+            shadow darkening below 1, brighter illumination above). Equal values: eq. 8 with the
+            mean ``o + alpha (mu - o)``.
+
+        Returns
+        -------
+        ndarray, shape (H, W), float64
+            ``log p(I | F=0)`` per pixel (a density over YUV).
+        """
+        lo, hi = check_alpha_range(alpha_min, alpha_max)
+        sigma = self.sigma.astype(np.float64)
+        z = (np.asarray(yuv, dtype=np.float64) - YUV_OFFSET) / sigma
+        m = (self.mean.astype(np.float64) - YUV_OFFSET) / sigma
+        log_norm = -np.sum(np.log(sigma), axis=-1)
+        if hi == lo:
+            r = z - lo * m
+            return -0.5 * np.sum(r * r, -1) + log_norm - 1.5 * np.log(2.0 * np.pi)
+        m_norm = np.maximum(np.sqrt(np.sum(m * m, axis=-1)), 1e-12)
+        along = np.sum(z * m, axis=-1) / m_norm          # |m| alpha*
+        d_perp2 = np.maximum(np.sum(z * z, axis=-1) - along * along, 0.0)
+        a = lo * m_norm - along
+        b = hi * m_norm - along
+        width = m_norm * (hi - lo)
+        # Phi(b) - Phi(a) -> width * phi((a + b) / 2) as width -> 0 (a black background pixel)
+        small = width < 1e-6
+        with np.errstate(divide='ignore', invalid='ignore'):
+            cdf = np.where(small, -0.5 * np.log(2.0 * np.pi) - 0.125 * (a + b) ** 2,
+                           log_normal_cdf_diff(a, b) - np.log(np.where(small, 1.0, width)))
+        return -np.log(2.0 * np.pi) + log_norm - 0.5 * d_perp2 + cdf
 
     def squared_distance(self, yuv) -> np.ndarray:
         """Squared Mahalanobis distance to the mean, shape (H, W)."""

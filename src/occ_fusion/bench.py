@@ -125,13 +125,16 @@ def profile_fusion(fusion: OccupancyFusion, images_per_frame) -> dict:
         for i, image in enumerate(images):
             t0 = time.perf_counter()
             d = fusion.pixel_log_ratios(i, image)
+            ds = fusion.shadow_log_ratios(i, image) if fusion.shadow_layers else None
             t1 = time.perf_counter()
             fusion._window_into_buffer(i, d)
+            if ds is not None and ds.size:
+                fusion._window_into_buffer(i, ds, shadow=True)
             t2 = time.perf_counter()
             stages['pixel_terms_ms'] += t1 - t0
             stages['window_sums_ms'] += t2 - t1
         t0 = time.perf_counter()
-        fusion._fuse_buffer(active)
+        fusion._fuse_buffer(active, shadow=True)
         stages['gather_sigmoid_ms'] += time.perf_counter() - t0
     n = len(images_per_frame)
     return {k: 1e3 * v / n for k, v in stages.items()}

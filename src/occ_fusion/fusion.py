@@ -37,6 +37,22 @@ and ``d_p^i`` depends only on the pixel, not on the voxel. So per frame the work
    (:class:`occ_fusion.lookup.VoxelLookup`, -1 where a camera does not see the voxel, which then
    carries no evidence from it), a sum over cameras and a sigmoid (numba, parallel over voxels).
 
+Beyond the paper: cast shadows near the floor (``shadow_height``)
+-----------------------------------------------------------------
+With eq. 8 a floor pixel in the person's cast shadow is far from its background colour, so every
+camera reports a silhouette there; the cameras agree only at the shadow itself, on the floor, and
+the grid grows phantom volume in the voxels just above it (on the hard synthetic preset, three
+quarters of the false positives lie below 10 cm). For voxels whose centre lies below
+``shadow_height`` (m) the background hypothesis ``F=0`` therefore also allows the background
+under a change of brightness: eq. 8 marginalised over a factor ``alpha`` uniform on
+``[shadow_alpha_min, shadow_alpha_max]`` (:meth:`BackgroundModel.log_density_shadow`, after
+Horprasert et al.'s brightness distortion). Higher voxels keep eq. 8: a shadow there cannot make
+the cameras agree, and brightness is what separates a person dressed close to the background's
+chromaticity from it (using the shadow-tolerant term everywhere lost 0.1-0.2 IoU to camouflage).
+This keeps the speed design: both terms are per-pixel, computed once per image into two blocks of
+the buffer, and the gather reads the second block for the lowest voxel layers.
+``shadow_height = 0`` is the paper's model exactly.
+
 Silhouette front end
 --------------------
 Data that ships silhouettes instead of background frames (the 4D Repository, GrImage) gives a
@@ -55,7 +71,14 @@ import cv2
 import numba
 import numpy as np
 
-from occ_fusion.background import LOG_UNIFORM_YUV, RGB2YUV, YUV_OFFSET, BackgroundModel, check_rgb
+from occ_fusion.background import (
+    LOG_UNIFORM_YUV,
+    RGB2YUV,
+    YUV_OFFSET,
+    BackgroundModel,
+    check_alpha_range,
+    check_rgb,
+)
 from occ_fusion.grid import GridSpec
 from occ_fusion.lookup import VoxelLookup
 from occ_msgs_py.camera import CameraModel
@@ -94,6 +117,14 @@ class FusionParams:
         Side of the pixel window of Algorithm 1 (odd, >= 1).
     prior : float
         Voxel prior ``p(G=1)`` in eq. 1 (the paper's tau; 0.5 makes eq. 1 exactly as printed).
+    shadow_height : float
+        m. Voxels whose centre is below this height use the shadow-tolerant background term
+        (module docstring; beyond the paper); 0 = eq. 8 everywhere, as in the paper. Images
+        front end only (a silhouette already says what it says).
+    shadow_alpha_min, shadow_alpha_max : float
+        Range of the brightness factor on the background's RGB that the shadow-tolerant term
+        allows (0 < min <= max): a full shadow darkening the floor by 45 % is 0.55, an
+        illumination drift of +-6 % is 0.94-1.06.
     """
 
     P_D: float = 0.995
@@ -102,8 +133,20 @@ class FusionParams:
     p_R: float = 0.05
     k: int = 1
     prior: float = 0.2
+    shadow_height: float = 0.1
+    shadow_alpha_min: float = 0.5
+    shadow_alpha_max: float = 1.1
 
     def __post_init__(self):
+        if not (isinstance(self.shadow_height, (int, float)) and math.isfinite(self.shadow_height)
+                and self.shadow_height >= 0.0):
+            raise ValueError(f'FusionParams.shadow_height must be >= 0 (m), '
+                             f'got {self.shadow_height!r}')
+        try:
+            check_alpha_range(self.shadow_alpha_min, self.shadow_alpha_max)
+        except (TypeError, ValueError):
+            raise ValueError(f'FusionParams.shadow_alpha_min/max must satisfy 0 < min <= max, got '
+                             f'{self.shadow_alpha_min!r}, {self.shadow_alpha_max!r}') from None
         for name in ('P_D', 'P_FA', 'p_S', 'p_R'):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and 0.0 <= value <= 1.0):
@@ -232,6 +275,48 @@ def _image_logit(rgb, mean, inv_sigma, log_const, m, o, r0, c0, out):
             out[rr, cc] = log_const[r, c] + half * (z0 * z0 + z1 * z1 + z2 * z2)
 
 
+@numba.njit(parallel=True, cache=True)
+def _image_logit_shadow(rgb, m_hat, m_norm, inv_sigma, log_const, alpha_lo, alpha_hi, m, r0, c0,
+                        out):
+    """``t = log U(I) - log p_shadow(I | F=0)`` per pixel (eq. 7 and the shadow-tolerant term).
+
+    Whitened coordinates ``z = (I - o) / sigma = (M rgb) / sigma`` (the YUV offset cancels);
+    ``m_hat``, ``m_norm``: direction and length of ``(mu - o) / sigma``; ``log_const = log U +
+    log 2 pi + sum log sigma``. Float64 with erfc for ``log(Phi(b) - Phi(a))``, on the side of
+    the tails where it is accurate (see :func:`occ_fusion.background.log_normal_cdf_diff`).
+    """
+    h, w = out.shape
+    rs2 = 1.0 / math.sqrt(2.0)
+    half_log_2pi = 0.5 * math.log(2.0 * math.pi)
+    span = alpha_hi - alpha_lo
+    for rr in numba.prange(h):
+        r = rr + r0
+        for cc in range(w):
+            c = cc + c0
+            red = np.float64(rgb[r, c, 0])
+            green = np.float64(rgb[r, c, 1])
+            blue = np.float64(rgb[r, c, 2])
+            z0 = (m[0, 0] * red + m[0, 1] * green + m[0, 2] * blue) * inv_sigma[r, c, 0]
+            z1 = (m[1, 0] * red + m[1, 1] * green + m[1, 2] * blue) * inv_sigma[r, c, 1]
+            z2 = (m[2, 0] * red + m[2, 1] * green + m[2, 2] * blue) * inv_sigma[r, c, 2]
+            along = z0 * m_hat[r, c, 0] + z1 * m_hat[r, c, 1] + z2 * m_hat[r, c, 2]
+            d_perp2 = max(z0 * z0 + z1 * z1 + z2 * z2 - along * along, 0.0)
+            mn = np.float64(m_norm[r, c])
+            a = alpha_lo * mn - along
+            b = alpha_hi * mn - along
+            width = mn * span
+            if width < 1e-6:
+                cdf = -half_log_2pi - 0.125 * (a + b) * (a + b)
+            else:
+                if a + b > 0.0:
+                    lo, hi = -b, -a
+                else:
+                    lo, hi = a, b
+                diff = 0.5 * (math.erfc(-hi * rs2) - math.erfc(-lo * rs2))
+                cdf = math.log(max(diff, 1e-300)) - math.log(width)
+            out[rr, cc] = np.float32(log_const[r, c] + 0.5 * d_perp2 - cdf)
+
+
 @numba.njit(parallel=True, fastmath=True, cache=True)
 def _table_in_place(t, table, t_lo, steps):
     """``t <- d(t)`` by linear interpolation in ``table`` (clamped at both ends)."""
@@ -258,11 +343,14 @@ def _silhouette_log_ratio(s, f1, f0, out):
 
 
 @numba.njit(parallel=True, fastmath=True, cache=True)
-def _gather_sum(flat_index, buffer, active, logit_prior, nx, ny, nz, brick, out):
+def _gather_sum(flat_index, buffer, active, logit_prior, nx, ny, nz, brick, low_layers, shift,
+                out):
     """out[v] = logit_prior + sum over active cameras that see v of buffer[flat_index[v, i]].
 
     Voxels are visited in bricks of ``brick^3``: neighbouring voxels project to neighbouring
     pixels, so a brick's gathers stay in cache (30 % faster than plain C order at 1 M voxels).
+    Voxels of the layers ``iz < low_layers`` read ``shift`` further on (the shadow-tolerant
+    block of the buffer).
     """
     m = flat_index.shape[1]
     bx = (nx + brick - 1) // brick
@@ -277,11 +365,12 @@ def _gather_sum(flat_index, buffer, active, logit_prior, nx, ny, nz, brick, out)
                 base = (ix * ny + iy) * nz
                 for iz in range(z0, min(z0 + brick, nz)):
                     v = base + iz
+                    sh = shift if iz < low_layers else 0
                     acc = np.float32(logit_prior)
                     for i in range(m):
                         j = flat_index[v, i]
                         if j >= 0 and active[i]:
-                            acc += buffer[j]
+                            acc += buffer[j + sh]
                     out[v] = acc
 
 
@@ -299,6 +388,12 @@ _BRICK = 16
 
 
 # -- the fusion ------------------------------------------------------------------------------
+
+def shadow_layers(grid: GridSpec, params: FusionParams) -> int:
+    """Number of voxel layers ``iz`` whose centre lies below ``params.shadow_height`` (m)."""
+    zs = grid.axis_centers()[2]
+    return int(np.count_nonzero(zs < params.shadow_height))
+
 
 class OccupancyFusion:
     """The occupancy grid of eq. 1 for one rig and one grid.
@@ -326,11 +421,20 @@ class OccupancyFusion:
         self._logit_prior = float(np.log(self.params.prior) - np.log1p(-self.params.prior))
         self._backgrounds: list[BackgroundModel | None] = [None] * len(self.cameras)
         self._bg_terms: list[tuple | None] = [None] * len(self.cameras)
-        self._buffer = np.zeros(self.lookup.buffer_size, dtype=np.float32)
+        # voxel layers below shadow_height read the shadow-tolerant block of the buffer
+        self.shadow_layers = shadow_layers(grid, self.params)
+        blocks = 2 if self.shadow_layers > 0 else 1
+        self._buffer = np.zeros(blocks * self.lookup.buffer_size, dtype=np.float32)
         # Only pixels within k // 2 of a voxel centre's projection can carry evidence.
         self._rois = self.lookup.regions_of_interest(self.params.k // 2)
         self._scratch = [np.empty((r1 - r0, c1 - c0), dtype=np.float32)
                          for r0, r1, c0, c1 in self._rois]
+        self._shadow_rois = (self.lookup.regions_of_interest(self.params.k // 2,
+                                                             self.shadow_layers)
+                             if self.shadow_layers > 0 else [(0, 0, 0, 0)] * len(self.cameras))
+        self._shadow_scratch = [np.empty((r1 - r0, c1 - c0), dtype=np.float32)
+                                for r0, r1, c0, c1 in self._shadow_rois]
+        self._shadow_terms: list[tuple | None] = [None] * len(self.cameras)
         self._m = RGB2YUV.astype(np.float32)
         self._o = YUV_OFFSET.astype(np.float32)
         self._table = log_ratio_table(self._f1, self._f0)
@@ -360,6 +464,12 @@ class OccupancyFusion:
         self._backgrounds[cam_index] = model
         self._bg_terms[cam_index] = (model.mean, (1.0 / model.sigma).astype(np.float32),
                                      log_const)
+        if self.shadow_layers > 0:
+            m = (model.mean.astype(np.float64) - YUV_OFFSET) / sigma
+            m_norm = np.sqrt(np.sum(m * m, axis=-1))
+            m_hat = m / np.where(m_norm > 1e-12, m_norm, np.inf)[..., None]
+            shadow_const = LOG_UNIFORM_YUV + np.log(2.0 * np.pi) + np.sum(np.log(sigma), axis=-1)
+            self._shadow_terms[cam_index] = (m_hat, m_norm, 1.0 / sigma, shadow_const)
 
     def region_of_interest(self, cam_index: int) -> tuple[int, int, int, int]:
         """``(r0, r1, c0, c1)``: rows and columns of camera ``cam_index`` that carry evidence."""
@@ -373,9 +483,10 @@ class OccupancyFusion:
             raise ValueError(f'expected {self.num_cameras} {what} (one per camera, None for a '
                              f'missing one), got {len(items)}')
 
-    def _window_into_buffer(self, i: int, per_pixel: np.ndarray) -> None:
-        r0, r1, c0, c1 = self._rois[i]
-        dst = self.lookup.camera_view(self._buffer, i)[r0:r1, c0:c1]
+    def _window_into_buffer(self, i: int, per_pixel: np.ndarray, shadow: bool = False) -> None:
+        r0, r1, c0, c1 = (self._shadow_rois if shadow else self._rois)[i]
+        buffer = self._buffer[self.lookup.buffer_size:] if shadow else self._buffer
+        dst = self.lookup.camera_view(buffer, i)[r0:r1, c0:c1]
         k = self.params.k
         if k == 1:
             dst[...] = per_pixel
@@ -408,6 +519,37 @@ class OccupancyFusion:
         _table_in_place(out, self._table, np.float32(_T_LO), np.float32(_T_STEPS))
         return out
 
+    def shadow_log_ratios(self, cam_index: int, image) -> np.ndarray:
+        """Per-pixel ``d`` with the shadow-tolerant background term, for the voxel layers below
+        ``shadow_height`` (eqs. 2-7 and :meth:`BackgroundModel.log_density_shadow`).
+
+        Returns
+        -------
+        ndarray, shape (r1 - r0, c1 - c0), float32
+            Over :meth:`shadow_region_of_interest` (empty when ``shadow_height`` leaves no voxel
+            layer); a view of an internal buffer, overwritten next call.
+        """
+        shape = self.lookup.image_shapes[cam_index]
+        rgb = check_rgb(image, self._camera_name(cam_index), shape)
+        r0, r1, c0, c1 = self._shadow_rois[cam_index]
+        out = self._shadow_scratch[cam_index]
+        if out.size == 0:
+            return out
+        terms = self._shadow_terms[cam_index]
+        if terms is None:
+            raise ValueError(f'{self._camera_name(cam_index)}: no background model; call '
+                             'set_background() first')
+        m_hat, m_norm, inv_sigma, log_const = terms
+        _image_logit_shadow(np.ascontiguousarray(rgb), m_hat, m_norm, inv_sigma, log_const,
+                            float(self.params.shadow_alpha_min),
+                            float(self.params.shadow_alpha_max), RGB2YUV, r0, c0, out)
+        _table_in_place(out, self._table, np.float32(_T_LO), np.float32(_T_STEPS))
+        return out
+
+    def shadow_region_of_interest(self, cam_index: int) -> tuple[int, int, int, int]:
+        """``(r0, r1, c0, c1)`` of the pixels the voxel layers below ``shadow_height`` read."""
+        return self._shadow_rois[cam_index]
+
     def _silhouette_ratios(self, cam_index: int, silhouette) -> np.ndarray:
         shape = self.lookup.image_shapes[cam_index]
         s = np.asarray(silhouette)
@@ -433,14 +575,15 @@ class OccupancyFusion:
                              f'got dtype {s.dtype}')
         return out
 
-    def _fuse_buffer(self, active: np.ndarray) -> np.ndarray:
-        return _sigmoid_in_place(self._fuse_log_odds(active)).reshape(self.grid.shape)
+    def _fuse_buffer(self, active: np.ndarray, shadow: bool = False) -> np.ndarray:
+        return _sigmoid_in_place(self._fuse_log_odds(active, shadow)).reshape(self.grid.shape)
 
-    def _fuse_log_odds(self, active: np.ndarray) -> np.ndarray:
+    def _fuse_log_odds(self, active: np.ndarray, shadow: bool = False) -> np.ndarray:
         out = np.empty(self.grid.num_voxels, dtype=np.float32)
         nx, ny, nz = self.grid.shape
         _gather_sum(self.lookup.flat_index, self._buffer, active, np.float32(self._logit_prior),
-                    nx, ny, nz, _BRICK, out)
+                    nx, ny, nz, _BRICK, self.shadow_layers if shadow else 0,
+                    self.lookup.buffer_size, out)
         return out
 
     def fuse(self, images) -> np.ndarray:
@@ -466,7 +609,11 @@ class OccupancyFusion:
             if d.size:
                 self._window_into_buffer(i, d)
                 active[i] = True
-        return self._fuse_buffer(active)
+            if self.shadow_layers > 0:
+                d = self.shadow_log_ratios(i, image)
+                if d.size:
+                    self._window_into_buffer(i, d, shadow=True)
+        return self._fuse_buffer(active, shadow=True)
 
     def fuse_silhouettes(self, silhouette_probs) -> np.ndarray:
         """Occupancy probability from per-pixel silhouette probabilities (second front end).

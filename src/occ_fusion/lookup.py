@@ -103,16 +103,23 @@ class VoxelLookup:
         h, w = self.image_shapes[i]
         return buffer[self.offsets[i]:self.offsets[i + 1]].reshape(h, w)
 
-    def regions_of_interest(self, margin: int = 0) -> list[tuple[int, int, int, int]]:
+    def regions_of_interest(self, margin: int = 0, layers: int | None = None
+                            ) -> list[tuple[int, int, int, int]]:
         """Per camera, the bounding box ``(r0, r1, c0, c1)`` (half-open) of the pixels that voxel
         centres project to, grown by ``margin`` pixels and clipped to the image.
 
         The per-image work of the fusion is done only there: a pixel outside it is never read.
-        An empty box ``(0, 0, 0, 0)`` for a camera that sees no voxel.
+        An empty box ``(0, 0, 0, 0)`` for a camera that sees no voxel. ``layers``: only the
+        voxels with ``iz < layers`` (the lowest layers of the grid).
         """
         rois = []
+        nx, ny, nz = self.grid.shape
+        table = self.flat_index
+        if layers is not None:
+            table = table.reshape(nx, ny, nz, -1)[:, :, :max(0, min(layers, nz))].reshape(
+                -1, self.num_cameras)
         for i, (h, w) in enumerate(self.image_shapes):
-            flat = self.flat_index[:, i]
+            flat = table[:, i]
             flat = flat[flat >= 0] - self.offsets[i]
             if flat.size == 0:
                 rois.append((0, 0, 0, 0))

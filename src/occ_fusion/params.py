@@ -134,6 +134,12 @@ FUSION_PARAM_META = {
                      'detection', (0.0, 1.0)),
     'k': ParamMeta('side of the k x k pixel window of Algorithm 1 (pixels, odd)', (1, 31, 2)),
     'prior': ParamMeta('voxel prior p(G=1) of eq. 1', (1e-6, 1.0 - 1e-6)),
+    'shadow_height': ParamMeta('m: voxels below it allow a shadowed background (0 = eq. 8)',
+                               (0.0, 10.0)),
+    'shadow_alpha_min': ParamMeta('darkest brightness factor of the shadowed background',
+                                  (1e-3, 10.0)),
+    'shadow_alpha_max': ParamMeta('brightest brightness factor of the shadowed background',
+                                  (1e-3, 10.0)),
 }
 
 
