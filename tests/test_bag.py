@@ -149,8 +149,10 @@ def test_play_publishes_to_a_subscriber_in_another_process(tmp_path, ros_domain_
 
 
 @pytest.mark.ros
-def test_paced_play_waits_for_the_pipeline(tmp_path, ros_domain_id):
-    """With --pace-topic the player sends frame i+1 only after an output stamped i arrived."""
+@pytest.mark.parametrize('window', [1, 2])
+def test_paced_play_waits_for_the_pipeline(tmp_path, ros_domain_id, window):
+    """With --pace-topic the player keeps at most --pace-window frames in flight: with 1 it
+    sends frame i+1 only after an output stamped i arrived."""
     import json
 
     import rclpy
@@ -178,7 +180,8 @@ def test_paced_play_waits_for_the_pipeline(tmp_path, ros_domain_id):
     env = dict(os.environ, ROS_DOMAIN_ID=str(ros_domain_id))
     proc = subprocess.Popen([str(VENV_BIN / 'occ-replay'), 'play', str(bag), '--reliable',
                              '--wait-subscribers', '10', '--pace-topic', '/joint_states',
-                             '--pace-timeout', '5'], env=env, stdout=subprocess.PIPE,
+                             '--pace-timeout', '5', '--pace-window', str(window)], env=env,
+                            stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True)
     outstanding = []
     try:
@@ -201,5 +204,5 @@ def test_paced_play_waits_for_the_pipeline(tmp_path, ros_domain_id):
     stats = json.loads(text.strip().splitlines()[-1])
     assert stats['frames'] == 5 and stats['paced'] == 5 and stats['timed_out'] == 0, text
     assert len(seen) == 5
-    # never more than one frame in flight
-    assert max(outstanding) <= 1
+    # never more than `window` frames in flight, and a window of 2 is used
+    assert max(outstanding) == window

@@ -35,8 +35,9 @@ Latency
     ``/joint_states``, on the machine's wall clock (DDS source timestamps of the two messages,
     see :mod:`blob_tracker.recorder`): the entry moment is the player's ``/clock`` tick for the
     frame's stamp, which it publishes just before the frame's first image. It covers image
-    transport, synchronisation, fusion, cloud transport and tracking; with pacing there is no
-    queueing in it (one frame in flight).
+    transport, synchronisation, fusion, cloud transport and tracking, and, with
+    ``--pace-window 2`` (the default), the wait behind the frame before it in the pipeline
+    (``--pace-window 1``: one frame in flight, no queueing).
 
 ``occ-mocap eval OUT_DIR SEQ_DIR [--json] [--plot FILE]``
     Compares ``OUT_DIR/keypoints.trc`` with ``SEQ_DIR/ground_truth.trc`` frame by frame (row
@@ -297,7 +298,8 @@ def summarise(stamps, recorder, rows, wall_s: float, pace: dict | None) -> dict:
         'latency_ms_max': r3(float(np.max(latencies)) if latencies else None),
         'latency_definition': "wall time from the player's publication of a frame's /clock "
                               'tick (just before its first image) to the publication of its '
-                              '/joint_states (DDS source timestamps); one frame in flight',
+                              '/joint_states (DDS source timestamps), queueing behind the '
+                              'frames in flight (pacing window) included',
         'stages_ms': {**stage_statistics({s: recorder.tracker_diag[s]
                                           for s in stamps if s in recorder.tracker_diag},
                                          'tracker'),
@@ -397,6 +399,7 @@ def _spin_until(executor, predicate, timeout: float, watch=(), period: float = 0
 
 
 def run(bag_dir, out_dir, params_file=None, timeout: float = 3600.0, pace_timeout: float = 30.0,
+        pace_window: int = 2,
         start_timeout: float = 60.0, record_grid: bool = False, dds_profile: bool = True) -> dict:
     """The offline run (module docstring). Returns the summary; raises RunError.
 
@@ -467,7 +470,8 @@ def run(bag_dir, out_dir, params_file=None, timeout: float = 3600.0, pace_timeou
                            + ''.join(f'\n--- {p.name}\n{p.tail()}' for p in nodes))
         player_cmd = [_tool('occ-replay'), 'play', str(bag_dir), '--fast', '--reliable',
                       '--pace-topic', topics.JOINT_STATES_TOPIC,
-                      '--pace-timeout', str(pace_timeout), '--wait-subscribers', '30']
+                      '--pace-timeout', str(pace_timeout), '--pace-window', str(pace_window),
+                      '--wait-subscribers', '30']
         player = ManagedProcess('occ-replay', player_cmd, logs / 'occ-replay.log', env)
         log('playing: ' + ' '.join(player_cmd))
         deadline = t_start + timeout
@@ -534,6 +538,9 @@ def build_run_parser() -> argparse.ArgumentParser:
     p.add_argument('--pace-timeout', type=float, default=30.0, metavar='S',
                    help="longest wait for one frame's output before the player goes on "
                         '(default 30; the first frame includes JIT compilation)')
+    p.add_argument('--pace-window', type=int, default=2, metavar='N',
+                   help='frames in flight at once (default 2: the player reads and sends the '
+                        'next frame set while fusion and tracker work; 1 = strictly serial)')
     p.add_argument('--start-timeout', type=float, default=60.0, metavar='S',
                    help='longest wait for the nodes to come up (default 60)')
     p.add_argument('--no-dds-profile', action='store_true',
@@ -550,7 +557,8 @@ def run_main(argv=None) -> int:
         params = REPO_CONFIG
     try:
         s = run(args.bag_dir, args.out, params, timeout=args.timeout,
-                pace_timeout=args.pace_timeout, start_timeout=args.start_timeout,
+                pace_timeout=args.pace_timeout, pace_window=args.pace_window,
+                start_timeout=args.start_timeout,
                 record_grid=args.record_grid, dds_profile=not args.no_dds_profile)
     except RunError as exc:
         print(f'occ-mocap run: error: {exc}', file=sys.stderr)

@@ -31,6 +31,7 @@ import json
 import re
 import sys
 import time
+from collections import deque
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
@@ -180,13 +181,16 @@ def format_info(bag_dir) -> str:
 def play(bag_dir, rate: float = 1.0, fast: bool = False, loop: bool = False,
          wait_subscribers: float = 0.0, reliable: bool = False, args=None,
          pace_topic: str | None = None, pace_type: str = 'sensor_msgs/msg/JointState',
-         pace_timeout: float = 10.0, stats: dict | None = None, log=print) -> int:
+         pace_timeout: float = 10.0, pace_window: int = 1, stats: dict | None = None,
+         log=print) -> int:
     """Publish a bag onto ROS topics (see module docstring). Returns messages published.
 
     With ``pace_topic``, playback is as fast as the pipeline: after each capture frame set (the
     messages sharing the stamp of a ``/camN/image_raw`` message) it waits until a message with a
     header stamp at or after that stamp arrives on ``pace_topic`` (type ``pace_type``), or
-    ``pace_timeout`` seconds pass. ``stats`` (a dict) receives ``frames``, ``paced`` and
+    ``pace_timeout`` seconds pass. ``pace_window`` frames may be in flight at once (1: strictly
+    one after the other; 2 lets the player read and send the next frame set while the pipeline
+    works on the current one). ``stats`` (a dict) receives ``frames``, ``paced`` and
     ``timed_out``.
     """
     import rclpy
@@ -202,6 +206,8 @@ def play(bag_dir, rate: float = 1.0, fast: bool = False, loop: bool = False,
 
     if not fast and not rate > 0:
         raise ValueError(f'--rate must be > 0, got {rate}')
+    if pace_window < 1:
+        raise ValueError(f'--pace-window must be >= 1, got {pace_window}')
     info = bag_info(bag_dir)
     rclpy.init(args=args)
     node = rclpy.create_node('occ_replay')
@@ -268,13 +274,16 @@ def play(bag_dir, rate: float = 1.0, fast: bool = False, loop: bool = False,
             wall0 = time.monotonic()
             bag0 = None
             last_clock = None
-            pending_frame = None
+            current_frame = None
+            in_flight = deque()  # frame stamps sent whose output has not been waited for
             for topic, _msgtype, t_ns, data in read_raw(bag_dir):
                 if not rclpy.ok():
                     return published
-                if pending_frame is not None and t_ns != pending_frame:
-                    wait_for_output(pending_frame)
-                    pending_frame = None
+                if current_frame is not None and t_ns != current_frame:
+                    in_flight.append(current_frame)
+                    current_frame = None
+                    while len(in_flight) >= pace_window:
+                        wait_for_output(in_flight.popleft())
                 if bag0 is None:
                     bag0 = t_ns
                 if not fast:
@@ -288,9 +297,11 @@ def play(bag_dir, rate: float = 1.0, fast: bool = False, loop: bool = False,
                 pubs[topic].publish(data)
                 published += 1
                 if pace_topic and topic.endswith('/image_raw') and '/background/' not in topic:
-                    pending_frame = t_ns
-            if pending_frame is not None:
-                wait_for_output(pending_frame)
+                    current_frame = t_ns
+            if current_frame is not None:
+                in_flight.append(current_frame)
+            while in_flight:
+                wait_for_output(in_flight.popleft())
             if not loop:
                 break
         # Reliable samples still in flight are lost if the writer goes away: wait until every
@@ -340,6 +351,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help='message type of --pace-topic (default sensor_msgs/msg/JointState)')
     p.add_argument('--pace-timeout', type=float, default=10.0, metavar='S',
                    help='seconds to wait for the pace topic per frame (default 10)')
+    p.add_argument('--pace-window', type=int, default=1, metavar='N',
+                   help='frames in flight at once with --pace-topic (default 1)')
     return parser
 
 
@@ -363,7 +376,8 @@ def main(argv=None) -> int:
             n = play(args.bag_dir, rate=args.rate, fast=args.fast, loop=args.loop,
                      wait_subscribers=args.wait_subscribers, reliable=args.reliable, args=argv,
                      pace_topic=args.pace_topic, pace_type=args.pace_type,
-                     pace_timeout=args.pace_timeout, stats=stats)
+                     pace_timeout=args.pace_timeout, pace_window=args.pace_window,
+                     stats=stats)
             print(f'published {n} messages from {args.bag_dir}')
             if args.pace_topic:
                 print(json.dumps({'published': n, **stats}))
