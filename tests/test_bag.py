@@ -171,6 +171,8 @@ def test_paced_play_waits_for_the_pipeline(tmp_path, ros_domain_id, window):
     seen, queue = [], []
     # A slow pipeline: it answers each frame 0.3 s late. A player that did not wait would have
     # sent all five frames before the first answer.
+    # the player waits for a subscriber on every image topic: give cam1 one too
+    node.create_subscription(Image, topics.image_topic(1), lambda _m: None, reliable)
     node.create_subscription(Image, topics.image_topic(0),
                              lambda m: (seen.append(conv.stamp_to_ns(m.header.stamp)),
                                         queue.append((time.monotonic() + 0.3, m.header.stamp))),
