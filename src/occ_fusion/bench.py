@@ -8,6 +8,8 @@ On a synthetic sequence (``occ-synth``) it measures, on the same in-memory input
   Algorithm 1 (on ``--reference-frames`` frames: it is slow), and the largest difference between
   the two grids (they compute the same thing);
 - ``visual_hull_fps``: the binary visual hull (threshold background subtraction, then carving);
+- ``paper_term_fps``, ``paper_term_iou``: the same fusion with the paper's image formation
+  (eq. 8 at every height, ``shadow_height = 0``), on the same inputs;
 - ``iou``, ``visual_hull_iou``, ``ideal_visual_hull_iou``: 3D IoU against the true body volume
   (:meth:`Body.contains` at the voxel centres), ours thresholded at ``--threshold`` (0.5), the
   visual hull, and the visual hull carved from the true silhouettes (the ceiling of any
@@ -21,6 +23,7 @@ warm-up (numba compiles or loads its cache) and is not timed.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import sys
@@ -150,6 +153,12 @@ def run_bench(data: BenchData, params: FusionParams, threshold: float = 0.5,
         hull.set_background(i, bg)
 
     probs, t_ours, t_ours_best = _timed(lambda ims: fusion.fuse(ims).copy(), data.images)
+    # the paper's image formation (eq. 8 at every height) on the same inputs, for comparison
+    paper_params = dataclasses.replace(params, shadow_height=0.0)
+    paper = OccupancyFusion(data.cameras, data.grid, paper_params, lookup=data.lookup)
+    for i, bg in enumerate(data.backgrounds):
+        paper.set_background(i, bg)
+    paper_probs, t_paper, _ = _timed(lambda ims: paper.fuse(ims) > threshold, data.images)
     hulls, t_vh, _ = _timed(hull.from_images, data.images)
     ideal = [hull.carve([s > 0 for s in sils]) for sils in data.silhouettes]
     profile = profile_fusion(fusion, data.images)
@@ -182,6 +191,9 @@ def run_bench(data: BenchData, params: FusionParams, threshold: float = 0.5,
         'speedup_vs_reference': t_ref / t_ours,
         'reference_max_abs_diff': ref_diff,
         'visual_hull_fps': 1.0 / t_vh,
+        'paper_term_fps': 1.0 / t_paper,
+        'paper_term_iou': float(np.mean([iou(p, t) for p, t in zip(paper_probs, truth,
+                                                                      strict=True)])),
         'iou': float(np.mean([iou(p > threshold, t) for p, t in zip(probs, truth, strict=True)])),
         'visual_hull_iou': float(np.mean([iou(h, t) for h, t in zip(hulls, truth, strict=True)])),
         'ideal_visual_hull_iou': float(np.mean([iou(h, t) for h, t in zip(ideal, truth,
@@ -202,6 +214,8 @@ def format_table(r: dict) -> str:
         f"{'method':<28}{'fps':>10}{'IoU':>10}",
         f"{'occupancy grid (ours)':<28}{r['fps']:>10.1f}{r['iou']:>10.3f}"
         f"   (fastest frame {r['fps_fastest_frame']:.1f} fps)",
+        f"{'  same, eq. 8 everywhere':<28}{r['paper_term_fps']:>10.1f}{r['paper_term_iou']:>10.3f}"
+        f"   (the paper's image formation)",
         f"{'reference Algorithm 1':<28}{r['reference_fps']:>10.2f}{'(same)':>10}",
         f"{'binary visual hull':<28}{r['visual_hull_fps']:>10.1f}{r['visual_hull_iou']:>10.3f}",
         f"{'ideal visual hull (true)':<28}{'':>10}{r['ideal_visual_hull_iou']:>10.3f}",
@@ -247,6 +261,14 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument(f'--{name}', type=float, default=getattr(d, name),
                        help=f'{help_} (default %(default)s)')
     p.add_argument('--k', type=int, default=d.k, help='window side (default %(default)s)')
+    p.add_argument('--shadow-height', type=float, default=d.shadow_height,
+                   help='m: voxels below it use the shadow-tolerant background term; 0 = eq. 8 '
+                        'everywhere (default %(default)s)')
+    p.add_argument('--alpha-min', type=float, default=d.shadow_alpha_min,
+                   help='darkest brightness factor of the shadowed background '
+                        '(default %(default)s)')
+    p.add_argument('--alpha-max', type=float, default=d.shadow_alpha_max,
+                   help='brightest brightness factor (default %(default)s)')
     p.add_argument('--json', action='store_true', help='print one JSON object')
     return p
 
@@ -259,7 +281,8 @@ def main(argv=None) -> int:
                 raise ValueError(f'--threads must be >= 1, got {args.threads}')
             numba.set_num_threads(min(args.threads, numba.config.NUMBA_NUM_THREADS))
         params = FusionParams(P_D=args.P_D, P_FA=args.P_FA, p_S=args.p_S, p_R=args.p_R,
-                              k=args.k, prior=args.prior)
+                              k=args.k, prior=args.prior, shadow_height=args.shadow_height,
+                              shadow_alpha_min=args.alpha_min, shadow_alpha_max=args.alpha_max)
         grid = GridSpec(args.min, args.max, args.voxel)
         if args.frames < 1:
             raise ValueError(f'--frames must be >= 1, got {args.frames}')

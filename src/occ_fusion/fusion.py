@@ -275,46 +275,104 @@ def _image_logit(rgb, mean, inv_sigma, log_const, m, o, r0, c0, out):
             out[rr, cc] = log_const[r, c] + half * (z0 * z0 + z1 * z1 + z2 * z2)
 
 
-@numba.njit(parallel=True, cache=True)
-def _image_logit_shadow(rgb, m_hat, m_norm, inv_sigma, log_const, alpha_lo, alpha_hi, m, r0, c0,
-                        out):
+# log Phi(x) (standard normal CDF) on x = _PHI_LO + j / _PHI_STEPS for the shadow-tolerant term:
+# |d^2/dx^2 log Phi| <= 1, so linear interpolation is within h^2/8 = 3e-5; below _PHI_LO the
+# pixel is so far from the background's brightness segment that t saturates the d table anyway
+# (log Phi(-30) = -454), and above _PHI_HI log Phi is 0 to 1e-15.
+_PHI_LO = -30.0
+_PHI_HI = 8.0
+_PHI_STEPS = 64
+#: Below this whitened length of the brightness segment the kernel uses erfc exactly; above it
+#: Phi(b) - Phi(a) = Phi(b) Phi(-a) to a relative 1e-9 (the error is Phi(a) Phi(-b) <= Phi(-4)^2).
+_SHADOW_WIDE = 8.0
+
+
+def log_normal_cdf_table() -> np.ndarray:
+    """``log Phi(x)`` sampled on ``x = _PHI_LO + j / _PHI_STEPS``, float32."""
+    from scipy.special import log_ndtr
+    x = np.arange(int((_PHI_HI - _PHI_LO) * _PHI_STEPS) + 1) / _PHI_STEPS + _PHI_LO
+    return log_ndtr(x).astype(np.float32)
+
+
+@numba.njit(inline='always')
+def _lookup(table, x, lo, steps):
+    top = np.float32(table.size - 1 - 1e-3)
+    u = min(max((x - lo) * steps, np.float32(0.0)), top)
+    j = int(u)
+    f = u - np.float32(j)
+    return table[j] + f * (table[j + 1] - table[j])
+
+
+@numba.njit(parallel=True, fastmath=True, cache=True)
+def _image_logit_shadow(rgb, m_hat, m_norm, inv_sigma, log_const, alpha_lo, alpha_hi, m, phi,
+                        r0, c0, out):
     """``t = log U(I) - log p_shadow(I | F=0)`` per pixel (eq. 7 and the shadow-tolerant term).
 
     Whitened coordinates ``z = (I - o) / sigma = (M rgb) / sigma`` (the YUV offset cancels);
     ``m_hat``, ``m_norm``: direction and length of ``(mu - o) / sigma``; ``log_const = log U +
-    log 2 pi + sum log sigma``. Float64 with erfc for ``log(Phi(b) - Phi(a))``, on the side of
-    the tails where it is accurate (see :func:`occ_fusion.background.log_normal_cdf_diff`).
+    log 2 pi + sum log sigma + log(|m| (alpha_hi - alpha_lo))``. Branch-free, for pixels whose
+    brightness segment is long in units of sigma (``|m| (alpha_hi - alpha_lo) >= _SHADOW_WIDE``,
+    nearly all): ``log(Phi(b) - Phi(a)) = log Phi(b) + log Phi(-a)`` from the table ``phi``.
+    :func:`_fix_narrow` then redoes the others exactly.
     """
     h, w = out.shape
-    rs2 = 1.0 / math.sqrt(2.0)
-    half_log_2pi = 0.5 * math.log(2.0 * math.pi)
-    span = alpha_hi - alpha_lo
+    m00, m01, m02 = m[0, 0], m[0, 1], m[0, 2]
+    m10, m11, m12 = m[1, 0], m[1, 1], m[1, 2]
+    m20, m21, m22 = m[2, 0], m[2, 1], m[2, 2]
+    lo32 = np.float32(alpha_lo)
+    hi32 = np.float32(alpha_hi)
+    phi_lo = np.float32(_PHI_LO)
+    phi_steps = np.float32(_PHI_STEPS)
+    half = np.float32(0.5)
     for rr in numba.prange(h):
         r = rr + r0
         for cc in range(w):
             c = cc + c0
-            red = np.float64(rgb[r, c, 0])
-            green = np.float64(rgb[r, c, 1])
-            blue = np.float64(rgb[r, c, 2])
-            z0 = (m[0, 0] * red + m[0, 1] * green + m[0, 2] * blue) * inv_sigma[r, c, 0]
-            z1 = (m[1, 0] * red + m[1, 1] * green + m[1, 2] * blue) * inv_sigma[r, c, 1]
-            z2 = (m[2, 0] * red + m[2, 1] * green + m[2, 2] * blue) * inv_sigma[r, c, 2]
+            red = np.float32(rgb[r, c, 0])
+            green = np.float32(rgb[r, c, 1])
+            blue = np.float32(rgb[r, c, 2])
+            z0 = (m00 * red + m01 * green + m02 * blue) * inv_sigma[r, c, 0]
+            z1 = (m10 * red + m11 * green + m12 * blue) * inv_sigma[r, c, 1]
+            z2 = (m20 * red + m21 * green + m22 * blue) * inv_sigma[r, c, 2]
             along = z0 * m_hat[r, c, 0] + z1 * m_hat[r, c, 1] + z2 * m_hat[r, c, 2]
-            d_perp2 = max(z0 * z0 + z1 * z1 + z2 * z2 - along * along, 0.0)
-            mn = np.float64(m_norm[r, c])
-            a = alpha_lo * mn - along
-            b = alpha_hi * mn - along
-            width = mn * span
-            if width < 1e-6:
-                cdf = -half_log_2pi - 0.125 * (a + b) * (a + b)
+            d_perp2 = max(z0 * z0 + z1 * z1 + z2 * z2 - along * along, np.float32(0.0))
+            mn = m_norm[r, c]
+            cdf = (_lookup(phi, hi32 * mn - along, phi_lo, phi_steps)
+                   + _lookup(phi, along - lo32 * mn, phi_lo, phi_steps))
+            out[rr, cc] = log_const[r, c] + half * d_perp2 - cdf
+
+
+@numba.njit(cache=True)
+def _fix_narrow(rgb, m_hat, m_norm, inv_sigma, log_const, alpha_lo, alpha_hi, m, rows, cols,
+                r0, c0, out):
+    """The exact ``t`` at the pixels ``(rows, cols)`` whose brightness segment is short (dark
+    backgrounds): erfc in float64 on the side of the tails where it is accurate (as
+    :func:`occ_fusion.background.log_normal_cdf_diff`), and the Gaussian limit of eq. 8 for a
+    segment of length ~0. ``log_const`` includes ``log(width)`` as for the wide pixels."""
+    rs2 = 1.0 / math.sqrt(2.0)
+    half_log_2pi = 0.5 * math.log(2.0 * math.pi)
+    for n in range(rows.size):
+        r = rows[n]
+        c = cols[n]
+        z = np.empty(3)
+        for ch in range(3):
+            z[ch] = (m[ch, 0] * np.float64(rgb[r, c, 0]) + m[ch, 1] * np.float64(rgb[r, c, 1])
+                     + m[ch, 2] * np.float64(rgb[r, c, 2])) * inv_sigma[r, c, ch]
+        along = z[0] * m_hat[r, c, 0] + z[1] * m_hat[r, c, 1] + z[2] * m_hat[r, c, 2]
+        d_perp2 = max(z[0] * z[0] + z[1] * z[1] + z[2] * z[2] - along * along, 0.0)
+        mn = np.float64(m_norm[r, c])
+        a = alpha_lo * mn - along
+        b = alpha_hi * mn - along
+        width = mn * (alpha_hi - alpha_lo)
+        if width < 1e-6:
+            cdf = -half_log_2pi - 0.125 * (a + b) * (a + b) + math.log(max(width, 1e-300))
+        else:
+            if a + b > 0.0:
+                lo, hi = -b, -a
             else:
-                if a + b > 0.0:
-                    lo, hi = -b, -a
-                else:
-                    lo, hi = a, b
-                diff = 0.5 * (math.erfc(-hi * rs2) - math.erfc(-lo * rs2))
-                cdf = math.log(max(diff, 1e-300)) - math.log(width)
-            out[rr, cc] = np.float32(log_const[r, c] + 0.5 * d_perp2 - cdf)
+                lo, hi = a, b
+            cdf = math.log(max(0.5 * (math.erfc(-hi * rs2) - math.erfc(-lo * rs2)), 1e-300))
+        out[r - r0, c - c0] = np.float32(np.float64(log_const[r, c]) + 0.5 * d_perp2 - cdf)
 
 
 @numba.njit(parallel=True, fastmath=True, cache=True)
@@ -343,35 +401,29 @@ def _silhouette_log_ratio(s, f1, f0, out):
 
 
 @numba.njit(parallel=True, fastmath=True, cache=True)
-def _gather_sum(flat_index, buffer, active, logit_prior, nx, ny, nz, brick, low_layers, shift,
-                out):
+def _gather_sum(flat_index, buffer, active, logit_prior, nx, ny, nz, low_layers, shift, out):
     """out[v] = logit_prior + sum over active cameras that see v of buffer[flat_index[v, i]].
 
-    Voxels are visited in bricks of ``brick^3``: neighbouring voxels project to neighbouring
-    pixels, so a brick's gathers stay in cache (30 % faster than plain C order at 1 M voxels).
-    Voxels of the layers ``iz < low_layers`` read ``shift`` further on (the shadow-tolerant
-    block of the buffer).
+    Voxels are visited in C order (threads split the x slabs): the 32 MB table is then read
+    as one sequential stream, and a voxel column (iz fastest) projects to a short line of pixels,
+    so the buffer reads stay in cache. Measured on the hard sequence against 16^3 bricks (the
+    first version): 8-12 ms against 18-19 ms per frame with one thread, 11-15 ms against 19-26 ms
+    with two (/tmp/c2_gb3.py in the report). Voxels of the layers ``iz < low_layers`` read
+    ``shift`` further on (the shadow-tolerant block of the buffer).
     """
     m = flat_index.shape[1]
-    bx = (nx + brick - 1) // brick
-    by = (ny + brick - 1) // brick
-    bz = (nz + brick - 1) // brick
-    for b in numba.prange(bx * by * bz):
-        x0 = (b // (by * bz)) * brick
-        y0 = ((b // bz) % by) * brick
-        z0 = (b % bz) * brick
-        for ix in range(x0, min(x0 + brick, nx)):
-            for iy in range(y0, min(y0 + brick, ny)):
-                base = (ix * ny + iy) * nz
-                for iz in range(z0, min(z0 + brick, nz)):
-                    v = base + iz
-                    sh = shift if iz < low_layers else 0
-                    acc = np.float32(logit_prior)
-                    for i in range(m):
-                        j = flat_index[v, i]
-                        if j >= 0 and active[i]:
-                            acc += buffer[j + sh]
-                    out[v] = acc
+    for ix in numba.prange(nx):
+        for iy in range(ny):
+            base = (ix * ny + iy) * nz
+            for iz in range(nz):
+                v = base + iz
+                sh = shift if iz < low_layers else 0
+                acc = np.float32(logit_prior)
+                for i in range(m):
+                    j = flat_index[v, i]
+                    if j >= 0 and active[i]:
+                        acc += buffer[j + sh]
+                out[v] = acc
 
 
 def _sigmoid_in_place(a: np.ndarray) -> np.ndarray:
@@ -382,9 +434,6 @@ def _sigmoid_in_place(a: np.ndarray) -> np.ndarray:
     a += 1.0
     np.reciprocal(a, out=a)
     return a
-
-
-_BRICK = 16
 
 
 # -- the fusion ------------------------------------------------------------------------------
@@ -438,6 +487,7 @@ class OccupancyFusion:
         self._m = RGB2YUV.astype(np.float32)
         self._o = YUV_OFFSET.astype(np.float32)
         self._table = log_ratio_table(self._f1, self._f0)
+        self._phi_table = log_normal_cdf_table()
         # uint8 silhouettes take only 256 values: their d is an exact 256-entry table.
         self._u8_table = silhouette_log_ratio(np.arange(256) / 255.0, self.params).astype(
             np.float32)
@@ -468,8 +518,14 @@ class OccupancyFusion:
             m = (model.mean.astype(np.float64) - YUV_OFFSET) / sigma
             m_norm = np.sqrt(np.sum(m * m, axis=-1))
             m_hat = m / np.where(m_norm > 1e-12, m_norm, np.inf)[..., None]
-            shadow_const = LOG_UNIFORM_YUV + np.log(2.0 * np.pi) + np.sum(np.log(sigma), axis=-1)
-            self._shadow_terms[cam_index] = (m_hat, m_norm, 1.0 / sigma, shadow_const)
+            width = m_norm * (self.params.shadow_alpha_max - self.params.shadow_alpha_min)
+            shadow_const = (LOG_UNIFORM_YUV + np.log(2.0 * np.pi) + np.sum(np.log(sigma), axis=-1)
+                            + np.log(np.maximum(width, 1e-300)))
+            r0, r1, c0, c1 = self._shadow_rois[cam_index]
+            rows, cols = np.nonzero(width[r0:r1, c0:c1] < _SHADOW_WIDE)
+            self._shadow_terms[cam_index] = tuple(
+                np.ascontiguousarray(a, dtype=np.float32)
+                for a in (m_hat, m_norm, 1.0 / sigma, shadow_const)) + (rows + r0, cols + c0)
 
     def region_of_interest(self, cam_index: int) -> tuple[int, int, int, int]:
         """``(r0, r1, c0, c1)``: rows and columns of camera ``cam_index`` that carry evidence."""
@@ -539,10 +595,14 @@ class OccupancyFusion:
         if terms is None:
             raise ValueError(f'{self._camera_name(cam_index)}: no background model; call '
                              'set_background() first')
-        m_hat, m_norm, inv_sigma, log_const = terms
-        _image_logit_shadow(np.ascontiguousarray(rgb), m_hat, m_norm, inv_sigma, log_const,
-                            float(self.params.shadow_alpha_min),
-                            float(self.params.shadow_alpha_max), RGB2YUV, r0, c0, out)
+        m_hat, m_norm, inv_sigma, log_const, rows, cols = terms
+        rgb = np.ascontiguousarray(rgb)
+        lo, hi = float(self.params.shadow_alpha_min), float(self.params.shadow_alpha_max)
+        _image_logit_shadow(rgb, m_hat, m_norm, inv_sigma, log_const, lo, hi, self._m,
+                            self._phi_table, r0, c0, out)
+        if rows.size:
+            _fix_narrow(rgb, m_hat, m_norm, inv_sigma, log_const, lo, hi, RGB2YUV, rows, cols,
+                        r0, c0, out)
         _table_in_place(out, self._table, np.float32(_T_LO), np.float32(_T_STEPS))
         return out
 
@@ -582,7 +642,7 @@ class OccupancyFusion:
         out = np.empty(self.grid.num_voxels, dtype=np.float32)
         nx, ny, nz = self.grid.shape
         _gather_sum(self.lookup.flat_index, self._buffer, active, np.float32(self._logit_prior),
-                    nx, ny, nz, _BRICK, self.shadow_layers if shadow else 0,
+                    nx, ny, nz, self.shadow_layers if shadow else 0,
                     self.lookup.buffer_size, out)
         return out
 
