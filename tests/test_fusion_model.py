@@ -6,12 +6,21 @@ import math
 import numpy as np
 import pytest
 
-from occ_fusion.background import LOG_UNIFORM_YUV, RGB2YUV, BackgroundModel, rgb_to_yuv
+from occ_fusion.background import (
+    LOG_UNIFORM_YUV,
+    RGB2YUV,
+    YUV_OFFSET,
+    BackgroundModel,
+    log_normal_cdf_diff,
+    rgb_to_yuv,
+)
 from occ_fusion.fusion import (
     FusionParams,
     OccupancyFusion,
+    log_normal_cdf_table,
     log_ratio_table,
     pixel_log_likelihoods,
+    shadow_layers,
     silhouette_formation,
     silhouette_log_ratio,
 )
@@ -158,9 +167,14 @@ def test_fast_fusion_equals_reference_on_random_data(seed):
     grid = GridSpec([-1.0, -1.0, 0.0], [1.0, 1.0, 2.0], 0.125)
     params = FusionParams(P_D=rng.uniform(0.6, 0.99), P_FA=rng.uniform(0.01, 0.4),
                           p_S=rng.uniform(0.3, 0.99), p_R=rng.uniform(0.0, 0.5),
-                          k=int(rng.choice([1, 3, 5])), prior=rng.uniform(0.05, 0.6))
+                          k=int(rng.choice([1, 3, 5])), prior=rng.uniform(0.05, 0.6),
+                          shadow_height=rng.uniform(0.2, 1.0),
+                          shadow_alpha_min=rng.uniform(0.3, 0.8),
+                          shadow_alpha_max=rng.uniform(1.0, 1.3))
     bgs = [BackgroundModel(rng.uniform(20, 230, (height, width, 3)),
                            rng.uniform(2, 30, (height, width, 3))) for _ in cams]
+    for bg in bgs:   # dark pixels: the shadow term's exact path (short brightness segment)
+        bg.mean[rng.uniform(size=(height, width)) < 0.2] = YUV_OFFSET + rng.normal(0, 3, 3)
     images = [rng.integers(0, 256, (height, width, 3), dtype=np.uint8) for _ in cams]
     images[seed % 4] = None   # one camera missing
     fusion = OccupancyFusion(cams, grid, params)
@@ -174,6 +188,7 @@ def test_fast_fusion_equals_reference_on_random_data(seed):
     # agree to ~1e-4 and the posterior (slope <= 1/4) to 5e-5.
     np.testing.assert_allclose(got, want, atol=5e-5)
     assert np.ptp(want) > 0.5   # the case is not trivially constant
+    assert 0 < shadow_layers(grid, params) < grid.shape[2]   # both terms are exercised
 
     sils = [None if im is None else rng.uniform(0, 1, (height, width)) for im in images]
     np.testing.assert_allclose(fusion.fuse_silhouettes(sils),
@@ -329,3 +344,135 @@ def test_background_model_learn_floor_save_load(tmp_path):
         BackgroundModel.from_frames([frames[0], frames[1][:5]])
     with pytest.raises(ValueError, match='sigma_floor'):
         BackgroundModel.from_frames(frames, sigma_floor=0.0)
+
+
+# -- the shadow-tolerant background term (beyond the paper) ------------------------------------
+
+def test_shadow_term_by_hand_against_quadrature():
+    from scipy.integrate import quad
+    mean = np.array([[[110.0, 120.0, 140.0]]])
+    sigma = np.array([[[6.0, 3.0, 4.0]]])
+    bg = BackgroundModel(mean, sigma)
+    mu_c = mean[0, 0] - YUV_OFFSET
+    for alpha_pixel, chroma in ((0.6, 0.0), (1.0, 2.0), (0.3, 0.0), (1.4, 1.0)):
+        yuv = YUV_OFFSET + alpha_pixel * mu_c + np.array([0.0, chroma, -chroma])
+        # the definition: eq. 8 around o + alpha (mu - o), alpha uniform on [0.5, 1.1]
+        def density(alpha, yuv=yuv):
+            z = (yuv - YUV_OFFSET - alpha * mu_c) / sigma[0, 0]
+            return (math.exp(-0.5 * float(z @ z)) / np.prod(sigma[0, 0])
+                    / (2 * math.pi) ** 1.5 / 0.6)
+        value, _ = quad(density, 0.5, 1.1, epsabs=0.0, epsrel=1e-11, limit=200,
+                        points=[min(max(alpha_pixel, 0.5), 1.1)])
+        got = bg.log_density_shadow(yuv[None, None], 0.5, 1.1)[0, 0]
+        # quad's relative 1e-11 is 1e-11 in the log; 1e-8 leaves room for its estimate
+        assert got == pytest.approx(math.log(value), abs=1e-8)
+    # a range of one value is eq. 8 (alpha = 1: the paper's term exactly)
+    yuv = rgb_to_yuv(np.array([[[90, 200, 30]]], dtype=np.uint8))
+    np.testing.assert_allclose(bg.log_density_shadow(yuv, 1.0, 1.0), bg.log_density(yuv),
+                               rtol=1e-12)
+
+
+def test_log_normal_cdf_diff_in_both_tails():
+    from scipy.special import ndtr
+    a = np.array([-3.0, -0.5, 0.2, 10.0, -40.0])
+    b = np.array([1.0, 0.5, 0.3, 11.0, -39.0])
+    got = log_normal_cdf_diff(a, b)
+    np.testing.assert_allclose(got[:3], np.log(ndtr(b[:3]) - ndtr(a[:3])), rtol=1e-12)
+    # upper tail (a + b > 0): Phi(b) - Phi(a) = Phi(-a) - Phi(-b), both far from 1 (~1e-23)
+    assert got[3] == pytest.approx(math.log(ndtr(-10.0) - ndtr(-11.0)), rel=1e-12)
+    # lower tail below float64's range: log Phi(-x) = -x^2/2 - log(x sqrt(2 pi))
+    # + log(1 - 1/x^2 + 3/x^4 - ...), the next term 15/x^6 ~ 4e-9; Phi(-40)/Phi(-39) ~ e^-39
+    assert np.isfinite(got).all()
+    assert got[4] == pytest.approx(-0.5 * 39.0 ** 2 - math.log(39.0 * math.sqrt(2 * math.pi))
+                                   + math.log(1 - 1 / 39.0 ** 2 + 3 / 39.0 ** 4), abs=1e-7)
+
+
+def test_log_phi_table_matches_scipy():
+    from scipy.special import log_ndtr
+    table = log_normal_cdf_table()
+    rng = np.random.default_rng(8)
+    x = rng.uniform(-29.9, 7.9, 5000)
+    steps = np.arange(table.size) / 64.0 - 30.0
+    # linear interpolation error h^2/8 max|(log Phi)''| = 3e-5 (h = 1/64, |''| <= 1)
+    np.testing.assert_allclose(np.interp(x, steps, table.astype(np.float64)), log_ndtr(x),
+                               atol=4e-5)
+
+
+def _floor_scene():
+    """Two cameras looking at one voxel just above the floor, background a grey-green floor."""
+    K = intrinsics(10.0, 10.0, 2.0, 2.0)
+    cams = [look_at((0.0, -2.0, 1.0), (0.0, 0.0, 0.01), K, 5, 5, name='camA'),
+            look_at((2.0, 0.0, 1.0), (0.0, 0.0, 0.01), K, 5, 5, name='camB')]
+    grid = GridSpec([-0.01, -0.01, 0.0], [0.01, 0.01, 0.02], 0.02)
+    floor_rgb = np.array([140, 150, 120], dtype=np.float64)
+    rng = np.random.default_rng(21)
+    frames = [np.clip(floor_rgb + rng.normal(0, 2, (5, 5, 3)), 0, 255).astype(np.uint8)
+              for _ in range(10)]
+    bg = BackgroundModel.from_frames(frames, sigma_floor=(6.0, 3.0, 3.0))
+    return cams, grid, floor_rgb, bg
+
+
+def test_shadowed_background_pixel_stays_background():
+    cams, grid, floor_rgb, bg = _floor_scene()
+    shadow = np.full((5, 5, 3), np.round(0.6 * floor_rgb), dtype=np.uint8)   # a 40 % shadow
+    paper = OccupancyFusion(cams, grid, FusionParams(shadow_height=0.0))
+    ours = OccupancyFusion(cams, grid, FusionParams(shadow_height=0.1))
+    assert paper.shadow_layers == 0 and ours.shadow_layers == 1
+    for f in (paper, ours):
+        f.set_background(0, bg)
+        f.set_background(1, bg)
+    # eq. 8: a shadow is far from the background colour, both cameras say "silhouette" and the
+    # voxel rises well above its prior (0.2; two cameras at the weak detection evidence of the
+    # defaults give 0.47, eight a phantom voxel)
+    r0, _, c0, _ = paper.region_of_interest(0)
+    assert paper.pixel_log_ratios(0, shadow)[2 - r0, 2 - c0] > 0
+    p_paper = paper.fuse([shadow, shadow])[0, 0, 0]
+    assert p_paper > 0.4
+    # shadow-tolerant term: the darker floor is background, the voxel drops below its prior
+    r0, _, c0, _ = ours.shadow_region_of_interest(0)
+    assert ours.shadow_log_ratios(0, shadow)[2 - r0, 2 - c0] < 0
+    p_ours = ours.fuse([shadow, shadow])[0, 0, 0]
+    assert p_ours < FusionParams().prior
+    # the same by the reference
+    np.testing.assert_allclose(
+        reference_fuse(cams, grid, ours.params, [bg, bg], [shadow, shadow])[0, 0, 0], p_ours,
+        atol=5e-5)
+    # and a person-coloured pixel (other chromaticity) is still a silhouette for both: the same
+    # saturated posterior as the paper's term
+    person = np.full((5, 5, 3), (200, 60, 60), dtype=np.uint8)
+    assert ours.shadow_log_ratios(0, person)[2 - r0, 2 - c0] > 0.6
+    np.testing.assert_allclose(ours.fuse([person, person]), paper.fuse([person, person]),
+                               atol=1e-6)
+    assert ours.fuse([person, person])[0, 0, 0] == pytest.approx(p_paper, abs=1e-6)
+
+
+def test_shadow_term_moves_the_right_way():
+    cams, grid, floor_rgb, bg = _floor_scene()
+    fusion = OccupancyFusion(cams, grid, FusionParams(shadow_height=0.1, shadow_alpha_min=0.5,
+                                                      shadow_alpha_max=1.1))
+    fusion.set_background(0, bg)
+    fusion.set_background(1, bg)
+    r0, _, c0, _ = fusion.shadow_region_of_interest(0)
+
+    def d_at(rgb):
+        img = np.full((5, 5, 3), np.clip(np.round(rgb), 0, 255), dtype=np.uint8)
+        return float(fusion.shadow_log_ratios(0, img)[2 - r0, 2 - c0])
+
+    # inside the brightness range the evidence is about flat, outside it grows with the distance
+    inside = [d_at(a * floor_rgb) for a in (0.55, 0.7, 0.85, 1.0)]
+    assert max(inside) < 0 and np.ptp(inside) < 0.05
+    darker = [d_at(a * floor_rgb) for a in (0.45, 0.35, 0.25)]
+    assert inside[0] < darker[0] < darker[1] <= darker[2]
+    # moving the chromaticity away from the background raises it monotonically
+    chroma = [d_at(0.7 * floor_rgb + np.array([s, -s, 0.0])) for s in (0, 4, 8, 16, 32)]
+    assert all(x < y + 1e-6 for x, y in zip(chroma, chroma[1:], strict=False))
+    assert chroma[-1] > 0
+
+
+@pytest.mark.parametrize('kwargs, word', [
+    ({'shadow_height': -0.1}, 'shadow_height'), ({'shadow_alpha_min': 0.0}, 'shadow_alpha'),
+    ({'shadow_alpha_min': 1.2, 'shadow_alpha_max': 1.1}, 'shadow_alpha'),
+])
+def test_shadow_params_are_checked(kwargs, word):
+    with pytest.raises(ValueError, match=word):
+        FusionParams(**kwargs)
