@@ -22,7 +22,7 @@ occ_fusion:
     input_mode: images             # images (against a background model) or silhouettes (mono8)
     reliable_images: false         # true for offline runs (occ-replay play --reliable): no drops
     background_frames: 20          # empty-scene frames learned per camera
-    background_sigma_floor: [6.0, 3.0, 3.0]  # floor of the background sigma, Y U V (8-bit)
+    background_sigma_floor: [4.0, 3.0, 3.0]  # floor of the background sigma, Y U V (8-bit)
     background_file: ''            # '' = learn; 'bg/{name}.npz' or a directory of <name>.npz
     background_save_dir: ''        # '' = do not save the learned models
     rig_file: ''                   # '' = cameras from CameraInfo (extrinsics in P)
@@ -44,7 +44,7 @@ occ_fusion:
       prior: 0.2                   # voxel prior p(G=1) (eq. 1)
       # Beyond the paper: below shadow_height (m) the background may be darker/brighter by a
       # factor in [shadow_alpha_min, shadow_alpha_max] (cast shadows); 0.0 = eq. 8 everywhere.
-      shadow_height: 0.1
+      shadow_height: 0.14
       shadow_alpha_min: 0.5
       shadow_alpha_max: 1.1
 
@@ -70,20 +70,27 @@ blob_tracker:
       repeats: 4                   # steps ii-iv per frame
       eta: 0.3                     # CCD attenuation (eq. 15)
       ccd_iterations: 60           # CCD sweeps per solve, at most
+      ccd_restarts: 3              # seeded random restarts of a stalled CCD solve
       min_voxels: 15               # a blob with fewer keeps its previous estimate
       min_sigma_m: 0.012           # m, smallest blob axis
       gate: 3.5                    # Mahalanobis outlier gate (EM and fit quality)
       occupancy_threshold: 0.5     # ignore voxels below this probability
       voxel_size_m: 0.02           # m: keep equal to occ_fusion voxel_size
       crop_margin_m: 0.3           # m around the predicted skeleton
+      em_cell_m: 0.04              # m, EM on voxels merged into cells of this edge (0: all)
+      max_sigma_scale: 1.5         # blob axes bounded by this multiple of their size (0: free)
       goal_min_axis_ratio: 1.3     # Algorithm 2 uses a blob's main axis above this ratio
       goal_along_gain: 0.5         # share of the along-bone error corrected (Algorithm 2)
       goal_tol_m: 0.001            # m, Algorithm 2 convergence
       goal_iterations: 10          # Algorithm 2 iterations, at most
+      arm_hypotheses: true         # per-arm check against stock arm poses every frame
+      arm_switch_margin: 0.0       # nats per unit weight a hypothesis must win by
       motion_model: false          # damped constant-velocity prediction
       motion_damping: 0.5          # share of the last velocity carried over
       lost_threshold: 0.9          # fit quality below this is a bad frame
       lost_frames: 2               # bad frames in a row = lost, re-initialise
+      quality_floor_m: 0.1         # m above the floor the fit quality ignores (shadows)
+      calibration_frames: 20       # frames measuring arm and thigh lengths after a start
       init_repeats: 30             # steps ii-iv on the initialisation frame
       min_person_height_m: 0.8     # m, smaller clusters are not a person
       cluster_cell_m: 0.04         # m, connectivity cell for finding the person

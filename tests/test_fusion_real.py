@@ -5,7 +5,7 @@ import pytest
 import scipy.ndimage as ndi
 
 from occ_fusion.background import BackgroundModel
-from occ_fusion.fusion import OccupancyFusion
+from occ_fusion.fusion import FusionParams, OccupancyFusion
 from occ_fusion.grid import GridSpec
 from occ_fusion.visual_hull import VisualHull
 
@@ -65,7 +65,10 @@ def _video_frames(path, count, step=1, start=0):
     return frames
 
 
-def test_uu_seated_person_and_chair_and_little_else(uu_dir):
+# shadow_height 0: the paper's eq. 8; the default (0.14 m) in this z-down rig puts every layer
+# below it, so the shadow-tolerant term is used everywhere: both must find the person and chair.
+@pytest.mark.parametrize('shadow_height', [0.0, FusionParams().shadow_height])
+def test_uu_seated_person_and_chair_and_little_else(uu_dir, shadow_height):
     from occ_msgs_py.camera import read_opencv_xml
 
     names = ['cam1', 'cam2', 'cam3', 'cam4']
@@ -73,7 +76,8 @@ def test_uu_seated_person_and_chair_and_little_else(uu_dir):
     assert all(c.has_distortion for c in cameras)   # CameraModel.project applies it
     # world +Z points down in this rig: the floor is z = 0, the room is z < 0
     grid = GridSpec((-1.5, -1.5, -2.0), (1.5, 1.5, 0.1), 0.05)
-    fusion = OccupancyFusion(cameras, grid)
+    fusion = OccupancyFusion(cameras, grid, FusionParams(shadow_height=shadow_height))
+    assert fusion.shadow_layers == (0 if shadow_height == 0.0 else grid.shape[2])
     for i, n in enumerate(names):
         fusion.set_background(i, BackgroundModel.from_frames(
             _video_frames(uu_dir / n / 'background.avi', 20, step=6)))

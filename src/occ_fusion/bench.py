@@ -9,7 +9,9 @@ On a synthetic sequence (``occ-synth``) it measures, on the same in-memory input
   the two grids (they compute the same thing);
 - ``visual_hull_fps``: the binary visual hull (threshold background subtraction, then carving);
 - ``paper_term_fps``, ``paper_term_iou``: the same fusion with the paper's image formation
-  (eq. 8 at every height, ``shadow_height = 0``), on the same inputs;
+  (eq. 8 at every height, ``shadow_height = 0``), on the same images; it and the visual hull use
+  the background sigma floor at which they are best (``--baseline-sigma-floor``, 6 3 3), ours
+  its own (``--sigma-floor``, 4 3 3);
 - ``iou``, ``visual_hull_iou``, ``ideal_visual_hull_iou``: 3D IoU against the true body volume
   (:meth:`Body.contains` at the voxel centres), ours thresholded at ``--threshold`` (0.5), the
   visual hull, and the visual hull carved from the true silhouettes (the ceiling of any
@@ -32,7 +34,7 @@ import time
 import numba
 import numpy as np
 
-from occ_fusion.background import DEFAULT_SIGMA_FLOOR, BackgroundModel
+from occ_fusion.background import BASELINE_SIGMA_FLOOR, DEFAULT_SIGMA_FLOOR, BackgroundModel
 from occ_fusion.fusion import FusionParams, OccupancyFusion
 from occ_fusion.grid import GridSpec
 from occ_fusion.lookup import VoxelLookup
@@ -72,7 +74,7 @@ class BenchData:
     """A sequence's cameras, background models, frames, true silhouettes and true volumes."""
 
     def __init__(self, seq_dir, grid: GridSpec, frames: int | None,
-                 sigma_floor=DEFAULT_SIGMA_FLOOR):
+                 sigma_floor=DEFAULT_SIGMA_FLOOR, baseline_sigma_floor=BASELINE_SIGMA_FLOOR):
         from occ_msgs_py.seq4d import open_sequence
         from occ_msgs_py.synth.body import load_body
 
@@ -92,6 +94,9 @@ class BenchData:
                 sigma_floor=0.25)
             for i in range(len(self.cameras))]
         self.backgrounds = [b.with_floor(sigma_floor) for b in self.raw_backgrounds]
+        # the baselines (paper's eq. 8 term, binary visual hull) at the floor that suits them
+        self.baseline_backgrounds = [b.with_floor(baseline_sigma_floor)
+                                     for b in self.raw_backgrounds]
         self.images = [[seq.read_image(i, f) for i in range(len(self.cameras))] for f in range(n)]
         self.silhouettes = [[seq.read_silhouette(i, f) for i in range(len(self.cameras))]
                             for f in range(n)]
@@ -150,13 +155,14 @@ def run_bench(data: BenchData, params: FusionParams, threshold: float = 0.5,
     hull = VisualHull(data.cameras, data.grid, vh_threshold, lookup=data.lookup)
     for i, bg in enumerate(data.backgrounds):
         fusion.set_background(i, bg)
+    for i, bg in enumerate(data.baseline_backgrounds):
         hull.set_background(i, bg)
 
     probs, t_ours, t_ours_best = _timed(lambda ims: fusion.fuse(ims).copy(), data.images)
     # the paper's image formation (eq. 8 at every height) on the same inputs, for comparison
     paper_params = dataclasses.replace(params, shadow_height=0.0)
     paper = OccupancyFusion(data.cameras, data.grid, paper_params, lookup=data.lookup)
-    for i, bg in enumerate(data.backgrounds):
+    for i, bg in enumerate(data.baseline_backgrounds):
         paper.set_background(i, bg)
     paper_probs, t_paper, _ = _timed(lambda ims: paper.fuse(ims) > threshold, data.images)
     hulls, t_vh, _ = _timed(hull.from_images, data.images)
@@ -184,6 +190,8 @@ def run_bench(data: BenchData, params: FusionParams, threshold: float = 0.5,
         'params': params.to_dict(),
         'threshold': threshold,
         'visual_hull_threshold': vh_threshold,
+        'sigma_floor': [float(v) for v in data.backgrounds[0].sigma_floor],
+        'baseline_sigma_floor': [float(v) for v in data.baseline_backgrounds[0].sigma_floor],
         'fps': 1.0 / t_ours,
         'fps_fastest_frame': 1.0 / t_ours_best,
         'reference_fps': 1.0 / t_ref,
@@ -253,6 +261,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--sigma-floor', type=float, nargs='+', default=list(DEFAULT_SIGMA_FLOOR),
                    metavar='S', help='background sigma floor, 8-bit units: one value or Y U V '
                                      '(default %(default)s)')
+    p.add_argument('--baseline-sigma-floor', type=float, nargs='+',
+                   default=list(BASELINE_SIGMA_FLOOR), metavar='S',
+                   help='sigma floor of the two baselines (eq. 8 at every height, '
+                        'the binary visual hull), their best (default %(default)s)')
     p.add_argument('--threads', type=int, default=None,
                    help='numba threads (default: all cores; 1 is steadier on a busy machine)')
     for name, help_ in (('P_D', 'detection probability'), ('P_FA', 'false-alarm probability'),
@@ -286,7 +298,8 @@ def main(argv=None) -> int:
         grid = GridSpec(args.min, args.max, args.voxel)
         if args.frames < 1:
             raise ValueError(f'--frames must be >= 1, got {args.frames}')
-        data = BenchData(args.seq_dir, grid, args.frames, sigma_floor=args.sigma_floor)
+        data = BenchData(args.seq_dir, grid, args.frames, sigma_floor=args.sigma_floor,
+                         baseline_sigma_floor=args.baseline_sigma_floor)
         result = run_bench(data, params, args.threshold, args.vh_threshold,
                            args.reference_frames)
     except (ValueError, FileNotFoundError) as exc:

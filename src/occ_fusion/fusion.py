@@ -35,7 +35,8 @@ and ``d_p^i`` depends only on the pixel, not on the voxel. So per frame the work
    O(1) per pixel instead of O(k^2) per voxel;
 2. per voxel: a gather through the voxel -> pixel table computed once per rig and grid
    (:class:`occ_fusion.lookup.VoxelLookup`, -1 where a camera does not see the voxel, which then
-   carries no evidence from it), a sum over cameras and a sigmoid (numba, parallel over voxels).
+   carries no evidence from it), a sum over cameras and a sigmoid (numba, parallel over x slabs,
+   the table streamed in C order).
 
 Beyond the paper: cast shadows near the floor (``shadow_height``)
 -----------------------------------------------------------------
@@ -125,6 +126,13 @@ class FusionParams:
         Range of the brightness factor on the background's RGB that the shadow-tolerant term
         allows (0 < min <= max): a full shadow darkening the floor by 45 % is 0.55, an
         illumination drift of +-6 % is 0.94-1.06.
+
+    The three shadow defaults were chosen by ``python -m occ_fusion.tune --shadow`` on the clean
+    and hard sequences of cmu_05_16 (4 frames, not a benchmark motion): the height matters
+    (hard IoU 0.52 at 0, 0.71 at 6 cm, 0.76 at 10 cm, 0.78 at 14-20 cm with the Y floor 4), the
+    range hardly (+-0.003 over alpha_min 0.4-0.7, alpha_max 1.1-1.2); clean is unchanged. The
+    height assumes the project's frame: z up, floor at z = 0 (a rig with z down puts every layer
+    below it, i.e. the shadow-tolerant term everywhere).
     """
 
     P_D: float = 0.995
@@ -133,7 +141,7 @@ class FusionParams:
     p_R: float = 0.05
     k: int = 1
     prior: float = 0.2
-    shadow_height: float = 0.1
+    shadow_height: float = 0.14
     shadow_alpha_min: float = 0.5
     shadow_alpha_max: float = 1.1
 
@@ -406,9 +414,10 @@ def _gather_sum(flat_index, buffer, active, logit_prior, nx, ny, nz, low_layers,
 
     Voxels are visited in C order (threads split the x slabs): the 32 MB table is then read
     as one sequential stream, and a voxel column (iz fastest) projects to a short line of pixels,
-    so the buffer reads stay in cache. Measured on the hard sequence against 16^3 bricks (the
-    first version): 8-12 ms against 18-19 ms per frame with one thread, 11-15 ms against 19-26 ms
-    with two (/tmp/c2_gb3.py in the report). Voxels of the layers ``iz < low_layers`` read
+    so the buffer reads stay in cache. Measured on the hard sequence (gather of 1 M voxels x 8
+    cameras, median of 15, a shared 2-core machine) against the 16^3 bricks of the first
+    version: 8-12 ms against 18-19 ms with one thread, 11-15 ms against 19-26 ms with two.
+    Voxels of the layers ``iz < low_layers`` read
     ``shift`` further on (the shadow-tolerant block of the buffer).
     """
     m = flat_index.shape[1]
@@ -439,7 +448,10 @@ def _sigmoid_in_place(a: np.ndarray) -> np.ndarray:
 # -- the fusion ------------------------------------------------------------------------------
 
 def shadow_layers(grid: GridSpec, params: FusionParams) -> int:
-    """Number of voxel layers ``iz`` whose centre lies below ``params.shadow_height`` (m)."""
+    """Number of voxel layers ``iz`` whose centre lies below ``params.shadow_height`` (m); none
+    when it is 0 (the paper's model, whatever the grid's extent below the floor)."""
+    if params.shadow_height <= 0.0:
+        return 0
     zs = grid.axis_centers()[2]
     return int(np.count_nonzero(zs < params.shadow_height))
 

@@ -36,7 +36,7 @@ def _accumulate(cameras, grid, params, per_camera_terms, per_camera_low_terms=No
     log_l1 = np.zeros(len(centers))
     log_l0 = np.zeros(len(centers))
     half = params.k // 2
-    low = centers[:, 2] < params.shadow_height
+    low = (centers[:, 2] < params.shadow_height) & (params.shadow_height > 0.0)
     if per_camera_low_terms is None:
         per_camera_low_terms = per_camera_terms
     for cam, high_terms, low_terms in zip(cameras, per_camera_terms, per_camera_low_terms,

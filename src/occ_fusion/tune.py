@@ -9,11 +9,17 @@ the ideal visual hull for scale. The defaults in :class:`occ_fusion.fusion.Fusio
 :data:`occ_fusion.background.DEFAULT_SIGMA_FLOOR` and
 :data:`occ_fusion.visual_hull.DEFAULT_THRESHOLD` are its winners on the synthetic clean and hard
 sequences (see the README for the command and the table).
+
+``--shadow`` sweeps instead the shadow-tolerant background term (beyond the paper, see
+:mod:`occ_fusion.fusion`): ``shadow_height`` (0 = the paper's eq. 8 everywhere), the brightness
+range ``[shadow_alpha_min, shadow_alpha_max]`` and the Y sigma floor, the sensor model at its
+defaults; that is the measurement behind those three defaults.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import itertools
 import json
 import sys
@@ -35,6 +41,34 @@ K = (1, 3)
 PRIOR = (1e-3, 1e-2, 0.1)
 P_R = 0.05
 VH_THRESHOLDS = (9.0, 16.0, 25.0)
+SHADOW_HEIGHTS = (0.0, 0.06, 0.1, 0.14, 0.2)
+SHADOW_ALPHA_MIN = (0.4, 0.5, 0.6, 0.7)
+SHADOW_ALPHA_MAX = (1.1, 1.2)
+SHADOW_FLOORS_Y = (4.0, 6.0, 10.0)
+
+
+def sweep_shadow(datasets: list[BenchData], base: FusionParams | None = None) -> list[dict]:
+    """Mean IoU per sequence for each shadow setting x Y floor (U, V floor 3), best first."""
+    base = base if base is not None else FusionParams()
+    rows = []
+    for fy in SHADOW_FLOORS_Y:
+        floor = (fy, 3.0, 3.0)
+        per_seq_bg = [[b.with_floor(floor) for b in d.raw_backgrounds] for d in datasets]
+        for h, lo, hi in itertools.product(SHADOW_HEIGHTS, SHADOW_ALPHA_MIN, SHADOW_ALPHA_MAX):
+            if h == 0.0 and (lo, hi) != (SHADOW_ALPHA_MIN[0], SHADOW_ALPHA_MAX[0]):
+                continue   # the range is unused without shadow layers
+            params = dataclasses.replace(base, shadow_height=h, shadow_alpha_min=lo,
+                                         shadow_alpha_max=hi)
+            scores = []
+            for d, bgs in zip(datasets, per_seq_bg, strict=True):
+                fusion = OccupancyFusion(d.cameras, d.grid, params, lookup=d.lookup)
+                for i, bg in enumerate(bgs):
+                    fusion.set_background(i, bg)
+                scores.append(float(np.mean([iou(fusion.fuse(ims) > 0.5, t)
+                                             for ims, t in zip(d.images, d.truth, strict=True)])))
+            rows.append({'sigma_floor': floor, 'params': params.to_dict(), 'iou': scores})
+    rows.sort(key=lambda r: -float(np.mean(r['iou'])))
+    return rows
 
 
 def sweep(datasets: list[BenchData], floors_y=FLOORS_Y, floors_uv=FLOORS_UV) -> dict:
@@ -79,6 +113,8 @@ def main(argv=None) -> int:
     p.add_argument('--top', type=int, default=10)
     p.add_argument('--threads', type=int, default=1)
     p.add_argument('--json', metavar='FILE', help='also write every row to FILE')
+    p.add_argument('--shadow', action='store_true',
+                   help='sweep the shadow-tolerant term instead of the sensor model')
     args = p.parse_args(argv)
     numba.set_num_threads(max(1, min(args.threads, numba.config.NUMBA_NUM_THREADS)))
     grid = GridSpec(DEFAULT_MIN, DEFAULT_MAX, args.voxel)
@@ -93,6 +129,18 @@ def main(argv=None) -> int:
             hull = VisualHull(d.cameras, d.grid, lookup=d.lookup)
             ideal.append(iou(hull.carve([s > 0 for s in sils]), t))
         print(f'{d.seq_dir}: ideal visual hull IoU {np.mean(ideal):.3f}')
+    if args.shadow:
+        rows = sweep_shadow(datasets)
+        print(f'shadow term, best {args.top} of {len(rows)} (mean IoU; per sequence)')
+        for r in rows[:args.top] + [r for r in rows if r['params']['shadow_height'] == 0.0]:
+            q = r['params']
+            print(f"  {np.mean(r['iou']):.3f} {[round(x, 3) for x in r['iou']]} "
+                  f"floor {r['sigma_floor']} shadow_height {q['shadow_height']} alpha "
+                  f"[{q['shadow_alpha_min']}, {q['shadow_alpha_max']}]")
+        if args.json:
+            with open(args.json, 'w') as fh:
+                json.dump(rows, fh)
+        return 0
     result = sweep(datasets)
     names = ' '.join(f'{str(s)[-18:]:>18}' for s in args.seq_dirs)
     print(f'fusion, best {args.top} (mean IoU; per sequence {names})')
