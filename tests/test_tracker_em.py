@@ -3,7 +3,14 @@
 import numpy as np
 import pytest
 
-from blob_tracker.em import clip_covariances, explained_share, run_em
+from blob_tracker.em import (
+    bin_points,
+    classification_log_likelihood,
+    clip_covariances,
+    explained_share,
+    outlier_log_density,
+    run_em,
+)
 
 
 def _random_spd(rng, scale):
@@ -103,3 +110,56 @@ def test_em_rejects_bad_arguments():
         run_em(np.zeros((1, 3)), np.ones(1), np.zeros((1, 3)), np.eye(3)[None], e_step='x')
     with pytest.raises(ValueError, match='iterations'):
         run_em(np.zeros((1, 3)), np.ones(1), np.zeros((1, 3)), np.eye(3)[None], iterations=0)
+
+
+def test_clip_covariances_bounds_the_axes_from_above():
+    rng = np.random.default_rng(7)
+    R, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    cov = R @ np.diag([0.0004, 0.01, 0.09]) @ R.T
+    out = clip_covariances(cov[None], 0.01, max_sigmas=[[0.1, 0.05, 0.03]])
+    # sorted bounds 0.03, 0.05, 0.1: the two largest axes are cut, the eigenvectors are kept
+    np.testing.assert_allclose(np.linalg.eigvalsh(out[0]), [0.0004, 0.0025, 0.01], rtol=1e-9)
+    np.testing.assert_allclose(out[0] @ R[:, 2], 0.01 * R[:, 2], atol=1e-12)
+
+
+def test_bounded_em_keeps_a_blob_inside_its_size():
+    rng = np.random.default_rng(8)
+    pts = rng.normal(scale=[0.2, 0.05, 0.05], size=(4000, 3))
+    res = run_em(pts, np.ones(len(pts)), np.zeros((1, 3)), np.eye(3)[None] * 0.05 ** 2,
+                 e_step='soft', iterations=10, gate=6.0, max_sigmas=[[0.1, 0.06, 0.06]])
+    vals = np.sqrt(np.linalg.eigvalsh(res.covs[0]))
+    assert vals[2] <= 0.1 + 1e-9
+    # the free axes are estimated as usual (sample sigma 0.05, 4000 draws: within 5 %)
+    np.testing.assert_allclose(vals[:2], 0.05, rtol=0.05)
+
+
+def test_bin_points_keeps_weight_and_weighted_mean():
+    rng = np.random.default_rng(9)
+    pts = rng.uniform(0.0, 0.5, size=(3000, 3))
+    w = rng.uniform(0.1, 1.0, size=3000)
+    cent, cw, counts = bin_points(pts, w, 0.04)
+    assert cent.shape[0] == cw.shape[0] == counts.shape[0] < 3000
+    np.testing.assert_allclose(cw.sum(), w.sum(), rtol=1e-12)
+    np.testing.assert_allclose(counts.sum(), 3000)
+    np.testing.assert_allclose(cw @ cent / cw.sum(), w @ pts / w.sum(), atol=1e-12)
+    # a weighted mean stays inside its own cell: the centroids fall in distinct cells
+    cells = np.floor((cent - pts.min(axis=0)) / 0.04).astype(int)
+    assert len({tuple(c) for c in cells}) == cent.shape[0]
+    assert bin_points(pts[:0], w[:0], 0.04)[0].shape == (0, 3)
+    with pytest.raises(ValueError, match='cell_m'):
+        bin_points(pts, w, 0.0)
+
+
+def test_classification_log_likelihood_is_the_hard_criterion():
+    rng = np.random.default_rng(10)
+    pts = np.concatenate([rng.normal(0.0, 0.05, size=(500, 3)),
+                          rng.normal(0.5, 0.05, size=(500, 3))])
+    w = rng.uniform(0.5, 1.0, size=1000)
+    means = np.array([[0.0, 0.0, 0.0], [0.5, 0.5, 0.5]])
+    covs = np.stack([np.eye(3) * 0.05 ** 2] * 2)
+    log_c = outlier_log_density(covs, 3.5)
+    ll = classification_log_likelihood(pts, w, means, covs, log_c)
+    res = run_em(pts, w, means, covs, e_step='hard', iterations=1, log_c=log_c)
+    np.testing.assert_allclose(ll, res.log_likelihoods[0], rtol=1e-12)
+    # moving a blob off its cloud lowers it
+    assert classification_log_likelihood(pts, w, means + [0.2, 0, 0], covs, log_c) < ll

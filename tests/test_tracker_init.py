@@ -104,3 +104,38 @@ def test_params_round_trip_and_errors():
         TrackerParams(e_step='fuzzy')
     with pytest.raises(ValueError, match='lost_threshold'):
         TrackerParams(lost_threshold=1.5)
+
+
+def test_calibration_rescales_arms_and_thighs_once():
+    body = walk_body()
+    params = TrackerParams(voxel_size_m=VOXEL_M, init_raised_arms=False, calibration_frames=3)
+    tracker = Tracker(params)
+    frames = [voxelise(body, f) for f in range(5)]
+    tracker.update(frames[0], np.ones(len(frames[0])), 0)
+    start = tracker.model
+    for f in range(1, 5):
+        r = tracker.update(frames[f], np.ones(len(frames[f])), f)
+        assert r.state == 'tracking'
+    model = tracker.model
+    assert model is not start
+    ratios = {}
+    for name in ('l_shoulder_rotation', 'l_elbow_flexion', 'r_shoulder_rotation',
+                 'l_hip_rotation', 'r_hip_rotation', 'l_knee_flexion', 'spine_1'):
+        j = model.joint_index(name)
+        ratios[name] = model.lengths[j] / start.lengths[j]
+    # one ratio for the whole arm, one for both thighs; shanks and trunk untouched
+    np.testing.assert_allclose(ratios['l_elbow_flexion'], ratios['l_shoulder_rotation'])
+    np.testing.assert_allclose(ratios['r_shoulder_rotation'], ratios['l_shoulder_rotation'])
+    np.testing.assert_allclose(ratios['r_hip_rotation'], ratios['l_hip_rotation'])
+    assert ratios['l_knee_flexion'] == 1.0 and ratios['spine_1'] == 1.0
+    assert 0.75 <= ratios['l_shoulder_rotation'] <= 1.25
+    # the procedural walk's body has shorter arms than the height-scaled model: calibration
+    # brings the upper arm closer to the true one (measured 0.341 -> 0.302 m, true 0.29 m),
+    # and keeps the thigh within 5 % (0.449 -> 0.429 m, true 0.44 m)
+    kp = body.keypoints[0]
+    true_arm = np.linalg.norm(kp[3] - kp[4])
+    j = model.joint_index('l_shoulder_rotation')
+    assert abs(model.lengths[j] - true_arm) < 0.5 * abs(start.lengths[j] - true_arm)
+    true_thigh = np.linalg.norm(kp[9] - kp[10])
+    j = model.joint_index('l_hip_rotation')
+    assert abs(model.lengths[j] - true_thigh) < 0.05 * true_thigh

@@ -76,3 +76,60 @@ def test_malformed_input_raises_naming_it():
         tracker.update(np.zeros((2, 3)), np.array([0.5, 1.5]), 0)
     with pytest.raises(ValueError, match='NaN'):
         tracker.update(np.full((2, 3), np.nan), np.ones(2), 0)
+
+
+def test_arm_hypotheses_recover_a_folded_arm():
+    body = walk_body()
+    pts = voxelise(body, 0)
+    w = np.ones(len(pts))
+    wrist = 5                                   # l_wrist in KEYPOINT_NAMES
+    errors = {}
+    for on in (False, True):
+        params = TrackerParams(**{**PARAMS.to_dict(), 'arm_hypotheses': on, 'repeats': 2})
+        tracker = Tracker(params)
+        assert tracker.update(pts, w, 0).state == 'tracking'
+        # fold the left arm up against the chest, as EM does when a hull merges arm and trunk
+        model = tracker.model
+        angles = np.array(tracker.pose.angles)
+        for name, value in (('l_shoulder_flexion', 0.3), ('l_shoulder_abduction', -0.3),
+                            ('l_elbow_flexion', 2.5)):
+            angles[model.joint_index(name)] = value
+        tracker.pose = tracker.pose.replace(angles=angles)
+        r = tracker.update(pts, w, 1)
+        errors[on] = np.linalg.norm(r.keypoints[wrist] - body.keypoints[0, wrist])
+    # the hanging hypothesis wins the classification likelihood and the fit starts from it
+    assert errors[True] < 0.08, errors
+    assert errors[True] < 0.5 * errors[False], errors
+
+
+def test_a_shadow_on_the_floor_does_not_count_against_the_fit():
+    body = walk_body()
+    pts = voxelise(body, 0)
+    # a 1.2 m x 0.6 m shadow, two voxels thick, on the floor beside the feet
+    xs = np.arange(-0.6, 0.6, VOXEL_M)
+    ys = np.arange(0.3, 0.9, VOXEL_M)
+    zs = np.array([0.5, 1.5]) * VOXEL_M
+    shadow = np.stack(np.meshgrid(xs, ys, zs, indexing='ij'), axis=-1).reshape(-1, 3)
+    frame = np.concatenate([pts, shadow])
+    w = np.ones(len(frame))
+    quality = {}
+    for floor in (0.0, 0.1):
+        params = TrackerParams(**{**PARAMS.to_dict(), 'quality_floor_m': floor})
+        tracker = Tracker(params)
+        tracker.update(pts, np.ones(len(pts)), 0)
+        quality[floor] = tracker.update(frame, w, 1).fit_quality
+    # the shadow is about a third of the voxels near the body: counted, it reads as a bad fit
+    assert quality[0.0] < 0.9 < quality[0.1], quality
+
+
+def test_the_tracker_is_deterministic():
+    body = walk_body()
+    frames = [voxelise(body, f) for f in (0, 2, 4)]
+    runs = []
+    for _ in range(2):
+        tracker = Tracker(PARAMS)
+        runs.append([tracker.update(p, np.ones(len(p)), f).keypoints
+                     for f, p in enumerate(frames)])
+    # same input, same output (the CCD solver's restart kicks come from a seeded generator)
+    for a, b in zip(*runs, strict=True):
+        np.testing.assert_array_equal(a, b)

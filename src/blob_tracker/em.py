@@ -222,14 +222,23 @@ def _inverse_and_logdet(covs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.ascontiguousarray(np.linalg.inv(covs)), np.ascontiguousarray(logdet)
 
 
-def clip_covariances(covs: np.ndarray, min_sigma: float) -> np.ndarray:
+def clip_covariances(covs: np.ndarray, min_sigma: float, max_sigmas=None) -> np.ndarray:
     """Covariances with eigenvalues clipped from below at ``min_sigma^2`` (m^2), (K, 3, 3).
 
     This is the maximum-likelihood covariance under the constraint ``eigenvalues >= min_sigma^2``
     given the sample covariance, so the M-step keeps its guarantee.
+
+    ``max_sigmas`` (K, 3), optional, also bounds the axes from above (m): the smallest
+    eigenvalue by the square of the smallest entry of the row, and so on in ascending order.
+    This is the tracker's size bound (not in the paper, whose blobs keep the sizes of eq. 18):
+    a limb blob cannot swell into the trunk's voxels. With one bound for all three axes it is
+    again the constrained maximum-likelihood estimate.
     """
     vals, vecs = np.linalg.eigh(0.5 * (covs + np.swapaxes(covs, -1, -2)))
     vals = np.maximum(vals, min_sigma ** 2)
+    if max_sigmas is not None:
+        top = np.sort(np.maximum(np.asarray(max_sigmas, dtype=float), min_sigma), axis=-1) ** 2
+        vals = np.minimum(vals, top)
     return np.einsum('kij,kj,klj->kil', vecs, vals, vecs)
 
 
@@ -245,7 +254,7 @@ def outlier_log_density(covs: np.ndarray, gate: float) -> float:
 
 def run_em(points, weights, means, covs, e_step: str = 'mahalanobis', iterations: int = 3,
            min_voxels: int = 20, min_sigma: float = 0.01, gate: float = 3.5,
-           tol: float = 1e-4, log_c: float | None = None) -> EMResult:
+           tol: float = 1e-4, log_c: float | None = None, max_sigmas=None) -> EMResult:
     """Fit the blobs to the weighted voxels (paper step ii).
 
     Parameters
@@ -272,6 +281,8 @@ def run_em(points, weights, means, covs, e_step: str = 'mahalanobis', iterations
         Stop when the criterion rises by less than ``tol`` times the total weight.
     log_c : float, optional
         Outlier log density; default :func:`outlier_log_density` of the starting blobs.
+    max_sigmas : ndarray, shape (K, 3), optional
+        Upper bounds of each blob's axes, m (see :func:`clip_covariances`); default none.
 
     Returns
     -------
@@ -297,7 +308,7 @@ def run_em(points, weights, means, covs, e_step: str = 'mahalanobis', iterations
     history = []
     if e_step == 'soft':
         return _run_soft(points, weights, means, covs, int(iterations), min_voxels, min_sigma,
-                         tol, log_c, total_w)
+                         tol, log_c, total_w, max_sigmas)
     labels = np.full(n, -1, dtype=np.int64)
     s0 = np.zeros(k_count)
     s1 = np.zeros((k_count, 3))
@@ -318,7 +329,8 @@ def run_em(points, weights, means, covs, e_step: str = 'mahalanobis', iterations
             mu = s1[updated] / s0[updated, None]
             cov = s2[updated] / s0[updated, None, None] - np.einsum('ki,kj->kij', mu, mu)
             means[updated] = mu
-            covs[updated] = clip_covariances(cov, min_sigma)
+            covs[updated] = clip_covariances(
+                cov, min_sigma, None if max_sigmas is None else np.asarray(max_sigmas)[updated])
     iterations_run = len(history) - 1
     mix = s0 / total_w if total_w > 0 else np.zeros(k_count)
     return EMResult(means=means, covs=covs, mix=mix, counts=counts.copy(), updated=updated,
@@ -326,7 +338,7 @@ def run_em(points, weights, means, covs, e_step: str = 'mahalanobis', iterations
 
 
 def _run_soft(points, weights, means, covs, iterations, min_voxels, min_sigma, tol, log_c,
-              total_w) -> EMResult:
+              total_w, max_sigmas=None) -> EMResult:
     k_count = means.shape[0]
     mix = np.full(k_count, 0.95 / k_count)
     mix_out = 0.05
@@ -356,7 +368,8 @@ def _run_soft(points, weights, means, covs, iterations, min_voxels, min_sigma, t
             mu = s1[updated] / s0[updated, None]
             cov = s2[updated] / s0[updated, None, None] - np.einsum('ki,kj->kij', mu, mu)
             means[updated] = mu
-            covs[updated] = clip_covariances(cov, min_sigma)
+            covs[updated] = clip_covariances(
+                cov, min_sigma, None if max_sigmas is None else np.asarray(max_sigmas)[updated])
     share = s0 / total_w if total_w > 0 else np.zeros(k_count)
     return EMResult(means=means, covs=covs, mix=share, counts=counts.copy(), updated=updated,
                     labels=labels, log_likelihoods=np.array(history),
@@ -380,3 +393,67 @@ def explained_share(points, weights, means, covs, gate: float) -> float:
                 gate * gate, labels, s0, np.zeros((k_count, 3)), np.zeros((k_count, 3, 3)),
                 np.zeros(k_count))
     return float(np.sum(s0) / total)
+
+
+def bin_points(points, weights, cell_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Merge the voxels of each ``cell_m`` cube into one weighted point (a coarser cloud for EM).
+
+    Not in the paper: it runs EM on every occupied voxel. A 4 cm cell holds up to eight 2 cm
+    voxels, so EM's cost drops by about that factor while the weighted first moments of every
+    cell are kept exactly (the weighted mean of the merged points equals the one of the voxels).
+
+    Parameters
+    ----------
+    points : ndarray, shape (N, 3)
+        Voxel centres, m.
+    weights : ndarray, shape (N,)
+        Occupancy weights.
+    cell_m : float
+        Edge of the merging cells, m (> 0).
+
+    Returns
+    -------
+    centroids : ndarray, shape (M, 3)
+        Weighted mean of the voxels of each non-empty cell, m.
+    cell_weights : ndarray, shape (M,)
+        Sum of the voxel weights of each cell (can exceed 1).
+    counts : ndarray, shape (M,)
+        Voxels merged into each cell.
+    """
+    if not (math.isfinite(cell_m) and cell_m > 0):
+        raise ValueError(f'cell_m must be a positive number, got {cell_m!r}')
+    points = np.asarray(points, dtype=np.float64)
+    weights = np.asarray(weights, dtype=np.float64)
+    if points.shape[0] == 0:
+        return np.zeros((0, 3)), np.zeros(0), np.zeros(0)
+    idx = np.floor((points - points.min(axis=0)) / cell_m).astype(np.int64)
+    dims = idx.max(axis=0) + 1
+    lin = (idx[:, 0] * dims[1] + idx[:, 1]) * dims[2] + idx[:, 2]
+    _, inverse, counts = np.unique(lin, return_inverse=True, return_counts=True)
+    m = counts.size
+    cw = np.bincount(inverse, weights=weights, minlength=m)
+    safe = np.where(cw > 0, cw, 1.0)
+    cent = np.empty((m, 3))
+    for a in range(3):
+        cent[:, a] = np.bincount(inverse, weights=weights * points[:, a], minlength=m) / safe
+    return cent, cw, counts.astype(np.float64)
+
+
+def classification_log_likelihood(points, weights, means, covs, log_c: float) -> float:
+    """Weighted classification log-likelihood of fixed blobs (no M-step), nats.
+
+    ``sum_n w_n max(max_k log N_k(x_n), log c)``: the ``'hard'`` criterion of the module
+    docstring for blobs that are not re-estimated. The tracker scores pose hypotheses with it
+    (blobs realigned to each hypothesis, eqs. 17-18).
+    """
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    weights = np.ascontiguousarray(weights, dtype=np.float64)
+    k_count = np.asarray(means).shape[0]
+    if points.shape[0] == 0 or k_count == 0:
+        return 0.0
+    inv, logdet = _inverse_and_logdet(np.asarray(covs, dtype=np.float64))
+    labels = np.empty(points.shape[0], dtype=np.int64)
+    return float(_hard_estep(points, weights, np.ascontiguousarray(means, dtype=np.float64),
+                             inv, logdet, True, float(log_c), 0.0, labels, np.zeros(k_count),
+                             np.zeros((k_count, 3)), np.zeros((k_count, 3, 3)),
+                             np.zeros(k_count)))

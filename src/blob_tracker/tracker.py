@@ -38,7 +38,15 @@ from blob_tracker.blobs import (
     realign,
     sigmas_in_bone_frames,
 )
-from blob_tracker.em import E_STEPS, EMResult, explained_share, run_em
+from blob_tracker.em import (
+    E_STEPS,
+    EMResult,
+    bin_points,
+    classification_log_likelihood,
+    explained_share,
+    outlier_log_density,
+    run_em,
+)
 from blob_tracker.goals import bone_table, compute_goals
 from blob_tracker.init import estimate_person, start_pose
 from blob_tracker.motion import ConstantVelocity
@@ -48,6 +56,20 @@ from skeleton_ik.model import SkeletonModel, load_model
 from skeleton_ik.pose import Pose, load_pose, save_pose
 
 STATES = ('searching', 'tracking', 'lost')
+
+#: Arm hypotheses of the per-arm check (``arm_hypotheses``): (shoulder flexion, abduction,
+#: rotation, elbow flexion), rad: hanging, hanging with the elbow bent, reaching forward and
+#: down, forward horizontal, swung back, raised to the side, hand in front of the chest or face.
+ARM_HYPOTHESES = (
+    (0.0, 0.2, 0.0, 0.15),
+    (0.2, 0.2, 0.0, 1.3),
+    (1.2, 0.2, 0.0, 0.3),
+    (1.6, 0.1, 0.0, 0.1),
+    (-0.5, 0.2, 0.0, 0.3),
+    (0.0, 1.5, 0.0, 0.15),
+    (0.6, 0.3, 0.3, 2.0),
+)
+_ARM_JOINTS = ('shoulder_flexion', 'shoulder_abduction', 'shoulder_rotation', 'elbow_flexion')
 
 
 @dataclass(frozen=True)
@@ -69,6 +91,9 @@ class TrackerParams:
         CCD attenuation coefficient of eq. 15, in (0, 1]. Default 0.3 (the paper's).
     ccd_iterations : int
         Cap on CCD sweeps per solve. Default 60.
+    ccd_restarts : int
+        Random restarts of a stalled CCD solve (``skeleton_ik.ccd.CCDSolver``; its generator is
+        seeded, so the tracker is deterministic); 0 is the paper's plain CCD. Default 3.
     min_voxels : int
         A blob with fewer voxels keeps its previous estimate [voxels]. Default 15.
     min_sigma_m : float
@@ -82,6 +107,16 @@ class TrackerParams:
     crop_margin_m : float
         Voxels farther than this from the box around the predicted skeleton are ignored while
         tracking [m]. Default 0.3.
+    em_cell_m : float
+        EM runs on the voxels merged into cubes of this edge (weighted centroid, summed weight;
+        :func:`blob_tracker.em.bin_points`), not on every voxel [m]; 0 uses every voxel (the
+        paper). ``min_voxels`` is scaled by the share of points left. Default 0.04: EM about
+        3x faster on the CMU walk (19.7 -> 6.5 ms per frame), no loss of accuracy measured.
+    max_sigma_scale : float
+        EM bounds every blob's axes from above by this multiple of its layout sigmas (sorted,
+        :func:`blob_tracker.em.clip_covariances`), so that a limb blob cannot swell into the
+        trunk; 0 leaves them free (the first version). Default 1.5 (with ``arm_hypotheses``:
+        clean / hard / one camera dropped 58 / 64 / 101 -> 51 / 63 / 62 mm, README table).
     goal_min_axis_ratio : float
         Algorithm 2 ignores the main axis of a blob whose two largest axes have a smaller ratio.
         Default 1.3.
@@ -91,6 +126,15 @@ class TrackerParams:
         Algorithm 2 stops when the goals move less than this [m]. Default 0.001.
     goal_iterations : int
         Cap on Algorithm 2 iterations. Default 10.
+    arm_hypotheses : bool
+        Before each frame's fit, score each arm's current angles against the stock poses of
+        ``ARM_HYPOTHESES`` (classification log-likelihood of the realigned blobs on the frame's
+        voxels, :func:`blob_tracker.em.classification_log_likelihood`) and start from the best;
+        a per-limb recovery the paper does not have (an arm that EM pulled into the trunk stays
+        there otherwise). Default True (measured together with ``max_sigma_scale``).
+    arm_switch_margin : float
+        A hypothesis replaces the current arm only if it scores better by this much per unit of
+        voxel weight [nats]. Default 0.
     motion_model : bool
         Start each frame from the damped constant-velocity prediction (:mod:`.motion`) instead
         of the last pose. Default False: on the synthetic walk at 25 fps it made the error
@@ -103,6 +147,18 @@ class TrackerParams:
     lost_frames : int
         Consecutive badly fitted frames that declare the track lost. Default 2. The frame that
         declares it re-initialises at once; it reports ``'lost'`` only when no person is found.
+    quality_floor_m : float
+        The fit quality ignores the voxels lower than this above the floor (found at automatic
+        initialisation; z = 0 after a loaded start) [m]: shadows on the floor fuse into a
+        layer of occupied voxels that no blob explains. 0 counts every voxel. Default 0.1: on
+        the hard CMU walk 73 -> 4 re-initialisations, MPJPE 78 -> 61 mm (shadows fill the
+        first 10 cm).
+    calibration_frames : int
+        After an automatic start, the upper-arm and thigh lengths are measured over this many
+        tracked frames (twice the distance from the shoulder or hip pivot to the blob's EM mean,
+        median over both sides and the frames, :meth:`Tracker._calibrate`) and the arms (upper
+        arm and forearm) and thighs re-scaled once; 0 keeps the height-scaled model. Not in the
+        paper. Default 20 (clean / hard / dropped camera 51 / 63 / 62 -> 56 / 60 / 58 mm).
     init_repeats : int
         Steps ii-iv run on the initialisation frame. Default 30.
     min_person_height_m : float
@@ -129,20 +185,27 @@ class TrackerParams:
     repeats: int = 4
     eta: float = 0.3
     ccd_iterations: int = 60
+    ccd_restarts: int = 3
     min_voxels: int = 15
     min_sigma_m: float = 0.012
     gate: float = 3.5
     occupancy_threshold: float = 0.5
     voxel_size_m: float = 0.02
     crop_margin_m: float = 0.3
+    em_cell_m: float = 0.04
+    max_sigma_scale: float = 1.5
     goal_min_axis_ratio: float = 1.3
     goal_along_gain: float = 0.5
     goal_tol_m: float = 0.001
     goal_iterations: int = 10
+    arm_hypotheses: bool = True
+    arm_switch_margin: float = 0.0
     motion_model: bool = False
     motion_damping: float = 0.5
     lost_threshold: float = 0.9
     lost_frames: int = 2
+    quality_floor_m: float = 0.1
+    calibration_frames: int = 20
     init_repeats: int = 30
     min_person_height_m: float = 0.8
     cluster_cell_m: float = 0.04
@@ -160,10 +223,10 @@ class TrackerParams:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
                 raise ValueError(f'TrackerParams.{name} must be an integer >= 1, got {value!r}')
-        if isinstance(self.min_voxels, bool) or not isinstance(self.min_voxels, (int, np.integer)) \
-                or self.min_voxels < 0:
-            raise ValueError(f'TrackerParams.min_voxels must be an integer >= 0, '
-                             f'got {self.min_voxels!r}')
+        for name in ('min_voxels', 'calibration_frames', 'ccd_restarts'):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
+                raise ValueError(f'TrackerParams.{name} must be an integer >= 0, got {value!r}')
         positive = ('min_sigma_m', 'gate', 'voxel_size_m', 'goal_min_axis_ratio', 'goal_tol_m',
                     'min_person_height_m', 'cluster_cell_m')
         for name in positive:
@@ -183,11 +246,12 @@ class TrackerParams:
                 and 0.0 <= self.occupancy_threshold < 1.0):
             raise ValueError('TrackerParams.occupancy_threshold must be in [0, 1), got '
                              f'{self.occupancy_threshold!r}')
-        for name in ('crop_margin_m', 'pelvis_keypoint_height'):
+        for name in ('crop_margin_m', 'pelvis_keypoint_height', 'em_cell_m', 'max_sigma_scale',
+                     'arm_switch_margin', 'quality_floor_m'):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
                 raise ValueError(f'TrackerParams.{name} must be a number >= 0, got {value!r}')
-        for name in ('motion_model', 'estimate_blob_sizes', 'init_facings',
+        for name in ('motion_model', 'arm_hypotheses', 'estimate_blob_sizes', 'init_facings',
                      'init_raised_arms'):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f'TrackerParams.{name} must be true or false, '
@@ -293,6 +357,7 @@ class Tracker:
         self._motion: ConstantVelocity | None = None
         self._bad_frames = 0
         self._pending: tuple | None = None
+        self._floor_z = 0.0
 
     # --- set-up -----------------------------------------------------------------------------
     def _install(self, model: SkeletonModel, layout: BlobLayout, pose: Pose) -> None:
@@ -300,14 +365,18 @@ class Tracker:
         self.model = model
         self.layout = layout
         self.pose = pose
+        # seeded: the restart kicks are random, and a tracker must give the same output for
+        # the same input (the first version used an unseeded solver)
         self._solver = CCDSolver(model, eta=p.eta, max_iterations=p.ccd_iterations,
-                                 stall_iterations=max(5, p.ccd_iterations // 4))
+                                 stall_iterations=max(5, p.ccd_iterations // 4),
+                                 restarts=p.ccd_restarts, seed=0)
         self._bones = bone_table(model, layout)
         sig = layout.sigmas
         self._axis_blobs = sig[:, 0] >= 1.2 * np.max(sig[:, 1:], axis=1)
         self._motion = ConstantVelocity(model, p.motion_damping)
         self._motion.observe(pose)
         self._bad_frames = 0
+        self._calib = {'arm': [], 'thigh': []}
 
     def load_initial(self, pose_file: os.PathLike | str, blob_file: os.PathLike | str | None
                      = None) -> None:
@@ -370,10 +439,13 @@ class Tracker:
         self._pending = None
 
     # --- the fit ----------------------------------------------------------------------------
-    def _em(self, points, weights, means, covs) -> EMResult:
+    def _em(self, points, weights, means, covs, min_voxels=None) -> EMResult:
         p = self.params
         return run_em(points, weights, means, covs, e_step=p.e_step, iterations=p.em_iterations,
-                      min_voxels=p.min_voxels, min_sigma=p.min_sigma_m, gate=p.gate)
+                      min_voxels=p.min_voxels if min_voxels is None else min_voxels,
+                      min_sigma=p.min_sigma_m, gate=p.gate,
+                      max_sigmas=None if p.max_sigma_scale <= 0 else
+                      p.max_sigma_scale * self.layout.sigmas)
 
     def _fit(self, points, weights, pose: Pose, repeats: int, timer: _Timer):
         """Steps ii-iv ``repeats`` times from ``pose``; returns (pose, fk, means, covs, em)."""
@@ -382,9 +454,15 @@ class Tracker:
         fk = forward_kinematics(self.model, pose)
         means, covs = realign(self.layout, fk.pivot_positions, fk.joint_rotations)
         t = timer.add('realign', t)
+        min_voxels = p.min_voxels
+        if p.em_cell_m > 0 and points.shape[0]:
+            n = points.shape[0]
+            points, weights, _ = bin_points(points, weights, p.em_cell_m)
+            min_voxels = p.min_voxels * points.shape[0] / n
+            t = timer.add('bin', t)
         em = None
         for _ in range(repeats):
-            em = self._em(points, weights, means, covs)
+            em = self._em(points, weights, means, covs, min_voxels)
             t = timer.add('em', t)
             goals = compute_goals(self.model, self._bones, fk.joint_positions, em.means,
                                   em.covs, em.updated, axis_blobs=self._axis_blobs,
@@ -402,6 +480,92 @@ class Tracker:
             t = timer.add('realign', t)
         return pose, fk, means, covs, em
 
+    _CALIBRATION = (
+        ('arm', 'upper_arm', 'shoulder_rotation', ('shoulder_rotation', 'elbow_flexion')),
+        ('thigh', 'thigh', 'hip_rotation', ('hip_rotation',)),
+    )
+
+    def _calibrate(self, fk: FKResult, em: EMResult) -> None:
+        """Subject calibration (``calibration_frames``): collect, then re-scale the limbs once.
+
+        A blob's mean sits half-way along its bone (eq. 17 with ``alpha = l / 2``), so twice the
+        distance from the bone's pivot to the EM mean measures the subject's bone. Only the
+        upper arm and the thigh are measured: their pivots hang on the trunk, which the trunk
+        blobs place well; the forearm follows the upper arm's ratio.
+        """
+        p = self.params
+        if p.calibration_frames <= 0:
+            self._calib = None
+            return
+        model, layout = self.model, self.layout
+        for key, blob, joint, _ in self._CALIBRATION:
+            for side in 'lr':
+                k = layout.names.index(f'{side}_{blob}')
+                j = model.joint_index(f'{side}_{joint}')
+                if em.updated[k] and model.lengths[j] > 0:
+                    d = np.linalg.norm(em.means[k] - fk.pivot_positions[j + 1])
+                    self._calib[key].append(2.0 * d / model.lengths[j])
+        if min(len(v) for v in self._calib.values()) < 2 * p.calibration_frames:
+            return
+        lengths = {}
+        sigmas = np.array(layout.sigmas)
+        attach = np.array(layout.attach)
+        for key, _blob, _joint, joints in self._CALIBRATION:
+            ratio = float(np.clip(np.median(self._calib[key]), 0.75, 1.25))
+            for side in 'lr':
+                for jn in joints:
+                    j = model.joint_index(f'{side}_{jn}')
+                    lengths[model.joint_names[j]] = ratio * model.lengths[j]
+                    for k in np.flatnonzero(layout.joints == j):
+                        if layout.roles[k] == 'bone':
+                            sigmas[k, 0] *= ratio
+                            attach[k, 0] *= ratio
+                        else:        # an absorber past the bone's end moves with the end
+                            attach[k, 0] += (ratio - 1.0) * model.lengths[j]
+        new_model = model.with_bone_lengths(lengths)
+        new_layout = layout.replace(sigmas=sigmas, attach=attach)
+        pose = self.pose
+        self._install(new_model, new_layout, pose)
+        self._calib = None
+
+    def _quality(self, points, weights, means, covs) -> float:
+        """Fit quality: explained share of the weight above the floor layer (see params)."""
+        p = self.params
+        if p.quality_floor_m > 0 and points.shape[0]:
+            keep = points[:, 2] >= self._floor_z + p.quality_floor_m
+            points, weights = points[keep], weights[keep]
+        if not weights.size or np.sum(weights) < p.min_voxels:
+            return 0.0
+        return explained_share(points, weights, means, covs, p.gate)
+
+    def _check_arms(self, points, weights, pose: Pose) -> Pose:
+        """Per-arm hypothesis test (``arm_hypotheses``): the pose with each arm at its best."""
+        p = self.params
+        if points.shape[0] == 0:
+            return pose
+        if p.em_cell_m > 0:
+            points, weights, _ = bin_points(points, weights, p.em_cell_m)
+        model = self.model
+        fk = forward_kinematics(model, pose)
+        means, covs = realign(self.layout, fk.pivot_positions, fk.joint_rotations)
+        log_c = outlier_log_density(covs, p.gate)
+        margin = p.arm_switch_margin * float(np.sum(weights))
+        for side in 'lr':
+            idx = [model.joint_index(f'{side}_{j}') for j in _ARM_JOINTS]
+            best_pose = pose
+            best = classification_log_likelihood(points, weights, means, covs, log_c) + margin
+            for hyp in ARM_HYPOTHESES:
+                angles = np.array(pose.angles)
+                angles[idx] = hyp
+                trial = pose.replace(angles=model.clamp(angles))
+                fk = forward_kinematics(model, trial)
+                m, c = realign(self.layout, fk.pivot_positions, fk.joint_rotations)
+                score = classification_log_likelihood(points, weights, m, c, log_c)
+                if score > best:
+                    best, best_pose = score, trial
+            pose = best_pose
+        return pose
+
     def _initialise(self, points, weights, timer: _Timer) -> bool:
         """Automatic initialisation (mechanism (b), :mod:`blob_tracker.init`)."""
         p = self.params
@@ -412,6 +576,7 @@ class Tracker:
             timer.add('init', t)
             return False
         model = subject_model(self.base_model, est.height_m, p.pelvis_keypoint_height)
+        self._floor_z = est.floor_z
         layout = default_layout(model)
         pts, w = points[est.mask], weights[est.mask]
         sub = _Timer()
@@ -450,6 +615,8 @@ class Tracker:
             sig = np.where(em.updated[:, None], np.clip(measured, 0.6 * prior, 1.6 * prior),
                            prior)
             self.layout = layout = layout.replace(sigmas=sig)
+        if p.arm_hypotheses:
+            pose = self._check_arms(pts, w, pose)
         pose, fk, means, covs, em = self._fit(pts, w, pose, max(1, p.init_repeats - half), sub)
         self.pose = pose
         self._motion.reset()
@@ -512,14 +679,19 @@ class Tracker:
                 start = self._motion.predict() or self.pose
             fk0 = forward_kinematics(self.model, start)
             crop_p, crop_w = self._crop(points, weights, fk0)
+            if self.params.arm_hypotheses:
+                t = time.perf_counter()
+                start = self._check_arms(crop_p, crop_w, start)
+                timer.add('arms', t)
             pose, fk, means, covs, em = self._fit(crop_p, crop_w, start, self.params.repeats,
                                                   timer)
             mix = em.mix if em is not None else None
             self.pose = pose
             self._motion.observe(pose)
+            if self._calib is not None and em is not None:
+                self._calibrate(fk, em)
         t = time.perf_counter()
-        quality = explained_share(crop_p, crop_w, means, covs, self.params.gate) \
-            if crop_w.size and np.sum(crop_w) >= self.params.min_voxels else 0.0
+        quality = self._quality(crop_p, crop_w, means, covs)
         timer.add('quality', t)
         state = 'tracking'
         if quality < self.params.lost_threshold:
@@ -535,8 +707,7 @@ class Tracker:
                 fk = forward_kinematics(self.model, self.pose)
                 means, covs = realign(self.layout, fk.pivot_positions, fk.joint_rotations)
                 crop_p, crop_w = self._crop(points, weights, fk)
-                quality = explained_share(crop_p, crop_w, means, covs, self.params.gate) \
-                    if crop_w.size else 0.0
+                quality = self._quality(crop_p, crop_w, means, covs)
                 return self._result(stamp_ns, 'tracking', fk, means, covs, quality, True,
                                     timer, t_start)
         else:
