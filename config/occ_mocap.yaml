@@ -85,12 +85,13 @@ blob_tracker:
       goal_iterations: 10          # Algorithm 2 iterations, at most
       arm_hypotheses: true         # per-arm check against stock arm poses every frame
       arm_switch_margin: 0.0       # nats per unit weight a hypothesis must win by
-      motion_model: false          # damped constant-velocity prediction
+      motion_model: true           # damped constant-velocity prediction
       motion_damping: 0.5          # share of the last velocity carried over
       lost_threshold: 0.9          # fit quality below this is a bad frame
       lost_frames: 2               # bad frames in a row = lost, re-initialise
       quality_floor_m: 0.1         # m above the floor the fit quality ignores (shadows)
       calibration_frames: 20       # frames measuring arm and thigh lengths after a start
+      calibration_keeps_height: false # trunk shortened by the thigh gain
       init_repeats: 30             # steps ii-iv on the initialisation frame
       min_person_height_m: 0.8     # m, smaller clusters are not a person
       cluster_cell_m: 0.04         # m, connectivity cell for finding the person

@@ -85,7 +85,8 @@ def test_arm_hypotheses_recover_a_folded_arm():
     wrist = 5                                   # l_wrist in KEYPOINT_NAMES
     errors = {}
     for on in (False, True):
-        params = TrackerParams(**{**PARAMS.to_dict(), 'arm_hypotheses': on, 'repeats': 2})
+        params = TrackerParams(**{**PARAMS.to_dict(), 'arm_hypotheses': on, 'repeats': 2,
+                                  'motion_model': False})
         tracker = Tracker(params)
         assert tracker.update(pts, w, 0).state == 'tracking'
         # fold the left arm up against the chest, as EM does when a hull merges arm and trunk

@@ -7,9 +7,11 @@ cached (sparse: voxels above 0.05) under ``--cache`` (default ``/tmp/blob_tracke
 Usage::
 
     python -m blob_tracker.devloop SEQ_DIR [--drop-camera I] [--set NAME=VALUE ...] [--json]
+                                   [--plot PNG]
 
 prints MPJPE (mm) per keypoint and overall, PCK at 50 and 100 mm, lost frames and the tracker's
-time per frame (mean, median, 95th percentile, and per stage).
+time per frame (mean, median, 95th percentile, and per stage). ``--plot`` writes the error per
+frame (re-initialisations marked) and per keypoint as a PNG.
 """
 
 from __future__ import annotations
@@ -131,6 +133,34 @@ def timing_table(results) -> dict:
     return table
 
 
+def plot_errors(table: dict, results, path, title: str = '') -> None:
+    """Error per frame and per keypoint (PNG at ``path``, written to a temporary name first)."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    per_frame = np.array(table['per_frame_mm'], dtype=float)
+    fig, (a, b) = plt.subplots(1, 2, figsize=(12, 4), gridspec_kw={'width_ratios': [3, 2]})
+    a.plot(per_frame, lw=1)
+    for f, r in enumerate(results):
+        if r.reinitialised:
+            a.axvline(f, color='r', lw=0.6, alpha=0.6)
+    a.axhline(50.0, color='k', ls='--', lw=0.6)
+    a.set_xlabel('frame')
+    a.set_ylabel('mean keypoint error (mm)')
+    a.set_title(f'{title} MPJPE {table["mpjpe_mm"]:.1f} mm, PCK50 {table["pck50"]:.2f} '
+                '(red: re-initialised)')
+    names = list(table['per_keypoint_mm'])
+    b.barh(names, [table['per_keypoint_mm'][n] for n in names])
+    b.invert_yaxis()
+    b.set_xlabel('mean error (mm)')
+    fig.tight_layout()
+    path = Path(path)
+    tmp = path.with_name(path.stem + '.part.png')
+    fig.savefig(tmp, dpi=80)
+    plt.close(fig)
+    tmp.replace(path)
+
+
 def _parse_set(items) -> dict:
     out = {}
     for item in items:
@@ -153,6 +183,7 @@ def main(argv=None) -> int:
                     help='tracker parameter override (repeatable)')
     ap.add_argument('--cache', default='/tmp/blob_tracker_cache')
     ap.add_argument('--json', action='store_true')
+    ap.add_argument('--plot', type=Path, default=None, help='write the error plot (PNG) here')
     args = ap.parse_args(argv)
     params = TrackerParams.from_dict(_parse_set(args.set))
     t0 = time.perf_counter()
@@ -168,6 +199,8 @@ def main(argv=None) -> int:
     table['reinitialisations'] = int(sum(r.reinitialised for r in results))
     table['fit_quality_min'] = float(min(r.fit_quality for r in results))
     table['fuse_or_cache_s'] = t_fuse
+    if args.plot is not None:
+        plot_errors(table, results, args.plot, title=Path(args.seq_dir).name)
     if args.json:
         print(json.dumps(table))
         return 0

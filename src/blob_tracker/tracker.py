@@ -4,12 +4,25 @@ Per frame (:meth:`Tracker.update`)::
 
     start pose  = motion-model prediction (or the last pose)
     blobs       = realigned to the start pose                  (eqs. 17, 18)
+    arms        = each arm's best stock pose, if it explains the voxels better
     repeat `repeats` times:
         ii   EM of the blobs on the voxels near the skeleton    (blob_tracker.em)
         iii  goals from the blobs (Algorithm 2)                 (blob_tracker.goals)
              + CCD inverse kinematics, root included            (skeleton_ik.ccd, eqs. 14-16)
         iv   blobs realigned to the bones                       (eqs. 17, 18)
     fit quality = share of the voxel weight near the skeleton that the blobs explain
+
+Beyond the paper (each switchable in :class:`TrackerParams`, whose entries give the measured gain):
+
+- EM runs on the voxels merged into 4 cm cells (``em_cell_m``, :func:`blob_tracker.em.bin_points`)
+  and bounds every blob's axes by a multiple of its layout size (``max_sigma_scale``);
+- before each frame's fit, each arm is scored against a few stock arm poses and starts from the
+  best (``arm_hypotheses``, classification log-likelihood of the realigned blobs);
+- the first ``calibration_frames`` frames after an automatic start measure the upper-arm and
+  thigh lengths from the EM means, and the model is re-scaled once (subject dimensions);
+- the start of a frame is the damped constant-velocity prediction (``motion_model``);
+- the fit quality ignores a floor layer where shadows fuse into occupancy (``quality_floor_m``);
+- the CCD solver's restart kicks come from a seeded generator: same input, same output.
 
 Initialisation is the paper's saved pose and blob file (:meth:`Tracker.load_initial`, mechanism
 (a)) or automatic (:mod:`blob_tracker.init`, mechanism (b)) on the first frame with a person.
@@ -116,7 +129,7 @@ class TrackerParams:
         EM bounds every blob's axes from above by this multiple of its layout sigmas (sorted,
         :func:`blob_tracker.em.clip_covariances`), so that a limb blob cannot swell into the
         trunk; 0 leaves them free (the first version). Default 1.5 (with ``arm_hypotheses``:
-        clean / hard / one camera dropped 58 / 64 / 101 -> 51 / 63 / 62 mm, README table).
+        clean / hard / one camera dropped 58 / 64 / 101 -> 51 / 63 / 62 mm).
     goal_min_axis_ratio : float
         Algorithm 2 ignores the main axis of a blob whose two largest axes have a smaller ratio.
         Default 1.3.
@@ -137,8 +150,9 @@ class TrackerParams:
         voxel weight [nats]. Default 0.
     motion_model : bool
         Start each frame from the damped constant-velocity prediction (:mod:`.motion`) instead
-        of the last pose. Default False: on the synthetic walk at 25 fps it made the error
-        worse (the measured comparison is in the README table).
+        of the last pose. Default True: with the other defaults it lowers the error on the
+        CMU walk clean / hard / camera 3 dropped from 56 / 60 / 58 to 54 / 57 / 52 mm (the
+        first version, without them, measured it worse).
     motion_damping : float
         Share of the last velocity carried over, in [0, 1]. Default 0.5.
     lost_threshold : float
@@ -159,6 +173,9 @@ class TrackerParams:
         median over both sides and the frames, :meth:`Tracker._calibrate`) and the arms (upper
         arm and forearm) and thighs re-scaled once; 0 keeps the height-scaled model. Not in the
         paper. Default 20 (clean / hard / dropped camera 51 / 63 / 62 -> 56 / 60 / 58 mm).
+    calibration_keeps_height : bool
+        The calibration scales the three spine bones so that the thigh's change leaves the
+        standing height (measured at the start) as it was. Default False.
     init_repeats : int
         Steps ii-iv run on the initialisation frame. Default 30.
     min_person_height_m : float
@@ -200,12 +217,13 @@ class TrackerParams:
     goal_iterations: int = 10
     arm_hypotheses: bool = True
     arm_switch_margin: float = 0.0
-    motion_model: bool = False
+    motion_model: bool = True
     motion_damping: float = 0.5
     lost_threshold: float = 0.9
     lost_frames: int = 2
     quality_floor_m: float = 0.1
     calibration_frames: int = 20
+    calibration_keeps_height: bool = False
     init_repeats: int = 30
     min_person_height_m: float = 0.8
     cluster_cell_m: float = 0.04
@@ -251,7 +269,8 @@ class TrackerParams:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
                 raise ValueError(f'TrackerParams.{name} must be a number >= 0, got {value!r}')
-        for name in ('motion_model', 'arm_hypotheses', 'estimate_blob_sizes', 'init_facings',
+        for name in ('motion_model', 'arm_hypotheses', 'calibration_keeps_height',
+                     'estimate_blob_sizes', 'init_facings',
                      'init_raised_arms'):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f'TrackerParams.{name} must be true or false, '
@@ -410,9 +429,12 @@ class Tracker:
             model = subject_model(model, model.height_m, self.params.pelvis_keypoint_height)
             layout = BlobLayout.from_dict(data, model, source=str(path))
         pose = load_pose(pose_file, model)
+        measured = blob_file is not None and 'lengths' in data
         if layout is None:
             layout = default_layout(model)
         self._install(model, layout, pose)
+        if measured:
+            self._calib = None          # the blob file holds the subject's bone lengths
         self.state = 'tracking'
         self._pending = ('loaded',)
 
@@ -522,6 +544,18 @@ class Tracker:
                             attach[k, 0] *= ratio
                         else:        # an absorber past the bone's end moves with the end
                             attach[k, 0] += (ratio - 1.0) * model.lengths[j]
+        if p.calibration_keeps_height:
+            # the standing height was measured at the start; a longer thigh makes a shorter trunk
+            j = model.joint_index('l_hip_rotation')
+            rise = lengths[model.joint_names[j]] - model.lengths[j]
+            spine = [model.joint_index(n) for n in ('spine_1', 'spine_2', 'spine_3')]
+            total = float(sum(model.lengths[j] for j in spine))
+            ratio = float(np.clip((total - rise) / total, 0.75, 1.25))
+            for j in spine:
+                lengths[model.joint_names[j]] = ratio * model.lengths[j]
+                for k in np.flatnonzero(layout.joints == j):
+                    sigmas[k, 0] *= ratio
+                    attach[k, 0] *= ratio
         new_model = model.with_bone_lengths(lengths)
         new_layout = layout.replace(sigmas=sigmas, attach=attach)
         pose = self.pose
