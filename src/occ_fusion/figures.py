@@ -3,6 +3,10 @@
 :func:`dancer_figure`: the real GrImage dancer frame (eight cameras, real silhouettes): the grid
 from :meth:`OccupancyFusion.fuse_silhouettes`, its voxels above 0.5 projected into two of the
 views over the images (colour = occupancy probability), and a side view of the voxels.
+
+:func:`shadow_figure` (``--shadow-seq SEQ_DIR``): one frame of a synthetic hard sequence, side
+views of the grid with the paper's eq. 8 everywhere and with the shadow-tolerant term near the
+floor (:mod:`occ_fusion.fusion`), true positives grey, false positives red, misses blue.
 """
 
 from __future__ import annotations
@@ -87,11 +91,73 @@ def dancer_figure(grimage_dir, out_path, grid: GridSpec = DANCER_GRID) -> Path:
     return out_path
 
 
+def shadow_figure(seq_dir, out_path, frame: int = 0) -> Path:
+    """Write ``docs/fusion_shadow.png``: eq. 8 vs the shadow-tolerant term on one frame."""
+    import dataclasses
+
+    import matplotlib
+
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    from occ_fusion.background import BASELINE_SIGMA_FLOOR
+    from occ_fusion.bench import DEFAULT_MAX, DEFAULT_MIN, BenchData, iou
+
+    grid = GridSpec(DEFAULT_MIN, DEFAULT_MAX, 0.02)
+    data = BenchData(seq_dir, grid, frame + 1)
+    truth = data.truth[frame]
+    ours = FusionParams()
+    runs = []
+    for title, params, floor in (
+            ("the paper's eq. 8 everywhere (floor 6 3 3)",
+             dataclasses.replace(ours, shadow_height=0.0), BASELINE_SIGMA_FLOOR),
+            (f'shadow-tolerant term below {ours.shadow_height * 100:.0f} cm (floor 4 3 3)',
+             ours, None)):
+        fusion = OccupancyFusion(data.cameras, grid, params, lookup=data.lookup)
+        for i, bg in enumerate(data.raw_backgrounds if floor is not None else data.backgrounds):
+            fusion.set_background(i, bg.with_floor(floor) if floor is not None else bg)
+        runs.append((title, fusion.fuse(data.images[frame]) > 0.5))
+    centers = grid.centers().reshape(grid.shape + (3,))
+    fig, axes = plt.subplots(1, 2, figsize=(11, 5.2), sharex=True, sharey=True)
+    for ax, (title, occ) in zip(axes, runs, strict=True):
+        for mask, colour, label in ((occ & truth, '0.6', 'true positive'),
+                                    (occ & ~truth, 'tab:red', 'false positive'),
+                                    (~occ & truth, 'tab:blue', 'miss')):
+            pts = centers[mask]
+            ax.scatter(pts[:, 0], pts[:, 2], s=0.6, c=colour, linewidths=0,
+                       label=f'{label} ({mask.sum()})')
+        ax.set_aspect('equal')
+        ax.set_xlabel('x (m)')
+        ax.set_title(f'{title}\nIoU {iou(occ, truth):.3f}', fontsize=10)
+        ax.legend(loc='upper right', markerscale=12, fontsize=8)
+    axes[0].set_ylabel('z (m)')
+    fig.suptitle(f'{Path(seq_dir).name}, frame {frame}: side view of the voxels p > 0.5 '
+                 '(8 cameras, 2 cm)')
+    fig.tight_layout()
+    out_path = Path(out_path)
+    tmp = out_path.with_name(out_path.stem + '.part' + out_path.suffix)
+    fig.savefig(tmp, dpi=90)
+    plt.close(fig)
+    os.replace(tmp, out_path)
+    return out_path
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog='python -m occ_fusion.figures', description=__doc__)
     p.add_argument('--grimage-dir', default='../shared/data/grimage-dancer')
     p.add_argument('--out', default='docs/fusion_dancer.png')
+    p.add_argument('--shadow-seq', metavar='SEQ_DIR',
+                   help='instead: eq. 8 vs the shadow-tolerant term on this occ-synth sequence')
+    p.add_argument('--frame', type=int, default=0, help='frame of --shadow-seq (default 0)')
     args = p.parse_args(argv)
+    if args.shadow_seq is not None:
+        out = args.out if args.out != p.get_default('out') else 'docs/fusion_shadow.png'
+        try:
+            print(shadow_figure(args.shadow_seq, out, args.frame))
+        except (ValueError, FileNotFoundError) as exc:
+            print(f'figures: {exc}', file=sys.stderr)
+            return 2
+        return 0
     if not Path(args.grimage_dir).is_dir():
         print(f'figures: {args.grimage_dir} is absent', file=sys.stderr)
         return 2
