@@ -125,8 +125,11 @@ def timing_table(results) -> dict:
     total = np.array([r.timings_ms['total'] for r in steady])
     table = {'mean_ms': float(total.mean()), 'median_ms': float(np.median(total)),
              'p95_ms': float(np.percentile(total, 95)), 'max_ms': float(total.max())}
-    for key in ('em', 'goals', 'ik', 'realign', 'quality'):
+    keys = ['em', 'goals', 'ik', 'realign', 'quality']
+    keys += sorted({k for r in steady for k in r.timings_ms} - set(keys) - {'total', 'init'})
+    for key in keys:
         table[f'{key}_ms'] = float(np.mean([r.timings_ms.get(key, 0.0) for r in steady]))
+    table['other_ms'] = table['mean_ms'] - sum(table[f'{k}_ms'] for k in keys)
     inits = [r.timings_ms['total'] for r in results if r.reinitialised]
     if inits:
         table['init_ms'] = float(np.mean(inits))

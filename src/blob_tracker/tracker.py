@@ -377,6 +377,7 @@ class Tracker:
         self._bad_frames = 0
         self._pending: tuple | None = None
         self._floor_z = 0.0
+        self._binned = None
 
     # --- set-up -----------------------------------------------------------------------------
     def _install(self, model: SkeletonModel, layout: BlobLayout, pose: Pose) -> None:
@@ -479,7 +480,7 @@ class Tracker:
         min_voxels = p.min_voxels
         if p.em_cell_m > 0 and points.shape[0]:
             n = points.shape[0]
-            points, weights, _ = bin_points(points, weights, p.em_cell_m)
+            points, weights = self._bin(points, weights)
             min_voxels = p.min_voxels * points.shape[0] / n
             t = timer.add('bin', t)
         em = None
@@ -572,13 +573,23 @@ class Tracker:
             return 0.0
         return explained_share(points, weights, means, covs, p.gate)
 
+    def _bin(self, points, weights):
+        """``bin_points`` at ``em_cell_m``, computed once per voxel array (the arm check and the
+        fit of a frame share it)."""
+        cached = self._binned
+        if cached is not None and cached[0] is points and cached[1] is weights:
+            return cached[2], cached[3]
+        bp, bw, _ = bin_points(points, weights, self.params.em_cell_m)
+        self._binned = (points, weights, bp, bw)
+        return bp, bw
+
     def _check_arms(self, points, weights, pose: Pose) -> Pose:
         """Per-arm hypothesis test (``arm_hypotheses``): the pose with each arm at its best."""
         p = self.params
         if points.shape[0] == 0:
             return pose
         if p.em_cell_m > 0:
-            points, weights, _ = bin_points(points, weights, p.em_cell_m)
+            points, weights = self._bin(points, weights)
         model = self.model
         fk = forward_kinematics(model, pose)
         means, covs = realign(self.layout, fk.pivot_positions, fk.joint_rotations)
@@ -688,6 +699,7 @@ class Tracker:
         """
         t_start = time.perf_counter()
         timer = _Timer()
+        self._binned = None
         points, weights = check_points(points, weights)
         keep = weights >= self.params.occupancy_threshold
         points, weights = points[keep], weights[keep]
