@@ -255,7 +255,7 @@ def log_ratio_table(f1: float, f0: float) -> np.ndarray:
 
 
 @numba.njit(parallel=True, fastmath=True, cache=True)
-def _image_logit(rgb, mean, inv_sigma, log_const, m, o, r0, c0, out):
+def _image_logit(rgb, mean, inv_sigma, log_const, m, o, table, t_lo, steps, r0, c0, out):
     """``t = log U(I) - log N(I | mu, sigma)`` per pixel (eqs. 7, 8).
 
     ``t = log_const + |(M rgb + o - mu) / sigma|^2 / 2`` with ``log_const = log U + sum log
@@ -281,6 +281,10 @@ def _image_logit(rgb, mean, inv_sigma, log_const, m, o, r0, c0, out):
             z1 = (m10 * red + m11 * green + m12 * blue + o1 - mean[r, c, 1]) * inv_sigma[r, c, 1]
             z2 = (m20 * red + m21 * green + m22 * blue + o2 - mean[r, c, 2]) * inv_sigma[r, c, 2]
             out[rr, cc] = log_const[r, c] + half * (z0 * z0 + z1 * z1 + z2 * z2)
+        # d(t) of eq. 2 row by row: the pass above stays SIMD, and one parallel region per
+        # image instead of two (each region costs a barrier, slow when the other core is busy)
+        for cc in range(w):
+            out[rr, cc] = _lookup(table, out[rr, cc], t_lo, steps)
 
 
 # log Phi(x) (standard normal CDF) on x = _PHI_LO + j / _PHI_STEPS for the shadow-tolerant term:
@@ -313,7 +317,7 @@ def _lookup(table, x, lo, steps):
 
 @numba.njit(parallel=True, fastmath=True, cache=True)
 def _image_logit_shadow(rgb, m_hat, m_norm, inv_sigma, log_const, alpha_lo, alpha_hi, m, phi,
-                        r0, c0, out):
+                        table, t_lo, steps, r0, c0, out):
     """``t = log U(I) - log p_shadow(I | F=0)`` per pixel (eq. 7 and the shadow-tolerant term).
 
     Whitened coordinates ``z = (I - o) / sigma = (M rgb) / sigma`` (the YUV offset cancels);
@@ -348,15 +352,18 @@ def _image_logit_shadow(rgb, m_hat, m_norm, inv_sigma, log_const, alpha_lo, alph
             cdf = (_lookup(phi, hi32 * mn - along, phi_lo, phi_steps)
                    + _lookup(phi, along - lo32 * mn, phi_lo, phi_steps))
             out[rr, cc] = log_const[r, c] + half * d_perp2 - cdf
+        for cc in range(w):
+            out[rr, cc] = _lookup(table, out[rr, cc], t_lo, steps)
 
 
 @numba.njit(cache=True)
-def _fix_narrow(rgb, m_hat, m_norm, inv_sigma, log_const, alpha_lo, alpha_hi, m, rows, cols,
-                r0, c0, out):
+def _fix_narrow(rgb, m_hat, m_norm, inv_sigma, log_const, alpha_lo, alpha_hi, m, table, t_lo,
+                steps, rows, cols, r0, c0, out):
     """The exact ``t`` at the pixels ``(rows, cols)`` whose brightness segment is short (dark
     backgrounds): erfc in float64 on the side of the tails where it is accurate (as
     :func:`occ_fusion.background.log_normal_cdf_diff`), and the Gaussian limit of eq. 8 for a
-    segment of length ~0. ``log_const`` includes ``log(width)`` as for the wide pixels."""
+    segment of length ~0. ``log_const`` includes ``log(width)`` as for the wide pixels. Writes
+    ``d(t)`` (the eq. 2 table applied), like the main kernel."""
     rs2 = 1.0 / math.sqrt(2.0)
     half_log_2pi = 0.5 * math.log(2.0 * math.pi)
     for n in range(rows.size):
@@ -380,21 +387,8 @@ def _fix_narrow(rgb, m_hat, m_norm, inv_sigma, log_const, alpha_lo, alpha_hi, m,
             else:
                 lo, hi = a, b
             cdf = math.log(max(0.5 * (math.erfc(-hi * rs2) - math.erfc(-lo * rs2)), 1e-300))
-        out[r - r0, c - c0] = np.float32(np.float64(log_const[r, c]) + 0.5 * d_perp2 - cdf)
-
-
-@numba.njit(parallel=True, fastmath=True, cache=True)
-def _table_in_place(t, table, t_lo, steps):
-    """``t <- d(t)`` by linear interpolation in ``table`` (clamped at both ends)."""
-    h, w = t.shape
-    top = np.float32(table.size - 1 - 1e-3)
-    zero = np.float32(0.0)
-    for r in numba.prange(h):
-        for c in range(w):
-            x = min(max((t[r, c] - t_lo) * steps, zero), top)
-            j = int(x)
-            a = x - np.float32(j)
-            t[r, c] = table[j] + a * (table[j + 1] - table[j])
+        t = np.float32(np.float64(log_const[r, c]) + 0.5 * d_perp2 - cdf)
+        out[r - r0, c - c0] = _lookup(table, t, t_lo, steps)
 
 
 @numba.njit(parallel=True, cache=True)
@@ -583,8 +577,7 @@ class OccupancyFusion:
         if out.size == 0:
             return out
         _image_logit(np.ascontiguousarray(rgb), mean, inv_sigma, log_const, self._m, self._o,
-                     r0, c0, out)
-        _table_in_place(out, self._table, np.float32(_T_LO), np.float32(_T_STEPS))
+                     self._table, np.float32(_T_LO), np.float32(_T_STEPS), r0, c0, out)
         return out
 
     def shadow_log_ratios(self, cam_index: int, image) -> np.ndarray:
@@ -610,12 +603,12 @@ class OccupancyFusion:
         m_hat, m_norm, inv_sigma, log_const, rows, cols = terms
         rgb = np.ascontiguousarray(rgb)
         lo, hi = float(self.params.shadow_alpha_min), float(self.params.shadow_alpha_max)
+        t_lo, steps = np.float32(_T_LO), np.float32(_T_STEPS)
         _image_logit_shadow(rgb, m_hat, m_norm, inv_sigma, log_const, lo, hi, self._m,
-                            self._phi_table, r0, c0, out)
+                            self._phi_table, self._table, t_lo, steps, r0, c0, out)
         if rows.size:
-            _fix_narrow(rgb, m_hat, m_norm, inv_sigma, log_const, lo, hi, RGB2YUV, rows, cols,
-                        r0, c0, out)
-        _table_in_place(out, self._table, np.float32(_T_LO), np.float32(_T_STEPS))
+            _fix_narrow(rgb, m_hat, m_norm, inv_sigma, log_const, lo, hi, RGB2YUV, self._table,
+                        t_lo, steps, rows, cols, r0, c0, out)
         return out
 
     def shadow_region_of_interest(self, cam_index: int) -> tuple[int, int, int, int]:
