@@ -151,8 +151,8 @@ class TrackerParams:
     motion_model : bool
         Start each frame from the damped constant-velocity prediction (:mod:`.motion`) instead
         of the last pose. Default True: with the other defaults it lowers the error on the
-        CMU walk clean / hard / camera 3 dropped from 56 / 60 / 58 to 54 / 57 / 52 mm (the
-        first version, without them, measured it worse).
+        CMU walk (clean / hard / camera 3 dropped; the figures are in the final report of
+        issue 5). The first version, without the other changes, measured it worse.
     motion_damping : float
         Share of the last velocity carried over, in [0, 1]. Default 0.5.
     lost_threshold : float
@@ -172,7 +172,8 @@ class TrackerParams:
         tracked frames (twice the distance from the shoulder or hip pivot to the blob's EM mean,
         median over both sides and the frames, :meth:`Tracker._calibrate`) and the arms (upper
         arm and forearm) and thighs re-scaled once; 0 keeps the height-scaled model. Not in the
-        paper. Default 20 (clean / hard / dropped camera 51 / 63 / 62 -> 56 / 60 / 58 mm).
+        paper. Default 10 (CMU walk clean / hard / camera 3 dropped, all other defaults:
+        58 / 61 / 87 mm with 20 frames, 54 / 59 / 42 mm with 10, 60 / 64 / 53 mm with 5).
     calibration_keeps_height : bool
         The calibration scales the three spine bones so that the thigh's change leaves the
         standing height (measured at the start) as it was. Default False.
@@ -222,7 +223,7 @@ class TrackerParams:
     lost_threshold: float = 0.9
     lost_frames: int = 2
     quality_floor_m: float = 0.1
-    calibration_frames: int = 20
+    calibration_frames: int = 10
     calibration_keeps_height: bool = False
     init_repeats: int = 30
     min_person_height_m: float = 0.8
@@ -595,21 +596,25 @@ class Tracker:
         means, covs = realign(self.layout, fk.pivot_positions, fk.joint_rotations)
         log_c = outlier_log_density(covs, p.gate)
         margin = p.arm_switch_margin * float(np.sum(weights))
+        # each arm is scored on its own against the start pose (the other arm as it is), and the
+        # winners are combined: the result does not depend on which arm is tested first
+        base = classification_log_likelihood(points, weights, means, covs, log_c) + margin
+        angles = np.array(pose.angles)
         for side in 'lr':
             idx = [model.joint_index(f'{side}_{j}') for j in _ARM_JOINTS]
-            best_pose = pose
-            best = classification_log_likelihood(points, weights, means, covs, log_c) + margin
+            best, choice = base, None
             for hyp in ARM_HYPOTHESES:
-                angles = np.array(pose.angles)
-                angles[idx] = hyp
-                trial = pose.replace(angles=model.clamp(angles))
+                trial_angles = np.array(pose.angles)
+                trial_angles[idx] = hyp
+                trial = pose.replace(angles=model.clamp(trial_angles))
                 fk = forward_kinematics(model, trial)
                 m, c = realign(self.layout, fk.pivot_positions, fk.joint_rotations)
                 score = classification_log_likelihood(points, weights, m, c, log_c)
                 if score > best:
-                    best, best_pose = score, trial
-            pose = best_pose
-        return pose
+                    best, choice = score, hyp
+            if choice is not None:
+                angles[idx] = choice
+        return pose.replace(angles=model.clamp(angles))
 
     def _initialise(self, points, weights, timer: _Timer) -> bool:
         """Automatic initialisation (mechanism (b), :mod:`blob_tracker.init`)."""
