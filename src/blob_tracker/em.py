@@ -439,19 +439,26 @@ def bin_points(points, weights, cell_m: float) -> tuple[np.ndarray, np.ndarray, 
     return cent, cw, counts.astype(np.float64)
 
 
-def classification_log_likelihood(points, weights, means, covs, log_c: float) -> float:
+def classification_log_likelihood(points, weights, means, covs, log_c: float,
+                                  inverse=None) -> float:
     """Weighted classification log-likelihood of fixed blobs (no M-step), nats.
 
     ``sum_n w_n max(max_k log N_k(x_n), log c)``: the ``'hard'`` criterion of the module
     docstring for blobs that are not re-estimated. The tracker scores pose hypotheses with it
-    (blobs realigned to each hypothesis, eqs. 17-18).
+    (blobs realigned to each hypothesis, eqs. 17-18). ``inverse``, optional: the precomputed
+    ``(inverse covariances (K, 3, 3), log-determinants (K,))`` (for realigned blobs
+    ``R diag(sigma^-2) R^T`` and ``sum log sigma^2``, no matrix inversion needed).
     """
     points = np.ascontiguousarray(points, dtype=np.float64)
     weights = np.ascontiguousarray(weights, dtype=np.float64)
     k_count = np.asarray(means).shape[0]
     if points.shape[0] == 0 or k_count == 0:
         return 0.0
-    inv, logdet = _inverse_and_logdet(np.asarray(covs, dtype=np.float64))
+    if inverse is None:
+        inv, logdet = _inverse_and_logdet(np.asarray(covs, dtype=np.float64))
+    else:
+        inv = np.ascontiguousarray(inverse[0], dtype=np.float64)
+        logdet = np.ascontiguousarray(inverse[1], dtype=np.float64)
     labels = np.empty(points.shape[0], dtype=np.int64)
     return float(_hard_estep(points, weights, np.ascontiguousarray(means, dtype=np.float64),
                              inv, logdet, True, float(log_c), 0.0, labels, np.zeros(k_count),

@@ -63,8 +63,9 @@ from blob_tracker.em import (
 from blob_tracker.goals import bone_table, compute_goals
 from blob_tracker.init import estimate_person, start_pose
 from blob_tracker.motion import ConstantVelocity
+from skeleton_ik import _kernels
 from skeleton_ik.ccd import CCDSolver
-from skeleton_ik.fk import FKResult, forward_kinematics
+from skeleton_ik.fk import FKResult, forward_kinematics, kernel_arrays
 from skeleton_ik.model import SkeletonModel, load_model
 from skeleton_ik.pose import Pose, load_pose, save_pose
 
@@ -592,24 +593,44 @@ class Tracker:
         if p.em_cell_m > 0:
             points, weights = self._bin(points, weights)
         model = self.model
-        fk = forward_kinematics(model, pose)
-        means, covs = realign(self.layout, fk.pivot_positions, fk.joint_rotations)
+        fk0 = forward_kinematics(model, pose)
+        means, covs = realign(self.layout, fk0.pivot_positions, fk0.joint_rotations)
         log_c = outlier_log_density(covs, p.gate)
         margin = p.arm_switch_margin * float(np.sum(weights))
         # each arm is scored on its own against the start pose (the other arm as it is), and the
         # winners are combined: the result does not depend on which arm is tested first
-        base = classification_log_likelihood(points, weights, means, covs, log_c) + margin
+        # (the margin is per unit of the weight of all voxels)
         angles = np.array(pose.angles)
+        scale = model.height_m / 1.75
+        k = kernel_arrays(model)
+        n = model.num_joints
+        pos, rot, piv = np.empty((n + 1, 3)), np.empty((n + 1, 3, 3)), np.empty((n + 1, 3))
+        root_t = np.ascontiguousarray(pose.root_translation, dtype=float)
+        root_R = np.ascontiguousarray(pose.root_rotation, dtype=float)
+        inv_sig2 = self.layout.sigmas ** -2.0
+        logdets = np.sum(np.log(self.layout.sigmas ** 2), axis=1)
         for side in 'lr':
             idx = [model.joint_index(f'{side}_{j}') for j in _ARM_JOINTS]
-            best, choice = base, None
+            # only the voxels within the arm's reach (plus a hand and a margin) can change
+            # their blob between the hypotheses: score on them alone (about 3x fewer)
+            shoulder = fk0.pivot_positions[idx[0] + 1]
+            reach = float(model.lengths[idx[2]] + model.lengths[idx[3]]) + 0.25 * scale
+            near = np.sum((points - shoulder) ** 2, axis=1) <= reach * reach
+            pts, w = points[near], weights[near]
+            best = classification_log_likelihood(pts, w, means, covs, log_c) + margin
+            choice = None
             for hyp in ARM_HYPOTHESES:
                 trial_angles = np.array(pose.angles)
                 trial_angles[idx] = hyp
-                trial = pose.replace(angles=model.clamp(trial_angles))
-                fk = forward_kinematics(model, trial)
-                m, c = realign(self.layout, fk.pivot_positions, fk.joint_rotations)
-                score = classification_log_likelihood(points, weights, m, c, log_c)
+                # forward kinematics (eqs. 11-13) straight from skeleton_ik's kernel: a Pose per
+                # hypothesis would re-validate the root rotation every time
+                _kernels.fk_matrix(k.parents, k.order, k.axes, k.lengths, k.offsets, k.rests,
+                                   k.has_rest, root_t, root_R, model.clamp(trial_angles),
+                                   pos, rot, piv)
+                m, _ = realign(self.layout, piv, rot)
+                R = rot[self.layout.joints + 1]
+                inv = np.einsum('kij,kj,klj->kil', R, inv_sig2, R)      # eq. 18 inverted
+                score = classification_log_likelihood(pts, w, m, None, log_c, (inv, logdets))
                 if score > best:
                     best, choice = score, hyp
             if choice is not None:
