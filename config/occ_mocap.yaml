@@ -99,3 +99,4 @@ blob_tracker:
       init_facings: true           # automatic start also tries three quarter turns
       init_raised_arms: true       # automatic start also tries raised-arm poses
       pelvis_keypoint_height: 0.07 # pelvis keypoint above the hip line, share of height
+      pelvis_keypoint_back: 0.02   # pelvis keypoint behind the hip line, share of height

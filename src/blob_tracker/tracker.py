@@ -197,6 +197,12 @@ class TrackerParams:
         subject's height. The skeleton's root is the mid-point of the hip joints; motion-capture
         conventions (CMU's ``Hips``, the ground truth of the synthetic sequences) put the pelvis
         marker higher. Default 0.07.
+    pelvis_keypoint_back : float
+        How far behind the hip-joint line the ``pelvis`` keypoint sits, as a share of the
+        subject's height (root frame, along -x). CMU's ``Hips`` joint sits behind the femoral
+        heads: in the ground truth of the synthetic sequences the pelvis keypoint is 28 mm
+        behind the hip mid-point for cmu_131_01 and cmu_05_16 (11 mm in front for cmu_05_04).
+        Only the reported keypoint moves; the fit is unchanged. Default 0.02 (31 mm at 1.55 m).
     """
 
     e_step: str = 'soft'
@@ -233,6 +239,7 @@ class TrackerParams:
     init_facings: bool = True
     init_raised_arms: bool = True
     pelvis_keypoint_height: float = 0.07
+    pelvis_keypoint_back: float = 0.02
 
     def __post_init__(self):
         if self.e_step not in E_STEPS:
@@ -266,7 +273,8 @@ class TrackerParams:
                 and 0.0 <= self.occupancy_threshold < 1.0):
             raise ValueError('TrackerParams.occupancy_threshold must be in [0, 1), got '
                              f'{self.occupancy_threshold!r}')
-        for name in ('crop_margin_m', 'pelvis_keypoint_height', 'em_cell_m', 'max_sigma_scale',
+        for name in ('crop_margin_m', 'pelvis_keypoint_height', 'pelvis_keypoint_back',
+                     'em_cell_m', 'max_sigma_scale',
                      'arm_switch_margin', 'quality_floor_m'):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
@@ -332,15 +340,20 @@ class TrackResult:
     timings_ms: dict = field(default_factory=dict)
 
 
-def subject_model(base: SkeletonModel, height_m: float, pelvis_keypoint_height: float
-                  ) -> SkeletonModel:
-    """The base model scaled to a subject of ``height_m``, pelvis keypoint raised (see params)."""
+def subject_model(base: SkeletonModel, height_m: float, pelvis_keypoint_height: float,
+                  pelvis_keypoint_back: float = 0.0) -> SkeletonModel:
+    """The base model scaled to a subject of ``height_m``, pelvis keypoint moved (see params).
+
+    The offsets are in the root frame (x forward, y left, z up at the start pose).
+    """
     model = base.scaled(height_m)
-    if 'pelvis' in model.keypoint_names and pelvis_keypoint_height > 0:
+    if 'pelvis' in model.keypoint_names and (pelvis_keypoint_height > 0
+                                             or pelvis_keypoint_back > 0):
         k = model.keypoint_index('pelvis')
         offsets = np.array(model.keypoint_offsets)
         if model.keypoint_frames[k] == -1:
-            offsets[k] = [0.0, 0.0, pelvis_keypoint_height * height_m]
+            offsets[k] = [-pelvis_keypoint_back * height_m, 0.0,
+                          pelvis_keypoint_height * height_m]
             model = dataclasses.replace(model, keypoint_offsets=offsets)
     return model
 
@@ -429,7 +442,8 @@ class Tracker:
                     model = model.with_bone_lengths(data['lengths'])
                 except ValueError as exc:
                     raise ValueError(f'{path}: {exc}') from None
-            model = subject_model(model, model.height_m, self.params.pelvis_keypoint_height)
+            model = subject_model(model, model.height_m, self.params.pelvis_keypoint_height,
+                                  self.params.pelvis_keypoint_back)
             layout = BlobLayout.from_dict(data, model, source=str(path))
         pose = load_pose(pose_file, model)
         measured = blob_file is not None and 'lengths' in data
@@ -646,7 +660,8 @@ class Tracker:
         if est is None:
             timer.add('init', t)
             return False
-        model = subject_model(self.base_model, est.height_m, p.pelvis_keypoint_height)
+        model = subject_model(self.base_model, est.height_m, p.pelvis_keypoint_height,
+                              p.pelvis_keypoint_back)
         self._floor_z = est.floor_z
         layout = default_layout(model)
         pts, w = points[est.mask], weights[est.mask]
