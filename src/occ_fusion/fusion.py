@@ -72,6 +72,7 @@ import cv2
 import numba
 import numpy as np
 
+import occ_msgs_py.jit  # noqa: F401  (numba threading layer, before any kernel runs)
 from occ_fusion.background import (
     LOG_UNIFORM_YUV,
     RGB2YUV,

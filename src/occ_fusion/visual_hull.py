@@ -17,6 +17,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
+import occ_msgs_py.jit  # noqa: F401  (numba threading layer, before any kernel runs)
 from occ_fusion.background import BackgroundModel, check_rgb, rgb_to_yuv
 from occ_fusion.grid import GridSpec
 from occ_fusion.lookup import VoxelLookup

@@ -31,6 +31,7 @@ import cv2
 import numba
 import numpy as np
 
+import occ_msgs_py.jit  # noqa: F401  (numba threading layer, before any kernel runs)
 from occ_msgs_py.camera import CameraModel
 from occ_msgs_py.synth.body import Body
 from occ_msgs_py.synth.scene import FLOOR_COLOUR, WALL_COLOURS, SceneView, render_scene
