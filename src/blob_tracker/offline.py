@@ -16,7 +16,7 @@
        frame: stamp, tracker state, fit quality, latency), ``OUT_DIR/skeleton.bvh`` (the tracked
        skeleton for Blender, :mod:`skeleton_ik.bvh_export`) and ``OUT_DIR/summary.json``.
     Progress goes to stderr. A node that dies is an error showing its last log lines. Every
-    process runs with the Fast DDS profile :data:`FASTDDS_PROFILE` (large shared-memory
+    process runs with the Fast DDS profile :data:`occ_msgs_py.dds.FASTDDS_PROFILE` (large shared-memory
     segments, so best-effort full-size images are not lost; ``--no-dds-profile`` to skip), and
     the fusion node gets background models learned from the bag (:func:`learn_backgrounds`).
 
@@ -65,7 +65,8 @@ from pathlib import Path
 import numpy as np
 
 from occ_msgs_py import topics
-from occ_msgs_py.dds import FASTDDS_PROFILE, PROFILE_ENV
+from occ_msgs_py.dds import PROFILE_ENV, write_profile
+from occ_msgs_py.fileio import write_text_atomic
 
 BIN = Path(sys.executable).parent
 REPO_CONFIG = Path(__file__).resolve().parents[2] / 'config' / 'occ_mocap.yaml'
@@ -314,12 +315,6 @@ def summarise(stamps, recorder, rows, wall_s: float, pace: dict | None) -> dict:
     }
 
 
-def _write_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + '.part')
-    tmp.write_text(text)
-    os.replace(tmp, path)
-
-
 def write_frames_csv(path: Path, rows) -> None:
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator='\n')
@@ -330,7 +325,7 @@ def write_frames_csv(path: Path, rows) -> None:
                     '' if not np.isfinite(r['fit_quality']) else f'{r["fit_quality"]:.4f}',
                     int(r['has_pose']),
                     '' if r['latency_ms'] is None else f'{r["latency_ms"]:.3f}'])
-    _write_atomic(path, buf.getvalue())
+    write_text_atomic(path, buf.getvalue())
 
 
 def read_frames_csv(path: Path) -> list[dict]:
@@ -379,7 +374,7 @@ def write_outputs(out_dir: Path, stamps, recorder, wall_s: float, pace) -> dict:
     write_frames_csv(out_dir / 'frames.csv', rows)
     write_skeleton_motion(out_dir / 'skeleton.bvh', stamps, recorder, 1.0 / period)
     summary = summarise(stamps, recorder, rows, wall_s, pace)
-    _write_atomic(out_dir / 'summary.json', json.dumps(summary, indent=2) + '\n')
+    write_text_atomic(out_dir / 'summary.json', json.dumps(summary, indent=2) + '\n')
     return summary
 
 
@@ -403,7 +398,7 @@ def run(bag_dir, out_dir, params_file=None, timeout: float = 3600.0, pace_timeou
         start_timeout: float = 60.0, record_grid: bool = False, dds_profile: bool = True) -> dict:
     """The offline run (module docstring). Returns the summary; raises RunError.
 
-    ``dds_profile``: run every process with :data:`FASTDDS_PROFILE` (unless the environment
+    ``dds_profile``: run every process with :data:`occ_msgs_py.dds.FASTDDS_PROFILE` (unless the environment
     already names a profile file).
     """
     import rclpy
@@ -432,7 +427,7 @@ def run(bag_dir, out_dir, params_file=None, timeout: float = 3600.0, pace_timeou
     env.setdefault('NUMBA_NUM_THREADS', '1')
     if dds_profile and PROFILE_ENV not in env:
         profile = logs / 'fastdds_profile.xml'
-        _write_atomic(profile, FASTDDS_PROFILE)
+        write_profile(profile)
         env[PROFILE_ENV] = str(profile)
         # Read when this process's first participant is made: only if none exists yet.
         os.environ.setdefault(PROFILE_ENV, str(profile))
@@ -544,7 +539,7 @@ def build_run_parser() -> argparse.ArgumentParser:
     p.add_argument('--start-timeout', type=float, default=60.0, metavar='S',
                    help='longest wait for the nodes to come up (default 60)')
     p.add_argument('--no-dds-profile', action='store_true',
-                   help='keep Fast DDS default transports (see FASTDDS_PROFILE in the code)')
+                   help='keep Fast DDS default transports (see occ_msgs_py.dds)')
     p.add_argument('--record-grid', action='store_true',
                    help=f'also record {topics.OCCUPANCY_GRID_TOPIC} (large)')
     return p
@@ -632,7 +627,7 @@ def eval_main(argv=None) -> int:
         print(f'occ-mocap eval: {exc}', file=sys.stderr)
         return 2
     result = {**ev.to_dict(), 'plot': str(plot)}
-    _write_atomic(Path(args.out_dir) / 'eval.json', json.dumps(result, indent=2) + '\n')
+    write_text_atomic(Path(args.out_dir) / 'eval.json', json.dumps(result, indent=2) + '\n')
     if args.json:
         compact = {k: v for k, v in result.items() if k != 'per_frame_mm'}
         print(json.dumps(compact))

@@ -63,6 +63,7 @@ from blob_tracker.em import (
 from blob_tracker.goals import bone_table, compute_goals
 from blob_tracker.init import estimate_person, start_pose
 from blob_tracker.motion import ConstantVelocity
+from occ_msgs_py.fileio import write_text_atomic
 from skeleton_ik import _kernels
 from skeleton_ik.ccd import CCDSolver
 from skeleton_ik.fk import FKResult, forward_kinematics, kernel_arrays
@@ -464,12 +465,10 @@ class Tracker:
                 'lengths': {n: float(v) for n, v in zip(self.model.joint_names,
                                                          self.model.lengths, strict=True)}}
         data.update(self.layout.to_dict(self.model))
-        path = Path(blob_file)
-        tmp = path.with_name(path.name + '.part')
-        tmp.write_text('# occ_mocap blob file: subject height and bone lengths (m), blobs '
-                       '(attach point in the bone frame, axis sigmas, m)\n'
-                       + yaml.safe_dump(data, sort_keys=False, default_flow_style=None))
-        os.replace(tmp, path)
+        write_text_atomic(blob_file,
+                          '# occ_mocap blob file: subject height and bone lengths (m), blobs '
+                          '(attach point in the bone frame, axis sigmas, m)\n'
+                          + yaml.safe_dump(data, sort_keys=False, default_flow_style=None))
 
     def reset(self) -> None:
         """Forget the person: the next frame initialises automatically."""

@@ -9,9 +9,10 @@
 
 from __future__ import annotations
 
-import os
 import sys
 from pathlib import Path
+
+from occ_msgs_py.fileio import write_text_atomic
 
 #: Fast DDS profile for our processes: a shared-memory transport whose segment holds a whole
 #: frame set. The fusion node reads images best effort; with Fast DDS's default 512 KB segment a
@@ -48,11 +49,7 @@ PROFILE_ENV = 'FASTRTPS_DEFAULT_PROFILES_FILE'
 
 def write_profile(path) -> Path:
     """Write :data:`FASTDDS_PROFILE` to ``path`` (atomically) and return the path."""
-    path = Path(path)
-    tmp = path.with_name(path.name + '.part')
-    tmp.write_text(FASTDDS_PROFILE)
-    os.replace(tmp, path)
-    return path
+    return write_text_atomic(path, FASTDDS_PROFILE)
 
 
 def main(argv=None) -> int:

@@ -16,11 +16,12 @@ tracker test needs: the ground truth is whatever the file says.
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 from pathlib import Path
 
 import numpy as np
+
+from occ_msgs_py.fileio import write_text_atomic
 
 # (name, parent, offset in metres in the parent's frame, Y up, person facing +Z)
 _JOINTS = [
@@ -140,11 +141,7 @@ def write_walk_bvh(path, seconds: float = 8.0, fps: float = 60.0, **walk) -> Pat
         for name in order:
             values += list(ang[f, idx[name]])
         lines.append(' '.join(f'{v:.5f}' for v in values))
-    path = Path(path)
-    tmp = path.with_name(path.name + '.part')
-    tmp.write_text('\n'.join(lines) + '\n')
-    os.replace(tmp, path)
-    return path
+    return write_text_atomic(path, '\n'.join(lines) + '\n')
 
 
 def main(argv=None) -> int:

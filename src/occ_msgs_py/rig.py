@@ -22,6 +22,7 @@ from pathlib import Path
 import yaml
 
 from occ_msgs_py.camera import CalibrationError, CameraModel
+from occ_msgs_py.fileio import write_text_atomic
 from occ_msgs_py.topics import WORLD_FRAME
 
 _REQUIRED = ('name', 'width', 'height', 'K', 'world2cam_R', 'world2cam_t')
@@ -33,14 +34,11 @@ def rig_to_dict(cameras: list[CameraModel]) -> dict:
 
 def save_rig(path: os.PathLike | str, cameras: list[CameraModel]) -> None:
     """Write the rig file (atomically: a temporary name, then a rename)."""
-    path = Path(path)
-    tmp = path.with_name(path.name + '.part')
     header = ('# occ_mocap camera rig. Metres, radians; world2cam_R/t map world points into the\n'
               '# camera optical frame (x right, y down, z forward). K in pixels, dist = OpenCV\n'
               '# plumb-bob k1 k2 p1 p2 k3.\n')
-    tmp.write_text(header + yaml.safe_dump(rig_to_dict(cameras), sort_keys=False,
-                                           default_flow_style=None))
-    os.replace(tmp, path)
+    write_text_atomic(path, header + yaml.safe_dump(rig_to_dict(cameras), sort_keys=False,
+                                                    default_flow_style=None))
 
 
 def rig_from_dict(data, source='rig') -> list[CameraModel]:

@@ -24,6 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
+from occ_msgs_py.fileio import write_text_atomic
+
 _UNIT_TO_METRES = {'m': 1.0, 'cm': 0.01, 'mm': 0.001}
 
 
@@ -112,9 +114,7 @@ def write_trc(path: os.PathLike | str, positions, marker_names, data_rate: float
     for f in range(F):
         values = '\t'.join(_fmt(x) for x in pos[f].reshape(-1))
         lines.append(f'{f + 1}\t{t[f]:.6f}\t{values}')
-    tmp = path.with_name(path.name + '.part')
-    tmp.write_text('\n'.join(lines) + '\n')
-    os.replace(tmp, path)
+    write_text_atomic(path, '\n'.join(lines) + '\n')
 
 
 def read_trc(path: os.PathLike | str) -> TrcData:

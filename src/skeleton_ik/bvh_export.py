@@ -14,12 +14,12 @@ is written ``(x, z, -y)``; :data:`occ_msgs_py.bvh.BVH_TO_WORLD` is the inverse.
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from occ_msgs_py.fileio import write_text_atomic
 from skeleton_ik.fk import forward_kinematics
 from skeleton_ik.model import SkeletonModel
 from skeleton_ik.pose import Pose
@@ -107,8 +107,4 @@ def write_skeleton_bvh(path, model: SkeletonModel, poses, fps: float) -> Path:
         euler = Rotation.from_matrix(local[order]).as_euler(CHANNEL_ORDER, degrees=True)
         values = list(C @ pivot[0]) + list(euler.reshape(-1))
         lines.append(' '.join(f'{v:.6f}' for v in values))
-    path = Path(path)
-    tmp = path.with_name(path.name + '.part')
-    tmp.write_text('\n'.join(lines) + '\n')
-    os.replace(tmp, path)
-    return path
+    return write_text_atomic(path, '\n'.join(lines) + '\n')

@@ -35,6 +35,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from occ_msgs_py.fileio import write_text_atomic
 from occ_msgs_py.topics import KEYPOINT_NAMES
 
 ROOT_NAME = 'root'
@@ -544,13 +545,10 @@ def load_model(path: os.PathLike | str | None = None) -> SkeletonModel:
 
 def save_model(path: os.PathLike | str, model: SkeletonModel) -> None:
     """Write ``model`` as YAML (to a temporary name, then renamed)."""
-    path = Path(path)
-    tmp = path.with_name(path.name + '.part')
     header = ('# occ_mocap skeleton model (metres, radians). Format: see\n'
               '# skeleton_ik/models/default_adult.yaml.\n')
-    tmp.write_text(header + yaml.safe_dump(model.to_dict(), sort_keys=False,
-                                           default_flow_style=None))
-    os.replace(tmp, path)
+    write_text_atomic(path, header + yaml.safe_dump(model.to_dict(), sort_keys=False,
+                                                    default_flow_style=None))
 
 
 def chain_model(axes, lengths, limits=None, name: str = 'chain') -> SkeletonModel:

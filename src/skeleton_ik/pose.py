@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from occ_msgs_py.fileio import write_text_atomic
 from skeleton_ik.model import SkeletonModel, check_rotation_matrix, rotation_from_vector
 
 
@@ -141,11 +142,10 @@ def save_pose(path: os.PathLike | str, pose: Pose, model: SkeletonModel | None =
     data = pose_to_dict(pose, model)
     if data['model'] is None:
         del data['model']
-    tmp = path.with_name(path.name + '.part')
     header = ('# occ_mocap skeleton pose: root translation (m), root rotation vector (rad,\n'
               '# root frame to world), joint angles (rad).\n')
-    tmp.write_text(header + yaml.safe_dump(data, sort_keys=False, default_flow_style=None))
-    os.replace(tmp, path)
+    write_text_atomic(path, header + yaml.safe_dump(data, sort_keys=False,
+                                                    default_flow_style=None))
 
 
 def pose_from_dict(data, model: SkeletonModel | None = None, source: str = '<dict>') -> Pose:

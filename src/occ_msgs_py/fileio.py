@@ -1,0 +1,23 @@
+"""Writing files so that nobody ever reads a half-written one."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+
+def write_text_atomic(path, text: str) -> Path:
+    """Write ``text`` to ``<path>.part``, then rename it to ``path`` (atomic on POSIX).
+
+    An interrupted write leaves at most the ``.part`` file, never a truncated ``path``; a failed
+    write removes the ``.part`` file and re-raises.
+    """
+    path = Path(path)
+    tmp = path.with_name(path.name + '.part')
+    try:
+        tmp.write_text(text)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return path
