@@ -16,8 +16,9 @@
        frame: stamp, tracker state, fit quality, latency), ``OUT_DIR/skeleton.bvh`` (the tracked
        skeleton for Blender, :mod:`skeleton_ik.bvh_export`) and ``OUT_DIR/summary.json``.
     Progress goes to stderr. A node that dies is an error showing its last log lines. Every
-    process runs with the Fast DDS profile :data:`occ_msgs_py.dds.FASTDDS_PROFILE` (large shared-memory
-    segments, so best-effort full-size images are not lost; ``--no-dds-profile`` to skip), and
+    process runs with the Fast DDS profile :data:`occ_msgs_py.dds.FASTDDS_PROFILE` (large
+    shared-memory segments, so best-effort full-size images are not lost; ``--no-dds-profile``
+    to skip), and
     the fusion node gets background models learned from the bag (:func:`learn_backgrounds`).
 
 ``summary.json``
@@ -398,8 +399,8 @@ def run(bag_dir, out_dir, params_file=None, timeout: float = 3600.0, pace_timeou
         start_timeout: float = 60.0, record_grid: bool = False, dds_profile: bool = True) -> dict:
     """The offline run (module docstring). Returns the summary; raises RunError.
 
-    ``dds_profile``: run every process with :data:`occ_msgs_py.dds.FASTDDS_PROFILE` (unless the environment
-    already names a profile file).
+    ``dds_profile``: run every process with :data:`occ_msgs_py.dds.FASTDDS_PROFILE` (unless the
+    environment already names a profile file).
     """
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
