@@ -426,6 +426,7 @@ def _make_node_class():
 
 def main(args=None) -> int:
     import rclpy
+    from rclpy.exceptions import ParameterException
     from rclpy.executors import ExternalShutdownException
 
     rclpy.init(args=args)
@@ -434,10 +435,14 @@ def main(args=None) -> int:
     except KeyboardInterrupt:
         rclpy.try_shutdown()
         return 0
-    except Exception as exc:  # bad parameters or files: one clear line, non-zero exit
+    except (ValueError, OSError, ParameterException) as exc:
+        # bad parameters or files: one clear line, non-zero exit (a bug keeps its traceback)
         print(f'blob-tracker: {exc}', file=sys.stderr)
         rclpy.try_shutdown()
         return 2
+    except BaseException:
+        rclpy.try_shutdown()
+        raise
     try:
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
