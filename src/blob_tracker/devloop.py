@@ -30,6 +30,7 @@ from blob_tracker.tracker import Tracker, TrackerParams
 from occ_fusion.background import BackgroundModel
 from occ_fusion.fusion import OccupancyFusion
 from occ_fusion.grid import GridSpec
+from occ_msgs_py.fileio import save_figure_atomic
 from occ_msgs_py.seq4d import open_sequence
 from occ_msgs_py.topics import KEYPOINT_NAMES
 from occ_msgs_py.trc import read_trc
@@ -157,11 +158,7 @@ def plot_errors(table: dict, results, path, title: str = '') -> None:
     b.invert_yaxis()
     b.set_xlabel('mean error (mm)')
     fig.tight_layout()
-    path = Path(path)
-    tmp = path.with_name(path.stem + '.part.png')
-    fig.savefig(tmp, dpi=80)
-    plt.close(fig)
-    tmp.replace(path)
+    save_figure_atomic(fig, path, dpi=80)
 
 
 def _parse_set(items) -> dict:

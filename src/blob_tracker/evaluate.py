@@ -23,11 +23,11 @@ Pure numpy (and matplotlib, Agg backend, for the plot). The definitions:
 from __future__ import annotations
 
 import dataclasses
-import os
 from pathlib import Path
 
 import numpy as np
 
+from occ_msgs_py.fileio import save_figure_atomic
 from occ_msgs_py.topics import KEYPOINT_NAMES
 
 PCK_THRESHOLDS_MM = (50.0, 100.0)
@@ -237,11 +237,7 @@ def plot_evaluation(ev: Evaluation, path, title: str = '', frame_rate: float | N
     ax_k.set_xticks(np.arange(len(names)), names, rotation=45, ha='right', fontsize=8)
     ax_k.set_ylabel('MPJPE (mm)')
     fig.tight_layout()
-    tmp = path.with_name(path.name + '.part')
-    fig.savefig(tmp, format='png', dpi=100)
-    plt.close(fig)
-    os.replace(tmp, path)
-    return path
+    return save_figure_atomic(fig, path, dpi=100)
 
 
 def format_table(ev: Evaluation) -> str:

@@ -13,7 +13,6 @@ The grid box is found from the data: a coarse 4 cm fusion of a 4 m x 4 m x 2.4 m
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 from pathlib import Path
 
@@ -22,6 +21,7 @@ import numpy as np
 from blob_tracker.tracker import Tracker, TrackerParams
 from occ_fusion.fusion import OccupancyFusion
 from occ_fusion.grid import GridSpec
+from occ_msgs_py.fileio import save_figure_atomic
 from occ_msgs_py.seq4d import open_sequence
 
 DEFAULT_DATA = Path(__file__).resolve().parents[2] / '..' / 'shared' / 'data' / 'grimage-dancer'
@@ -108,10 +108,7 @@ def make_figure(data_dir, out_path) -> dict:
     fig.tight_layout()
     out_path = Path(out_path)
     out_path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out_path.with_name(out_path.stem + '.part.png')
-    fig.savefig(tmp, dpi=80)
-    plt.close(fig)
-    os.replace(tmp, out_path)
+    save_figure_atomic(fig, out_path, dpi=80)
     return stats
 
 

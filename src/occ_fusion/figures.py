@@ -12,7 +12,6 @@ floor (:mod:`occ_fusion.fusion`), true positives grey, false positives red, miss
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 from pathlib import Path
 
@@ -20,6 +19,7 @@ import numpy as np
 
 from occ_fusion.fusion import FusionParams, OccupancyFusion
 from occ_fusion.grid import GridSpec
+from occ_msgs_py.fileio import save_figure_atomic
 
 #: A box around the dancer of the GrImage frame (world metres, z up).
 DANCER_GRID = GridSpec((-0.7, -2.3, 0.0), (1.3, -0.3, 2.0), 0.02)
@@ -83,12 +83,7 @@ def dancer_figure(grimage_dir, out_path, grid: GridSpec = DANCER_GRID) -> Path:
     fig.suptitle('Bayesian occupancy grid, GrImage dancer (8 cameras, real silhouettes, '
                  f'{grid.voxel_size * 100:.0f} cm voxels)')
     fig.tight_layout()
-    out_path = Path(out_path)
-    tmp = out_path.with_name(out_path.stem + '.part' + out_path.suffix)
-    fig.savefig(tmp, dpi=90)
-    plt.close(fig)
-    os.replace(tmp, out_path)
-    return out_path
+    return save_figure_atomic(fig, out_path, dpi=90)
 
 
 def shadow_figure(seq_dir, out_path, frame: int = 0) -> Path:
@@ -134,12 +129,7 @@ def shadow_figure(seq_dir, out_path, frame: int = 0) -> Path:
     fig.suptitle(f'{Path(seq_dir).name}, frame {frame}: side view of the voxels p > 0.5 '
                  '(8 cameras, 2 cm)')
     fig.tight_layout()
-    out_path = Path(out_path)
-    tmp = out_path.with_name(out_path.stem + '.part' + out_path.suffix)
-    fig.savefig(tmp, dpi=90)
-    plt.close(fig)
-    os.replace(tmp, out_path)
-    return out_path
+    return save_figure_atomic(fig, out_path, dpi=90)
 
 
 def main(argv=None) -> int:

@@ -21,3 +21,20 @@ def write_text_atomic(path, text: str) -> Path:
         tmp.unlink(missing_ok=True)
         raise
     return path
+
+
+def save_figure_atomic(fig, path, dpi: int = 90) -> Path:
+    """Save a matplotlib figure as PNG through a temporary name, then close the figure."""
+    import matplotlib.pyplot as plt
+
+    path = Path(path)
+    tmp = path.with_name(path.stem + '.part.png')
+    try:
+        fig.savefig(tmp, format='png', dpi=dpi)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    finally:
+        plt.close(fig)
+    return path
