@@ -108,7 +108,10 @@ def test_params_round_trip_and_errors():
 
 def test_calibration_rescales_arms_and_thighs_once():
     body = walk_body()
-    params = TrackerParams(voxel_size_m=VOXEL_M, init_raised_arms=False, calibration_frames=3)
+    # the body is voxelised exactly (no fused visual hull fattening the limbs): the raw measure,
+    # without the hull-bias correction of calibration_arm_bias
+    params = TrackerParams(voxel_size_m=VOXEL_M, init_raised_arms=False, calibration_frames=3,
+                           calibration_arm_bias=1.0)
     tracker = Tracker(params)
     frames = [voxelise(body, f) for f in range(5)]
     tracker.update(frames[0], np.ones(len(frames[0])), 0)
@@ -139,3 +142,25 @@ def test_calibration_rescales_arms_and_thighs_once():
     true_thigh = np.linalg.norm(kp[9] - kp[10])
     j = model.joint_index('l_hip_rotation')
     assert abs(model.lengths[j] - true_thigh) < 0.05 * true_thigh
+
+
+def test_calibration_arm_bias_scales_the_measured_arm_ratio():
+    body = walk_body()
+    frames = [voxelise(body, f) for f in range(5)]
+    arms = {}
+    for bias in (1.0, 0.9):
+        params = TrackerParams(voxel_size_m=VOXEL_M, init_raised_arms=False,
+                               calibration_frames=3, calibration_arm_bias=bias)
+        tracker = Tracker(params)
+        tracker.update(frames[0], np.ones(len(frames[0])), 0)
+        start = tracker.model
+        for f in range(1, 5):
+            tracker.update(frames[f], np.ones(len(frames[f])), f)
+        model = tracker.model
+        arms[bias] = {n: model.lengths[model.joint_index(n)] / start.lengths[model.joint_index(n)]
+                      for n in ('l_elbow_flexion', 'l_hip_rotation')}
+    np.testing.assert_allclose(arms[0.9]['l_elbow_flexion'],
+                               np.clip(0.9 * arms[1.0]['l_elbow_flexion'], 0.75, 1.25))
+    np.testing.assert_allclose(arms[0.9]['l_hip_rotation'], arms[1.0]['l_hip_rotation'])
+    with pytest.raises(ValueError, match='calibration_arm_bias'):
+        TrackerParams(calibration_arm_bias=0.2)

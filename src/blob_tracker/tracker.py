@@ -176,6 +176,16 @@ class TrackerParams:
         arm and forearm) and thighs re-scaled once; 0 keeps the height-scaled model. Not in the
         paper. Default 10 (CMU walk clean / hard / camera 3 dropped, all other defaults:
         58 / 61 / 87 mm with 20 frames, 54 / 59 / 42 mm with 10, 60 / 64 / 53 mm with 5).
+    calibration_arm_bias : float
+        The arm calibration's measured ratio is multiplied by this before the arms are
+        re-scaled. The pivot-to-mean measure over-estimates the arm on a fused visual hull: the
+        hull is fatter than the limb and the trunk blobs claim the upper arm's inner voxels, so
+        the upper-arm blob's mean sits past the middle of the bone (on the CMU walk the
+        height-scaled arms are about 20 % too long and the raw measure shortens them 3 %).
+        1 is the raw measure. Not in the paper. Default 0.85 (CMU walk clean / hard / camera 3
+        dropped, all other defaults: 53.2 / 56.1 / 56.3 mm with 1.0, 41.9 / 43.4 / 44.3 mm
+        with 0.85, 55.2 / 45.0 / 45.2 mm with 0.9, 42.6 / 48.6 / 48.4 mm with 0.8); measured on
+        one subject only.
     calibration_keeps_height : bool
         The calibration scales the three spine bones so that the thigh's change leaves the
         standing height (measured at the start) as it was. Default False.
@@ -232,6 +242,7 @@ class TrackerParams:
     lost_frames: int = 2
     quality_floor_m: float = 0.1
     calibration_frames: int = 10
+    calibration_arm_bias: float = 0.85
     calibration_keeps_height: bool = False
     init_repeats: int = 30
     min_person_height_m: float = 0.8
@@ -274,6 +285,11 @@ class TrackerParams:
                 and 0.0 <= self.occupancy_threshold < 1.0):
             raise ValueError('TrackerParams.occupancy_threshold must be in [0, 1), got '
                              f'{self.occupancy_threshold!r}')
+        if not (isinstance(self.calibration_arm_bias, (int, float))
+                and not isinstance(self.calibration_arm_bias, bool)
+                and 0.5 <= self.calibration_arm_bias <= 1.5):
+            raise ValueError('TrackerParams.calibration_arm_bias must be in [0.5, 1.5], got '
+                             f'{self.calibration_arm_bias!r}')
         for name in ('crop_margin_m', 'pelvis_keypoint_height', 'pelvis_keypoint_back',
                      'em_cell_m', 'max_sigma_scale',
                      'arm_switch_margin', 'quality_floor_m'):
@@ -549,7 +565,10 @@ class Tracker:
         sigmas = np.array(layout.sigmas)
         attach = np.array(layout.attach)
         for key, _blob, _joint, joints in self._CALIBRATION:
-            ratio = float(np.clip(np.median(self._calib[key]), 0.75, 1.25))
+            measured = float(np.median(self._calib[key]))
+            if key == 'arm':
+                measured *= p.calibration_arm_bias
+            ratio = float(np.clip(measured, 0.75, 1.25))
             for side in 'lr':
                 for jn in joints:
                     j = model.joint_index(f'{side}_{jn}')
