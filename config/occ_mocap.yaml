@@ -91,7 +91,7 @@ blob_tracker:
       lost_frames: 2               # bad frames in a row = lost, re-initialise
       quality_floor_m: 0.1         # m above the floor the fit quality ignores (shadows)
       calibration_frames: 10       # frames measuring arm and thigh lengths after a start
-      calibration_arm_bias: 0.85   # measured arm ratio x this (fat-hull bias of the measure)
+      calibration_arm_bias: 1.0    # measured arm ratio x this (fat-hull bias; 1 = raw)
       calibration_keeps_height: false # trunk shortened by the thigh gain
       init_repeats: 30             # steps ii-iv on the initialisation frame
       min_person_height_m: 0.8     # m, smaller clusters are not a person

@@ -182,10 +182,13 @@ class TrackerParams:
         hull is fatter than the limb and the trunk blobs claim the upper arm's inner voxels, so
         the upper-arm blob's mean sits past the middle of the bone (on the CMU walk the
         height-scaled arms are about 20 % too long and the raw measure shortens them 3 %).
-        1 is the raw measure. Not in the paper. Default 0.85 (CMU walk clean / hard / camera 3
-        dropped, all other defaults: 53.2 / 56.1 / 56.3 mm with 1.0, 41.9 / 43.4 / 44.3 mm
-        with 0.85, 55.2 / 45.0 / 45.2 mm with 0.9, 42.6 / 48.6 / 48.4 mm with 0.8); measured on
-        one subject only.
+        1 is the raw measure. Not in the paper. Default 1.0: on the CMU walk (clean / hard /
+        camera 3 dropped, all other defaults) 0.85 gives 41.9 / 43.4 / 44.3 mm against
+        53.2 / 56.1 / 56.3 mm with 1.0 (0.9: 55.2 / 45.0 / 45.2, 0.8: 42.6 / 48.6 / 48.4), but
+        that is tuning on the evaluation sequence itself, and on a held-out sequence (the
+        procedural walk of ``make demo``, through the ROS pipeline) 0.85 is worse: 33.3 mm
+        against 31.0 mm. So the raw measure stays the default until a subject-independent
+        correction is measured on several subjects.
     calibration_keeps_height : bool
         The calibration scales the three spine bones so that the thigh's change leaves the
         standing height (measured at the start) as it was. Default False.
@@ -242,7 +245,7 @@ class TrackerParams:
     lost_frames: int = 2
     quality_floor_m: float = 0.1
     calibration_frames: int = 10
-    calibration_arm_bias: float = 0.85
+    calibration_arm_bias: float = 1.0
     calibration_keeps_height: bool = False
     init_repeats: int = 30
     min_person_height_m: float = 0.8
