@@ -76,19 +76,54 @@ class EMResult:
     iterations: int
 
 
-@numba.njit(cache=True)
-def _hard_estep(points, weights, means, inv_covs, logdets, density, log_c, gate2, labels,
-                s0, s1, s2, counts):
-    """Hard E-step and the M-step sums in one pass; returns the classification log-likelihood."""
-    n = points.shape[0]
-    k_count = means.shape[0]
-    for k in range(k_count):
+@numba.njit(cache=True, inline='always')
+def _zero_sums(s0, s1, s2, counts):
+    for k in range(s0.shape[0]):
         s0[k] = 0.0
         counts[k] = 0.0
         for a in range(3):
             s1[k, a] = 0.0
             for b in range(3):
                 s2[k, a, b] = 0.0
+
+
+@numba.njit(cache=True, inline='always')
+def _mahalanobis2(L, d0, d1, d2):
+    """Squared Mahalanobis distance of (d0, d1, d2) under the inverse covariance ``L``."""
+    return (L[0, 0] * d0 * d0 + L[1, 1] * d1 * d1 + L[2, 2] * d2 * d2
+            + 2.0 * (L[0, 1] * d0 * d1 + L[0, 2] * d0 * d2 + L[1, 2] * d1 * d2))
+
+
+@numba.njit(cache=True, inline='always')
+def _accumulate(s0, s1, s2, k, w, x0, x1, x2):
+    """Add a point of weight ``w`` to blob ``k``'s M-step sums (upper triangle of ``s2``)."""
+    s0[k] += w
+    s1[k, 0] += w * x0
+    s1[k, 1] += w * x1
+    s1[k, 2] += w * x2
+    s2[k, 0, 0] += w * x0 * x0
+    s2[k, 0, 1] += w * x0 * x1
+    s2[k, 0, 2] += w * x0 * x2
+    s2[k, 1, 1] += w * x1 * x1
+    s2[k, 1, 2] += w * x1 * x2
+    s2[k, 2, 2] += w * x2 * x2
+
+
+@numba.njit(cache=True, inline='always')
+def _symmetrise(s2):
+    for k in range(s2.shape[0]):
+        s2[k, 1, 0] = s2[k, 0, 1]
+        s2[k, 2, 0] = s2[k, 0, 2]
+        s2[k, 2, 1] = s2[k, 1, 2]
+
+
+@numba.njit(cache=True)
+def _hard_estep(points, weights, means, inv_covs, logdets, density, log_c, gate2, labels,
+                s0, s1, s2, counts):
+    """Hard E-step and the M-step sums in one pass; returns the classification log-likelihood."""
+    n = points.shape[0]
+    k_count = means.shape[0]
+    _zero_sums(s0, s1, s2, counts)
     total = 0.0
     for i in range(n):
         x0 = points[i, 0]
@@ -98,12 +133,8 @@ def _hard_estep(points, weights, means, inv_covs, logdets, density, log_c, gate2
         best_k = -1
         best_d2 = 0.0
         for k in range(k_count):
-            d0 = x0 - means[k, 0]
-            d1 = x1 - means[k, 1]
-            d2_ = x2 - means[k, 2]
-            L = inv_covs[k]
-            d2 = (L[0, 0] * d0 * d0 + L[1, 1] * d1 * d1 + L[2, 2] * d2_ * d2_
-                  + 2.0 * (L[0, 1] * d0 * d1 + L[0, 2] * d0 * d2_ + L[1, 2] * d1 * d2_))
+            d2 = _mahalanobis2(inv_covs[k], x0 - means[k, 0], x1 - means[k, 1],
+                               x2 - means[k, 2])
             score = d2 + logdets[k] if density else d2
             if score < best:
                 best = score
@@ -125,21 +156,9 @@ def _hard_estep(points, weights, means, inv_covs, logdets, density, log_c, gate2
         total += w * log_n
         if best_k >= 0:
             k = best_k
-            s0[k] += w
             counts[k] += 1.0
-            s1[k, 0] += w * x0
-            s1[k, 1] += w * x1
-            s1[k, 2] += w * x2
-            s2[k, 0, 0] += w * x0 * x0
-            s2[k, 0, 1] += w * x0 * x1
-            s2[k, 0, 2] += w * x0 * x2
-            s2[k, 1, 1] += w * x1 * x1
-            s2[k, 1, 2] += w * x1 * x2
-            s2[k, 2, 2] += w * x2 * x2
-    for k in range(k_count):
-        s2[k, 1, 0] = s2[k, 0, 1]
-        s2[k, 2, 0] = s2[k, 0, 2]
-        s2[k, 2, 1] = s2[k, 1, 2]
+            _accumulate(s0, s1, s2, k, w, x0, x1, x2)
+    _symmetrise(s2)
     return total
 
 
@@ -155,13 +174,7 @@ def _soft_estep_sums(points, weights, means, inv_covs, log_terms, log_out, s0, s
     """
     n = points.shape[0]
     k_count = means.shape[0]
-    for k in range(k_count):
-        s0[k] = 0.0
-        counts[k] = 0.0
-        for a in range(3):
-            s1[k, a] = 0.0
-            for b in range(3):
-                s2[k, a, b] = 0.0
+    _zero_sums(s0, s1, s2, counts)
     s_out[0] = 0.0
     lp = np.empty(k_count)
     total = 0.0
@@ -172,12 +185,8 @@ def _soft_estep_sums(points, weights, means, inv_covs, log_terms, log_out, s0, s
         top = log_out
         best_k = -1
         for k in range(k_count):
-            d0 = x0 - means[k, 0]
-            d1 = x1 - means[k, 1]
-            d2_ = x2 - means[k, 2]
-            L = inv_covs[k]
-            d2 = (L[0, 0] * d0 * d0 + L[1, 1] * d1 * d1 + L[2, 2] * d2_ * d2_
-                  + 2.0 * (L[0, 1] * d0 * d1 + L[0, 2] * d0 * d2_ + L[1, 2] * d1 * d2_))
+            d2 = _mahalanobis2(inv_covs[k], x0 - means[k, 0], x1 - means[k, 1],
+                               x2 - means[k, 2])
             lp[k] = log_terms[k] - 0.5 * d2
             if lp[k] > top:
                 top = lp[k]
@@ -198,20 +207,8 @@ def _soft_estep_sums(points, weights, means, inv_covs, log_terms, log_out, s0, s
             r = lp[k] / acc
             wr = w * r
             counts[k] += r
-            s0[k] += wr
-            s1[k, 0] += wr * x0
-            s1[k, 1] += wr * x1
-            s1[k, 2] += wr * x2
-            s2[k, 0, 0] += wr * x0 * x0
-            s2[k, 0, 1] += wr * x0 * x1
-            s2[k, 0, 2] += wr * x0 * x2
-            s2[k, 1, 1] += wr * x1 * x1
-            s2[k, 1, 2] += wr * x1 * x2
-            s2[k, 2, 2] += wr * x2 * x2
-    for k in range(k_count):
-        s2[k, 1, 0] = s2[k, 0, 1]
-        s2[k, 2, 0] = s2[k, 0, 2]
-        s2[k, 2, 1] = s2[k, 1, 2]
+            _accumulate(s0, s1, s2, k, wr, x0, x1, x2)
+    _symmetrise(s2)
     return total
 
 
