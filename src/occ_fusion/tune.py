@@ -47,6 +47,18 @@ SHADOW_ALPHA_MAX = (1.1, 1.2)
 SHADOW_FLOORS_Y = (4.0, 6.0, 10.0)
 
 
+def _fusion_scores(datasets, per_seq_bg, params) -> list[float]:
+    """Mean IoU at threshold 0.5 per sequence of a fusion with ``params``."""
+    scores = []
+    for d, bgs in zip(datasets, per_seq_bg, strict=True):
+        fusion = OccupancyFusion(d.cameras, d.grid, params, lookup=d.lookup)
+        for i, bg in enumerate(bgs):
+            fusion.set_background(i, bg)
+        scores.append(float(np.mean([iou(fusion.fuse(ims) > 0.5, t)
+                                     for ims, t in zip(d.images, d.truth, strict=True)])))
+    return scores
+
+
 def sweep_shadow(datasets: list[BenchData], base: FusionParams | None = None) -> list[dict]:
     """Mean IoU per sequence for each shadow setting x Y floor (U, V floor 3), best first."""
     base = base if base is not None else FusionParams()
@@ -59,13 +71,7 @@ def sweep_shadow(datasets: list[BenchData], base: FusionParams | None = None) ->
                 continue   # the range is unused without shadow layers
             params = dataclasses.replace(base, shadow_height=h, shadow_alpha_min=lo,
                                          shadow_alpha_max=hi)
-            scores = []
-            for d, bgs in zip(datasets, per_seq_bg, strict=True):
-                fusion = OccupancyFusion(d.cameras, d.grid, params, lookup=d.lookup)
-                for i, bg in enumerate(bgs):
-                    fusion.set_background(i, bg)
-                scores.append(float(np.mean([iou(fusion.fuse(ims) > 0.5, t)
-                                             for ims, t in zip(d.images, d.truth, strict=True)])))
+            scores = _fusion_scores(datasets, per_seq_bg, params)
             rows.append({'sigma_floor': floor, 'params': params.to_dict(), 'iou': scores})
     rows.sort(key=lambda r: -float(np.mean(r['iou'])))
     return rows
@@ -91,13 +97,7 @@ def sweep(datasets: list[BenchData], floors_y=FLOORS_Y, floors_uv=FLOORS_UV) -> 
                 params = FusionParams(P_D=pd, P_FA=pfa, p_S=ps, p_R=P_R, k=k, prior=prior)
             except ValueError:
                 continue
-            scores = []
-            for d, bgs in zip(datasets, per_seq_bg, strict=True):
-                fusion = OccupancyFusion(d.cameras, d.grid, params, lookup=d.lookup)
-                for i, bg in enumerate(bgs):
-                    fusion.set_background(i, bg)
-                scores.append(float(np.mean([iou(fusion.fuse(ims) > 0.5, t)
-                                             for ims, t in zip(d.images, d.truth, strict=True)])))
+            scores = _fusion_scores(datasets, per_seq_bg, params)
             fusion_rows.append({'sigma_floor': floor, 'params': params.to_dict(), 'iou': scores})
     for rows in (fusion_rows, hull_rows):
         rows.sort(key=lambda r: -float(np.mean(r['iou'])))
