@@ -83,6 +83,7 @@ blob_tracker:
       goal_along_gain: 0.5         # share of the along-bone error corrected (Algorithm 2)
       goal_tol_m: 0.001            # m, Algorithm 2 convergence
       goal_iterations: 10          # Algorithm 2 iterations, at most
+      end_goal_weight: 0.5         # weight of the wrist goals from the hand blobs (0: none)
       arm_hypotheses: true         # per-arm check against stock arm poses every frame
       arm_switch_margin: 0.0       # nats per unit weight a hypothesis must win by
       motion_model: true           # damped constant-velocity prediction
@@ -93,6 +94,7 @@ blob_tracker:
       calibration_frames: 10       # frames measuring arm and thigh lengths after a start
       calibration_arm_bias: 1.0    # measured arm ratio x this (fat-hull bias; 1 = raw)
       calibration_keeps_height: false # trunk shortened by the thigh gain
+      keep_subject: false          # re-initialisation keeps the measured dimensions
       init_repeats: 30             # steps ii-iv on the initialisation frame
       min_person_height_m: 0.8     # m, smaller clusters are not a person
       cluster_cell_m: 0.04         # m, connectivity cell for finding the person

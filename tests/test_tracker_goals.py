@@ -125,3 +125,29 @@ def test_default_layout_covers_the_default_model():
     with pytest.raises(ValueError, match='no joint "nope"'):
         BlobLayout.from_dict({'blobs': [{'name': 'x', 'joint': 'nope', 'attach': [0, 0, 0],
                                          'sigmas': [1, 1, 1]}]}, model)
+
+
+def test_end_goals_are_merged_with_the_bone_proposals_by_weight():
+    model = _chain()
+    layout = _layout(model)
+    fk = forward_kinematics(model, Pose.for_model(model))
+    means, covs = realign(layout, fk.pivot_positions, fk.joint_rotations)
+    bones = bone_table(model, layout)
+    # a hand blob says the chain's end is 6 cm further: with weight 1 against the bone's 1 the
+    # merged goal moves half-way there on the first pass
+    tip = fk.joint_positions[2] + [0.06, 0.0, 0.0]
+    g = compute_goals(model, bones, fk.joint_positions, means, covs, np.ones(2, bool),
+                      max_iterations=1, end_goals=([2], [tip], [1.0]))
+    np.testing.assert_allclose(g.as_dict()['j2'], fk.joint_positions[2] + [0.03, 0, 0],
+                               atol=1e-9)
+    assert g.weights[list(g.keys).index('j2')] == pytest.approx(2.0)
+    # without usable bone blobs the end goal is the only goal
+    g = compute_goals(model, bones, fk.joint_positions, means, covs, [False, False],
+                      end_goals=([2], [tip], [0.5]))
+    assert g.keys == ('j2',)
+    np.testing.assert_allclose(g.positions[0], tip, atol=1e-12)
+    # no end goals: exactly the paper's goals
+    a = compute_goals(model, bones, fk.joint_positions, means, covs, np.ones(2, bool))
+    b = compute_goals(model, bones, fk.joint_positions, means, covs, np.ones(2, bool),
+                      end_goals=([], np.zeros((0, 3)), []))
+    np.testing.assert_array_equal(a.positions, b.positions)

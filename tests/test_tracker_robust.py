@@ -134,3 +134,52 @@ def test_the_tracker_is_deterministic():
     # same input, same output (the CCD solver's restart kicks come from a seeded generator)
     for a, b in zip(*runs, strict=True):
         np.testing.assert_array_equal(a, b)
+
+
+def test_hand_goals_pull_the_wrists_of_a_too_long_arm_to_the_hands():
+    # a model whose forearms are 25 % too long for the subject: the forearm blobs alone leave
+    # the wrists past the hands; the hand blobs' wrist goals pull them back
+    from skeleton_ik.model import load_model
+    base = load_model()
+    longer = base.with_bone_lengths({
+        n: 1.25 * base.lengths[base.joint_index(n)] for n in ('l_elbow_flexion',
+                                                              'r_elbow_flexion')})
+    body = walk_body()
+    wrists = [5, 8]                             # l_wrist, r_wrist in KEYPOINT_NAMES
+    err = {}
+    for weight in (0.0, 0.5, 2.0):
+        # 2 cm voxels, as the fusion's default: at 3 cm a hand has too few voxels for its blob
+        params = TrackerParams(**{**PARAMS.to_dict(), 'end_goal_weight': weight,
+                                  'calibration_frames': 0, 'voxel_size_m': 0.02})
+        tracker = Tracker(params, model=longer)
+        e = []
+        for f in range(0, 6, 2):
+            pts = voxelise(body, f, voxel_m=0.02)
+            r = tracker.update(pts, np.ones(len(pts)), f)
+            assert r.state == 'tracking'
+            e.append(np.linalg.norm(r.keypoints[wrists] - body.keypoints[f, wrists], axis=1))
+        err[weight] = float(np.mean(e))
+    # the effect grows with the weight (at the default 0.5 it is small: the forearm blob's own
+    # proposal for the wrist weighs twice as much)
+    assert err[0.5] <= err[0.0] and err[2.0] < 0.9 * err[0.0], err
+
+
+def test_keep_subject_keeps_the_calibrated_dimensions_through_a_re_initialisation():
+    body = walk_body()
+    lengths = {}
+    for keep in (False, True):
+        params = TrackerParams(**{**PARAMS.to_dict(), 'calibration_frames': 2,
+                                  'keep_subject': keep, 'lost_frames': 1})
+        tracker = Tracker(params)
+        for f in range(4):
+            pts = voxelise(body, f)
+            tracker.update(pts, np.ones(len(pts)), f)
+        calibrated = np.array(tracker.model.lengths)
+        assert tracker._calib is None                   # the calibration has run
+        jumped = voxelise(body, 4, offset=(1.5, 0.5, 0.0))
+        r = tracker.update(jumped, np.ones(len(jumped)), 4)
+        assert r.reinitialised and r.state == 'tracking'
+        lengths[keep] = (calibrated, np.array(tracker.model.lengths))
+    np.testing.assert_array_equal(lengths[True][0], lengths[True][1])
+    # without it the re-initialisation starts again from the height-scaled model
+    assert not np.array_equal(lengths[False][0], lengths[False][1])

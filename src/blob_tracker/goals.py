@@ -113,8 +113,8 @@ def main_axes(covs) -> tuple[np.ndarray, np.ndarray]:
 
 def compute_goals(model: SkeletonModel, bones: BoneTable, joint_positions, means, covs,
                   usable, blob_weights=None, axis_blobs=None, min_axis_ratio: float = 1.3,
-                  along_gain: float = 0.5, tol_m: float = 1e-3, max_iterations: int = 10
-                  ) -> GoalSet:
+                  along_gain: float = 0.5, tol_m: float = 1e-3, max_iterations: int = 10,
+                  end_goals=None) -> GoalSet:
     """Algorithm 2: goal positions of the joints from the blobs (see the module docstring).
 
     Parameters
@@ -143,6 +143,10 @@ def compute_goals(model: SkeletonModel, bones: BoneTable, joint_positions, means
     tol_m : float
         Stop when the goals moved by less than this (root of the sum of squares), m.
     max_iterations : int
+    end_goals : tuple (frames (a,), positions (a, 3), weights (a,)), optional
+        Fixed proposals for the end points of some frames, merged in step 4 with the bones'
+        proposals: the goals the tracker derives from the ``'absorber'`` blobs (a hand blob's
+        mean, less its offset from the wrist, is a goal for the wrist). Not in the paper.
 
     Returns
     -------
@@ -151,8 +155,21 @@ def compute_goals(model: SkeletonModel, bones: BoneTable, joint_positions, means
     """
     pos = np.asarray(joint_positions, dtype=float)
     active = np.asarray(usable, dtype=bool)[bones.blob_index]
+    if end_goals is not None and len(end_goals[0]):
+        end_f = np.asarray(end_goals[0], dtype=np.int64)
+        end_p = np.asarray(end_goals[1], dtype=float)
+        end_w = np.asarray(end_goals[2], dtype=float)
+    else:
+        end_f, end_p, end_w = np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros(0)
     if not np.any(active):
-        return GoalSet(keys=(), positions=np.zeros((0, 3)), weights=np.zeros(0), iterations=0)
+        frames = np.unique(end_f)
+        acc = np.zeros_like(pos)
+        wsum = np.zeros(pos.shape[0])
+        np.add.at(acc, end_f, end_w[:, None] * end_p)
+        np.add.at(wsum, end_f, end_w)
+        keys = tuple(ROOT_NAME if f == 0 else model.joint_names[f - 1] for f in frames)
+        return GoalSet(keys=keys, positions=acc[frames] / wsum[frames, None],
+                       weights=wsum[frames], iterations=0)
     bi = bones.blob_index[active]
     base_f = bones.base_frame[active]
     tip_f = bones.tip_frame[active]
@@ -164,7 +181,7 @@ def compute_goals(model: SkeletonModel, bones: BoneTable, joint_positions, means
     use_axis = ratios >= min_axis_ratio
     if axis_blobs is not None:
         use_axis &= np.asarray(axis_blobs, dtype=bool)[bi]
-    frames = np.unique(np.concatenate([base_f, tip_f]))
+    frames = np.unique(np.concatenate([base_f, tip_f, end_f]))
     goals = pos.copy()
     iterations = 0
     for _ in range(int(max_iterations)):
@@ -194,6 +211,8 @@ def compute_goals(model: SkeletonModel, bones: BoneTable, joint_positions, means
         np.add.at(acc, tip_f, w[:, None] * T)
         np.add.at(wsum, base_f, w)
         np.add.at(wsum, tip_f, w)
+        np.add.at(acc, end_f, end_w[:, None] * end_p)
+        np.add.at(wsum, end_f, end_w)
         new = goals.copy()
         new[frames] = acc[frames] / wsum[frames, None]
         moved = float(np.sum((new - goals) ** 2))
@@ -203,6 +222,7 @@ def compute_goals(model: SkeletonModel, bones: BoneTable, joint_positions, means
     wsum = np.zeros(goals.shape[0])
     np.add.at(wsum, base_f, w)
     np.add.at(wsum, tip_f, w)
+    np.add.at(wsum, end_f, end_w)
     keys = tuple(ROOT_NAME if f == 0 else model.joint_names[f - 1] for f in frames)
     return GoalSet(keys=keys, positions=goals[frames], weights=wsum[frames],
                    iterations=iterations)

@@ -141,6 +141,17 @@ class TrackerParams:
         Algorithm 2 stops when the goals move less than this [m]. Default 0.001.
     goal_iterations : int
         Cap on Algorithm 2 iterations. Default 10.
+    end_goal_weight : float
+        Weight of the wrist goals the hand blobs propose (Algorithm 2 step 4 merges them with the
+        forearm's proposal): the hand blob's EM mean less its offset from the wrist. The paper's
+        blobs only pull their own bone, so the hand voxels (the only part of a straight arm that
+        shows where it ends) never reach the solver. 0 leaves the hands as pure absorbers (the
+        first version). Not in the paper. Default 0.5: devloop, CMU 131_01 walk clean / hard /
+        camera 3 dropped, procedural walk, CMU 05_04 dance: 53.2 / 56.1 / 56.3 / 34.1 / 48.8 mm
+        with 0, 49.7 / 53.3 / 47.9 / 30.9 / 46.1 mm with 0.5 (mean of the five 49.7 -> 45.6;
+        0.25 / 0.4 / 0.6 / 1.0 / 1.5 give 49.1 / 49.0 / 49.8 / 48.9 / 50.5: the tracker is
+        sensitive, +-3 mm from one setting to the next is noise). Hand and foot goals together
+        fail on the dance (a leg folds: 142 mm).
     arm_hypotheses : bool
         Before each frame's fit, score each arm's current angles against the stock poses of
         ``ARM_HYPOTHESES`` (classification log-likelihood of the realigned blobs on the frame's
@@ -192,6 +203,12 @@ class TrackerParams:
     calibration_keeps_height : bool
         The calibration scales the three spine bones so that the thigh's change leaves the
         standing height (measured at the start) as it was. Default False.
+    keep_subject : bool
+        A re-initialisation after a lost track keeps the subject's dimensions measured by the
+        calibration (or loaded from a blob file) instead of starting again from the height
+        measured on that frame; :meth:`Tracker.reset` forgets them. Default False: on the five
+        sequences above it measured no gain (mean 45.6 -> 47.7 mm, within the noise), because
+        the second calibration after a re-initialisation can correct a bad first one.
     init_repeats : int
         Steps ii-iv run on the initialisation frame. Default 30.
     min_person_height_m : float
@@ -237,6 +254,7 @@ class TrackerParams:
     goal_along_gain: float = 0.5
     goal_tol_m: float = 0.001
     goal_iterations: int = 10
+    end_goal_weight: float = 0.5
     arm_hypotheses: bool = True
     arm_switch_margin: float = 0.0
     motion_model: bool = True
@@ -247,6 +265,7 @@ class TrackerParams:
     calibration_frames: int = 10
     calibration_arm_bias: float = 1.0
     calibration_keeps_height: bool = False
+    keep_subject: bool = False
     init_repeats: int = 30
     min_person_height_m: float = 0.8
     cluster_cell_m: float = 0.04
@@ -293,13 +312,13 @@ class TrackerParams:
                 and 0.5 <= self.calibration_arm_bias <= 1.5):
             raise ValueError('TrackerParams.calibration_arm_bias must be in [0.5, 1.5], got '
                              f'{self.calibration_arm_bias!r}')
-        for name in ('crop_margin_m', 'pelvis_keypoint_height', 'pelvis_keypoint_back',
+        for name in ('crop_margin_m', 'end_goal_weight', 'pelvis_keypoint_height', 'pelvis_keypoint_back',
                      'em_cell_m', 'max_sigma_scale',
                      'arm_switch_margin', 'quality_floor_m'):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
                 raise ValueError(f'TrackerParams.{name} must be a number >= 0, got {value!r}')
-        for name in ('motion_model', 'arm_hypotheses', 'calibration_keeps_height',
+        for name in ('motion_model', 'arm_hypotheses', 'calibration_keeps_height', 'keep_subject',
                      'estimate_blob_sizes', 'init_facings',
                      'init_raised_arms'):
             if not isinstance(getattr(self, name), bool):
@@ -413,6 +432,7 @@ class Tracker:
         self._pending: tuple | None = None
         self._floor_z = 0.0
         self._binned = None
+        self._subject: tuple | None = None
 
     # --- set-up -----------------------------------------------------------------------------
     def _install(self, model: SkeletonModel, layout: BlobLayout, pose: Pose) -> None:
@@ -428,6 +448,14 @@ class Tracker:
         self._bones = bone_table(model, layout)
         sig = layout.sigmas
         self._axis_blobs = sig[:, 0] >= 1.2 * np.max(sig[:, 1:], axis=1)
+        # absorber blobs hang off the end of their bone: (blob, tip frame, offset from the
+        # bone's end point to the attachment point, bone frame)
+        ends = [k for k in range(layout.num_blobs) if layout.roles[k] == 'absorber'
+                and layout.names[k].endswith('hand')]
+        self._ends = (np.array(ends, dtype=np.int64),
+                      layout.joints[ends] + 1,
+                      layout.attach[ends] - np.outer(model.lengths[layout.joints[ends]],
+                                                     [1.0, 0.0, 0.0]))
         self._motion = ConstantVelocity(model, p.motion_damping)
         self._motion.observe(pose)
         self._bad_frames = 0
@@ -472,6 +500,7 @@ class Tracker:
         self._install(model, layout, pose)
         if measured:
             self._calib = None          # the blob file holds the subject's bone lengths
+            self._subject = (model, layout)
         self.state = 'tracking'
         self._pending = ('loaded',)
 
@@ -494,6 +523,7 @@ class Tracker:
         self.state = 'searching'
         self.model = self.layout = self.pose = None
         self._pending = None
+        self._subject = None
 
     # --- the fit ----------------------------------------------------------------------------
     def _em(self, points, weights, means, covs, min_voxels=None) -> EMResult:
@@ -521,11 +551,18 @@ class Tracker:
         for _ in range(repeats):
             em = self._em(points, weights, means, covs, min_voxels)
             t = timer.add('em', t)
+            end_goals = None
+            if p.end_goal_weight > 0:
+                k, f, off = self._ends
+                use = em.updated[k]
+                R = fk.joint_rotations[f[use]]
+                end_goals = (f[use], em.means[k[use]] - np.einsum('kij,kj->ki', R, off[use]),
+                             np.full(int(np.sum(use)), p.end_goal_weight))
             goals = compute_goals(self.model, self._bones, fk.joint_positions, em.means,
                                   em.covs, em.updated, axis_blobs=self._axis_blobs,
                                   min_axis_ratio=p.goal_min_axis_ratio,
                                   along_gain=p.goal_along_gain, tol_m=p.goal_tol_m,
-                                  max_iterations=p.goal_iterations)
+                                  max_iterations=p.goal_iterations, end_goals=end_goals)
             t = timer.add('goals', t)
             if goals.keys:
                 ik = self._solver.solve(pose, goals.as_dict(), weights=goals.weights,
@@ -599,6 +636,7 @@ class Tracker:
         pose = self.pose
         self._install(new_model, new_layout, pose)
         self._calib = None
+        self._subject = (new_model, new_layout)
 
     def _quality(self, points, weights, means, covs) -> float:
         """Fit quality: explained share of the weight above the floor layer (see params)."""
@@ -681,10 +719,14 @@ class Tracker:
         if est is None:
             timer.add('init', t)
             return False
-        model = subject_model(self.base_model, est.height_m, p.pelvis_keypoint_height,
-                              p.pelvis_keypoint_back)
+        known = self._subject if p.keep_subject else None
+        if known is not None:       # re-initialising: the subject's measured dimensions stay
+            model, layout = known
+        else:
+            model = subject_model(self.base_model, est.height_m, p.pelvis_keypoint_height,
+                                  p.pelvis_keypoint_back)
+            layout = default_layout(model)
         self._floor_z = est.floor_z
-        layout = default_layout(model)
         pts, w = points[est.mask], weights[est.mask]
         sub = _Timer()
         half = max(1, p.init_repeats // 2)
@@ -726,6 +768,8 @@ class Tracker:
             pose = self._check_arms(pts, w, pose)
         pose, fk, means, covs, em = self._fit(pts, w, pose, max(1, p.init_repeats - half), sub)
         self.pose = pose
+        if known is not None:
+            self._calib = None
         self._motion.reset()
         self._motion.observe(pose)
         timer.add('init', t)
