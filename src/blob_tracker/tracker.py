@@ -312,8 +312,8 @@ class TrackerParams:
                 and 0.5 <= self.calibration_arm_bias <= 1.5):
             raise ValueError('TrackerParams.calibration_arm_bias must be in [0.5, 1.5], got '
                              f'{self.calibration_arm_bias!r}')
-        for name in ('crop_margin_m', 'end_goal_weight', 'pelvis_keypoint_height', 'pelvis_keypoint_back',
-                     'em_cell_m', 'max_sigma_scale',
+        for name in ('crop_margin_m', 'end_goal_weight', 'pelvis_keypoint_height',
+                     'pelvis_keypoint_back', 'em_cell_m', 'max_sigma_scale',
                      'arm_switch_margin', 'quality_floor_m'):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
