@@ -164,3 +164,38 @@ def test_calibration_arm_bias_scales_the_measured_arm_ratio():
     np.testing.assert_allclose(arms[0.9]['l_hip_rotation'], arms[1.0]['l_hip_rotation'])
     with pytest.raises(ValueError, match='calibration_arm_bias'):
         TrackerParams(calibration_arm_bias=0.2)
+
+
+def test_ankle_goals_stand_on_the_feet_on_the_floor():
+    from blob_tracker.init import ankle_goals
+    body = walk_body()
+    kp = body.keypoints
+    frame = 8                       # the feet on the floor
+    pts = voxelise(body, frame)
+    est = estimate_person(pts, np.ones(len(pts)), VOXEL_M)
+    # the tracker computes the goals for every facing it tries; here: the true facing
+    forward = np.cross(kp[frame, 9] - kp[frame, 12], [0, 0, 1.0])
+    goals = ankle_goals(pts, est, forward)
+    assert goals and set(goals) <= {'l_ankle', 'r_ankle'}
+    for name, i in (('l_ankle', 11), ('r_ankle', 14)):
+        if name not in goals:
+            continue
+        # above the true ankle to a few centimetres, at 4.5 % of the height
+        assert np.linalg.norm(goals[name][:2] - kp[frame, i, :2]) < 0.08, name
+        assert goals[name][2] == pytest.approx(est.floor_z + 0.045 * est.height_m)
+
+
+def test_initialisation_keeps_the_legs_apart_in_a_lunge():
+    # a frame of the walk with the legs far apart: left and right legs must not be exchanged
+    body = walk_body()
+    kp = body.keypoints
+    spread = np.linalg.norm(kp[:, 11] - kp[:, 14], axis=1)
+    f = int(np.argmax(spread))
+    pts = voxelise(body, f)
+    for swap in (False, True):
+        tracker = Tracker(TrackerParams(**{**PARAMS.to_dict(), 'init_swap_legs': swap}))
+        r = tracker.update(pts, np.ones(len(pts)), 0)
+        assert r.state == 'tracking'
+        if swap:
+            err = np.linalg.norm(r.keypoints[[11, 14]] - kp[f, [11, 14]], axis=1)
+            assert np.all(err < 0.1), err

@@ -161,6 +161,35 @@ def estimate_person(points, weights, voxel_size_m: float, cell_m: float = 0.04,
                           facing_from_feet=bool(from_feet))
 
 
+def ankle_goals(points, estimate: PersonEstimate, forward) -> dict:
+    """Where the ankles of a person standing on the floor are, from the feet's voxels.
+
+    The voxels of the person's lowest 4.5 % (the anthropometric ankle height: soles and feet)
+    are split into a left and a right foot by their side of the hip centre across ``forward``
+    (the facing being tried); each foot with at least 5 voxels gives its ankle: above its
+    centroid, 4.5 % of the height above the floor, set back from the centroid by 3 % of the
+    height (the foot reaches forward of the ankle). Returns ``{'l_ankle': xyz, 'r_ankle': xyz}``
+    for the feet found (a raised foot gives none; a single planted foot whose voxels cross
+    the hip centre line gives both ankles a goal on it).
+    """
+    p = np.asarray(points)[estimate.mask]
+    h = estimate.height_m
+    feet = _band(p, estimate.floor_z, h, 0.0, 0.045)
+    f = np.asarray(forward, dtype=float)[:2]
+    f = f / np.linalg.norm(f)
+    left = np.array([-f[1], f[0]])
+    side = (feet[:, :2] - estimate.center_xy) @ left
+    found = {}
+    for name, sel in (('l_ankle', side > 0.0), ('r_ankle', side <= 0.0)):
+        if np.count_nonzero(sel) >= 5:
+            found[name] = sel
+    out = {}
+    for name, sel in found.items():
+        xy = feet[sel, :2].mean(axis=0) - 0.03 * h * f
+        out[name] = np.array([xy[0], xy[1], estimate.floor_z + 0.045 * h])
+    return out
+
+
 def start_pose(model: SkeletonModel, estimate: PersonEstimate, arm_abduction=(0.25, 0.25),
                leg_abduction: float = 0.05) -> Pose:
     """Step 4: the upright start pose of a model already scaled to the subject.

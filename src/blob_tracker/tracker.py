@@ -61,7 +61,7 @@ from blob_tracker.em import (
     run_em,
 )
 from blob_tracker.goals import bone_table, compute_goals
-from blob_tracker.init import estimate_person, start_pose
+from blob_tracker.init import ankle_goals, estimate_person, start_pose
 from blob_tracker.motion import ConstantVelocity
 from occ_msgs_py.fileio import write_text_atomic
 from skeleton_ik import _kernels
@@ -85,6 +85,9 @@ ARM_HYPOTHESES = (
     (0.6, 0.3, 0.3, 2.0),
 )
 _ARM_JOINTS = ('shoulder_flexion', 'shoulder_abduction', 'shoulder_rotation', 'elbow_flexion')
+#: Leg joints exchanged between the sides by the initialisation's leg-swap trial (left and
+#: right use mirrored conventions, so exchanging the angles mirrors the legs).
+_LEG_JOINTS = ('hip_flexion', 'hip_abduction', 'hip_rotation', 'knee_flexion')
 
 
 @dataclass(frozen=True)
@@ -223,6 +226,22 @@ class TrackerParams:
     init_raised_arms : bool
         Automatic initialisation also tries each arm raised to the side (T pose) and keeps what
         fits best. Default True.
+    init_ankle_goal_weight : float
+        Automatic initialisation adds goals for the ankles above the feet found on the floor
+        (:func:`blob_tracker.init.ankle_goals`), with this weight against a blob's 1: the start
+        pose stands on its feet. 0 leaves the legs to the blobs (the first version), which on
+        the GrImage dancer's wide dress fold the legs up into it (ankles 0.45-0.62 m above the
+        floor). Not in the paper. Default 1.5: the dancer's ankles 0.08-0.17 m, 91 % of the
+        skeleton inside the volume, the raised arm found (1.0 and 2.0 also stand her on her
+        feet, 92 % / 86 % inside, but leave that arm hanging: which arm pose wins is fragile);
+        devloop mean of the five sequences of ``end_goal_weight`` 45.5 mm with 0, 47.9 with
+        1.0, 45.8 with 1.5 (no loss beyond the noise).
+    init_swap_legs : bool
+        Automatic initialisation also fits from the best pose with the legs exchanged (left and
+        right angles swapped, the ankle goals too) and keeps the better fit: in a lunge both
+        legs can settle in the wrong leg's voxels. Not in the paper. Default True: on the CMU
+        05_04 dance with ``init_ankle_goal_weight`` 1.0 the start had the legs crossed for the
+        whole clip (141.7 mm); with the trial 47.8 mm.
     pelvis_keypoint_height : float
         Height of the reported ``pelvis`` keypoint above the hip-joint line, as a share of the
         subject's height. The skeleton's root is the mid-point of the hip joints; motion-capture
@@ -272,6 +291,8 @@ class TrackerParams:
     estimate_blob_sizes: bool = True
     init_facings: bool = True
     init_raised_arms: bool = True
+    init_ankle_goal_weight: float = 1.5
+    init_swap_legs: bool = True
     pelvis_keypoint_height: float = 0.07
     pelvis_keypoint_back: float = 0.02
 
@@ -312,14 +333,15 @@ class TrackerParams:
                 and 0.5 <= self.calibration_arm_bias <= 1.5):
             raise ValueError('TrackerParams.calibration_arm_bias must be in [0.5, 1.5], got '
                              f'{self.calibration_arm_bias!r}')
-        for name in ('crop_margin_m', 'end_goal_weight', 'pelvis_keypoint_height',
+        for name in ('crop_margin_m', 'end_goal_weight', 'init_ankle_goal_weight',
+                     'pelvis_keypoint_height',
                      'pelvis_keypoint_back', 'em_cell_m', 'max_sigma_scale',
                      'arm_switch_margin', 'quality_floor_m'):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
                 raise ValueError(f'TrackerParams.{name} must be a number >= 0, got {value!r}')
         for name in ('motion_model', 'arm_hypotheses', 'calibration_keeps_height', 'keep_subject',
-                     'estimate_blob_sizes', 'init_facings',
+                     'estimate_blob_sizes', 'init_facings', 'init_swap_legs',
                      'init_raised_arms'):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f'TrackerParams.{name} must be true or false, '
@@ -534,8 +556,12 @@ class Tracker:
                       max_sigmas=None if p.max_sigma_scale <= 0 else
                       p.max_sigma_scale * self.layout.sigmas)
 
-    def _fit(self, points, weights, pose: Pose, repeats: int, timer: _Timer):
-        """Steps ii-iv ``repeats`` times from ``pose``; returns (pose, fk, means, covs, em)."""
+    def _fit(self, points, weights, pose: Pose, repeats: int, timer: _Timer, fixed_goals=None):
+        """Steps ii-iv ``repeats`` times from ``pose``; returns (pose, fk, means, covs, em).
+
+        ``fixed_goals`` ``(frames, positions, weights)`` join every repeat's goals (the ankle
+        goals of the automatic initialisation).
+        """
         p = self.params
         t = time.perf_counter()
         fk = forward_kinematics(self.model, pose)
@@ -558,6 +584,9 @@ class Tracker:
                 R = fk.joint_rotations[f[use]]
                 end_goals = (f[use], em.means[k[use]] - np.einsum('kij,kj->ki', R, off[use]),
                              np.full(int(np.sum(use)), p.end_goal_weight))
+            if fixed_goals is not None:
+                end_goals = fixed_goals if end_goals is None else tuple(
+                    np.concatenate([a, b]) for a, b in zip(end_goals, fixed_goals, strict=True))
             goals = compute_goals(self.model, self._bones, fk.joint_positions, em.means,
                                   em.covs, em.updated, axis_blobs=self._axis_blobs,
                                   min_axis_ratio=p.goal_min_axis_ratio,
@@ -733,14 +762,30 @@ class Tracker:
         # The facing estimate can be a quarter or half turn off (arms or a fat visual hull widen
         # the shoulder band the wrong way): fit from the four quarter turns and keep the fit
         # whose skeleton-bound blobs explain the voxels best (hard-assignment log-likelihood).
-        def attempt(forward, arms):
+        def feet(forward, swapped=False):
+            # the ankles stand on the feet found on the floor (init_ankle_goal_weight)
+            if p.init_ankle_goal_weight <= 0:
+                return None
+            found = ankle_goals(points, est, forward)
+            if not found:
+                return None
+            names = [n.replace('ankle', 'knee_flexion') for n in found]
+            if swapped:
+                names = [{'l': 'r', 'r': 'l'}[n[0]] + n[1:] for n in names]
+            return (np.array([model.joint_index(n) + 1 for n in names], dtype=np.int64),
+                    np.array(list(found.values())),
+                    np.full(len(found), p.init_ankle_goal_weight))
+
+        def attempt(forward, arms, pose=None, swapped=False):
             turned = dataclasses.replace(est, forward=forward)
-            self._install(model, layout, start_pose(model, turned, arm_abduction=arms))
-            fit = self._fit(pts, w, self.pose, half, sub)
+            if pose is None:
+                pose = start_pose(model, turned, arm_abduction=arms)
+            self._install(model, layout, pose)
+            fit = self._fit(pts, w, self.pose, half, sub, feet(forward, swapped))
             _, _, means, covs, _ = fit
             score = run_em(pts, w, means, covs, e_step='hard', iterations=1,
                            gate=p.gate).log_likelihoods[0]
-            return score, fit, forward, arms
+            return score, fit, forward, arms, swapped
 
         best = None
         f = est.forward
@@ -755,6 +800,17 @@ class Tracker:
                 trial = attempt(best[2], arms)
                 if trial[0] > best[0]:
                     best = trial
+        if p.init_swap_legs:
+            # a lunge or a crossed stance: the fit can end with the legs exchanged, both
+            # legs in a leg's voxels; try the fitted pose with the legs' angles exchanged
+            angles = np.array(best[1][0].angles)
+            for jn in _LEG_JOINTS:
+                i, k = model.joint_index(f'l_{jn}'), model.joint_index(f'r_{jn}')
+                angles[[i, k]] = angles[[k, i]]
+            trial = attempt(best[2], best[3], best[1][0].replace(angles=model.clamp(angles)),
+                            swapped=True)
+            if trial[0] > best[0]:
+                best = trial
         pose, fk, means, covs, em = best[1]
         self.pose = pose
         if p.estimate_blob_sizes and em is not None:
@@ -766,7 +822,8 @@ class Tracker:
             self.layout = layout = layout.replace(sigmas=sig)
         if p.arm_hypotheses:
             pose = self._check_arms(pts, w, pose)
-        pose, fk, means, covs, em = self._fit(pts, w, pose, max(1, p.init_repeats - half), sub)
+        pose, fk, means, covs, em = self._fit(pts, w, pose, max(1, p.init_repeats - half), sub,
+                                              feet(best[2], best[4]))
         self.pose = pose
         if known is not None:
             self._calib = None
