@@ -92,7 +92,8 @@ blob_tracker:
       lost_frames: 2               # bad frames in a row = lost, re-initialise
       quality_floor_m: 0.1         # m above the floor the fit quality ignores (shadows)
       calibration_frames: 10       # frames measuring arm and thigh lengths after a start
-      calibration_arm_bias: 1.0    # measured arm ratio x this (fat-hull bias; 1 = raw)
+      calibration_arm_bias: 1.0    # measured arm ratio x this (1 = as measured)
+      calibration_arm_method: likelihood # likelihood (arm-scale search) or blob_mean
       calibration_keeps_height: false # trunk shortened by the thigh gain
       keep_subject: false          # re-initialisation keeps the measured dimensions
       init_repeats: 30             # steps ii-iv on the initialisation frame

@@ -108,12 +108,12 @@ def test_params_round_trip_and_errors():
 
 def test_calibration_rescales_arms_and_thighs_once():
     body = walk_body()
-    # the body is voxelised exactly (no fused visual hull fattening the limbs): the raw measure,
-    # without the hull-bias correction of calibration_arm_bias
-    params = TrackerParams(voxel_size_m=VOXEL_M, init_raised_arms=False, calibration_frames=3,
+    # the body is voxelised exactly (no fused visual hull fattening the limbs); the default
+    # (likelihood) arm method
+    params = TrackerParams(voxel_size_m=0.02, init_raised_arms=False, calibration_frames=3,
                            calibration_arm_bias=1.0)
     tracker = Tracker(params)
-    frames = [voxelise(body, f) for f in range(5)]
+    frames = [voxelise(body, f, voxel_m=0.02) for f in range(5)]
     tracker.update(frames[0], np.ones(len(frames[0])), 0)
     start = tracker.model
     for f in range(1, 5):
@@ -133,12 +133,13 @@ def test_calibration_rescales_arms_and_thighs_once():
     assert ratios['l_knee_flexion'] == 1.0 and ratios['spine_1'] == 1.0
     assert 0.75 <= ratios['l_shoulder_rotation'] <= 1.25
     # the procedural walk's body has shorter arms than the height-scaled model: calibration
-    # brings the upper arm closer to the true one (measured 0.341 -> 0.302 m, true 0.29 m),
-    # and keeps the thigh within 5 % (0.449 -> 0.429 m, true 0.44 m)
+    # brings the arm closer to the true one, and keeps the thigh within 5 % (true 0.44 m)
     kp = body.keypoints[0]
-    true_arm = np.linalg.norm(kp[3] - kp[4])
-    j = model.joint_index('l_shoulder_rotation')
-    assert abs(model.lengths[j] - true_arm) < 0.5 * abs(start.lengths[j] - true_arm)
+    true_arm = np.linalg.norm(kp[3] - kp[4]) + np.linalg.norm(kp[4] - kp[5])
+    arm = [model.joint_index('l_shoulder_rotation'), model.joint_index('l_elbow_flexion')]
+    # one scale for the arm chain (shoulder -> wrist): 0.612 -> 0.575 m, true 0.54 m
+    assert (abs(model.lengths[arm].sum() - true_arm)
+            < 0.6 * abs(start.lengths[arm].sum() - true_arm))
     true_thigh = np.linalg.norm(kp[9] - kp[10])
     j = model.joint_index('l_hip_rotation')
     assert abs(model.lengths[j] - true_thigh) < 0.05 * true_thigh
@@ -164,6 +165,8 @@ def test_calibration_arm_bias_scales_the_measured_arm_ratio():
     np.testing.assert_allclose(arms[0.9]['l_hip_rotation'], arms[1.0]['l_hip_rotation'])
     with pytest.raises(ValueError, match='calibration_arm_bias'):
         TrackerParams(calibration_arm_bias=0.2)
+    with pytest.raises(ValueError, match='calibration_arm_method'):
+        TrackerParams(calibration_arm_method='guess')
 
 
 def test_ankle_goals_stand_on_the_feet_on_the_floor():
@@ -199,3 +202,30 @@ def test_initialisation_keeps_the_legs_apart_in_a_lunge():
         if swap:
             err = np.linalg.norm(r.keypoints[[11, 14]] - kp[f, [11, 14]], axis=1)
             assert np.all(err < 0.1), err
+
+
+def test_likelihood_calibration_measures_the_arms_closer_than_the_blob_means():
+    # the model's arms are made 20 % too long for the subject; after the calibration frames
+    # the arm chain (shoulder -> elbow -> wrist) of each method is compared with the body's
+    base = load_model()
+    names = [n for n in base.joint_names if n.endswith(('shoulder_rotation', 'elbow_flexion'))]
+    longer = base.with_bone_lengths({n: 1.2 * base.lengths[base.joint_index(n)] for n in names})
+    body = walk_body()
+    kp = body.keypoints
+    truth = float(np.mean([np.linalg.norm(kp[:8, a] - kp[:8, b], axis=1).mean()
+                           + np.linalg.norm(kp[:8, b] - kp[:8, c], axis=1).mean()
+                           for a, b, c in ((3, 4, 5), (6, 7, 8))]))
+    error = {}
+    for method in ('blob_mean', 'likelihood'):
+        params = TrackerParams(**{**PARAMS.to_dict(), 'voxel_size_m': 0.02,
+                                  'calibration_frames': 3, 'calibration_arm_method': method})
+        tracker = Tracker(params, model=longer)
+        for f in range(5):
+            pts = voxelise(body, f, voxel_m=0.02)
+            tracker.update(pts, np.ones(len(pts)), f)
+        assert tracker._calib is None                   # calibrated
+        m = tracker.model
+        chain = float(m.lengths[m.joint_index('l_shoulder_rotation')]
+                      + m.lengths[m.joint_index('l_elbow_flexion')])
+        error[method] = abs(chain - truth) / truth
+    assert error['likelihood'] < 0.1 and error['likelihood'] < error['blob_mean'], error

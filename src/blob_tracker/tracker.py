@@ -84,6 +84,13 @@ ARM_HYPOTHESES = (
     (0.0, 1.5, 0.0, 0.15),
     (0.6, 0.3, 0.3, 2.0),
 )
+#: Arm scales tried by the likelihood calibration (``calibration_arm_method``), relative to
+#: the height-scaled model's arms.
+ARM_SCALES = np.round(np.arange(0.75, 1.1501, 0.05), 2)
+#: At most this many of the calibration frames (evenly spaced) are refitted per arm scale.
+CALIBRATION_SEARCH_FRAMES = 5
+#: Steps ii-iv per refit of the search (the tracking default is 4).
+CALIBRATION_SEARCH_REPEATS = 2
 _ARM_JOINTS = ('shoulder_flexion', 'shoulder_abduction', 'shoulder_rotation', 'elbow_flexion')
 #: Leg joints exchanged between the sides by the initialisation's leg-swap trial (left and
 #: right use mirrored conventions, so exchanging the angles mirrors the legs).
@@ -184,25 +191,26 @@ class TrackerParams:
         the hard CMU walk 73 -> 4 re-initialisations, MPJPE 78 -> 61 mm (shadows fill the
         first 10 cm).
     calibration_frames : int
-        After an automatic start, the upper-arm and thigh lengths are measured over this many
-        tracked frames (twice the distance from the shoulder or hip pivot to the blob's EM mean,
-        median over both sides and the frames, :meth:`Tracker._calibrate`) and the arms (upper
-        arm and forearm) and thighs re-scaled once; 0 keeps the height-scaled model. Not in the
-        paper. Default 10 (CMU walk clean / hard / camera 3 dropped, all other defaults:
-        58 / 61 / 87 mm with 20 frames, 54 / 59 / 42 mm with 10, 60 / 64 / 53 mm with 5).
+        After an automatic start, the limbs are measured over this many tracked frames and the
+        model re-scaled once (subject dimensions, :meth:`Tracker._calibrate`): the thighs from
+        twice the distance from the hip pivot to the thigh blob's EM mean (median over both
+        sides and the frames), the arms by ``calibration_arm_method``; 0 keeps the
+        height-scaled model. Not in the paper. Default 10.
+    calibration_arm_method : str
+        ``'likelihood'``: the arm scale (both arms, upper arm and forearm) whose refits of the
+        calibration frames give the best classification log-likelihood of fixed-size blobs
+        (:meth:`Tracker._arm_ratio_by_likelihood`; about 0.5 s once, on the frame that ends
+        the calibration). ``'blob_mean'``: the pivot-to-mean measure of the thighs (the first
+        version), which cannot see a wrong length on a straight arm: the blob slides along the
+        voxel tube wherever the model puts it. Default ``'likelihood'``: error of the measured
+        arm chain (shoulder to wrist) on five sequences (CMU 131_01 clean / hard / camera 3
+        dropped, procedural walk, CMU 05_04) 31 mm against 65 mm; devloop MPJPE over eight
+        sequences (those five, 131_01 with another noise seed, the procedural walk and 05_04
+        hard) 45.0 against 47.6 mm.
     calibration_arm_bias : float
-        The arm calibration's measured ratio is multiplied by this before the arms are
-        re-scaled. The pivot-to-mean measure over-estimates the arm on a fused visual hull: the
-        hull is fatter than the limb and the trunk blobs claim the upper arm's inner voxels, so
-        the upper-arm blob's mean sits past the middle of the bone (on the CMU walk the
-        height-scaled arms are about 20 % too long and the raw measure shortens them 3 %).
-        1 is the raw measure. Not in the paper. Default 1.0: on the CMU walk (clean / hard /
-        camera 3 dropped, all other defaults) 0.85 gives 41.9 / 43.4 / 44.3 mm against
-        53.2 / 56.1 / 56.3 mm with 1.0 (0.9: 55.2 / 45.0 / 45.2, 0.8: 42.6 / 48.6 / 48.4), but
-        that is tuning on the evaluation sequence itself, and on a held-out sequence (the
-        procedural walk of ``make demo``, through the ROS pipeline) 0.85 is worse: 33.3 mm
-        against 31.0 mm. So the raw measure stays the default until a subject-independent
-        correction is measured on several subjects.
+        The measured arm ratio is multiplied by this before the arms are re-scaled; 1 is the
+        measure as it is. Default 1.0. (With the ``blob_mean`` method 0.85 helped the CMU walk
+        but was tuned on it and is worse on the procedural walk.)
     calibration_keeps_height : bool
         The calibration scales the three spine bones so that the thigh's change leaves the
         standing height (measured at the start) as it was. Default False.
@@ -283,6 +291,7 @@ class TrackerParams:
     quality_floor_m: float = 0.1
     calibration_frames: int = 10
     calibration_arm_bias: float = 1.0
+    calibration_arm_method: str = 'likelihood'
     calibration_keeps_height: bool = False
     keep_subject: bool = False
     init_repeats: int = 30
@@ -297,6 +306,9 @@ class TrackerParams:
     pelvis_keypoint_back: float = 0.02
 
     def __post_init__(self):
+        if self.calibration_arm_method not in ('likelihood', 'blob_mean'):
+            raise ValueError("TrackerParams.calibration_arm_method must be 'likelihood' or "
+                             f"'blob_mean', got {self.calibration_arm_method!r}")
         if self.e_step not in E_STEPS:
             raise ValueError(f'TrackerParams.e_step must be one of {E_STEPS}, got '
                              f'{self.e_step!r}')
@@ -481,7 +493,7 @@ class Tracker:
         self._motion = ConstantVelocity(model, p.motion_damping)
         self._motion.observe(pose)
         self._bad_frames = 0
-        self._calib = {'arm': [], 'thigh': []}
+        self._calib = {'arm': [], 'thigh': [], 'frames': []}
 
     def load_initial(self, pose_file: os.PathLike | str, blob_file: os.PathLike | str | None
                      = None) -> None:
@@ -608,13 +620,81 @@ class Tracker:
         ('thigh', 'thigh', 'hip_rotation', ('hip_rotation',)),
     )
 
-    def _calibrate(self, fk: FKResult, em: EMResult) -> None:
+    @classmethod
+    def _rescaled(cls, model: SkeletonModel, layout: BlobLayout, ratios: dict):
+        """``(model, layout)`` with the limbs of ``_CALIBRATION`` scaled by ``ratios[key]``.
+
+        The bone blobs stretch with their bone (attachment point and along-bone sigma); an
+        absorber past a bone's end (a hand) moves with the end. Returns the new lengths too.
+        """
+        lengths = {}
+        sigmas = np.array(layout.sigmas)
+        attach = np.array(layout.attach)
+        for key, _blob, _joint, joints in cls._CALIBRATION:
+            if key not in ratios:
+                continue
+            ratio = float(ratios[key])
+            for side in 'lr':
+                for jn in joints:
+                    j = model.joint_index(f'{side}_{jn}')
+                    lengths[model.joint_names[j]] = ratio * model.lengths[j]
+                    for k in np.flatnonzero(layout.joints == j):
+                        if layout.roles[k] == 'bone':
+                            sigmas[k, 0] *= ratio
+                            attach[k, 0] *= ratio
+                        else:        # an absorber past the bone's end moves with the end
+                            attach[k, 0] += (ratio - 1.0) * model.lengths[j]
+        return (model.with_bone_lengths(lengths), layout.replace(sigmas=sigmas, attach=attach),
+                lengths)
+
+    def _arm_ratio_by_likelihood(self, frames) -> float:
+        """The arm scale whose fits explain the calibration frames best (``'likelihood'``).
+
+        Each candidate of ``ARM_SCALES`` scales both arms (upper arm and forearm); every stored
+        frame is fitted again from its tracked pose (steps ii-iv, ``repeats`` times) with the
+        scaled model, and the classification log-likelihood of the realigned blobs (fixed
+        sizes, the score of the arm hypotheses) is summed over the frames. The best candidate,
+        refined by a parabola through it and its neighbours, is the measured ratio. Unlike the
+        blob means, fixed-size blobs cannot stretch along a straight arm to hide a wrong length:
+        an arm too long puts its forearm and hand blobs in empty space or bent out of the arm's
+        voxels, one too short leaves the hand's voxels to the outlier class.
+        """
+        p = self.params
+        if len(frames) > CALIBRATION_SEARCH_FRAMES:
+            pick = np.linspace(0, len(frames) - 1, CALIBRATION_SEARCH_FRAMES).round().astype(int)
+            frames = [frames[i] for i in pick]
+        scores = []
+        for scale in ARM_SCALES:
+            model, layout, _ = self._rescaled(self.model, self.layout, {'arm': scale})
+            probe = Tracker(self.params, self.base_model)
+            probe._install(model, layout, frames[0][2])
+            total = 0.0
+            for points, weights, pose in frames:
+                probe._binned = None
+                _, _, means, covs, _ = probe._fit(points, weights, pose,
+                                                  CALIBRATION_SEARCH_REPEATS, _Timer())
+                bp, bw = probe._bin(points, weights) if p.em_cell_m > 0 else (points, weights)
+                total += classification_log_likelihood(bp, bw, means, covs,
+                                                       outlier_log_density(covs, p.gate))
+            scores.append(total)
+        i = int(np.argmax(scores))
+        best = float(ARM_SCALES[i])
+        if 0 < i < len(ARM_SCALES) - 1:
+            a, b, c = scores[i - 1], scores[i], scores[i + 1]
+            curve = a - 2.0 * b + c
+            if curve < 0:
+                step = float(ARM_SCALES[i + 1] - ARM_SCALES[i])
+                best += step * float(np.clip(0.5 * (a - c) / curve, -0.5, 0.5))
+        return best
+
+    def _calibrate(self, fk: FKResult, em: EMResult, points, weights) -> None:
         """Subject calibration (``calibration_frames``): collect, then re-scale the limbs once.
 
-        A blob's mean sits half-way along its bone (eq. 17 with ``alpha = l / 2``), so twice the
-        distance from the bone's pivot to the EM mean measures the subject's bone. Only the
-        upper arm and the thigh are measured: their pivots hang on the trunk, which the trunk
-        blobs place well; the forearm follows the upper arm's ratio.
+        Thighs: a blob's mean sits half-way along its bone (eq. 17 with ``alpha = l / 2``), so
+        twice the distance from the bone's pivot to the EM mean measures the subject's bone
+        (the thigh's pivot hangs on the pelvis, which the trunk blobs place well). Arms: that
+        measure too (``calibration_arm_method: blob_mean``), or the scale search of
+        :meth:`_arm_ratio_by_likelihood` (``likelihood``); the forearm follows the upper arm.
         """
         p = self.params
         if p.calibration_frames <= 0:
@@ -628,28 +708,19 @@ class Tracker:
                 if em.updated[k] and model.lengths[j] > 0:
                     d = np.linalg.norm(em.means[k] - fk.pivot_positions[j + 1])
                     self._calib[key].append(2.0 * d / model.lengths[j])
-        if min(len(v) for v in self._calib.values()) < 2 * p.calibration_frames:
+        self._calib['frames'].append((points, weights, self.pose))
+        if min(len(self._calib[key]) for key, *_ in self._CALIBRATION) < 2 * p.calibration_frames:
             return
-        lengths = {}
-        sigmas = np.array(layout.sigmas)
-        attach = np.array(layout.attach)
-        for key, _blob, _joint, joints in self._CALIBRATION:
-            measured = float(np.median(self._calib[key]))
-            if key == 'arm':
-                measured *= p.calibration_arm_bias
-            ratio = float(np.clip(measured, 0.75, 1.25))
-            for side in 'lr':
-                for jn in joints:
-                    j = model.joint_index(f'{side}_{jn}')
-                    lengths[model.joint_names[j]] = ratio * model.lengths[j]
-                    for k in np.flatnonzero(layout.joints == j):
-                        if layout.roles[k] == 'bone':
-                            sigmas[k, 0] *= ratio
-                            attach[k, 0] *= ratio
-                        else:        # an absorber past the bone's end moves with the end
-                            attach[k, 0] += (ratio - 1.0) * model.lengths[j]
+        ratios = {key: float(np.median(self._calib[key])) for key, *_ in self._CALIBRATION}
+        if p.calibration_arm_method == 'likelihood':
+            ratios['arm'] = self._arm_ratio_by_likelihood(self._calib['frames'])
+        ratios['arm'] *= p.calibration_arm_bias
+        ratios = {k: float(np.clip(v, 0.75, 1.25)) for k, v in ratios.items()}
+        new_model, new_layout, lengths = self._rescaled(model, layout, ratios)
         if p.calibration_keeps_height:
             # the standing height was measured at the start; a longer thigh makes a shorter trunk
+            sigmas = np.array(new_layout.sigmas)
+            attach = np.array(new_layout.attach)
             j = model.joint_index('l_hip_rotation')
             rise = lengths[model.joint_names[j]] - model.lengths[j]
             spine = [model.joint_index(n) for n in ('spine_1', 'spine_2', 'spine_3')]
@@ -660,8 +731,8 @@ class Tracker:
                 for k in np.flatnonzero(layout.joints == j):
                     sigmas[k, 0] *= ratio
                     attach[k, 0] *= ratio
-        new_model = model.with_bone_lengths(lengths)
-        new_layout = layout.replace(sigmas=sigmas, attach=attach)
+            new_model = model.with_bone_lengths(lengths)
+            new_layout = new_layout.replace(sigmas=sigmas, attach=attach)
         pose = self.pose
         self._install(new_model, new_layout, pose)
         self._calib = None
@@ -898,7 +969,7 @@ class Tracker:
             self.pose = pose
             self._motion.observe(pose)
             if self._calib is not None and em is not None:
-                self._calibrate(fk, em)
+                self._calibrate(fk, em, crop_p, crop_w)
         t = time.perf_counter()
         quality = self._quality(crop_p, crop_w, means, covs)
         timer.add('quality', t)
