@@ -119,6 +119,26 @@ def run_tracker(frames, params: TrackerParams, fps: float):
     return kps, results, tracker
 
 
+def arm_chain_table(tracker, truth) -> dict:
+    """The subject's arm as the tracker ended up measuring it against the ground truth's.
+
+    ``arm_chain_mm``: upper arm + forearm of the tracker's final model (left side; both sides
+    are scaled alike); ``arm_chain_truth_mm``: the median over the frames of shoulder -> elbow
+    -> wrist in the ground truth, mean of both sides.
+    """
+    model = tracker.model
+    if model is None:
+        return {}
+    k = {n: i for i, n in enumerate(KEYPOINT_NAMES)}
+    chains = []
+    for side in 'lr':
+        s, e, w = (truth[:, k[f'{side}_{j}']] for j in ('shoulder', 'elbow', 'wrist'))
+        chains.append(np.median(np.linalg.norm(e - s, axis=1) + np.linalg.norm(w - e, axis=1)))
+    own = sum(model.lengths[model.joint_index(f'l_{j}')]
+              for j in ('shoulder_rotation', 'elbow_flexion'))
+    return {'arm_chain_mm': 1e3 * float(own), 'arm_chain_truth_mm': 1e3 * float(np.mean(chains))}
+
+
 def timing_table(results) -> dict:
     steady = [r for r in results if not r.reinitialised and r.state == 'tracking']
     if not steady:
@@ -193,8 +213,9 @@ def main(argv=None) -> int:
                                lambda m: print(m, file=sys.stderr, end='\r'))
     t_fuse = time.perf_counter() - t0
     truth = read_trc(seq.ground_truth_path).in_metres()[:len(frames)]
-    kps, results, _ = run_tracker(frames, params, seq.fps or 25.0)
+    kps, results, tracker = run_tracker(frames, params, seq.fps or 25.0)
     table = mpjpe_table(kps, truth)
+    table.update(arm_chain_table(tracker, truth))
     table['timing'] = timing_table(results)
     table['reinitialisations'] = int(sum(r.reinitialised for r in results))
     table['fit_quality_min'] = float(min(r.fit_quality for r in results))
@@ -208,6 +229,9 @@ def main(argv=None) -> int:
           f're-initialisations {table["reinitialisations"]}')
     print(f'MPJPE {table["mpjpe_mm"]:.1f} mm (median {table["median_mm"]:.1f}), '
           f'PCK50 {table["pck50"]:.3f}, PCK100 {table["pck100"]:.3f}')
+    if 'arm_chain_mm' in table:
+        print(f'arm (shoulder to wrist) {table["arm_chain_mm"]:.0f} mm, ground truth '
+              f'{table["arm_chain_truth_mm"]:.0f} mm')
     for k, v in table['per_keypoint_mm'].items():
         print(f'  {k:12s} {v:6.1f} mm')
     for k, v in table['timing'].items():
