@@ -199,14 +199,14 @@ class TrackerParams:
     calibration_arm_method : str
         ``'likelihood'``: the arm scale (both arms, upper arm and forearm) whose refits of the
         calibration frames give the best classification log-likelihood of fixed-size blobs
-        (:meth:`Tracker._arm_ratio_by_likelihood`; about 0.5 s once, on the frame that ends
-        the calibration). ``'blob_mean'``: the pivot-to-mean measure of the thighs (the first
+        (:meth:`Tracker._arm_ratio_by_likelihood`; 0.3 s on a quiet machine, once, on the frame
+        that ends the calibration). ``'blob_mean'``: the pivot-to-mean measure of the thighs (the first
         version), which cannot see a wrong length on a straight arm: the blob slides along the
-        voxel tube wherever the model puts it. Default ``'likelihood'``: error of the measured
-        arm chain (shoulder to wrist) on five sequences (CMU 131_01 clean / hard / camera 3
-        dropped, procedural walk, CMU 05_04) 31 mm against 65 mm; devloop MPJPE over eight
-        sequences (those five, 131_01 with another noise seed, the procedural walk and 05_04
-        hard) 45.0 against 47.6 mm.
+        voxel tube wherever the model puts it. Default ``'likelihood'``: over eight synthetic
+        sequences (CMU 131_01 clean / hard / camera 3 dropped / another noise seed, the
+        procedural walk clean / hard, CMU 05_04 clean / hard; README) the calibrated
+        shoulder-to-wrist chain is 24.5 mm off the truth on average against 51.5 mm, and the
+        devloop MPJPE is 45.0 against 47.6 mm.
     calibration_arm_bias : float
         The measured arm ratio is multiplied by this before the arms are re-scaled; 1 is the
         measure as it is. Default 1.0. (With the ``blob_mean`` method 0.85 helped the CMU walk
@@ -650,10 +650,11 @@ class Tracker:
     def _arm_ratio_by_likelihood(self, frames) -> float:
         """The arm scale whose fits explain the calibration frames best (``'likelihood'``).
 
-        Each candidate of ``ARM_SCALES`` scales both arms (upper arm and forearm); every stored
-        frame is fitted again from its tracked pose (steps ii-iv, ``repeats`` times) with the
-        scaled model, and the classification log-likelihood of the realigned blobs (fixed
-        sizes, the score of the arm hypotheses) is summed over the frames. The best candidate,
+        Each candidate of ``ARM_SCALES`` scales both arms (upper arm and forearm); up to
+        ``CALIBRATION_SEARCH_FRAMES`` of the stored frames (evenly spaced) are fitted again from
+        their tracked poses (steps ii-iv, ``CALIBRATION_SEARCH_REPEATS`` times) with the scaled
+        model, and the classification log-likelihood of the realigned blobs (fixed sizes, the
+        score of the arm hypotheses) is summed over the frames. The best candidate,
         refined by a parabola through it and its neighbours, is the measured ratio. Unlike the
         blob means, fixed-size blobs cannot stretch along a straight arm to hide a wrong length:
         an arm too long puts its forearm and hand blobs in empty space or bent out of the arm's
