@@ -202,9 +202,9 @@ class TrackerParams:
         (:meth:`Tracker._arm_ratio_by_likelihood`; 0.3 s on a quiet machine, once, on the frame
         that ends the calibration). ``'blob_mean'``: the pivot-to-mean measure of the thighs
         (the first version), which cannot see a wrong length on a straight arm: the blob
-        slides along the voxel tube wherever the model puts it. Default ``'likelihood'``: over eight synthetic
-        sequences (CMU 131_01 clean / hard / camera 3 dropped / another noise seed, the
-        procedural walk clean / hard, CMU 05_04 clean / hard; README) the calibrated
+        slides along the voxel tube wherever the model puts it. Default ``'likelihood'``: over
+        eight synthetic sequences (CMU 131_01 clean / hard / camera 3 dropped / another noise
+        seed, the procedural walk clean / hard, CMU 05_04 clean / hard; README) the calibrated
         shoulder-to-wrist chain is 24.5 mm off the truth on average against 51.5 mm, and the
         devloop MPJPE is 45.0 against 47.6 mm.
     calibration_arm_bias : float
