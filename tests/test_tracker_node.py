@@ -328,9 +328,14 @@ def test_node_in_another_process_tracks_a_short_bag(tmp_path, ros_domain_id):
                 and probe.count_subscribers(topics.OCCUPANCY_POINTS_TOPIC)):
             executor.spin_once(timeout_sec=0.05)
         assert node.poll() is None, node.communicate()[0]
-        # a quarter of real time: 160 ms between clouds, fewer than the queue depth in flight
+        # a quarter of real time (160 ms between clouds), once the tracker's subscription has
+        # matched (on a loaded machine discovery is slow: the first clouds were lost), and
+        # paced on the joint states (the initialisation can stall the tracker longer than the
+        # 10 clouds of its queue take to arrive)
         player = subprocess.Popen([str(VENV_BIN / 'occ-replay'), 'play', str(bag),
-                                   '--rate', '0.25'], env=env, stdout=subprocess.PIPE,
+                                   '--rate', '0.25', '--wait-subscribers', '30',
+                                   '--pace-topic', topics.JOINT_STATES_TOPIC,
+                                   '--pace-timeout', '60'], env=env, stdout=subprocess.PIPE,
                                   stderr=subprocess.STDOUT, text=True)
         deadline = time.monotonic() + 90     # includes the tracker's JIT compilation
         while time.monotonic() < deadline and node.poll() is None and not all(

@@ -240,8 +240,11 @@ def play(bag_dir, rate: float = 1.0, fast: bool = False, loop: bool = False,
                                      QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE))
         if wait_subscribers > 0:
             deadline = time.monotonic() + wait_subscribers
+            # the frames are the images; a bag without images (occupancy clouds, the tracker's
+            # input) has its clouds waited for instead
             image_pubs = [pubs[t.name] for t in info.topics
-                          if t.msgtype == 'sensor_msgs/msg/Image']
+                          if t.msgtype == 'sensor_msgs/msg/Image'] or [
+                pubs[t.name] for t in info.topics if t.msgtype == 'sensor_msgs/msg/PointCloud2']
             while time.monotonic() < deadline and not all(
                     p.get_subscription_count() > 0 for p in image_pubs):
                 time.sleep(0.05)
@@ -342,7 +345,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--fast', action='store_true', help='as fast as possible')
     p.add_argument('--loop', action='store_true')
     p.add_argument('--wait-subscribers', type=float, default=0.0, metavar='S',
-                   help='wait up to S seconds for a subscriber on every image topic')
+                   help='wait up to S seconds for a subscriber on every image topic (on '
+                        'every PointCloud2 topic in a bag without images)')
     p.add_argument('--reliable', action='store_true',
                    help='reliable QoS for images (offline pipelines that must not drop)')
     p.add_argument('--pace-topic', default=None, metavar='TOPIC',
