@@ -94,6 +94,7 @@ blob_tracker:
       calibration_frames: 10       # frames measuring arm and thigh lengths after a start
       calibration_arm_bias: 1.0    # measured arm ratio x this (1 = as measured)
       calibration_arm_method: likelihood # likelihood (arm-scale search) or blob_mean
+      calibration_spread: false    # true: the arm search one scale per frame (live capture)
       calibration_keeps_height: false # trunk shortened by the thigh gain
       keep_subject: false          # re-initialisation keeps the measured dimensions
       init_repeats: 30             # steps ii-iv on the initialisation frame

@@ -229,3 +229,28 @@ def test_likelihood_calibration_measures_the_arms_closer_than_the_blob_means():
                       + m.lengths[m.joint_index('l_elbow_flexion')])
         error[method] = abs(chain - truth) / truth
     assert error['likelihood'] < 0.1 and error['likelihood'] < error['blob_mean'], error
+
+
+def test_spread_calibration_measures_the_same_arm_one_scale_per_frame():
+    from blob_tracker.tracker import ARM_SCALES
+    body = walk_body()
+    frames = [voxelise(body, f) for f in range(16)]
+    lengths, swapped_at = {}, {}
+    for spread in (False, True):
+        params = TrackerParams(**{**PARAMS.to_dict(), 'calibration_frames': 3,
+                                  'calibration_spread': spread, 'init_raised_arms': False})
+        tracker = Tracker(params)
+        start = None
+        for f, pts in enumerate(frames):
+            tracker.update(pts, np.ones(len(pts)), f)
+            if start is None:
+                start = tracker.model
+            elif tracker.model is not start and spread not in swapped_at:
+                swapped_at[spread] = f
+        assert tracker._calib is None
+        lengths[spread] = np.array(tracker.model.lengths)
+    # the same stored frames and the same candidates: the same measured arm
+    np.testing.assert_allclose(lengths[True], lengths[False])
+    # frames 1-3 calibrate; at once: swapped on frame 3; spread: one scale per frame after it
+    assert swapped_at[False] == 3
+    assert swapped_at[True] == 3 + len(ARM_SCALES)

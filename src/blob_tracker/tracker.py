@@ -199,14 +199,21 @@ class TrackerParams:
     calibration_arm_method : str
         ``'likelihood'``: the arm scale (both arms, upper arm and forearm) whose refits of the
         calibration frames give the best classification log-likelihood of fixed-size blobs
-        (:meth:`Tracker._arm_ratio_by_likelihood`; 0.3 s on a quiet machine, once, on the frame
-        that ends the calibration). ``'blob_mean'``: the pivot-to-mean measure of the thighs
-        (the first version), which cannot see a wrong length on a straight arm: the blob
-        slides along the voxel tube wherever the model puts it. Default ``'likelihood'``: over
-        eight synthetic sequences (CMU 131_01 clean / hard / camera 3 dropped / another noise
-        seed, the procedural walk clean / hard, CMU 05_04 clean / hard; README) the calibrated
-        shoulder-to-wrist chain is 24.5 mm off the truth on average against 51.5 mm, and the
-        devloop MPJPE is 45.0 against 47.6 mm.
+        (:meth:`Tracker._arm_search`; 0.3 s on a quiet machine, on the frame that ends the
+        calibration, or spread over the next frames, ``calibration_spread``). ``'blob_mean'``:
+        the pivot-to-mean measure of the thighs (the first version), which cannot see a wrong
+        length on a straight arm: the blob slides along the voxel tube wherever the model puts
+        it. Default ``'likelihood'``: over eight synthetic sequences (CMU 131_01 clean / hard /
+        camera 3 dropped / another noise seed, the procedural walk clean / hard, CMU 05_04
+        clean / hard; README) the calibrated shoulder-to-wrist chain is 24.5 mm off the truth
+        on average against 51.5 mm, and the devloop MPJPE is 45.0 against 47.6 mm.
+    calibration_spread : bool
+        The likelihood search evaluates one arm scale per tracked frame after the calibration
+        frames (``len(ARM_SCALES)`` frames, about 30 ms each) instead of all of them on one
+        frame (a stall of 0.3-0.9 s, which a live pipeline pays in dropped frames; offline runs
+        are paced and lose nothing). Default False: the tracking goes on with the height-scaled
+        arms nine frames longer, and over the eight sequences that measured worse (devloop mean
+        49.2 against 45.0 mm, CMU 131_01 clean 54.4 against 45.7). Turn it on for live capture.
     calibration_arm_bias : float
         The measured arm ratio is multiplied by this before the arms are re-scaled; 1 is the
         measure as it is. Default 1.0. (With the ``blob_mean`` method 0.85 helped the CMU walk
@@ -292,6 +299,7 @@ class TrackerParams:
     calibration_frames: int = 10
     calibration_arm_bias: float = 1.0
     calibration_arm_method: str = 'likelihood'
+    calibration_spread: bool = False
     calibration_keeps_height: bool = False
     keep_subject: bool = False
     init_repeats: int = 30
@@ -353,6 +361,7 @@ class TrackerParams:
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
                 raise ValueError(f'TrackerParams.{name} must be a number >= 0, got {value!r}')
         for name in ('motion_model', 'arm_hypotheses', 'calibration_keeps_height', 'keep_subject',
+                     'calibration_spread',
                      'estimate_blob_sizes', 'init_facings', 'init_swap_legs',
                      'init_raised_arms'):
             if not isinstance(getattr(self, name), bool):
@@ -429,6 +438,15 @@ def subject_model(base: SkeletonModel, height_m: float, pelvis_keypoint_height: 
                           pelvis_keypoint_height * height_m]
             model = dataclasses.replace(model, keypoint_offsets=offsets)
     return model
+
+
+def _drain(generator):
+    """Run a generator to its end; its return value."""
+    try:
+        while True:
+            next(generator)
+    except StopIteration as stop:
+        return stop.value
 
 
 class _Timer:
@@ -647,26 +665,33 @@ class Tracker:
         return (model.with_bone_lengths(lengths), layout.replace(sigmas=sigmas, attach=attach),
                 lengths)
 
-    def _arm_ratio_by_likelihood(self, frames) -> float:
+    def _arm_search(self, frames):
         """The arm scale whose fits explain the calibration frames best (``'likelihood'``).
 
-        Each candidate of ``ARM_SCALES`` scales both arms (upper arm and forearm); up to
+        A generator: each ``next()`` evaluates one candidate of ``ARM_SCALES``; the last one
+        returns the measured ratio (``StopIteration.value``), so that the search can run one
+        scale per tracked frame (``calibration_spread``) or all at once (:func:`_drain`).
+
+        Each candidate scales both arms (upper arm and forearm); up to
         ``CALIBRATION_SEARCH_FRAMES`` of the stored frames (evenly spaced) are fitted again from
         their tracked poses (steps ii-iv, ``CALIBRATION_SEARCH_REPEATS`` times) with the scaled
         model, and the classification log-likelihood of the realigned blobs (fixed sizes, the
-        score of the arm hypotheses) is summed over the frames. The best candidate,
-        refined by a parabola through it and its neighbours, is the measured ratio. Unlike the
-        blob means, fixed-size blobs cannot stretch along a straight arm to hide a wrong length:
-        an arm too long puts its forearm and hand blobs in empty space or bent out of the arm's
-        voxels, one too short leaves the hand's voxels to the outlier class.
+        score of the arm hypotheses) is summed over the frames. The best candidate, refined by a
+        parabola through it and its neighbours, is the measured ratio. Unlike the blob means,
+        fixed-size blobs cannot stretch along a straight arm to hide a wrong length: an arm too
+        long puts its forearm and hand blobs in empty space or bent out of the arm's voxels, one
+        too short leaves the hand's voxels to the outlier class.
         """
         p = self.params
         if len(frames) > CALIBRATION_SEARCH_FRAMES:
             pick = np.linspace(0, len(frames) - 1, CALIBRATION_SEARCH_FRAMES).round().astype(int)
             frames = [frames[i] for i in pick]
+        model0, layout0 = self.model, self.layout
         scores = []
-        for scale in ARM_SCALES:
-            model, layout, _ = self._rescaled(self.model, self.layout, {'arm': scale})
+        for n, scale in enumerate(ARM_SCALES):
+            if n:
+                yield
+            model, layout, _ = self._rescaled(model0, layout0, {'arm': scale})
             probe = Tracker(self.params, self.base_model)
             probe._install(model, layout, frames[0][2])
             total = 0.0
@@ -695,11 +720,18 @@ class Tracker:
         twice the distance from the bone's pivot to the EM mean measures the subject's bone
         (the thigh's pivot hangs on the pelvis, which the trunk blobs place well). Arms: that
         measure too (``calibration_arm_method: blob_mean``), or the scale search of
-        :meth:`_arm_ratio_by_likelihood` (``likelihood``); the forearm follows the upper arm.
+        :meth:`_arm_search` (``likelihood``); the forearm follows the upper arm.
         """
         p = self.params
         if p.calibration_frames <= 0:
             self._calib = None
+            return
+        search = self._calib.get('search')
+        if search is not None:          # the arm search, one scale per frame
+            try:
+                next(search)
+            except StopIteration as stop:
+                self._finish_calibration(self._calib['ratios'], stop.value)
             return
         model, layout = self.model, self.layout
         for key, blob, joint, _ in self._CALIBRATION:
@@ -713,9 +745,20 @@ class Tracker:
         if min(len(self._calib[key]) for key, *_ in self._CALIBRATION) < 2 * p.calibration_frames:
             return
         ratios = {key: float(np.median(self._calib[key])) for key, *_ in self._CALIBRATION}
-        if p.calibration_arm_method == 'likelihood':
-            ratios['arm'] = self._arm_ratio_by_likelihood(self._calib['frames'])
-        ratios['arm'] *= p.calibration_arm_bias
+        if p.calibration_arm_method != 'likelihood':
+            self._finish_calibration(ratios, ratios['arm'])
+            return
+        search = self._arm_search(self._calib['frames'])
+        if p.calibration_spread:
+            self._calib['search'], self._calib['ratios'] = search, ratios
+            return
+        self._finish_calibration(ratios, _drain(search))
+
+    def _finish_calibration(self, ratios: dict, arm: float) -> None:
+        """Re-scale the model once with the measured ratios (``arm``: the arm's)."""
+        p = self.params
+        model, layout = self.model, self.layout
+        ratios = dict(ratios, arm=arm * p.calibration_arm_bias)
         ratios = {k: float(np.clip(v, 0.75, 1.25)) for k, v in ratios.items()}
         new_model, new_layout, lengths = self._rescaled(model, layout, ratios)
         if p.calibration_keeps_height:
@@ -970,7 +1013,9 @@ class Tracker:
             self.pose = pose
             self._motion.observe(pose)
             if self._calib is not None and em is not None:
+                t = time.perf_counter()
                 self._calibrate(fk, em, crop_p, crop_w)
+                timer.add('calib', t)
         t = time.perf_counter()
         quality = self._quality(crop_p, crop_w, means, covs)
         timer.add('quality', t)
