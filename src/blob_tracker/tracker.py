@@ -63,7 +63,7 @@ from blob_tracker.em import (
 from blob_tracker.goals import bone_table, compute_goals
 from blob_tracker.init import ankle_goals, estimate_person, start_pose
 from blob_tracker.motion import ConstantVelocity
-from occ_msgs_py.fileio import write_text_atomic
+from occ_msgs_py.fileio import read_yaml, write_text_atomic
 from skeleton_ik import _kernels
 from skeleton_ik.ccd import CCDSolver
 from skeleton_ik.fk import FKResult, forward_kinematics, kernel_arrays
@@ -525,12 +525,7 @@ class Tracker:
         layout = None
         if blob_file is not None:
             path = Path(blob_file)
-            try:
-                data = yaml.safe_load(path.read_text())
-            except OSError as exc:
-                raise ValueError(f'{path}: cannot read blob file: {exc}') from None
-            except yaml.YAMLError as exc:
-                raise ValueError(f'{path}: not valid YAML: {exc}') from None
+            data = read_yaml(path, 'blob file')
             if not isinstance(data, dict):
                 raise ValueError(f'{path}: expected a mapping at the top level')
             if 'height_m' in data:

@@ -1,9 +1,29 @@
-"""Writing files so that nobody ever reads a half-written one."""
+"""Writing files so that nobody ever reads a half-written one; reading YAML files with errors
+that name them."""
 
 from __future__ import annotations
 
 import os
 from pathlib import Path
+
+import yaml
+
+
+def read_yaml(path, what: str, error: type[Exception] = ValueError):
+    """The parsed content of a YAML file (any YAML value; the caller checks its shape).
+
+    ``error`` (``ValueError`` by default) names the file and says what could not be read
+    (``what``, e.g. ``'pose'``) or that it is not valid YAML.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise error(f'{path}: cannot read {what}: {exc}') from None
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise error(f'{path}: not valid YAML: {exc}') from None
 
 
 def write_text_atomic(path, text: str) -> Path:

@@ -22,7 +22,7 @@ from pathlib import Path
 import yaml
 
 from occ_msgs_py.camera import CalibrationError, CameraModel
-from occ_msgs_py.fileio import write_text_atomic
+from occ_msgs_py.fileio import read_yaml, write_text_atomic
 from occ_msgs_py.topics import WORLD_FRAME
 
 _REQUIRED = ('name', 'width', 'height', 'K', 'world2cam_R', 'world2cam_t')
@@ -74,10 +74,4 @@ def rig_from_dict(data, source='rig') -> list[CameraModel]:
 def load_rig(path: os.PathLike | str) -> list[CameraModel]:
     """Read a rig file; :class:`CalibrationError` names the file, the camera and the problem."""
     path = Path(path)
-    try:
-        data = yaml.safe_load(path.read_text())
-    except OSError as exc:
-        raise CalibrationError(f'{path}: cannot read ({exc.strerror})') from None
-    except yaml.YAMLError as exc:
-        raise CalibrationError(f'{path}: not valid YAML ({exc})') from None
-    return rig_from_dict(data, source=path)
+    return rig_from_dict(read_yaml(path, 'rig file', CalibrationError), source=path)

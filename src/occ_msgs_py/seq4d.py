@@ -34,9 +34,9 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-import yaml
 
 from occ_msgs_py.camera import CameraModel, read_grimage_xml, read_projection_txt
+from occ_msgs_py.fileio import read_yaml
 from occ_msgs_py.rig import load_rig
 from occ_msgs_py.topics import camera_name
 
@@ -376,10 +376,7 @@ def open_sequence(path: os.PathLike | str, seq: str | None = None) -> Sequence:
         raise ValueError(f'{root}: not a directory')
     meta_path = root / 'sequence.yaml'
     if meta_path.is_file() and (root / 'rig.yaml').is_file():
-        try:
-            meta = yaml.safe_load(meta_path.read_text())
-        except yaml.YAMLError as exc:
-            raise ValueError(f'{meta_path}: not valid YAML ({exc})') from None
+        meta = read_yaml(meta_path, 'sequence file')
         if not isinstance(meta, dict):
             raise ValueError(f'{meta_path}: expected a mapping')
         return _open_repository(root, seq, meta)

@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from occ_msgs_py.fileio import write_text_atomic
+from occ_msgs_py.fileio import read_yaml, write_text_atomic
 from occ_msgs_py.topics import KEYPOINT_NAMES
 
 ROOT_NAME = 'root'
@@ -532,15 +532,7 @@ def load_model(path: os.PathLike | str | None = None) -> SkeletonModel:
         ``theta- > theta+``, zero axis, missing keys, non-numeric values.
     """
     path = DEFAULT_MODEL_PATH if path is None else Path(path)
-    try:
-        text = path.read_text()
-    except OSError as exc:
-        raise ValueError(f'{path}: cannot read skeleton model: {exc}') from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise ValueError(f'{path}: not valid YAML: {exc}') from None
-    return model_from_dict(data, source=str(path))
+    return model_from_dict(read_yaml(path, 'skeleton model'), source=str(path))
 
 
 def save_model(path: os.PathLike | str, model: SkeletonModel) -> None:

@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from occ_msgs_py.fileio import write_text_atomic
+from occ_msgs_py.fileio import read_yaml, write_text_atomic
 from skeleton_ik.model import SkeletonModel, check_rotation_matrix, rotation_from_vector
 
 
@@ -197,11 +197,4 @@ def load_pose(path: os.PathLike | str, model: SkeletonModel | None = None) -> Po
     Angles are matched by joint name, so the file's order does not matter. ``ValueError``
     names the file and the missing/unknown joints or the joint outside its limits.
     """
-    path = Path(path)
-    try:
-        data = yaml.safe_load(path.read_text())
-    except OSError as exc:
-        raise ValueError(f'{path}: cannot read pose: {exc}') from None
-    except yaml.YAMLError as exc:
-        raise ValueError(f'{path}: not valid YAML: {exc}') from None
-    return pose_from_dict(data, model=model, source=str(path))
+    return pose_from_dict(read_yaml(path, 'pose'), model=model, source=str(path))
