@@ -169,8 +169,8 @@ def ankle_goals(points, estimate: PersonEstimate, forward) -> dict:
     (the facing being tried); each foot with at least 5 voxels gives its ankle: above its
     centroid, 4.5 % of the height above the floor, set back from the centroid by 3 % of the
     height (the foot reaches forward of the ankle). Returns ``{'l_ankle': xyz, 'r_ankle': xyz}``
-    for the feet found (a raised foot gives none; a single planted foot whose voxels cross
-    the hip centre line gives both ankles a goal on it).
+    for the feet found (a raised foot gives none; the voxels of a single planted foot that
+    cross the hip centre line give each ankle a goal on its side's part of that foot).
     """
     p = np.asarray(points)[estimate.mask]
     h = estimate.height_m

@@ -242,13 +242,13 @@ def play(bag_dir, rate: float = 1.0, fast: bool = False, loop: bool = False,
             deadline = time.monotonic() + wait_subscribers
             # the frames are the images; a bag without images (occupancy clouds, the tracker's
             # input) has its clouds waited for instead
-            image_pubs = [pubs[t.name] for t in info.topics
+            frame_pubs = [pubs[t.name] for t in info.topics
                           if t.msgtype == 'sensor_msgs/msg/Image'] or [
                 pubs[t.name] for t in info.topics if t.msgtype == 'sensor_msgs/msg/PointCloud2']
             while time.monotonic() < deadline and not all(
-                    p.get_subscription_count() > 0 for p in image_pubs):
+                    p.get_subscription_count() > 0 for p in frame_pubs):
                 time.sleep(0.05)
-            missing = [p.topic_name for p in image_pubs if p.get_subscription_count() == 0]
+            missing = [p.topic_name for p in frame_pubs if p.get_subscription_count() == 0]
             if missing:
                 log(f'occ-replay: no subscriber after {wait_subscribers} s on '
                     f'{", ".join(missing)}; playing anyway')
