@@ -321,17 +321,24 @@ def run_em(points, weights, means, covs, e_step: str = 'mahalanobis', iterations
         if it > int(iterations) or (len(history) > 1
                                     and history[-1] - history[-2] <= tol * max(total_w, 1e-12)):
             break
-        updated = (counts >= min_voxels) & (s0 > 0.0)
-        if np.any(updated):
-            mu = s1[updated] / s0[updated, None]
-            cov = s2[updated] / s0[updated, None, None] - np.einsum('ki,kj->kij', mu, mu)
-            means[updated] = mu
-            covs[updated] = clip_covariances(
-                cov, min_sigma, None if max_sigmas is None else np.asarray(max_sigmas)[updated])
+        updated = _m_step(means, covs, s0, s1, s2, counts, min_voxels, min_sigma, max_sigmas)
     iterations_run = len(history) - 1
     mix = s0 / total_w if total_w > 0 else np.zeros(k_count)
     return EMResult(means=means, covs=covs, mix=mix, counts=counts.copy(), updated=updated,
                     labels=labels, log_likelihoods=np.array(history), iterations=iterations_run)
+
+
+def _m_step(means, covs, s0, s1, s2, counts, min_voxels, min_sigma, max_sigmas) -> np.ndarray:
+    """M-step from the E-step's sums, in place: the blobs with at least ``min_voxels`` voxels
+    (and some weight) get the weighted mean and covariance, clipped; returns which did."""
+    updated = (counts >= min_voxels) & (s0 > 0.0)
+    if np.any(updated):
+        mu = s1[updated] / s0[updated, None]
+        cov = s2[updated] / s0[updated, None, None] - np.einsum('ki,kj->kij', mu, mu)
+        means[updated] = mu
+        covs[updated] = clip_covariances(
+            cov, min_sigma, None if max_sigmas is None else np.asarray(max_sigmas)[updated])
+    return updated
 
 
 def _run_soft(points, weights, means, covs, iterations, min_voxels, min_sigma, tol, log_c,
@@ -360,13 +367,7 @@ def _run_soft(points, weights, means, covs, iterations, min_voxels, min_sigma, t
         if total_w > 0:
             mix = np.maximum(s0 / total_w, 1e-12)
             mix_out = float(s_out[0] / total_w)
-        updated = (counts >= min_voxels) & (s0 > 0.0)
-        if np.any(updated):
-            mu = s1[updated] / s0[updated, None]
-            cov = s2[updated] / s0[updated, None, None] - np.einsum('ki,kj->kij', mu, mu)
-            means[updated] = mu
-            covs[updated] = clip_covariances(
-                cov, min_sigma, None if max_sigmas is None else np.asarray(max_sigmas)[updated])
+        updated = _m_step(means, covs, s0, s1, s2, counts, min_voxels, min_sigma, max_sigmas)
     share = s0 / total_w if total_w > 0 else np.zeros(k_count)
     return EMResult(means=means, covs=covs, mix=share, counts=counts.copy(), updated=updated,
                     labels=labels, log_likelihoods=np.array(history),
