@@ -7,9 +7,9 @@ from functools import lru_cache
 
 import numpy as np
 
-from occ_msgs_py.bvh import canonical_positions, read_bvh
-from occ_msgs_py.procedural_motion import write_walk_bvh
-from occ_msgs_py.synth.body import Body
+from occ_tools.bvh import canonical_positions, read_bvh
+from occ_tools.synth.body import Body
+from occ_tools.synth.procedural_motion import write_walk_bvh
 
 VOXEL_M = 0.03
 

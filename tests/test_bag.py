@@ -13,8 +13,8 @@ import pytest
 from occ_msgs_py import camera as cam
 from occ_msgs_py import conversions as conv
 from occ_msgs_py import topics
-from occ_msgs_py.bagio import AtomicBagWriter, BagExistsError, bag_info, read_messages
-from occ_msgs_py.replay import format_info
+from occ_tools.bagio import AtomicBagWriter, BagExistsError, bag_info, read_messages
+from occ_tools.replay import format_info
 
 VENV_BIN = Path(sys.executable).parent
 

@@ -3,14 +3,14 @@
 import numpy as np
 import pytest
 
-from occ_msgs_py.bvh import (
+from occ_tools.bvh import (
     BVH_TO_WORLD,
     BvhError,
     canonical_positions,
     read_bvh,
     skeleton_scheme,
 )
-from occ_msgs_py.synth.body import Body
+from occ_tools.synth.body import Body
 
 MOTIONS = {'cmu_131_01.bvh': 'cmu-3dsmax', 'cmu_05_04.bvh': 'cmu-asf',
            'cmu_05_16.bvh': 'cmu-asf'}

@@ -6,10 +6,9 @@ import json
 import numpy as np
 import pytest
 
-from blob_tracker.evaluate import evaluate, format_table, match_frames, plot_evaluation
-from blob_tracker.offline import eval_main
 from occ_msgs_py.topics import KEYPOINT_NAMES
-from occ_msgs_py.trc import write_trc
+from occ_tools.evaluate import eval_main, evaluate, format_table, match_frames, plot_evaluation
+from occ_tools.trc import write_trc
 
 K = len(KEYPOINT_NAMES)
 

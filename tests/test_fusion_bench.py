@@ -7,14 +7,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from occ_fusion.bench import main, true_occupancy
 from occ_fusion.grid import GridSpec
+from occ_tools.bench.fusion import main, true_occupancy
 
 
 @pytest.fixture(scope='module')
 def tiny_sequence(tmp_path_factory) -> Path:
-    from occ_msgs_py.procedural_motion import write_walk_bvh
-    from occ_msgs_py.synth.generate import SynthConfig, generate
+    from occ_tools.synth.generate import SynthConfig, generate
+    from occ_tools.synth.procedural_motion import write_walk_bvh
 
     root = tmp_path_factory.mktemp('bench')
     motion = write_walk_bvh(root / 'walk.bvh', seconds=1.0, fps=25.0)
@@ -52,7 +52,7 @@ def test_bench_table_and_bad_arguments(tiny_sequence, capsys):
 
 
 def test_true_occupancy_matches_contains_everywhere(tiny_sequence):
-    from occ_msgs_py.synth.body import load_body
+    from occ_tools.synth.body import load_body
 
     body = load_body(tiny_sequence / 'ground_truth_body.npz')
     grid = GridSpec((-1, -1, 0), (1, 1, 2), 0.1)

@@ -359,8 +359,8 @@ def test_grid_messages_round_trip():
 # -- a short bag, played by occ-replay in another process ------------------------------------------
 def write_toy_bag(bag_dir, scene, rng, frames=4, background=3):
     from occ_msgs_py import topics
-    from occ_msgs_py.bagio import AtomicBagWriter
     from occ_msgs_py.conversions import model_to_camera_info, numpy_to_image
+    from occ_tools.bagio import AtomicBagWriter
 
     stamps = [T0_NS + f * PERIOD_NS for f in range(frames)]
     with AtomicBagWriter(bag_dir) as bag:

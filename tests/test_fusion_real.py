@@ -18,7 +18,7 @@ def _largest_component_fraction(occupied: np.ndarray) -> float:
 
 
 def test_grimage_dancer_is_a_plausible_person(grimage_dir):
-    from occ_fusion.figures import load_dancer
+    from occ_tools.figures.fusion import load_dancer
 
     cameras, _, silhouettes = load_dancer(grimage_dir)
     assert len(cameras) == 8

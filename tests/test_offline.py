@@ -10,8 +10,9 @@ import numpy as np
 import pytest
 import yaml
 
-from blob_tracker.offline import percentile, run_main, stage_statistics
 from occ_msgs_py import topics
+from occ_tools.pipeline.outputs import percentile, stage_statistics
+from occ_tools.pipeline.run import run_main
 
 ROOT = Path(__file__).resolve().parents[1]
 VENV_BIN = Path(sys.executable).parent
@@ -47,7 +48,7 @@ def small_params(path: Path, cameras: int = CAMERAS, background_frames: int = 3,
 @pytest.fixture(scope='module')
 def tiny_bag(tmp_path_factory):
     """A 4-camera, 160x120, 5-frame synthetic sequence of the embedded walk, and its bag."""
-    from occ_msgs_py.procedural_motion import write_walk_bvh
+    from occ_tools.synth.procedural_motion import write_walk_bvh
 
     root = tmp_path_factory.mktemp('tiny')
     motion = write_walk_bvh(root / 'walk.bvh', seconds=1.0, fps=25.0)
@@ -65,7 +66,7 @@ def tiny_bag(tmp_path_factory):
 def test_run_writes_every_output_for_every_frame(tiny_bag, tmp_path, ros_domain_id, capsys):
     from mcap.reader import make_reader
 
-    from occ_msgs_py.trc import read_trc
+    from occ_tools.trc import read_trc
 
     seq, bag = tiny_bag
     out = tmp_path / 'out'
@@ -137,8 +138,8 @@ def test_skeleton_motion_is_rebuilt_from_joint_states(tmp_path):
 
     from blob_tracker.joint_state import pose_to_joint_state
     from blob_tracker.node import model_yaml
-    from blob_tracker.offline import write_skeleton_motion
-    from occ_msgs_py.bvh import read_bvh
+    from occ_tools.bvh import read_bvh
+    from occ_tools.pipeline.outputs import write_skeleton_motion
     from skeleton_ik.fk import forward_kinematics
     from skeleton_ik.model import load_model
     from skeleton_ik.pose import Pose

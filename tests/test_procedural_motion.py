@@ -3,8 +3,8 @@ plausible walk: adult height, inside the capture space, legs and arms in counter
 
 import numpy as np
 
-from occ_msgs_py.bvh import canonical_positions, read_bvh, skeleton_scheme
-from occ_msgs_py.procedural_motion import write_walk_bvh
+from occ_tools.bvh import canonical_positions, read_bvh, skeleton_scheme
+from occ_tools.synth.procedural_motion import write_walk_bvh
 
 
 def test_procedural_walk_is_a_plausible_walk(tmp_path):

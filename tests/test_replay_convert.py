@@ -10,15 +10,15 @@ import pytest
 
 from occ_msgs_py import conversions as conv
 from occ_msgs_py import topics
-from occ_msgs_py.bagio import bag_info, read_messages
-from occ_msgs_py.replay import START_NS, convert
+from occ_tools.bagio import bag_info, read_messages
+from occ_tools.replay import START_NS, convert
 
 VENV_BIN = Path(sys.executable).parent
 
 
 @pytest.fixture(scope='module')
 def small_sequence(tmp_path_factory):
-    from occ_msgs_py.procedural_motion import write_walk_bvh
+    from occ_tools.synth.procedural_motion import write_walk_bvh
 
     root = tmp_path_factory.mktemp('seq')
     motion = write_walk_bvh(root / 'walk.bvh', seconds=2.0, fps=30.0)
@@ -31,7 +31,7 @@ def small_sequence(tmp_path_factory):
 
 
 def test_round_trip_pixels_and_stamps(small_sequence, tmp_path):
-    from occ_msgs_py.seq4d import open_sequence
+    from occ_tools.seq4d import open_sequence
 
     bag = tmp_path / 'bag'
     summary = convert(small_sequence, bag, quiet=True)

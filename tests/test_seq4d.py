@@ -6,8 +6,8 @@ import cv2
 import numpy as np
 import pytest
 
-from occ_msgs_py.seq4d import image_size, open_sequence
-from occ_msgs_py.synth.generate import SynthConfig, generate
+from occ_tools.seq4d import image_size, open_sequence
+from occ_tools.synth.generate import SynthConfig, generate
 
 W, H = 128, 96
 

@@ -1,11 +1,11 @@
-"""skeleton_ik.bench: the bench-ik command runs and reports its figures (no timing asserts)."""
+"""occ_tools.bench.ik: the bench-ik command runs and reports its figures (no timing asserts)."""
 
 import json
 import subprocess
 import sys
 from pathlib import Path
 
-from skeleton_ik import bench
+from occ_tools.bench import ik as bench
 
 ROOT = Path(__file__).resolve().parents[1]
 

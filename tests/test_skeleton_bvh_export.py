@@ -4,7 +4,7 @@ forward kinematics puts it, in the world frame, for random poses within the limi
 import numpy as np
 import pytest
 
-from occ_msgs_py.bvh import read_bvh
+from occ_tools.bvh import read_bvh
 from skeleton_ik.bvh_export import write_skeleton_bvh
 from skeleton_ik.fk import forward_kinematics
 from skeleton_ik.model import load_model

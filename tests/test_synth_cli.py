@@ -6,9 +6,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from occ_msgs_py.synth import cli
-from occ_msgs_py.synth import generate as generate_mod
-from occ_msgs_py.synth.render import Renderer
+from occ_tools.synth import cli
+from occ_tools.synth import generate as generate_mod
+from occ_tools.synth.render import Renderer
 
 
 @pytest.fixture
@@ -92,7 +92,7 @@ def test_bad_motion_file_is_reported(tmp_path, capsys):
 
 def test_noise_and_drift_switches(tmp_path, walk):
     """Without noise and drift the empty scene is identical frame to frame; with them, not."""
-    from occ_msgs_py.seq4d import open_sequence
+    from occ_tools.seq4d import open_sequence
 
     quiet = open_sequence(generate_mod.generate(
         tmp_path / 'q', generate_mod.SynthConfig(

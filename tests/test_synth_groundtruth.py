@@ -12,12 +12,12 @@ import yaml
 
 from occ_msgs_py.camera import read_projection_txt
 from occ_msgs_py.rig import load_rig
-from occ_msgs_py.seq4d import open_sequence
-from occ_msgs_py.synth.body import Body, load_body
-from occ_msgs_py.synth.generate import SynthConfig, generate
-from occ_msgs_py.synth.render import PRESETS
 from occ_msgs_py.topics import KEYPOINT_NAMES
-from occ_msgs_py.trc import read_trc
+from occ_tools.seq4d import open_sequence
+from occ_tools.synth.body import Body, load_body
+from occ_tools.synth.generate import SynthConfig, generate
+from occ_tools.synth.render import PRESETS
+from occ_tools.trc import read_trc
 
 W, H, CAMS, FRAMES = 160, 120, 3, 3
 

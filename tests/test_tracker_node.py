@@ -261,8 +261,8 @@ def write_points_bag(bag_dir, motion, frames=FRAMES, voxel=VOXEL_M, seed=0):
     the fusion node would publish them, and the ground-truth keypoints (frames, 15, 3)."""
     from std_msgs.msg import String
 
-    from occ_msgs_py.bagio import AtomicBagWriter
-    from occ_msgs_py.synth.generate import SynthConfig, placed_body
+    from occ_tools.bagio import AtomicBagWriter
+    from occ_tools.synth.generate import SynthConfig, placed_body
 
     rng = np.random.default_rng(seed)
     body, _, _ = placed_body(SynthConfig(motion=Path(motion), frames=frames))
@@ -290,7 +290,7 @@ def test_node_in_another_process_tracks_a_short_bag(tmp_path, ros_domain_id):
     from std_msgs.msg import String
 
     from blob_tracker.joint_state import joint_state_to_pose
-    from occ_msgs_py.procedural_motion import write_walk_bvh
+    from occ_tools.synth.procedural_motion import write_walk_bvh
     from skeleton_ik.fk import forward_kinematics
     from skeleton_ik.model import model_from_dict
 

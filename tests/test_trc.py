@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from occ_msgs_py.topics import KEYPOINT_NAMES
-from occ_msgs_py.trc import read_trc, write_trc
+from occ_tools.trc import read_trc, write_trc
 
 
 def test_round_trip_with_missing_markers(tmp_path):

@@ -50,10 +50,10 @@ LOG_UNIFORM_YUV = float(-3.0 * np.log(256.0) - np.log(abs(np.linalg.det(RGB2YUV)
 
 #: Default floor (Y, U, V), 8-bit units; chosen by measurement. First pass (paper's eq. 8 only):
 #: (6, 3, 3), the best of Y in 4, 6, 10, 16, 24 x U, V in 3, 4, 6 for both the fusion and the
-#: visual hull (``python -m occ_fusion.tune``), kept as :data:`BASELINE_SIGMA_FLOOR`. With the
+#: visual hull (``python -m occ_tools.tune``), kept as :data:`BASELINE_SIGMA_FLOOR`. With the
 #: shadow-tolerant term near the floor the brightness cue no longer has to absorb shadows, and a
 #: lower Y floor keeps more of a camouflaged person: (4, 3, 3) is the best of Y in 4, 6, 10
-#: (``python -m occ_fusion.tune --shadow``, and on every benchmark sequence, clean unchanged).
+#: (``python -m occ_tools.tune --shadow``, and on every benchmark sequence, clean unchanged).
 DEFAULT_SIGMA_FLOOR = (4.0, 3.0, 3.0)
 #: The floor at which the paper's eq. 8 term and the binary visual hull are best (first sweep).
 BASELINE_SIGMA_FLOOR = (6.0, 3.0, 3.0)

@@ -93,7 +93,7 @@ _LOGIT_CLIP = 60.0
 class FusionParams:
     """Sensor-model parameters of eqs. 1-8.
 
-    The defaults were chosen by measurement (``python -m occ_fusion.tune``, 2 x 4 frames of
+    The defaults were chosen by measurement (``python -m occ_tools.tune``, 2 x 4 frames of
     synthetic clean and hard sequences of a motion the benchmark does not use, 8 cameras, 2 cm):
     the best mean IoU of 96 settings x 15 sigma floors was 0.701 (clean 0.856, hard 0.545); these
     values, a refinement of it, give 0.703 (0.858, 0.549) and are one of the few that also work
@@ -128,7 +128,7 @@ class FusionParams:
         allows (0 < min <= max): a full shadow darkening the floor by 45 % is 0.55, an
         illumination drift of +-6 % is 0.94-1.06.
 
-    The three shadow defaults were chosen by ``python -m occ_fusion.tune --shadow`` on the clean
+    The three shadow defaults were chosen by ``python -m occ_tools.tune --shadow`` on the clean
     and hard sequences of cmu_05_16 (4 frames, not a benchmark motion): the height matters
     (hard IoU 0.52 at 0, 0.71 at 6 cm, 0.76 at 10 cm, 0.78 at 14-20 cm with the Y floor 4), the
     range hardly (+-0.003 over alpha_min 0.4-0.7, alpha_max 1.1-1.2); clean is unchanged. The

@@ -1,6 +1,6 @@
 """A tiny ray-cast scene (spheres in front of a textured background) for tests and examples.
 
-Not a substitute for the synthetic sequences of :mod:`occ_msgs_py.synth`: it exists so the fusion
+Not a substitute for the synthetic sequences of :mod:`occ_tools.synth`: it exists so the fusion
 can be checked against exact silhouettes in milliseconds, with no other module involved.
 """
 

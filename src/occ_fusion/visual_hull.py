@@ -25,7 +25,7 @@ from occ_msgs_py.camera import CameraModel
 
 #: Default threshold on the squared Mahalanobis distance (3 degrees of freedom); chosen by
 #: measurement on the synthetic sequences like the fusion's parameters (``python -m
-#: occ_fusion.tune``: best of 9, 16, 25 with the best sigma floor, IoU clean 0.858, hard 0.533).
+#: occ_tools.tune``: best of 9, 16, 25 with the best sigma floor, IoU clean 0.858, hard 0.533).
 DEFAULT_THRESHOLD = 9.0
 
 

@@ -9,7 +9,7 @@ relative to its parent's, as ``Zrotation Xrotation Yrotation`` in degrees (BVH's
 
 Units and axes: metres (BVH has none of its own; Blender imports 1 unit = 1 m with scale 1), and
 the BVH file is Y up, as Blender and most BVH tools expect: a world point ``(x, y, z)`` (z up)
-is written ``(x, z, -y)``; :data:`occ_msgs_py.bvh.BVH_TO_WORLD` is the inverse.
+is written ``(x, z, -y)``; :data:`occ_tools.bvh.BVH_TO_WORLD` is the inverse.
 """
 
 from __future__ import annotations

@@ -1,11 +1,11 @@
-"""``occ-mocap run`` (the whole pipeline on a bag) and ``occ-mocap eval`` (against ground truth).
+"""``occ-mocap run``: the whole pipeline (fusion and tracker nodes) on a bag.
 
 ``occ-mocap run BAG_DIR --out OUT_DIR [--params FILE] [--timeout S] [--pace-timeout S]``
     1. starts ``occ-fusion`` and ``blob-tracker`` as processes through their console scripts
        (beside this Python), both with ``--ros-args --params-file FILE`` (default: the
        repository's ``config/occ_mocap.yaml`` when there is one), their logs in
        ``OUT_DIR/logs/``;
-    2. records every output topic in this process (:class:`~blob_tracker.recorder.
+    2. records every output topic in this process (:class:`~occ_tools.pipeline.recorder.
        OutputRecorder`, raw subscriptions) into ``OUT_DIR/output.mcap``;
     3. once the tracker listens, runs ``occ-replay play BAG_DIR --fast --reliable --pace-topic
        /joint_states``: after each capture frame the player waits for that frame's joint states,
@@ -34,27 +34,18 @@
 Latency
     From the moment a frame enters the pipeline to the moment the tracker publishes its
     ``/joint_states``, on the machine's wall clock (DDS source timestamps of the two messages,
-    see :mod:`blob_tracker.recorder`): the entry moment is the player's ``/clock`` tick for the
-    frame's stamp, which it publishes just before the frame's first image. It covers image
+    see :mod:`occ_tools.pipeline.recorder`): the entry moment is the player's ``/clock`` tick
+    for the frame's stamp, which it publishes just before the frame's first image. It covers image
     transport, synchronisation, fusion, cloud transport and tracking, and, with
     ``--pace-window 2`` (the default), the wait behind the frame before it in the pipeline
     (``--pace-window 1``: one frame in flight, no queueing).
 
-``occ-mocap eval OUT_DIR SEQ_DIR [--json] [--plot FILE]``
-    Compares ``OUT_DIR/keypoints.trc`` with ``SEQ_DIR/ground_truth.trc`` frame by frame (row
-    ``i`` = frame ``i``, checked by time; definitions in :mod:`blob_tracker.evaluate`), the
-    tracker state per frame from ``OUT_DIR/frames.csv`` when present. Prints a table, or with
-    ``--json`` one JSON object (``mpjpe_mm``, ``pck50``, ``pck100``, ``lost_frames``,
-    ``frames``, ``per_keypoint_mm``, ...); writes ``OUT_DIR/eval.png`` (error per frame and per
-    keypoint) and ``OUT_DIR/eval.json``.
+``occ-mocap eval`` compares the outputs with a ground truth: :mod:`occ_tools.evaluate`.
 """
 
 from __future__ import annotations
 
 import argparse
-import collections
-import csv
-import io
 import json
 import os
 import signal
@@ -67,10 +58,11 @@ import numpy as np
 
 from occ_msgs_py import topics
 from occ_msgs_py.dds import PROFILE_ENV, write_profile
-from occ_msgs_py.fileio import write_text_atomic
+from occ_tools.bagio import bag_info, read_messages, read_raw
+from occ_tools.pipeline.outputs import write_outputs
 
 BIN = Path(sys.executable).parent
-REPO_CONFIG = Path(__file__).resolve().parents[2] / 'config' / 'occ_mocap.yaml'
+REPO_CONFIG = Path(__file__).resolve().parents[3] / 'config' / 'occ_mocap.yaml'
 NODE_COMMANDS = ('occ-fusion', 'blob-tracker')
 LOG_TAIL_LINES = 25
 
@@ -92,7 +84,6 @@ def bag_frame_stamps(bag_dir) -> tuple[list[int], str]:
     The frames are the stamps of the first camera's ``image_raw`` topic (background frames
     excluded); ``ValueError`` when the bag has none.
     """
-    from occ_msgs_py.bagio import bag_info, read_raw
 
     info = bag_info(bag_dir)
     image_topics = sorted(t.name for t in info.topics
@@ -189,7 +180,6 @@ def learn_backgrounds(bag_dir, params_file, out_dir) -> tuple[Path | None, list[
     from occ_fusion.background import BackgroundModel
     from occ_fusion.params import NODE_NAME as FUSION_NODE
     from occ_fusion.params import FusionNodeConfig, resolve_cameras
-    from occ_msgs_py.bagio import bag_info, read_messages
     from occ_msgs_py.conversions import image_to_rgb
 
     section = {}
@@ -225,160 +215,6 @@ def learn_backgrounds(bag_dir, params_file, out_dir) -> tuple[Path | None, list[
     return out, bg_topics
 
 
-# -- summary --------------------------------------------------------------------------------------
-def percentile(values, q: float) -> float | None:
-    v = np.asarray([x for x in values if x is not None and np.isfinite(x)], dtype=np.float64)
-    return None if v.size == 0 else float(np.percentile(v, q))
-
-
-def stage_statistics(diagnostics: dict, prefix: str) -> dict:
-    """``{prefix.stage: {mean, p50, p95, n}}`` of every ``<stage>_ms`` value, ms."""
-    series = collections.defaultdict(list)
-    for values in diagnostics.values():
-        for key, value in values.items():
-            if not key.endswith('_ms'):
-                continue
-            try:
-                series[key[:-3].replace('/', '.')].append(float(value))
-            except ValueError:
-                continue
-    out = {}
-    for stage, vals in sorted(series.items()):
-        v = np.asarray(vals)
-        out[f'{prefix}.{stage}'] = {'mean': round(float(v.mean()), 3),
-                                    'p50': round(float(np.percentile(v, 50)), 3),
-                                    'p95': round(float(np.percentile(v, 95)), 3),
-                                    'n': int(v.size)}
-    return out
-
-
-def frame_table(stamps, recorder) -> list[dict]:
-    """One row per capture frame: state, fit quality, pose?, latency (ms), keypoints."""
-    rows = []
-    nan = np.full((len(topics.KEYPOINT_NAMES), 3), np.nan)
-    for i, s in enumerate(stamps):
-        diag = recorder.tracker_diag.get(s, {})
-        joint = recorder.joint_wall_ns.get(s)
-        entry = recorder.clock_wall_ns.get(s)
-        latency = (joint - entry) / 1e6 if joint is not None and entry is not None else None
-        has_pose = bool(recorder.joint_has_pose.get(s, False))
-        kp = recorder.keypoints.get(s, nan) if has_pose else nan
-        try:
-            fit = float(diag.get('fit_quality', 'nan'))
-        except ValueError:
-            fit = float('nan')
-        rows.append({'frame': i, 'stamp_ns': int(s), 'time_s': (s - stamps[0]) / 1e9,
-                     'state': diag.get('state', 'missing' if joint is None else 'unknown'),
-                     'fit_quality': fit, 'has_pose': has_pose, 'processed': joint is not None,
-                     'latency_ms': latency, 'keypoints': kp})
-    return rows
-
-
-def summarise(stamps, recorder, rows, wall_s: float, pace: dict | None) -> dict:
-    latencies = [r['latency_ms'] for r in rows if r['latency_ms'] is not None]
-    processed = sum(r['processed'] for r in rows)
-    entries = [recorder.clock_wall_ns[s] for s in stamps if s in recorder.clock_wall_ns]
-    joints = [recorder.joint_wall_ns[s] for s in stamps if s in recorder.joint_wall_ns]
-    span_s = (max(joints) - min(entries)) / 1e9 if joints and entries else float('nan')
-    fps = processed / span_s if processed and span_s > 0 else 0.0
-    states = collections.Counter(r['state'] for r in rows)
-
-    def r3(x):
-        return None if x is None else round(x, 3)
-
-    return {
-        'frames_in': len(stamps),
-        'frames_processed': processed,
-        'frames_out': sum(r['has_pose'] for r in rows),
-        'frames_tracking': states.get('tracking', 0),
-        'frames_missing': [r['stamp_ns'] for r in rows if not r['processed']],
-        'states': dict(states),
-        'fps': round(fps, 3),
-        'latency_ms_p50': r3(percentile(latencies, 50)),
-        'latency_ms_p95': r3(percentile(latencies, 95)),
-        'latency_ms_mean': r3(float(np.mean(latencies)) if latencies else None),
-        'latency_ms_max': r3(float(np.max(latencies)) if latencies else None),
-        'latency_definition': "wall time from the player's publication of a frame's /clock "
-                              'tick (just before its first image) to the publication of its '
-                              '/joint_states (DDS source timestamps), queueing behind the '
-                              'frames in flight (pacing window) included',
-        'stages_ms': {**stage_statistics({s: recorder.tracker_diag[s]
-                                          for s in stamps if s in recorder.tracker_diag},
-                                         'tracker'),
-                      **stage_statistics({s: recorder.fusion_diag[s]
-                                          for s in stamps if s in recorder.fusion_diag},
-                                         'fusion')},
-        'points_per_frame_mean': r3(float(np.mean(list(recorder.points_count.values())))
-                                    if recorder.points_count else None),
-        'pacing': pace or {},
-        'wall_s': round(wall_s, 3),
-        'received': dict(recorder.received),
-    }
-
-
-def write_frames_csv(path: Path, rows) -> None:
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator='\n')
-    w.writerow(['frame', 'stamp_ns', 'time_s', 'state', 'fit_quality', 'has_pose',
-                'latency_ms'])
-    for r in rows:
-        w.writerow([r['frame'], r['stamp_ns'], f'{r["time_s"]:.6f}', r['state'],
-                    '' if not np.isfinite(r['fit_quality']) else f'{r["fit_quality"]:.4f}',
-                    int(r['has_pose']),
-                    '' if r['latency_ms'] is None else f'{r["latency_ms"]:.3f}'])
-    write_text_atomic(path, buf.getvalue())
-
-
-def read_frames_csv(path: Path) -> list[dict]:
-    """Rows of ``frames.csv``; ``ValueError`` naming the file for a malformed one."""
-    try:
-        with open(path, newline='') as f:
-            rows = list(csv.DictReader(f))
-    except OSError as exc:
-        raise ValueError(f'{path}: cannot read ({exc})') from None
-    need = {'frame', 'time_s', 'state'}
-    if rows and not need <= set(rows[0]):
-        raise ValueError(f'{path}: needs columns {sorted(need)}, has {sorted(rows[0])}')
-    return rows
-
-
-def write_skeleton_motion(path: Path, stamps, recorder, fps: float) -> Path | None:
-    """The tracked skeleton as BVH (for Blender), rebuilt from the recorded /joint_states with
-    the subject model the tracker published on /skeleton/model. Frames without a pose hold the
-    previous one (BVH has no missing frames; frames.csv says which they are)."""
-    import yaml
-
-    from blob_tracker.joint_state import joint_state_to_pose
-    from skeleton_ik.bvh_export import write_skeleton_bvh
-    from skeleton_ik.model import model_from_dict
-
-    if recorder.model_yaml is None or not any(recorder.joint_has_pose.values()):
-        log(f'no pose (or no skeleton model on {topics.SKELETON_MODEL_TOPIC}) received: '
-            f'{path.name} not written')
-        return None
-    model = model_from_dict(yaml.safe_load(recorder.model_yaml), source='/skeleton/model')
-    poses = []
-    for s in stamps:
-        names, positions = recorder.joint_states.get(s, ([], []))
-        poses.append(joint_state_to_pose(names, positions, model) if positions else None)
-    return write_skeleton_bvh(path, model, poses, fps)
-
-
-def write_outputs(out_dir: Path, stamps, recorder, wall_s: float, pace) -> dict:
-    from occ_msgs_py.trc import write_trc
-
-    rows = frame_table(stamps, recorder)
-    positions = np.stack([r['keypoints'] for r in rows]) if rows else np.zeros((0, 15, 3))
-    period = float(np.median(np.diff(stamps))) / 1e9 if len(stamps) > 1 else 1.0 / 25
-    write_trc(out_dir / 'keypoints.trc', positions, topics.KEYPOINT_NAMES,
-              data_rate=1.0 / period, times=[r['time_s'] for r in rows])
-    write_frames_csv(out_dir / 'frames.csv', rows)
-    write_skeleton_motion(out_dir / 'skeleton.bvh', stamps, recorder, 1.0 / period)
-    summary = summarise(stamps, recorder, rows, wall_s, pace)
-    write_text_atomic(out_dir / 'summary.json', json.dumps(summary, indent=2) + '\n')
-    return summary
-
-
 # -- run ------------------------------------------------------------------------------------------
 def _spin_until(executor, predicate, timeout: float, watch=(), period: float = 0.02) -> bool:
     """Spin until ``predicate()`` or ``timeout``; raise RunError when a watched process dies."""
@@ -405,7 +241,7 @@ def run(bag_dir, out_dir, params_file=None, timeout: float = 3600.0, pace_timeou
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
 
-    from blob_tracker.recorder import GRID_TOPICS, OUTPUT_TOPICS, McapFile, OutputRecorder
+    from occ_tools.pipeline.recorder import GRID_TOPICS, OUTPUT_TOPICS, McapFile, OutputRecorder
 
     t_start = time.monotonic()
     bag_dir, out_dir = Path(bag_dir), Path(out_dir)
@@ -570,71 +406,6 @@ def run_main(argv=None) -> int:
           f'({s["frames_tracking"]} tracking), {s["fps"]:.2f} fps end to end, latency p50 '
           f'{lat if lat is not None else "n/a"} ms, p95 {s["latency_ms_p95"]} ms; outputs in '
           f'{args.out}')
-    return 0
-
-
-# -- eval -----------------------------------------------------------------------------------------
-def evaluate_run(out_dir, seq_dir, plot_path=None):
-    """Evaluation of ``OUT_DIR`` against ``SEQ_DIR/ground_truth.trc`` (module docstring)."""
-    from blob_tracker.evaluate import evaluate, match_frames, plot_evaluation
-    from occ_msgs_py.trc import read_trc
-
-    out_dir, seq_dir = Path(out_dir), Path(seq_dir)
-    out_trc = out_dir / 'keypoints.trc'
-    gt_trc = seq_dir / 'ground_truth.trc'
-    for path in (out_trc, gt_trc):
-        if not path.is_file():
-            raise ValueError(f'{path} not found')
-    out = read_trc(out_trc)
-    gt = read_trc(gt_trc)
-    for name, data, path in (('output', out, out_trc), ('ground truth', gt, gt_trc)):
-        if tuple(data.marker_names) != tuple(topics.KEYPOINT_NAMES):
-            raise ValueError(f'{path}: {name} markers {data.marker_names} are not the 15 '
-                             f'keypoints {list(topics.KEYPOINT_NAMES)} in that order')
-    idx = match_frames(out.times, gt.times, 1.0 / gt.data_rate if gt.data_rate > 0 else None)
-    pred = out.in_metres()[idx]
-    not_tracking = None
-    frames_csv = out_dir / 'frames.csv'
-    if frames_csv.is_file():
-        rows = read_frames_csv(frames_csv)
-        if len(rows) != len(out.times):
-            raise ValueError(f'{frames_csv} has {len(rows)} rows, {out_trc} {len(out.times)}')
-        not_tracking = np.array([r['state'] != 'tracking' for r in rows], dtype=bool)
-    ev = evaluate(pred, gt.in_metres(), not_tracking)
-    plot = plot_evaluation(ev, plot_path or out_dir / 'eval.png', title=seq_dir.name,
-                           frame_rate=gt.data_rate)
-    return ev, plot
-
-
-def build_eval_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog='occ-mocap eval',
-                                description='MPJPE, PCK and lost frames of an occ-mocap run '
-                                            "against the sequence's ground_truth.trc.")
-    p.add_argument('out_dir', type=Path, help='the --out of occ-mocap run')
-    p.add_argument('seq_dir', type=Path, help='the sequence holding ground_truth.trc')
-    p.add_argument('--json', action='store_true', help='print one JSON object')
-    p.add_argument('--plot', type=Path, default=None,
-                   help='PNG to write (default OUT_DIR/eval.png)')
-    return p
-
-
-def eval_main(argv=None) -> int:
-    from blob_tracker.evaluate import format_table
-
-    args = build_eval_parser().parse_args(argv)
-    try:
-        ev, plot = evaluate_run(args.out_dir, args.seq_dir, args.plot)
-    except ValueError as exc:
-        print(f'occ-mocap eval: {exc}', file=sys.stderr)
-        return 2
-    result = {**ev.to_dict(), 'plot': str(plot)}
-    write_text_atomic(Path(args.out_dir) / 'eval.json', json.dumps(result, indent=2) + '\n')
-    if args.json:
-        compact = {k: v for k, v in result.items() if k != 'per_frame_mm'}
-        print(json.dumps(compact))
-    else:
-        print(format_table(ev))
-        print(f'plot: {plot}')
     return 0
 
 

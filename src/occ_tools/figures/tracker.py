@@ -1,10 +1,10 @@
 """README figure: automatic initialisation on the real GrImage dancer frame.
 
-``python -m blob_tracker.figures [--data DIR] [--out docs/tracker_dancer.png]`` fuses the eight
-real silhouettes (``OccupancyFusion.fuse_silhouettes``) on a 2 cm grid, initialises the tracker
-automatically on the occupied voxels (no hand adjustment) and draws the skeleton, reprojected, on
-two of the camera images, next to a side view of the voxels with the skeleton. It prints how
-much of the skeleton lies inside the occupied volume.
+``python -m occ_tools.figures.tracker [--data DIR] [--out docs/tracker_dancer.png]`` fuses the
+eight real silhouettes (``OccupancyFusion.fuse_silhouettes``) on a 2 cm grid, initialises the
+tracker automatically on the occupied voxels (no hand adjustment) and draws the skeleton,
+reprojected, on two of the camera images, next to a side view of the voxels with the skeleton.
+It prints how much of the skeleton lies inside the occupied volume.
 
 The grid box is found from the data: a coarse 4 cm fusion of a 4 m x 4 m x 2.4 m box, then a
 2 cm grid around the occupied voxels with a 15 cm margin.
@@ -22,10 +22,10 @@ from blob_tracker.tracker import Tracker, TrackerParams
 from occ_fusion.fusion import OccupancyFusion
 from occ_fusion.grid import GridSpec
 from occ_msgs_py.fileio import save_figure_atomic
-from occ_msgs_py.seq4d import open_sequence
+from occ_tools.seq4d import open_sequence
 
-DEFAULT_DATA = Path(__file__).resolve().parents[2] / '..' / 'shared' / 'data' / 'grimage-dancer'
-DEFAULT_OUT = Path(__file__).resolve().parents[2] / 'docs' / 'tracker_dancer.png'
+DEFAULT_DATA = Path(__file__).resolve().parents[3] / '..' / 'shared' / 'data' / 'grimage-dancer'
+DEFAULT_OUT = Path(__file__).resolve().parents[3] / 'docs' / 'tracker_dancer.png'
 FIGURE_CAMERAS = (0, 3)
 
 
@@ -113,7 +113,7 @@ def make_figure(data_dir, out_path) -> dict:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog='python -m blob_tracker.figures', description=__doc__,
+    ap = argparse.ArgumentParser(prog='python -m occ_tools.figures.tracker', description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument('--data', type=Path, default=DEFAULT_DATA.resolve())
     ap.add_argument('--out', type=Path, default=DEFAULT_OUT)

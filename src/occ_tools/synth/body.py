@@ -118,7 +118,7 @@ class Body:
         Parameters
         ----------
         joints : dict
-            Canonical joint name (:data:`occ_msgs_py.bvh.CANONICAL_JOINTS`) to positions,
+            Canonical joint name (:data:`occ_tools.bvh.CANONICAL_JOINTS`) to positions,
             shape (F, 3), world frame, metres.
         fps : float
             Frame rate of the clip (Hz).

@@ -1,4 +1,4 @@
-"""``python -m occ_fusion.tune SEQ_DIR [SEQ_DIR ...]``: the measurement behind the defaults.
+"""``python -m occ_tools.tune SEQ_DIR [SEQ_DIR ...]``: the measurement behind the defaults.
 
 Sweeps the background sigma floor (Y and U, V), the sensor-model parameters of eqs. 3-6
 (``P_D``, ``P_FA``, ``p_S`` with ``p_R`` fixed: ``p_R`` only adds to the false alarms of eq. 4,
@@ -27,10 +27,10 @@ import sys
 import numba
 import numpy as np
 
-from occ_fusion.bench import DEFAULT_MAX, DEFAULT_MIN, BenchData, iou
 from occ_fusion.fusion import FusionParams, OccupancyFusion
 from occ_fusion.grid import GridSpec
 from occ_fusion.visual_hull import VisualHull
+from occ_tools.bench.fusion import DEFAULT_MAX, DEFAULT_MIN, BenchData, iou
 
 FLOORS_Y = (4.0, 6.0, 10.0, 16.0, 24.0)
 FLOORS_UV = (3.0, 4.0, 6.0)
@@ -105,7 +105,7 @@ def sweep(datasets: list[BenchData], floors_y=FLOORS_Y, floors_uv=FLOORS_UV) -> 
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog='python -m occ_fusion.tune',
+    p = argparse.ArgumentParser(prog='python -m occ_tools.tune',
                                 description=__doc__.split('\n')[0])
     p.add_argument('seq_dirs', nargs='+', metavar='SEQ_DIR')
     p.add_argument('--voxel', type=float, default=0.02)

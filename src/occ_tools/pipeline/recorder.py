@@ -74,7 +74,7 @@ class McapFile:
 
     def add_topic(self, topic: str, msgtype: str) -> int:
         """Register ``topic`` (type ``pkg/msg/Name``); returns its channel id."""
-        from occ_msgs_py.bagio import typestore
+        from occ_tools.bagio import typestore
 
         if topic in self._channels:
             return self._channels[topic]
@@ -145,7 +145,7 @@ class OutputRecorder:
         from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
         from rosgraph_msgs.msg import Clock
 
-        from occ_msgs_py.bagio import message_class
+        from occ_tools.bagio import message_class
 
         self.node = node
         self.mcap = mcap

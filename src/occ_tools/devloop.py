@@ -6,7 +6,7 @@ cached (sparse: voxels above 0.05) under ``--cache`` (default ``/tmp/blob_tracke
 
 Usage::
 
-    python -m blob_tracker.devloop SEQ_DIR [--drop-camera I] [--set NAME=VALUE ...] [--json]
+    occ-mocap devloop SEQ_DIR [--drop-camera I] [--set NAME=VALUE ...] [--json]
                                    [--plot PNG]
 
 prints MPJPE (mm) per keypoint and overall, PCK at 50 and 100 mm, lost frames and the tracker's
@@ -31,11 +31,11 @@ from occ_fusion.background import BackgroundModel
 from occ_fusion.fusion import OccupancyFusion
 from occ_fusion.grid import GridSpec
 from occ_msgs_py.fileio import save_figure_atomic
-from occ_msgs_py.seq4d import open_sequence
 from occ_msgs_py.topics import KEYPOINT_NAMES
-from occ_msgs_py.trc import read_trc
+from occ_tools.seq4d import open_sequence
+from occ_tools.trc import read_trc
 
-#: The synthetic capture space (occ_msgs_py.synth.rig) with a margin, 2 cm voxels.
+#: The synthetic capture space (occ_tools.synth.rig) with a margin, 2 cm voxels.
 DEFAULT_GRID = GridSpec((-1.6, -1.6, 0.0), (1.6, 1.6, 2.1), 0.02)
 CACHE_THRESHOLD = 0.05
 
@@ -192,7 +192,7 @@ def _parse_set(items) -> dict:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog='python -m blob_tracker.devloop', description=__doc__,
+    ap = argparse.ArgumentParser(prog='occ-mocap devloop', description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument('seq_dir', type=Path)
     ap.add_argument('--drop-camera', type=int, default=None)

@@ -1,5 +1,13 @@
 """Tracker output against ground truth: MPJPE, per-keypoint error, PCK, lost frames, plots.
 
+``occ-mocap eval OUT_DIR SEQ_DIR [--json] [--plot FILE]``
+    Compares ``OUT_DIR/keypoints.trc`` with ``SEQ_DIR/ground_truth.trc`` frame by frame (row
+    ``i`` = frame ``i``, checked by time; definitions in :mod:`occ_tools.evaluate`), the
+    tracker state per frame from ``OUT_DIR/frames.csv`` when present. Prints a table, or with
+    ``--json`` one JSON object (``mpjpe_mm``, ``pck50``, ``pck100``, ``lost_frames``,
+    ``frames``, ``per_keypoint_mm``, ...); writes ``OUT_DIR/eval.png`` (error per frame and per
+    keypoint) and ``OUT_DIR/eval.json``.
+
 Pure numpy (and matplotlib, Agg backend, for the plot). The definitions:
 
 - Frames are matched by **frame index**: row ``i`` of the output (``keypoints.trc`` of
@@ -22,13 +30,19 @@ Pure numpy (and matplotlib, Agg backend, for the plot). The definitions:
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
+import json
+import sys
 from pathlib import Path
 
 import numpy as np
 
-from occ_msgs_py.fileio import save_figure_atomic
+from occ_msgs_py import topics
+from occ_msgs_py.fileio import save_figure_atomic, write_text_atomic
 from occ_msgs_py.topics import KEYPOINT_NAMES
+from occ_tools.pipeline.outputs import read_frames_csv
+from occ_tools.trc import read_trc
 
 PCK_THRESHOLDS_MM = (50.0, 100.0)
 
@@ -254,3 +268,67 @@ def format_table(ev: Evaluation) -> str:
     for name, v in ev.per_keypoint_mm.items():
         lines.append(f'  {name:<12}{mm(v)}')
     return '\n'.join(lines)
+
+
+# -- occ-mocap eval -------------------------------------------------------------------------------
+def evaluate_run(out_dir, seq_dir, plot_path=None):
+    """Evaluation of ``OUT_DIR`` against ``SEQ_DIR/ground_truth.trc`` (module docstring)."""
+    out_dir, seq_dir = Path(out_dir), Path(seq_dir)
+    out_trc = out_dir / 'keypoints.trc'
+    gt_trc = seq_dir / 'ground_truth.trc'
+    for path in (out_trc, gt_trc):
+        if not path.is_file():
+            raise ValueError(f'{path} not found')
+    out = read_trc(out_trc)
+    gt = read_trc(gt_trc)
+    for name, data, path in (('output', out, out_trc), ('ground truth', gt, gt_trc)):
+        if tuple(data.marker_names) != tuple(topics.KEYPOINT_NAMES):
+            raise ValueError(f'{path}: {name} markers {data.marker_names} are not the 15 '
+                             f'keypoints {list(topics.KEYPOINT_NAMES)} in that order')
+    idx = match_frames(out.times, gt.times, 1.0 / gt.data_rate if gt.data_rate > 0 else None)
+    pred = out.in_metres()[idx]
+    not_tracking = None
+    frames_csv = out_dir / 'frames.csv'
+    if frames_csv.is_file():
+        rows = read_frames_csv(frames_csv)
+        if len(rows) != len(out.times):
+            raise ValueError(f'{frames_csv} has {len(rows)} rows, {out_trc} {len(out.times)}')
+        not_tracking = np.array([r['state'] != 'tracking' for r in rows], dtype=bool)
+    ev = evaluate(pred, gt.in_metres(), not_tracking)
+    plot = plot_evaluation(ev, plot_path or out_dir / 'eval.png', title=seq_dir.name,
+                           frame_rate=gt.data_rate)
+    return ev, plot
+
+
+def build_eval_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog='occ-mocap eval',
+                                description='MPJPE, PCK and lost frames of an occ-mocap run '
+                                            "against the sequence's ground_truth.trc.")
+    p.add_argument('out_dir', type=Path, help='the --out of occ-mocap run')
+    p.add_argument('seq_dir', type=Path, help='the sequence holding ground_truth.trc')
+    p.add_argument('--json', action='store_true', help='print one JSON object')
+    p.add_argument('--plot', type=Path, default=None,
+                   help='PNG to write (default OUT_DIR/eval.png)')
+    return p
+
+
+def eval_main(argv=None) -> int:
+    args = build_eval_parser().parse_args(argv)
+    try:
+        ev, plot = evaluate_run(args.out_dir, args.seq_dir, args.plot)
+    except ValueError as exc:
+        print(f'occ-mocap eval: {exc}', file=sys.stderr)
+        return 2
+    result = {**ev.to_dict(), 'plot': str(plot)}
+    write_text_atomic(Path(args.out_dir) / 'eval.json', json.dumps(result, indent=2) + '\n')
+    if args.json:
+        compact = {k: v for k, v in result.items() if k != 'per_frame_mm'}
+        print(json.dumps(compact))
+    else:
+        print(format_table(ev))
+        print(f'plot: {plot}')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(eval_main())

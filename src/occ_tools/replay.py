@@ -38,7 +38,7 @@ from pathlib import Path
 import numpy as np
 
 from occ_msgs_py import topics
-from occ_msgs_py.bagio import AtomicBagWriter, BagExistsError, bag_info, message_class, read_raw
+from occ_tools.bagio import AtomicBagWriter, BagExistsError, bag_info, message_class, read_raw
 
 START_NS = 1_000_000_000
 _CAM_TOPIC = re.compile(r'^/cam(\d+)/')
@@ -69,7 +69,7 @@ def convert(seq_dir, bag_dir, force: bool = False, silhouettes: str = 'auto',
             fps: float | None = None, quiet: bool = False) -> dict:
     """Convert a sequence to a bag; returns a summary (frames, cameras, bytes, seconds)."""
     from occ_msgs_py.conversions import model_to_camera_info, numpy_to_image
-    from occ_msgs_py.seq4d import open_sequence
+    from occ_tools.seq4d import open_sequence
 
     seq = open_sequence(seq_dir)
     rate = fps or seq.fps or 25.0

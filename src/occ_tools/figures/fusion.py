@@ -1,4 +1,4 @@
-"""Pictures of the occupancy grid for the README (``python -m occ_fusion.figures``).
+"""Pictures of the occupancy grid for the README (``python -m occ_tools.figures.fusion``).
 
 :func:`dancer_figure`: the real GrImage dancer frame (eight cameras, real silhouettes): the grid
 from :meth:`OccupancyFusion.fuse_silhouettes`, its voxels above 0.5 projected into two of the
@@ -30,7 +30,7 @@ def load_dancer(grimage_dir):
     """Cameras, RGB images and silhouettes (uint8, 255 = silhouette) of the GrImage frame."""
     import cv2
 
-    from occ_msgs_py.seq4d import open_sequence
+    from occ_tools.seq4d import open_sequence
 
     seq = open_sequence(grimage_dir)
     n = len(seq.cameras)
@@ -96,7 +96,7 @@ def shadow_figure(seq_dir, out_path, frame: int = 0) -> Path:
     import matplotlib.pyplot as plt
 
     from occ_fusion.background import BASELINE_SIGMA_FLOOR
-    from occ_fusion.bench import DEFAULT_MAX, DEFAULT_MIN, BenchData, iou
+    from occ_tools.bench.fusion import DEFAULT_MAX, DEFAULT_MIN, BenchData, iou
 
     grid = GridSpec(DEFAULT_MIN, DEFAULT_MAX, 0.02)
     data = BenchData(seq_dir, grid, frame + 1)
@@ -133,7 +133,7 @@ def shadow_figure(seq_dir, out_path, frame: int = 0) -> Path:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog='python -m occ_fusion.figures', description=__doc__)
+    p = argparse.ArgumentParser(prog='python -m occ_tools.figures.fusion', description=__doc__)
     p.add_argument('--grimage-dir', default='../shared/data/grimage-dancer')
     p.add_argument('--out', default='docs/fusion_dancer.png')
     p.add_argument('--shadow-seq', metavar='SEQ_DIR',

@@ -1,6 +1,6 @@
 """Renderer of synthetic sequences: the static scene, the volumetric body, and image effects.
 
-Per camera, the empty room is ray cast once (:func:`occ_msgs_py.synth.scene.render_scene`). Per
+Per camera, the empty room is ray cast once (:func:`occ_tools.synth.scene.render_scene`). Per
 frame, the body's capsules and ellipsoids are intersected analytically with the pixel rays, only
 inside each primitive's projected bounding box (numba kernels); the nearest hit in front of the
 scene wins. Effects, each with a switch and a level (:class:`RenderOptions`):
@@ -33,8 +33,8 @@ import numpy as np
 
 import occ_msgs_py.jit  # noqa: F401  (numba threading layer, before any kernel runs)
 from occ_msgs_py.camera import CameraModel
-from occ_msgs_py.synth.body import Body
-from occ_msgs_py.synth.scene import FLOOR_COLOUR, WALL_COLOURS, SceneView, render_scene
+from occ_tools.synth.body import Body
+from occ_tools.synth.scene import FLOOR_COLOUR, WALL_COLOURS, SceneView, render_scene
 
 #: Unit vector from the floor toward the (directional) key light, world frame.
 LIGHT_DIRECTION = np.array([0.3, -0.2, 1.0]) / np.linalg.norm([0.3, -0.2, 1.0])

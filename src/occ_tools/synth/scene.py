@@ -1,7 +1,7 @@
 """The static synthetic scene: a room (floor, four walls, ceiling) with props, ray cast per camera.
 
 The room is the box ``[-ROOM_HALF_SIZE, ROOM_HALF_SIZE]^2 x [0, ROOM_HEIGHT]`` (m). Every prop
-stands outside the camera ring (more than :data:`occ_msgs_py.synth.rig.RING_RADIUS` from the z
+stands outside the camera ring (more than :data:`occ_tools.synth.rig.RING_RADIUS` from the z
 axis), so no prop ever hides a person inside the capture space from a ring camera. Textures are
 procedural (tiles, panels, hashed value noise) with a contrast level in [0, 1]; level 0 gives
 flat-coloured surfaces.

@@ -7,8 +7,8 @@ import dataclasses
 import sys
 from pathlib import Path
 
-from occ_msgs_py.synth.generate import SynthConfig, generate
-from occ_msgs_py.synth.render import PRESETS, RenderOptions
+from occ_tools.synth.generate import SynthConfig, generate
+from occ_tools.synth.render import PRESETS, RenderOptions
 
 
 def _parse_override(text: str, options: RenderOptions) -> RenderOptions:

@@ -1,6 +1,6 @@
 """``occ-mocap demo``: the main job on an embedded default, from nothing to numbers.
 
-1. writes the procedural walk (:mod:`occ_msgs_py.procedural_motion`) as BVH, unless
+1. writes the procedural walk (:mod:`occ_tools.synth.procedural_motion`) as BVH, unless
    ``--motion`` names another file;
 2. synthesises an eight-camera sequence with ground truth from it (``occ-synth``);
 3. converts it to a bag (``occ-replay convert``);
@@ -44,7 +44,7 @@ def _tool(name: str) -> str:
 def prepare(out: Path, frames: int, cameras: int, motion: Path | None, preset: str,
             fresh: bool) -> tuple[Path, Path]:
     """Sequence and bag for the demo, generated once and reused."""
-    from occ_msgs_py.procedural_motion import write_walk_bvh
+    from occ_tools.synth.procedural_motion import write_walk_bvh
 
     seq_dir = out / 'demo_seq'
     bag_dir = out / 'demo'
@@ -154,7 +154,7 @@ def main(argv=None) -> int:
                   + (f': {exc.stderr.strip()}' if exc.stderr else ''), file=sys.stderr)
             return 1
     counts = probe_playback(bag_dir, args.cameras)
-    from occ_msgs_py.bagio import bag_info
+    from occ_tools.bagio import bag_info
 
     expected = {t.name: t.count for t in bag_info(bag_dir).topics}
     print('\nimages received per topic (received / in the bag):')

@@ -75,8 +75,8 @@ class BenchData:
 
     def __init__(self, seq_dir, grid: GridSpec, frames: int | None,
                  sigma_floor=DEFAULT_SIGMA_FLOOR, baseline_sigma_floor=BASELINE_SIGMA_FLOOR):
-        from occ_msgs_py.seq4d import open_sequence
-        from occ_msgs_py.synth.body import load_body
+        from occ_tools.seq4d import open_sequence
+        from occ_tools.synth.body import load_body
 
         seq = open_sequence(seq_dir)
         self.seq_dir = seq_dir

@@ -36,13 +36,13 @@ import cv2
 import numpy as np
 import yaml
 
-from occ_msgs_py.bvh import canonical_positions, read_bvh
 from occ_msgs_py.rig import save_rig
-from occ_msgs_py.synth.body import Body
-from occ_msgs_py.synth.render import EFFECTS, PRESETS, Renderer, RenderOptions
-from occ_msgs_py.synth.rig import default_rig
 from occ_msgs_py.topics import KEYPOINT_NAMES
-from occ_msgs_py.trc import write_trc
+from occ_tools.bvh import canonical_positions, read_bvh
+from occ_tools.synth.body import Body
+from occ_tools.synth.render import EFFECTS, PRESETS, Renderer, RenderOptions
+from occ_tools.synth.rig import default_rig
+from occ_tools.trc import write_trc
 
 # Noisy colour images: the SUB filter with Huffman-only coding is about twice as fast as zlib's
 # default and smaller; silhouettes are long runs, which RLE codes best.

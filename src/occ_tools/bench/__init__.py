@@ -1,0 +1,1 @@
+"""Benchmarks: ``occ-mocap bench-fusion`` (:mod:`.fusion`), ``occ-mocap bench-ik`` (:mod:`.ik`)."""

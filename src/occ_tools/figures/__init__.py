@@ -1,0 +1,1 @@
+"""The README's pictures: :mod:`.fusion` (occupancy grids) and :mod:`.tracker` (initialisation)."""

@@ -1,0 +1,179 @@
+"""What ``occ-mocap run`` writes into ``OUT_DIR`` from the recorded outputs.
+
+``keypoints.trc`` (the 15 keypoints per capture frame, m; empty fields where there was no
+pose), ``frames.csv`` (per frame: stamp, tracker state, fit quality, latency), ``skeleton.bvh``
+(the tracked skeleton for Blender, :mod:`skeleton_ik.bvh_export`) and ``summary.json`` (see
+:mod:`occ_tools.pipeline.run` for its keys). Pure functions of an
+:class:`~occ_tools.pipeline.recorder.OutputRecorder`'s tables: no graph needed.
+"""
+
+from __future__ import annotations
+
+import collections
+import csv
+import io
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from occ_msgs_py import topics
+from occ_msgs_py.fileio import write_text_atomic
+
+
+def log(msg: str) -> None:
+    print(f'occ-mocap run: {msg}', file=sys.stderr, flush=True)
+
+
+def percentile(values, q: float) -> float | None:
+    v = np.asarray([x for x in values if x is not None and np.isfinite(x)], dtype=np.float64)
+    return None if v.size == 0 else float(np.percentile(v, q))
+
+
+def stage_statistics(diagnostics: dict, prefix: str) -> dict:
+    """``{prefix.stage: {mean, p50, p95, n}}`` of every ``<stage>_ms`` value, ms."""
+    series = collections.defaultdict(list)
+    for values in diagnostics.values():
+        for key, value in values.items():
+            if not key.endswith('_ms'):
+                continue
+            try:
+                series[key[:-3].replace('/', '.')].append(float(value))
+            except ValueError:
+                continue
+    out = {}
+    for stage, vals in sorted(series.items()):
+        v = np.asarray(vals)
+        out[f'{prefix}.{stage}'] = {'mean': round(float(v.mean()), 3),
+                                    'p50': round(float(np.percentile(v, 50)), 3),
+                                    'p95': round(float(np.percentile(v, 95)), 3),
+                                    'n': int(v.size)}
+    return out
+
+
+def frame_table(stamps, recorder) -> list[dict]:
+    """One row per capture frame: state, fit quality, pose?, latency (ms), keypoints."""
+    rows = []
+    nan = np.full((len(topics.KEYPOINT_NAMES), 3), np.nan)
+    for i, s in enumerate(stamps):
+        diag = recorder.tracker_diag.get(s, {})
+        joint = recorder.joint_wall_ns.get(s)
+        entry = recorder.clock_wall_ns.get(s)
+        latency = (joint - entry) / 1e6 if joint is not None and entry is not None else None
+        has_pose = bool(recorder.joint_has_pose.get(s, False))
+        kp = recorder.keypoints.get(s, nan) if has_pose else nan
+        try:
+            fit = float(diag.get('fit_quality', 'nan'))
+        except ValueError:
+            fit = float('nan')
+        rows.append({'frame': i, 'stamp_ns': int(s), 'time_s': (s - stamps[0]) / 1e9,
+                     'state': diag.get('state', 'missing' if joint is None else 'unknown'),
+                     'fit_quality': fit, 'has_pose': has_pose, 'processed': joint is not None,
+                     'latency_ms': latency, 'keypoints': kp})
+    return rows
+
+
+def summarise(stamps, recorder, rows, wall_s: float, pace: dict | None) -> dict:
+    latencies = [r['latency_ms'] for r in rows if r['latency_ms'] is not None]
+    processed = sum(r['processed'] for r in rows)
+    entries = [recorder.clock_wall_ns[s] for s in stamps if s in recorder.clock_wall_ns]
+    joints = [recorder.joint_wall_ns[s] for s in stamps if s in recorder.joint_wall_ns]
+    span_s = (max(joints) - min(entries)) / 1e9 if joints and entries else float('nan')
+    fps = processed / span_s if processed and span_s > 0 else 0.0
+    states = collections.Counter(r['state'] for r in rows)
+
+    def r3(x):
+        return None if x is None else round(x, 3)
+
+    return {
+        'frames_in': len(stamps),
+        'frames_processed': processed,
+        'frames_out': sum(r['has_pose'] for r in rows),
+        'frames_tracking': states.get('tracking', 0),
+        'frames_missing': [r['stamp_ns'] for r in rows if not r['processed']],
+        'states': dict(states),
+        'fps': round(fps, 3),
+        'latency_ms_p50': r3(percentile(latencies, 50)),
+        'latency_ms_p95': r3(percentile(latencies, 95)),
+        'latency_ms_mean': r3(float(np.mean(latencies)) if latencies else None),
+        'latency_ms_max': r3(float(np.max(latencies)) if latencies else None),
+        'latency_definition': "wall time from the player's publication of a frame's /clock "
+                              'tick (just before its first image) to the publication of its '
+                              '/joint_states (DDS source timestamps), queueing behind the '
+                              'frames in flight (pacing window) included',
+        'stages_ms': {**stage_statistics({s: recorder.tracker_diag[s]
+                                          for s in stamps if s in recorder.tracker_diag},
+                                         'tracker'),
+                      **stage_statistics({s: recorder.fusion_diag[s]
+                                          for s in stamps if s in recorder.fusion_diag},
+                                         'fusion')},
+        'points_per_frame_mean': r3(float(np.mean(list(recorder.points_count.values())))
+                                    if recorder.points_count else None),
+        'pacing': pace or {},
+        'wall_s': round(wall_s, 3),
+        'received': dict(recorder.received),
+    }
+
+
+def write_frames_csv(path: Path, rows) -> None:
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator='\n')
+    w.writerow(['frame', 'stamp_ns', 'time_s', 'state', 'fit_quality', 'has_pose',
+                'latency_ms'])
+    for r in rows:
+        w.writerow([r['frame'], r['stamp_ns'], f'{r["time_s"]:.6f}', r['state'],
+                    '' if not np.isfinite(r['fit_quality']) else f'{r["fit_quality"]:.4f}',
+                    int(r['has_pose']),
+                    '' if r['latency_ms'] is None else f'{r["latency_ms"]:.3f}'])
+    write_text_atomic(path, buf.getvalue())
+
+
+def read_frames_csv(path: Path) -> list[dict]:
+    """Rows of ``frames.csv``; ``ValueError`` naming the file for a malformed one."""
+    try:
+        with open(path, newline='') as f:
+            rows = list(csv.DictReader(f))
+    except OSError as exc:
+        raise ValueError(f'{path}: cannot read ({exc})') from None
+    need = {'frame', 'time_s', 'state'}
+    if rows and not need <= set(rows[0]):
+        raise ValueError(f'{path}: needs columns {sorted(need)}, has {sorted(rows[0])}')
+    return rows
+
+
+def write_skeleton_motion(path: Path, stamps, recorder, fps: float) -> Path | None:
+    """The tracked skeleton as BVH (for Blender), rebuilt from the recorded /joint_states with
+    the subject model the tracker published on /skeleton/model. Frames without a pose hold the
+    previous one (BVH has no missing frames; frames.csv says which they are)."""
+    import yaml
+
+    from blob_tracker.joint_state import joint_state_to_pose
+    from skeleton_ik.bvh_export import write_skeleton_bvh
+    from skeleton_ik.model import model_from_dict
+
+    if recorder.model_yaml is None or not any(recorder.joint_has_pose.values()):
+        log(f'no pose (or no skeleton model on {topics.SKELETON_MODEL_TOPIC}) received: '
+            f'{path.name} not written')
+        return None
+    model = model_from_dict(yaml.safe_load(recorder.model_yaml), source='/skeleton/model')
+    poses = []
+    for s in stamps:
+        names, positions = recorder.joint_states.get(s, ([], []))
+        poses.append(joint_state_to_pose(names, positions, model) if positions else None)
+    return write_skeleton_bvh(path, model, poses, fps)
+
+
+def write_outputs(out_dir: Path, stamps, recorder, wall_s: float, pace) -> dict:
+    from occ_tools.trc import write_trc
+
+    rows = frame_table(stamps, recorder)
+    positions = np.stack([r['keypoints'] for r in rows]) if rows else np.zeros((0, 15, 3))
+    period = float(np.median(np.diff(stamps))) / 1e9 if len(stamps) > 1 else 1.0 / 25
+    write_trc(out_dir / 'keypoints.trc', positions, topics.KEYPOINT_NAMES,
+              data_rate=1.0 / period, times=[r['time_s'] for r in rows])
+    write_frames_csv(out_dir / 'frames.csv', rows)
+    write_skeleton_motion(out_dir / 'skeleton.bvh', stamps, recorder, 1.0 / period)
+    summary = summarise(stamps, recorder, rows, wall_s, pace)
+    write_text_atomic(out_dir / 'summary.json', json.dumps(summary, indent=2) + '\n')
+    return summary
