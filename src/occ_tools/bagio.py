@@ -1,14 +1,16 @@
 """Reading and writing rosbag2 directories holding one chunk-compressed MCAP file.
 
 Messages are serialised with rclpy's own CDR serialiser (``rclpy.serialization``; it needs no
-running ROS graph) and stored with ``rosbags`` (storage plugin MCAP, ``ros2msg`` schemas from its
-Jazzy type store, zstd chunk compression), so the bag opens with ``ros2 bag``, the ``mcap`` Python
-library, ``rosbags`` and Foxglove.
+running ROS graph) and written with the ``mcap`` library (``ros2msg`` schemas from the rosbags
+Jazzy type store, zstd chunk compression); bags are read with ``rosbags``. A bag opens with
+``ros2 bag``, the ``mcap`` Python library, ``rosbags`` and Foxglove.
 
-Writing is atomic: :class:`AtomicBagWriter` writes into ``<name>.part-<pid>`` next to the target
-and renames it when closed without error. An exception (Ctrl-C included) removes the ``.part``
-folder; a killed process leaves it behind under that name, which no tool takes for a finished
-bag (``metadata.yaml`` is written last, by ``close``).
+Writing is atomic: :class:`McapWriter` (one MCAP file, such as ``occ-mocap run``'s
+``output.mcap``) and :class:`AtomicBagWriter` (a bag directory around one :class:`McapWriter`)
+write into ``<name>.part-<pid>`` next to the target and rename it when closed without error. An
+exception (Ctrl-C included) removes the ``.part`` file or folder; a killed process leaves it
+behind under that name, which no tool takes for a finished bag (``metadata.yaml`` is written
+last).
 """
 
 from __future__ import annotations
@@ -21,9 +23,10 @@ from collections.abc import Iterator
 from pathlib import Path
 
 from rclpy.serialization import deserialize_message, serialize_message
-from rosbags.rosbag2 import Reader, StoragePlugin, Writer
-from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
+from rosbags.rosbag2 import Reader
 from rosbags.typesys import Stores, get_typestore
+
+from occ_msgs_py.fileio import write_text_atomic
 
 _TYPESTORE = None
 
@@ -55,8 +58,146 @@ class BagExistsError(FileExistsError):
     pass
 
 
+class McapWriter:
+    """One ROS 2 MCAP file, written atomically: the only MCAP writer of the project.
+
+    Profile ``ros2``, one ``ros2msg`` schema per message type (from the rosbags Jazzy type store),
+    ``cdr`` channels, zstd-compressed chunks: the file opens in Foxglove, with the ``mcap``
+    library, in ``rosbags`` and, inside a bag directory (:class:`AtomicBagWriter`), in
+    ``ros2 bag``. The data goes to ``<name>.part-<pid>`` beside ``path`` and is renamed to
+    ``path`` by :meth:`close`; :meth:`abort` (or an exception in a ``with`` block) removes it, so
+    no file under the final name is ever partial.
+
+    Parameters
+    ----------
+    path : path-like
+        Final file name.
+    compress : bool
+        zstd-compress the chunks.
+    """
+
+    def __init__(self, path, compress: bool = True):
+        from mcap.writer import CompressionType, Writer
+
+        self.path = Path(path)
+        self.tmp = self.path.with_name(f'{self.path.name}.part-{os.getpid()}')
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._file = open(self.tmp, 'wb')
+        self._writer = Writer(self._file, compression=CompressionType.ZSTD if compress
+                              else CompressionType.NONE)
+        self._writer.start(profile='ros2', library='occ-mocap')
+        self._schemas: dict[str, int] = {}
+        self._channels: dict[str, int] = {}
+        self.msgtypes: dict[str, str] = {}
+        self._sequence = 0
+        self.counts: dict[str, int] = {}
+        self.start_ns: int | None = None
+        self.end_ns: int | None = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, exc_type, exc, tb):
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
+        return False
+
+    def add_topic(self, topic: str, msgtype: str) -> int:
+        """Register ``topic`` of type ``pkg/msg/Name`` (once); returns its channel id."""
+        if topic in self._channels:
+            return self._channels[topic]
+        if msgtype not in self._schemas:
+            try:
+                msgdef, _ = typestore().generate_msgdef(msgtype, ros_version=2)
+            except KeyError:
+                raise ValueError(f'no ros2msg definition for {msgtype} in the Jazzy type store'
+                                 ) from None
+            self._schemas[msgtype] = self._writer.register_schema(
+                name=msgtype, encoding='ros2msg', data=msgdef.encode())
+        # rosbag2 reads the offered QoS from the channel metadata (none recorded: defaults)
+        self._channels[topic] = self._writer.register_channel(
+            topic=topic, message_encoding='cdr', schema_id=self._schemas[msgtype],
+            metadata={'offered_qos_profiles': ''})
+        self.msgtypes[topic] = msgtype
+        self.counts[topic] = 0
+        return self._channels[topic]
+
+    def write_raw(self, topic: str, data: bytes, log_time_ns: int,
+                  publish_time_ns: int | None = None) -> None:
+        """Store CDR bytes on a registered topic; ``publish_time`` defaults to ``log_time``."""
+        if topic not in self._channels:
+            raise ValueError(f'topic {topic} was not added to {self.path}')
+        log_time_ns = int(log_time_ns)
+        self._writer.add_message(self._channels[topic], log_time=log_time_ns, data=bytes(data),
+                                 publish_time=log_time_ns if publish_time_ns is None
+                                 else int(publish_time_ns), sequence=self._sequence)
+        self._sequence += 1
+        self.counts[topic] += 1
+        self.start_ns = log_time_ns if self.start_ns is None else min(self.start_ns, log_time_ns)
+        self.end_ns = log_time_ns if self.end_ns is None else max(self.end_ns, log_time_ns)
+
+    def write(self, topic: str, msg, log_time_ns: int, publish_time_ns: int | None = None
+              ) -> None:
+        """Serialise an rclpy message (registering its topic on first use) and store it."""
+        if topic not in self._channels:
+            self.add_topic(topic, msgtype_name(msg))
+        self.write_raw(topic, serialize_message(msg), log_time_ns, publish_time_ns)
+
+    def close(self) -> Path:
+        """Finish the file and rename it to its final name."""
+        try:
+            self._writer.finish()
+            self._file.close()
+        except BaseException:
+            self.abort()
+            raise
+        os.replace(self.tmp, self.path)
+        return self.path
+
+    def abort(self) -> None:
+        """Drop the partial file."""
+        try:
+            self._file.close()
+        finally:
+            self.tmp.unlink(missing_ok=True)
+
+
+def _bag_metadata(file_name: str, mcap: McapWriter) -> dict:
+    """``metadata.yaml`` of a rosbag2 directory holding one MCAP file (format version 9)."""
+    count = sum(mcap.counts.values())
+    start = mcap.start_ns or 0
+    duration = max(0, (mcap.end_ns or 0) - start)
+    store = typestore()
+    return {'rosbag2_bagfile_information': {
+        'version': 9,
+        'storage_identifier': 'mcap',
+        'relative_file_paths': [file_name],
+        'duration': {'nanoseconds': duration},
+        'starting_time': {'nanoseconds_since_epoch': start},
+        'message_count': count,
+        'topics_with_message_count': [
+            {'topic_metadata': {'name': topic, 'type': msgtype, 'serialization_format': 'cdr',
+                                'offered_qos_profiles': [],
+                                'type_description_hash': store.hash_rihs01(msgtype)},
+             'message_count': mcap.counts[topic]}
+            for topic, msgtype in mcap.msgtypes.items()],
+        'compression_format': '',
+        'compression_mode': '',
+        'files': [{'path': file_name, 'starting_time': {'nanoseconds_since_epoch': start},
+                   'duration': {'nanoseconds': duration}, 'message_count': count}],
+        'custom_data': None,
+        'ros_distro': 'jazzy',
+    }}
+
+
 class AtomicBagWriter:
-    """Context manager writing a rosbag2 (MCAP) directory atomically.
+    """Context manager writing a rosbag2 directory (one MCAP file, :class:`McapWriter`) atomically.
+
+    The directory is built as ``<name>.part-<pid>`` beside ``bag_dir`` (data file
+    ``<name>_0.mcap``, as ``ros2 bag record`` names it, then ``metadata.yaml``) and renamed to
+    ``bag_dir`` when the ``with`` block ends without error; an exception removes it.
 
     Parameters
     ----------
@@ -75,49 +216,43 @@ class AtomicBagWriter:
         self.overwrite = overwrite
         self.compress = compress
         self.tmp_dir = self.bag_dir.with_name(f'{self.bag_dir.name}.part-{os.getpid()}')
-        self._writer = None
-        self._connections = {}
-        self.counts = {}
+        self.file_name = f'{self.bag_dir.name}_0.mcap'
+        self._mcap: McapWriter | None = None
+
+    @property
+    def counts(self) -> dict[str, int]:
+        return self._mcap.counts if self._mcap is not None else {}
 
     def __enter__(self):
         self.bag_dir.parent.mkdir(parents=True, exist_ok=True)
         if self.tmp_dir.exists():
             shutil.rmtree(self.tmp_dir)
-        self._writer = Writer(self.tmp_dir, version=9, storage_plugin=StoragePlugin.MCAP)
-        if self.compress:
-            self._writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
-        self._writer.open()
+        self.tmp_dir.mkdir()
+        self._mcap = McapWriter(self.tmp_dir / self.file_name, compress=self.compress)
         return self
 
-    def add_topic(self, topic: str, msgtype: str):
-        if topic in self._connections:
-            return self._connections[topic]
-        conn = self._writer.add_connection(topic, msgtype, typestore=typestore())
-        self._connections[topic] = conn
-        self.counts[topic] = 0
-        return conn
+    def add_topic(self, topic: str, msgtype: str) -> int:
+        return self._mcap.add_topic(topic, msgtype)
 
     def write(self, topic: str, msg, stamp_ns: int) -> None:
         """Serialise an rclpy message and store it at ``stamp_ns`` (log time = capture stamp)."""
-        conn = self._connections.get(topic) or self.add_topic(topic, msgtype_name(msg))
-        self._writer.write(conn, int(stamp_ns), serialize_message(msg))
-        self.counts[topic] += 1
-
-    def write_raw(self, topic: str, msgtype: str, data: bytes, stamp_ns: int) -> None:
-        conn = self._connections.get(topic) or self.add_topic(topic, msgtype)
-        self._writer.write(conn, int(stamp_ns), data)
-        self.counts[topic] += 1
+        self._mcap.write(topic, msg, stamp_ns)
 
     def __exit__(self, exc_type, exc, tb):
-        try:
-            self._writer.close()
-        except Exception:
-            if exc_type is None:
-                shutil.rmtree(self.tmp_dir, ignore_errors=True)
-                raise
+        import yaml
+
         if exc_type is not None:
+            self._mcap.abort()
             shutil.rmtree(self.tmp_dir, ignore_errors=True)
             return False
+        try:
+            self._mcap.close()
+            write_text_atomic(self.tmp_dir / 'metadata.yaml',
+                              yaml.safe_dump(_bag_metadata(self.file_name, self._mcap),
+                                             sort_keys=False))
+        except BaseException:
+            shutil.rmtree(self.tmp_dir, ignore_errors=True)
+            raise
         if self.bag_dir.exists():
             old = self.bag_dir.with_name(f'{self.bag_dir.name}.old-{os.getpid()}')
             os.replace(self.bag_dir, old)

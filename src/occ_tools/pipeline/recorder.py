@@ -1,9 +1,9 @@
-"""Recording the pipeline's outputs: a raw-CDR MCAP writer and the in-process recorder node.
+"""Recording the pipeline's outputs: the in-process recorder node.
 
-:class:`McapFile` writes one MCAP file with ``ros2msg`` schemas (from the rosbags Jazzy type
-store) and ``cdr`` channels, zstd chunks, written to ``<name>.part`` and renamed on
-:meth:`McapFile.close` -- so ``output.mcap`` opens in Foxglove, ``ros2 bag`` (as a single-file
-bag) and the ``mcap`` library, and a crashed run never leaves a file under the final name.
+The file is an :class:`occ_tools.bagio.McapWriter` (``ros2msg`` schemas, ``cdr`` channels, zstd
+chunks, renamed into place when complete), so ``output.mcap`` opens in Foxglove, ``ros2 bag``
+(as a single-file bag) and the ``mcap`` library, and a crashed run never leaves a file under
+the final name.
 
 :class:`OutputRecorder` subscribes *raw* (no deserialisation on the hot path) to every output
 topic and to ``/clock``, writes each message to the MCAP file and keeps what the offline run's
@@ -27,11 +27,12 @@ round to the callback. All processes run on one machine, one clock.
 
 from __future__ import annotations
 
-import os
 import time
-from pathlib import Path
 
 from occ_msgs_py import topics
+from occ_msgs_py.conversions import stamp_to_ns
+from occ_msgs_py.node_util import latched_qos, reliable_qos, sensor_qos
+from occ_tools.bagio import McapWriter, message_class
 
 #: Every output topic of the pipeline and its type. ``/occupancy/grid`` (the full grid, megabytes
 #: a frame) is left out unless asked for.
@@ -49,80 +50,10 @@ LATCHED_TOPICS = {topics.SKELETON_MODEL_TOPIC: 'std_msgs/msg/String',
                   topics.OCCUPANCY_GRID_INFO_TOPIC: 'nav_msgs/msg/MapMetaData'}
 
 
-class McapFile:
-    """A ROS 2 MCAP file of raw CDR messages, written atomically.
-
-    Parameters
-    ----------
-    path : path-like
-        Final file name; the data goes to ``<path>.part`` until :meth:`close`.
-    """
-
-    def __init__(self, path):
-        from mcap.writer import CompressionType, Writer
-
-        self.path = Path(path)
-        self.tmp = self.path.with_name(self.path.name + '.part')
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._file = open(self.tmp, 'wb')
-        self._writer = Writer(self._file, compression=CompressionType.ZSTD)
-        self._writer.start(profile='ros2', library='occ-mocap')
-        self._schemas: dict[str, int] = {}
-        self._channels: dict[str, int] = {}
-        self._sequence = 0
-        self.counts: dict[str, int] = {}
-
-    def add_topic(self, topic: str, msgtype: str) -> int:
-        """Register ``topic`` (type ``pkg/msg/Name``); returns its channel id."""
-        from occ_tools.bagio import typestore
-
-        if topic in self._channels:
-            return self._channels[topic]
-        if msgtype not in self._schemas:
-            try:
-                msgdef, _ = typestore().generate_msgdef(msgtype, ros_version=2)
-            except KeyError:
-                raise ValueError(f'no ros2msg definition for {msgtype} in the Jazzy type store'
-                                 ) from None
-            self._schemas[msgtype] = self._writer.register_schema(
-                name=msgtype, encoding='ros2msg', data=msgdef.encode())
-        self._channels[topic] = self._writer.register_channel(
-            topic=topic, message_encoding='cdr', schema_id=self._schemas[msgtype])
-        self.counts[topic] = 0
-        return self._channels[topic]
-
-    def write(self, topic: str, data: bytes, log_time_ns: int, publish_time_ns: int) -> None:
-        if topic not in self._channels:
-            raise ValueError(f'topic {topic} was not added to {self.path}')
-        self._writer.add_message(self._channels[topic], log_time=int(log_time_ns),
-                                 data=bytes(data), publish_time=int(publish_time_ns),
-                                 sequence=self._sequence)
-        self._sequence += 1
-        self.counts[topic] += 1
-
-    def close(self) -> Path:
-        """Finish the file and rename it to its final name."""
-        self._writer.finish()
-        self._file.close()
-        os.replace(self.tmp, self.path)
-        return self.path
-
-    def abort(self) -> None:
-        """Drop the partial file."""
-        try:
-            self._file.close()
-        finally:
-            self.tmp.unlink(missing_ok=True)
-
-
 def _source_ns(info) -> int:
     """The DDS source timestamp of a received message (ns), else the time now."""
     t = info.get('source_timestamp') if isinstance(info, dict) else None
     return int(t) if t else time.time_ns()
-
-
-def _stamp_ns(stamp) -> int:
-    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
 
 
 class OutputRecorder:
@@ -132,7 +63,7 @@ class OutputRecorder:
     ----------
     node : rclpy.node.Node
         The node to subscribe with (its context must be initialised).
-    mcap : McapFile or None
+    mcap : occ_tools.bagio.McapWriter or None
         Where to write; None records only the summary data.
     topics_to_record : dict, optional
         ``{topic: msgtype}``; default :data:`OUTPUT_TOPICS`.
@@ -141,11 +72,9 @@ class OutputRecorder:
         player waiting for subscribers on every image topic starts.
     """
 
-    def __init__(self, node, mcap: McapFile | None, topics_to_record=None, listen_only=()):
-        from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+    def __init__(self, node, mcap: McapWriter | None, topics_to_record=None, listen_only=()):
         from rosgraph_msgs.msg import Clock
-
-        from occ_tools.bagio import message_class
+        from sensor_msgs.msg import Image
 
         self.node = node
         self.mcap = mcap
@@ -163,11 +92,8 @@ class OutputRecorder:
         self.first_wall_ns = None
         self.last_wall_ns = None
         self.received: dict[str, int] = {}
-        reliable = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
-                              reliability=ReliabilityPolicy.RELIABLE)
-        latched = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
-                             reliability=ReliabilityPolicy.RELIABLE,
-                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        reliable = reliable_qos(100)
+        latched = latched_qos()
         self._classes = {}
         for topic, msgtype in {**self.topics, **LATCHED_TOPICS}.items():
             try:
@@ -181,19 +107,13 @@ class OutputRecorder:
             node.create_subscription(cls, topic,
                                      lambda data, info, t=topic: self._on_raw(t, data, info),
                                      qos, raw=True)
-        from sensor_msgs.msg import Image
-
         for topic in listen_only:
-            node.create_subscription(Image, topic, lambda _data: None,
-                                     QoSProfile(depth=1,
-                                                reliability=ReliabilityPolicy.BEST_EFFORT),
-                                     raw=True)
-        node.create_subscription(Clock, topics.CLOCK_TOPIC, self._on_clock,
-                                 QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
+            node.create_subscription(Image, topic, lambda _data: None, sensor_qos(1), raw=True)
+        node.create_subscription(Clock, topics.CLOCK_TOPIC, self._on_clock, reliable_qos(1000))
 
     # -- callbacks ----------------------------------------------------------------------------
     def _on_clock(self, msg, info) -> None:
-        t = _stamp_ns(msg.clock)
+        t = stamp_to_ns(msg.clock)
         self.clock_wall_ns.setdefault(t, _source_ns(info))
         self.latest_clock_ns = max(self.latest_clock_ns, t)
 
@@ -223,15 +143,15 @@ class OutputRecorder:
         elif topic == topics.OCCUPANCY_POINTS_TOPIC:
             self.points_count[stamp] = int(msg.width) * int(msg.height)
         if self.mcap is not None:
-            self.mcap.write(topic, data, stamp, wall)
+            self.mcap.write_raw(topic, data, stamp, wall)
 
     def _message_stamp(self, topic: str, msg) -> int:
         header = getattr(msg, 'header', None)
         if header is not None:
-            return _stamp_ns(header.stamp)
+            return stamp_to_ns(header.stamp)
         markers = getattr(msg, 'markers', None)
         if markers:
-            return _stamp_ns(markers[0].header.stamp)
+            return stamp_to_ns(markers[0].header.stamp)
         return self.latest_clock_ns
 
 

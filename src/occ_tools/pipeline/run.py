@@ -58,7 +58,7 @@ import numpy as np
 
 from occ_msgs_py import topics
 from occ_msgs_py.dds import PROFILE_ENV, write_profile
-from occ_tools.bagio import bag_info, read_messages, read_raw
+from occ_tools.bagio import McapWriter, bag_info, read_messages, read_raw
 from occ_tools.pipeline.outputs import write_outputs
 
 BIN = Path(sys.executable).parent
@@ -241,7 +241,7 @@ def run(bag_dir, out_dir, params_file=None, timeout: float = 3600.0, pace_timeou
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
 
-    from occ_tools.pipeline.recorder import GRID_TOPICS, OUTPUT_TOPICS, McapFile, OutputRecorder
+    from occ_tools.pipeline.recorder import GRID_TOPICS, OUTPUT_TOPICS, OutputRecorder
 
     t_start = time.monotonic()
     bag_dir, out_dir = Path(bag_dir), Path(out_dir)
@@ -273,7 +273,7 @@ def run(bag_dir, out_dir, params_file=None, timeout: float = 3600.0, pace_timeou
     node = rclpy.create_node('occ_mocap_recorder', context=context)
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
-    mcap = McapFile(out_dir / 'output.mcap')
+    mcap = McapWriter(out_dir / 'output.mcap')
     nodes: list[ManagedProcess] = []
     player = None
     ok = False
