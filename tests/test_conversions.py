@@ -119,3 +119,7 @@ def test_stamps():
     assert conv.stamp_to_ns(conv.ns_to_stamp(12_345_678_901)) == 12_345_678_901
     with pytest.raises(ValueError):
         conv.ns_to_stamp(-1)
+    t = conv.ns_to_stamp(7)
+    assert conv.as_stamp(t) is t
+    assert conv.stamp_to_ns(conv.as_stamp(12_345_678_901)) == 12_345_678_901
+    assert conv.stamp_to_ns(conv.as_stamp(None)) == 0

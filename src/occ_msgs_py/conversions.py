@@ -49,7 +49,9 @@ def _bytes_to_array(buf) -> array.array:
     return out
 
 
-def _as_stamp(stamp) -> Time:
+def as_stamp(stamp) -> Time:
+    """A header stamp from ``None`` (zero), a ``builtin_interfaces/Time`` (as is) or integer
+    nanoseconds (:func:`ns_to_stamp`)."""
     if stamp is None:
         return Time()
     if isinstance(stamp, Time):
@@ -117,7 +119,7 @@ def numpy_to_image(image, encoding: str, stamp=None, frame_id: str = '') -> Imag
         raise ValueError(f'encoding {encoding} needs shape {want}, got {a.shape}')
     a = np.ascontiguousarray(a)
     msg = Image()
-    msg.header.stamp = _as_stamp(stamp)
+    msg.header.stamp = as_stamp(stamp)
     msg.header.frame_id = frame_id
     msg.height, msg.width = int(a.shape[0]), int(a.shape[1])
     msg.encoding = encoding
@@ -131,7 +133,7 @@ def numpy_to_image(image, encoding: str, stamp=None, frame_id: str = '') -> Imag
 def model_to_camera_info(model: CameraModel, stamp=None) -> CameraInfo:
     """CameraInfo whose ``P`` is the world-to-pixel matrix ``K [R | t]`` (see topics.py)."""
     msg = CameraInfo()
-    msg.header.stamp = _as_stamp(stamp)
+    msg.header.stamp = as_stamp(stamp)
     msg.header.frame_id = WORLD_FRAME
     msg.width, msg.height = model.width, model.height
     msg.distortion_model = 'plumb_bob'
@@ -207,7 +209,7 @@ def array_to_pointcloud2(points=None, stamp=None, frame_id: str = WORLD_FRAME,
     for name, v in columns:
         cloud[name] = v
     msg = PointCloud2()
-    msg.header.stamp = _as_stamp(stamp)
+    msg.header.stamp = as_stamp(stamp)
     msg.header.frame_id = frame_id
     msg.height, msg.width = 1, n
     msg.fields = [PointField(name=name, offset=dtype.fields[name][1],
