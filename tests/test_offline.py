@@ -136,7 +136,7 @@ def test_skeleton_motion_is_rebuilt_from_joint_states(tmp_path):
     from types import SimpleNamespace
 
     from blob_tracker.joint_state import pose_to_joint_state
-    from blob_tracker.node import model_yaml
+    from blob_tracker.messages import model_yaml
     from blob_tracker.offline import write_skeleton_motion
     from occ_msgs_py.bvh import read_bvh
     from skeleton_ik.fk import forward_kinematics

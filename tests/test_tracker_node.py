@@ -12,8 +12,7 @@ import pytest
 import yaml
 
 from blob_tracker.blobs import Blob
-from blob_tracker.node import (
-    SKELETON_MODEL_TOPIC,
+from blob_tracker.messages import (
     cloud_to_points,
     diagnostics_message,
     diagnostics_values,
@@ -310,7 +309,7 @@ def test_node_in_another_process_tracks_a_short_bag(tmp_path, ros_domain_id):
                               lambda m: keypoints.setdefault(conv.stamp_to_ns(m.header.stamp),
                                                              keypoints_from_message(m)),
                               reliable)
-    probe.create_subscription(String, SKELETON_MODEL_TOPIC, lambda m: models.append(m.data),
+    probe.create_subscription(String, topics.SKELETON_MODEL_TOPIC, lambda m: models.append(m.data),
                               QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                                          durability=DurabilityPolicy.TRANSIENT_LOCAL))
     executor = SingleThreadedExecutor(context=context)
@@ -359,7 +358,7 @@ def test_node_in_another_process_tracks_a_short_bag(tmp_path, ros_domain_id):
     assert sorted(joints) == stamps, log
     assert all(len(v) == 1 for v in joints.values())
     assert sorted(keypoints) == stamps
-    assert models, 'no skeleton model on ' + SKELETON_MODEL_TOPIC
+    assert models, 'no skeleton model on ' + topics.SKELETON_MODEL_TOPIC
     model = model_from_dict(yaml.safe_load(models[-1]))
     errors = []
     for f, s in enumerate(stamps):
