@@ -214,11 +214,10 @@ def test_node_declares_typed_read_only_parameters(ros_domain_id):
     from rclpy.exceptions import InvalidParameterTypeException
     from rclpy.parameter import Parameter
 
-    from blob_tracker.node import _make_node_class
+    from blob_tracker.node import BlobTrackerNode as cls
 
     context = rclpy.Context()
     rclpy.init(context=context, domain_id=ros_domain_id)
-    cls = _make_node_class()
     try:
         node = cls(context=context, parameter_overrides=[
             Parameter('tracker.em_iterations', value=4), Parameter('marker_sigma', value=3.0)])
@@ -235,6 +234,41 @@ def test_node_declares_typed_read_only_parameters(ros_domain_id):
             cls(context=context, parameter_overrides=[Parameter('tracker.eta', value=1)])
         with pytest.raises(ValueError, match='e_step'):
             cls(context=context, parameter_overrides=[Parameter('tracker.e_step', value='x')])
+    finally:
+        rclpy.try_shutdown(context=context)
+
+
+@pytest.mark.ros
+def test_node_qos(ros_domain_id):
+    """Outputs reliable keep last ``queue_depth``, the model latched, the input reliable or,
+    with ``input_reliable: false``, best effort volatile (as the node built them by hand)."""
+    import rclpy
+    from rclpy.parameter import Parameter
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    from blob_tracker.node import BlobTrackerNode
+
+    def profile(depth, reliability, durability=DurabilityPolicy.VOLATILE):
+        return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth, reliability=reliability,
+                          durability=durability)
+
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=ros_domain_id)
+    try:
+        for input_reliable in (True, False):
+            node = BlobTrackerNode(context=context, parameter_overrides=[
+                Parameter('queue_depth', value=7),
+                Parameter('input_reliable', value=input_reliable)])
+            try:
+                reliable = profile(7, ReliabilityPolicy.RELIABLE)
+                for pub in (node.keypoints_pub, node.markers_pub, node.diag_pub, node.joint_pub):
+                    assert pub.qos_profile == reliable, pub.topic_name
+                assert node.model_pub.qos_profile == profile(
+                    1, ReliabilityPolicy.RELIABLE, DurabilityPolicy.TRANSIENT_LOCAL)
+                assert node.subscription.qos_profile == (
+                    reliable if input_reliable else profile(7, ReliabilityPolicy.BEST_EFFORT))
+            finally:
+                node.destroy_node()
     finally:
         rclpy.try_shutdown(context=context)
 

@@ -62,6 +62,15 @@ import sys
 import time
 import traceback
 
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.exceptions import ParameterException
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from sensor_msgs.msg import JointState, PointCloud2
+from std_msgs.msg import String
+from visualization_msgs.msg import MarkerArray
+
 from blob_tracker.messages import (
     cloud_to_points,
     diagnostics_message,
@@ -73,167 +82,164 @@ from blob_tracker.messages import (
 
 # Re-exported for blob_tracker.recorder until it imports blob_tracker.messages itself.
 from blob_tracker.messages import keypoints_from_message as keypoints_from_message
+from blob_tracker.params import (
+    NODE_NAME,
+    TRACKER_PREFIX,
+    TrackerNodeConfig,
+    tracker_param_meta,
+    tracker_params_from_values,
+)
+from blob_tracker.tracker import Tracker, TrackerParams
 from occ_msgs_py import topics
+from occ_msgs_py.conversions import stamp_to_ns
+from occ_msgs_py.node_util import (
+    LogThrottle,
+    declare_dataclass,
+    latched_qos,
+    read_dataclass,
+    reliable_qos,
+    sensor_qos,
+)
+from skeleton_ik.model import load_model
+
+#: Errors of a bad parameter or file at start-up: one line on stderr and exit code 2.
+STARTUP_ERRORS = (ValueError, OSError, ParameterException)
 
 
-# -- the node -------------------------------------------------------------------------------------
-def _make_node_class():
-    from rclpy.node import Node
-    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-    from sensor_msgs.msg import JointState, PointCloud2
-    from std_msgs.msg import String
+class BlobTrackerNode(Node):
+    """Occupancy points in, skeleton out (see the module docstring). ``kwargs`` go to
+    :class:`rclpy.node.Node` (``context``, ``parameter_overrides``, ...)."""
 
-    from blob_tracker.params import (
-        NODE_NAME,
-        TRACKER_PREFIX,
-        TrackerNodeConfig,
-        tracker_param_meta,
-        tracker_params_from_values,
-    )
-    from blob_tracker.tracker import Tracker, TrackerParams
-    from occ_msgs_py.conversions import stamp_to_ns
-    from occ_msgs_py.node_util import LogThrottle, declare_dataclass, read_dataclass
+    def __init__(self, **kwargs):
+        super().__init__(NODE_NAME, **kwargs)
+        self.config: TrackerNodeConfig = read_dataclass(self, TrackerNodeConfig)
+        values = declare_dataclass(self, TrackerParams, TRACKER_PREFIX,
+                                   tracker_param_meta(TrackerParams))
+        self.tracker_params: TrackerParams = tracker_params_from_values(values, TrackerParams)
+        cfg = self.config
+        self.tracker = self._make_tracker(cfg)
+        reliable = reliable_qos(cfg.queue_depth)
+        input_qos = reliable if cfg.input_reliable else sensor_qos(cfg.queue_depth)
+        self.keypoints_pub = self.create_publisher(PointCloud2, topics.KEYPOINTS_TOPIC, reliable)
+        self.markers_pub = (self.create_publisher(MarkerArray, topics.SKELETON_MARKERS_TOPIC,
+                                                  reliable) if cfg.publish_markers else None)
+        self.diag_pub = self.create_publisher(DiagnosticArray, topics.TRACKER_DIAGNOSTICS_TOPIC,
+                                              reliable)
+        self.joint_pub = self.create_publisher(JointState, topics.JOINT_STATES_TOPIC, reliable)
+        self.model_pub = self.create_publisher(String, topics.SKELETON_MODEL_TOPIC,
+                                               latched_qos())
+        self.subscription = self.create_subscription(PointCloud2, cfg.input_topic,
+                                                     self.on_points, input_qos)
+        self.throttle = LogThrottle(5.0)
+        self.counters = {'frames': 0, 'frames_lost': 0, 'reinitialisations': 0,
+                         'bad_inputs': 0}
+        self._markers_shown = False
+        self._published_model = None
+        self._last_state = None
+        self._publish_model()
+        self.get_logger().info(
+            f'tracking {cfg.input_topic} -> {topics.JOINT_STATES_TOPIC}, '
+            f'{topics.SKELETON_MARKERS_TOPIC}, {topics.KEYPOINTS_TOPIC}, '
+            f'{topics.TRACKER_DIAGNOSTICS_TOPIC}')
 
-    class BlobTrackerNode(Node):
-        """Occupancy points in, skeleton out (see the module docstring)."""
+    def _make_tracker(self, cfg: TrackerNodeConfig) -> Tracker:
+        """The tracker with ``model_file``'s model and, with ``pose_file``, its initial pose."""
+        model = load_model(cfg.model_file) if cfg.model_file else None
+        tracker = Tracker(self.tracker_params, model=model)
+        if cfg.pose_file:
+            tracker.load_initial(cfg.pose_file, cfg.blob_file or None)
+            self.get_logger().info(f'initial pose from {cfg.pose_file}'
+                                   + (f' and blobs from {cfg.blob_file}'
+                                      if cfg.blob_file else ''))
+        elif cfg.blob_file:
+            raise ValueError('parameter blob_file needs pose_file as well')
+        return tracker
 
-        def __init__(self, **kwargs):
-            from diagnostic_msgs.msg import DiagnosticArray
-            from visualization_msgs.msg import MarkerArray
+    def _current_model(self):
+        return getattr(self.tracker, 'model', None)
 
-            super().__init__(NODE_NAME, **kwargs)
-            self.config = read_dataclass(self, TrackerNodeConfig)
-            values = declare_dataclass(self, TrackerParams, TRACKER_PREFIX,
-                                       tracker_param_meta(TrackerParams))
-            self.tracker_params = tracker_params_from_values(values, TrackerParams)
+    def _publish_model(self):
+        model = self._current_model()
+        if model is None or model is self._published_model:
+            return
+        self.model_pub.publish(String(data=model_yaml(model)))
+        self._published_model = model
+
+    def on_points(self, msg: PointCloud2):
+        t0 = time.perf_counter()
+        stamp = msg.header.stamp
+        frame_id = msg.header.frame_id or self.config.frame_id
+        try:
+            points, weights = cloud_to_points(msg, self.config.min_probability)
+        except ValueError as exc:
+            self.counters['bad_inputs'] += 1
+            if self.throttle.ready('input'):
+                self.get_logger().error(f'{self.config.input_topic}: {exc} (frame skipped)')
+            self._publish_failure(stamp, frame_id, t0, f'bad input: {exc}')
+            return
+        try:
+            result = self.tracker.update(points, weights, stamp_to_ns(stamp))
+        except Exception as exc:  # a bug in the tracker: say it loudly, keep the node up
+            self.get_logger().error(f'Tracker.update raised on frame '
+                                    f'{stamp_to_ns(stamp) / 1e9:.3f} s:\n'
+                                    + traceback.format_exc())
+            self._publish_failure(stamp, frame_id, t0, repr(exc))
+            return
+        self._count(result, stamp)
+        self._publish_model()
+        self.keypoints_pub.publish(keypoints_message(
+            result.keypoints if result.pose is not None else None, stamp, frame_id))
+        if self.markers_pub is not None:
+            self._publish_markers(result, stamp, frame_id)
+        self.diag_pub.publish(diagnostics_message(result, stamp, self._counts(t0)))
+        self.joint_pub.publish(joint_state_message(result.pose, self._current_model(), stamp,
+                                                   frame_id))
+
+    def _publish_failure(self, stamp, frame_id: str, t0: float, error: str):
+        """A frame without a result: the error in diagnostics, then "no person" joint states."""
+        self.diag_pub.publish(diagnostics_message(None, stamp, self._counts(t0), error=error))
+        self.joint_pub.publish(joint_state_message(None, None, stamp, frame_id))
+
+    def _count(self, result, stamp):
+        """Update the counters and log a change of state."""
+        self.counters['frames'] += 1
+        if result.state != 'tracking':
+            self.counters['frames_lost'] += 1
+        if result.reinitialised:
+            self.counters['reinitialisations'] += 1
+        if result.state != self._last_state:
+            self.get_logger().info(f'state {self._last_state} -> {result.state} at '
+                                   f'{stamp_to_ns(stamp) / 1e9:.3f} s')
+            self._last_state = result.state
+
+    def _publish_markers(self, result, stamp, frame_id: str):
+        """Markers of a pose; a DELETEALL first on reinitialisation, or alone when the person
+        that was shown is lost; nothing while there is no one to show."""
+        has_pose = result.pose is not None
+        clear = bool(result.reinitialised) or (self._markers_shown and not has_pose)
+        if has_pose or clear:
             cfg = self.config
-            model = None
-            if cfg.model_file:
-                from skeleton_ik.model import load_model
+            self.markers_pub.publish(markers_message(
+                result, stamp, frame_id, clear, cfg.marker_sigma, cfg.bone_width,
+                cfg.joint_diameter))
+        self._markers_shown = has_pose
 
-                model = load_model(cfg.model_file)
-            self.tracker = Tracker(self.tracker_params, model=model)
-            if cfg.pose_file:
-                self.tracker.load_initial(cfg.pose_file, cfg.blob_file or None)
-                self.get_logger().info(f'initial pose from {cfg.pose_file}'
-                                       + (f' and blobs from {cfg.blob_file}'
-                                          if cfg.blob_file else ''))
-            elif cfg.blob_file:
-                raise ValueError('parameter blob_file needs pose_file as well')
-            reliable = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=cfg.queue_depth,
-                                  reliability=ReliabilityPolicy.RELIABLE)
-            latched = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
-                                 reliability=ReliabilityPolicy.RELIABLE,
-                                 durability=DurabilityPolicy.TRANSIENT_LOCAL)
-            in_qos = reliable if cfg.input_reliable else QoSProfile(
-                history=HistoryPolicy.KEEP_LAST, depth=cfg.queue_depth,
-                reliability=ReliabilityPolicy.BEST_EFFORT)
-            self.keypoints_pub = self.create_publisher(PointCloud2, topics.KEYPOINTS_TOPIC,
-                                                       reliable)
-            self.markers_pub = (self.create_publisher(MarkerArray, topics.SKELETON_MARKERS_TOPIC,
-                                                      reliable) if cfg.publish_markers else None)
-            self.diag_pub = self.create_publisher(DiagnosticArray,
-                                                  topics.TRACKER_DIAGNOSTICS_TOPIC, reliable)
-            self.joint_pub = self.create_publisher(JointState, topics.JOINT_STATES_TOPIC,
-                                                   reliable)
-            self.model_pub = self.create_publisher(String, topics.SKELETON_MODEL_TOPIC, latched)
-            self.subscription = self.create_subscription(PointCloud2, cfg.input_topic,
-                                                         self.on_points, in_qos)
-            self.throttle = LogThrottle(5.0)
-            self.counters = {'frames': 0, 'frames_lost': 0, 'reinitialisations': 0,
-                             'bad_inputs': 0}
-            self._markers_shown = False
-            self._published_model = None
-            self._last_state = None
-            self._publish_model()
-            self.get_logger().info(
-                f'tracking {cfg.input_topic} -> {topics.JOINT_STATES_TOPIC}, '
-                f'{topics.SKELETON_MARKERS_TOPIC}, {topics.KEYPOINTS_TOPIC}, '
-                f'{topics.TRACKER_DIAGNOSTICS_TOPIC}')
-
-        def _current_model(self):
-            return getattr(self.tracker, 'model', None)
-
-        def _publish_model(self):
-            model = self._current_model()
-            if model is None or model is self._published_model:
-                return
-            self.model_pub.publish(String(data=model_yaml(model)))
-            self._published_model = model
-
-        def on_points(self, msg):
-            t0 = time.perf_counter()
-            stamp = msg.header.stamp
-            frame_id = msg.header.frame_id or self.config.frame_id
-            try:
-                points, weights = cloud_to_points(msg, self.config.min_probability)
-            except ValueError as exc:
-                self.counters['bad_inputs'] += 1
-                if self.throttle.ready('input'):
-                    self.get_logger().error(f'{self.config.input_topic}: {exc} (frame skipped)')
-                self.diag_pub.publish(diagnostics_message(None, stamp, self._counts(t0),
-                                                          error=f'bad input: {exc}'))
-                self.joint_pub.publish(joint_state_message(None, None, stamp, frame_id))
-                return
-            try:
-                result = self.tracker.update(points, weights, stamp_to_ns(stamp))
-            except Exception as exc:  # a bug in the tracker: say it loudly, keep the node up
-                self.get_logger().error(f'Tracker.update raised on frame '
-                                        f'{stamp_to_ns(stamp) / 1e9:.3f} s:\n'
-                                        + traceback.format_exc())
-                self.diag_pub.publish(diagnostics_message(None, stamp, self._counts(t0),
-                                                          error=repr(exc)))
-                self.joint_pub.publish(joint_state_message(None, None, stamp, frame_id))
-                return
-            self.counters['frames'] += 1
-            if result.state != 'tracking':
-                self.counters['frames_lost'] += 1
-            if result.reinitialised:
-                self.counters['reinitialisations'] += 1
-            if result.state != self._last_state:
-                self.get_logger().info(f'state {self._last_state} -> {result.state} at '
-                                       f'{stamp_to_ns(stamp) / 1e9:.3f} s')
-                self._last_state = result.state
-            self._publish_model()
-            model = self._current_model()
-            self.keypoints_pub.publish(keypoints_message(
-                result.keypoints if result.pose is not None else None, stamp, frame_id))
-            if self.markers_pub is not None:
-                has_pose = result.pose is not None
-                clear = bool(result.reinitialised) or (self._markers_shown and not has_pose)
-                if has_pose or clear:
-                    cfg = self.config
-                    self.markers_pub.publish(markers_message(
-                        result, stamp, frame_id, clear, cfg.marker_sigma, cfg.bone_width,
-                        cfg.joint_diameter))
-                self._markers_shown = has_pose
-            self.diag_pub.publish(diagnostics_message(result, stamp, self._counts(t0)))
-            self.joint_pub.publish(joint_state_message(result.pose, model, stamp, frame_id))
-
-        def _counts(self, t0):
-            return {**self.counters, 'node_ms': (time.perf_counter() - t0) * 1e3}
-
-    return BlobTrackerNode
+    def _counts(self, t0: float) -> dict:
+        return {**self.counters, 'node_ms': (time.perf_counter() - t0) * 1e3}
 
 
 def main(args=None) -> int:
-    import rclpy
-    from rclpy.exceptions import ParameterException
-    from rclpy.executors import ExternalShutdownException
-
     rclpy.init(args=args)
     try:
-        node = _make_node_class()()
-    except KeyboardInterrupt:
+        node = BlobTrackerNode()
+    except BaseException as exc:  # nothing to spin: shut down, then say why
         rclpy.try_shutdown()
-        return 0
-    except (ValueError, OSError, ParameterException) as exc:
-        # bad parameters or files: one clear line, non-zero exit (a bug keeps its traceback)
-        print(f'blob-tracker: {exc}', file=sys.stderr)
-        rclpy.try_shutdown()
-        return 2
-    except BaseException:
-        rclpy.try_shutdown()
+        if isinstance(exc, KeyboardInterrupt):
+            return 0
+        if isinstance(exc, STARTUP_ERRORS):
+            # bad parameters or files: one clear line (a bug keeps its traceback)
+            print(f'blob-tracker: {exc}', file=sys.stderr)
+            return 2
         raise
     try:
         rclpy.spin(node)
