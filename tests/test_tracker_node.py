@@ -273,6 +273,17 @@ def test_node_qos(ros_domain_id):
         rclpy.try_shutdown(context=context)
 
 
+@pytest.mark.ros
+def test_bad_parameter_is_one_line_and_exit_2(ros_domain_id):
+    env = dict(os.environ, ROS_DOMAIN_ID=str(ros_domain_id))
+    run = subprocess.run([str(VENV_BIN / 'blob-tracker'), '--ros-args', '-p', 'blob_file:=b.npz'],
+                         env=env, capture_output=True, text=True, timeout=60)
+    assert run.returncode == 2, run.stderr
+    assert run.stderr.strip().splitlines()[-1] == (
+        'blob-tracker: parameter blob_file needs pose_file as well')
+    assert 'Traceback' not in run.stderr
+
+
 # -- end to end: bag -> player process -> node process -> this test's subscriber --------------
 FRAMES = 10
 VOXEL_M = 0.03
