@@ -12,8 +12,7 @@ import pytest
 import yaml
 
 from blob_tracker.blobs import Blob
-from blob_tracker.node import (
-    SKELETON_MODEL_TOPIC,
+from blob_tracker.messages import (
     cloud_to_points,
     diagnostics_message,
     diagnostics_values,
@@ -215,11 +214,10 @@ def test_node_declares_typed_read_only_parameters(ros_domain_id):
     from rclpy.exceptions import InvalidParameterTypeException
     from rclpy.parameter import Parameter
 
-    from blob_tracker.node import _make_node_class
+    from blob_tracker.node import BlobTrackerNode as cls
 
     context = rclpy.Context()
     rclpy.init(context=context, domain_id=ros_domain_id)
-    cls = _make_node_class()
     try:
         node = cls(context=context, parameter_overrides=[
             Parameter('tracker.em_iterations', value=4), Parameter('marker_sigma', value=3.0)])
@@ -238,6 +236,52 @@ def test_node_declares_typed_read_only_parameters(ros_domain_id):
             cls(context=context, parameter_overrides=[Parameter('tracker.e_step', value='x')])
     finally:
         rclpy.try_shutdown(context=context)
+
+
+@pytest.mark.ros
+def test_node_qos(ros_domain_id):
+    """Outputs reliable keep last ``queue_depth``, the model latched, the input reliable or,
+    with ``input_reliable: false``, best effort volatile (as the node built them by hand)."""
+    import rclpy
+    from rclpy.parameter import Parameter
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    from blob_tracker.node import BlobTrackerNode
+
+    def profile(depth, reliability, durability=DurabilityPolicy.VOLATILE):
+        return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth, reliability=reliability,
+                          durability=durability)
+
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=ros_domain_id)
+    try:
+        for input_reliable in (True, False):
+            node = BlobTrackerNode(context=context, parameter_overrides=[
+                Parameter('queue_depth', value=7),
+                Parameter('input_reliable', value=input_reliable)])
+            try:
+                reliable = profile(7, ReliabilityPolicy.RELIABLE)
+                for pub in (node.keypoints_pub, node.markers_pub, node.diag_pub, node.joint_pub):
+                    assert pub.qos_profile == reliable, pub.topic_name
+                assert node.model_pub.qos_profile == profile(
+                    1, ReliabilityPolicy.RELIABLE, DurabilityPolicy.TRANSIENT_LOCAL)
+                assert node.subscription.qos_profile == (
+                    reliable if input_reliable else profile(7, ReliabilityPolicy.BEST_EFFORT))
+            finally:
+                node.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=context)
+
+
+@pytest.mark.ros
+def test_bad_parameter_is_one_line_and_exit_2(ros_domain_id):
+    env = dict(os.environ, ROS_DOMAIN_ID=str(ros_domain_id))
+    run = subprocess.run([str(VENV_BIN / 'blob-tracker'), '--ros-args', '-p', 'blob_file:=b.npz'],
+                         env=env, capture_output=True, text=True, timeout=60)
+    assert run.returncode == 2, run.stderr
+    assert run.stderr.strip().splitlines()[-1] == (
+        'blob-tracker: parameter blob_file needs pose_file as well')
+    assert 'Traceback' not in run.stderr
 
 
 # -- end to end: bag -> player process -> node process -> this test's subscriber --------------
@@ -310,7 +354,7 @@ def test_node_in_another_process_tracks_a_short_bag(tmp_path, ros_domain_id):
                               lambda m: keypoints.setdefault(conv.stamp_to_ns(m.header.stamp),
                                                              keypoints_from_message(m)),
                               reliable)
-    probe.create_subscription(String, SKELETON_MODEL_TOPIC, lambda m: models.append(m.data),
+    probe.create_subscription(String, topics.SKELETON_MODEL_TOPIC, lambda m: models.append(m.data),
                               QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                                          durability=DurabilityPolicy.TRANSIENT_LOCAL))
     executor = SingleThreadedExecutor(context=context)
@@ -359,7 +403,7 @@ def test_node_in_another_process_tracks_a_short_bag(tmp_path, ros_domain_id):
     assert sorted(joints) == stamps, log
     assert all(len(v) == 1 for v in joints.values())
     assert sorted(keypoints) == stamps
-    assert models, 'no skeleton model on ' + SKELETON_MODEL_TOPIC
+    assert models, 'no skeleton model on ' + topics.SKELETON_MODEL_TOPIC
     model = model_from_dict(yaml.safe_load(models[-1]))
     errors = []
     for f, s in enumerate(stamps):
