@@ -79,9 +79,6 @@ from blob_tracker.messages import (
     markers_message,
     model_yaml,
 )
-
-# Re-exported for blob_tracker.recorder until it imports blob_tracker.messages itself.
-from blob_tracker.messages import keypoints_from_message as keypoints_from_message
 from blob_tracker.params import (
     NODE_NAME,
     TRACKER_PREFIX,

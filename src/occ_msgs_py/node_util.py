@@ -191,6 +191,15 @@ def reliable_qos(depth: int = 10):
                       durability=DurabilityPolicy.VOLATILE)
 
 
+def lossless_qos():
+    """Reliable, volatile, keep all: every sample is kept until acknowledged, so a slow
+    subscriber slows the publisher down instead of losing messages (offline replay)."""
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    return QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.VOLATILE)
+
+
 # -- logging and waiting --------------------------------------------------------------------------
 class LogThrottle:
     """Per-key throttle: :meth:`ready` is true at most once per ``period_s`` for each key (a

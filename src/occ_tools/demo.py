@@ -27,6 +27,7 @@ import time
 from pathlib import Path
 
 from occ_msgs_py import topics
+from occ_msgs_py.node_util import reliable_qos
 
 BIN = Path(sys.executable).parent
 
@@ -70,7 +71,6 @@ def probe_playback(bag_dir: Path, cameras: int, timeout: float = 120.0) -> dict[
     """
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
-    from rclpy.qos import QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import Image
 
     names = [topics.image_topic(k) for k in range(cameras)]
@@ -79,7 +79,7 @@ def probe_playback(bag_dir: Path, cameras: int, timeout: float = 120.0) -> dict[
     context = rclpy.Context()
     rclpy.init(context=context)
     node = rclpy.create_node('occ_demo_probe', context=context)
-    qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+    qos = reliable_qos(100)
     for name in names:
         node.create_subscription(Image, name,
                                  lambda _m, name=name: counts.__setitem__(name, counts[name] + 1),

@@ -36,9 +36,18 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
+import rclpy
+from rclpy.duration import Duration
+from rclpy.executors import ExternalShutdownException
+from rclpy.qos import ReliabilityPolicy
+from rclpy.utilities import remove_ros_args
+from rosgraph_msgs.msg import Clock
 
 from occ_msgs_py import topics
+from occ_msgs_py.conversions import model_to_camera_info, ns_to_stamp, numpy_to_image, stamp_to_ns
+from occ_msgs_py.node_util import latched_qos, lossless_qos, reliable_qos, sensor_qos
 from occ_tools.bagio import AtomicBagWriter, BagExistsError, bag_info, message_class, read_raw
+from occ_tools.seq4d import open_sequence
 
 START_NS = 1_000_000_000
 _CAM_TOPIC = re.compile(r'^/cam(\d+)/')
@@ -68,9 +77,6 @@ class Progress:
 def convert(seq_dir, bag_dir, force: bool = False, silhouettes: str = 'auto',
             fps: float | None = None, quiet: bool = False) -> dict:
     """Convert a sequence to a bag; returns a summary (frames, cameras, bytes, seconds)."""
-    from occ_msgs_py.conversions import model_to_camera_info, numpy_to_image
-    from occ_tools.seq4d import open_sequence
-
     seq = open_sequence(seq_dir)
     rate = fps or seq.fps or 25.0
     if rate <= 0:
@@ -98,7 +104,7 @@ def convert(seq_dir, bag_dir, force: bool = False, silhouettes: str = 'auto',
             if with_silh:
                 bag.add_topic(topics.silhouette_topic(c), 'sensor_msgs/msg/Image')
         for c, info in enumerate(infos):
-            info.header.stamp = _stamp(START_NS - period_ns // 2)
+            info.header.stamp = ns_to_stamp(START_NS - period_ns // 2)
             bag.write(topics.camera_info_topic(c), info, START_NS - period_ns // 2)
         # Image decoding (cv2 releases the GIL) runs in threads one frame set ahead, while this
         # thread serialises and compresses: decoding and zstd each take about half the time.
@@ -119,7 +125,7 @@ def convert(seq_dir, bag_dir, force: bool = False, silhouettes: str = 'auto',
             for i, (pixels, silhs) in enumerate(_prefetch(pool, load_frame, range(n_frames))):
                 stamp = START_NS + (n_bg + 1 + i) * period_ns
                 for c in range(n_cams):
-                    infos[c].header.stamp = _stamp(stamp)
+                    infos[c].header.stamp = ns_to_stamp(stamp)
                     bag.write(topics.camera_info_topic(c), infos[c], stamp)
                     img = numpy_to_image(pixels[c], 'rgb8', stamp, topics.optical_frame(c))
                     bag.write(topics.image_topic(c), img, stamp)
@@ -149,12 +155,6 @@ def _prefetch(pool, load, indices, ahead: int = 2):
         yield result
 
 
-def _stamp(ns):
-    from occ_msgs_py.conversions import ns_to_stamp
-
-    return ns_to_stamp(ns)
-
-
 # -- info -----------------------------------------------------------------------------------------
 def format_info(bag_dir) -> str:
     info = bag_info(bag_dir)
@@ -178,149 +178,169 @@ def format_info(bag_dir) -> str:
 
 
 # -- play -----------------------------------------------------------------------------------------
-def play(bag_dir, rate: float = 1.0, fast: bool = False, loop: bool = False,
-         wait_subscribers: float = 0.0, reliable: bool = False, args=None,
-         pace_topic: str | None = None, pace_type: str = 'sensor_msgs/msg/JointState',
-         pace_timeout: float = 10.0, pace_window: int = 1, stats: dict | None = None,
-         log=print) -> int:
-    """Publish a bag onto ROS topics (see module docstring). Returns messages published.
+class Player:
+    """Publishes a bag's messages on their topics, with ``/clock``, from an rclpy node.
+
+    Publishers: camera_info latched (reliable, transient local); images best effort
+    (``sensor_qos``) or, with ``reliable``, reliable keep-all (a slow subscriber slows the player
+    down instead of losing frames); everything else reliable, depth 10.
 
     With ``pace_topic``, playback is as fast as the pipeline: after each capture frame set (the
     messages sharing the stamp of a ``/camN/image_raw`` message) it waits until a message with a
     header stamp at or after that stamp arrives on ``pace_topic`` (type ``pace_type``), or
     ``pace_timeout`` seconds pass. ``pace_window`` frames may be in flight at once (1: strictly
     one after the other; 2 lets the player read and send the next frame set while the pipeline
-    works on the current one). ``stats`` (a dict) receives ``frames``, ``paced`` and
-    ``timed_out``.
+    works on the current one). :attr:`stats` counts ``frames``, ``paced`` and ``timed_out``.
     """
-    import rclpy
-    from rclpy.executors import ExternalShutdownException
-    from rclpy.qos import (
-        DurabilityPolicy,
-        HistoryPolicy,
-        QoSProfile,
-        ReliabilityPolicy,
-        qos_profile_sensor_data,
-    )
-    from rosgraph_msgs.msg import Clock
 
+    def __init__(self, node, bag_dir, rate: float = 1.0, fast: bool = False,
+                 reliable: bool = False, pace_topic: str | None = None,
+                 pace_type: str = 'sensor_msgs/msg/JointState', pace_timeout: float = 10.0,
+                 pace_window: int = 1, log=print):
+        if not fast and not rate > 0:
+            raise ValueError(f'--rate must be > 0, got {rate}')
+        if pace_window < 1:
+            raise ValueError(f'--pace-window must be >= 1, got {pace_window}')
+        self.node = node
+        self.bag_dir = bag_dir
+        self.info = bag_info(bag_dir)
+        self.rate = rate
+        self.fast = fast or bool(pace_topic)
+        self.pace_topic = pace_topic
+        self.pace_timeout = pace_timeout
+        self.pace_window = pace_window
+        self.log = log
+        self.published = 0
+        self.stats = {'frames': 0, 'paced': 0, 'timed_out': 0}
+        self._latest_output_ns = -1
+        images = lossless_qos() if reliable else sensor_qos()
+        self.pubs = {}
+        for t in self.info.topics:
+            qos = latched_qos() if t.msgtype == 'sensor_msgs/msg/CameraInfo' else (
+                images if t.msgtype == 'sensor_msgs/msg/Image' else reliable_qos())
+            self.pubs[t.name] = node.create_publisher(message_class(t.msgtype), t.name, qos)
+        self.clock_pub = node.create_publisher(Clock, topics.CLOCK_TOPIC, reliable_qos())
+        if pace_topic:
+            node.create_subscription(message_class(pace_type), pace_topic, self._on_output,
+                                     reliable_qos(50))
+
+    def _on_output(self, msg) -> None:
+        self._latest_output_ns = max(self._latest_output_ns, stamp_to_ns(msg.header.stamp))
+
+    def frame_publishers(self) -> list:
+        """The publishers of the frames: the images, or in a bag without images (occupancy
+        clouds, the tracker's input) the clouds."""
+        info = self.info
+        return [self.pubs[t.name] for t in info.topics if t.msgtype == 'sensor_msgs/msg/Image'] \
+            or [self.pubs[t.name] for t in info.topics
+                if t.msgtype == 'sensor_msgs/msg/PointCloud2']
+
+    def wait_for_subscribers(self, timeout_s: float) -> None:
+        """Wait up to ``timeout_s`` for a subscriber on every frame topic (and, when pacing, for
+        the pace topic's publisher: the pipeline's first answer is lost until it has matched)."""
+        deadline = time.monotonic() + timeout_s
+        frame_pubs = self.frame_publishers()
+        while time.monotonic() < deadline and not all(
+                p.get_subscription_count() > 0 for p in frame_pubs):
+            time.sleep(0.05)
+        missing = [p.topic_name for p in frame_pubs if p.get_subscription_count() == 0]
+        if missing:
+            self.log(f'occ-replay: no subscriber after {timeout_s} s on {", ".join(missing)}; '
+                     'playing anyway')
+        while self.pace_topic and time.monotonic() < deadline \
+                and self.node.count_publishers(self.pace_topic) == 0:
+            rclpy.spin_once(self.node, timeout_sec=0.05)
+        # Matching is seen on our side first; give the other side a moment to match too.
+        time.sleep(0.3)
+
+    def _wait_for_output(self, frame_ns: int) -> None:
+        self.stats['frames'] += 1
+        deadline = time.monotonic() + self.pace_timeout
+        while self._latest_output_ns < frame_ns and time.monotonic() < deadline and rclpy.ok():
+            rclpy.spin_once(self.node, timeout_sec=0.01)
+        if self._latest_output_ns >= frame_ns:
+            self.stats['paced'] += 1
+        else:
+            self.stats['timed_out'] += 1
+            self.log(f'occ-replay: no {self.pace_topic} for frame {frame_ns / 1e9:.3f} s after '
+                     f'{self.pace_timeout} s; going on')
+
+    def play_once(self) -> bool:
+        """One pass through the bag; False when ROS shut down during it."""
+        wall0 = time.monotonic()
+        bag0 = None
+        last_clock = None
+        current_frame = None
+        in_flight = deque()  # frame stamps sent whose output has not been waited for
+        for topic, _msgtype, t_ns, data in read_raw(self.bag_dir):
+            if not rclpy.ok():
+                return False
+            if current_frame is not None and t_ns != current_frame:
+                in_flight.append(current_frame)
+                current_frame = None
+                while len(in_flight) >= self.pace_window:
+                    self._wait_for_output(in_flight.popleft())
+            if bag0 is None:
+                bag0 = t_ns
+            if not self.fast:
+                delay = wall0 + (t_ns - bag0) / 1e9 / self.rate - time.monotonic()
+                if delay > 0:
+                    time.sleep(delay)
+            if t_ns != last_clock:
+                self.clock_pub.publish(Clock(clock=ns_to_stamp(t_ns)))
+                last_clock = t_ns
+            self.pubs[topic].publish(data)
+            self.published += 1
+            if self.pace_topic and topic.endswith('/image_raw') and '/background/' not in topic:
+                current_frame = t_ns
+        if current_frame is not None:
+            in_flight.append(current_frame)
+        while in_flight:
+            self._wait_for_output(in_flight.popleft())
+        return True
+
+    def flush(self, timeout_s: float = 10.0) -> None:
+        """Reliable samples still in flight are lost if the writer goes away: wait until every
+        subscriber acknowledged them (bounded), then give best-effort ones a moment too."""
+        for pub in self.pubs.values():
+            if pub.qos_profile.reliability == ReliabilityPolicy.RELIABLE:
+                pub.wait_for_all_acked(Duration(seconds=timeout_s))
+        time.sleep(0.2)
+
+
+def play(bag_dir, rate: float = 1.0, fast: bool = False, loop: bool = False,
+         wait_subscribers: float = 0.0, reliable: bool = False, args=None,
+         pace_topic: str | None = None, pace_type: str = 'sensor_msgs/msg/JointState',
+         pace_timeout: float = 10.0, pace_window: int = 1, stats: dict | None = None,
+         log=print) -> int:
+    """Publish a bag onto ROS topics (a :class:`Player` in a node of its own); returns the
+    number of messages published. ``stats`` (a dict) receives the player's pacing counts."""
     if not fast and not rate > 0:
         raise ValueError(f'--rate must be > 0, got {rate}')
     if pace_window < 1:
         raise ValueError(f'--pace-window must be >= 1, got {pace_window}')
-    info = bag_info(bag_dir)
+    bag_info(bag_dir)           # a missing or malformed bag is an error before ROS starts
     rclpy.init(args=args)
     node = rclpy.create_node('occ_replay')
-    published = 0
+    player = None
     try:
-        latched = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
-                             reliability=ReliabilityPolicy.RELIABLE,
-                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
-        # --reliable: keep every sample until acknowledged, so a slow subscriber slows the
-        # player down (back-pressure) instead of losing frames.
-        images = QoSProfile(history=HistoryPolicy.KEEP_ALL,
-                            reliability=ReliabilityPolicy.RELIABLE) if reliable \
-            else qos_profile_sensor_data
-        pubs = {}
-        for t in info.topics:
-            qos = latched if t.msgtype == 'sensor_msgs/msg/CameraInfo' else (
-                images if t.msgtype == 'sensor_msgs/msg/Image' else 10)
-            pubs[t.name] = node.create_publisher(message_class(t.msgtype), t.name, qos)
-        clock_pub = node.create_publisher(Clock, topics.CLOCK_TOPIC, 10)
-        stats = {} if stats is None else stats
-        stats.update(frames=0, paced=0, timed_out=0)
-        latest_output = [-1]
-        if pace_topic:
-            fast = True
-
-            def on_output(msg):
-                latest_output[0] = max(latest_output[0], stamp_to_ns(msg.header.stamp))
-
-            node.create_subscription(message_class(pace_type), pace_topic, on_output,
-                                     QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE))
+        player = Player(node, bag_dir, rate=rate, fast=fast, reliable=reliable,
+                        pace_topic=pace_topic, pace_type=pace_type, pace_timeout=pace_timeout,
+                        pace_window=pace_window, log=log)
         if wait_subscribers > 0:
-            deadline = time.monotonic() + wait_subscribers
-            # the frames are the images; a bag without images (occupancy clouds, the tracker's
-            # input) has its clouds waited for instead
-            frame_pubs = [pubs[t.name] for t in info.topics
-                          if t.msgtype == 'sensor_msgs/msg/Image'] or [
-                pubs[t.name] for t in info.topics if t.msgtype == 'sensor_msgs/msg/PointCloud2']
-            while time.monotonic() < deadline and not all(
-                    p.get_subscription_count() > 0 for p in frame_pubs):
-                time.sleep(0.05)
-            missing = [p.topic_name for p in frame_pubs if p.get_subscription_count() == 0]
-            if missing:
-                log(f'occ-replay: no subscriber after {wait_subscribers} s on '
-                    f'{", ".join(missing)}; playing anyway')
-            # The pipeline's first answer is lost if our pace subscription has not matched its
-            # publisher yet: wait for that too.
-            while pace_topic and time.monotonic() < deadline \
-                    and node.count_publishers(pace_topic) == 0:
-                rclpy.spin_once(node, timeout_sec=0.05)
-            # Matching is seen on our side first; give the other side a moment to match too.
-            time.sleep(0.3)
-        from occ_msgs_py.conversions import ns_to_stamp, stamp_to_ns
-
-        def wait_for_output(frame_ns):
-            stats['frames'] += 1
-            deadline = time.monotonic() + pace_timeout
-            while latest_output[0] < frame_ns and time.monotonic() < deadline and rclpy.ok():
-                rclpy.spin_once(node, timeout_sec=0.01)
-            if latest_output[0] >= frame_ns:
-                stats['paced'] += 1
-            else:
-                stats['timed_out'] += 1
-                log(f'occ-replay: no {pace_topic} for frame {frame_ns / 1e9:.3f} s after '
-                    f'{pace_timeout} s; going on')
-
-        while True:
-            wall0 = time.monotonic()
-            bag0 = None
-            last_clock = None
-            current_frame = None
-            in_flight = deque()  # frame stamps sent whose output has not been waited for
-            for topic, _msgtype, t_ns, data in read_raw(bag_dir):
-                if not rclpy.ok():
-                    return published
-                if current_frame is not None and t_ns != current_frame:
-                    in_flight.append(current_frame)
-                    current_frame = None
-                    while len(in_flight) >= pace_window:
-                        wait_for_output(in_flight.popleft())
-                if bag0 is None:
-                    bag0 = t_ns
-                if not fast:
-                    due = wall0 + (t_ns - bag0) / 1e9 / rate
-                    delay = due - time.monotonic()
-                    if delay > 0:
-                        time.sleep(delay)
-                if t_ns != last_clock:
-                    clock_pub.publish(Clock(clock=ns_to_stamp(t_ns)))
-                    last_clock = t_ns
-                pubs[topic].publish(data)
-                published += 1
-                if pace_topic and topic.endswith('/image_raw') and '/background/' not in topic:
-                    current_frame = t_ns
-            if current_frame is not None:
-                in_flight.append(current_frame)
-            while in_flight:
-                wait_for_output(in_flight.popleft())
-            if not loop:
-                break
-        # Reliable samples still in flight are lost if the writer goes away: wait until every
-        # subscriber acknowledged them (bounded), then give best-effort ones a moment too.
-        from rclpy.duration import Duration
-
-        for pub in pubs.values():
-            if pub.qos_profile.reliability == ReliabilityPolicy.RELIABLE:
-                pub.wait_for_all_acked(Duration(seconds=10))
-        time.sleep(0.2)
+            player.wait_for_subscribers(wait_subscribers)
+        while player.play_once() and loop:
+            pass
+        if rclpy.ok():
+            player.flush()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        if stats is not None and player is not None:
+            stats.update(player.stats)
         node.destroy_node()
         rclpy.try_shutdown()
-    return published
+    return player.published if player is not None else 0
 
 
 # -- command line ---------------------------------------------------------------------------------
@@ -361,8 +381,6 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
-    from rclpy.utilities import remove_ros_args
-
     argv = sys.argv if argv is None else ['occ-replay', *argv]
     args = build_parser().parse_args(remove_ros_args(argv)[1:])
     try:

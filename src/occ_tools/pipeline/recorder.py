@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import time
 
+from blob_tracker.messages import keypoints_from_message
 from occ_msgs_py import topics
 from occ_msgs_py.conversions import stamp_to_ns
 from occ_msgs_py.node_util import latched_qos, reliable_qos, sensor_qos
@@ -133,8 +134,6 @@ class OutputRecorder:
         elif topic == topics.SKELETON_MODEL_TOPIC:
             self.model_yaml = msg.data
         elif topic == topics.KEYPOINTS_TOPIC:
-            from blob_tracker.node import keypoints_from_message
-
             self.keypoints[stamp] = keypoints_from_message(msg)
         elif topic == topics.TRACKER_DIAGNOSTICS_TOPIC:
             self.tracker_diag[stamp] = _diag_values(msg)
