@@ -105,13 +105,6 @@ class GridSpec:
         idx[~inside] = -1
         return idx
 
-    def check_grid(self, grid, name: str = 'grid') -> np.ndarray:
-        """Raise ValueError unless ``grid`` has this spec's shape; return it as an array."""
-        a = np.asarray(grid)
-        if a.shape != self.shape:
-            raise ValueError(f'{name} must have shape {self.shape} (nx, ny, nz), got {a.shape}')
-        return a
-
     def to_dict(self) -> dict:
         """Plain types (for YAML/JSON)."""
         return {'min_xyz': self.min_xyz.tolist(), 'max_xyz': self.max_xyz.tolist(),

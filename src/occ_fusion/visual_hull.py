@@ -133,8 +133,3 @@ class VisualHull:
                 raise ValueError(f'camera {i}: no background model; call set_background() first')
             masks.append(threshold_silhouette(image, bg, self.threshold))
         return self.carve(masks)
-
-
-def carve_silhouettes(cameras: list[CameraModel], grid: GridSpec, silhouettes) -> np.ndarray:
-    """One-off visual hull from given silhouettes (e.g. the true ones: the ideal visual hull)."""
-    return VisualHull(cameras, grid).carve(silhouettes)

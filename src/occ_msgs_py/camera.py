@@ -371,25 +371,3 @@ def read_opencv_xml(path: os.PathLike | str, width: int, height: int, name: str 
                            dist=dist, name=name or path.parent.name)
     except CalibrationError as exc:
         raise CalibrationError(f'{path}: {exc}') from None
-
-
-def read_image_size(path: os.PathLike | str) -> tuple[int, int]:
-    """``(width, height)`` of an image or the first frame of a video, for calibration readers."""
-    import cv2
-
-    path = Path(path)
-    if path.suffix.lower() in ('.avi', '.mp4', '.mkv', '.mov'):
-        cap = cv2.VideoCapture(str(path))
-        try:
-            w = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH))
-            h = int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
-        finally:
-            cap.release()
-    else:
-        img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-        if img is None:
-            raise ValueError(f'{path}: cannot read image')
-        h, w = img.shape[:2]
-    if w <= 0 or h <= 0:
-        raise ValueError(f'{path}: cannot read image size')
-    return w, h
