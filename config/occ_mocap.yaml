@@ -35,7 +35,7 @@ occ_fusion:
     publish_threshold: 0.5         # /occupancy/points holds the voxels above this
     publish_grid: true             # /occupancy/grid: every voxel, 4 bytes each
     fusion:                        # sensor model, eqs. 1-8 (occ_fusion.fusion.FusionParams)
-      # Defaults chosen by the sweep in occ_fusion/tune.py (4-8 cameras, clean and hard).
+      # Defaults chosen by the sweep of python -m occ_tools.tune (4-8 cameras, clean and hard).
       P_D: 0.995                   # detection probability (eq. 5)
       P_FA: 0.5                    # false-alarm probability (eq. 6)
       p_S: 0.99                    # p(S=1): a window pixel samples the voxel (eqs. 3-4)
