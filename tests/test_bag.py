@@ -86,6 +86,29 @@ def test_refuses_overwrite_and_interrupted_write_leaves_nothing(tmp_path):
     assert len(bag_info(bag).topics) == 4
 
 
+def test_info_reads_a_single_mcap_file(tmp_path):
+    from occ_tools.bagio import McapWriter
+    from occ_tools.replay import main
+
+    path = tmp_path / 'output.mcap'
+    with McapWriter(path) as mcap:
+        for i in range(3):
+            stamp = 2_000_000_000 + i * 40_000_000
+            mcap.write(topics.image_topic(0),
+                       conv.numpy_to_image(np.zeros((4, 6, 3), np.uint8), 'rgb8', stamp), stamp)
+    info = bag_info(path)
+    assert info.message_count == 3 and info.storage.startswith('mcap')
+    assert [(t.name, t.msgtype, t.count) for t in info.topics] == [
+        (topics.image_topic(0), 'sensor_msgs/msg/Image', 3)]
+    assert (info.start_ns, info.end_ns) == (2_000_000_000, 2_080_000_000)
+    assert main(['info', str(path)]) == 0
+    # a truncated file is one clear error
+    (tmp_path / 'cut.mcap').write_bytes(path.read_bytes()[:200])
+    with pytest.raises(ValueError, match='cut.mcap'):
+        bag_info(tmp_path / 'cut.mcap')
+    assert main(['info', str(tmp_path / 'cut.mcap')]) == 2
+
+
 def test_info_errors(tmp_path):
     with pytest.raises(FileNotFoundError, match='no such bag'):
         bag_info(tmp_path / 'missing')

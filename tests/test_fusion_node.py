@@ -411,3 +411,47 @@ def test_node_end_to_end_on_a_short_bag(tmp_path, context, scene, ros_domain_id)
             proc.kill()
             proc.communicate()
         h.close()
+
+
+@pytest.mark.ros
+def test_a_node_started_after_the_player_still_gets_calibration_and_every_background_frame(
+        tmp_path, context, scene, ros_domain_id):
+    """Start order does not matter: camera_info and the background frames are latched by the
+    player (transient local, a history of every background frame), so a fusion node that starts
+    once they have gone out learns its backgrounds from all of them and fuses what follows."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from sensor_msgs.msg import Image
+
+    from occ_msgs_py import topics
+    from occ_msgs_py.node_util import sensor_qos, wait_for
+
+    bag = tmp_path / 'toy'
+    stamps = write_toy_bag(bag, *scene, frames=40, background=3)
+    env = dict(os.environ, ROS_DOMAIN_ID=str(ros_domain_id))
+    proc = subprocess.Popen(
+        [str(VENV_BIN / 'occ-replay'), 'play', str(bag), '--wait-subscribers', '0'],
+        env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    h = None
+    try:
+        # a probe sees the capture frames start: every background frame has gone out by then
+        probe = rclpy.create_node('probe', context=context)
+        seen = []
+        probe.create_subscription(Image, topics.image_topic(0), seen.append, sensor_qos())
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(probe)
+        assert wait_for(lambda: seen, 20.0, executor), 'the player published no capture frame'
+        executor.shutdown()
+        probe.destroy_node()
+        h = Harness(context, scene)
+        h.wait(lambda: h.node.ready, timeout=15, what='the late node to be ready')
+        assert [h.node._backgrounds[i].num_frames for i in range(3)] == [3, 3, 3]
+        h.wait(lambda: h.grids, timeout=15, what='a grid from the frames after the start')
+        assert set(h.stamps(h.grids)) <= set(stamps)
+        assert h.stamps(h.grids)[0] > stamps[0]
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        proc.communicate()
+        if h is not None:
+            h.close()

@@ -233,11 +233,13 @@ class FusionNode(Node):
                                          lambda msg, i=i: self._on_camera_info(i, msg),
                                          latched_qos())
             if self._learn_background:
-                # Best effort matches every publisher but loses frames in a burst (a bag played
-                # fast); the reliable twin gets them all from a reliable publisher and keeps
-                # quiet about best-effort ones. Duplicates are told apart by stamp.
+                # Best effort (reliable with reliable_images) matches every publisher but loses
+                # frames in a burst (a bag played fast); the latched twin (reliable, transient
+                # local) gets them all from a latched publisher such as occ-replay's, even those
+                # published before this node started, and keeps quiet about the others.
+                # Duplicates are told apart by stamp.
                 depth = max(5, cfg.background_frames)
-                qos_list = [reliable_qos] if cfg.reliable_images else [sensor_qos, reliable_qos]
+                qos_list = [reliable_qos if cfg.reliable_images else sensor_qos, latched_qos]
                 for qos in qos_list:
                     self._bg_subs[i].append(self.create_subscription(
                         Image, cam.background, lambda msg, i=i: self._on_background(i, msg),

@@ -88,6 +88,11 @@ def background_topic(index: int) -> str:
     return camera_namespace(index) + '/background/image_raw'
 
 
+def is_background_topic(name: str) -> bool:
+    """Whether ``name`` is a camera's background topic (``.../background/image_raw``)."""
+    return name.endswith('/background/image_raw')
+
+
 def silhouette_topic(index: int) -> str:
     """``/camN/silhouette`` (mono8, 255 = foreground) for data that ships silhouettes."""
     return camera_namespace(index) + '/silhouette'

@@ -288,7 +288,8 @@ class BagInfo:
 def _check_bag_dir(bag_dir) -> Path:
     bag_dir = Path(bag_dir)
     if not bag_dir.is_dir():
-        raise FileNotFoundError(f'{bag_dir}: no such bag directory')
+        raise FileNotFoundError(f'{bag_dir}: no such bag directory'
+                                + (' (info reads .mcap files too)' if bag_dir.is_file() else ''))
     if not (bag_dir / 'metadata.yaml').is_file():
         raise ValueError(f'{bag_dir}: not a rosbag2 directory (no metadata.yaml)')
     return bag_dir
@@ -301,7 +302,36 @@ def _storage_identifier(bag_dir: Path) -> str:
     return str(meta.get('rosbag2_bagfile_information', {}).get('storage_identifier', ''))
 
 
+def mcap_file_info(path) -> BagInfo:
+    """:class:`BagInfo` of one ``.mcap`` file (no bag directory around it), from its summary;
+    ``ValueError`` naming the file when it has none (a truncated file)."""
+    from mcap.exceptions import McapError
+    from mcap.reader import make_reader
+
+    path = Path(path)
+    try:
+        with open(path, 'rb') as f:
+            summary = make_reader(f).get_summary()
+    except (McapError, OSError, ValueError) as exc:
+        raise ValueError(f'{path}: not a readable MCAP file ({exc})') from None
+    if summary is None or summary.statistics is None:
+        raise ValueError(f'{path}: the MCAP file has no summary (an interrupted write?)')
+    stats = summary.statistics
+    schemas = summary.schemas
+    counts = stats.channel_message_counts
+    topics = tuple(sorted(
+        (TopicInfo(ch.topic, schemas[ch.schema_id].name if ch.schema_id in schemas else '',
+                   int(counts.get(cid, 0))) for cid, ch in summary.channels.items()),
+        key=lambda t: t.name))
+    return BagInfo(path=path, topics=topics, start_ns=int(stats.message_start_time),
+                   end_ns=int(stats.message_end_time), message_count=int(stats.message_count),
+                   storage='mcap (single file)', size_bytes=path.stat().st_size)
+
+
 def bag_info(bag_dir) -> BagInfo:
+    """What a bag holds: a rosbag2 directory, or one ``.mcap`` file."""
+    if Path(bag_dir).is_file() and Path(bag_dir).suffix == '.mcap':
+        return mcap_file_info(bag_dir)
     bag_dir = _check_bag_dir(bag_dir)
     with Reader(bag_dir) as reader:
         topics = tuple(sorted(

@@ -128,9 +128,18 @@ def run_pipeline(bag_dir: Path, seq_dir: Path, out_dir: Path) -> int:
     return 0
 
 
+def default_out_dir() -> Path:
+    """The project's ``bags/`` folder in a source checkout (whatever the current directory);
+    ``./bags`` when the package is installed elsewhere."""
+    project = Path(__file__).resolve().parents[2] / 'bags'
+    return project if project.is_dir() else Path('bags')
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog='occ-mocap demo', description=__doc__.split('\n')[0])
-    parser.add_argument('--out', type=Path, default=Path('bags'))
+    parser.add_argument('--out', type=Path, default=default_out_dir(),
+                        help='where the sequence, bag and outputs go (default: the '
+                             "project's bags/ folder, %(default)s)")
     parser.add_argument('--frames', type=int, default=50)
     parser.add_argument('--cameras', type=int, default=topics.DEFAULT_NUM_CAMERAS)
     parser.add_argument('--motion', type=Path, default=None,

@@ -12,14 +12,17 @@ Subcommands
     and no background frames (real 4D Repository data), or when ``--silhouettes yes``.
     Stamps: background frame ``j`` at ``1 s + j / fps``; capture frame ``i`` at
     ``1 s + (num_background + 1 + i) / fps``.
-``occ-replay info BAG_DIR``
-    Topics, types, counts, duration, cameras, size.
+``occ-replay info BAG``
+    Topics, types, counts, duration, cameras, size; ``BAG`` is a bag directory or one ``.mcap``
+    file (such as ``occ-mocap run``'s ``output.mcap``).
 ``occ-replay play BAG_DIR [--rate R | --fast] [--loop] [--wait-subscribers S] [--reliable]
 [--pace-topic TOPIC [--pace-type TYPE] [--pace-timeout S]] [--ros-args ...]``
-    Publishes every topic with its recorded timing (scaled by ``R``) or as fast as possible, and
-    ``/clock`` (rosgraph_msgs/Clock) so nodes can run on sim time. Images go out with sensor-data
-    QoS (best effort, keep last 5; ``--reliable`` for offline pipelines that must not drop);
-    camera_info reliable and transient local, so late subscribers still get the calibration.
+    Waits (up to ``S`` = 30 s by default, with a progress line) until every image topic has a
+    subscriber, then publishes every topic with its recorded timing (scaled by ``R``) or as fast
+    as possible, and ``/clock`` (rosgraph_msgs/Clock) so nodes can run on sim time. Capture images
+    go out with sensor-data QoS (best effort, keep last 5; ``--reliable`` for offline pipelines
+    that must not drop); camera_info and the background frames reliable and transient local, so
+    a node started after the player still gets the calibration and every background frame.
     ``--pace-topic`` makes playback wait, after each capture frame, for the pipeline's output with
     that frame's stamp (offline runs: the player never outruns the pipeline).
 """
@@ -46,10 +49,16 @@ from rosgraph_msgs.msg import Clock
 from occ_msgs_py import topics
 from occ_msgs_py.conversions import model_to_camera_info, ns_to_stamp, numpy_to_image, stamp_to_ns
 from occ_msgs_py.node_util import latched_qos, lossless_qos, reliable_qos, sensor_qos
+from occ_msgs_py.topics import is_background_topic
 from occ_tools.bagio import AtomicBagWriter, BagExistsError, bag_info, message_class, read_raw
 from occ_tools.seq4d import open_sequence
 
 START_NS = 1_000_000_000
+#: Seconds the player waits for the background topics' subscribers once every frame topic has
+#: one (a fusion node subscribes to both at start; one with background_file to none).
+BACKGROUND_MATCH_S = 3.0
+#: Default of ``play --wait-subscribers``, s.
+WAIT_SUBSCRIBERS_S = 30.0
 _CAM_TOPIC = re.compile(r'^/cam(\d+)/')
 
 
@@ -160,7 +169,7 @@ def format_info(bag_dir) -> str:
     info = bag_info(bag_dir)
     cams = sorted({int(m.group(1)) for t in info.topics if (m := _CAM_TOPIC.match(t.name))})
     frames = max((t.count for t in info.topics if t.name.endswith('/image_raw')
-                  and '/background/' not in t.name), default=0)
+                  and not is_background_topic(t.name)), default=0)
     lines = [
         f'bag:       {info.path}',
         f'storage:   {info.storage}, {info.size_bytes / 1e6:.1f} MB',
@@ -181,7 +190,9 @@ def format_info(bag_dir) -> str:
 class Player:
     """Publishes a bag's messages on their topics, with ``/clock``, from an rclpy node.
 
-    Publishers: camera_info latched (reliable, transient local); images best effort
+    Publishers: camera_info latched (reliable, transient local); background frames latched too,
+    with a history of every background frame of the topic, so that a node that starts after the
+    player still learns its background from all of them; capture images best effort
     (``sensor_qos``) or, with ``reliable``, reliable keep-all (a slow subscriber slows the player
     down instead of losing frames); everything else reliable, depth 10.
 
@@ -216,8 +227,14 @@ class Player:
         images = lossless_qos() if reliable else sensor_qos()
         self.pubs = {}
         for t in self.info.topics:
-            qos = latched_qos() if t.msgtype == 'sensor_msgs/msg/CameraInfo' else (
-                images if t.msgtype == 'sensor_msgs/msg/Image' else reliable_qos())
+            if t.msgtype == 'sensor_msgs/msg/CameraInfo':
+                qos = latched_qos()
+            elif is_background_topic(t.name):
+                qos = latched_qos(max(1, t.count))
+            elif t.msgtype == 'sensor_msgs/msg/Image':
+                qos = images
+            else:
+                qos = reliable_qos()
             self.pubs[t.name] = node.create_publisher(message_class(t.msgtype), t.name, qos)
         self.clock_pub = node.create_publisher(Clock, topics.CLOCK_TOPIC, reliable_qos())
         if pace_topic:
@@ -228,30 +245,57 @@ class Player:
         self._latest_output_ns = max(self._latest_output_ns, stamp_to_ns(msg.header.stamp))
 
     def frame_publishers(self) -> list:
-        """The publishers of the frames: the images, or in a bag without images (occupancy
-        clouds, the tracker's input) the clouds."""
+        """The publishers of the frames: the capture images, or in a bag without images
+        (occupancy clouds, the tracker's input) the clouds."""
         info = self.info
-        return [self.pubs[t.name] for t in info.topics if t.msgtype == 'sensor_msgs/msg/Image'] \
-            or [self.pubs[t.name] for t in info.topics
-                if t.msgtype == 'sensor_msgs/msg/PointCloud2']
+        return [self.pubs[t.name] for t in info.topics if t.msgtype == 'sensor_msgs/msg/Image'
+                and not is_background_topic(t.name)] or [
+            self.pubs[t.name] for t in info.topics if t.msgtype == 'sensor_msgs/msg/PointCloud2']
 
-    def wait_for_subscribers(self, timeout_s: float) -> None:
-        """Wait up to ``timeout_s`` for a subscriber on every frame topic (and, when pacing, for
-        the pace topic's publisher: the pipeline's first answer is lost until it has matched)."""
-        deadline = time.monotonic() + timeout_s
+    def background_publishers(self) -> list:
+        return [self.pubs[t.name] for t in self.info.topics if is_background_topic(t.name)]
+
+    def wait_for_subscribers(self, timeout_s: float, progress_s: float = 2.0) -> bool:
+        """Wait up to ``timeout_s`` for a subscriber on every frame topic, saying every
+        ``progress_s`` how many have one; True when all have.
+
+        Then, briefly (``BACKGROUND_MATCH_S``), for the background topics' subscribers, so that
+        the background frames go out only once a fusion node listens (one that loads its models
+        from ``background_file`` does not subscribe to them: the player goes on without), and,
+        when pacing, for the pace topic's publisher (the pipeline's first answer is lost until
+        our subscription has matched it).
+        """
+        start = time.monotonic()
+        deadline = start + timeout_s
         frame_pubs = self.frame_publishers()
-        while time.monotonic() < deadline and not all(
-                p.get_subscription_count() > 0 for p in frame_pubs):
+        next_report = start + progress_s
+
+        def matched(pubs):
+            return sum(p.get_subscription_count() > 0 for p in pubs)
+
+        while time.monotonic() < deadline and matched(frame_pubs) < len(frame_pubs):
+            if time.monotonic() >= next_report:
+                self.log(f'occ-replay: waiting for subscribers: {matched(frame_pubs)} of '
+                         f'{len(frame_pubs)} frame topics have one '
+                         f'({time.monotonic() - start:.0f} of {timeout_s:.0f} s; '
+                         '--wait-subscribers 0 plays at once)')
+                next_report += progress_s
             time.sleep(0.05)
         missing = [p.topic_name for p in frame_pubs if p.get_subscription_count() == 0]
         if missing:
-            self.log(f'occ-replay: no subscriber after {timeout_s} s on {", ".join(missing)}; '
-                     'playing anyway')
+            self.log(f'occ-replay: no subscriber after {timeout_s:.0f} s on '
+                     f'{", ".join(missing)}; playing anyway')
+        else:
+            bg_pubs = self.background_publishers()
+            bg_deadline = min(deadline, time.monotonic() + BACKGROUND_MATCH_S)
+            while time.monotonic() < bg_deadline and matched(bg_pubs) < len(bg_pubs):
+                time.sleep(0.05)
         while self.pace_topic and time.monotonic() < deadline \
                 and self.node.count_publishers(self.pace_topic) == 0:
             rclpy.spin_once(self.node, timeout_sec=0.05)
         # Matching is seen on our side first; give the other side a moment to match too.
         time.sleep(0.3)
+        return not missing
 
     def _wait_for_output(self, frame_ns: int) -> None:
         self.stats['frames'] += 1
@@ -291,7 +335,7 @@ class Player:
                 last_clock = t_ns
             self.pubs[topic].publish(data)
             self.published += 1
-            if self.pace_topic and topic.endswith('/image_raw') and '/background/' not in topic:
+            if self.pace_topic and topic.endswith('/image_raw') and not is_background_topic(topic):
                 current_frame = t_ns
         if current_frame is not None:
             in_flight.append(current_frame)
@@ -309,7 +353,7 @@ class Player:
 
 
 def play(bag_dir, rate: float = 1.0, fast: bool = False, loop: bool = False,
-         wait_subscribers: float = 0.0, reliable: bool = False, args=None,
+         wait_subscribers: float = WAIT_SUBSCRIBERS_S, reliable: bool = False, args=None,
          pace_topic: str | None = None, pace_type: str = 'sensor_msgs/msg/JointState',
          pace_timeout: float = 10.0, pace_window: int = 1, stats: dict | None = None,
          log=print) -> int:
@@ -358,15 +402,17 @@ def build_parser() -> argparse.ArgumentParser:
                    help='frame rate when the sequence does not say (default 25)')
     c.add_argument('--quiet', action='store_true', help='no progress lines')
     i = sub.add_parser('info', help='topics, types, counts, duration, cameras')
-    i.add_argument('bag_dir', type=Path)
+    i.add_argument('bag_dir', type=Path, metavar='BAG',
+                   help="a bag directory or one .mcap file (e.g. occ-mocap run's output.mcap)")
     p = sub.add_parser('play', help='publish a bag on ROS topics with /clock')
     p.add_argument('bag_dir', type=Path)
     p.add_argument('--rate', type=float, default=1.0, help='playback speed factor')
     p.add_argument('--fast', action='store_true', help='as fast as possible')
     p.add_argument('--loop', action='store_true')
-    p.add_argument('--wait-subscribers', type=float, default=0.0, metavar='S',
-                   help='wait up to S seconds for a subscriber on every image topic (on '
-                        'every PointCloud2 topic in a bag without images)')
+    p.add_argument('--wait-subscribers', type=float, default=WAIT_SUBSCRIBERS_S, metavar='S',
+                   help='wait up to S seconds (default %(default)s) for a subscriber on every '
+                        'image topic (on every PointCloud2 topic in a bag without images), '
+                        'so that nodes started at the same time miss nothing; 0 plays at once')
     p.add_argument('--reliable', action='store_true',
                    help='reliable QoS for images (offline pipelines that must not drop)')
     p.add_argument('--pace-topic', default=None, metavar='TOPIC',

@@ -88,7 +88,7 @@ def bag_frame_stamps(bag_dir) -> tuple[list[int], str]:
     info = bag_info(bag_dir)
     image_topics = sorted(t.name for t in info.topics
                           if t.msgtype == 'sensor_msgs/msg/Image' and t.name.endswith('/image_raw')
-                          and '/background/' not in t.name)
+                          and not topics.is_background_topic(t.name))
     if not image_topics:
         raise ValueError(f'{bag_dir}: no capture image topic (/camN/image_raw) in the bag')
     first = image_topics[0]
