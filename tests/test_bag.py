@@ -231,3 +231,105 @@ def test_paced_play_waits_for_the_pipeline(tmp_path, ros_domain_id, window):
     assert len(seen) == 5
     # never more than `window` frames in flight, and a window of 2 is used
     assert max(outstanding) == window
+
+
+def test_shift_header_stamp_moves_only_the_stamp():
+    from rclpy.serialization import deserialize_message, serialize_message
+    from sensor_msgs.msg import Image
+
+    from occ_tools.bagio import shift_header_stamp, starts_with_header
+
+    msg = conv.numpy_to_image(np.arange(24, dtype=np.uint8).reshape(2, 4, 3), 'rgb8',
+                              1_999_999_999)
+    msg.header.frame_id = 'cam0'
+    shifted = deserialize_message(shift_header_stamp(serialize_message(msg), 2_500_000_001),
+                                  Image)
+    assert conv.stamp_to_ns(shifted.header.stamp) == 4_500_000_000
+    assert shifted.header.frame_id == 'cam0' and bytes(shifted.data) == bytes(msg.data)
+    assert starts_with_header('sensor_msgs/msg/Image')
+    assert starts_with_header('sensor_msgs/msg/CameraInfo')
+    assert not starts_with_header('rosgraph_msgs/msg/Clock')
+    with pytest.raises(ValueError, match='negative'):
+        shift_header_stamp(serialize_message(msg), -3_000_000_000)
+
+
+@pytest.mark.ros
+def test_loop_stamps_every_pass_after_the_last(tmp_path, ros_domain_id):
+    """--loop feeds a pipeline more than once: pass k + 1 is stamped one bag span plus one
+    frame period after pass k (a node drops stamps that do not advance)."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from sensor_msgs.msg import Image
+
+    from occ_msgs_py.node_util import reliable_qos
+
+    bag = tmp_path / 'small'
+    write_small_bag(bag, cameras=1, frames=3)
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=ros_domain_id)
+    node = rclpy.create_node('probe', context=context)
+    stamps = []
+    node.create_subscription(Image, topics.image_topic(0),
+                             lambda m: stamps.append(conv.stamp_to_ns(m.header.stamp)),
+                             reliable_qos(100))
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    env = dict(os.environ, ROS_DOMAIN_ID=str(ros_domain_id))
+    proc = subprocess.Popen([str(VENV_BIN / 'occ-replay'), 'play', str(bag), '--loop',
+                             '--rate', '2', '--reliable', '--wait-subscribers', '10'], env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and len(stamps) < 9 and proc.poll() is None:
+            executor.spin_once(timeout_sec=0.05)
+    finally:
+        proc.terminate()
+        out = proc.communicate(timeout=10)[0]
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+    assert len(stamps) >= 9, out
+    first = [1_000_000_000 + i * 40_000_000 for i in range(3)]
+    shift = 80_000_000 + 40_000_000      # span of the bag + one frame period
+    assert stamps[:9] == first + [s + shift for s in first] + [s + 2 * shift for s in first]
+
+
+def test_a_truncated_bag_is_one_clear_error_and_recover_salvages_its_complete_chunks(tmp_path):
+    from occ_tools.bagio import BagReadError, read_raw, recover
+    from occ_tools.replay import main
+
+    bag = tmp_path / 'small'
+    rng = np.random.default_rng(1)
+    with AtomicBagWriter(bag) as w:      # noisy images: each ~1 MB chunk holds about 4 frames
+        for i in range(40):
+            img = rng.integers(0, 256, size=(240, 320, 3), dtype=np.uint8)
+            w.write(topics.image_topic(0), conv.numpy_to_image(img, 'rgb8', 10 + i), 10 + i)
+    (data,) = bag.glob('*.mcap')
+    raw = data.read_bytes()
+    data.write_bytes(raw[:len(raw) // 2])         # killed half-way through
+    with pytest.raises(BagReadError, match='occ-replay recover'):
+        list(read_raw(bag))
+    assert main(['info', str(bag)]) == 2
+    result = recover(bag, tmp_path / 'rescued')
+    assert result['error'] is not None
+    assert 0 < result['messages'] < 40
+    got = [t for _, t, _ in read_messages(tmp_path / 'rescued')]
+    assert got == list(range(10, 10 + result['messages']))   # the first ones, whole, in order
+    assert bag_info(tmp_path / 'rescued').message_count == result['messages']
+    # a complete bag recovers whole
+    full = tmp_path / 'full'
+    write_small_bag(full, cameras=1, frames=3)
+    assert recover(full, tmp_path / 'full2') == {
+        'messages': 6, 'topics': {topics.camera_info_topic(0): 3, topics.image_topic(0): 3},
+        'error': None, 'source': str(next(full.glob('*.mcap')))}
+
+
+def test_a_killed_writer_leaves_no_part_folder_behind_for_long(tmp_path):
+    bag = tmp_path / 'small'
+    dead = subprocess.run([sys.executable, '-c', 'import os; print(os.getpid())'],
+                          capture_output=True, text=True, check=True).stdout.strip()
+    orphan = tmp_path / f'small.part-{dead}'
+    orphan.mkdir()
+    (orphan / 'small_0.mcap').write_bytes(b'half a bag')
+    write_small_bag(bag, cameras=1, frames=1)
+    assert not orphan.exists() and bag_info(bag).message_count == 2

@@ -22,8 +22,10 @@ import shutil
 from collections.abc import Iterator
 from pathlib import Path
 
+from mcap.exceptions import McapError
 from rclpy.serialization import deserialize_message, serialize_message
 from rosbags.rosbag2 import Reader
+from rosbags.rosbag2.errors import ReaderError
 from rosbags.typesys import Stores, get_typestore
 
 from occ_msgs_py.fileio import write_text_atomic
@@ -54,6 +56,61 @@ def message_class(msgtype: str):
         raise ValueError(f'message type "{msgtype}" is not available in this environment') from None
 
 
+def starts_with_header(msgtype: str) -> bool:
+    """Whether messages of ``msgtype`` begin with a ``std_msgs/Header`` (stamp first in CDR)."""
+    fields = typestore().fielddefs.get(msgtype)
+    return bool(fields and fields[1] and fields[1][0][0] == 'header'
+                and fields[1][0][1][1] == 'std_msgs/msg/Header')
+
+
+def shift_header_stamp(data: bytes, shift_ns: int) -> bytes:
+    """CDR bytes of a message that starts with a ``std_msgs/Header``, its ``header.stamp``
+    moved by ``shift_ns`` (the stamp is the first field after the 4-byte encapsulation
+    header: int32 ``sec``, uint32 ``nanosec``, in the encapsulation's byte order).
+
+    Raises ``ValueError`` for data too short or an unknown encapsulation.
+    """
+    import struct
+
+    if len(data) < 12 or data[0] != 0 or data[1] not in (0, 1):
+        raise ValueError('not a CDR message with a header stamp')
+    order = '<' if data[1] == 1 else '>'
+    sec, nanosec = struct.unpack_from(order + 'iI', data, 4)
+    total = sec * 1_000_000_000 + nanosec + int(shift_ns)
+    if total < 0:
+        raise ValueError(f'shifted stamp {total} ns is negative')
+    out = bytearray(data)
+    struct.pack_into(order + 'iI', out, 4, total // 1_000_000_000, total % 1_000_000_000)
+    return bytes(out)
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def remove_stale_parts(path) -> list[Path]:
+    """Remove ``<name>.part-<pid>`` files and folders beside ``path`` left by a writer process
+    that no longer runs (a killed ``occ-replay convert`` or ``occ-mocap run``); returns them."""
+    path = Path(path)
+    removed = []
+    for part in path.parent.glob(f'{path.name}.part-*'):
+        pid = part.name.rsplit('-', 1)[-1]
+        if not pid.isdigit() or int(pid) == os.getpid() or _pid_alive(int(pid)):
+            continue
+        if part.is_dir():
+            shutil.rmtree(part, ignore_errors=True)
+        else:
+            part.unlink(missing_ok=True)
+        removed.append(part)
+    return removed
+
+
 class BagExistsError(FileExistsError):
     pass
 
@@ -82,6 +139,7 @@ class McapWriter:
         self.path = Path(path)
         self.tmp = self.path.with_name(f'{self.path.name}.part-{os.getpid()}')
         self.path.parent.mkdir(parents=True, exist_ok=True)
+        remove_stale_parts(self.path)
         self._file = open(self.tmp, 'wb')
         self._writer = Writer(self._file, compression=CompressionType.ZSTD if compress
                               else CompressionType.NONE)
@@ -225,6 +283,7 @@ class AtomicBagWriter:
 
     def __enter__(self):
         self.bag_dir.parent.mkdir(parents=True, exist_ok=True)
+        remove_stale_parts(self.bag_dir)
         if self.tmp_dir.exists():
             shutil.rmtree(self.tmp_dir)
         self.tmp_dir.mkdir()
@@ -237,6 +296,11 @@ class AtomicBagWriter:
     def write(self, topic: str, msg, stamp_ns: int) -> None:
         """Serialise an rclpy message and store it at ``stamp_ns`` (log time = capture stamp)."""
         self._mcap.write(topic, msg, stamp_ns)
+
+    def write_raw(self, topic: str, msgtype: str, data: bytes, stamp_ns: int) -> None:
+        """Store CDR bytes of type ``msgtype`` (registering the topic on first use)."""
+        self._mcap.add_topic(topic, msgtype)
+        self._mcap.write_raw(topic, data, stamp_ns)
 
     def __exit__(self, exc_type, exc, tb):
         import yaml
@@ -272,6 +336,9 @@ class TopicInfo:
 
 @dataclasses.dataclass(frozen=True)
 class BagInfo:
+    """What a bag holds; ``start_ns`` and ``end_ns`` are the log times of its first and last
+    message (ns)."""
+
     path: Path
     topics: tuple[TopicInfo, ...]
     start_ns: int
@@ -328,28 +395,96 @@ def mcap_file_info(path) -> BagInfo:
                    storage='mcap (single file)', size_bytes=path.stat().st_size)
 
 
+class BagReadError(ValueError):
+    """A bag that cannot be read to its end (a truncated or corrupt file)."""
+
+
+def _unreadable(bag_dir, exc) -> BagReadError:
+    return BagReadError(f'{bag_dir}: cannot read the bag ({type(exc).__name__}: {exc}); '
+                        f'"occ-replay recover {bag_dir}" salvages its complete chunks')
+
+
 def bag_info(bag_dir) -> BagInfo:
     """What a bag holds: a rosbag2 directory, or one ``.mcap`` file."""
     if Path(bag_dir).is_file() and Path(bag_dir).suffix == '.mcap':
         return mcap_file_info(bag_dir)
     bag_dir = _check_bag_dir(bag_dir)
+    try:
+        return _bag_dir_info(bag_dir)
+    except (ReaderError, McapError, EOFError, OSError) as exc:
+        raise _unreadable(bag_dir, exc) from None
+
+
+def _bag_dir_info(bag_dir: Path) -> BagInfo:
     with Reader(bag_dir) as reader:
         topics = tuple(sorted(
             (TopicInfo(c.topic, c.msgtype, c.msgcount) for c in reader.connections),
             key=lambda t: t.name))
         size = sum(p.stat().st_size for p in bag_dir.iterdir() if p.is_file())
         return BagInfo(path=bag_dir, topics=topics, start_ns=reader.start_time,
-                       end_ns=reader.end_time, message_count=reader.message_count,
+                       end_ns=reader.end_time - 1 if reader.message_count else reader.end_time,
+                       message_count=reader.message_count,
                        storage=_storage_identifier(bag_dir), size_bytes=size)
 
 
 def read_raw(bag_dir, topics=None) -> Iterator[tuple[str, str, int, bytes]]:
     """Yield ``(topic, msgtype, log_time_ns, cdr_bytes)`` in log-time order."""
     bag_dir = _check_bag_dir(bag_dir)
-    with Reader(bag_dir) as reader:
-        conns = [c for c in reader.connections if topics is None or c.topic in topics]
-        for conn, timestamp, data in reader.messages(connections=conns):
-            yield conn.topic, conn.msgtype, timestamp, bytes(data)
+    try:
+        with Reader(bag_dir) as reader:
+            conns = [c for c in reader.connections if topics is None or c.topic in topics]
+            for conn, timestamp, data in reader.messages(connections=conns):
+                yield conn.topic, conn.msgtype, timestamp, bytes(data)
+    except (ReaderError, McapError, EOFError, OSError) as exc:
+        raise _unreadable(bag_dir, exc) from None
+
+
+def recover(bag, out_dir, overwrite: bool = False) -> dict:
+    """Salvage the complete chunks of a truncated or corrupt bag into a new bag directory.
+
+    Reads the MCAP data file (``bag`` is a bag directory or one ``.mcap`` file) record by
+    record, as ``mcap recover`` does, keeps every message of every chunk that reads back whole
+    (its CRC checked) and writes them to ``out_dir`` (an :class:`AtomicBagWriter` bag). Returns
+    ``{'messages', 'topics' (count per topic), 'error' (what stopped the reading, or None)}``.
+    """
+    from mcap.records import Channel, Message, Schema
+    from mcap.stream_reader import StreamReader
+
+    bag = Path(bag)
+    if bag.is_dir():
+        files = sorted(bag.glob('*.mcap'))
+        if not files:
+            raise ValueError(f'{bag}: no .mcap file in the bag directory')
+        data_file = files[0]
+    elif bag.is_file():
+        data_file = bag
+    else:
+        raise FileNotFoundError(f'{bag}: no such bag')
+    schemas, channels = {}, {}
+    error = None
+    counts: dict[str, int] = {}
+    with open(data_file, 'rb') as f, AtomicBagWriter(out_dir, overwrite=overwrite) as out:
+        records = StreamReader(f, skip_magic=False).records
+        while True:
+            try:
+                record = next(records)
+            except StopIteration:
+                break
+            except (McapError, EOFError, ValueError, OSError) as exc:   # the truncated part
+                error = f'{type(exc).__name__}: {exc}' if str(exc) else type(exc).__name__
+                break
+            if isinstance(record, Schema):
+                schemas[record.id] = record.name
+            elif isinstance(record, Channel):
+                channels[record.id] = (record.topic, schemas.get(record.schema_id, ''))
+            elif isinstance(record, Message) and record.channel_id in channels:
+                topic, msgtype = channels[record.channel_id]
+                if not msgtype:
+                    continue
+                out.write_raw(topic, msgtype, record.data, record.log_time)
+                counts[topic] = counts.get(topic, 0) + 1
+    return {'messages': sum(counts.values()), 'topics': counts, 'error': error,
+            'source': str(data_file)}
 
 
 def read_messages(bag_dir, topics=None):

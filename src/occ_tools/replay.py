@@ -15,6 +15,10 @@ Subcommands
 ``occ-replay info BAG``
     Topics, types, counts, duration, cameras, size; ``BAG`` is a bag directory or one ``.mcap``
     file (such as ``occ-mocap run``'s ``output.mcap``).
+``occ-replay recover BAG [OUT_DIR] [--force]``
+    Salvages the complete chunks of a truncated or corrupt bag (a recording that was killed)
+    into a new bag, as ``mcap recover`` does; ``info`` and ``play`` name such a bag and point
+    here.
 ``occ-replay play BAG_DIR [--rate R | --fast] [--loop] [--wait-subscribers S] [--reliable]
 [--pace-topic TOPIC [--pace-type TYPE] [--pace-timeout S]] [--ros-args ...]``
     Waits (up to ``S`` = 30 s by default, with a progress line) until every image topic has a
@@ -31,6 +35,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import re
 import sys
 import time
@@ -50,7 +55,16 @@ from occ_msgs_py import topics
 from occ_msgs_py.conversions import model_to_camera_info, ns_to_stamp, numpy_to_image, stamp_to_ns
 from occ_msgs_py.node_util import latched_qos, lossless_qos, reliable_qos, sensor_qos
 from occ_msgs_py.topics import is_background_topic
-from occ_tools.bagio import AtomicBagWriter, BagExistsError, bag_info, message_class, read_raw
+from occ_tools.bagio import (
+    AtomicBagWriter,
+    BagExistsError,
+    bag_info,
+    message_class,
+    read_raw,
+    recover,
+    shift_header_stamp,
+    starts_with_header,
+)
 from occ_tools.seq4d import open_sequence
 
 START_NS = 1_000_000_000
@@ -224,6 +238,7 @@ class Player:
         self.published = 0
         self.stats = {'frames': 0, 'paced': 0, 'timed_out': 0}
         self._latest_output_ns = -1
+        self._has_header: dict[str, bool] = {}
         images = lossless_qos() if reliable else sensor_qos()
         self.pubs = {}
         for t in self.info.topics:
@@ -309,16 +324,32 @@ class Player:
             self.log(f'occ-replay: no {self.pace_topic} for frame {frame_ns / 1e9:.3f} s after '
                      f'{self.pace_timeout} s; going on')
 
-    def play_once(self) -> bool:
-        """One pass through the bag; False when ROS shut down during it."""
+    def loop_shift_ns(self) -> int:
+        """How far each pass of ``--loop`` moves the stamps: the bag's span plus one frame
+        period, so that pass ``k + 1`` continues pass ``k`` in time (nodes drop a stamp that
+        does not advance as late)."""
+        info = self.info
+        frames = max((t.count for t in info.topics if t.msgtype == 'sensor_msgs/msg/Image'
+                      and not is_background_topic(t.name)), default=0)
+        span = info.end_ns - info.start_ns
+        period = span // max(1, frames - 1) if frames > 1 else 40_000_000
+        return span + max(1, period)
+
+    def play_once(self, shift_ns: int = 0) -> bool:
+        """One pass through the bag, every stamp (header and ``/clock``) moved by ``shift_ns``;
+        False when ROS shut down during it."""
         wall0 = time.monotonic()
         bag0 = None
         last_clock = None
         current_frame = None
         in_flight = deque()  # frame stamps sent whose output has not been waited for
-        for topic, _msgtype, t_ns, data in read_raw(self.bag_dir):
+        for topic, msgtype, t_ns, data in read_raw(self.bag_dir):
             if not rclpy.ok():
                 return False
+            if shift_ns:
+                t_ns += shift_ns
+                if self._has_header.setdefault(msgtype, starts_with_header(msgtype)):
+                    data = shift_header_stamp(data, shift_ns)
             if current_frame is not None and t_ns != current_frame:
                 in_flight.append(current_frame)
                 current_frame = None
@@ -373,8 +404,9 @@ def play(bag_dir, rate: float = 1.0, fast: bool = False, loop: bool = False,
                         pace_window=pace_window, log=log)
         if wait_subscribers > 0:
             player.wait_for_subscribers(wait_subscribers)
-        while player.play_once() and loop:
-            pass
+        passes = 0
+        while player.play_once(passes * player.loop_shift_ns()) and loop:
+            passes += 1
         if rclpy.ok():
             player.flush()
     except (KeyboardInterrupt, ExternalShutdownException):
@@ -404,11 +436,18 @@ def build_parser() -> argparse.ArgumentParser:
     i = sub.add_parser('info', help='topics, types, counts, duration, cameras')
     i.add_argument('bag_dir', type=Path, metavar='BAG',
                    help="a bag directory or one .mcap file (e.g. occ-mocap run's output.mcap)")
+    r = sub.add_parser('recover', help='salvage the complete chunks of a truncated bag')
+    r.add_argument('bag_dir', type=Path, metavar='BAG', help='a bag directory or one .mcap file')
+    r.add_argument('out_dir', type=Path, nargs='?', default=None,
+                   help='the recovered bag (default: BAG.recovered)')
+    r.add_argument('--force', action='store_true', help='overwrite an existing OUT_DIR')
     p = sub.add_parser('play', help='publish a bag on ROS topics with /clock')
     p.add_argument('bag_dir', type=Path)
     p.add_argument('--rate', type=float, default=1.0, help='playback speed factor')
     p.add_argument('--fast', action='store_true', help='as fast as possible')
-    p.add_argument('--loop', action='store_true')
+    p.add_argument('--loop', action='store_true',
+                   help='play the bag again and again, each pass stamped after the last (the '
+                        "stamps move by the bag's span plus one frame period)")
     p.add_argument('--wait-subscribers', type=float, default=WAIT_SUBSCRIBERS_S, metavar='S',
                    help='wait up to S seconds (default %(default)s) for a subscriber on every '
                         'image topic (on every PointCloud2 topic in a bag without images), '
@@ -439,6 +478,13 @@ def main(argv=None) -> int:
                   f'({s["frames_per_second"]:.1f} frame sets/s)')
         elif args.command == 'info':
             print(format_info(args.bag_dir))
+        elif args.command == 'recover':
+            out = args.out_dir or args.bag_dir.with_name(args.bag_dir.name + '.recovered')
+            r = recover(args.bag_dir, out, overwrite=args.force)
+            print(f'recovered {r["messages"]} messages ({len(r["topics"])} topics) from '
+                  f'{r["source"]} into {out}'
+                  + (f'; reading stopped at: {r["error"]}' if r['error'] else
+                     '; the file read to its end'))
         elif args.command == 'play':
             stats = {}
             n = play(args.bag_dir, rate=args.rate, fast=args.fast, loop=args.loop,
@@ -449,6 +495,10 @@ def main(argv=None) -> int:
             print(f'published {n} messages from {args.bag_dir}')
             if args.pace_topic:
                 print(json.dumps({'published': n, **stats}))
+    except BrokenPipeError:
+        # the reader of our output went away (occ-replay info | head): no traceback
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
     except BagExistsError as exc:
         print(f'occ-replay: {exc}', file=sys.stderr)
         return 1
