@@ -100,6 +100,12 @@ def test_plot_and_table(tmp_path):
     assert 'MPJPE' in text and 'l_ankle' in text and 'lost frames   1' in text
 
 
+def _finished(out, seq, frames=6):
+    """What a finished occ-mocap run of ``seq`` leaves beside its outputs."""
+    (out / 'summary.json').write_text(json.dumps({'frames_in': frames, 'source': {
+        'bag': str(out.parent / 'bag'), 'bag_frames': frames, 'sequence': str(seq)}}))
+
+
 def test_eval_command_json(tmp_path, capsys):
     seq, out = tmp_path / 'seq', tmp_path / 'out'
     seq.mkdir()
@@ -114,6 +120,7 @@ def test_eval_command_json(tmp_path, capsys):
         'frame,stamp_ns,time_s,state,fit_quality,has_pose,latency_ms\n'
         + ''.join(f'{i},{i},{i / 25:.6f},{"lost" if i == 3 else "tracking"},0.9,1,5.0\n'
                   for i in range(6)))
+    _finished(out, seq)
     assert eval_main([str(out), str(seq), '--json']) == 0
     result = json.loads(capsys.readouterr().out)
     for key in ('mpjpe_mm', 'pck50', 'pck100', 'lost_frames', 'frames', 'per_keypoint_mm'):
@@ -136,4 +143,26 @@ def test_eval_command_errors(tmp_path, capsys):
     write_trc(seq / 'ground_truth.trc', _truth(4), KEYPOINT_NAMES, data_rate=25.0)
     write_trc(out / 'keypoints.trc', _truth(4)[:, :3], KEYPOINT_NAMES[:3], data_rate=25.0)
     assert eval_main([str(out), str(seq)]) == 2
+    assert 'no summary.json' in capsys.readouterr().err
+    _finished(out, seq, frames=4)
+    assert eval_main([str(out), str(seq)]) == 2
     assert 'are not the 15 keypoints' in capsys.readouterr().err
+
+
+def test_eval_refuses_a_run_of_another_sequence(tmp_path, capsys):
+    """OUT from another sequence was scored (115 mm, 30 of 45 frames 'lost') with exit 0."""
+    seq, other, out = tmp_path / 'walk', tmp_path / 'dance', tmp_path / 'out'
+    for d in (seq, other, out):
+        d.mkdir()
+    write_trc(seq / 'ground_truth.trc', _truth(6), KEYPOINT_NAMES, data_rate=25.0)
+    write_trc(out / 'keypoints.trc', _truth(6), KEYPOINT_NAMES, data_rate=25.0)
+    _finished(out, other)
+    assert eval_main([str(out), str(seq)]) == 2
+    assert 'converted from the sequence' in capsys.readouterr().err
+    # a bag of unknown origin: the frame count must agree
+    (out / 'summary.json').write_text(json.dumps({'source': {'bag': 'x', 'sequence': None}}))
+    assert eval_main([str(out), str(seq)]) == 0
+    write_trc(out / 'keypoints.trc', _truth(2), KEYPOINT_NAMES, data_rate=25.0)
+    assert eval_main([str(out), str(seq)]) == 2
+    assert 'has 2 frames' in capsys.readouterr().err
+    assert eval_main([str(out), str(seq), '--partial']) == 0

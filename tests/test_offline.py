@@ -110,6 +110,14 @@ def test_run_writes_every_output_for_every_frame(tiny_bag, tmp_path, ros_domain_
     else:
         assert 'skeleton.bvh not written' in printed.err
     assert not list(out.glob('*.part'))
+    # where the frames came from, for occ-mocap eval; no work folder left behind
+    assert summary['source']['bag'] == str(bag.resolve())
+    assert summary['source']['sequence'] == str(seq.resolve())
+    assert summary['source']['bag_frames'] == FRAMES
+    assert not list(tmp_path.glob('out.part-*'))
+    # an earlier run's outputs are never overwritten by accident
+    assert run_main([str(bag), '--out', str(out), '--params', str(params)]) == 1
+    assert '--force' in capsys.readouterr().err
 
 
 def test_run_errors_are_clear(tmp_path, capsys):
@@ -128,7 +136,10 @@ def test_run_reports_a_node_that_dies(tiny_bag, tmp_path, ros_domain_id, capsys)
                      '--start-timeout', '30']) == 1
     err = capsys.readouterr().err
     assert 'blob-tracker exited' in err and 'e_step' in err
-    assert not (tmp_path / 'out' / 'output.mcap').exists()
+    # a failed run leaves no outputs under the final name, its logs in the work folder
+    assert not (tmp_path / 'out').exists()
+    (work,) = tmp_path.glob('out.part-*')
+    assert (work / 'logs' / 'blob-tracker.log').is_file() and str(work) in err
 
 
 def test_skeleton_motion_is_rebuilt_from_joint_states(tmp_path):

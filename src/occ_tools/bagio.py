@@ -31,6 +31,10 @@ from rosbags.typesys import Stores, get_typestore
 from occ_msgs_py.fileio import write_text_atomic
 
 _TYPESTORE = None
+#: Keys of a bag's rosbag2 ``custom_data`` that say where it came from (written by
+#: ``occ-replay convert``; ``occ-mocap eval`` checks them against the sequence it is given).
+SEQUENCE_KEY = 'occ_mocap.sequence'
+FRAMES_KEY = 'occ_mocap.frames'
 
 
 def typestore():
@@ -222,7 +226,7 @@ class McapWriter:
             self.tmp.unlink(missing_ok=True)
 
 
-def _bag_metadata(file_name: str, mcap: McapWriter) -> dict:
+def _bag_metadata(file_name: str, mcap: McapWriter, custom_data: dict | None = None) -> dict:
     """``metadata.yaml`` of a rosbag2 directory holding one MCAP file (format version 9)."""
     count = sum(mcap.counts.values())
     start = mcap.start_ns or 0
@@ -245,7 +249,7 @@ def _bag_metadata(file_name: str, mcap: McapWriter) -> dict:
         'compression_mode': '',
         'files': [{'path': file_name, 'starting_time': {'nanoseconds_since_epoch': start},
                    'duration': {'nanoseconds': duration}, 'message_count': count}],
-        'custom_data': None,
+        'custom_data': {str(k): str(v) for k, v in custom_data.items()} if custom_data else None,
         'ros_distro': 'jazzy',
     }}
 
@@ -265,14 +269,19 @@ class AtomicBagWriter:
         Replace an existing bag (only once the new one is complete).
     compress : bool
         zstd-compress the MCAP chunks.
+    custom_data : dict of str to str, optional
+        rosbag2's ``custom_data`` of ``metadata.yaml`` (e.g. the sequence a bag was made from,
+        :func:`bag_custom_data` reads it back).
     """
 
-    def __init__(self, bag_dir, overwrite: bool = False, compress: bool = True):
+    def __init__(self, bag_dir, overwrite: bool = False, compress: bool = True,
+                 custom_data: dict | None = None):
         self.bag_dir = Path(bag_dir)
         if self.bag_dir.exists() and not overwrite:
             raise BagExistsError(f'{self.bag_dir} exists; pass --force to overwrite it')
         self.overwrite = overwrite
         self.compress = compress
+        self.custom_data = dict(custom_data or {})
         self.tmp_dir = self.bag_dir.with_name(f'{self.bag_dir.name}.part-{os.getpid()}')
         self.file_name = f'{self.bag_dir.name}_0.mcap'
         self._mcap: McapWriter | None = None
@@ -312,7 +321,8 @@ class AtomicBagWriter:
         try:
             self._mcap.close()
             write_text_atomic(self.tmp_dir / 'metadata.yaml',
-                              yaml.safe_dump(_bag_metadata(self.file_name, self._mcap),
+                              yaml.safe_dump(_bag_metadata(self.file_name, self._mcap,
+                                                           self.custom_data),
                                              sort_keys=False))
         except BaseException:
             shutil.rmtree(self.tmp_dir, ignore_errors=True)
@@ -360,6 +370,18 @@ def _check_bag_dir(bag_dir) -> Path:
     if not (bag_dir / 'metadata.yaml').is_file():
         raise ValueError(f'{bag_dir}: not a rosbag2 directory (no metadata.yaml)')
     return bag_dir
+
+
+def bag_custom_data(bag_dir) -> dict[str, str]:
+    """rosbag2's ``custom_data`` of a bag directory (empty for a single file or none)."""
+    import yaml
+
+    meta_path = Path(bag_dir) / 'metadata.yaml'
+    if not meta_path.is_file():
+        return {}
+    meta = yaml.safe_load(meta_path.read_text()) or {}
+    data = meta.get('rosbag2_bagfile_information', {}).get('custom_data') or {}
+    return {str(k): str(v) for k, v in data.items()} if isinstance(data, dict) else {}
 
 
 def _storage_identifier(bag_dir: Path) -> str:

@@ -110,7 +110,8 @@ def run_pipeline(bag_dir: Path, seq_dir: Path, out_dir: Path) -> int:
     """``occ-mocap run`` then ``occ-mocap eval``; print the headline figures."""
     import json
 
-    _run([_tool('occ-mocap'), 'run', bag_dir, '--out', out_dir])
+    # the demo's own output folder: each demo replaces the last one's (once complete)
+    _run([_tool('occ-mocap'), 'run', bag_dir, '--out', out_dir, '--force'])
     result = subprocess.run([_tool('occ-mocap'), 'eval', str(out_dir), str(seq_dir), '--json'],
                             check=True, capture_output=True, text=True)
     ev = json.loads(result.stdout)

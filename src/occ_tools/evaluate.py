@@ -14,8 +14,9 @@ Pure numpy (and matplotlib, Agg backend, for the plot). The definitions:
   ``occ-mocap run``, one row per capture frame of the bag, in stamp order) is ground-truth frame
   ``i``. :func:`match_frames` checks that the two time columns agree (each relative to its first
   frame, within half a frame period) and raises ``ValueError`` otherwise, so a shifted or
-  resampled output is an error, not a silent mismatch. An output shorter than the ground truth
-  leaves the remaining frames without output.
+  resampled output is an error, not a silent mismatch. The run must be a finished one of this
+  sequence (:func:`check_run_matches`); with ``--partial`` an output shorter than the ground
+  truth leaves the remaining frames without output.
 - A frame is **lost** when it has no output keypoints (a NaN row: no pose, or no message at all)
   or when the tracker said it was not tracking (``state`` other than ``'tracking'``, from
   ``frames.csv``). Lost frames are counted, never dropped: ``lost_frames`` is their share of
@@ -271,7 +272,38 @@ def format_table(ev: Evaluation) -> str:
 
 
 # -- occ-mocap eval -------------------------------------------------------------------------------
-def evaluate_run(out_dir, seq_dir, plot_path=None):
+def check_run_matches(out_dir: Path, seq_dir: Path, out_frames: int, gt_frames: int,
+                      partial: bool = False) -> None:
+    """Refuse an ``OUT_DIR`` that is no finished run of ``SEQ_DIR``; ``ValueError`` says why.
+
+    A finished run has ``summary.json`` (written last, and ``occ-mocap run`` renames its
+    folder into place only when complete). When the bag recorded the sequence it was converted
+    from (``summary.json`` ``source.sequence``), that must be ``SEQ_DIR`` (the same folder, or
+    one of the same name: a copy). And the run must have one row per ground-truth frame, unless
+    ``partial`` (then the frames past the output count as without output).
+    """
+    summary_path = out_dir / 'summary.json'
+    if not summary_path.is_file():
+        raise ValueError(f'{out_dir}: no summary.json, so not a finished occ-mocap run (an '
+                         'interrupted run leaves no outputs under its final name)')
+    try:
+        summary = json.loads(summary_path.read_text())
+    except (OSError, ValueError) as exc:
+        raise ValueError(f'{summary_path}: unreadable ({exc})') from None
+    source = summary.get('source') or {}
+    sequence = source.get('sequence')
+    if sequence and Path(sequence).resolve() != seq_dir.resolve() \
+            and Path(sequence).name != seq_dir.resolve().name:
+        raise ValueError(f'{out_dir} was run on {source.get("bag")}, converted from the '
+                         f'sequence {sequence}, not {seq_dir}')
+    if out_frames != gt_frames and not (partial and out_frames < gt_frames):
+        raise ValueError(f'{out_dir} has {out_frames} frames (bag {source.get("bag", "?")}), '
+                         f'the ground truth of {seq_dir} {gt_frames}: not a run of this '
+                         'sequence' + ('' if partial else
+                                       ' (--partial evaluates a run of its first frames)'))
+
+
+def evaluate_run(out_dir, seq_dir, plot_path=None, partial: bool = False):
     """Evaluation of ``OUT_DIR`` against ``SEQ_DIR/ground_truth.trc`` (module docstring)."""
     out_dir, seq_dir = Path(out_dir), Path(seq_dir)
     out_trc = out_dir / 'keypoints.trc'
@@ -281,6 +313,7 @@ def evaluate_run(out_dir, seq_dir, plot_path=None):
             raise ValueError(f'{path} not found')
     out = read_trc(out_trc)
     gt = read_trc(gt_trc)
+    check_run_matches(out_dir, seq_dir, len(out.times), len(gt.times), partial)
     for name, data, path in (('output', out, out_trc), ('ground truth', gt, gt_trc)):
         if tuple(data.marker_names) != tuple(topics.KEYPOINT_NAMES):
             raise ValueError(f'{path}: {name} markers {data.marker_names} are not the 15 '
@@ -307,6 +340,9 @@ def build_eval_parser() -> argparse.ArgumentParser:
     p.add_argument('out_dir', type=Path, help='the --out of occ-mocap run')
     p.add_argument('seq_dir', type=Path, help='the sequence holding ground_truth.trc')
     p.add_argument('--json', action='store_true', help='print one JSON object')
+    p.add_argument('--partial', action='store_true',
+                   help='accept a run of only the first frames of the sequence (the rest count '
+                        'as frames without output)')
     p.add_argument('--plot', type=Path, default=None,
                    help='PNG to write (default OUT_DIR/eval.png)')
     return p
@@ -315,7 +351,7 @@ def build_eval_parser() -> argparse.ArgumentParser:
 def eval_main(argv=None) -> int:
     args = build_eval_parser().parse_args(argv)
     try:
-        ev, plot = evaluate_run(args.out_dir, args.seq_dir, args.plot)
+        ev, plot = evaluate_run(args.out_dir, args.seq_dir, args.plot, args.partial)
     except ValueError as exc:
         print(f'occ-mocap eval: {exc}', file=sys.stderr)
         return 2

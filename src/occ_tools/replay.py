@@ -56,6 +56,8 @@ from occ_msgs_py.conversions import model_to_camera_info, ns_to_stamp, numpy_to_
 from occ_msgs_py.node_util import latched_qos, lossless_qos, reliable_qos, sensor_qos
 from occ_msgs_py.topics import is_background_topic
 from occ_tools.bagio import (
+    FRAMES_KEY,
+    SEQUENCE_KEY,
     AtomicBagWriter,
     BagExistsError,
     bag_info,
@@ -118,7 +120,8 @@ def convert(seq_dir, bag_dir, force: bool = False, silhouettes: str = 'auto',
     t_start = time.monotonic()
     progress = Progress(f'convert {Path(seq_dir).name}', n_bg + n_frames, enabled=not quiet)
     infos = [model_to_camera_info(c) for c in seq.cameras]
-    with AtomicBagWriter(bag_dir, overwrite=force) as bag:
+    source = {SEQUENCE_KEY: str(Path(seq_dir).resolve()), FRAMES_KEY: n_frames}
+    with AtomicBagWriter(bag_dir, overwrite=force, custom_data=source) as bag:
         for c in range(n_cams):
             bag.add_topic(topics.camera_info_topic(c), 'sensor_msgs/msg/CameraInfo')
             bag.add_topic(topics.image_topic(c), 'sensor_msgs/msg/Image')

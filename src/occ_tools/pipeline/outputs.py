@@ -164,7 +164,8 @@ def write_skeleton_motion(path: Path, stamps, recorder, fps: float) -> Path | No
     return write_skeleton_bvh(path, model, poses, fps)
 
 
-def write_outputs(out_dir: Path, stamps, recorder, wall_s: float, pace) -> dict:
+def write_outputs(out_dir: Path, stamps, recorder, wall_s: float, pace,
+                  source: dict | None = None) -> dict:
     from occ_tools.trc import write_trc
 
     rows = frame_table(stamps, recorder)
@@ -175,5 +176,7 @@ def write_outputs(out_dir: Path, stamps, recorder, wall_s: float, pace) -> dict:
     write_frames_csv(out_dir / 'frames.csv', rows)
     write_skeleton_motion(out_dir / 'skeleton.bvh', stamps, recorder, 1.0 / period)
     summary = summarise(stamps, recorder, rows, wall_s, pace)
+    if source:
+        summary['source'] = source
     write_text_atomic(out_dir / 'summary.json', json.dumps(summary, indent=2) + '\n')
     return summary

@@ -29,7 +29,12 @@
     entering the pipeline to the last joint states), ``latency_ms_p50`` / ``_p95`` / ``_mean``
     / ``_max``, ``stages_ms`` (mean / p50 / p95 of every ``*_ms`` diagnostics value of the
     tracker and the fusion node: ``tracker.em``, ``tracker.total``, ``fusion.<...>``), the player's
-    pacing counts and the run's wall time.
+    pacing counts, the run's wall time, and ``source``: where the frames came from (``bag``
+    path, ``bag_frames``, first and last stamp, and ``sequence``, the sequence ``occ-replay
+    convert`` made the bag from, or null), which ``occ-mocap eval`` checks.
+
+``OUT_DIR`` appears only when the run is complete (it is written as ``OUT_DIR.part-<pid>``); a
+non-empty ``OUT_DIR`` is refused unless ``--force``.
 
 Latency
     From the moment a frame enters the pipeline to the moment the tracker publishes its
@@ -48,6 +53,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -58,7 +64,15 @@ import numpy as np
 
 from occ_msgs_py import topics
 from occ_msgs_py.dds import PROFILE_ENV, write_profile
-from occ_tools.bagio import McapWriter, bag_info, read_messages, read_raw
+from occ_tools.bagio import (
+    SEQUENCE_KEY,
+    McapWriter,
+    bag_custom_data,
+    bag_info,
+    read_messages,
+    read_raw,
+    remove_stale_parts,
+)
 from occ_tools.pipeline.outputs import write_outputs
 
 BIN = Path(sys.executable).parent
@@ -231,9 +245,14 @@ def _spin_until(executor, predicate, timeout: float, watch=(), period: float = 0
 
 
 def run(bag_dir, out_dir, params_file=None, timeout: float = 3600.0, pace_timeout: float = 30.0,
-        pace_window: int = 2,
-        start_timeout: float = 60.0, record_grid: bool = False, dds_profile: bool = True) -> dict:
+        pace_window: int = 2, start_timeout: float = 60.0, record_grid: bool = False,
+        dds_profile: bool = True, force: bool = False) -> dict:
     """The offline run (module docstring). Returns the summary; raises RunError.
+
+    Everything is written into ``OUT_DIR.part-<pid>`` beside ``out_dir``, renamed to ``out_dir``
+    once the run is complete: an interrupted or failed run never leaves outputs that look
+    current (its logs stay in the ``.part`` folder, which the next run of that name removes).
+    A non-empty ``out_dir`` is replaced only with ``force``, and only at the end.
 
     ``dds_profile``: run every process with :data:`occ_msgs_py.dds.FASTDDS_PROFILE` (unless the
     environment already names a profile file).
@@ -253,10 +272,20 @@ def run(bag_dir, out_dir, params_file=None, timeout: float = 3600.0, pace_timeou
         params_file = Path(params_file)
         if not params_file.is_file():
             raise RunError(f'params file {params_file} not found')
-    out_dir.mkdir(parents=True, exist_ok=True)
+    if out_dir.exists() and (not out_dir.is_dir() or any(out_dir.iterdir())) and not force:
+        raise RunError(f'{out_dir} exists and is not empty; pass --force to replace it (at the '
+                       'end of a complete run)')
+    final_dir = out_dir
+    final_dir.parent.mkdir(parents=True, exist_ok=True)
+    remove_stale_parts(final_dir)
+    out_dir = final_dir.with_name(f'{final_dir.name}.part-{os.getpid()}')
+    if out_dir.exists():
+        shutil.rmtree(out_dir)
+    out_dir.mkdir()
     logs = out_dir / 'logs'
     logs.mkdir(exist_ok=True)
-    log(f'{bag_dir}: {len(stamps)} capture frames on {image_topic}; outputs in {out_dir}')
+    log(f'{bag_dir}: {len(stamps)} capture frames on {image_topic}; outputs in {final_dir} '
+        f'(written in {out_dir.name} until the run is complete)')
     env = dict(os.environ)
     # The fusion and tracker processes run side by side: numba's parallel loops with a thread per
     # core then wait on each other (measured on the 2-core demo: fusion p50 179 ms with 2
@@ -331,7 +360,12 @@ def run(bag_dir, out_dir, params_file=None, timeout: float = 3600.0, pace_timeou
                 log(f'{p.name} exited with code {code} on SIGINT; last log lines:\n{p.tail()}')
         mcap.close()
         ok = True
-        summary = write_outputs(out_dir, stamps, recorder, time.monotonic() - t_start, pace)
+        source = {'bag': str(bag_dir.resolve()), 'bag_frames': len(stamps),
+                  'bag_first_stamp_ns': int(stamps[0]), 'bag_last_stamp_ns': int(stamps[-1]),
+                  'sequence': bag_custom_data(bag_dir).get(SEQUENCE_KEY)}
+        summary = write_outputs(out_dir, stamps, recorder, time.monotonic() - t_start, pace,
+                                source)
+        _move_into_place(out_dir, final_dir)
         return summary
     finally:
         if player is not None and player.alive():
@@ -344,6 +378,17 @@ def run(bag_dir, out_dir, params_file=None, timeout: float = 3600.0, pace_timeou
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown(context=context)
+
+
+def _move_into_place(work_dir: Path, final_dir: Path) -> None:
+    """Rename the finished ``work_dir`` to ``final_dir``, replacing what was there."""
+    if final_dir.exists():
+        old = final_dir.with_name(f'{final_dir.name}.old-{os.getpid()}')
+        os.replace(final_dir, old)
+        os.replace(work_dir, final_dir)
+        shutil.rmtree(old, ignore_errors=True)
+    else:
+        os.replace(work_dir, final_dir)
 
 
 def _player_stats(log_path: Path) -> dict:
@@ -363,6 +408,8 @@ def build_run_parser() -> argparse.ArgumentParser:
                                             'playback, no frame dropped) and record the outputs.')
     p.add_argument('bag_dir', type=Path)
     p.add_argument('--out', type=Path, required=True, metavar='OUT_DIR')
+    p.add_argument('--force', action='store_true',
+                   help='replace a non-empty OUT_DIR (once the new run is complete)')
     p.add_argument('--params', type=Path, default=None,
                    help=f'ROS params file for both nodes (default {REPO_CONFIG} when present)')
     p.add_argument('--timeout', type=float, default=3600.0, metavar='S',
@@ -391,7 +438,8 @@ def run_main(argv=None) -> int:
         s = run(args.bag_dir, args.out, params, timeout=args.timeout,
                 pace_timeout=args.pace_timeout, pace_window=args.pace_window,
                 start_timeout=args.start_timeout,
-                record_grid=args.record_grid, dds_profile=not args.no_dds_profile)
+                record_grid=args.record_grid, dds_profile=not args.no_dds_profile,
+                force=args.force)
     except RunError as exc:
         print(f'occ-mocap run: error: {exc}', file=sys.stderr)
         return 1
