@@ -96,14 +96,33 @@ def test_batched_and_quaternion_paths_match_the_scalar_one(model):
     for i in range(30):
         pose = Pose.for_model(model, angles[i], t[i], R[i])
         fk = forward_kinematics(model, pose)
-        np.testing.assert_allclose(batch.joint_positions[i], fk.joint_positions, atol=ATOL)
-        np.testing.assert_allclose(batch.joint_rotations[i], fk.joint_rotations, atol=ATOL)
-        np.testing.assert_allclose(batch.pivot_positions[i], fk.pivot_positions, atol=ATOL)
+        # the same kernel: equal bit for bit (the tracker's arm check relies on it)
+        np.testing.assert_array_equal(batch.joint_positions[i], fk.joint_positions)
+        np.testing.assert_array_equal(batch.joint_rotations[i], fk.joint_rotations)
+        np.testing.assert_array_equal(batch.pivot_positions[i], fk.pivot_positions)
         np.testing.assert_allclose(batch.keypoints()[i], fk.keypoints(), atol=ATOL)
         pos_q, quat = forward_kinematics_quaternion(model, pose)
         np.testing.assert_allclose(pos_q, fk.joint_positions, atol=ATOL)
         as_matrix = Rotation.from_quat(quat[:, [1, 2, 3, 0]]).as_matrix()
         np.testing.assert_allclose(as_matrix, fk.joint_rotations, atol=1e-12)
+
+
+def test_batch_with_one_root_for_every_pose(model):
+    # the tracker's arm check: the hypotheses of one arm share the root of the start pose
+    rng = np.random.default_rng(8)
+    angles = random_angles(model, rng, 7)
+    t = rng.normal(size=3)
+    R = Rotation.random(random_state=5).as_matrix()
+    batch = forward_kinematics_batch(model, angles, t, R)
+    assert batch.joint_rotations.shape == (7, model.num_joints + 1, 3, 3)
+    for i in range(7):
+        fk = forward_kinematics(model, Pose.for_model(model, angles[i], t, R))
+        np.testing.assert_array_equal(batch.pivot_positions[i], fk.pivot_positions)
+        np.testing.assert_array_equal(batch.joint_rotations[i], fk.joint_rotations)
+    with pytest.raises(ValueError, match='root_translations'):
+        forward_kinematics_batch(model, angles, np.zeros((2, 3)))
+    with pytest.raises(ValueError, match='root_rotations'):
+        forward_kinematics_batch(model, angles, t, np.zeros((7, 3, 3)))
 
 
 def test_bone_segments_follow_eq_17(model):

@@ -88,6 +88,20 @@ def fk_matrix(parents, order, axes, lengths, offsets, rests, has_rest, root_t, r
                 pos[f, k] = piv[f, k]
 
 
+@njit(cache=True)
+def fk_matrix_batch(parents, order, axes, lengths, offsets, rests, has_rest, root_t, root_R,
+                    angles, pos, rot, piv):
+    """:func:`fk_matrix` for ``B`` poses: ``root_t`` (B, 3), ``root_R`` (B, 3, 3), ``angles``
+    (B, n); ``pos``, ``piv`` (B, n + 1, 3) and ``rot`` (B, n + 1, 3, 3) receive the results.
+
+    The same arithmetic as one :func:`fk_matrix` call per pose, so each pose's frames equal the
+    single-pose kernel's bit for bit.
+    """
+    for b in range(angles.shape[0]):
+        fk_matrix(parents, order, axes, lengths, offsets, rests, has_rest, root_t[b], root_R[b],
+                  angles[b], pos[b], rot[b], piv[b])
+
+
 @njit(cache=True, inline='always')
 def _qmul(a0, a1, a2, a3, b0, b1, b2, b3):
     return (a0 * b0 - a1 * b1 - a2 * b2 - a3 * b3,

@@ -162,7 +162,7 @@ def time_fk(model, repeats: int = 20000) -> dict:
     forward_kinematics_batch(model, angles_b)
     t0 = time.perf_counter()
     forward_kinematics_batch(model, angles_b)
-    out['fk_batch_numpy_us_per_pose'] = (time.perf_counter() - t0) / 1000 * 1e6
+    out['fk_batch_us_per_pose'] = (time.perf_counter() - t0) / 1000 * 1e6
     return out
 
 
@@ -216,8 +216,8 @@ def main(argv=None) -> int:
           f"{result['median_iterations']:.0f} (p95 {result['p95_iterations']:.0f}), "
           f"limit violations {result['limit_violations']}")
     print(f"  forward kinematics, one pose: matrices {result['fk_matrix_us']:.2f} us, quaternions "
-          f"{result['fk_quaternion_us']:.2f} us; batched numpy "
-          f"{result['fk_batch_numpy_us_per_pose']:.2f} us/pose")
+          f"{result['fk_quaternion_us']:.2f} us; batched "
+          f"{result['fk_batch_us_per_pose']:.2f} us/pose")
     print(f"  rotating 1000 vectors: matrix {result['rotate_1000_matrix_us']:.2f} us, quaternion "
           f"{result['rotate_1000_quaternion_us']:.2f} us")
     return 0
