@@ -108,10 +108,8 @@ def test_params_round_trip_and_errors():
 
 def test_calibration_rescales_arms_and_thighs_once():
     body = walk_body()
-    # the body is voxelised exactly (no fused visual hull fattening the limbs); the default
-    # (likelihood) arm method
-    params = TrackerParams(voxel_size_m=0.02, init_raised_arms=False, calibration_frames=3,
-                           calibration_arm_bias=1.0)
+    # the body is voxelised exactly (no fused visual hull fattening the limbs)
+    params = TrackerParams(voxel_size_m=0.02, init_raised_arms=False, calibration_frames=3)
     tracker = Tracker(params)
     frames = [voxelise(body, f, voxel_m=0.02) for f in range(5)]
     tracker.update(frames[0], np.ones(len(frames[0])), 0)
@@ -143,30 +141,6 @@ def test_calibration_rescales_arms_and_thighs_once():
     true_thigh = np.linalg.norm(kp[9] - kp[10])
     j = model.joint_index('l_hip_rotation')
     assert abs(model.lengths[j] - true_thigh) < 0.05 * true_thigh
-
-
-def test_calibration_arm_bias_scales_the_measured_arm_ratio():
-    body = walk_body()
-    frames = [voxelise(body, f) for f in range(5)]
-    arms = {}
-    for bias in (1.0, 0.9):
-        params = TrackerParams(voxel_size_m=VOXEL_M, init_raised_arms=False,
-                               calibration_frames=3, calibration_arm_bias=bias)
-        tracker = Tracker(params)
-        tracker.update(frames[0], np.ones(len(frames[0])), 0)
-        start = tracker.model
-        for f in range(1, 5):
-            tracker.update(frames[f], np.ones(len(frames[f])), f)
-        model = tracker.model
-        arms[bias] = {n: model.lengths[model.joint_index(n)] / start.lengths[model.joint_index(n)]
-                      for n in ('l_elbow_flexion', 'l_hip_rotation')}
-    np.testing.assert_allclose(arms[0.9]['l_elbow_flexion'],
-                               np.clip(0.9 * arms[1.0]['l_elbow_flexion'], 0.75, 1.25))
-    np.testing.assert_allclose(arms[0.9]['l_hip_rotation'], arms[1.0]['l_hip_rotation'])
-    with pytest.raises(ValueError, match='calibration_arm_bias'):
-        TrackerParams(calibration_arm_bias=0.2)
-    with pytest.raises(ValueError, match='calibration_arm_method'):
-        TrackerParams(calibration_arm_method='guess')
 
 
 def test_ankle_goals_stand_on_the_feet_on_the_floor():
@@ -204,9 +178,10 @@ def test_initialisation_keeps_the_legs_apart_in_a_lunge():
             assert np.all(err < 0.1), err
 
 
-def test_likelihood_calibration_measures_the_arms_closer_than_the_blob_means():
+def test_calibration_measures_a_too_long_arm_within_ten_percent():
     # the model's arms are made 20 % too long for the subject; after the calibration frames
-    # the arm chain (shoulder -> elbow -> wrist) of each method is compared with the body's
+    # the arm chain (shoulder -> elbow -> wrist) is compared with the body's (the blob means,
+    # the removed calibration_arm_method: blob_mean, missed it by more: docs/tracker_parameters.md)
     base = load_model()
     names = [n for n in base.joint_names if n.endswith(('shoulder_rotation', 'elbow_flexion'))]
     longer = base.with_bone_lengths({n: 1.2 * base.lengths[base.joint_index(n)] for n in names})
@@ -215,20 +190,16 @@ def test_likelihood_calibration_measures_the_arms_closer_than_the_blob_means():
     truth = float(np.mean([np.linalg.norm(kp[:8, a] - kp[:8, b], axis=1).mean()
                            + np.linalg.norm(kp[:8, b] - kp[:8, c], axis=1).mean()
                            for a, b, c in ((3, 4, 5), (6, 7, 8))]))
-    error = {}
-    for method in ('blob_mean', 'likelihood'):
-        params = TrackerParams(**{**PARAMS.to_dict(), 'voxel_size_m': 0.02,
-                                  'calibration_frames': 3, 'calibration_arm_method': method})
-        tracker = Tracker(params, model=longer)
-        for f in range(5):
-            pts = voxelise(body, f, voxel_m=0.02)
-            tracker.update(pts, np.ones(len(pts)), f)
-        assert tracker._calib is None                   # calibrated
-        m = tracker.model
-        chain = float(m.lengths[m.joint_index('l_shoulder_rotation')]
-                      + m.lengths[m.joint_index('l_elbow_flexion')])
-        error[method] = abs(chain - truth) / truth
-    assert error['likelihood'] < 0.1 and error['likelihood'] < error['blob_mean'], error
+    params = TrackerParams(**{**PARAMS.to_dict(), 'voxel_size_m': 0.02, 'calibration_frames': 3})
+    tracker = Tracker(params, model=longer)
+    for f in range(5):
+        pts = voxelise(body, f, voxel_m=0.02)
+        tracker.update(pts, np.ones(len(pts)), f)
+    assert tracker._calib is None                   # calibrated
+    m = tracker.model
+    chain = float(m.lengths[m.joint_index('l_shoulder_rotation')]
+                  + m.lengths[m.joint_index('l_elbow_flexion')])
+    assert abs(chain - truth) / truth < 0.1, (chain, truth)
 
 
 def test_spread_calibration_measures_the_same_arm_one_scale_per_frame():

@@ -162,24 +162,3 @@ def test_hand_goals_pull_the_wrists_of_a_too_long_arm_to_the_hands():
     # the effect grows with the weight (at the default 0.5 it is small: the forearm blob's own
     # proposal for the wrist weighs twice as much)
     assert err[0.5] <= err[0.0] and err[2.0] < 0.9 * err[0.0], err
-
-
-def test_keep_subject_keeps_the_calibrated_dimensions_through_a_re_initialisation():
-    body = walk_body()
-    lengths = {}
-    for keep in (False, True):
-        params = TrackerParams(**{**PARAMS.to_dict(), 'calibration_frames': 2,
-                                  'keep_subject': keep, 'lost_frames': 1})
-        tracker = Tracker(params)
-        for f in range(4):
-            pts = voxelise(body, f)
-            tracker.update(pts, np.ones(len(pts)), f)
-        calibrated = np.array(tracker.model.lengths)
-        assert tracker._calib is None                   # the calibration has run
-        jumped = voxelise(body, 4, offset=(1.5, 0.5, 0.0))
-        r = tracker.update(jumped, np.ones(len(jumped)), 4)
-        assert r.reinitialised and r.state == 'tracking'
-        lengths[keep] = (calibrated, np.array(tracker.model.lengths))
-    np.testing.assert_array_equal(lengths[True][0], lengths[True][1])
-    # without it the re-initialisation starts again from the height-scaled model
-    assert not np.array_equal(lengths[False][0], lengths[False][1])

@@ -84,8 +84,7 @@ ARM_HYPOTHESES = (
     (0.0, 1.5, 0.0, 0.15),
     (0.6, 0.3, 0.3, 2.0),
 )
-#: Arm scales tried by the likelihood calibration (``calibration_arm_method``), relative to
-#: the height-scaled model's arms.
+#: Arm scales tried by the calibration's arm search, relative to the height-scaled model's arms.
 ARM_SCALES = np.round(np.arange(0.75, 1.1501, 0.05), 2)
 #: At most this many of the calibration frames (evenly spaced) are refitted per arm scale.
 CALIBRATION_SEARCH_FRAMES = 5
@@ -168,9 +167,6 @@ class TrackerParams:
         voxels, :func:`blob_tracker.em.classification_log_likelihood`) and start from the best;
         a per-limb recovery the paper does not have (an arm that EM pulled into the trunk stays
         there otherwise). Default True (measured together with ``max_sigma_scale``).
-    arm_switch_margin : float
-        A hypothesis replaces the current arm only if it scores better by this much per unit of
-        voxel weight [nats]. Default 0.
     motion_model : bool
         Start each frame from the damped constant-velocity prediction (:mod:`.motion`) instead
         of the last pose. Default True: with the other defaults it lowers the error on the
@@ -194,19 +190,10 @@ class TrackerParams:
         After an automatic start, the limbs are measured over this many tracked frames and the
         model re-scaled once (subject dimensions, :meth:`Tracker._calibrate`): the thighs from
         twice the distance from the hip pivot to the thigh blob's EM mean (median over both
-        sides and the frames), the arms by ``calibration_arm_method``; 0 keeps the
-        height-scaled model. Not in the paper. Default 10.
-    calibration_arm_method : str
-        ``'likelihood'``: the arm scale (both arms, upper arm and forearm) whose refits of the
-        calibration frames give the best classification log-likelihood of fixed-size blobs
-        (:meth:`Tracker._arm_search`; 0.3 s on a quiet machine, on the frame that ends the
-        calibration, or spread over the next frames, ``calibration_spread``). ``'blob_mean'``:
-        the pivot-to-mean measure of the thighs (the first version), which cannot see a wrong
-        length on a straight arm: the blob slides along the voxel tube wherever the model puts
-        it. Default ``'likelihood'``: over eight synthetic sequences (CMU 131_01 clean / hard /
-        camera 3 dropped / another noise seed, the procedural walk clean / hard, CMU 05_04
-        clean / hard; README) the calibrated shoulder-to-wrist chain is 24.5 mm off the truth
-        on average against 51.5 mm, and the devloop MPJPE is 45.0 against 47.6 mm.
+        sides and the frames), the arms by the arm-scale search (:meth:`Tracker._arm_search`;
+        0.3 s on a quiet machine, on the frame that ends the calibration, or spread over the next
+        frames, ``calibration_spread``); 0 keeps the height-scaled model. Not in the paper.
+        Default 10.
     calibration_spread : bool
         The likelihood search evaluates one arm scale per tracked frame after the calibration
         frames (``len(ARM_SCALES)`` frames, about 30 ms each) instead of all of them on one
@@ -214,19 +201,6 @@ class TrackerParams:
         are paced and lose nothing). Default False: the tracking goes on with the height-scaled
         arms nine frames longer, and over the eight sequences that measured worse (devloop mean
         49.2 against 45.0 mm, CMU 131_01 clean 54.4 against 45.7). Turn it on for live capture.
-    calibration_arm_bias : float
-        The measured arm ratio is multiplied by this before the arms are re-scaled; 1 is the
-        measure as it is. Default 1.0. (With the ``blob_mean`` method 0.85 helped the CMU walk
-        but was tuned on it and is worse on the procedural walk.)
-    calibration_keeps_height : bool
-        The calibration scales the three spine bones so that the thigh's change leaves the
-        standing height (measured at the start) as it was. Default False.
-    keep_subject : bool
-        A re-initialisation after a lost track keeps the subject's dimensions measured by the
-        calibration (or loaded from a blob file) instead of starting again from the height
-        measured on that frame; :meth:`Tracker.reset` forgets them. Default False: on the five
-        sequences above it measured no gain (mean 45.6 -> 47.7 mm, within the noise), because
-        the second calibration after a re-initialisation can correct a bad first one.
     init_repeats : int
         Steps ii-iv run on the initialisation frame. Default 30.
     min_person_height_m : float
@@ -290,18 +264,13 @@ class TrackerParams:
     goal_iterations: int = 10
     end_goal_weight: float = 0.5
     arm_hypotheses: bool = True
-    arm_switch_margin: float = 0.0
     motion_model: bool = True
     motion_damping: float = 0.5
     lost_threshold: float = 0.9
     lost_frames: int = 2
     quality_floor_m: float = 0.1
     calibration_frames: int = 10
-    calibration_arm_bias: float = 1.0
-    calibration_arm_method: str = 'likelihood'
     calibration_spread: bool = False
-    calibration_keeps_height: bool = False
-    keep_subject: bool = False
     init_repeats: int = 30
     min_person_height_m: float = 0.8
     cluster_cell_m: float = 0.04
@@ -314,9 +283,6 @@ class TrackerParams:
     pelvis_keypoint_back: float = 0.02
 
     def __post_init__(self):
-        if self.calibration_arm_method not in ('likelihood', 'blob_mean'):
-            raise ValueError("TrackerParams.calibration_arm_method must be 'likelihood' or "
-                             f"'blob_mean', got {self.calibration_arm_method!r}")
         if self.e_step not in E_STEPS:
             raise ValueError(f'TrackerParams.e_step must be one of {E_STEPS}, got '
                              f'{self.e_step!r}')
@@ -348,20 +314,14 @@ class TrackerParams:
                 and 0.0 <= self.occupancy_threshold < 1.0):
             raise ValueError('TrackerParams.occupancy_threshold must be in [0, 1), got '
                              f'{self.occupancy_threshold!r}')
-        if not (isinstance(self.calibration_arm_bias, (int, float))
-                and not isinstance(self.calibration_arm_bias, bool)
-                and 0.5 <= self.calibration_arm_bias <= 1.5):
-            raise ValueError('TrackerParams.calibration_arm_bias must be in [0.5, 1.5], got '
-                             f'{self.calibration_arm_bias!r}')
         for name in ('crop_margin_m', 'end_goal_weight', 'init_ankle_goal_weight',
                      'pelvis_keypoint_height',
                      'pelvis_keypoint_back', 'em_cell_m', 'max_sigma_scale',
-                     'arm_switch_margin', 'quality_floor_m'):
+                     'quality_floor_m'):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
                 raise ValueError(f'TrackerParams.{name} must be a number >= 0, got {value!r}')
-        for name in ('motion_model', 'arm_hypotheses', 'calibration_keeps_height', 'keep_subject',
-                     'calibration_spread',
+        for name in ('motion_model', 'arm_hypotheses', 'calibration_spread',
                      'estimate_blob_sizes', 'init_facings', 'init_swap_legs',
                      'init_raised_arms'):
             if not isinstance(getattr(self, name), bool):
@@ -484,7 +444,6 @@ class Tracker:
         self._pending: tuple | None = None
         self._floor_z = 0.0
         self._binned = None
-        self._subject: tuple | None = None
 
     # --- set-up -----------------------------------------------------------------------------
     def _install(self, model: SkeletonModel, layout: BlobLayout, pose: Pose) -> None:
@@ -547,7 +506,6 @@ class Tracker:
         self._install(model, layout, pose)
         if measured:
             self._calib = None          # the blob file holds the subject's bone lengths
-            self._subject = (model, layout)
         self.state = 'tracking'
         self._pending = ('loaded',)
 
@@ -570,7 +528,6 @@ class Tracker:
         self.state = 'searching'
         self.model = self.layout = self.pose = None
         self._pending = None
-        self._subject = None
 
     # --- the fit ----------------------------------------------------------------------------
     def _em(self, points, weights, means, covs, min_voxels=None) -> EMResult:
@@ -661,7 +618,7 @@ class Tracker:
                 lengths)
 
     def _arm_search(self, frames):
-        """The arm scale whose fits explain the calibration frames best (``'likelihood'``).
+        """The arm scale whose fits explain the calibration frames best.
 
         A generator: each ``next()`` evaluates one candidate of ``ARM_SCALES``; the last one
         returns the measured ratio (``StopIteration.value``), so that the search can run one
@@ -713,9 +670,9 @@ class Tracker:
 
         Thighs: a blob's mean sits half-way along its bone (eq. 17 with ``alpha = l / 2``), so
         twice the distance from the bone's pivot to the EM mean measures the subject's bone
-        (the thigh's pivot hangs on the pelvis, which the trunk blobs place well). Arms: that
-        measure too (``calibration_arm_method: blob_mean``), or the scale search of
-        :meth:`_arm_search` (``likelihood``); the forearm follows the upper arm.
+        (the thigh's pivot hangs on the pelvis, which the trunk blobs place well). Arms: the scale
+        search of :meth:`_arm_search` (the blob means cannot see a wrong length on a straight
+        arm); the forearm follows the upper arm.
         """
         p = self.params
         if p.calibration_frames <= 0:
@@ -740,9 +697,6 @@ class Tracker:
         if min(len(self._calib[key]) for key, *_ in self._CALIBRATION) < 2 * p.calibration_frames:
             return
         ratios = {key: float(np.median(self._calib[key])) for key, *_ in self._CALIBRATION}
-        if p.calibration_arm_method != 'likelihood':
-            self._finish_calibration(ratios, ratios['arm'])
-            return
         search = self._arm_search(self._calib['frames'])
         if p.calibration_spread:
             self._calib['search'], self._calib['ratios'] = search, ratios
@@ -751,31 +705,11 @@ class Tracker:
 
     def _finish_calibration(self, ratios: dict, arm: float) -> None:
         """Re-scale the model once with the measured ratios (``arm``: the arm's)."""
-        p = self.params
-        model, layout = self.model, self.layout
-        ratios = dict(ratios, arm=arm * p.calibration_arm_bias)
+        ratios = dict(ratios, arm=arm)
         ratios = {k: float(np.clip(v, 0.75, 1.25)) for k, v in ratios.items()}
-        new_model, new_layout, lengths = self._rescaled(model, layout, ratios)
-        if p.calibration_keeps_height:
-            # the standing height was measured at the start; a longer thigh makes a shorter trunk
-            sigmas = np.array(new_layout.sigmas)
-            attach = np.array(new_layout.attach)
-            j = model.joint_index('l_hip_rotation')
-            rise = lengths[model.joint_names[j]] - model.lengths[j]
-            spine = [model.joint_index(n) for n in ('spine_1', 'spine_2', 'spine_3')]
-            total = float(sum(model.lengths[j] for j in spine))
-            ratio = float(np.clip((total - rise) / total, 0.75, 1.25))
-            for j in spine:
-                lengths[model.joint_names[j]] = ratio * model.lengths[j]
-                for k in np.flatnonzero(layout.joints == j):
-                    sigmas[k, 0] *= ratio
-                    attach[k, 0] *= ratio
-            new_model = model.with_bone_lengths(lengths)
-            new_layout = new_layout.replace(sigmas=sigmas, attach=attach)
-        pose = self.pose
-        self._install(new_model, new_layout, pose)
+        new_model, new_layout, _ = self._rescaled(self.model, self.layout, ratios)
+        self._install(new_model, new_layout, self.pose)
         self._calib = None
-        self._subject = (new_model, new_layout)
 
     def _quality(self, points, weights, means, covs) -> float:
         """Fit quality: explained share of the weight above the floor layer (see params)."""
@@ -808,10 +742,8 @@ class Tracker:
         fk0 = forward_kinematics(model, pose)
         means, covs = realign(self.layout, fk0.pivot_positions, fk0.joint_rotations)
         log_c = outlier_log_density(covs, p.gate)
-        margin = p.arm_switch_margin * float(np.sum(weights))
         # each arm is scored on its own against the start pose (the other arm as it is), and the
         # winners are combined: the result does not depend on which arm is tested first
-        # (the margin is per unit of the weight of all voxels)
         angles = np.array(pose.angles)
         scale = model.height_m / 1.75
         k = kernel_arrays(model)
@@ -829,7 +761,7 @@ class Tracker:
             reach = float(model.lengths[idx[2]] + model.lengths[idx[3]]) + 0.25 * scale
             near = np.sum((points - shoulder) ** 2, axis=1) <= reach * reach
             pts, w = points[near], weights[near]
-            best = classification_log_likelihood(pts, w, means, covs, log_c) + margin
+            best = classification_log_likelihood(pts, w, means, covs, log_c)
             choice = None
             for hyp in ARM_HYPOTHESES:
                 trial_angles = np.array(pose.angles)
@@ -858,13 +790,9 @@ class Tracker:
         if est is None:
             timer.add('init', t)
             return False
-        known = self._subject if p.keep_subject else None
-        if known is not None:       # re-initialising: the subject's measured dimensions stay
-            model, layout = known
-        else:
-            model = subject_model(self.base_model, est.height_m, p.pelvis_keypoint_height,
-                                  p.pelvis_keypoint_back)
-            layout = default_layout(model)
+        model = subject_model(self.base_model, est.height_m, p.pelvis_keypoint_height,
+                              p.pelvis_keypoint_back)
+        layout = default_layout(model)
         self._floor_z = est.floor_z
         pts, w = points[est.mask], weights[est.mask]
         sub = _Timer()
@@ -935,8 +863,6 @@ class Tracker:
         pose, fk, means, covs, em = self._fit(pts, w, pose, max(1, p.init_repeats - half), sub,
                                               feet(best[2], best[4]))
         self.pose = pose
-        if known is not None:
-            self._calib = None
         self._motion.reset()
         self._motion.observe(pose)
         timer.add('init', t)
