@@ -49,7 +49,8 @@ occ_fusion:
       shadow_alpha_max: 1.1
 
 # blob-tracker: Gaussian blobs + CCD skeleton tracking (blob_tracker/node.py; meanings in
-# blob_tracker/params.py and blob_tracker/tracker.py TrackerParams).
+# blob_tracker/params.py and blob_tracker/tracker_params.py; the measurements behind the
+# defaults in docs/tracker_parameters.md).
 blob_tracker:
   ros__parameters:
     input_topic: /occupancy/points # PointCloud2 x, y, z (+ probability) of occupied voxels
@@ -64,7 +65,7 @@ blob_tracker:
     marker_sigma: 2.0              # ellipsoid semi-axes in standard deviations
     bone_width: 0.02               # m
     joint_diameter: 0.04           # m
-    tracker:                       # the algorithm (blob_tracker.tracker.TrackerParams)
+    tracker:                       # the algorithm (blob_tracker.tracker_params.TrackerParams)
       e_step: soft                 # mahalanobis (the paper), hard or soft
       em_iterations: 3             # EM iterations per repeat
       repeats: 4                   # steps ii-iv per frame

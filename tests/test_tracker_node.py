@@ -27,8 +27,8 @@ from blob_tracker.params import (
     NODE_NAME,
     TrackerNodeConfig,
     all_parameters,
-    docstring_fields,
     flatten_section,
+    tracker_param_meta,
 )
 from blob_tracker.tracker import TrackerParams, TrackResult
 from occ_msgs_py import conversions as conv
@@ -200,12 +200,20 @@ def test_params_file_section_matches_the_code():
 
 
 def test_every_tracker_parameter_has_a_description():
-    docs = docstring_fields(TrackerParams)
-    for f in TrackerParams.__dataclass_fields__:
-        assert docs.get(f), f'TrackerParams.{f} has no docstring entry'
-    assert 'Default 0.3' in docs['eta']
-    for _name, _f, _t, _d, meta in all_parameters():
-        assert meta.description
+    meta = tracker_param_meta(TrackerParams)
+    assert set(meta) == set(TrackerParams.__dataclass_fields__)
+    for name, m in meta.items():
+        # what it does, its unit and range in a sentence or two; the measurements are in
+        # docs/tracker_parameters.md
+        assert m.description != f'TrackerParams.{name}', f'TrackerParams.{name} has no description'
+        assert 40 < len(m.description) < 240, (name, m.description)
+        assert 'Default' not in m.description, name
+    assert 'CCD' in meta['eta'].description and meta['eta'].range == (0.0, 1.0)
+    documented = (ROOT / 'docs' / 'tracker_parameters.md').read_text()
+    for name in ('e_step', 'em_cell_m', 'end_goal_weight', 'quality_floor_m', 'keep_subject'):
+        assert f'`{name}`' in documented, name
+    for _name, _f, _t, _d, m in all_parameters():
+        assert m.description
 
 
 # -- ROS --------------------------------------------------------------------------------------

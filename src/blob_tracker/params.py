@@ -2,18 +2,16 @@
 
 Pure (no rclpy): :class:`TrackerNodeConfig` is the frozen dataclass the node reads its own ROS
 parameters into (:func:`occ_msgs_py.node_util.read_dataclass`); the algorithm's parameters are
-:class:`blob_tracker.tracker.TrackerParams`, declared under the ``tracker.`` prefix. Their
-descriptions and ranges come from the dataclass itself: a field's ``metadata`` when it carries
-them, else its entry in the class docstring's numpydoc ``Attributes`` / ``Parameters`` section
-(:func:`tracker_param_meta`). ``config/occ_mocap.yaml`` (section ``blob_tracker``) lists them
-all; :func:`default_yaml_section` writes that section from the code, so the two cannot drift.
+:class:`blob_tracker.tracker_params.TrackerParams`, declared under the ``tracker.`` prefix, with
+the descriptions and ranges of its fields' metadata (:func:`tracker_param_meta`); the
+measurements behind their defaults are in ``docs/tracker_parameters.md``.
+``config/occ_mocap.yaml`` (section ``blob_tracker``) lists them all; :func:`default_yaml_section`
+writes that section from the code, so the two cannot drift.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import inspect
-import re
 
 from occ_msgs_py.node_util import ParamMeta, dataclass_parameters, param_field
 from occ_msgs_py.topics import OCCUPANCY_POINTS_TOPIC, WORLD_FRAME
@@ -61,66 +59,26 @@ class TrackerNodeConfig:
 
 
 # -- the algorithm's parameters -------------------------------------------------------------------
-_SECTION = re.compile(r'^\s*(Attributes|Parameters)\s*\n\s*-{3,}\s*$', re.MULTILINE)
-_ENTRY = re.compile(r'^(\s*)([A-Za-z_]\w*)\s*:\s*(.*)$')
-
-
-def docstring_fields(cls) -> dict[str, str]:
-    """One-line descriptions of a dataclass's fields from its numpydoc docstring.
-
-    Reads the ``Attributes`` or ``Parameters`` section: ``name : type`` lines followed by an
-    indented description. Returns ``{field: 'description (type)'}``; fields without an entry are
-    absent.
-    """
-    doc = inspect.getdoc(cls) or ''
-    match = _SECTION.search(doc)
-    if not match:
-        return {}
-    out: dict[str, list[str]] = {}
-    types_: dict[str, str] = {}
-    current, indent = None, None
-    for line in doc[match.end():].splitlines():
-        if re.match(r'^\s*-{3,}\s*$', line) and current is not None and out[current]:
-            # the next section starts: its title was taken as a description line
-            out[current].pop()
-            break
-        entry = _ENTRY.match(line)
-        if entry and (indent is None or len(entry.group(1)) <= indent):
-            current, indent = entry.group(2), len(entry.group(1))
-            out[current] = []
-            types_[current] = entry.group(3).strip()
-        elif current is not None and line.strip():
-            out[current].append(line.strip())
-    result = {}
-    for name, words in out.items():
-        text = ' '.join(words).strip()
-        result[name] = f'{text} ({types_[name]})' if types_[name] else text
-    return result
-
-
 def tracker_param_meta(cls=None) -> dict[str, ParamMeta]:
-    """ROS descriptions and ranges of :class:`~blob_tracker.tracker.TrackerParams` fields.
+    """ROS descriptions and ranges of :class:`~blob_tracker.tracker_params.TrackerParams` fields.
 
-    A field's own ``metadata`` (``description``, ``range``, ``constraints``) wins; else its
-    docstring entry; else its name.
+    Read from each field's ``metadata`` (``description``, ``range``, ``constraints``,
+    :func:`occ_msgs_py.node_util.param_field`); a field without a description is named.
     """
     if cls is None:
-        from blob_tracker.tracker import TrackerParams as cls
-    docs = docstring_fields(cls)
+        from blob_tracker.tracker_params import TrackerParams as cls
     meta = {}
     for f in dataclasses.fields(cls):
         md = f.metadata or {}
-        description = md.get('description') or md.get('doc') or docs.get(f.name) \
-            or f'{cls.__name__}.{f.name}'
-        meta[f.name] = ParamMeta(description=description, range=md.get('range'),
-                                 constraints=md.get('constraints', ''))
+        meta[f.name] = ParamMeta(description=md.get('description') or f'{cls.__name__}.{f.name}',
+                                 range=md.get('range'), constraints=md.get('constraints', ''))
     return meta
 
 
 def tracker_params_from_values(values: dict, cls=None):
     """A ``TrackerParams`` from declared parameter values (``{field: value}``)."""
     if cls is None:
-        from blob_tracker.tracker import TrackerParams as cls
+        from blob_tracker.tracker_params import TrackerParams as cls
     if hasattr(cls, 'from_dict'):
         return cls.from_dict(dict(values))
     return cls(**values)
@@ -130,7 +88,7 @@ def all_parameters(tracker_cls=None) -> list[tuple]:
     """``[(parameter name, field, type name, default, ParamMeta)]`` for the node's own
     parameters followed by the tracker's (``tracker.`` prefix), in declaration order."""
     if tracker_cls is None:
-        from blob_tracker.tracker import TrackerParams as tracker_cls
+        from blob_tracker.tracker_params import TrackerParams as tracker_cls
     return (dataclass_parameters(TrackerNodeConfig)
             + dataclass_parameters(tracker_cls, TRACKER_PREFIX, tracker_param_meta(tracker_cls)))
 

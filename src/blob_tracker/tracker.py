@@ -12,7 +12,8 @@ Per frame (:meth:`Tracker.update`)::
         iv   blobs realigned to the bones                       (eqs. 17, 18)
     fit quality = share of the voxel weight near the skeleton that the blobs explain
 
-Beyond the paper (each switchable in :class:`TrackerParams`, whose entries give the measured gain):
+Beyond the paper (each switchable in :class:`TrackerParams`; ``docs/tracker_parameters.md``
+gives the measured gain):
 
 - EM runs on the voxels merged into 4 cm cells (``em_cell_m``, :func:`blob_tracker.em.bin_points`)
   and bounds every blob's axes by a multiple of its layout size (``max_sigma_scale``);
@@ -52,7 +53,6 @@ from blob_tracker.blobs import (
     sigmas_in_bone_frames,
 )
 from blob_tracker.em import (
-    E_STEPS,
     EMResult,
     bin_points,
     classification_log_likelihood,
@@ -63,12 +63,15 @@ from blob_tracker.em import (
 from blob_tracker.goals import bone_table, compute_goals
 from blob_tracker.init import ankle_goals, estimate_person, start_pose
 from blob_tracker.motion import ConstantVelocity
+from blob_tracker.tracker_params import TrackerParams
 from occ_msgs_py.fileio import read_yaml, write_text_atomic
 from skeleton_ik import _kernels
 from skeleton_ik.ccd import CCDSolver
 from skeleton_ik.fk import FKResult, forward_kinematics, kernel_arrays
 from skeleton_ik.model import SkeletonModel, load_model
 from skeleton_ik.pose import Pose, load_pose, save_pose
+
+__all__ = ['STATES', 'TrackResult', 'Tracker', 'TrackerParams', 'subject_model']
 
 STATES = ('searching', 'tracking', 'lost')
 
@@ -94,252 +97,6 @@ _ARM_JOINTS = ('shoulder_flexion', 'shoulder_abduction', 'shoulder_rotation', 'e
 #: Leg joints exchanged between the sides by the initialisation's leg-swap trial (left and
 #: right use mirrored conventions, so exchanging the angles mirrors the legs).
 _LEG_JOINTS = ('hip_flexion', 'hip_abduction', 'hip_rotation', 'knee_flexion')
-
-
-@dataclass(frozen=True)
-class TrackerParams:
-    """Every parameter of the tracker (units in brackets, defaults measured on the synthetic walk).
-
-    Attributes
-    ----------
-    e_step : str
-        EM assignment: ``'mahalanobis'`` (the paper: smallest Mahalanobis distance), ``'hard'``
-        (highest density) or ``'soft'`` (responsibilities). Default ``'soft'``: on the fat
-        visual hull of the synthetic walk it roughly halves the error of the paper's
-        assignment (README table).
-    em_iterations : int
-        EM iterations per repeat (>= 1). Default 3.
-    repeats : int
-        Steps ii-iv per frame (>= 1). Default 4.
-    eta : float
-        CCD attenuation coefficient of eq. 15, in (0, 1]. Default 0.3 (the paper's).
-    ccd_iterations : int
-        Cap on CCD sweeps per solve. Default 60.
-    ccd_restarts : int
-        Random restarts of a stalled CCD solve (``skeleton_ik.ccd.CCDSolver``; its generator is
-        seeded, so the tracker is deterministic); 0 is the paper's plain CCD. Default 3.
-    min_voxels : int
-        A blob with fewer voxels keeps its previous estimate [voxels]. Default 15.
-    min_sigma_m : float
-        Lower bound of every blob axis in EM [m]. Default 0.012.
-    gate : float
-        Outlier gate of EM and of the fit quality [Mahalanobis units]. Default 3.5.
-    occupancy_threshold : float
-        Voxels with a lower occupancy probability are ignored, in [0, 1). Default 0.5.
-    voxel_size_m : float
-        Edge of the grid's voxels [m]. Default 0.02.
-    crop_margin_m : float
-        Voxels farther than this from the box around the predicted skeleton are ignored while
-        tracking [m]. Default 0.3.
-    em_cell_m : float
-        EM runs on the voxels merged into cubes of this edge (weighted centroid, summed weight;
-        :func:`blob_tracker.em.bin_points`), not on every voxel [m]; 0 uses every voxel (the
-        paper). ``min_voxels`` is scaled by the share of points left. Default 0.04: EM about
-        3x faster on the CMU walk (19.7 -> 6.5 ms per frame), no loss of accuracy measured.
-    max_sigma_scale : float
-        EM bounds every blob's axes from above by this multiple of its layout sigmas (sorted,
-        :func:`blob_tracker.em.clip_covariances`), so that a limb blob cannot swell into the
-        trunk; 0 leaves them free (the first version). Default 1.5 (with ``arm_hypotheses``:
-        clean / hard / one camera dropped 58 / 64 / 101 -> 51 / 63 / 62 mm).
-    goal_min_axis_ratio : float
-        Algorithm 2 ignores the main axis of a blob whose two largest axes have a smaller ratio.
-        Default 1.3.
-    goal_along_gain : float
-        Share of the along-bone error corrected by Algorithm 2 step 2, in [0, 1]. Default 0.5.
-    goal_tol_m : float
-        Algorithm 2 stops when the goals move less than this [m]. Default 0.001.
-    goal_iterations : int
-        Cap on Algorithm 2 iterations. Default 10.
-    end_goal_weight : float
-        Weight of the wrist goals the hand blobs propose (Algorithm 2 step 4 merges them with the
-        forearm's proposal): the hand blob's EM mean less its offset from the wrist. The paper's
-        blobs only pull their own bone, so the hand voxels (the only part of a straight arm that
-        shows where it ends) never reach the solver. 0 leaves the hands as pure absorbers (the
-        first version). Not in the paper. Default 0.5: devloop, CMU 131_01 walk clean / hard /
-        camera 3 dropped, procedural walk, CMU 05_04 dance: 53.2 / 56.1 / 56.3 / 34.1 / 48.8 mm
-        with 0, 49.7 / 53.3 / 47.9 / 30.9 / 46.1 mm with 0.5 (mean of the five 49.7 -> 45.6;
-        0.25 / 0.4 / 0.6 / 1.0 / 1.5 give 49.1 / 49.0 / 49.8 / 48.9 / 50.5: the tracker is
-        sensitive, +-3 mm from one setting to the next is noise). Hand and foot goals together
-        fail on the dance (a leg folds: 142 mm).
-    arm_hypotheses : bool
-        Before each frame's fit, score each arm's current angles against the stock poses of
-        ``ARM_HYPOTHESES`` (classification log-likelihood of the realigned blobs on the frame's
-        voxels, :func:`blob_tracker.em.classification_log_likelihood`) and start from the best;
-        a per-limb recovery the paper does not have (an arm that EM pulled into the trunk stays
-        there otherwise). Default True (measured together with ``max_sigma_scale``).
-    motion_model : bool
-        Start each frame from the damped constant-velocity prediction (:mod:`.motion`) instead
-        of the last pose. Default True: with the other defaults it lowers the error on the
-        CMU walk (clean / hard / camera 3 dropped; the figures are in the final report of
-        issue 5). The first version, without the other changes, measured it worse.
-    motion_damping : float
-        Share of the last velocity carried over, in [0, 1]. Default 0.5.
-    lost_threshold : float
-        Fit quality below which a frame counts as badly fitted, in [0, 1]. Default 0.9 (a
-        good fit of the synthetic walk explains 0.95-0.99 of the weight near the skeleton).
-    lost_frames : int
-        Consecutive badly fitted frames that declare the track lost. Default 2. The frame that
-        declares it re-initialises at once; it reports ``'lost'`` only when no person is found.
-    quality_floor_m : float
-        The fit quality ignores the voxels lower than this above the floor (found at automatic
-        initialisation; z = 0 after a loaded start) [m]: shadows on the floor fuse into a
-        layer of occupied voxels that no blob explains. 0 counts every voxel. Default 0.1: on
-        the hard CMU walk 73 -> 4 re-initialisations, MPJPE 78 -> 61 mm (shadows fill the
-        first 10 cm).
-    calibration_frames : int
-        After an automatic start, the limbs are measured over this many tracked frames and the
-        model re-scaled once (subject dimensions, :meth:`Tracker._calibrate`): the thighs from
-        twice the distance from the hip pivot to the thigh blob's EM mean (median over both
-        sides and the frames), the arms by the arm-scale search (:meth:`Tracker._arm_search`;
-        0.3 s on a quiet machine, on the frame that ends the calibration, or spread over the next
-        frames, ``calibration_spread``); 0 keeps the height-scaled model. Not in the paper.
-        Default 10.
-    calibration_spread : bool
-        The likelihood search evaluates one arm scale per tracked frame after the calibration
-        frames (``len(ARM_SCALES)`` frames, about 30 ms each) instead of all of them on one
-        frame (a stall of 0.3-0.9 s, which a live pipeline pays in dropped frames; offline runs
-        are paced and lose nothing). Default False: the tracking goes on with the height-scaled
-        arms nine frames longer, and over the eight sequences that measured worse (devloop mean
-        49.2 against 45.0 mm, CMU 131_01 clean 54.4 against 45.7). Turn it on for live capture.
-    init_repeats : int
-        Steps ii-iv run on the initialisation frame. Default 30.
-    min_person_height_m : float
-        Automatic initialisation ignores clusters shorter than this [m]. Default 0.8.
-    cluster_cell_m : float
-        Cell of the connectivity analysis that finds the person [m]. Default 0.04.
-    estimate_blob_sizes : bool
-        Measure the blob axes from the fitted voxels at initialisation. Default True.
-    init_facings : bool
-        Automatic initialisation fits from the estimated facing and its three quarter turns and
-        keeps the best fit (else only the estimate). Default True.
-    init_raised_arms : bool
-        Automatic initialisation also tries each arm raised to the side (T pose) and keeps what
-        fits best. Default True.
-    init_ankle_goal_weight : float
-        Automatic initialisation adds goals for the ankles above the feet found on the floor
-        (:func:`blob_tracker.init.ankle_goals`), with this weight against a blob's 1: the start
-        pose stands on its feet. 0 leaves the legs to the blobs (the first version), which on
-        the GrImage dancer's wide dress fold the legs up into it (ankles 0.45-0.62 m above the
-        floor). Not in the paper. Default 1.5: the dancer's ankles 0.08-0.17 m, 91 % of the
-        skeleton inside the volume, the raised arm found (1.0 and 2.0 also stand her on her
-        feet, 92 % / 86 % inside, but leave that arm hanging: which arm pose wins is fragile);
-        devloop mean of the five sequences of ``end_goal_weight`` 45.5 mm with 0, 47.9 with
-        1.0, 45.8 with 1.5 (no loss beyond the noise).
-    init_swap_legs : bool
-        Automatic initialisation also fits from the best pose with the legs exchanged (left and
-        right angles swapped, the ankle goals too) and keeps the better fit: in a lunge both
-        legs can settle in the wrong leg's voxels. Not in the paper. Default True: on the CMU
-        05_04 dance with ``init_ankle_goal_weight`` 1.0 the start had the legs crossed for the
-        whole clip (141.7 mm); with the trial 47.8 mm.
-    pelvis_keypoint_height : float
-        Height of the reported ``pelvis`` keypoint above the hip-joint line, as a share of the
-        subject's height. The skeleton's root is the mid-point of the hip joints; motion-capture
-        conventions (CMU's ``Hips``, the ground truth of the synthetic sequences) put the pelvis
-        marker higher. Default 0.07.
-    pelvis_keypoint_back : float
-        How far behind the hip-joint line the ``pelvis`` keypoint sits, as a share of the
-        subject's height (root frame, along -x). CMU's ``Hips`` joint sits behind the femoral
-        heads: in the ground truth of the synthetic sequences the pelvis keypoint is 28 mm
-        behind the hip mid-point for cmu_131_01 and cmu_05_16 (11 mm in front for cmu_05_04).
-        Only the reported keypoint moves; the fit is unchanged. Default 0.02 (31 mm at 1.55 m).
-    """
-
-    e_step: str = 'soft'
-    em_iterations: int = 3
-    repeats: int = 4
-    eta: float = 0.3
-    ccd_iterations: int = 60
-    ccd_restarts: int = 3
-    min_voxels: int = 15
-    min_sigma_m: float = 0.012
-    gate: float = 3.5
-    occupancy_threshold: float = 0.5
-    voxel_size_m: float = 0.02
-    crop_margin_m: float = 0.3
-    em_cell_m: float = 0.04
-    max_sigma_scale: float = 1.5
-    goal_min_axis_ratio: float = 1.3
-    goal_along_gain: float = 0.5
-    goal_tol_m: float = 0.001
-    goal_iterations: int = 10
-    end_goal_weight: float = 0.5
-    arm_hypotheses: bool = True
-    motion_model: bool = True
-    motion_damping: float = 0.5
-    lost_threshold: float = 0.9
-    lost_frames: int = 2
-    quality_floor_m: float = 0.1
-    calibration_frames: int = 10
-    calibration_spread: bool = False
-    init_repeats: int = 30
-    min_person_height_m: float = 0.8
-    cluster_cell_m: float = 0.04
-    estimate_blob_sizes: bool = True
-    init_facings: bool = True
-    init_raised_arms: bool = True
-    init_ankle_goal_weight: float = 1.5
-    init_swap_legs: bool = True
-    pelvis_keypoint_height: float = 0.07
-    pelvis_keypoint_back: float = 0.02
-
-    def __post_init__(self):
-        if self.e_step not in E_STEPS:
-            raise ValueError(f'TrackerParams.e_step must be one of {E_STEPS}, got '
-                             f'{self.e_step!r}')
-        for name in ('em_iterations', 'repeats', 'ccd_iterations', 'goal_iterations',
-                     'lost_frames', 'init_repeats'):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-                raise ValueError(f'TrackerParams.{name} must be an integer >= 1, got {value!r}')
-        for name in ('min_voxels', 'calibration_frames', 'ccd_restarts'):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
-                raise ValueError(f'TrackerParams.{name} must be an integer >= 0, got {value!r}')
-        positive = ('min_sigma_m', 'gate', 'voxel_size_m', 'goal_min_axis_ratio', 'goal_tol_m',
-                    'min_person_height_m', 'cluster_cell_m')
-        for name in positive:
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and not isinstance(value, bool)
-                    and math.isfinite(value) and value > 0):
-                raise ValueError(f'TrackerParams.{name} must be a positive number, '
-                                 f'got {value!r}')
-        unit = ('goal_along_gain', 'motion_damping', 'lost_threshold')
-        for name in unit:
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and 0.0 <= value <= 1.0):
-                raise ValueError(f'TrackerParams.{name} must be in [0, 1], got {value!r}')
-        if not (isinstance(self.eta, (int, float)) and 0.0 < self.eta <= 1.0):
-            raise ValueError(f'TrackerParams.eta must be in (0, 1], got {self.eta!r}')
-        if not (isinstance(self.occupancy_threshold, (int, float))
-                and 0.0 <= self.occupancy_threshold < 1.0):
-            raise ValueError('TrackerParams.occupancy_threshold must be in [0, 1), got '
-                             f'{self.occupancy_threshold!r}')
-        for name in ('crop_margin_m', 'end_goal_weight', 'init_ankle_goal_weight',
-                     'pelvis_keypoint_height',
-                     'pelvis_keypoint_back', 'em_cell_m', 'max_sigma_scale',
-                     'quality_floor_m'):
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
-                raise ValueError(f'TrackerParams.{name} must be a number >= 0, got {value!r}')
-        for name in ('motion_model', 'arm_hypotheses', 'calibration_spread',
-                     'estimate_blob_sizes', 'init_facings', 'init_swap_legs',
-                     'init_raised_arms'):
-            if not isinstance(getattr(self, name), bool):
-                raise ValueError(f'TrackerParams.{name} must be true or false, '
-                                 f'got {getattr(self, name)!r}')
-
-    def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
-
-    @classmethod
-    def from_dict(cls, data: dict | None) -> TrackerParams:
-        """Build from a mapping (e.g. a YAML section); ValueError names an unknown key."""
-        data = dict(data or {})
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise ValueError(f'unknown tracker parameters {unknown}; known: {sorted(known)}')
-        return cls(**data)
 
 
 @dataclass(frozen=True, eq=False)

@@ -1,0 +1,207 @@
+"""Every parameter of the tracker: what it does, its unit and its range.
+
+Each field carries its description and, where it has two bounds, its range as metadata
+(:func:`occ_msgs_py.node_util.param_field`): the tracker node declares them under the
+``tracker.`` prefix (:mod:`blob_tracker.params`), so ``ros2 param describe`` shows them, and
+``config/occ_mocap.yaml`` lists them. Why each default is what it is (the measurements, the
+sequences) is in ``docs/tracker_parameters.md``, with the options removed for bringing no gain.
+
+Pure: ``occ_msgs_py.node_util`` imports rclpy only when a node declares the parameters.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from blob_tracker.em import E_STEPS
+from occ_msgs_py.node_util import param_field
+
+_UNIT = (0.0, 1.0)
+
+
+@dataclass(frozen=True)
+class TrackerParams:
+    """Every parameter of the tracker; defaults measured on the synthetic sequences.
+
+    Each field's ``metadata['description']`` says what it does, its unit and its range
+    (``dataclasses.fields(TrackerParams)``); the measurements are in
+    ``docs/tracker_parameters.md``. Invalid values raise ``ValueError`` naming the field.
+    """
+
+    # -- EM (step ii) ------------------------------------------------------------------------
+    e_step: str = param_field(
+        'soft', description="EM assignment of the voxels to the blobs: 'mahalanobis' (the "
+        "paper: smallest Mahalanobis distance), 'hard' (highest density) or 'soft' "
+        '(responsibilities).', constraints='one of mahalanobis, hard, soft')
+    em_iterations: int = param_field(
+        3, description='EM iterations per repeat of steps ii-iv (integer >= 1).')
+    repeats: int = param_field(
+        4, description='Steps ii-iv (EM, goals and inverse kinematics, realignment) per frame '
+        '(integer >= 1).')
+    # -- inverse kinematics (step iii) -------------------------------------------------------
+    eta: float = param_field(
+        0.3, description='CCD attenuation coefficient of eq. 15, in (0, 1]; 0.3 is the '
+        "paper's.", range=_UNIT)
+    ccd_iterations: int = param_field(
+        60, description='Most CCD sweeps per inverse-kinematics solve (integer >= 1).')
+    ccd_restarts: int = param_field(
+        3, description='Random restarts of a stalled CCD solve, from a seeded generator '
+        "(integer >= 0; 0 is the paper's plain CCD).")
+    # -- the blobs and the voxels ------------------------------------------------------------
+    min_voxels: int = param_field(
+        15, description='A blob with fewer voxels keeps its previous estimate in EM (voxels, '
+        'integer >= 0; scaled by the share of points left by em_cell_m).')
+    min_sigma_m: float = param_field(
+        0.012, description='Lower bound of every blob axis (standard deviation) in EM, m (> 0).')
+    gate: float = param_field(
+        3.5, description='Outlier gate of EM and of the fit quality: a voxel farther than this '
+        'from every blob is an outlier, Mahalanobis units (> 0).')
+    occupancy_threshold: float = param_field(
+        0.5, description='Voxels with a lower occupancy probability are ignored, in [0, 1).',
+        range=_UNIT)
+    voxel_size_m: float = param_field(
+        0.02, description="Edge of the grid's voxels, m (> 0); keep it equal to the fusion "
+        "node's voxel_size.")
+    crop_margin_m: float = param_field(
+        0.3, description='While tracking, the voxels farther than this outside the box around '
+        'the predicted skeleton are ignored, m (>= 0).')
+    em_cell_m: float = param_field(
+        0.04, description='EM runs on the voxels merged into cubes of this edge (weighted '
+        'centroids), m (>= 0); 0 runs it on every voxel, as the paper does.')
+    max_sigma_scale: float = param_field(
+        1.5, description="EM bounds every blob's axes by this multiple of its layout size, so "
+        'that a limb blob cannot swell into the trunk (>= 0; 0 leaves them free).')
+    # -- goals (Algorithm 2, step iii) -------------------------------------------------------
+    goal_min_axis_ratio: float = param_field(
+        1.3, description="Algorithm 2 uses a blob's main axis only when the ratio of its two "
+        'largest axes is at least this (> 0).')
+    goal_along_gain: float = param_field(
+        0.5, description='Share of the along-bone error that Algorithm 2 step 2 corrects, in '
+        '[0, 1].', range=_UNIT)
+    goal_tol_m: float = param_field(
+        0.001, description='Algorithm 2 stops when the goals move less than this, m (> 0).')
+    goal_iterations: int = param_field(
+        10, description='Most Algorithm 2 iterations (integer >= 1).')
+    end_goal_weight: float = param_field(
+        0.5, description="Weight of the wrist goals that the hand blobs propose (the hand's EM "
+        "mean less its offset from the wrist) against a blob's 1 (>= 0; 0: the hands only "
+        'absorb voxels, as in the paper).')
+    # -- per frame, beyond the paper ---------------------------------------------------------
+    arm_hypotheses: bool = param_field(
+        True, description='Before each fit, score each arm against stock arm poses '
+        '(classification log-likelihood of the realigned blobs) and start it from the best.')
+    motion_model: bool = param_field(
+        True, description='Start each frame from the damped constant-velocity prediction '
+        'instead of the last pose.')
+    motion_damping: float = param_field(
+        0.5, description="Share of the last frame's velocity carried into the prediction, in "
+        '[0, 1] (0: the last pose).', range=_UNIT)
+    # -- loss ---------------------------------------------------------------------------------
+    lost_threshold: float = param_field(
+        0.9, description='A frame whose fit quality (share of the voxel weight near the '
+        'skeleton that the blobs explain) is below this is badly fitted, in [0, 1].',
+        range=_UNIT)
+    lost_frames: int = param_field(
+        2, description='Badly fitted frames in a row that declare the track lost; that frame '
+        're-initialises (integer >= 1).')
+    quality_floor_m: float = param_field(
+        0.1, description='The fit quality ignores the voxels less than this above the floor, '
+        'where shadows fuse into occupancy, m (>= 0; 0 counts every voxel).')
+    # -- subject calibration -----------------------------------------------------------------
+    calibration_frames: int = param_field(
+        10, description='After a start, tracked frames over which the thighs and arms are '
+        'measured before the model is re-scaled once (integer >= 0; 0: no calibration).')
+    calibration_spread: bool = param_field(
+        False, description="Run the calibration's arm search one arm scale per frame (about "
+        '30 ms each) instead of all on one frame (a 0.3-0.9 s stall): for live capture.')
+    # -- automatic initialisation ------------------------------------------------------------
+    init_repeats: int = param_field(
+        30, description='Steps ii-iv run on the initialisation frame (integer >= 1).')
+    min_person_height_m: float = param_field(
+        0.8, description='Automatic initialisation ignores clusters shorter than this, m (> 0).')
+    cluster_cell_m: float = param_field(
+        0.04, description='Cell of the connectivity analysis that finds the person, m (> 0).')
+    estimate_blob_sizes: bool = param_field(
+        True, description='At initialisation, measure the blob axes on the fitted voxels '
+        "(within 0.6-1.6 times the model's) and refit with them.")
+    init_facings: bool = param_field(
+        True, description='Automatic initialisation also fits from three quarter turns of the '
+        'estimated facing and keeps the best fit.')
+    init_raised_arms: bool = param_field(
+        True, description='Automatic initialisation also tries each arm raised to the side and '
+        'keeps what fits best.')
+    init_ankle_goal_weight: float = param_field(
+        1.5, description='Automatic initialisation pulls the ankles above the feet found on the '
+        "floor, with this weight against a blob's 1 (>= 0; 0: off).")
+    init_swap_legs: bool = param_field(
+        True, description='Automatic initialisation also fits from the best pose with the legs '
+        'exchanged and keeps the better fit.')
+    # -- reported keypoints ------------------------------------------------------------------
+    pelvis_keypoint_height: float = param_field(
+        0.07, description='Height of the reported pelvis keypoint above the hip-joint line, '
+        "share of the subject's height (>= 0).")
+    pelvis_keypoint_back: float = param_field(
+        0.02, description='Distance of the reported pelvis keypoint behind the hip-joint line, '
+        "share of the subject's height (>= 0); the fit is unchanged.")
+
+    def __post_init__(self):
+        if self.e_step not in E_STEPS:
+            raise ValueError(f'TrackerParams.e_step must be one of {E_STEPS}, got '
+                             f'{self.e_step!r}')
+        for name in ('em_iterations', 'repeats', 'ccd_iterations', 'goal_iterations',
+                     'lost_frames', 'init_repeats'):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+                raise ValueError(f'TrackerParams.{name} must be an integer >= 1, got {value!r}')
+        for name in ('min_voxels', 'calibration_frames', 'ccd_restarts'):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
+                raise ValueError(f'TrackerParams.{name} must be an integer >= 0, got {value!r}')
+        positive = ('min_sigma_m', 'gate', 'voxel_size_m', 'goal_min_axis_ratio', 'goal_tol_m',
+                    'min_person_height_m', 'cluster_cell_m')
+        for name in positive:
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and not isinstance(value, bool)
+                    and math.isfinite(value) and value > 0):
+                raise ValueError(f'TrackerParams.{name} must be a positive number, '
+                                 f'got {value!r}')
+        unit = ('goal_along_gain', 'motion_damping', 'lost_threshold')
+        for name in unit:
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and 0.0 <= value <= 1.0):
+                raise ValueError(f'TrackerParams.{name} must be in [0, 1], got {value!r}')
+        if not (isinstance(self.eta, (int, float)) and 0.0 < self.eta <= 1.0):
+            raise ValueError(f'TrackerParams.eta must be in (0, 1], got {self.eta!r}')
+        if not (isinstance(self.occupancy_threshold, (int, float))
+                and 0.0 <= self.occupancy_threshold < 1.0):
+            raise ValueError('TrackerParams.occupancy_threshold must be in [0, 1), got '
+                             f'{self.occupancy_threshold!r}')
+        for name in ('crop_margin_m', 'end_goal_weight', 'init_ankle_goal_weight',
+                     'pelvis_keypoint_height', 'pelvis_keypoint_back', 'em_cell_m',
+                     'max_sigma_scale', 'quality_floor_m'):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+                raise ValueError(f'TrackerParams.{name} must be a number >= 0, got {value!r}')
+        for name in ('motion_model', 'arm_hypotheses', 'calibration_spread',
+                     'estimate_blob_sizes', 'init_facings', 'init_swap_legs', 'init_raised_arms'):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f'TrackerParams.{name} must be true or false, '
+                                 f'got {getattr(self, name)!r}')
+
+    def to_dict(self) -> dict:
+        """``{field: value}`` (plain data, for YAML)."""
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict | None) -> TrackerParams:
+        """Build from a mapping (e.g. a YAML section); ValueError names an unknown key."""
+        data = dict(data or {})
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ValueError(f'unknown tracker parameters {unknown}; known: {sorted(known)}')
+        return cls(**data)
