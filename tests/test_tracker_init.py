@@ -195,7 +195,7 @@ def test_calibration_measures_a_too_long_arm_within_ten_percent():
     for f in range(5):
         pts = voxelise(body, f, voxel_m=0.02)
         tracker.update(pts, np.ones(len(pts)), f)
-    assert tracker._calib is None                   # calibrated
+    assert not tracker.calibrating                  # calibrated
     m = tracker.model
     chain = float(m.lengths[m.joint_index('l_shoulder_rotation')]
                   + m.lengths[m.joint_index('l_elbow_flexion')])
@@ -203,7 +203,7 @@ def test_calibration_measures_a_too_long_arm_within_ten_percent():
 
 
 def test_spread_calibration_measures_the_same_arm_one_scale_per_frame():
-    from blob_tracker.tracker import ARM_SCALES
+    from blob_tracker.calibration import ARM_SCALES
     body = walk_body()
     frames = [voxelise(body, f) for f in range(16)]
     lengths, swapped_at = {}, {}
@@ -218,7 +218,7 @@ def test_spread_calibration_measures_the_same_arm_one_scale_per_frame():
                 start = tracker.model
             elif tracker.model is not start and spread not in swapped_at:
                 swapped_at[spread] = f
-        assert tracker._calib is None
+        assert not tracker.calibrating
         lengths[spread] = np.array(tracker.model.lengths)
     # the same stored frames and the same candidates: the same measured arm
     np.testing.assert_allclose(lengths[True], lengths[False])

@@ -17,7 +17,8 @@ From one frame's occupied voxels, with no hand adjustment:
    tracker fits (steps ii-iv) from the four quarter turns of that facing with the arms
    hanging, keeps the best (hard-assignment log-likelihood of the skeleton-bound blobs), then
    tries each arm raised to the side from that facing and keeps a raised arm where it fits
-   better; it finally measures the blob sizes from the fitted voxels and refits.
+   better; it finally measures the blob sizes from the fitted voxels and refits (these trials
+   are :mod:`blob_tracker.startup`).
 
 Supported starting poses: a person standing upright (walking, standing, the start of most
 dances) with the arms anywhere from hanging down to a T pose, feet visible on the floor. Not
@@ -31,6 +32,7 @@ corrects a wrong guess only if the motion makes it obvious.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -222,3 +224,25 @@ def start_pose(model: SkeletonModel, estimate: PersonEstimate, arm_abduction=(0.
     z = estimate.floor_z + 0.045 * estimate.height_m + leg * np.cos(leg_abduction) + hip_drop
     t = np.array([estimate.center_xy[0], estimate.center_xy[1], z])
     return Pose.for_model(model, angles=angles, root_translation=t, root_rotation=R)
+
+
+def subject_model(base: SkeletonModel, height_m: float, pelvis_keypoint_height: float,
+                  pelvis_keypoint_back: float = 0.0) -> SkeletonModel:
+    """Step 2: the base model scaled to a subject of ``height_m``, pelvis keypoint moved.
+
+    The skeleton's root is the mid-point of the hip joints; motion-capture conventions (CMU's
+    ``Hips``, the ground truth of the synthetic sequences) put the pelvis marker higher and
+    further back: the reported ``pelvis`` keypoint sits ``pelvis_keypoint_height`` times the
+    height above the hip line and ``pelvis_keypoint_back`` times it behind (root frame: x
+    forward, y left, z up at the start pose). Only the keypoint moves; the fit is unchanged.
+    """
+    model = base.scaled(height_m)
+    if 'pelvis' in model.keypoint_names and (pelvis_keypoint_height > 0
+                                             or pelvis_keypoint_back > 0):
+        k = model.keypoint_index('pelvis')
+        offsets = np.array(model.keypoint_offsets)
+        if model.keypoint_frames[k] == -1:
+            offsets[k] = [-pelvis_keypoint_back * height_m, 0.0,
+                          pelvis_keypoint_height * height_m]
+            model = dataclasses.replace(model, keypoint_offsets=offsets)
+    return model

@@ -1,0 +1,100 @@
+"""Arm hypotheses: a per-limb recovery the paper does not have (``arm_hypotheses``).
+
+An arm that EM pulled into the trunk stays there: its blobs explain trunk voxels well enough,
+and the goals they propose keep the arm where it is. Before each frame's fit, each arm's start
+angles are therefore scored against a few stock arm poses (:data:`ARM_HYPOTHESES`), and the arm
+starts from the best of them.
+
+The score of a pose is the classification log-likelihood of the blobs realigned to it
+(eqs. 17, 18; :func:`blob_tracker.em.classification_log_likelihood`): fixed-size blobs, each
+voxel counted for the blob or the outlier class that explains it best. Each arm is scored on
+its own against the start pose (the other arm as it is), and the winners are combined, so the
+result does not depend on which arm is tested first.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from blob_tracker.blobs import BlobLayout, realign
+from blob_tracker.em import classification_log_likelihood, outlier_log_density
+from skeleton_ik.fk import forward_kinematics, forward_kinematics_batch
+from skeleton_ik.model import SkeletonModel
+from skeleton_ik.pose import Pose
+
+#: Arm hypotheses of the per-arm check (``arm_hypotheses``): (shoulder flexion, abduction,
+#: rotation, elbow flexion), rad: hanging, hanging with the elbow bent, reaching forward and
+#: down, forward horizontal, swung back, raised to the side, hand in front of the chest or face.
+ARM_HYPOTHESES = (
+    (0.0, 0.2, 0.0, 0.15),
+    (0.2, 0.2, 0.0, 1.3),
+    (1.2, 0.2, 0.0, 0.3),
+    (1.6, 0.1, 0.0, 0.1),
+    (-0.5, 0.2, 0.0, 0.3),
+    (0.0, 1.5, 0.0, 0.15),
+    (0.6, 0.3, 0.3, 2.0),
+)
+#: The joints of one arm that a hypothesis sets, in the order of :data:`ARM_HYPOTHESES`.
+ARM_JOINTS = ('shoulder_flexion', 'shoulder_abduction', 'shoulder_rotation', 'elbow_flexion')
+
+
+def best_arms(model: SkeletonModel, layout: BlobLayout, points, weights, pose: Pose,
+              gate: float) -> Pose:
+    """``pose`` with each arm at its best-scoring angles (see the module docstring).
+
+    Parameters
+    ----------
+    model : SkeletonModel
+    layout : BlobLayout
+        The blobs (fixed sizes: their layout sigmas).
+    points : ndarray, shape (N, 3)
+        The frame's voxels (or the cells EM runs on), world, m.
+    weights : ndarray, shape (N,)
+        Their weights.
+    pose : Pose
+        The start pose of the frame.
+    gate : float
+        Outlier gate, Mahalanobis units (``TrackerParams.gate``).
+
+    Returns
+    -------
+    Pose
+        ``pose`` itself when there are no voxels; else ``pose`` with each arm's four angles
+        replaced by the hypothesis that scores better than the start, if one does.
+    """
+    if points.shape[0] == 0:
+        return pose
+    fk0 = forward_kinematics(model, pose)
+    means, covs = realign(layout, fk0.pivot_positions, fk0.joint_rotations)
+    log_c = outlier_log_density(covs, gate)
+    angles = np.array(pose.angles)
+    scale = model.height_m / 1.75
+    # the blobs' fixed sizes: eq. 18 inverted is R diag(sigma^-2) R^T, no matrix inversion
+    inv_sig2 = layout.sigmas ** -2.0
+    logdets = np.sum(np.log(layout.sigmas ** 2), axis=1)
+    hypotheses = np.array(ARM_HYPOTHESES)
+    for side in 'lr':
+        idx = [model.joint_index(f'{side}_{j}') for j in ARM_JOINTS]
+        # only the voxels within the arm's reach (plus a hand and a margin) can change
+        # their blob between the hypotheses: score on them alone (about 3x fewer)
+        shoulder = fk0.pivot_positions[idx[0] + 1]
+        reach = float(model.lengths[idx[2]] + model.lengths[idx[3]]) + 0.25 * scale
+        near = np.sum((points - shoulder) ** 2, axis=1) <= reach * reach
+        pts, w = points[near], weights[near]
+        best = classification_log_likelihood(pts, w, means, covs, log_c)
+        trials = np.tile(np.asarray(pose.angles, dtype=float), (len(hypotheses), 1))
+        trials[:, idx] = hypotheses
+        batch = forward_kinematics_batch(model, model.clamp(trials), pose.root_translation,
+                                         pose.root_rotation)                 # eqs. 11-13
+        choice = None
+        for h in range(len(hypotheses)):
+            rot = batch.joint_rotations[h]
+            m, _ = realign(layout, batch.pivot_positions[h], rot)
+            R = rot[layout.joints + 1]
+            inv = np.einsum('kij,kj,klj->kil', R, inv_sig2, R)
+            score = classification_log_likelihood(pts, w, m, None, log_c, (inv, logdets))
+            if score > best:
+                best, choice = score, h
+        if choice is not None:
+            angles[idx] = hypotheses[choice]
+    return pose.replace(angles=model.clamp(angles))
