@@ -73,8 +73,15 @@ def best_arms(model: SkeletonModel, layout: BlobLayout, points, weights, pose: P
     inv_sig2 = layout.sigmas ** -2.0
     logdets = np.sum(np.log(layout.sigmas ** 2), axis=1)
     hypotheses = np.array(ARM_HYPOTHESES)
-    for side in 'lr':
-        idx = [model.joint_index(f'{side}_{j}') for j in ARM_JOINTS]
+    h_count = len(hypotheses)
+    sides = {side: [model.joint_index(f'{side}_{j}') for j in ARM_JOINTS] for side in 'lr'}
+    # every hypothesis of both arms from the start pose (the other arm as it is), one call
+    trials = np.tile(np.asarray(pose.angles, dtype=float), (2 * h_count, 1))
+    for s, idx in enumerate(sides.values()):
+        trials[s * h_count:(s + 1) * h_count, idx] = hypotheses
+    batch = forward_kinematics_batch(model, model.clamp(trials), pose.root_translation,
+                                     pose.root_rotation)                     # eqs. 11-13
+    for s, idx in enumerate(sides.values()):
         # only the voxels within the arm's reach (plus a hand and a margin) can change
         # their blob between the hypotheses: score on them alone (about 3x fewer)
         shoulder = fk0.pivot_positions[idx[0] + 1]
@@ -82,14 +89,10 @@ def best_arms(model: SkeletonModel, layout: BlobLayout, points, weights, pose: P
         near = np.sum((points - shoulder) ** 2, axis=1) <= reach * reach
         pts, w = points[near], weights[near]
         best = classification_log_likelihood(pts, w, means, covs, log_c)
-        trials = np.tile(np.asarray(pose.angles, dtype=float), (len(hypotheses), 1))
-        trials[:, idx] = hypotheses
-        batch = forward_kinematics_batch(model, model.clamp(trials), pose.root_translation,
-                                         pose.root_rotation)                 # eqs. 11-13
         choice = None
-        for h in range(len(hypotheses)):
-            rot = batch.joint_rotations[h]
-            m, _ = realign(layout, batch.pivot_positions[h], rot)
+        for h in range(h_count):
+            rot = batch.joint_rotations[s * h_count + h]
+            m, _ = realign(layout, batch.pivot_positions[s * h_count + h], rot)
             R = rot[layout.joints + 1]
             inv = np.einsum('kij,kj,klj->kil', R, inv_sig2, R)
             score = classification_log_likelihood(pts, w, m, None, log_c, (inv, logdets))
