@@ -74,14 +74,14 @@ def best_arms(model: SkeletonModel, layout: BlobLayout, points, weights, pose: P
     logdets = np.sum(np.log(layout.sigmas ** 2), axis=1)
     hypotheses = np.array(ARM_HYPOTHESES)
     h_count = len(hypotheses)
-    sides = {side: [model.joint_index(f'{side}_{j}') for j in ARM_JOINTS] for side in 'lr'}
+    arms = [[model.joint_index(f'{side}_{j}') for j in ARM_JOINTS] for side in 'lr']
     # every hypothesis of both arms from the start pose (the other arm as it is), one call
     trials = np.tile(np.asarray(pose.angles, dtype=float), (2 * h_count, 1))
-    for s, idx in enumerate(sides.values()):
+    for s, idx in enumerate(arms):
         trials[s * h_count:(s + 1) * h_count, idx] = hypotheses
     batch = forward_kinematics_batch(model, model.clamp(trials), pose.root_translation,
                                      pose.root_rotation)                     # eqs. 11-13
-    for s, idx in enumerate(sides.values()):
+    for s, idx in enumerate(arms):
         # only the voxels within the arm's reach (plus a hand and a margin) can change
         # their blob between the hypotheses: score on them alone (about 3x fewer)
         shoulder = fk0.pivot_positions[idx[0] + 1]

@@ -124,7 +124,7 @@ class BlobLayout:
         return BlobLayout(**fields)
 
     def to_dict(self, model: SkeletonModel) -> dict:
-        """Plain data (the blob file format of :meth:`blob_tracker.tracker.Tracker.save_initial`)."""
+        """Plain data (the blob file format of :meth:`.tracker.Tracker.save_initial`)."""
         return {'blobs': [
             {'name': n, 'joint': model.joint_names[int(j)], 'role': r,
              'attach': [float(v) for v in a], 'sigmas': [float(v) for v in s]}
