@@ -49,7 +49,8 @@ occ_fusion:
       shadow_alpha_max: 1.1
 
 # blob-tracker: Gaussian blobs + CCD skeleton tracking (blob_tracker/node.py; meanings in
-# blob_tracker/params.py and blob_tracker/tracker.py TrackerParams).
+# blob_tracker/params.py and blob_tracker/tracker_params.py; the measurements behind the
+# defaults in docs/tracker_parameters.md).
 blob_tracker:
   ros__parameters:
     input_topic: /occupancy/points # PointCloud2 x, y, z (+ probability) of occupied voxels
@@ -64,7 +65,7 @@ blob_tracker:
     marker_sigma: 2.0              # ellipsoid semi-axes in standard deviations
     bone_width: 0.02               # m
     joint_diameter: 0.04           # m
-    tracker:                       # the algorithm (blob_tracker.tracker.TrackerParams)
+    tracker:                       # the algorithm (blob_tracker.tracker_params.TrackerParams)
       e_step: soft                 # mahalanobis (the paper), hard or soft
       em_iterations: 3             # EM iterations per repeat
       repeats: 4                   # steps ii-iv per frame
@@ -85,18 +86,13 @@ blob_tracker:
       goal_iterations: 10          # Algorithm 2 iterations, at most
       end_goal_weight: 0.5         # weight of the wrist goals from the hand blobs (0: none)
       arm_hypotheses: true         # per-arm check against stock arm poses every frame
-      arm_switch_margin: 0.0       # nats per unit weight a hypothesis must win by
       motion_model: true           # damped constant-velocity prediction
       motion_damping: 0.5          # share of the last velocity carried over
       lost_threshold: 0.9          # fit quality below this is a bad frame
       lost_frames: 2               # bad frames in a row = lost, re-initialise
       quality_floor_m: 0.1         # m above the floor the fit quality ignores (shadows)
       calibration_frames: 10       # frames measuring arm and thigh lengths after a start
-      calibration_arm_bias: 1.0    # measured arm ratio x this (1 = as measured)
-      calibration_arm_method: likelihood # likelihood (arm-scale search) or blob_mean
       calibration_spread: false    # true: the arm search one scale per frame (live capture)
-      calibration_keeps_height: false # trunk shortened by the thigh gain
-      keep_subject: false          # re-initialisation keeps the measured dimensions
       init_repeats: 30             # steps ii-iv on the initialisation frame
       min_person_height_m: 0.8     # m, smaller clusters are not a person
       cluster_cell_m: 0.04         # m, connectivity cell for finding the person
