@@ -163,6 +163,8 @@ def time_fk(model, repeats: int = 20000) -> dict:
     t0 = time.perf_counter()
     forward_kinematics_batch(model, angles_b)
     out['fk_batch_us_per_pose'] = (time.perf_counter() - t0) / 1000 * 1e6
+    # the key's earlier name, kept for scripts that read it (the batch is no longer numpy)
+    out['fk_batch_numpy_us_per_pose'] = out['fk_batch_us_per_pose']
     return out
 
 
