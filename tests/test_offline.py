@@ -86,13 +86,26 @@ def test_run_writes_every_output_for_every_frame(tiny_bag, tmp_path, ros_domain_
     assert summary['latency_ms_p95'] >= summary['latency_ms_p50']
     assert 'tracker.total' in summary['stages_ms']
     # the MCAP opens with the mcap library, ros2msg schemas, every output topic, one per frame
+    from occ_tools.bagio import bag_info
+
+    span = bag_info(bag)
     with open(out / 'output.mcap', 'rb') as f:
         reader = make_reader(f)
         summary_mcap = reader.get_summary()
         assert {s.encoding for s in summary_mcap.schemas.values()} == {'ros2msg'}
-        counts = {}
-        for _schema, channel, _message in reader.iter_messages():
+        counts, outside = {}, []
+        for _schema, channel, message in reader.iter_messages():
             counts[channel.topic] = counts.get(channel.topic, 0) + 1
+            if not span.start_ns <= message.log_time <= span.end_ns:
+                outside.append((channel.topic, message.log_time))
+    # bag time everywhere: every output lies in the bag's span (no wall-clock stamps)
+    assert not outside, outside[:5]
+    # Foxglove's 3D panel: the cameras once, the subject's links per posed frame, its URDF
+    assert counts.get('/tf_static') == 1
+    posed = sum(r.split(',')[5] == '1' for r in (out / 'frames.csv').read_text().splitlines()[1:])
+    assert counts.get('/tf', 0) == posed
+    if posed:        # this tiny rig may never find the person (see skeleton.bvh below)
+        assert counts.get(topics.ROBOT_DESCRIPTION_TOPIC)
     for topic in (topics.OCCUPANCY_POINTS_TOPIC, topics.JOINT_STATES_TOPIC,
                   topics.KEYPOINTS_TOPIC, topics.TRACKER_DIAGNOSTICS_TOPIC):
         assert counts.get(topic) == FRAMES, counts

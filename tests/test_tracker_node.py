@@ -365,6 +365,11 @@ def test_node_in_another_process_tracks_a_short_bag(tmp_path, ros_domain_id):
     probe.create_subscription(String, topics.SKELETON_MODEL_TOPIC, lambda m: models.append(m.data),
                               QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                                          durability=DurabilityPolicy.TRANSIENT_LOCAL))
+    descriptions = []
+    probe.create_subscription(String, topics.ROBOT_DESCRIPTION_TOPIC,
+                              lambda m: descriptions.append(m.data),
+                              QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                                         durability=DurabilityPolicy.TRANSIENT_LOCAL))
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(probe)
     env = dict(os.environ, ROS_DOMAIN_ID=str(ros_domain_id))
@@ -413,6 +418,21 @@ def test_node_in_another_process_tracks_a_short_bag(tmp_path, ros_domain_id):
     assert sorted(keypoints) == stamps
     assert models, 'no skeleton model on ' + topics.SKELETON_MODEL_TOPIC
     model = model_from_dict(yaml.safe_load(models[-1]))
+    # the URDF of the subject follows the calibrated model, joint for joint of /joint_states
+    import xml.etree.ElementTree as ET
+
+    from blob_tracker.joint_state import ROOT_JOINT_NAMES
+    from blob_tracker.robot_model import link_name
+
+    assert descriptions, 'no URDF on ' + topics.ROBOT_DESCRIPTION_TOPIC
+    robot = ET.fromstring(descriptions[-1])
+    assert sorted(j.get('name') for j in robot.findall('joint')) == sorted(
+        [*ROOT_JOINT_NAMES, *model.joint_names])
+    bones = {link.get('name'): float(link.find('visual/geometry/cylinder').get('length'))
+             for link in robot.findall('link') if link.find('visual') is not None}
+    for j, name in enumerate(model.joint_names):
+        if model.lengths[j] > 0:
+            assert abs(bones[link_name(name)] - model.lengths[j]) < 1e-5
     errors = []
     for f, s in enumerate(stamps):
         msg = joints[s][0]

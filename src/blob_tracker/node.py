@@ -47,8 +47,12 @@ Publishes (one message of each per input cloud, in this order)
 ``/skeleton/model`` (std_msgs/String, reliable, transient local)
     The skeleton model in use (skeleton_ik YAML, the subject's estimated bone lengths after
     automatic initialisation), republished when it changes: with the joint states it gives the
-    keypoints and bones (``forward_kinematics``), as ``/robot_description`` does for
-    robot_state_publisher.
+    keypoints and bones (``forward_kinematics``).
+``/robot_description`` (std_msgs/String, reliable, transient local)
+    The same subject as a URDF (:mod:`blob_tracker.robot_model`), republished with the model:
+    its joints are the names of ``/joint_states`` (the six root joints as a floating chain from
+    ``world``), so robot_state_publisher, RViz's RobotModel and Foxglove's URDF display show
+    the tracked skeleton with the calibrated dimensions.
 
 Parameters
 ----------
@@ -86,6 +90,7 @@ from blob_tracker.params import (
     tracker_param_meta,
     tracker_params_from_values,
 )
+from blob_tracker.robot_model import model_to_urdf
 from blob_tracker.tracker import Tracker, TrackerParams
 from occ_msgs_py import topics
 from occ_msgs_py.conversions import stamp_to_ns
@@ -125,6 +130,8 @@ class BlobTrackerNode(Node):
         self.joint_pub = self.create_publisher(JointState, topics.JOINT_STATES_TOPIC, reliable)
         self.model_pub = self.create_publisher(String, topics.SKELETON_MODEL_TOPIC,
                                                latched_qos())
+        self.description_pub = self.create_publisher(String, topics.ROBOT_DESCRIPTION_TOPIC,
+                                                     latched_qos())
         self.subscription = self.create_subscription(PointCloud2, cfg.input_topic,
                                                      self.on_points, input_qos)
         self.throttle = LogThrottle(5.0)
@@ -160,6 +167,7 @@ class BlobTrackerNode(Node):
         if model is None or model is self._published_model:
             return
         self.model_pub.publish(String(data=model_yaml(model)))
+        self.description_pub.publish(String(data=model_to_urdf(model)))
         self._published_model = model
 
     def on_points(self, msg: PointCloud2):

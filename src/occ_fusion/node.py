@@ -198,6 +198,7 @@ class FusionNode(Node):
         self._first_capture_ns: list[int | None] = [None] * n
         self._first_capture_wall: list[float | None] = [None] * n
         self._bg_stamps: list[set] = [set() for _ in range(n)]
+        self._newest_input_ns: int | None = None
         # Counters the diagnostics and the tests read.
         self.rejected = [0] * n
         self.not_ready = [0] * n
@@ -321,8 +322,16 @@ class FusionNode(Node):
         missing = self._missing()
         if missing and self._throttle.ready('waiting'):
             self.get_logger().info('waiting for ' + '; '.join(missing))
-        self._publish_diagnostics(self.get_clock().now().nanoseconds, state='waiting',
-                                  detail='waiting for ' + '; '.join(missing))
+        # Stamped with the data's time (the newest input stamp), else the node's clock: on sim
+        # time (use_sim_time) that is /clock, and before the first /clock there is no time to
+        # stamp with, so nothing is published (the log says it all the same).
+        stamp_ns = self._newest_input_ns
+        if stamp_ns is None:
+            now = self.get_clock().now().nanoseconds
+            stamp_ns = now if now > 0 else None
+        if stamp_ns is not None:
+            self._publish_diagnostics(stamp_ns, state='waiting',
+                                      detail='waiting for ' + '; '.join(missing))
 
     # -- callbacks ---------------------------------------------------------------------------
     def _warn(self, key: str, text: str) -> None:
@@ -340,7 +349,12 @@ class FusionNode(Node):
         self._warn(f'lost {i}', f'{self.cameras[i].input_topic}: the middleware lost '
                                 f'{self.lost[i]} messages so far (fusion too slow, or network)')
 
+    def _saw(self, stamp_ns: int) -> None:
+        if stamp_ns > 0 and (self._newest_input_ns is None or stamp_ns > self._newest_input_ns):
+            self._newest_input_ns = stamp_ns
+
     def _on_camera_info(self, i: int, msg: CameraInfo) -> None:
+        self._saw(stamp_to_ns(msg.header.stamp))
         p = tuple(msg.p)
         if self._info_p[i] is not None:
             if p != self._info_p[i] and self._throttle.ready(f'info changed {i}'):
@@ -377,6 +391,7 @@ class FusionNode(Node):
         if rgb is None:
             return
         stamp = stamp_to_ns(msg.header.stamp)
+        self._saw(stamp)
         if stamp in self._bg_stamps[i]:
             return  # the same frame through the other subscription
         self._bg_stamps[i].add(stamp)
@@ -421,6 +436,7 @@ class FusionNode(Node):
             self.not_ready[i] += 1
         pending.append(msg)
         stamp = stamp_to_ns(msg.header.stamp)
+        self._saw(stamp)
         if self._first_capture_ns[i] is None:
             self._first_capture_ns[i] = stamp
             self._first_capture_wall[i] = time.monotonic()

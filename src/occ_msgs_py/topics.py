@@ -22,6 +22,8 @@ same stamps scheme (they are recorded before the first capture frame), so a bag 
 self-contained: replaying it is all the fusion node needs.
 """
 
+from __future__ import annotations
+
 WORLD_FRAME = 'world'
 DEFAULT_NUM_CAMERAS = 8
 
@@ -51,6 +53,9 @@ TRACKER_DIAGNOSTICS_TOPIC = '/skeleton/diagnostics'
 # initialisation estimates the subject's bone lengths, and rebuilding keypoints from
 # /joint_states needs them.
 SKELETON_MODEL_TOPIC = '/skeleton/model'
+# The same subject as a URDF (std_msgs/String, reliable + transient local), whose joints are the
+# names of /joint_states: robot_state_publisher, RViz's RobotModel and Foxglove show it.
+ROBOT_DESCRIPTION_TOPIC = '/robot_description'
 
 # The 15 keypoints, in this order everywhere (ground truth TRC, tracker output, evaluation).
 KEYPOINT_NAMES = (
@@ -67,6 +72,14 @@ def camera_name(index: int) -> str:
     if index < 0:
         raise ValueError(f'camera index must be >= 0, got {index}')
     return f'cam{index}'
+
+
+def camera_index(topic: str) -> int | None:
+    """The camera index of a per-camera topic (``/cam3/camera_info`` -> 3), else None."""
+    head = topic.lstrip('/').split('/', 1)[0]
+    if head.startswith('cam') and head[3:].isdigit() and '/' in topic.lstrip('/'):
+        return int(head[3:])
+    return None
 
 
 def camera_namespace(index: int) -> str:

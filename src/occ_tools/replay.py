@@ -36,7 +36,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import re
 import sys
 import time
 from collections import deque
@@ -75,7 +74,6 @@ START_NS = 1_000_000_000
 BACKGROUND_MATCH_S = 3.0
 #: Default of ``play --wait-subscribers``, s.
 WAIT_SUBSCRIBERS_S = 30.0
-_CAM_TOPIC = re.compile(r'^/cam(\d+)/')
 
 
 # -- convert --------------------------------------------------------------------------------------
@@ -184,7 +182,7 @@ def _prefetch(pool, load, indices, ahead: int = 2):
 # -- info -----------------------------------------------------------------------------------------
 def format_info(bag_dir) -> str:
     info = bag_info(bag_dir)
-    cams = sorted({int(m.group(1)) for t in info.topics if (m := _CAM_TOPIC.match(t.name))})
+    cams = sorted({i for t in info.topics if (i := topics.camera_index(t.name)) is not None})
     frames = max((t.count for t in info.topics if t.name.endswith('/image_raw')
                   and not is_background_topic(t.name)), default=0)
     lines = [

@@ -29,11 +29,16 @@ from __future__ import annotations
 
 import time
 
+import yaml
+
+from blob_tracker.joint_state import joint_state_to_pose
 from blob_tracker.messages import keypoints_from_message
 from occ_msgs_py import topics
 from occ_msgs_py.conversions import stamp_to_ns
 from occ_msgs_py.node_util import latched_qos, reliable_qos, sensor_qos
 from occ_tools.bagio import McapWriter, message_class
+from occ_tools.pipeline.tf import TF_TOPIC, TF_TYPE, skeleton_transforms, tf_message_cdr
+from skeleton_ik.model import model_from_dict
 
 #: Every output topic of the pipeline and its type. ``/occupancy/grid`` (the full grid, megabytes
 #: a frame) is left out unless asked for.
@@ -48,6 +53,7 @@ OUTPUT_TOPICS = {
 GRID_TOPICS = {topics.OCCUPANCY_GRID_TOPIC: 'sensor_msgs/msg/PointCloud2'}
 #: Latched topics (transient local): recorded with a matching QoS so late joining works.
 LATCHED_TOPICS = {topics.SKELETON_MODEL_TOPIC: 'std_msgs/msg/String',
+                  topics.ROBOT_DESCRIPTION_TOPIC: 'std_msgs/msg/String',
                   topics.OCCUPANCY_GRID_INFO_TOPIC: 'nav_msgs/msg/MapMetaData'}
 
 
@@ -93,6 +99,9 @@ class OutputRecorder:
         self.first_wall_ns = None
         self.last_wall_ns = None
         self.received: dict[str, int] = {}
+        self._model = None
+        if mcap is not None:
+            mcap.add_topic(TF_TOPIC, TF_TYPE)
         reliable = reliable_qos(100)
         latched = latched_qos()
         self._classes = {}
@@ -131,8 +140,11 @@ class OutputRecorder:
             self.joint_states[stamp] = (list(msg.name), list(msg.position))
             self.first_wall_ns = self.first_wall_ns or wall
             self.last_wall_ns = wall
+            if self.mcap is not None and msg.position:
+                self._write_tf(list(msg.name), list(msg.position), stamp, wall)
         elif topic == topics.SKELETON_MODEL_TOPIC:
             self.model_yaml = msg.data
+            self._model = None
         elif topic == topics.KEYPOINTS_TOPIC:
             self.keypoints[stamp] = keypoints_from_message(msg)
         elif topic == topics.TRACKER_DIAGNOSTICS_TOPIC:
@@ -143,6 +155,17 @@ class OutputRecorder:
             self.points_count[stamp] = int(msg.width) * int(msg.height)
         if self.mcap is not None:
             self.mcap.write_raw(topic, data, stamp, wall)
+
+    def _write_tf(self, names, positions, stamp: int, wall: int) -> None:
+        """``/tf``: the links of the subject's URDF at this frame (see :mod:`.tf`)."""
+        if self.model_yaml is None:
+            return
+        if self._model is None:
+            self._model = model_from_dict(yaml.safe_load(self.model_yaml),
+                                          source=topics.SKELETON_MODEL_TOPIC)
+        pose = joint_state_to_pose(names, positions, self._model)
+        self.mcap.write_raw(TF_TOPIC, tf_message_cdr(skeleton_transforms(self._model, pose),
+                                                     stamp), stamp, wall)
 
     def _message_stamp(self, topic: str, msg) -> int:
         header = getattr(msg, 'header', None)

@@ -63,6 +63,7 @@ from pathlib import Path
 import numpy as np
 
 from occ_msgs_py import topics
+from occ_msgs_py.conversions import camera_info_to_model
 from occ_msgs_py.dds import PROFILE_ENV, write_profile
 from occ_tools.bagio import (
     SEQUENCE_KEY,
@@ -74,6 +75,7 @@ from occ_tools.bagio import (
     remove_stale_parts,
 )
 from occ_tools.pipeline.outputs import write_outputs
+from occ_tools.pipeline.tf import TF_STATIC_TOPIC, TF_TYPE, camera_transforms, tf_message_cdr
 
 BIN = Path(sys.executable).parent
 REPO_CONFIG = Path(__file__).resolve().parents[3] / 'config' / 'occ_mocap.yaml'
@@ -110,6 +112,24 @@ def bag_frame_stamps(bag_dir) -> tuple[list[int], str]:
     if not stamps:
         raise ValueError(f'{bag_dir}: {first} holds no message')
     return stamps, first
+
+
+def bag_cameras(bag_dir) -> dict:
+    """``{camera index: CameraModel}`` from the first ``/camN/camera_info`` of each camera."""
+    info = bag_info(bag_dir)
+    wanted = {t.name for t in info.topics if t.msgtype == 'sensor_msgs/msg/CameraInfo'}
+    cameras = {}
+    for topic, _t, msg in read_messages(bag_dir, topics=wanted):
+        index = topics.camera_index(topic)
+        if index is not None and index not in cameras:
+            try:
+                cameras[index] = camera_info_to_model(msg, name=topics.camera_name(index))
+            except ValueError as exc:
+                log(f'{topic}: {exc}; no /tf_static for it')
+                cameras[index] = None
+        if len(cameras) == len(wanted):
+            break
+    return {i: c for i, c in cameras.items() if c is not None}
 
 
 # -- processes ------------------------------------------------------------------------------------
@@ -313,8 +333,11 @@ def run(bag_dir, out_dir, params_file=None, timeout: float = 3600.0, pace_timeou
         recorder = OutputRecorder(node, mcap, {**OUTPUT_TOPICS,
                                                **(GRID_TOPICS if record_grid else {})},
                                   listen_only=bg_topics if background_dir else ())
-        overrides = {'occ-fusion': [('background_file', background_dir)] if background_dir
-                     else []}
+        # bag time everywhere: the nodes' clocks follow the player's /clock
+        sim_time = [('use_sim_time', 'true')]
+        overrides = {'occ-fusion': sim_time + ([('background_file', background_dir)]
+                                               if background_dir else []),
+                     'blob-tracker': sim_time}
         for name in NODE_COMMANDS:
             nodes.append(ManagedProcess(name, node_command(name, params_file,
                                                            overrides.get(name, ())),
@@ -358,6 +381,10 @@ def run(bag_dir, out_dir, params_file=None, timeout: float = 3600.0, pace_timeou
             code = p.stop()
             if code not in (0, -signal.SIGINT, 130):
                 log(f'{p.name} exited with code {code} on SIGINT; last log lines:\n{p.tail()}')
+        # the cameras for Foxglove's 3D panel, at the first capture frame (inside the bag's span)
+        mcap.add_topic(TF_STATIC_TOPIC, TF_TYPE)
+        mcap.write_raw(TF_STATIC_TOPIC, tf_message_cdr(camera_transforms(bag_cameras(bag_dir)),
+                                                       stamps[0]), stamps[0])
         mcap.close()
         ok = True
         source = {'bag': str(bag_dir.resolve()), 'bag_frames': len(stamps),
