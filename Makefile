@@ -5,7 +5,7 @@ PY := $(VENV)/bin/python
 NETNS := tools/netns-run
 STAMP := $(VENV)/.installed
 
-.PHONY: install demo test lint bench clean
+.PHONY: install demo test lint bench clean ros-ws
 
 install: $(STAMP)
 
@@ -21,8 +21,14 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(NETNS) $(PY) -m pytest -q
 
+# The repository as a ROS 2 workspace: colcon builds the five ament_python packages into ws/
+# (source ws/install/setup.sh, then run e.g. ws/install/occ_fusion/lib/occ_fusion/occ_fusion_node).
+ros-ws: $(STAMP)
+	$(VENV)/bin/colcon --log-base ws/log build --base-paths src --build-base ws/build \
+		--install-base ws/install
+
 lint: $(STAMP)
 	$(VENV)/bin/ruff check src tests
 
 clean:
-	rm -rf $(VENV) build src/*.egg-info
+	rm -rf $(VENV) build ws src/*.egg-info
