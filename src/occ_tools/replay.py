@@ -1,8 +1,15 @@
-"""``occ-replay``: multi-camera sequences (INRIA 4D Repository layout) to MCAP bags, and playback.
+"""``occ-replay``: multi-camera recordings (image sequences, videos) to MCAP bags, playback,
+and calibration import.
 
 Subcommands
 -----------
 ``occ-replay convert SEQ_DIR BAG_DIR [--force] [--silhouettes auto|yes|no] [--fps F]``
+``occ-replay convert BAG_DIR --rig RIG.yaml --video CAM=PATH ... [--background-video CAM=PATH
+...] [--offset CAM=N ...] [--frames START:END] [--stride N] [--background-frames START:END]
+[--background-count N]``
+    ``SEQ_DIR`` is an image sequence (:mod:`occ_tools.seq4d`) or a video recording in the
+    ``camN/video.<ext>`` layout (:mod:`occ_tools.videoseq`, which also defines the video
+    options).
     A rosbag2 directory with one zstd chunk-compressed MCAP file holding, per camera ``N``:
     ``/camN/image_raw`` (sensor_msgs/Image, rgb8) for every capture frame, every camera of a frame
     sharing one stamp; ``/camN/camera_info`` (sensor_msgs/CameraInfo, extrinsics in ``P``, see
@@ -14,6 +21,14 @@ Subcommands
     ``1 s + (num_background + 1 + i) / fps``.
 ``occ-replay info BAG_DIR``
     Topics, types, counts, duration, cameras, size.
+``occ-replay rig-import CALIB... OUT_RIG.yaml [--format F] [--units U] [--up AXIS]
+[--floor-height M] [--image-size WxH] [--force]``
+    The rig file from OpenCV, ROS, Anipose/Pose2Sim/FreeMoCap, Qualisys or 3x4-matrix
+    calibrations, converted to metres, z up, floor at z = 0 (:mod:`occ_tools.rigimport`).
+``occ-replay rig-info RIG.yaml [--json]``
+    Every camera's position (m), viewing direction and image size, and the point the cameras
+    look at together (``cameras: [{name, position_m, optical_axis, image_size, ...}]``,
+    ``convergence_point_m``).
 ``occ-replay play BAG_DIR [--rate R | --fast] [--loop] [--wait-subscribers S] [--reliable]
 [--pace-topic TOPIC [--pace-type TYPE] [--pace-timeout S]] [--ros-args ...]``
     Publishes every topic with its recorded timing (scaled by ``R``) or as fast as possible, and
@@ -27,6 +42,7 @@ Subcommands
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import re
 import sys
@@ -47,7 +63,24 @@ from occ_msgs_py import topics
 from occ_msgs_py.conversions import model_to_camera_info, ns_to_stamp, numpy_to_image, stamp_to_ns
 from occ_msgs_py.node_util import latched_qos, lossless_qos, reliable_qos, sensor_qos
 from occ_tools.bagio import AtomicBagWriter, BagExistsError, bag_info, message_class, read_raw
+from occ_tools.rigimport import (
+    FORMATS,
+    UP_ROTATIONS,
+    format_rig_report,
+    import_rig,
+    load_rig_any,
+    parse_size,
+    rig_report,
+)
 from occ_tools.seq4d import open_sequence
+from occ_tools.videoseq import (
+    DEFAULT_BACKGROUND_COUNT,
+    FrameRange,
+    VideoSequence,
+    is_video_dir,
+    open_video_dir,
+    open_videos,
+)
 
 START_NS = 1_000_000_000
 _CAM_TOPIC = re.compile(r'^/cam(\d+)/')
@@ -74,15 +107,88 @@ class Progress:
               file=sys.stderr, flush=True)
 
 
+@dataclasses.dataclass
+class VideoOptions:
+    """What ``occ-replay convert`` takes for video input (:mod:`occ_tools.videoseq`).
+
+    ``videos`` / ``backgrounds`` map camera names of ``rig`` to files (explicit input); for a
+    directory in the uu-seated layout they stay None and ``rig`` optionally replaces the
+    per-camera calibrations. ``offsets`` map bag camera names (``cam0``..) to frame offsets.
+    """
+
+    videos: dict | None = None
+    backgrounds: dict | None = None
+    rig: Path | None = None
+    offsets: dict | None = None
+    frames: FrameRange | None = None
+    stride: int = 1
+    background_frames: FrameRange | None = None
+    background_count: int = DEFAULT_BACKGROUND_COUNT
+
+    def is_default(self) -> bool:
+        return self == VideoOptions()
+
+    def sequence_options(self) -> dict:
+        return {'offsets': self.offsets, 'frames': self.frames, 'stride': self.stride,
+                'background_frames': self.background_frames,
+                'background_count': self.background_count}
+
+
+def open_source(seq_dir, video: VideoOptions | None = None):
+    """The sequence to convert: a :class:`~occ_tools.videoseq.VideoSequence` for video input
+    (``video.videos`` given, or a directory of ``camN/video.<ext>``), else an image sequence
+    (:func:`occ_tools.seq4d.open_sequence`)."""
+    video = video or VideoOptions()
+    if video.videos:
+        if video.rig is None:
+            raise ValueError('--video needs --rig RIG.yaml (occ-replay rig-import makes one)')
+        return open_videos(video.videos, video.rig, backgrounds=video.backgrounds,
+                           **video.sequence_options())
+    if seq_dir is None:
+        raise ValueError('give a sequence directory, or --video CAM=PATH per camera with --rig')
+    if video.backgrounds:
+        raise ValueError('--background-video goes with --video (a directory in the camN/ '
+                         'layout finds camN/background.<ext> itself)')
+    if is_video_dir(seq_dir):
+        return open_video_dir(seq_dir, rig=video.rig, **video.sequence_options())
+    if not video.is_default():
+        raise ValueError(f'{seq_dir}: an image sequence; --rig, --offset, --frames, --stride '
+                         'and the background options are for video input')
+    return open_sequence(seq_dir)
+
+
+def _image_sets(seq, with_silh: bool, pool):
+    """``(background sets, frame sets)`` iterators of an image sequence, decoded in ``pool``
+    one frame set ahead."""
+    n_cams = seq.num_cameras
+
+    def load_background(j):
+        return [seq.read_background(c, j) for c in range(n_cams)]
+
+    def load_frame(i):
+        return ([seq.read_image(c, i) for c in range(n_cams)],
+                [seq.read_silhouette(c, i) for c in range(n_cams)] if with_silh else None)
+
+    return (_prefetch(pool, load_background, range(seq.num_background_frames)),
+            _prefetch(pool, load_frame, range(seq.num_frames)))
+
+
 def convert(seq_dir, bag_dir, force: bool = False, silhouettes: str = 'auto',
-            fps: float | None = None, quiet: bool = False) -> dict:
-    """Convert a sequence to a bag; returns a summary (frames, cameras, bytes, seconds)."""
-    seq = open_sequence(seq_dir)
+            fps: float | None = None, quiet: bool = False, video: VideoOptions | None = None,
+            log=None) -> dict:
+    """Convert a sequence (images or videos, :func:`open_source`) to a bag; returns a summary
+    (frames, cameras, bytes, seconds, notes). ``log`` receives every note of the video reader
+    (warnings included) as it is made."""
+    t_start = time.monotonic()
+    seq = open_source(seq_dir, video)
+    notes = list(getattr(seq, 'notes', []))
+    for note in notes:
+        (log or (lambda m: print(f'occ-replay: {m}', file=sys.stderr, flush=True)))(note)
     rate = fps or seq.fps or 25.0
     if rate <= 0:
         raise ValueError(f'--fps must be > 0, got {rate}')
     n_cams = len(seq.cameras)
-    n_frames = len(seq.frame_numbers)
+    n_frames = seq.num_frames
     n_bg = seq.num_background_frames
     if silhouettes not in ('auto', 'yes', 'no'):
         raise ValueError(f'--silhouettes must be auto, yes or no, got {silhouettes}')
@@ -92,10 +198,11 @@ def convert(seq_dir, bag_dir, force: bool = False, silhouettes: str = 'auto',
             raise ValueError(f'{seq_dir}: --silhouettes yes, but the sequence has no silhouettes')
         with_silh = False
     period_ns = int(round(1e9 / rate))
-    t_start = time.monotonic()
-    progress = Progress(f'convert {Path(seq_dir).name}', n_bg + n_frames, enabled=not quiet)
+    progress = Progress(f'convert {Path(seq_dir or bag_dir).name}', n_bg + n_frames,
+                        enabled=not quiet)
     infos = [model_to_camera_info(c) for c in seq.cameras]
-    with AtomicBagWriter(bag_dir, overwrite=force) as bag:
+    with AtomicBagWriter(bag_dir, overwrite=force) as bag, \
+            ThreadPoolExecutor(max_workers=2) as pool:
         for c in range(n_cams):
             bag.add_topic(topics.camera_info_topic(c), 'sensor_msgs/msg/CameraInfo')
             bag.add_topic(topics.image_topic(c), 'sensor_msgs/msg/Image')
@@ -106,41 +213,40 @@ def convert(seq_dir, bag_dir, force: bool = False, silhouettes: str = 'auto',
         for c, info in enumerate(infos):
             info.header.stamp = ns_to_stamp(START_NS - period_ns // 2)
             bag.write(topics.camera_info_topic(c), info, START_NS - period_ns // 2)
-        # Image decoding (cv2 releases the GIL) runs in threads one frame set ahead, while this
+        # Decoding (cv2 releases the GIL) runs in threads one frame set ahead, while this
         # thread serialises and compresses: decoding and zstd each take about half the time.
-        def load_background(j):
-            return [seq.read_background(c, j) for c in range(n_cams)]
-
-        def load_frame(i):
-            return ([seq.read_image(c, i) for c in range(n_cams)],
-                    [seq.read_silhouette(c, i) for c in range(n_cams)] if with_silh else None)
-
-        with ThreadPoolExecutor(max_workers=2) as pool:
-            for j, pixels in enumerate(_prefetch(pool, load_background, range(n_bg))):
-                stamp = START_NS + j * period_ns
-                for c in range(n_cams):
-                    img = numpy_to_image(pixels[c], 'rgb8', stamp, topics.optical_frame(c))
-                    bag.write(topics.background_topic(c), img, stamp)
-                progress.update(j + 1)
-            for i, (pixels, silhs) in enumerate(_prefetch(pool, load_frame, range(n_frames))):
-                stamp = START_NS + (n_bg + 1 + i) * period_ns
-                for c in range(n_cams):
-                    infos[c].header.stamp = ns_to_stamp(stamp)
-                    bag.write(topics.camera_info_topic(c), infos[c], stamp)
-                    img = numpy_to_image(pixels[c], 'rgb8', stamp, topics.optical_frame(c))
-                    bag.write(topics.image_topic(c), img, stamp)
-                    if silhs is not None:
-                        silh = np.ascontiguousarray(silhs[c], dtype=np.uint8)
-                        bag.write(topics.silhouette_topic(c),
-                                  numpy_to_image(silh, 'mono8', stamp, topics.optical_frame(c)),
-                                  stamp)
-                progress.update(n_bg + i + 1)
+        if isinstance(seq, VideoSequence):
+            background_sets, frame_sets = seq.iter_backgrounds(), seq.iter_frames()
+        else:
+            background_sets, frame_sets = _image_sets(seq, with_silh, pool)
+        j = -1
+        for j, pixels in enumerate(background_sets):
+            stamp = START_NS + j * period_ns
+            for c in range(n_cams):
+                img = numpy_to_image(pixels[c], 'rgb8', stamp, topics.optical_frame(c))
+                bag.write(topics.background_topic(c), img, stamp)
+            progress.update(j + 1)
+        if j + 1 != n_bg:  # pragma: no cover - the readers raise before this
+            raise ValueError(f'{seq_dir}: {j + 1} background frame sets, expected {n_bg}')
+        for i, (pixels, silhs) in enumerate(frame_sets):
+            stamp = START_NS + (n_bg + 1 + i) * period_ns
+            for c in range(n_cams):
+                infos[c].header.stamp = ns_to_stamp(stamp)
+                bag.write(topics.camera_info_topic(c), infos[c], stamp)
+                img = numpy_to_image(pixels[c], 'rgb8', stamp, topics.optical_frame(c))
+                bag.write(topics.image_topic(c), img, stamp)
+                if silhs is not None:
+                    silh = np.ascontiguousarray(silhs[c], dtype=np.uint8)
+                    bag.write(topics.silhouette_topic(c),
+                              numpy_to_image(silh, 'mono8', stamp, topics.optical_frame(c)),
+                              stamp)
+            progress.update(n_bg + i + 1)
     elapsed = time.monotonic() - t_start
     size = sum(p.stat().st_size for p in Path(bag_dir).iterdir() if p.is_file())
     return {'frames': n_frames, 'background_frames': n_bg, 'cameras': n_cams,
             'silhouettes': with_silh, 'bytes': size, 'seconds': elapsed,
             'bytes_per_frame': size / max(n_frames + n_bg, 1),
-            'frames_per_second': (n_frames + n_bg) / max(elapsed, 1e-9)}
+            'frames_per_second': (n_frames + n_bg) / max(elapsed, 1e-9), 'notes': notes}
 
 
 def _prefetch(pool, load, indices, ahead: int = 2):
@@ -344,19 +450,126 @@ def play(bag_dir, rate: float = 1.0, fast: bool = False, loop: bool = False,
 
 
 # -- command line ---------------------------------------------------------------------------------
+def _pairs(items, flag: str, cast=str) -> dict | None:
+    """``['cam0=a.mp4', ...]`` -> ``{'cam0': 'a.mp4'}``; ValueError naming the flag."""
+    if not items:
+        return None
+    out = {}
+    for item in items:
+        key, sep, value = item.partition('=')
+        if not sep or not key or not value:
+            raise ValueError(f'{flag} {item!r}: expected CAM=VALUE')
+        if key in out:
+            raise ValueError(f'{flag}: camera {key} given twice')
+        try:
+            out[key] = cast(value)
+        except ValueError:
+            raise ValueError(f'{flag} {item!r}: {value!r} is not valid') from None
+    return out
+
+
+def video_options(args) -> VideoOptions:
+    return VideoOptions(
+        videos=_pairs(args.video, '--video', Path),
+        backgrounds=_pairs(args.background_video, '--background-video', Path),
+        rig=args.rig, offsets=_pairs(args.offset, '--offset', int),
+        frames=FrameRange.parse(args.frames) if args.frames else None, stride=args.stride,
+        background_frames=FrameRange.parse(args.background_frames, '--background-frames')
+        if args.background_frames else None, background_count=args.background_count)
+
+
+def _convert_paths(args) -> tuple[Path | None, Path]:
+    if args.video and args.seq_dir is not None:
+        raise ValueError('with --video give only BAG_DIR (the videos name the input)')
+    if not args.video and args.seq_dir is None:
+        raise ValueError('convert needs SEQ_DIR BAG_DIR (or BAG_DIR with --video CAM=PATH ...)')
+    return args.seq_dir, args.bag_dir
+
+
+def rig_import_description() -> str:
+    from occ_tools import rigimport
+
+    doc = rigimport.__doc__
+    return ("Write the project's rig file (metres, z up, floor at z = 0) from calibration "
+            'files, and print what was converted.\n\n' + doc[doc.index('Formats'):].strip())
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog='occ-replay', description='Convert multi-camera sequences to MCAP bags and play them.')
     sub = parser.add_subparsers(dest='command', required=True)
-    c = sub.add_parser('convert', help='4D Repository sequence -> rosbag2 (MCAP)')
-    c.add_argument('seq_dir', type=Path)
-    c.add_argument('bag_dir', type=Path)
+    c = sub.add_parser(
+        'convert', help='image sequence or per-camera videos -> rosbag2 (MCAP)',
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        description="""Convert a multi-camera recording into a bag (a rosbag2 directory, one MCAP
+file).
+
+Input, one of:
+  SEQ_DIR BAG_DIR        an image sequence (occ-synth, INRIA 4D Repository, GrImage flat
+                         layout), or a video recording in the uu-seated layout: SEQ_DIR/camN/
+                         video.<ext> (avi, mp4, mkv: anything OpenCV reads), optional
+                         camN/background.<ext>, camN/config.xml (any calibration rig-import
+                         reads) unless --rig is given; cameras become cam0.. in camN order
+  BAG_DIR --rig RIG.yaml --video cam0=PATH --video cam1=PATH ...
+                         one video per camera of the rig file (optional --background-video
+                         cam0=PATH ... for the empty scene)
+
+Videos are synchronised by frame index: sync frame i is frame i + offset of each camera.
+Backgrounds: background videos; else --background-frames START:END (capture frames of the
+empty scene); else ESTIMATED (per-pixel median over the capture, with a warning: a person who
+sits still becomes background).""",
+        epilog="""examples:
+  occ-replay convert ../shared/data/uu-seated bags/uu_seated
+  occ-replay convert bags/take1 --rig rig.yaml --video cam0=a.mp4 --video cam1=b.mp4 \\
+      --offset cam1=3 --frames 100:600 --stride 2 --background-frames 0:50""")
+    c.add_argument('seq_dir', type=Path, nargs='?', default=None,
+                   help='the recording (left out with --video)')
+    c.add_argument('bag_dir', type=Path, help='the bag directory to write')
     c.add_argument('--force', action='store_true', help='overwrite an existing bag')
     c.add_argument('--silhouettes', choices=('auto', 'yes', 'no'), default='auto',
                    help='write /camN/silhouette (auto: when the sequence has no background)')
     c.add_argument('--fps', type=float, default=None,
-                   help='frame rate when the sequence does not say (default 25)')
+                   help="frame rate when the sequence does not say (default: the video's, "
+                        'divided by --stride; else 25)')
     c.add_argument('--quiet', action='store_true', help='no progress lines')
+    v = c.add_argument_group('video input')
+    v.add_argument('--video', action='append', default=[], metavar='CAM=PATH',
+                   help='the video of rig camera CAM (repeat for every camera)')
+    v.add_argument('--background-video', action='append', default=[], metavar='CAM=PATH',
+                   help='a video of the empty scene for rig camera CAM (repeat)')
+    v.add_argument('--rig', type=Path, default=None, metavar='RIG.yaml',
+                   help='the rig file (occ-replay rig-import); for a camN/ directory it '
+                        'replaces camN/config.xml')
+    v.add_argument('--offset', action='append', default=[], metavar='CAM=N',
+                   help='frame N of camera CAM (bag name cam0..) is sync frame 0 (repeat)')
+    v.add_argument('--frames', default=None, metavar='START:END',
+                   help='sync frames to convert, END excluded (default: all the cameras share)')
+    v.add_argument('--stride', type=int, default=1, metavar='N', help='keep every Nth frame')
+    v.add_argument('--background-frames', default=None, metavar='START:END',
+                   help='capture frames (sync index) that show the empty scene')
+    v.add_argument('--background-count', type=int, default=DEFAULT_BACKGROUND_COUNT,
+                   metavar='N', help='background frames per camera, spread evenly over the '
+                                     f'source (default {DEFAULT_BACKGROUND_COUNT}, the fusion '
+                                     "node's background_frames)")
+    r = sub.add_parser('rig-import', help='calibration files of other tools -> rig file',
+                       formatter_class=argparse.RawDescriptionHelpFormatter,
+                       description=rig_import_description())
+    r.add_argument('paths', nargs='+', type=Path, metavar='CALIB... OUT_RIG.yaml',
+                   help='calibration files (or a directory of camN/config.xml), then the rig')
+    r.add_argument('--format', choices=FORMATS, default='auto',
+                   help='format of every CALIB (default: detected per file)')
+    r.add_argument('--units', choices=('auto', 'm', 'cm', 'mm'), default='auto',
+                   help='length unit of formats that do not define one (default: guessed)')
+    r.add_argument('--up', choices=('auto', *UP_ROTATIONS), default='auto',
+                   help='the calibration axis pointing up (default: from the cameras)')
+    r.add_argument('--floor-height', type=float, default=0.0, metavar='M',
+                   help='height of the floor (m, along up) in the calibration; moved to z = 0')
+    r.add_argument('--image-size', default=None, metavar='WxH',
+                   help='image size for files that do not hold one')
+    r.add_argument('--force', action='store_true', help='overwrite OUT_RIG.yaml')
+    ri = sub.add_parser('rig-info', help='camera positions, viewing directions, convergence')
+    ri.add_argument('rig', type=Path, metavar='RIG.yaml')
+    ri.add_argument('--json', action='store_true', help='print JSON')
     i = sub.add_parser('info', help='topics, types, counts, duration, cameras')
     i.add_argument('bag_dir', type=Path)
     p = sub.add_parser('play', help='publish a bag on ROS topics with /clock')
@@ -385,12 +598,29 @@ def main(argv=None) -> int:
     args = build_parser().parse_args(remove_ros_args(argv)[1:])
     try:
         if args.command == 'convert':
-            s = convert(args.seq_dir, args.bag_dir, force=args.force,
-                        silhouettes=args.silhouettes, fps=args.fps, quiet=args.quiet)
-            print(f'wrote {args.bag_dir}: {s["frames"]} frames + {s["background_frames"]} '
+            seq_dir, bag_dir = _convert_paths(args)
+            s = convert(seq_dir, bag_dir, force=args.force, silhouettes=args.silhouettes,
+                        fps=args.fps, quiet=args.quiet, video=video_options(args))
+            print(f'wrote {bag_dir}: {s["frames"]} frames + {s["background_frames"]} '
                   f'background x {s["cameras"]} cameras, {s["bytes"] / 1e6:.1f} MB '
                   f'({s["bytes_per_frame"] / 1e6:.2f} MB per frame set) in {s["seconds"]:.1f} s '
                   f'({s["frames_per_second"]:.1f} frame sets/s)')
+        elif args.command == 'rig-import':
+            if len(args.paths) < 2:
+                raise ValueError('rig-import needs CALIB... OUT_RIG.yaml')
+            *calibs, out = args.paths
+            result = import_rig(calibs, out, fmt=args.format, units=args.units, up=args.up,
+                                floor_height=args.floor_height,
+                                image_size=parse_size(args.image_size) if args.image_size
+                                else None, force=args.force)
+            for note in result.notes:
+                print(note)
+            print(f'wrote {out}: {len(result.cameras)} cameras (check with occ-replay rig-info '
+                  f'{out})')
+        elif args.command == 'rig-info':
+            report = rig_report(load_rig_any(args.rig))
+            print(json.dumps(report, indent=2) if args.json
+                  else format_rig_report(report, args.rig))
         elif args.command == 'info':
             print(format_info(args.bag_dir))
         elif args.command == 'play':
@@ -406,7 +636,7 @@ def main(argv=None) -> int:
     except BagExistsError as exc:
         print(f'occ-replay: {exc}', file=sys.stderr)
         return 1
-    except (ValueError, FileNotFoundError) as exc:
+    except (ValueError, FileNotFoundError, FileExistsError) as exc:
         print(f'occ-replay: {exc}', file=sys.stderr)
         return 2
     return 0
