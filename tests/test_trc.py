@@ -30,8 +30,52 @@ def test_round_trip_with_missing_markers(tmp_path):
     assert header['NumFrames'] == '7' and header['NumMarkers'] == '15'
     assert header['Units'] == 'm' and float(header['DataRate']) == 25.0
     assert lines[4].split('\t')[2:5] == ['X1', 'Y1', 'Z1']
-    assert '\t\t\t' in lines[5 + 1 + 2]  # frame 3 holds three empty fields
+    assert '\tNaN\tNaN\tNaN\t' in lines[5 + 1 + 2]  # frame 3's missing marker
     assert not list(tmp_path.glob('*.part'))
+
+
+def _opensim_rows(path, num_markers):
+    """Data rows as OpenSim's TRCFileAdapter takes them: split on tabs with trailing empty
+    fields lost, every row exactly 2 + 3 M fields, each parsed by stod (NaN allowed)."""
+    rows = []
+    for k, line in enumerate(path.read_text().splitlines()[6:], start=7):
+        fields = line.rstrip('\t\r').split('\t')
+        assert len(fields) == 2 + 3 * num_markers, f'line {k}: Unexpected number of columns'
+        rows.append([float(x) for x in fields])
+    return np.array(rows)
+
+
+def test_missing_last_marker_and_whole_frames_keep_every_column(tmp_path):
+    pos = np.ones((4, 3, 3))
+    pos[1, -1] = np.nan           # the last marker missing: the row used to end in empty fields
+    pos[2] = np.nan               # a whole frame lost
+    path = tmp_path / 'lost.trc'
+    write_trc(path, pos, ['a', 'b', 'c'], data_rate=50.0)
+    rows = _opensim_rows(path, 3)
+    assert rows.shape == (4, 11)
+    assert np.isnan(rows[1, -3:]).all() and np.isnan(rows[2, 2:]).all()
+    assert np.isfinite(rows[3]).all()
+    np.testing.assert_array_equal(np.isnan(read_trc(path).positions), np.isnan(pos))
+
+
+def test_reads_files_with_empty_fields_of_earlier_versions(tmp_path):
+    path = tmp_path / 'old.trc'
+    write_trc(path, np.ones((2, 2, 3)), ['a', 'b'], data_rate=25.0)
+    lines = path.read_text().splitlines()
+    lines[6] = '1\t0.000000\t1.0\t1.0\t1.0\t\t\t'   # the old writer's missing last marker
+    path.write_text('\n'.join(lines) + '\n')
+    data = read_trc(path)
+    assert np.isnan(data.positions[0, 1]).all() and np.isfinite(data.positions[0, 0]).all()
+
+
+def test_zup_to_yup_is_pose2sims_rotation_and_inverts():
+    from occ_tools.trc import yup_to_zup, zup_to_yup
+
+    p = np.array([[1.0, 2.0, 3.0]])
+    np.testing.assert_array_equal(zup_to_yup(p), [[2.0, 3.0, 1.0]])  # Y (up) <- z
+    np.testing.assert_array_equal(yup_to_zup(zup_to_yup(p)), p)
+    M = zup_to_yup(np.eye(3))       # rows: the images of x, y, z
+    assert np.isclose(np.linalg.det(M), 1.0)
 
 
 def test_units_conversion(tmp_path):

@@ -42,7 +42,7 @@ from occ_msgs_py import topics
 from occ_msgs_py.fileio import save_figure_atomic, write_text_atomic
 from occ_msgs_py.topics import KEYPOINT_NAMES
 from occ_tools.pipeline.outputs import read_frames_csv
-from occ_tools.trc import read_trc
+from occ_tools.trc import read_trc, yup_to_zup
 
 PCK_THRESHOLDS_MM = (50.0, 100.0)
 
@@ -271,6 +271,20 @@ def format_table(ev: Evaluation) -> str:
 
 
 # -- occ-mocap eval -------------------------------------------------------------------------------
+def trc_axes(out_dir) -> str:
+    """The axes ``occ-mocap run`` wrote ``keypoints.trc`` in (``summary.json``; 'zup' before
+    the option existed or without a summary)."""
+    import json
+
+    path = Path(out_dir) / 'summary.json'
+    if not path.is_file():
+        return 'zup'
+    try:
+        return str(json.loads(path.read_text()).get('trc_axes', 'zup'))
+    except (OSError, ValueError):
+        raise ValueError(f'{path}: not valid JSON') from None
+
+
 def evaluate_run(out_dir, seq_dir, plot_path=None):
     """Evaluation of ``OUT_DIR`` against ``SEQ_DIR/ground_truth.trc`` (module docstring)."""
     out_dir, seq_dir = Path(out_dir), Path(seq_dir)
@@ -287,6 +301,8 @@ def evaluate_run(out_dir, seq_dir, plot_path=None):
                              f'keypoints {list(topics.KEYPOINT_NAMES)} in that order')
     idx = match_frames(out.times, gt.times, 1.0 / gt.data_rate if gt.data_rate > 0 else None)
     pred = out.in_metres()[idx]
+    if trc_axes(out_dir) == 'yup':      # occ-mocap run --trc-axes yup: back to the world's axes
+        pred = yup_to_zup(pred)
     not_tracking = None
     frames_csv = out_dir / 'frames.csv'
     if frames_csv.is_file():

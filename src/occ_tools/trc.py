@@ -11,9 +11,17 @@ Layout::
     1       0.000000  ...
 
 ``Frame#`` counts from 1 (OpenSim's habit); ``Time`` is in seconds. A missing marker in a frame is
-three empty fields on writing and NaN on reading. Both the tracker's output and the synthetic
-ground truth use this format with the markers in :data:`occ_msgs_py.topics.KEYPOINT_NAMES` order,
-in metres, world frame (z up).
+written ``NaN`` in each of its three fields: OpenSim's ``TRCFileAdapter`` splits a row on tabs
+and refuses one with fewer fields than ``2 + 3 x NumMarkers`` ("Unexpected number of columns"),
+which a row ending in empty fields becomes, and reads ``NaN`` as a missing marker. Reading takes
+``NaN`` and empty fields (files of earlier versions) alike.
+
+:func:`zup_to_yup` turns positions of the project's z-up world into OpenSim's y-up axes the way
+Pose2Sim does (``trc_Zup_to_Yup``: X <- y, Y <- z, Z <- x, a rotation).
+
+Both the tracker's output and the synthetic ground truth use this format with the markers in
+:data:`occ_msgs_py.topics.KEYPOINT_NAMES` order, in metres, world frame (z up unless written
+with ``occ-mocap run --trc-axes yup``).
 """
 
 from __future__ import annotations
@@ -60,8 +68,28 @@ class TrcData:
         return self.positions * _UNIT_TO_METRES[self.units]
 
 
+#: Axis conventions :func:`write_trc` callers choose between (``occ-mocap run --trc-axes``).
+TRC_AXES = ('zup', 'yup')
+
+
+def zup_to_yup(positions) -> np.ndarray:
+    """Positions ``(..., 3)`` of a z-up frame in y-up axes: ``(X, Y, Z) = (y, z, x)``.
+
+    The cyclic permutation is a proper rotation (det +1) and is Pose2Sim's Z-up to Y-up
+    conversion; :func:`yup_to_zup` undoes it.
+    """
+    p = np.asarray(positions, dtype=np.float64)
+    return p[..., [1, 2, 0]]
+
+
+def yup_to_zup(positions) -> np.ndarray:
+    """The inverse of :func:`zup_to_yup`: ``(x, y, z) = (Z, X, Y)``."""
+    p = np.asarray(positions, dtype=np.float64)
+    return p[..., [2, 0, 1]]
+
+
 def _fmt(x: float) -> str:
-    return '' if not np.isfinite(x) else f'{x:.6f}'
+    return 'NaN' if not np.isfinite(x) else f'{x:.6f}'
 
 
 def write_trc(path: os.PathLike | str, positions, marker_names, data_rate: float,
@@ -72,7 +100,7 @@ def write_trc(path: os.PathLike | str, positions, marker_names, data_rate: float
     ----------
     path : path-like
     positions : array-like, shape (num_frames, num_markers, 3)
-        Marker positions in ``units``; NaN marks a missing marker.
+        Marker positions in ``units``; NaN marks a missing marker (written ``NaN``).
     marker_names : sequence of str
         No tabs, no empty names.
     data_rate : float

@@ -1,10 +1,15 @@
 """What ``occ-mocap run`` writes into ``OUT_DIR`` from the recorded outputs.
 
-``keypoints.trc`` (the 15 keypoints per capture frame, m; empty fields where there was no
-pose), ``frames.csv`` (per frame: stamp, tracker state, fit quality, latency), ``skeleton.bvh``
-(the tracked skeleton for Blender, :mod:`skeleton_ik.bvh_export`) and ``summary.json`` (see
-:mod:`occ_tools.pipeline.run` for its keys). Pure functions of an
-:class:`~occ_tools.pipeline.recorder.OutputRecorder`'s tables: no graph needed.
+``keypoints.trc`` (the 15 keypoints per capture frame, m; ``NaN`` where there was no pose; world
+axes, z up, or with ``trc_axes='yup'`` OpenSim's y up, :func:`occ_tools.trc.zup_to_yup`),
+``keypoints.csv`` (the same keypoints, one row per frame, world z up: ``frame, time_s,
+stamp_ns, has_pose, pelvis_x, pelvis_y, pelvis_z, ...``, ``NaN`` when missing),
+``keypoints.c3d`` (C3D through ezc3d, the format of biomechanics tools: POINT data in metres,
+world z up, at the frame rate, NaN where missing), ``frames.csv`` (per frame: stamp, tracker
+state, fit quality, latency), ``skeleton.bvh`` (the tracked skeleton for Blender,
+:mod:`skeleton_ik.bvh_export`) and ``summary.json`` (see :mod:`occ_tools.pipeline.run` for its
+keys). Pure functions of an :class:`~occ_tools.pipeline.recorder.OutputRecorder`'s tables: no
+graph needed.
 """
 
 from __future__ import annotations
@@ -164,16 +169,64 @@ def write_skeleton_motion(path: Path, stamps, recorder, fps: float) -> Path | No
     return write_skeleton_bvh(path, model, poses, fps)
 
 
-def write_outputs(out_dir: Path, stamps, recorder, wall_s: float, pace) -> dict:
-    from occ_tools.trc import write_trc
+def write_keypoints_csv(path: Path, rows, names=topics.KEYPOINT_NAMES) -> None:
+    """One row per frame: ``frame, time_s, stamp_ns, has_pose`` and ``<name>_x/_y/_z`` (m,
+    world, z up) for every keypoint; ``NaN`` where there is none (pandas and numpy read it)."""
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator='\n')
+    w.writerow(['frame', 'time_s', 'stamp_ns', 'has_pose']
+               + [f'{n}_{a}' for n in names for a in 'xyz'])
+    for r in rows:
+        kp = np.asarray(r['keypoints'], dtype=np.float64).reshape(-1)
+        w.writerow([r['frame'], f'{r["time_s"]:.6f}', r['stamp_ns'], int(r['has_pose'])]
+                   + ['NaN' if not np.isfinite(v) else f'{v:.6f}' for v in kp])
+    write_text_atomic(path, buf.getvalue())
 
+
+def write_c3d(path: Path, positions, names, rate: float) -> Path:
+    """Marker trajectories as C3D (ezc3d): ``positions`` (frames, markers, 3) in metres;
+    NaN stays NaN (a missing marker). Written to a temporary name, then renamed."""
+    import os
+
+    import ezc3d
+
+    pos = np.asarray(positions, dtype=np.float64)
+    if pos.ndim != 3 or pos.shape[2] != 3 or pos.shape[1] != len(names):
+        raise ValueError(f'positions must have shape (frames, {len(names)}, 3), got {pos.shape}')
+    c3d = ezc3d.c3d()
+    c3d['parameters']['POINT']['RATE']['value'] = [float(rate)]
+    c3d['parameters']['POINT']['LABELS']['value'] = tuple(str(n) for n in names)
+    c3d['parameters']['POINT']['UNITS']['value'] = ['m']
+    points = np.ones((4, pos.shape[1], pos.shape[0]))
+    points[:3] = pos.transpose(2, 1, 0)
+    c3d['data']['points'] = points
+    tmp = path.with_name(path.stem + '.part.c3d')
+    try:
+        c3d.write(str(tmp))
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return path
+
+
+def write_outputs(out_dir: Path, stamps, recorder, wall_s: float, pace,
+                  trc_axes: str = 'zup') -> dict:
+    from occ_tools.trc import TRC_AXES, write_trc, zup_to_yup
+
+    if trc_axes not in TRC_AXES:
+        raise ValueError(f'--trc-axes must be one of {", ".join(TRC_AXES)}, got {trc_axes!r}')
     rows = frame_table(stamps, recorder)
     positions = np.stack([r['keypoints'] for r in rows]) if rows else np.zeros((0, 15, 3))
     period = float(np.median(np.diff(stamps))) / 1e9 if len(stamps) > 1 else 1.0 / 25
-    write_trc(out_dir / 'keypoints.trc', positions, topics.KEYPOINT_NAMES,
-              data_rate=1.0 / period, times=[r['time_s'] for r in rows])
+    write_trc(out_dir / 'keypoints.trc',
+              zup_to_yup(positions) if trc_axes == 'yup' else positions,
+              topics.KEYPOINT_NAMES, data_rate=1.0 / period, times=[r['time_s'] for r in rows])
+    write_keypoints_csv(out_dir / 'keypoints.csv', rows)
+    write_c3d(out_dir / 'keypoints.c3d', positions, topics.KEYPOINT_NAMES, 1.0 / period)
     write_frames_csv(out_dir / 'frames.csv', rows)
     write_skeleton_motion(out_dir / 'skeleton.bvh', stamps, recorder, 1.0 / period)
     summary = summarise(stamps, recorder, rows, wall_s, pace)
+    summary['trc_axes'] = trc_axes
     write_text_atomic(out_dir / 'summary.json', json.dumps(summary, indent=2) + '\n')
     return summary

@@ -1,6 +1,7 @@
 """``occ-mocap run``: the whole pipeline (fusion and tracker nodes) on a bag.
 
-``occ-mocap run BAG_DIR --out OUT_DIR [--params FILE] [--timeout S] [--pace-timeout S]``
+``occ-mocap run BAG_DIR --out OUT_DIR [--params FILE] [--timeout S] [--pace-timeout S]
+[--trc-axes zup|yup]``
     1. starts ``occ-fusion`` and ``blob-tracker`` as processes through their console scripts
        (beside this Python), both with ``--ros-args --params-file FILE`` (default: the
        repository's ``config/occ_mocap.yaml`` when there is one), their logs in
@@ -12,7 +13,9 @@
        so the player never outruns the pipeline and no frame is dropped for speed;
     4. waits for the last frame's output, stops the nodes (SIGINT, then waits), and writes
        ``OUT_DIR/keypoints.trc`` (the 15 keypoints per capture frame, m, one row per capture
-       frame of the bag, empty fields where there was no pose), ``OUT_DIR/frames.csv`` (per
+       frame of the bag, ``NaN`` where there was no pose; z up, or Y up for OpenSim with
+       ``--trc-axes yup``), ``OUT_DIR/keypoints.csv`` and ``OUT_DIR/keypoints.c3d`` (the same
+       keypoints, z up; :mod:`occ_tools.pipeline.outputs`), ``OUT_DIR/frames.csv`` (per
        frame: stamp, tracker state, fit quality, latency), ``OUT_DIR/skeleton.bvh`` (the tracked
        skeleton for Blender, :mod:`skeleton_ik.bvh_export`) and ``OUT_DIR/summary.json``.
     Progress goes to stderr. A node that dies is an error showing its last log lines. Every
@@ -232,7 +235,8 @@ def _spin_until(executor, predicate, timeout: float, watch=(), period: float = 0
 
 def run(bag_dir, out_dir, params_file=None, timeout: float = 3600.0, pace_timeout: float = 30.0,
         pace_window: int = 2,
-        start_timeout: float = 60.0, record_grid: bool = False, dds_profile: bool = True) -> dict:
+        start_timeout: float = 60.0, record_grid: bool = False, dds_profile: bool = True,
+        trc_axes: str = 'zup') -> dict:
     """The offline run (module docstring). Returns the summary; raises RunError.
 
     ``dds_profile``: run every process with :data:`occ_msgs_py.dds.FASTDDS_PROFILE` (unless the
@@ -331,7 +335,8 @@ def run(bag_dir, out_dir, params_file=None, timeout: float = 3600.0, pace_timeou
                 log(f'{p.name} exited with code {code} on SIGINT; last log lines:\n{p.tail()}')
         mcap.close()
         ok = True
-        summary = write_outputs(out_dir, stamps, recorder, time.monotonic() - t_start, pace)
+        summary = write_outputs(out_dir, stamps, recorder, time.monotonic() - t_start, pace,
+                                trc_axes=trc_axes)
         return summary
     finally:
         if player is not None and player.alive():
@@ -377,6 +382,10 @@ def build_run_parser() -> argparse.ArgumentParser:
                    help='longest wait for the nodes to come up (default 60)')
     p.add_argument('--no-dds-profile', action='store_true',
                    help='keep Fast DDS default transports (see occ_msgs_py.dds)')
+    p.add_argument('--trc-axes', choices=('zup', 'yup'), default='zup',
+                   help='axes of keypoints.trc: zup (the world, default) or yup (OpenSim: X <- '
+                        'y, Y <- z, Z <- x, as Pose2Sim converts); keypoints.csv and .c3d stay '
+                        'z up')
     p.add_argument('--record-grid', action='store_true',
                    help=f'also record {topics.OCCUPANCY_GRID_TOPIC} (large)')
     return p
@@ -391,7 +400,8 @@ def run_main(argv=None) -> int:
         s = run(args.bag_dir, args.out, params, timeout=args.timeout,
                 pace_timeout=args.pace_timeout, pace_window=args.pace_window,
                 start_timeout=args.start_timeout,
-                record_grid=args.record_grid, dds_profile=not args.no_dds_profile)
+                record_grid=args.record_grid, dds_profile=not args.no_dds_profile,
+                trc_axes=args.trc_axes)
     except RunError as exc:
         print(f'occ-mocap run: error: {exc}', file=sys.stderr)
         return 1
