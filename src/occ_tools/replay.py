@@ -177,13 +177,14 @@ def convert(seq_dir, bag_dir, force: bool = False, silhouettes: str = 'auto',
             fps: float | None = None, quiet: bool = False, video: VideoOptions | None = None,
             log=None) -> dict:
     """Convert a sequence (images or videos, :func:`open_source`) to a bag; returns a summary
-    (frames, cameras, bytes, seconds, notes). ``log`` receives every note of the video reader
-    (warnings included) as it is made."""
+    (frames, cameras, bytes, seconds, notes). ``log`` (default: stderr) receives the notes of
+    the video reader, only its warnings when ``quiet``."""
     t_start = time.monotonic()
     seq = open_source(seq_dir, video)
     notes = list(getattr(seq, 'notes', []))
     for note in notes:
-        (log or (lambda m: print(f'occ-replay: {m}', file=sys.stderr, flush=True)))(note)
+        if not quiet or note.startswith('warning'):
+            (log or (lambda m: print(f'occ-replay: {m}', file=sys.stderr, flush=True)))(note)
     rate = fps or seq.fps or 25.0
     if rate <= 0:
         raise ValueError(f'--fps must be > 0, got {rate}')
@@ -531,7 +532,8 @@ sits still becomes background).""",
     c.add_argument('--fps', type=float, default=None,
                    help="frame rate when the sequence does not say (default: the video's, "
                         'divided by --stride; else 25)')
-    c.add_argument('--quiet', action='store_true', help='no progress lines')
+    c.add_argument('--quiet', action='store_true',
+                   help='no progress lines, no notes on the input (warnings still)')
     v = c.add_argument_group('video input')
     v.add_argument('--video', action='append', default=[], metavar='CAM=PATH',
                    help='the video of rig camera CAM (repeat for every camera)')
