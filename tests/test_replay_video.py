@@ -169,3 +169,22 @@ def test_errors_name_the_file_and_leave_no_bag(recording, tmp_path, capsys):
     err = _fails(['convert', str(recording), str(tmp_path / 'b7'), '--frames', '5'], capsys)
     assert 'START:END' in err
     assert not [p for p in tmp_path.iterdir() if p.name.startswith('b') and p != bag]
+
+
+def test_uu_seated_converts_as_it_is(uu_dir, tmp_path, capsys):
+    bag = tmp_path / 'uu'
+    assert replay_main(['convert', str(uu_dir), str(bag), '--frames', '100:102',
+                        '--background-count', '2']) == 0
+    err = capsys.readouterr().err
+    assert 'turned over' in err and 'warning' not in err
+    msgs = _bag(bag)
+    assert sorted(t for t in msgs if t.endswith('/image_raw') and 'background' not in t) == \
+        [topics.image_topic(k) for k in range(4)]
+    for k in range(4):
+        assert len(msgs[topics.image_topic(k)]) == 2
+        assert len(msgs[topics.background_topic(k)]) == 2
+        model = msgs[topics.camera_info_topic(k)][0][1]
+        assert (model.width, model.height) == (644, 486)
+        assert model.has_distortion
+        assert 1.4 < model.center_in_world[2] < 2.4          # above the floor, z up
+        assert msgs[topics.image_topic(k)][0][1].shape == (486, 644, 3)

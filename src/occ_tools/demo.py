@@ -8,9 +8,11 @@
    bag replayed paced, every output recorded to ``output.mcap``, ``keypoints.trc``,
    ``summary.json``);
 5. evaluates the result against the ground truth (``occ-mocap eval``: MPJPE, PCK, a plot);
-6. prints MPJPE and frames per second and where the outputs are.
+6. draws the tracked skeleton over the eight images of the middle frame (``occ-mocap overlay``,
+   ``overlay.png``);
+7. prints MPJPE and frames per second and where the outputs are.
 
-``--probe-only`` replaces steps 4-6 by a replay during which a probe counts the images arriving on
+``--probe-only`` replaces steps 4-7 by a replay during which a probe counts the images arriving on
 every camera topic (the transport check of the foundation). Generated files are kept under
 ``--out`` (default ``bags/``) and reused on the next run; pass ``--fresh`` to regenerate. Every
 step is the same console script a user would run.
@@ -107,7 +109,8 @@ def probe_playback(bag_dir: Path, cameras: int, timeout: float = 120.0) -> dict[
 
 
 def run_pipeline(bag_dir: Path, seq_dir: Path, out_dir: Path) -> int:
-    """``occ-mocap run`` then ``occ-mocap eval``; print the headline figures."""
+    """``occ-mocap run``, ``occ-mocap eval``, ``occ-mocap overlay`` of the middle frame; print
+    the headline figures."""
     import json
 
     _run([_tool('occ-mocap'), 'run', bag_dir, '--out', out_dir])
@@ -115,6 +118,8 @@ def run_pipeline(bag_dir: Path, seq_dir: Path, out_dir: Path) -> int:
                             check=True, capture_output=True, text=True)
     ev = json.loads(result.stdout)
     summary = json.loads((out_dir / 'summary.json').read_text())
+    _run([_tool('occ-mocap'), 'overlay', out_dir, bag_dir, '--frame',
+          summary['frames_in'] // 2, '--png', out_dir / 'overlay.png'])
     print('\n== occ-mocap demo ==')
     print(f'frames:            {summary["frames_out"]} of {summary["frames_in"]} with a pose, '
           f'{ev["lost_frames"] * 100:.0f} % lost')
@@ -123,7 +128,7 @@ def run_pipeline(bag_dir: Path, seq_dir: Path, out_dir: Path) -> int:
     print(f'speed:             {summary["fps"]:.2f} frames per second end to end '
           f'(latency p50 {summary["latency_ms_p50"]} ms)')
     print(f'outputs:           {out_dir}/output.mcap (open in Foxglove), keypoints.trc, '
-          f'summary.json, {Path(ev["plot"]).name}')
+          f'summary.json, {Path(ev["plot"]).name}, overlay.png')
     print(f'sequence + truth:  {seq_dir}')
     return 0
 
