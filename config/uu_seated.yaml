@@ -8,7 +8,12 @@
 # - the grid box: the cameras' axes meet near (0.39, -1.10, 1.46) m (rig-info), and a fusion of
 #   the whole room at 4 cm finds the person and chair within x -0.18..0.74, y -0.80..0.56,
 #   z 0..1.82 m in every frame, so the box is that with a margin of about 0.3 m (less above the
-#   head): 1.6 x 2.0 x 2.0 m, 800 k voxels at 2 cm.
+#   head): 1.6 x 2.0 x 2.0 m, 800 k voxels at 2 cm;
+# - tracker.lost_threshold 0.5 instead of 0.9: the chair is occupied too and no blob explains it,
+#   so the fit quality stays at 0.60-0.78 (median 0.71) whatever the pose; with 0.9 every second
+#   frame is "bad", the tracker re-initialises 214 times in 426 frames (1.3 s each: 0.95 fps, the
+#   skeleton jumps a median 98 mm a frame); with 0.5 it starts once and keeps tracking (4.1 fps,
+#   44 mm). Measured with occ-mocap run + occ-mocap consistency (README, Measured figures).
 #
 # ROS 2 params file: ros2 run ... --ros-args --params-file.
 # Units: metres, seconds. Doubles must be written with a decimal point (1.0, not 1): ROS
@@ -89,7 +94,7 @@ blob_tracker:
       arm_switch_margin: 0.0       # nats per unit weight a hypothesis must win by
       motion_model: true           # damped constant-velocity prediction
       motion_damping: 0.5          # share of the last velocity carried over
-      lost_threshold: 0.9          # fit quality below this is a bad frame
+      lost_threshold: 0.5          # fit quality below this is a bad frame (0.9 default)
       lost_frames: 2               # bad frames in a row = lost, re-initialise
       quality_floor_m: 0.1         # m above the floor the fit quality ignores (shadows)
       calibration_frames: 10       # frames measuring arm and thigh lengths after a start
