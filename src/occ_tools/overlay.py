@@ -78,10 +78,11 @@ def draw_camera(rgb, camera, keypoints=None, voxels=None, label: str = '') -> np
 
 
 def tile(images, scale: float = 1.0) -> np.ndarray:
-    """Images (BGR, the same size) in a grid of ceil(sqrt(n)) columns, resized by ``scale``."""
+    """Images (BGR, the same size) in a grid of floor(sqrt(n)) rows (8 cameras: 2 x 4), each
+    resized by ``scale``."""
     n = len(images)
-    cols = int(np.ceil(np.sqrt(n)))
-    rows = int(np.ceil(n / cols))
+    rows = max(1, int(np.floor(np.sqrt(n))))
+    cols = int(np.ceil(n / rows))
     h, w = images[0].shape[:2]
     th, tw = max(1, int(round(h * scale))), max(1, int(round(w * scale)))
     grid = np.zeros((rows * th, cols * tw, 3), np.uint8)

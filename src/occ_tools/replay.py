@@ -556,8 +556,9 @@ sits still becomes background).""",
     r = sub.add_parser('rig-import', help='calibration files of other tools -> rig file',
                        formatter_class=argparse.RawDescriptionHelpFormatter,
                        description=rig_import_description())
-    r.add_argument('paths', nargs='+', type=Path, metavar='CALIB... OUT_RIG.yaml',
-                   help='calibration files (or a directory of camN/config.xml), then the rig')
+    r.add_argument('calibs', nargs='+', type=Path, metavar='CALIB',
+                   help='calibration files (or a directory of camN/config.xml)')
+    r.add_argument('out', type=Path, metavar='OUT_RIG.yaml', help='the rig file to write')
     r.add_argument('--format', choices=FORMATS, default='auto',
                    help='format of every CALIB (default: detected per file)')
     r.add_argument('--units', choices=('auto', 'm', 'cm', 'mm'), default='auto',
@@ -608,9 +609,7 @@ def main(argv=None) -> int:
                   f'({s["bytes_per_frame"] / 1e6:.2f} MB per frame set) in {s["seconds"]:.1f} s '
                   f'({s["frames_per_second"]:.1f} frame sets/s)')
         elif args.command == 'rig-import':
-            if len(args.paths) < 2:
-                raise ValueError('rig-import needs CALIB... OUT_RIG.yaml')
-            *calibs, out = args.paths
+            calibs, out = args.calibs, args.out
             result = import_rig(calibs, out, fmt=args.format, units=args.units, up=args.up,
                                 floor_height=args.floor_height,
                                 image_size=parse_size(args.image_size) if args.image_size
