@@ -20,6 +20,7 @@ occ_fusion:
     silhouette_topics: [/cam0/silhouette, /cam1/silhouette, /cam2/silhouette, /cam3/silhouette,
                         /cam4/silhouette, /cam5/silhouette, /cam6/silhouette, /cam7/silhouette]
     input_mode: images             # images (against a background model) or silhouettes (mono8)
+    image_transport: raw           # raw (sensor_msgs/Image) or compressed (CompressedImage jpeg/png on <topic>/compressed)
     reliable_images: false         # true for offline runs (occ-replay play --reliable): no drops
     background_frames: 20          # empty-scene frames learned per camera
     background_sigma_floor: [4.0, 3.0, 3.0]  # floor of the background sigma, Y U V (8-bit)

@@ -455,3 +455,38 @@ def test_a_node_started_after_the_player_still_gets_calibration_and_every_backgr
         proc.communicate()
         if h is not None:
             h.close()
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize('harness', [{'image_transport': 'compressed'}], indirect=True)
+def test_compressed_images_from_a_driver_are_fused_like_raw_ones(harness):
+    """image_transport: compressed reads sensor_msgs/CompressedImage on <topic>/compressed; a
+    lossless PNG gives the very grid the raw images give."""
+    import cv2
+    from sensor_msgs.msg import CompressedImage
+
+    from occ_fusion.node import grid_from_messages
+    from occ_msgs_py import topics
+    from occ_msgs_py.conversions import ns_to_stamp
+    from occ_msgs_py.node_util import reliable_qos
+
+    h = harness
+    h.image_pubs = [h.feeder.create_publisher(CompressedImage,
+                                              topics.image_topic(i) + '/compressed',
+                                              reliable_qos(20)) for i in range(3)]
+    h.start()
+    images = h.scene.render(h.rng)
+    msgs = []
+    for img in images:
+        ok, png = cv2.imencode('.png', img[..., ::-1])
+        assert ok
+        msgs.append(CompressedImage(format='rgb8; png compressed bgr8', data=png.tobytes()))
+        msgs[-1].header.stamp = ns_to_stamp(T0_NS)
+    h.publish_frame(0, images=msgs)
+    h.wait(lambda: h.grids, what='a grid from compressed images')
+    assert h.stamps(h.grids) == [T0_NS]
+    prob, grid = grid_from_messages(h.grids[-1], h.infos[0])
+    fused = h.node.fusion.fuse(images)
+    np.testing.assert_allclose(prob, fused, atol=1e-6)
+    inside, far = _inside_outside(h, prob, grid)
+    assert inside.min() > 0.9 and np.mean(far > 0.5) < 0.2

@@ -6,8 +6,11 @@ are in :mod:`occ_fusion.params` (and ``config/occ_mocap.yaml``); topic names in
 
 Inputs
 ------
-- ``image_topics`` (sensor_msgs/Image rgb8, bgr8 or mono8; best effort, so reliable publishers
-  match too), or with ``input_mode: silhouettes`` the mono8 ``silhouette_topics``;
+- ``image_topics`` (sensor_msgs/Image rgb8, bgr8, mono8, yuv422 (UYVY), yuv422_yuy2 (YUYV) or
+  bayer_*8, demosaiced; best effort, so reliable publishers match too), or with
+  ``image_transport: compressed`` sensor_msgs/CompressedImage (jpeg, png) on
+  ``<image topic>/compressed``, or with ``input_mode: silhouettes`` the mono8
+  ``silhouette_topics``;
 - ``camera_info_topics`` (sensor_msgs/CameraInfo, reliable + transient local, extrinsics in
   ``P``), unless ``rig_file`` gives the cameras;
 - ``background_topics``: the first ``background_frames`` empty-scene frames per camera are the
@@ -65,7 +68,7 @@ from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from sensor_msgs.msg import CameraInfo, Image, PointCloud2
+from sensor_msgs.msg import CameraInfo, CompressedImage, Image, PointCloud2
 
 from occ_fusion.background import BackgroundModel
 from occ_fusion.fusion import FusionParams, OccupancyFusion
@@ -85,7 +88,7 @@ from occ_msgs_py.conversions import (
     array_to_pointcloud2,
     camera_info_to_model,
     image_to_numpy,
-    image_to_rgb,
+    message_to_rgb,
     ns_to_stamp,
     pointcloud2_to_array,
     stamp_to_ns,
@@ -225,7 +228,10 @@ class FusionNode(Node):
             i = cam.index
             events = SubscriptionEventCallbacks(
                 message_lost=lambda event, i=i: self._on_lost(i, event))
-            self.create_subscription(Image, cam.input_topic,
+            compressed = cfg.image_transport == 'compressed' and not self._silhouettes
+            self.create_subscription(CompressedImage if compressed else Image,
+                                     cam.input_topic + '/compressed' if compressed
+                                     else cam.input_topic,
                                      lambda msg, i=i: self._on_image(i, msg),
                                      image_qos(max(5, cfg.sync_queue_size)),
                                      event_callbacks=events)
@@ -371,9 +377,9 @@ class FusionNode(Node):
         self.get_logger().info(f'{self.cameras[i].camera_info}: {model.width}x{model.height}')
         self._try_build()
 
-    def _to_rgb(self, i: int, topic: str, msg: Image):
+    def _to_rgb(self, i: int, topic: str, msg):
         try:
-            rgb = image_to_rgb(msg)
+            rgb = message_to_rgb(msg)
         except ValueError as exc:
             self._reject(i, topic, str(exc))
             return None

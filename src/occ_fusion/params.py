@@ -35,6 +35,7 @@ from occ_msgs_py.topics import default_image_topics
 NODE_NAME = 'occ_fusion'
 FUSION_PREFIX = 'fusion'
 INPUT_MODES = ('images', 'silhouettes')
+IMAGE_TRANSPORTS = ('raw', 'compressed')
 
 
 def camera_namespace_of(topic: str) -> str:
@@ -83,6 +84,12 @@ class FusionNodeConfig:
         'images', description='images: fuse colour images against the background model; '
                               'silhouettes: fuse the silhouette topics (no background needed)',
         constraints='images or silhouettes')
+    image_transport: str = param_field(
+        'raw', description='raw: sensor_msgs/Image on each image topic (rgb8, bgr8, mono8, '
+                           'yuv422/UYVY, yuv422_yuy2/YUYV, bayer_*8); compressed: '
+                           'sensor_msgs/CompressedImage (jpeg, png) on <image topic>/compressed, '
+                           "as image_transport's compressed plugin publishes it",
+        constraints='raw or compressed')
     reliable_images: bool = param_field(
         False, description='subscribe to images reliably (offline: occ-replay play --reliable); '
                            'a reliable subscriber does not match best-effort publishers such as '
@@ -192,6 +199,9 @@ def resolve_cameras(config: FusionNodeConfig) -> list[CameraTopics]:
         raise ValueError('parameter image_topics is empty: give one image topic per camera')
     if len(set(images)) != len(images):
         raise ValueError(f'parameter image_topics names a topic twice: {list(images)}')
+    if config.image_transport not in IMAGE_TRANSPORTS:
+        raise ValueError(f'parameter image_transport must be one of {IMAGE_TRANSPORTS}, '
+                         f'got {config.image_transport!r}')
     if config.input_mode not in INPUT_MODES:
         raise ValueError(f'parameter input_mode must be one of {INPUT_MODES}, '
                          f'got {config.input_mode!r}')

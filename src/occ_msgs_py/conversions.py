@@ -15,7 +15,7 @@ import array
 
 import numpy as np
 from builtin_interfaces.msg import Time
-from sensor_msgs.msg import CameraInfo, Image, PointCloud2, PointField
+from sensor_msgs.msg import CameraInfo, CompressedImage, Image, PointCloud2, PointField
 
 from occ_msgs_py.camera import CalibrationError, CameraModel
 from occ_msgs_py.topics import WORLD_FRAME
@@ -27,6 +27,28 @@ IMAGE_ENCODINGS = {
     'mono8': (1, np.uint8),
     'mono16': (1, np.uint16),
     '32FC1': (1, np.float32),
+    # packed 4:2:2 YUV, two bytes a pixel: 'yuv422' is UYVY, 'yuv422_yuy2' is YUYV (YUY2)
+    'yuv422': (2, np.uint8),
+    'uyvy': (2, np.uint8),
+    'yuv422_yuy2': (2, np.uint8),
+    'yuyv': (2, np.uint8),
+    # raw colour-filter mosaics of camera drivers, demosaiced by image_to_rgb
+    'bayer_rggb8': (1, np.uint8),
+    'bayer_bggr8': (1, np.uint8),
+    'bayer_gbrg8': (1, np.uint8),
+    'bayer_grbg8': (1, np.uint8),
+}
+#: Encodings :func:`image_to_rgb` turns into RGB (what the fusion node accepts).
+RGB_ENCODINGS = ('rgb8', 'bgr8', 'mono8', 'yuv422', 'uyvy', 'yuv422_yuy2', 'yuyv',
+                 'bayer_rggb8', 'bayer_bggr8', 'bayer_gbrg8', 'bayer_grbg8')
+#: OpenCV's conversion to RGB of each packed or mosaic encoding. OpenCV names a Bayer pattern by
+#: its second row's last two pixels, so ROS's ``bayer_rggb8`` is OpenCV's ``BayerBG``
+#: (cv_bridge makes the same pairing).
+_CV_TO_RGB = {
+    'yuv422': 'COLOR_YUV2RGB_UYVY', 'uyvy': 'COLOR_YUV2RGB_UYVY',
+    'yuv422_yuy2': 'COLOR_YUV2RGB_YUY2', 'yuyv': 'COLOR_YUV2RGB_YUY2',
+    'bayer_rggb8': 'COLOR_BayerBG2RGB', 'bayer_bggr8': 'COLOR_BayerRG2RGB',
+    'bayer_gbrg8': 'COLOR_BayerGR2RGB', 'bayer_grbg8': 'COLOR_BayerGB2RGB',
 }
 
 
@@ -92,15 +114,53 @@ def image_to_numpy(msg: Image) -> np.ndarray:
 
 
 def image_to_rgb(msg: Image) -> np.ndarray:
-    """Pixels as (H, W, 3) uint8 RGB from ``rgb8``, ``bgr8`` or ``mono8``."""
+    """Pixels as (H, W, 3) uint8 RGB from any of :data:`RGB_ENCODINGS`.
+
+    ``rgb8`` is a view of the message; ``bgr8`` a reversed view; ``mono8`` is repeated; packed
+    YUV 4:2:2 (``yuv422`` = UYVY, ``yuv422_yuy2`` = YUYV) is converted and ``bayer_*8``
+    demosaiced with OpenCV (bilinear). Other encodings raise ``ValueError`` naming them.
+    """
+    enc = msg.encoding
+    if enc not in RGB_ENCODINGS:
+        raise ValueError(f'cannot convert encoding "{enc}" to rgb8 (accepted: '
+                         f'{", ".join(RGB_ENCODINGS)})')
     a = image_to_numpy(msg)
-    if msg.encoding == 'rgb8':
+    if enc == 'rgb8':
         return a
-    if msg.encoding == 'bgr8':
+    if enc == 'bgr8':
         return a[..., ::-1]
-    if msg.encoding == 'mono8':
+    if enc == 'mono8':
         return np.repeat(a[..., None], 3, axis=2)
-    raise ValueError(f'cannot convert encoding "{msg.encoding}" to rgb8')
+    import cv2
+
+    if a.shape[1] % 2 and enc in ('yuv422', 'uyvy', 'yuv422_yuy2', 'yuyv'):
+        raise ValueError(f'{enc} images need an even width, got {a.shape[1]}')
+    return cv2.cvtColor(np.ascontiguousarray(a), getattr(cv2, _CV_TO_RGB[enc]))
+
+
+def compressed_to_rgb(msg) -> np.ndarray:
+    """Pixels as (H, W, 3) uint8 RGB of a sensor_msgs/CompressedImage (``jpeg`` or ``png``, as
+    image_transport's ``compressed`` plugin publishes them); ``ValueError`` when it does not
+    decode."""
+    import cv2
+
+    fmt = str(msg.format).lower()
+    if fmt and not any(k in fmt for k in ('jpeg', 'jpg', 'png')):
+        raise ValueError(f'compressed image format "{msg.format}" is not jpeg or png')
+    data = np.frombuffer(bytes(msg.data), dtype=np.uint8)
+    bgr = cv2.imdecode(data, cv2.IMREAD_COLOR) if data.size else None
+    if bgr is None:
+        raise ValueError(f'compressed image ({msg.format or "no format"}, {data.size} bytes) '
+                         'does not decode')
+    return bgr[..., ::-1]
+
+
+def message_to_rgb(msg) -> np.ndarray:
+    """RGB pixels of an Image (:func:`image_to_rgb`) or a CompressedImage
+    (:func:`compressed_to_rgb`)."""
+    if isinstance(msg, CompressedImage):
+        return compressed_to_rgb(msg)
+    return image_to_rgb(msg)
 
 
 def numpy_to_image(image, encoding: str, stamp=None, frame_id: str = '') -> Image:
