@@ -33,6 +33,8 @@ occ_fusion:
     sync_slop: 0.0                 # s; 0 = exact stamps (our bags), else below half a frame
     sync_queue_size: 10            # images kept per camera while waiting for the others
     camera_timeout: 1.0            # s of stamp time before a silent camera is fused without
+    min_cameras: 0                 # fuse a frame set only with this many cameras; 0 = half, rounded up
+    start_grace: 10.0              # s of capture images before a camera without camera_info/background is left out
     publish_threshold: 0.5         # /occupancy/points holds the voxels above this
     publish_grid: true             # /occupancy/grid: every voxel, 4 bytes each
     fusion:                        # sensor model, eqs. 1-8 (occ_fusion.fusion.FusionParams)

@@ -46,9 +46,9 @@ def test_step_padding_is_dropped():
 
 
 def test_bad_images():
-    msg = Image(height=2, width=2, encoding='yuv422', step=4)
+    msg = Image(height=2, width=2, encoding='nv12', step=4)
     msg.data = array.array('B', bytes(8))
-    with pytest.raises(ValueError, match='unsupported image encoding "yuv422"'):
+    with pytest.raises(ValueError, match='unsupported image encoding "nv12"'):
         conv.image_to_numpy(msg)
     msg = Image(height=2, width=2, encoding='rgb8', step=6)
     msg.data = array.array('B', bytes(11))

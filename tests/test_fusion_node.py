@@ -8,6 +8,7 @@ cameras) keeps every test fast; the grid is 1.2 m wide at 10 cm (12^3 voxels).
 import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -490,3 +491,105 @@ def test_compressed_images_from_a_driver_are_fused_like_raw_ones(harness):
     np.testing.assert_allclose(prob, fused, atol=1e-6)
     inside, far = _inside_outside(h, prob, grid)
     assert inside.min() > 0.9 and np.mean(far > 0.5) < 0.2
+
+
+# -- real cameras: camera_info QoS, extrinsics, a camera that cannot be used ----------------------
+def _start_with_infos(h, infos, extra_spin=0.0):
+    """Calibration (``infos[i]`` per camera, None = none) and background, as Harness.start."""
+    from occ_msgs_py.conversions import numpy_to_image
+
+    pubs = h.info_pubs + h.bg_pubs + h.image_pubs
+    h.wait(lambda: all(p.get_subscription_count() > 0 for p in pubs), what='discovery')
+    for i, info in enumerate(infos):
+        if info is not None:
+            h.info_pubs[i].publish(info)
+    for j, frames in enumerate(zip(*h.scene.background_frames(h.rng, n=3), strict=True)):
+        for i, frame in enumerate(frames):
+            h.bg_pubs[i].publish(numpy_to_image(frame, 'rgb8', T0_NS - 10 * PERIOD_NS
+                                                + j * PERIOD_NS))
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize('qos_name', ['reliable_qos', 'sensor_qos', 'latched_qos'])
+def test_camera_info_from_any_publisher_qos_is_accepted(context, scene, qos_name):
+    """A driver's camera_info publisher may be reliable, best effort or transient local: the
+    node's subscriptions match all three (today's reliable + transient-local one refused two)."""
+    from sensor_msgs.msg import CameraInfo
+
+    from occ_msgs_py import node_util, topics
+    from occ_msgs_py.conversions import model_to_camera_info
+
+    h = Harness(context, scene)
+    try:
+        qos = getattr(node_util, qos_name)()
+        h.info_pubs = [h.feeder.create_publisher(CameraInfo, topics.camera_info_topic(i), qos)
+                       for i in range(3)]
+        _start_with_infos(h, [model_to_camera_info(c, stamp=T0_NS - PERIOD_NS)
+                              for c in scene[0].cameras])
+        h.wait(lambda: h.node.ready, what=f'the node to accept {qos_name} camera_info')
+        assert not h.node._excluded
+    finally:
+        h.close()
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize('harness', [{'start_grace': 0.5}], indirect=True)
+def test_a_camera_without_a_pose_or_with_a_bad_calibration_is_left_out(harness):
+    """cam1's camera_info is a driver's (P = K'[I|0] in its optical frame: no pose in the
+    world), cam2's has a zero K: both are named and left out, and -- with min_cameras 1 -- cam0
+    still gives grids (one bad camera_info no longer stops the rig)."""
+    from occ_msgs_py.conversions import model_to_camera_info
+
+    h = harness
+    cams = h.scene.cameras
+    infos = [model_to_camera_info(c, stamp=T0_NS - PERIOD_NS) for c in cams]
+    infos[1].header.frame_id = 'cam1_optical_frame'
+    infos[2].k = [0.0] * 9
+    _start_with_infos(h, infos)
+    assert h.node.min_cameras == 2          # half of 3, rounded up
+    from occ_msgs_py.conversions import numpy_to_image
+
+    for frame in range(15):                 # capture images run; after start_grace cam2 goes
+        for i, img in enumerate(h.scene.render(h.rng)):
+            h.image_pubs[i].publish(numpy_to_image(img, 'rgb8', T0_NS + frame * PERIOD_NS))
+        end = time.monotonic() + 0.1
+        while time.monotonic() < end:
+            h.executor.spin_once(timeout_sec=0.01)
+    h.wait(lambda: set(h.node._excluded) == {1, 2}, what='cam1 and cam2 left out')
+    h.wait(lambda: h.diags and h.diag_values()['cameras_excluded'] == 'cam1,cam2',
+           what='the waiting diagnostics')
+    assert not h.node.ready                 # one usable camera < min_cameras 2: still waiting
+    assert set(h.node._excluded) == {1, 2}
+    assert 'not the fixed frame' in h.node._excluded[1]
+    assert 'K is singular' in h.node._excluded[2]
+    values = h.diag_values()
+    assert values['state'] == 'waiting' and 'min_cameras' in h.diags[-1].status[0].message
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize('harness', [{'start_grace': 0.5, 'min_cameras': 2}], indirect=True)
+def test_the_good_cameras_start_without_the_bad_one_and_small_sets_are_not_fused(harness):
+    from occ_msgs_py.conversions import model_to_camera_info
+
+    h = harness
+    infos = [model_to_camera_info(c, stamp=T0_NS - PERIOD_NS) for c in h.scene.cameras]
+    infos[2].k = [float('nan')] * 9
+    _start_with_infos(h, infos)
+    frame = 0
+    while not h.node.ready and frame < 60:
+        h.publish_frame(frame)
+        frame += 1
+    assert h.node.ready and set(h.node._excluded) == {2}
+    assert h.node._fused_cams == [0, 1]
+    h.wait(lambda: h.grids, what='grids from the two good cameras')
+    values = h.diag_values()
+    assert values['cameras_fused'] == 'cam0,cam1' and values['cameras_excluded'] == 'cam2'
+    # cam1 goes silent past camera_timeout (0.25 s): the sets of cam0 alone (1 < min_cameras 2)
+    # are dropped and counted, not fused into a wrong person
+    alone = [frame + 5 + k for k in range(6)]
+    for f in alone:
+        h.publish_frame(f, cameras=[0])
+    assert h.node.too_few_cameras >= 3
+    assert not set(h.stamps(h.grids)) & {T0_NS + f * PERIOD_NS for f in alone}
+    h.wait(lambda: h.diag_values()['sets_too_few_cameras'] == str(h.node.too_few_cameras),
+           what='the count in the diagnostics')

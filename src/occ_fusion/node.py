@@ -11,8 +11,13 @@ Inputs
   ``image_transport: compressed`` sensor_msgs/CompressedImage (jpeg, png) on
   ``<image topic>/compressed``, or with ``input_mode: silhouettes`` the mono8
   ``silhouette_topics``;
-- ``camera_info_topics`` (sensor_msgs/CameraInfo, reliable + transient local, extrinsics in
-  ``P``), unless ``rig_file`` gives the cameras;
+- ``camera_info_topics`` (sensor_msgs/CameraInfo), unless ``rig_file`` gives the cameras:
+  subscribed best effort + volatile, which every publisher matches (reliable, best effort,
+  transient local), and reliable + transient local for a latched publisher's last message.
+  The pose comes from ``P`` only when ``header.frame_id`` is the fixed frame ``world`` (the
+  project's own bags: ``P = K [R | t]``); a driver's ``P`` is ``K' [I | 0]`` in the camera's
+  optical frame, so such a camera has no known pose: it is left out with a warning naming it
+  (there is no tf2 here to look the pose up; ``occ-replay rig-import`` writes a rig file);
 - ``background_topics``: the first ``background_frames`` empty-scene frames per camera are the
   background model (or ``background_file`` loads saved ones). If a camera's capture images have
   run for ``camera_timeout`` of stamp time (or 10 s of wall time) and fewer frames came (a bag
@@ -21,7 +26,10 @@ Inputs
   ``occ-replay play --reliable``: nothing dropped, but best-effort publishers do not match).
 
 The node waits, and says what it waits for every few seconds (log and diagnostics), until it has
-every camera's calibration and background; the newest ``sync_queue_size`` images per camera that
+every camera's calibration and background; ``start_grace`` seconds after the first capture
+images it starts without the cameras that still have no usable calibration or no background
+frame at all (each named in a warning and in ``cameras_excluded``), provided ``min_cameras``
+are left; the newest ``sync_queue_size`` images per camera that
 arrive meanwhile are kept and fused once it is ready (an executor may serve the image topic before
 background frames still queued on another). Then it synchronises the images by stamp
 (:class:`occ_fusion.sync.StampSynchronizer`, exact or within ``sync_slop``) and fuses each set.
@@ -39,8 +47,13 @@ Outputs (frame ``world``, stamped with the set's stamp: the newest image stamp i
   centre), identity orientation; ``nz = grid.width / (nx * ny)``. :func:`grid_from_messages`
   decodes the pair.
 - ``/occupancy/diagnostics`` (diagnostic_msgs/DiagnosticArray), per fused set and every 2 s while
-  waiting: ``state``, ``cameras_active``, ``cameras_absent``, ``cameras_fused``, drop counts by
-  reason, rejected images, fusion time (ms), occupied voxels.
+  waiting: ``state``, ``cameras_active``, ``cameras_absent``, ``cameras_fused``,
+  ``cameras_excluded``, ``min_cameras``, ``sets_too_few_cameras``, drop counts by reason,
+  rejected images, fusion time (ms), occupied voxels.
+
+A frame set with images of fewer than ``min_cameras`` cameras (default: half the cameras,
+rounded up) is not fused: under overload or with cameras gone a grid from one or two views is
+a wrong person, not a thinner one. It is counted (``sets_too_few_cameras``) and said.
 
 Dropout and bad input
 ---------------------
@@ -53,6 +66,7 @@ wrong size or encoding is rejected with a warning naming its topic (at most one 
 
 from __future__ import annotations
 
+import math
 import sys
 import time
 from collections import deque
@@ -104,9 +118,6 @@ from occ_msgs_py.rig import load_rig
 
 #: Topic of the grid geometry (the consumer's key to /occupancy/grid).
 WARN_PERIOD_S = 5.0
-#: Wall-clock seconds of capture images after which a camera's background is learned from the
-#: frames it has (see FusionNode._finish_background_early).
-BACKGROUND_GRACE_S = 10.0
 
 
 # -- grid <-> messages (pure functions, also for consumers of /occupancy/grid) ---------------------
@@ -202,6 +213,13 @@ class FusionNode(Node):
         self._first_capture_wall: list[float | None] = [None] * n
         self._bg_stamps: list[set] = [set() for _ in range(n)]
         self._newest_input_ns: int | None = None
+        # Cameras left out of the fusion (no pose, no usable calibration or background in time),
+        # with the reason; the fusion's own camera order is _fused_cams.
+        self._excluded: dict[int, str] = {}
+        self._fused_cams: list[int] = []
+        self._info_problem: list[str | None] = [None] * n
+        self.min_cameras = cfg.min_cameras or math.ceil(n / 2)
+        self.too_few_cameras = 0
         # Counters the diagnostics and the tests read.
         self.rejected = [0] * n
         self.not_ready = [0] * n
@@ -236,9 +254,15 @@ class FusionNode(Node):
                                      image_qos(max(5, cfg.sync_queue_size)),
                                      event_callbacks=events)
             if not cfg.rig_file:
-                self.create_subscription(CameraInfo, cam.camera_info,
-                                         lambda msg, i=i: self._on_camera_info(i, msg),
-                                         latched_qos())
+                # Best effort + volatile matches every driver's publisher (reliable, best
+                # effort, transient local); the latched twin also gets a transient-local
+                # publisher's last message from before this node started.
+                for qos in (sensor_qos(5), latched_qos()):
+                    self.create_subscription(
+                        CameraInfo, cam.camera_info,
+                        lambda msg, i=i: self._on_camera_info(i, msg), qos,
+                        event_callbacks=SubscriptionEventCallbacks(
+                            incompatible_qos=lambda event: None))
             if self._learn_background:
                 # Best effort (reliable with reliable_images) matches every publisher but loses
                 # frames in a burst (a bag played fast); the latched twin (reliable, transient
@@ -274,12 +298,20 @@ class FusionNode(Node):
     def _missing(self) -> list[str]:
         """What the node still waits for, one entry per kind (empty when it has everything)."""
         out = []
-        infos = [c.camera_info for c in self.cameras if self._models[c.index] is None]
+        usable = [c for c in self.cameras if c.index not in self._excluded]
+        if len(usable) < self.min_cameras:
+            out.append(f'{self.min_cameras} usable cameras (min_cameras): '
+                       f'{len(usable)} of {len(self.cameras)} left, '
+                       + '; '.join(f'{self.cameras[i].name} left out: {why}'
+                                   for i, why in sorted(self._excluded.items())))
+        infos = [c.camera_info + (f' ({self._info_problem[c.index]})'
+                                  if self._info_problem[c.index] else '')
+                 for c in usable if self._models[c.index] is None]
         if infos:
             out.append('camera_info on ' + ', '.join(infos))
         if not self._silhouettes:
             bgs = [f'{c.name} {len(self._bg_frames[c.index])}/{self.config.background_frames}'
-                   for c in self.cameras if self._backgrounds[c.index] is None]
+                   for c in usable if self._backgrounds[c.index] is None]
             if bgs:
                 out.append(f'background frames ({self.cameras[0].background}, ...): '
                            + ', '.join(bgs))
@@ -288,20 +320,22 @@ class FusionNode(Node):
     def _try_build(self) -> None:
         if self.fusion is not None or self._missing():
             return
-        n = len(self.cameras)
+        used = [c.index for c in self.cameras if c.index not in self._excluded]
+        n = len(used)
         t0 = time.perf_counter()
         self.get_logger().info(f'building the voxel lookup: {self.grid.num_voxels} voxels x '
                                f'{n} cameras')
         try:
-            fusion = OccupancyFusion(list(self._models), self.grid, self.fusion_params)
+            fusion = OccupancyFusion([self._models[i] for i in used], self.grid,
+                                     self.fusion_params)
         except ValueError as exc:
             self.get_logger().error(f'cannot build the fusion: {exc}')
             return
-        for i in range(n):
+        for k, i in enumerate(used):
             if self._backgrounds[i] is None:
                 continue
             try:
-                fusion.set_background(i, self._backgrounds[i])
+                fusion.set_background(k, self._backgrounds[i])
             except ValueError as exc:
                 # A learned model is learned again; a loaded one cannot be fixed from here.
                 self.get_logger().error(f'{self.cameras[i].background}: {exc}')
@@ -309,6 +343,7 @@ class FusionNode(Node):
                     self._backgrounds[i] = None
                 return
         self._centers = self.grid.centers(dtype=np.float32)
+        self._fused_cams = used
         self.fusion = fusion
         self.grid_info_pub.publish(grid_info_message(self.grid))
         self.get_logger().info(
@@ -325,6 +360,9 @@ class FusionNode(Node):
             self._finish_background_early(i)
             if self.ready:
                 return
+        self._leave_out_late_cameras()
+        if self.ready:
+            return
         missing = self._missing()
         if missing and self._throttle.ready('waiting'):
             self.get_logger().info('waiting for ' + '; '.join(missing))
@@ -338,6 +376,35 @@ class FusionNode(Node):
         if stamp_ns is not None:
             self._publish_diagnostics(stamp_ns, state='waiting',
                                       detail='waiting for ' + '; '.join(missing))
+
+    def _exclude(self, i: int, reason: str) -> None:
+        """Leave camera ``i`` out of the fusion (said once, with the reason)."""
+        if i in self._excluded or self.fusion is not None:
+            return
+        self._excluded[i] = reason
+        self.sync.set_active(i, False)
+        self.get_logger().warning(f'{self.cameras[i].name}: {reason}; it is not fused')
+        self._try_build()
+
+    def _leave_out_late_cameras(self) -> None:
+        """``start_grace`` s after the first capture images, start without the cameras that
+        still have no usable calibration or not one background frame."""
+        firsts = [t for t in self._first_capture_wall if t is not None]
+        if not firsts or time.monotonic() - min(firsts) < self.config.start_grace:
+            return
+        grace = self.config.start_grace
+        for cam in self.cameras:
+            i = cam.index
+            if i in self._excluded:
+                continue
+            if self._models[i] is None:
+                why = self._info_problem[i] or f'nothing on {cam.camera_info}'
+                self._exclude(i, f'no usable camera_info after {grace:g} s of capture images '
+                                 f'({why})')
+            elif (self._learn_background and self._backgrounds[i] is None
+                  and not self._bg_frames[i]):
+                self._exclude(i, f'no background frame on {cam.background} after {grace:g} s '
+                                 'of capture images')
 
     # -- callbacks ---------------------------------------------------------------------------
     def _warn(self, key: str, text: str) -> None:
@@ -361,6 +428,15 @@ class FusionNode(Node):
 
     def _on_camera_info(self, i: int, msg: CameraInfo) -> None:
         self._saw(stamp_to_ns(msg.header.stamp))
+        if i in self._excluded:
+            return
+        frame = msg.header.frame_id
+        if self._info_p[i] is None and frame != topics.WORLD_FRAME:
+            # A driver's P is K'[I|0] in the camera's own optical frame: no pose in the world.
+            self._exclude(i, f'{self.cameras[i].camera_info} is in frame {frame!r}, not the '
+                             f'fixed frame {topics.WORLD_FRAME!r}, so its P holds no pose; give '
+                             'the camera poses in rig_file (occ-replay rig-import writes one)')
+            return
         p = tuple(msg.p)
         if self._info_p[i] is not None:
             if p != self._info_p[i] and self._throttle.ready(f'info changed {i}'):
@@ -370,6 +446,7 @@ class FusionNode(Node):
         try:
             model = camera_info_to_model(msg, name=self.cameras[i].name)
         except (CalibrationError, ValueError) as exc:
+            self._info_problem[i] = str(exc)
             self._warn(self.cameras[i].camera_info, f'{self.cameras[i].camera_info}: {exc}')
             return
         self._info_p[i] = p
@@ -450,7 +527,7 @@ class FusionNode(Node):
 
     def _finish_background_early(self, i: int, stamp_ns: int | None = None) -> None:
         """Learn camera ``i``'s background from the frames it has once its capture images have
-        run for ``camera_timeout`` of stamp time, or for ``BACKGROUND_GRACE_S`` of wall time (a
+        run for ``camera_timeout`` of stamp time, or for ``start_grace`` of wall time (a
         paced player that waits for our output advances the stamps only as fast as we answer;
         the grace is long because frames still queued behind a busy executor must get in)."""
         if (not self._learn_background or self._backgrounds[i] is not None
@@ -459,7 +536,7 @@ class FusionNode(Node):
         ran_stamp = stamp_ns is not None and (stamp_ns - self._first_capture_ns[i]
                                               > self._timeout_ns)
         ran_wall = time.monotonic() - self._first_capture_wall[i] > max(
-            BACKGROUND_GRACE_S, self.config.camera_timeout)
+            self.config.start_grace, self.config.camera_timeout)
         if not (ran_stamp or ran_wall):
             return
         cam = self.cameras[i]
@@ -485,6 +562,9 @@ class FusionNode(Node):
 
     def _process_image(self, i: int, msg: Image) -> None:
         cam = self.cameras[i]
+        if i in self._excluded:      # counted by the synchroniser as an inactive input's image
+            self.sync.add(i, stamp_to_ns(msg.header.stamp), None)
+            return
         if self._silhouettes:
             try:
                 data = image_to_numpy(msg)
@@ -531,12 +611,22 @@ class FusionNode(Node):
                                    f'{per_cam})')
 
     def _fuse(self, synced) -> None:
+        items = [synced.items[i] for i in self._fused_cams]
+        present = sum(item is not None for item in items)
+        if present < self.min_cameras:
+            # a set with too few images makes a wrong person, not a thinner one: drop it
+            self.too_few_cameras += 1
+            self._warn('too few', f'frame set at {synced.stamp_ns / 1e9:.3f} s has images of '
+                                  f'{present} cameras, fewer than min_cameras '
+                                  f'{self.min_cameras}: not fused ({self.too_few_cameras} so far)')
+            self._publish_diagnostics(synced.stamp_ns, state='running')
+            return
         t0 = time.perf_counter()
         try:
             if self._silhouettes:
-                prob = self.fusion.fuse_silhouettes(list(synced.items))
+                prob = self.fusion.fuse_silhouettes(items)
             else:
-                prob = self.fusion.fuse(list(synced.items))
+                prob = self.fusion.fuse(items)
         except ValueError as exc:  # the checks above make this a bug, not bad input
             self.get_logger().error(f'fusion failed for the set at {synced.stamp_ns} ns: {exc}')
             return
@@ -557,7 +647,8 @@ class FusionNode(Node):
                              occupied: int | None = None, fused=(), fusion_ms=None) -> None:
         names = [c.name for c in self.cameras]
         active = [n for n, a in zip(names, self.sync.active, strict=True) if a]
-        absent = [n for n, a in zip(names, self.sync.active, strict=True) if not a]
+        absent = [n for k, (n, a) in enumerate(zip(names, self.sync.active, strict=True))
+                  if not a and k not in self._excluded]
         drops = self.sync.drops
         status = DiagnosticStatus()
         status.name = f'{NODE_NAME}: occupancy fusion'
@@ -565,10 +656,11 @@ class FusionNode(Node):
         if state == 'waiting':
             status.level = DiagnosticStatus.WARN
             status.message = detail
-        elif absent:
+        elif absent or self._excluded:
             status.level = DiagnosticStatus.WARN
-            status.message = f'fusing {len(active)} of {len(names)} cameras ({", ".join(absent)} ' \
-                             'absent)'
+            gone = [f'{n} absent' for n in absent] + [
+                f'{self.cameras[i].name} left out' for i in sorted(self._excluded)]
+            status.message = f'fusing {len(active)} of {len(names)} cameras ({", ".join(gone)})'
         else:
             status.level = DiagnosticStatus.OK
             status.message = f'fusing {len(names)} cameras'
@@ -581,6 +673,9 @@ class FusionNode(Node):
             'dropout_events': self.dropout_events,
             'rejected_images': sum(self.rejected),
             'not_ready_images': sum(self.not_ready),
+            'cameras_excluded': ','.join(self.cameras[i].name for i in sorted(self._excluded)),
+            'min_cameras': self.min_cameras,
+            'sets_too_few_cameras': self.too_few_cameras,
             'lost_by_middleware': sum(self.lost),
             **{f'sync_drops_{k}': v for k, v in drops.items()},
             'voxels': self.grid.num_voxels,

@@ -125,6 +125,14 @@ class FusionNodeConfig:
     camera_timeout: float = param_field(
         1.0, description='stamp-time silence after which a camera is fused without (s)',
         range=(0.001, 3600.0))
+    min_cameras: int = param_field(
+        0, description='a frame set is fused only with images of at least this many cameras, '
+                       'and the node starts only with this many usable cameras; 0 = half the '
+                       'cameras, rounded up', range=(0, 1000))
+    start_grace: float = param_field(
+        10.0, description='wall-clock seconds of capture images after which a camera still '
+                          'without a usable camera_info or any background frame is left out '
+                          '(named in a warning) and the others start', range=(0.1, 3600.0))
     publish_threshold: float = param_field(
         0.5, description='voxels with probability above this go to /occupancy/points',
         range=(0.0, 1.0))
@@ -266,6 +274,9 @@ def check_config(config: FusionNodeConfig) -> tuple[list[CameraTopics], GridSpec
     if config.rig_file and not os.path.isfile(config.rig_file):
         raise ValueError(f'parameter rig_file={config.rig_file!r}: no such file')
     background_paths(config, cameras)
+    if config.min_cameras > len(cameras):
+        raise ValueError(f'parameter min_cameras={config.min_cameras} exceeds the '
+                         f'{len(cameras)} cameras of image_topics')
     try:
         check_sigma_floor(config.background_sigma_floor)
     except ValueError as exc:
