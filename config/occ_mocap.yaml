@@ -6,19 +6,19 @@
 occ_fusion:
   ros__parameters:
     # One image topic per camera; the namespace names the camera (/cam3/image_raw is cam3).
-    image_topics: [/cam0/image_raw, /cam1/image_raw, /cam2/image_raw, /cam3/image_raw,
-                   /cam4/image_raw, /cam5/image_raw, /cam6/image_raw, /cam7/image_raw]
+    image_topics: [cam0/image_raw, cam1/image_raw, cam2/image_raw, cam3/image_raw,
+                   cam4/image_raw, cam5/image_raw, cam6/image_raw, cam7/image_raw]
     # The three lists below default to the topic beside each image topic; leave them out of
     # this file to keep that default when image_topics changes.
-    camera_info_topics: [/cam0/camera_info, /cam1/camera_info, /cam2/camera_info,
-                         /cam3/camera_info, /cam4/camera_info, /cam5/camera_info,
-                         /cam6/camera_info, /cam7/camera_info]
-    background_topics: [/cam0/background/image_raw, /cam1/background/image_raw,
-                        /cam2/background/image_raw, /cam3/background/image_raw,
-                        /cam4/background/image_raw, /cam5/background/image_raw,
-                        /cam6/background/image_raw, /cam7/background/image_raw]
-    silhouette_topics: [/cam0/silhouette, /cam1/silhouette, /cam2/silhouette, /cam3/silhouette,
-                        /cam4/silhouette, /cam5/silhouette, /cam6/silhouette, /cam7/silhouette]
+    camera_info_topics: [cam0/camera_info, cam1/camera_info, cam2/camera_info,
+                         cam3/camera_info, cam4/camera_info, cam5/camera_info,
+                         cam6/camera_info, cam7/camera_info]
+    background_topics: [cam0/background/image_raw, cam1/background/image_raw,
+                        cam2/background/image_raw, cam3/background/image_raw,
+                        cam4/background/image_raw, cam5/background/image_raw,
+                        cam6/background/image_raw, cam7/background/image_raw]
+    silhouette_topics: [cam0/silhouette, cam1/silhouette, cam2/silhouette, cam3/silhouette,
+                        cam4/silhouette, cam5/silhouette, cam6/silhouette, cam7/silhouette]
     input_mode: images             # images (against a background model) or silhouettes (mono8)
     image_transport: raw           # raw (sensor_msgs/Image) or compressed (CompressedImage jpeg/png on <topic>/compressed)
     reliable_images: false         # true for offline runs (occ-replay play --reliable): no drops
@@ -56,7 +56,7 @@ occ_fusion:
 # defaults in docs/tracker_parameters.md).
 blob_tracker:
   ros__parameters:
-    input_topic: /occupancy/points # PointCloud2 x, y, z (+ probability) of occupied voxels
+    input_topic: occupancy/points  # PointCloud2 x, y, z (+ probability) of occupied voxels
     input_reliable: true           # reliable (offline: no drop); false = best effort (live)
     queue_depth: 10                # subscription queue (messages)
     min_probability: 0.0           # drop voxels below this before tracking (0 = keep all)

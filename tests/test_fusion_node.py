@@ -358,12 +358,12 @@ def test_grid_messages_round_trip():
 
 
 # -- a short bag, played by occ-replay in another process ------------------------------------------
-def write_toy_bag(bag_dir, scene, rng, frames=4, background=3):
+def write_toy_bag(bag_dir, scene, rng, frames=4, background=3, first_ns=T0_NS):
     from occ_msgs_py import topics
     from occ_msgs_py.conversions import model_to_camera_info, numpy_to_image
     from occ_tools.bagio import AtomicBagWriter
 
-    stamps = [T0_NS + f * PERIOD_NS for f in range(frames)]
+    stamps = [first_ns + f * PERIOD_NS for f in range(frames)]
     with AtomicBagWriter(bag_dir) as bag:
         for i in range(len(scene.cameras)):
             bag.add_topic(topics.camera_info_topic(i), 'sensor_msgs/msg/CameraInfo')
@@ -593,3 +593,56 @@ def test_the_good_cameras_start_without_the_bad_one_and_small_sets_are_not_fused
     assert not set(h.stamps(h.grids)) & {T0_NS + f * PERIOD_NS for f in alone}
     h.wait(lambda: h.diag_values()['sets_too_few_cameras'] == str(h.node.too_few_cameras),
            what='the count in the diagnostics')
+
+
+@pytest.mark.ros
+def test_two_rigs_in_two_namespaces_do_not_cross(tmp_path, context, scene, ros_domain_id):
+    """Topics resolve in the node's namespace: a player and a fusion node in /lab1, another
+    pair in /lab2, side by side in one domain; each grid carries its own bag's stamps only."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from sensor_msgs.msg import PointCloud2
+
+    from occ_fusion.node import FusionNode
+    from occ_msgs_py.conversions import stamp_to_ns
+    from occ_msgs_py.node_util import reliable_qos
+
+    firsts = {'/lab1': T0_NS, '/lab2': T0_NS + 100 * PERIOD_NS}
+    relative = {'image_topics': [f'cam{i}/image_raw' for i in range(3)]}
+    nodes, grids, procs = {}, {ns: [] for ns in firsts}, []
+    probe = rclpy.create_node('probe', context=context)
+    executor = SingleThreadedExecutor(context=context)
+    env = dict(os.environ, ROS_DOMAIN_ID=str(ros_domain_id))
+    stamps = {}
+    try:
+        for ns, first in firsts.items():
+            bag = tmp_path / ns.strip('/')
+            stamps[ns] = write_toy_bag(bag, *scene, frames=3, first_ns=first)
+            nodes[ns] = FusionNode(context=context, namespace=ns,
+                                   parameter_overrides=overrides(**relative))
+            executor.add_node(nodes[ns])
+            probe.create_subscription(
+                PointCloud2, f'{ns}/occupancy/grid',
+                lambda m, ns=ns: grids[ns].append(stamp_to_ns(m.header.stamp)), reliable_qos(50))
+        executor.add_node(probe)
+        for ns in firsts:
+            procs.append(subprocess.Popen(
+                [str(VENV_BIN / 'occ-replay'), 'play', str(tmp_path / ns.strip('/')),
+                 '--reliable', '--wait-subscribers', '20', '--ros-args', '-r', f'__ns:={ns}'],
+                env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True))
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and not all(
+                len(grids[ns]) == len(stamps[ns]) for ns in firsts):
+            executor.spin_once(timeout_sec=0.05)
+        outs = [p.communicate(timeout=30)[0] for p in procs]
+        assert nodes['/lab1'].points_pub.topic_name == '/lab1/occupancy/points'
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+        executor.shutdown()
+        for node in nodes.values():
+            node.destroy_node()
+        probe.destroy_node()
+    for ns in firsts:
+        assert grids[ns] == stamps[ns], (ns, grids, outs)

@@ -122,15 +122,20 @@ class BlobTrackerNode(Node):
         self.tracker = self._make_tracker(cfg)
         reliable = reliable_qos(cfg.queue_depth)
         input_qos = reliable if cfg.input_reliable else sensor_qos(cfg.queue_depth)
-        self.keypoints_pub = self.create_publisher(PointCloud2, topics.KEYPOINTS_TOPIC, reliable)
-        self.markers_pub = (self.create_publisher(MarkerArray, topics.SKELETON_MARKERS_TOPIC,
-                                                  reliable) if cfg.publish_markers else None)
-        self.diag_pub = self.create_publisher(DiagnosticArray, topics.TRACKER_DIAGNOSTICS_TOPIC,
-                                              reliable)
-        self.joint_pub = self.create_publisher(JointState, topics.JOINT_STATES_TOPIC, reliable)
-        self.model_pub = self.create_publisher(String, topics.SKELETON_MODEL_TOPIC,
+        # relative names: they resolve in the node's namespace (two rigs side by side)
+        rel = topics.relative
+        self.keypoints_pub = self.create_publisher(PointCloud2, rel(topics.KEYPOINTS_TOPIC),
+                                                   reliable)
+        self.markers_pub = (self.create_publisher(MarkerArray,
+                                                  rel(topics.SKELETON_MARKERS_TOPIC), reliable)
+                            if cfg.publish_markers else None)
+        self.diag_pub = self.create_publisher(DiagnosticArray,
+                                              rel(topics.TRACKER_DIAGNOSTICS_TOPIC), reliable)
+        self.joint_pub = self.create_publisher(JointState, rel(topics.JOINT_STATES_TOPIC),
+                                               reliable)
+        self.model_pub = self.create_publisher(String, rel(topics.SKELETON_MODEL_TOPIC),
                                                latched_qos())
-        self.description_pub = self.create_publisher(String, topics.ROBOT_DESCRIPTION_TOPIC,
+        self.description_pub = self.create_publisher(String, rel(topics.ROBOT_DESCRIPTION_TOPIC),
                                                      latched_qos())
         self.subscription = self.create_subscription(PointCloud2, cfg.input_topic,
                                                      self.on_points, input_qos)
@@ -142,9 +147,9 @@ class BlobTrackerNode(Node):
         self._last_state = None
         self._publish_model()
         self.get_logger().info(
-            f'tracking {cfg.input_topic} -> {topics.JOINT_STATES_TOPIC}, '
-            f'{topics.SKELETON_MARKERS_TOPIC}, {topics.KEYPOINTS_TOPIC}, '
-            f'{topics.TRACKER_DIAGNOSTICS_TOPIC}')
+            f'tracking {self.subscription.topic_name} -> {self.joint_pub.topic_name}, '
+            f'{self.keypoints_pub.topic_name}, {self.diag_pub.topic_name}'
+            + (f', {self.markers_pub.topic_name}' if self.markers_pub else ''))
 
     def _make_tracker(self, cfg: TrackerNodeConfig) -> Tracker:
         """The tracker with ``model_file``'s model and, with ``pose_file``, its initial pose."""

@@ -14,7 +14,7 @@ from __future__ import annotations
 import dataclasses
 
 from occ_msgs_py.node_util import ParamMeta, dataclass_parameters, param_field
-from occ_msgs_py.topics import OCCUPANCY_POINTS_TOPIC, WORLD_FRAME
+from occ_msgs_py.topics import OCCUPANCY_POINTS_TOPIC, WORLD_FRAME, relative
 
 NODE_NAME = 'blob_tracker'
 TRACKER_PREFIX = 'tracker'
@@ -25,7 +25,7 @@ class TrackerNodeConfig:
     """Parameters of the tracker node (read once at start; see the module docstring)."""
 
     input_topic: str = param_field(
-        OCCUPANCY_POINTS_TOPIC,
+        relative(OCCUPANCY_POINTS_TOPIC),
         description='sensor_msgs/PointCloud2 of occupied voxel centres (x, y, z float32, world '
                     'frame, m) with an optional "probability" field in [0, 1] used as weight')
     input_reliable: bool = param_field(

@@ -232,14 +232,16 @@ class FusionNode(Node):
         self._throttle = LogThrottle(WARN_PERIOD_S)
         self._reported_drops = 0
 
-        self.points_pub = self.create_publisher(PointCloud2, topics.OCCUPANCY_POINTS_TOPIC,
+        # relative names: they resolve in the node's namespace (two rigs side by side)
+        rel = topics.relative
+        self.points_pub = self.create_publisher(PointCloud2, rel(topics.OCCUPANCY_POINTS_TOPIC),
                                                 reliable_qos(2))
-        self.grid_pub = (self.create_publisher(PointCloud2, topics.OCCUPANCY_GRID_TOPIC,
+        self.grid_pub = (self.create_publisher(PointCloud2, rel(topics.OCCUPANCY_GRID_TOPIC),
                                                reliable_qos(2)) if cfg.publish_grid else None)
-        self.grid_info_pub = self.create_publisher(MapMetaData, topics.OCCUPANCY_GRID_INFO_TOPIC,
-                                                   latched_qos())
-        self.diag_pub = self.create_publisher(DiagnosticArray, topics.FUSION_DIAGNOSTICS_TOPIC,
-                                              reliable_qos(10))
+        self.grid_info_pub = self.create_publisher(
+            MapMetaData, rel(topics.OCCUPANCY_GRID_INFO_TOPIC), latched_qos())
+        self.diag_pub = self.create_publisher(
+            DiagnosticArray, rel(topics.FUSION_DIAGNOSTICS_TOPIC), reliable_qos(10))
         image_qos = (reliable_qos if cfg.reliable_images else sensor_qos)
         self._bg_subs: list[list] = [[] for _ in range(n)]
         for cam in self.cameras:
@@ -348,8 +350,8 @@ class FusionNode(Node):
         self.grid_info_pub.publish(grid_info_message(self.grid))
         self.get_logger().info(
             f'ready after {time.perf_counter() - t0:.1f} s of set-up: fusing {n} cameras into '
-            f'{self.grid.shape} voxels; publishing {topics.OCCUPANCY_POINTS_TOPIC}'
-            + (f' and {topics.OCCUPANCY_GRID_TOPIC}' if self.grid_pub else ''))
+            f'{self.grid.shape} voxels; publishing {self.points_pub.topic_name}'
+            + (f' and {self.grid_pub.topic_name}' if self.grid_pub else ''))
         self._replay_pending()
 
     def _report_waiting(self) -> None:

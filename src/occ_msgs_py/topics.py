@@ -115,5 +115,18 @@ def optical_frame(index: int) -> str:
     return camera_name(index) + '_optical'
 
 
+#: Topics that stay absolute whatever the namespace: time and transforms are one per graph.
+GLOBAL_TOPICS = (CLOCK_TOPIC, '/tf', '/tf_static')
+
+
+def relative(name: str) -> str:
+    """The name a node uses for a topic: relative, so that it resolves in the node's namespace
+    (``--ros-args -r __ns:=/lab1`` moves ``/occupancy/points`` to ``/lab1/occupancy/points``);
+    in the root namespace it is the absolute name of this module. :data:`GLOBAL_TOPICS` stay
+    absolute."""
+    return name if name in GLOBAL_TOPICS else name.lstrip('/')
+
+
 def default_image_topics(num_cameras: int = DEFAULT_NUM_CAMERAS) -> list[str]:
-    return [image_topic(i) for i in range(num_cameras)]
+    """``cam0/image_raw`` ...: relative, so that the cameras follow the node's namespace."""
+    return [relative(image_topic(i)) for i in range(num_cameras)]

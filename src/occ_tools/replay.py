@@ -360,7 +360,9 @@ class Player:
                 qos = images
             else:
                 qos = reliable_qos()
-            self.pubs[t.name] = node.create_publisher(message_class(t.msgtype), t.name, qos)
+            # relative: --ros-args -r __ns:=/lab1 plays the bag into that namespace
+            self.pubs[t.name] = node.create_publisher(message_class(t.msgtype),
+                                                      topics.relative(t.name), qos)
         self.clock_pub = node.create_publisher(Clock, topics.CLOCK_TOPIC, reliable_qos())
         if pace_topic:
             node.create_subscription(message_class(pace_type), pace_topic, self._on_output,
