@@ -1,0 +1,130 @@
+"""The graph split over two hosts through DDS, nothing home-made.
+
+Two network namespaces joined by a veth pair stand for two machines: host A plays a bag (the
+cameras), host B runs occ-fusion, blob-tracker and a probe. Fast DDS discovers across the link
+(ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET) and carries the images over UDP (FASTDDS_BUILTIN_TRANSPORTS
+=UDPv4: the two namespaces share /dev/shm, and shared memory would hide the network). The probe
+counts what arrives and the bytes the link received. Everything stays inside namespaces this
+test makes: the link's addresses exist nowhere else.
+"""
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from occ_fusion.toy_scene import make_toy_scene
+from test_fusion_node import CONFIDENT_FUSION, GRID, write_toy_bag
+
+VENV_BIN = Path(sys.executable).parent
+FRAMES = 6
+#: host A's and host B's ends of the link (a /30 of their own)
+HOSTS = {'a': ('occ_va', '10.254.0.1/30'), 'b': ('occ_vb', '10.254.0.2/30')}
+
+PROBE = textwrap.dedent("""
+    import json, subprocess, sys, time
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from sensor_msgs.msg import JointState, PointCloud2
+    from occ_msgs_py.node_util import reliable_qos
+    frames, dev = int(sys.argv[1]), sys.argv[2]
+    last = [0]
+    def rx():
+        # the link goes when host A ends: keep the last count read
+        out = subprocess.run(['ip', '-s', '-j', 'link', 'show', dev], capture_output=True,
+                             text=True).stdout
+        if out.strip():
+            last[0] = json.loads(out)[0]['stats64']['rx']['bytes']
+        return last[0]
+    rclpy.init()
+    node = rclpy.create_node('host_b_probe')
+    joints, clouds = [], []
+    node.create_subscription(JointState, '/joint_states', joints.append, reliable_qos(50))
+    node.create_subscription(PointCloud2, '/occupancy/points', clouds.append, reliable_qos(50))
+    ex = SingleThreadedExecutor()
+    ex.add_node(node)
+    start = rx()
+    t0, first = time.monotonic(), None
+    while time.monotonic() - t0 < 90 and len(joints) < frames:
+        ex.spin_once(timeout_sec=0.05)
+        rx()
+        if clouds and first is None:
+            first = time.monotonic()
+    print(json.dumps({'joint_states': len(joints), 'clouds': len(clouds),
+                      'rx_bytes': rx() - start}), flush=True)
+""")
+
+
+def _host(name: str, cmd: list[str], env: dict) -> subprocess.Popen:
+    """A process in a network namespace of its own, which waits for its end of the link."""
+    dev, addr = HOSTS[name]
+    setup = (f'while ! ip link show {dev} >/dev/null 2>&1; do sleep 0.05; done; '
+             f'ip addr add {addr} dev {dev} && ip link set {dev} up && ip link set lo up && '
+             f'ip route add 224.0.0.0/4 dev {dev} && exec "$@"')
+    return subprocess.Popen(['unshare', '-n', 'bash', '-c', setup, name, *cmd], env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+
+@pytest.mark.ros
+def test_fusion_and_tracker_on_host_b_get_the_cameras_of_host_a(tmp_path, ros_domain_id):
+    if os.geteuid() != 0 or not shutil.which('unshare') or not shutil.which('ip'):
+        pytest.skip('needs root, unshare and ip to make network namespaces')
+    if subprocess.run(['unshare', '-n', 'true']).returncode != 0:
+        pytest.skip('unshare -n does not work here')
+    rng = np.random.default_rng(11)
+    scene = make_toy_scene(rng, num_cameras=3, width=160, height=120)
+    bag = tmp_path / 'toy'
+    write_toy_bag(bag, scene, rng, frames=FRAMES)
+    params = tmp_path / 'params.yaml'
+    # reliable images, as the lossless recipe: best-effort UDP fragments get lost on a busy link
+    fusion = {'image_topics': [f'cam{i}/image_raw' for i in range(3)], 'background_frames': 3,
+              'reliable_images': True,
+              'camera_timeout': 0.25, **GRID,
+              'fusion': {k.split('.')[1]: v for k, v in CONFIDENT_FUSION.items()}}
+    params.write_text(yaml.safe_dump({
+        'occ_fusion': {'ros__parameters': fusion},
+        'blob_tracker': {'ros__parameters': {'tracker': {'voxel_size_m': 0.1}}}}))
+    env = dict(os.environ, ROS_DOMAIN_ID=str(ros_domain_id), FASTDDS_BUILTIN_TRANSPORTS='UDPv4',
+               ROS_AUTOMATIC_DISCOVERY_RANGE='SUBNET')
+    env.pop('FASTRTPS_DEFAULT_PROFILES_FILE', None)
+    (tmp_path / 'probe.py').write_text(PROBE)
+    host_b = _host('b', ['bash', '-c',
+                         f'{VENV_BIN}/occ-fusion --ros-args --params-file {params} & '
+                         f'{VENV_BIN}/blob-tracker --ros-args --params-file {params} & '
+                         f'{sys.executable} {tmp_path}/probe.py {FRAMES} {HOSTS["b"][0]}; '
+                         'kill -INT %1 %2; wait'], env)
+    # host A stays up after playing: its end of the link (and so the link) goes with it, and
+    # host B's processes talk to each other over the link's address too
+    host_a = _host('a', ['bash', '-c', f'{VENV_BIN}/occ-replay play {bag} --reliable '
+                         '--wait-subscribers 60; echo "player exit $?"; sleep 150'], env)
+    try:
+        subprocess.run(['ip', 'link', 'add', HOSTS['a'][0], 'type', 'veth', 'peer', 'name',
+                        HOSTS['b'][0]], check=True)
+        subprocess.run(['ip', 'link', 'set', HOSTS['a'][0], 'netns', str(host_a.pid)], check=True)
+        subprocess.run(['ip', 'link', 'set', HOSTS['b'][0], 'netns', str(host_b.pid)], check=True)
+        out_b = host_b.communicate(timeout=150)[0]
+        host_a.kill()
+        out_a = host_a.communicate(timeout=30)[0]
+    finally:
+        for p in (host_a, host_b):
+            if p.poll() is None:
+                p.kill()
+                p.communicate()
+    lines = [line for line in out_b.splitlines() if line.startswith("{")]
+    assert lines, out_b[-3000:] + out_a[-2000:]
+    result = json.loads(lines[-1])
+    assert 'player exit 0' in out_a, out_a
+    # every frame crossed the link, was fused and tracked on host B
+    assert result['clouds'] == FRAMES and result['joint_states'] == FRAMES, (result, out_b)
+    # and it came over the network: at least the frames' pixels (3 x 160 x 120 rgb8 each)
+    pixels = (FRAMES + 3) * 3 * 160 * 120 * 3
+    assert result['rx_bytes'] > pixels, result
+    print(f'link received {result["rx_bytes"]} bytes for {FRAMES} frames + 3 background '
+          f'frames of 3 cameras 160x120 rgb8 ({pixels} bytes of pixels)')
