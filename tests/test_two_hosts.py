@@ -117,7 +117,7 @@ def test_fusion_and_tracker_on_host_b_get_the_cameras_of_host_a(tmp_path, ros_do
             if p.poll() is None:
                 p.kill()
                 p.communicate()
-    lines = [line for line in out_b.splitlines() if line.startswith("{")]
+    lines = [line for line in out_b.splitlines() if line.startswith('{')]
     assert lines, out_b[-3000:] + out_a[-2000:]
     result = json.loads(lines[-1])
     assert 'player exit 0' in out_a, out_a
