@@ -85,6 +85,13 @@ def test_run_writes_every_output_for_every_frame(tiny_bag, tmp_path, ros_domain_
     assert summary['fps'] > 0 and summary['latency_ms_p50'] > 0
     assert summary['latency_ms_p95'] >= summary['latency_ms_p50']
     assert 'tracker.total' in summary['stages_ms']
+    # what each process cost per frame, and when the first pose came (null: no pose)
+    cpu = summary['cpu_ms_per_frame']
+    assert set(cpu) == {'occ-fusion', 'blob-tracker', 'occ-replay', 'occ-mocap run (recorder)',
+                        'total'}
+    assert all(v > 0 for v in cpu.values())
+    assert abs(cpu['total'] - sum(v for k, v in cpu.items() if k != 'total')) < 0.05
+    assert 'first_output_s' in summary
     # the MCAP opens with the mcap library, ros2msg schemas, every output topic, one per frame
     from occ_tools.bagio import bag_info
 

@@ -211,7 +211,8 @@ def write_c3d(path: Path, positions, names, rate: float) -> Path:
 
 
 def write_outputs(out_dir: Path, stamps, recorder, wall_s: float, pace,
-                  source: dict | None = None, trc_axes: str = 'zup') -> dict:
+                  source: dict | None = None, trc_axes: str = 'zup',
+                  extra: dict | None = None) -> dict:
     from occ_tools.trc import TRC_AXES, write_trc, zup_to_yup
 
     if trc_axes not in TRC_AXES:
@@ -227,6 +228,7 @@ def write_outputs(out_dir: Path, stamps, recorder, wall_s: float, pace,
     write_frames_csv(out_dir / 'frames.csv', rows)
     write_skeleton_motion(out_dir / 'skeleton.bvh', stamps, recorder, 1.0 / period)
     summary = summarise(stamps, recorder, rows, wall_s, pace)
+    summary.update(extra or {})
     if source:
         summary['source'] = source
     summary['trc_axes'] = trc_axes

@@ -32,7 +32,10 @@
     entering the pipeline to the last joint states), ``latency_ms_p50`` / ``_p95`` / ``_mean``
     / ``_max``, ``stages_ms`` (mean / p50 / p95 of every ``*_ms`` diagnostics value of the
     tracker and the fusion node: ``tracker.em``, ``tracker.total``, ``fusion.<...>``), the player's
-    pacing counts, the run's wall time, and ``source``: where the frames came from (``bag``
+    pacing counts, the run's wall time, ``cpu_ms_per_frame`` (CPU milliseconds, user + system,
+    of every process of the run per processed frame, and their ``total``: on two cores what the
+    machine pays), ``first_output_s`` (seconds from the nodes' start to the first pose), and
+    ``source``: where the frames came from (``bag``
     path, ``bag_frames``, first and last stamp, and ``sequence``, the sequence ``occ-replay
     convert`` made the bag from, or null), which ``occ-mocap eval`` checks.
 
@@ -146,9 +149,21 @@ class ManagedProcess:
         self._log = open(log_path, 'w')
         self.proc = subprocess.Popen(cmd, stdout=self._log, stderr=subprocess.STDOUT, env=env,
                                      text=True)
+        self.started_ns = time.time_ns()
+        self.cpu_s = 0.0
 
     def alive(self) -> bool:
         return self.proc.poll() is None
+
+    def sample_cpu(self) -> float:
+        """CPU seconds (user + system) the process has used, read from ``/proc`` while it
+        runs; the last value read once it has exited (0 where /proc is not there)."""
+        try:
+            fields = Path(f'/proc/{self.proc.pid}/stat').read_text().rsplit(')', 1)[1].split()
+            self.cpu_s = (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
+        except (OSError, IndexError, ValueError):
+            pass
+        return self.cpu_s
 
     def tail(self, lines: int = LOG_TAIL_LINES) -> str:
         self._log.flush()
@@ -286,6 +301,7 @@ def run(bag_dir, out_dir, params_file=None, timeout: float = 3600.0, pace_timeou
     from occ_tools.pipeline.recorder import GRID_TOPICS, OUTPUT_TOPICS, OutputRecorder
 
     t_start = time.monotonic()
+    cpu0 = time.process_time()
     bag_dir, out_dir = Path(bag_dir), Path(out_dir)
     try:
         stamps, image_topic = bag_frame_stamps(bag_dir)
@@ -368,6 +384,8 @@ def run(bag_dir, out_dir, params_file=None, timeout: float = 3600.0, pace_timeou
                 raise RunError(f'timed out after {timeout} s with '
                                f'{len(recorder.joint_wall_ns)} of {len(stamps)} frames out')
             _spin_until(executor, lambda: False, 0.2, nodes)
+            for p in (*nodes, player):
+                p.sample_cpu()
             now = time.monotonic()
             done = sum(1 for s in stamps if s in recorder.joint_wall_ns)
             if (done != last_done and now - last_report >= 1.0) or now - last_report >= 10.0:
@@ -380,6 +398,8 @@ def run(bag_dir, out_dir, params_file=None, timeout: float = 3600.0, pace_timeou
         last = stamps[-1]
         _spin_until(executor, lambda: last in recorder.joint_wall_ns, pace_timeout, nodes)
         _spin_until(executor, lambda: False, 0.3, nodes)    # late diagnostics / markers
+        cpu_s = {p.name: p.sample_cpu() for p in (*nodes, player)}
+        cpu_s['occ-mocap run (recorder)'] = time.process_time() - cpu0
         for p in nodes:
             code = p.stop()
             if code not in (0, -signal.SIGINT, 130):
@@ -393,8 +413,15 @@ def run(bag_dir, out_dir, params_file=None, timeout: float = 3600.0, pace_timeou
         source = {'bag': str(bag_dir.resolve()), 'bag_frames': len(stamps),
                   'bag_first_stamp_ns': int(stamps[0]), 'bag_last_stamp_ns': int(stamps[-1]),
                   'sequence': bag_custom_data(bag_dir).get(SEQUENCE_KEY)}
+        processed = max(1, sum(1 for s in stamps if s in recorder.joint_wall_ns))
+        posed = [recorder.joint_wall_ns[s] for s in stamps if recorder.joint_has_pose.get(s)]
+        cost = {'cpu_ms_per_frame': {name: round(1e3 * c / processed, 2)
+                                     for name, c in cpu_s.items()},
+                'first_output_s': round((min(posed) - nodes[0].started_ns) / 1e9, 3)
+                if posed else None}
+        cost['cpu_ms_per_frame']['total'] = round(sum(cost['cpu_ms_per_frame'].values()), 2)
         summary = write_outputs(out_dir, stamps, recorder, time.monotonic() - t_start, pace,
-                                source, trc_axes=trc_axes)
+                                source, trc_axes=trc_axes, extra=cost)
         _move_into_place(out_dir, final_dir)
         return summary
     finally:
