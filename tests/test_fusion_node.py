@@ -282,7 +282,7 @@ def test_camera_dropout_fuses_the_others_and_takes_it_back(harness):
 
 
 @pytest.mark.ros
-def test_bad_images_are_rejected_with_the_topic_named_and_fusion_goes_on(harness):
+def test_bad_images_are_rejected_with_the_topic_named_and_fusion_goes_on(harness, capfd):
     from occ_msgs_py.conversions import numpy_to_image
 
     harness.start()
@@ -295,6 +295,11 @@ def test_bad_images_are_rejected_with_the_topic_named_and_fusion_goes_on(harness
         harness.publish_frame(0, cameras=(1,), images=[None, bad, None])
     harness.publish_frame(0, cameras=(0, 2), images=good)
     assert harness.node.rejected == [0, 3, 0]
+    # each kind of problem is said, not only the first one of the camera
+    err = capfd.readouterr().err
+    assert '40x30, the camera is 160x120' in err
+    assert 'cannot convert encoding "mono16"' in err
+    assert 'expected height*step' in err
     harness.publish_frame(1)
     harness.wait(lambda: harness.grids, what='a grid')
     assert harness.stamps(harness.grids) == [T0_NS + PERIOD_NS]  # frame 0 lacked cam1
@@ -646,3 +651,16 @@ def test_two_rigs_in_two_namespaces_do_not_cross(tmp_path, context, scene, ros_d
         probe.destroy_node()
     for ns in firsts:
         assert grids[ns] == stamps[ns], (ns, grids, outs)
+
+
+@pytest.mark.parametrize('command,code', [('occ-fusion', 1), ('blob-tracker', 2)])
+def test_a_missing_or_broken_params_file_is_one_line(tmp_path, command, code):
+    """rcl's 13-line RCLError traceback becomes one line naming the file (no ROS started)."""
+    for path, text in ((tmp_path / 'missing.yaml', None), (tmp_path / 'bad.yaml', ': [\n')):
+        if text is not None:
+            path.write_text(text)
+        proc = subprocess.run([str(VENV_BIN / command), '--ros-args', '--params-file',
+                               str(path)], capture_output=True, text=True, timeout=60)
+        assert proc.returncode == code
+        err = proc.stderr.strip()
+        assert len(err.splitlines()) == 1 and str(path) in err and 'Traceback' not in err, err

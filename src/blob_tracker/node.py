@@ -97,6 +97,7 @@ from occ_msgs_py.conversions import stamp_to_ns
 from occ_msgs_py.node_util import (
     LogThrottle,
     declare_dataclass,
+    init_ros,
     latched_qos,
     read_dataclass,
     reliable_qos,
@@ -239,7 +240,11 @@ class BlobTrackerNode(Node):
 
 
 def main(args=None) -> int:
-    rclpy.init(args=args)
+    try:
+        init_ros(args)
+    except ValueError as exc:
+        print(f'blob-tracker: {exc}', file=sys.stderr)
+        return 2
     try:
         node = BlobTrackerNode()
     except BaseException as exc:  # nothing to spin: shut down, then say why

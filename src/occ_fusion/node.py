@@ -67,6 +67,7 @@ wrong size or encoding is rejected with a warning naming its topic (at most one 
 from __future__ import annotations
 
 import math
+import re
 import sys
 import time
 from collections import deque
@@ -109,6 +110,7 @@ from occ_msgs_py.conversions import (
 )
 from occ_msgs_py.node_util import (
     LogThrottle,
+    init_ros,
     latched_qos,
     read_dataclass,
     reliable_qos,
@@ -417,7 +419,10 @@ class FusionNode(Node):
 
     def _reject(self, i: int, topic: str, reason: str) -> None:
         self.rejected[i] += 1
-        self._warn(topic, f'{topic}: image rejected: {reason}')
+        # throttled per topic and kind of reason (numbers aside): a second, different problem
+        # on the same camera is said too
+        kind = re.sub(r'\d+', '#', reason)
+        self._warn(f'{topic} {kind}', f'{topic}: image rejected: {reason}')
 
     def _on_lost(self, i: int, event) -> None:
         self.lost[i] += int(event.total_count_change)
@@ -696,7 +701,11 @@ class FusionNode(Node):
 
 
 def main(args=None):
-    rclpy.init(args=args)
+    try:
+        init_ros(args)
+    except ValueError as exc:
+        print(f'occ-fusion: {exc}', file=sys.stderr)
+        return 1
     node = None
     try:
         node = FusionNode()

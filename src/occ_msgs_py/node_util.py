@@ -200,6 +200,38 @@ def lossless_qos():
                       durability=DurabilityPolicy.VOLATILE)
 
 
+# -- start-up ------------------------------------------------------------------------------------
+def init_ros(args=None) -> None:
+    """``rclpy.init(args=args)``, with a user's mistake on the command line as one clear
+    ``ValueError`` instead of rcl's traceback: a ``--params-file`` that does not exist, cannot be
+    read or is not YAML is named; any other failure of rcl to start says what rcl said."""
+    import sys
+
+    import rclpy
+    import yaml
+
+    argv = list(sys.argv if args is None else args)
+    if '--ros-args' in argv:
+        ros_args = argv[argv.index('--ros-args') + 1:]
+        for flag, path in zip(ros_args, ros_args[1:], strict=False):
+            if flag != '--params-file':
+                continue
+            try:
+                with open(path) as f:
+                    yaml.safe_load(f)
+            except OSError as exc:
+                raise ValueError(f'--params-file {path}: {exc.strerror or exc}') from None
+            except yaml.YAMLError as exc:
+                what = ' '.join(str(exc).split())
+                raise ValueError(f'--params-file {path}: not valid YAML ({what})') from None
+    try:
+        rclpy.init(args=args)
+    except Exception as exc:  # rclpy's RCLError has no public type to catch
+        if type(exc).__name__ != 'RCLError':
+            raise
+        raise ValueError(f'cannot start ROS: {exc}') from None
+
+
 # -- logging and waiting --------------------------------------------------------------------------
 class LogThrottle:
     """Per-key throttle: :meth:`ready` is true at most once per ``period_s`` for each key (a
