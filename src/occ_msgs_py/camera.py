@@ -322,14 +322,103 @@ def read_grimage_xml(path: os.PathLike | str, width: int, height: int,
     return from_projection_matrix(numbers, width, height, name=name or path.stem, source=path)
 
 
-def _fs_matrix(node, key: str, path) -> np.ndarray:
-    mat = node.getNode(key)
-    if mat.empty():
+def read_opencv_storage(path: os.PathLike | str) -> dict:
+    """The top-level entries of an OpenCV FileStorage file, XML or YAML, read without OpenCV.
+
+    Returns ``{name: value}``: an ``opencv-matrix`` becomes a float64 array of shape
+    ``(rows, cols)``, a number a float, anything else its text. Our own parser, because
+    OpenCV's ``FileStorage`` aborts the whole process on some malformed files (found by
+    fuzzing) -- a user's calibration file must give an error, not a crash. Raises
+    :class:`CalibrationError` naming the file for anything unreadable.
+    """
+    path = Path(path)
+    try:
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise CalibrationError(f'{path}: cannot read ({exc.strerror or exc})') from None
+    text = raw.decode('utf-8', errors='replace').lstrip()
+    try:
+        entries = _storage_xml(text) if text.startswith('<') else _storage_yaml(text)
+    except CalibrationError as exc:
+        raise CalibrationError(f'{path}: {exc}') from None
+    if not isinstance(entries, dict) or not entries:
+        raise CalibrationError(f'{path}: not an OpenCV FileStorage file (no entries)')
+    return entries
+
+
+def _storage_matrix(rows, cols, data) -> np.ndarray:
+    try:
+        rows, cols = int(rows), int(cols)
+        values = np.array([float(v) for v in data], dtype=np.float64)
+    except (TypeError, ValueError):
+        raise CalibrationError('an opencv-matrix has a rows, cols or data entry that is not '
+                               'a number') from None
+    if rows < 0 or cols < 0 or values.size != rows * cols:
+        raise CalibrationError(f'an opencv-matrix of {rows}x{cols} holds {values.size} numbers')
+    return values.reshape(rows, cols)
+
+
+def _storage_scalar(text):
+    try:
+        return float(text)
+    except (TypeError, ValueError):
+        return text
+
+
+def _storage_xml(text: str) -> dict:
+    try:
+        root = ET.fromstring(text)
+    except ET.ParseError as exc:
+        raise CalibrationError(f'not valid XML ({exc})') from None
+    out = {}
+    for el in root:
+        if el.get('type_id') == 'opencv-matrix':
+            data = (el.findtext('data') or '').split()
+            out[el.tag] = _storage_matrix(el.findtext('rows'), el.findtext('cols'), data)
+        else:
+            out[el.tag] = _storage_scalar((el.text or '').strip())
+    return out
+
+
+def _storage_yaml(text: str) -> dict:
+    import yaml
+
+    class Loader(yaml.SafeLoader):
+        pass
+
+    def matrix(loader, node):
+        m = loader.construct_mapping(node, deep=True)
+        if not isinstance(m, dict):
+            raise CalibrationError('an opencv-matrix is not a mapping')
+        data = m.get('data')
+        return _storage_matrix(m.get('rows'), m.get('cols'), data if isinstance(data, list)
+                               else [])
+
+    Loader.add_constructor('tag:yaml.org,2002:opencv-matrix', matrix)
+    Loader.add_constructor('!opencv-matrix', matrix)
+    # OpenCV writes a "%YAML:1.0" directive that PyYAML does not take
+    body = '\n'.join(line for line in text.splitlines() if not line.startswith('%YAML'))
+    try:
+        data = yaml.load(body, Loader=Loader)
+    except yaml.YAMLError as exc:
+        from occ_msgs_py.fileio import yaml_problem
+
+        raise CalibrationError(f'not valid YAML ({yaml_problem(exc)})') from None
+    if not isinstance(data, dict):
+        raise CalibrationError('not an OpenCV FileStorage file (the top level is no mapping)')
+    return {str(k): (_storage_scalar(v) if isinstance(v, (int, float, str)) else v)
+            for k, v in data.items()}
+
+
+def _fs_matrix(entries: dict, key: str, path) -> np.ndarray:
+    if key not in entries:
         raise CalibrationError(f'{path}: missing {key}')
-    m = mat.mat()
-    if m is None:
+    value = entries[key]
+    if isinstance(value, float):
+        return np.array([[value]])
+    if not isinstance(value, np.ndarray):
         raise CalibrationError(f'{path}: {key} is not a matrix')
-    return np.asarray(m, dtype=np.float64)
+    return value
 
 
 def read_opencv_xml(path: os.PathLike | str, width: int, height: int, name: str = '',
@@ -344,17 +433,11 @@ def read_opencv_xml(path: os.PathLike | str, width: int, height: int, name: str 
     path = Path(path)
     if not path.is_file():
         raise CalibrationError(f'{path}: no such file')
-    fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
-    try:
-        if not fs.isOpened():
-            raise CalibrationError(f'{path}: cannot open as OpenCV FileStorage')
-        root = fs.root()
-        K = _fs_matrix(root, 'CameraMatrix', path)
-        dist = _fs_matrix(root, 'DistortionCoeffs', path).reshape(-1)
-        rot = _fs_matrix(root, 'Rotation', path)
-        t = _fs_matrix(root, 'Translation', path).reshape(-1) * translation_unit
-    finally:
-        fs.release()
+    entries = read_opencv_storage(path)
+    K = _fs_matrix(entries, 'CameraMatrix', path)
+    dist = _fs_matrix(entries, 'DistortionCoeffs', path).reshape(-1)
+    rot = _fs_matrix(entries, 'Rotation', path)
+    t = _fs_matrix(entries, 'Translation', path).reshape(-1) * translation_unit
     if K.shape != (3, 3):
         raise CalibrationError(f'{path}: CameraMatrix must be 3x3, got {K.shape}')
     if not np.all(np.isfinite(rot)):

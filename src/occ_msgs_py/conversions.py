@@ -133,6 +133,8 @@ def image_to_rgb(msg: Image) -> np.ndarray:
         return np.repeat(a[..., None], 3, axis=2)
     import cv2
 
+    if a.size == 0:
+        return np.zeros((a.shape[0], a.shape[1], 3), np.uint8)
     if a.shape[1] % 2 and enc in ('yuv422', 'uyvy', 'yuv422_yuy2', 'yuyv'):
         raise ValueError(f'{enc} images need an even width, got {a.shape[1]}')
     return cv2.cvtColor(np.ascontiguousarray(a), getattr(cv2, _CV_TO_RGB[enc]))

@@ -20,10 +20,23 @@ def read_yaml(path, what: str, error: type[Exception] = ValueError):
         text = path.read_text()
     except OSError as exc:
         raise error(f'{path}: cannot read {what}: {exc}') from None
+    except UnicodeDecodeError as exc:
+        raise error(f'{path}: cannot read {what}: not UTF-8 text ({exc.reason} at byte '
+                    f'{exc.start})') from None
     try:
         return yaml.safe_load(text)
     except yaml.YAMLError as exc:
-        raise error(f'{path}: not valid YAML: {exc}') from None
+        raise error(f'{path}: not valid YAML: {yaml_problem(exc)}') from None
+
+
+def yaml_problem(exc: Exception) -> str:
+    """One line for a YAML error: the problem and where (line, column), without the
+    multi-line excerpt PyYAML's own message quotes."""
+    problem = getattr(exc, 'problem', None) or getattr(exc, 'context', None)
+    mark = getattr(exc, 'problem_mark', None) or getattr(exc, 'context_mark', None)
+    if problem and mark is not None:
+        return f'{problem} at line {mark.line + 1}, column {mark.column + 1}'
+    return ' '.join(str(exc).split())
 
 
 def write_text_atomic(path, text: str) -> Path:

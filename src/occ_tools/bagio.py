@@ -25,7 +25,6 @@ from pathlib import Path
 from mcap.exceptions import McapError
 from rclpy.serialization import deserialize_message, serialize_message
 from rosbags.rosbag2 import Reader
-from rosbags.rosbag2.errors import ReaderError
 from rosbags.typesys import Stores, get_typestore
 
 from occ_msgs_py.fileio import write_text_atomic
@@ -422,7 +421,10 @@ class BagReadError(ValueError):
 
 
 def _unreadable(bag_dir, exc) -> BagReadError:
-    return BagReadError(f'{bag_dir}: cannot read the bag ({type(exc).__name__}: {exc}); '
+    what = ' '.join(str(exc).split())     # one line: rosbags quotes YAML excerpts
+    if len(what) > 300:
+        what = what[:300] + ' ...'
+    return BagReadError(f'{bag_dir}: cannot read the bag ({type(exc).__name__}: {what}); '
                         f'"occ-replay recover {bag_dir}" salvages its complete chunks')
 
 
@@ -433,7 +435,7 @@ def bag_info(bag_dir) -> BagInfo:
     bag_dir = _check_bag_dir(bag_dir)
     try:
         return _bag_dir_info(bag_dir)
-    except (ReaderError, McapError, EOFError, OSError) as exc:
+    except Exception as exc:  # the third-party reader's every failure is a bad file here
         raise _unreadable(bag_dir, exc) from None
 
 
@@ -457,7 +459,7 @@ def read_raw(bag_dir, topics=None) -> Iterator[tuple[str, str, int, bytes]]:
             conns = [c for c in reader.connections if topics is None or c.topic in topics]
             for conn, timestamp, data in reader.messages(connections=conns):
                 yield conn.topic, conn.msgtype, timestamp, bytes(data)
-    except (ReaderError, McapError, EOFError, OSError) as exc:
+    except Exception as exc:  # ReaderError, McapError, a corrupt length (MemoryError), ...
         raise _unreadable(bag_dir, exc) from None
 
 

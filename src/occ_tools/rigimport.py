@@ -82,6 +82,7 @@ from occ_msgs_py.camera import (
     CameraModel,
     from_projection_matrix,
 )
+from occ_msgs_py.camera import read_opencv_storage as read_storage_entries
 from occ_msgs_py.rig import load_rig, rig_from_dict, save_rig
 from occ_msgs_py.topics import camera_name
 
@@ -198,54 +199,55 @@ def _rotation(value, path, what='rotation') -> np.ndarray:
 
 
 # -- readers ----------------------------------------------------------------------------------
-def _fs_mat(node, names, path, required=True):
+def _fs_mat(entries: dict, names, path, required=True):
     for n in names:
-        sub = node.getNode(n)
-        if not sub.empty():
-            if sub.isInt() or sub.isReal():
-                return np.array([sub.real()])
-            m = sub.mat()
-            if m is None:
+        if n in entries:
+            value = entries[n]
+            if isinstance(value, float):
+                return np.array([value])
+            if not isinstance(value, np.ndarray):
                 raise _err(path, f'{n} is not a matrix')
-            return np.asarray(m, dtype=np.float64)
+            return value
     if required:
         raise _err(path, f'no {names[0]} (nor {", ".join(names[1:])})')
     return None
 
 
-def _fs_int(node, names):
+def _fs_int(entries: dict, names):
     for n in names:
-        sub = node.getNode(n)
-        if not sub.empty() and (sub.isInt() or sub.isReal()):
-            return int(sub.real())
+        value = entries.get(n)
+        if isinstance(value, float) and np.isfinite(value):
+            return int(value)
     return None
 
 
 def read_opencv_storage(path) -> list[SourceCamera]:
-    """One camera from an OpenCV FileStorage file (XML or YAML); see the module docstring."""
+    """One camera from an OpenCV FileStorage file (XML or YAML); see the module docstring.
+
+    Parsed by :func:`occ_msgs_py.camera.read_opencv_storage` (not OpenCV's ``FileStorage``,
+    which aborts the process on some malformed files).
+    """
     path = Path(path)
     try:
-        fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
-    except cv2.error as exc:
-        raise _err(path, f'cannot parse as OpenCV FileStorage ({exc.err})') from None
-    try:
-        if not fs.isOpened():
-            raise _err(path, 'cannot open as OpenCV FileStorage')
-        root = fs.root()
-        K = _fs_mat(root, ('CameraMatrix', 'camera_matrix', 'cameraMatrix', 'K'), path)
-        dist = _fs_mat(root, ('DistortionCoeffs', 'distortion_coefficients', 'distCoeffs',
-                              'dist_coeffs', 'D'), path, required=False)
-        rot = _fs_mat(root, ('Rotation', 'rotation', 'rvec', 'R'), path)
-        t = _fs_mat(root, ('Translation', 'translation', 'tvec', 'T'), path)
-        w = _fs_int(root, ('image_width', 'ImageWidth', 'width'))
-        h = _fs_int(root, ('image_height', 'ImageHeight', 'height'))
-        if w is None or h is None:
-            size = _fs_mat(root, ('ImageSize', 'image_size', 'imageSize'), path,
-                           required=False)
-            if size is not None and size.size == 2:
-                w, h = int(size.reshape(-1)[0]), int(size.reshape(-1)[1])
-    finally:
-        fs.release()
+        entries = read_storage_entries(path)
+    except CalibrationError as exc:
+        raise _err(path, str(exc).removeprefix(f'{path}: ')) from None
+    return _read_opencv_storage(path, entries)
+
+
+def _read_opencv_storage(path: Path, root: dict) -> list[SourceCamera]:
+    K = _fs_mat(root, ('CameraMatrix', 'camera_matrix', 'cameraMatrix', 'K'), path)
+    dist = _fs_mat(root, ('DistortionCoeffs', 'distortion_coefficients', 'distCoeffs',
+                          'dist_coeffs', 'D'), path, required=False)
+    rot = _fs_mat(root, ('Rotation', 'rotation', 'rvec', 'R'), path)
+    t = _fs_mat(root, ('Translation', 'translation', 'tvec', 'T'), path)
+    w = _fs_int(root, ('image_width', 'ImageWidth', 'width'))
+    h = _fs_int(root, ('image_height', 'ImageHeight', 'height'))
+    if w is None or h is None:
+        size = _fs_mat(root, ('ImageSize', 'image_size', 'imageSize'), path,
+                       required=False)
+        if size is not None and size.size == 2:
+            w, h = int(size.reshape(-1)[0]), int(size.reshape(-1)[1])
     return [SourceCamera(
         name=path.parent.name if path.stem in ('config', 'calibration', 'calib') else path.stem,
         K=_array(K, (3, 3), path, 'CameraMatrix'), dist=_dist5(dist, path, 'DistortionCoeffs'),
