@@ -123,8 +123,12 @@ def test_eval_command_json(tmp_path, capsys):
     _finished(out, seq)
     assert eval_main([str(out), str(seq), '--json']) == 0
     result = json.loads(capsys.readouterr().out)
-    for key in ('mpjpe_mm', 'pck50', 'pck100', 'lost_frames', 'frames', 'per_keypoint_mm'):
+    for key in ('mpjpe_mm', 'pck50', 'pck100', 'lost_frames', 'frames', 'per_keypoint_mm',
+                'pa_mpjpe_mm', 'bone_length_error_mm', 'jitter_mm', 'jitter_truth_mm',
+                'per_keypoint_bias_mm', 'debiased_mpjpe_mm', 'lag_frames'):
         assert key in result
+    assert set(result['per_keypoint_bias_mm']) == set(KEYPOINT_NAMES)
+    assert 0.0 <= result['pa_mpjpe_mm'] <= result['mpjpe_mm']
     assert result['frames'] == 6
     # TRC stores 6 decimals (1 um): 40 mm comes back to within a few um
     assert abs(result['mpjpe_mm'] - 40.0) < 0.01

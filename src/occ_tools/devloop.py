@@ -7,11 +7,14 @@ cached (sparse: voxels above 0.05) under ``--cache`` (default ``/tmp/blob_tracke
 Usage::
 
     occ-mocap devloop SEQ_DIR [--drop-camera I] [--set NAME=VALUE ...] [--json]
-                                   [--plot PNG]
+                              [--plot PNG] [--grid-min X Y Z --grid-max X Y Z]
 
-prints MPJPE (mm) per keypoint and overall, PCK at 50 and 100 mm, lost frames and the tracker's
-time per frame (mean, median, 95th percentile, and per stage). ``--plot`` writes the error per
-frame (re-initialisations marked) and per keypoint as a PNG.
+prints MPJPE (mm) per keypoint and overall, PCK at 50 and 100 mm, lost frames, the metrics of
+:mod:`occ_tools.pose_metrics` (PA-MPJPE, bone-length error, jitter against the truth's, lag, the
+bias of each keypoint in the body frame) and the tracker's time per frame (mean, median, 95th
+percentile, and per stage). ``--plot`` writes the error per frame (re-initialisations marked)
+and per keypoint as a PNG. ``--grid-min`` / ``--grid-max`` replace the grid box (m; default
+:data:`DEFAULT_GRID`, the synthetic capture space with a margin).
 """
 
 from __future__ import annotations
@@ -32,6 +35,7 @@ from occ_fusion.fusion import OccupancyFusion
 from occ_fusion.grid import GridSpec
 from occ_msgs_py.fileio import save_figure_atomic
 from occ_msgs_py.topics import KEYPOINT_NAMES
+from occ_tools.pose_metrics import sequence_metrics
 from occ_tools.seq4d import open_sequence
 from occ_tools.trc import read_trc
 
@@ -103,6 +107,7 @@ def mpjpe_table(pred, truth) -> dict:
         'per_keypoint_mm': {k: float(np.mean(e[:, i])) if e.size else float('nan')
                             for i, k in enumerate(KEYPOINT_NAMES)},
         'per_frame_mm': [float(v) for v in np.where(ok, np.nanmean(err, axis=1), np.nan)],
+        **sequence_metrics(pred, truth),
     }
 
 
@@ -201,13 +206,21 @@ def main(argv=None) -> int:
                     help='fuse the true silhouettes instead of the colour images')
     ap.add_argument('--set', action='append', default=[], metavar='NAME=VALUE',
                     help='tracker parameter override (repeatable)')
+    ap.add_argument('--grid-min', type=float, nargs=3, default=None, metavar=('X', 'Y', 'Z'),
+                    help='grid box minimum corner, m (default the synthetic capture space)')
+    ap.add_argument('--grid-max', type=float, nargs=3, default=None, metavar=('X', 'Y', 'Z'))
     ap.add_argument('--cache', default='/tmp/blob_tracker_cache')
     ap.add_argument('--json', action='store_true')
     ap.add_argument('--plot', type=Path, default=None, help='write the error plot (PNG) here')
     args = ap.parse_args(argv)
     params = TrackerParams.from_dict(_parse_set(args.set))
+    grid = DEFAULT_GRID
+    if args.grid_min is not None or args.grid_max is not None:
+        grid = GridSpec(tuple(args.grid_min or DEFAULT_GRID.min_xyz),
+                        tuple(args.grid_max or DEFAULT_GRID.max_xyz), DEFAULT_GRID.voxel_size)
     t0 = time.perf_counter()
-    frames, seq = fused_frames(args.seq_dir, drop_camera=args.drop_camera, cache_dir=args.cache,
+    frames, seq = fused_frames(args.seq_dir, grid=grid, drop_camera=args.drop_camera,
+                               cache_dir=args.cache,
                                frames=args.frames, silhouettes=args.silhouettes,
                                progress=None if args.json else
                                lambda m: print(m, file=sys.stderr, end='\r'))
@@ -229,11 +242,15 @@ def main(argv=None) -> int:
           f're-initialisations {table["reinitialisations"]}')
     print(f'MPJPE {table["mpjpe_mm"]:.1f} mm (median {table["median_mm"]:.1f}), '
           f'PCK50 {table["pck50"]:.3f}, PCK100 {table["pck100"]:.3f}')
+    print(f'PA-MPJPE {table["pa_mpjpe_mm"]} mm, bone lengths {table["bone_length_error_mm"]} '
+          f'mm off, jitter {table["jitter_mm"]} mm (truth {table["jitter_truth_mm"]}), lag '
+          f'{table["lag_frames"]} frames, debiased MPJPE {table["debiased_mpjpe_mm"]} mm')
     if 'arm_chain_mm' in table:
         print(f'arm (shoulder to wrist) {table["arm_chain_mm"]:.0f} mm, ground truth '
               f'{table["arm_chain_truth_mm"]:.0f} mm')
     for k, v in table['per_keypoint_mm'].items():
-        print(f'  {k:12s} {v:6.1f} mm')
+        bias = ' '.join(f'{c:+6.1f}' for c in table['per_keypoint_bias_mm'][k] if c is not None)
+        print(f'  {k:12s} {v:6.1f} mm   bias (x fwd, y left, z up) {bias}')
     for k, v in table['timing'].items():
         print(f'  {k:10s} {v:6.2f}')
     return 0

@@ -5,8 +5,9 @@
     ``i`` = frame ``i``, checked by time; definitions in :mod:`occ_tools.evaluate`), the
     tracker state per frame from ``OUT_DIR/frames.csv`` when present. Prints a table, or with
     ``--json`` one JSON object (``mpjpe_mm``, ``pck50``, ``pck100``, ``lost_frames``,
-    ``frames``, ``per_keypoint_mm``, ...); writes ``OUT_DIR/eval.png`` (error per frame and per
-    keypoint) and ``OUT_DIR/eval.json``.
+    ``frames``, ``per_keypoint_mm``, ``pa_mpjpe_mm``, ``bone_length_error_mm``, ``jitter_mm``,
+    ``jitter_truth_mm``, ``per_keypoint_bias_mm``, ...); writes ``OUT_DIR/eval.png`` (error
+    per frame and per keypoint, bias in the body frame, bone lengths) and ``OUT_DIR/eval.json``.
 
 Pure numpy (and matplotlib, Agg backend, for the plot). The definitions:
 
@@ -27,6 +28,9 @@ Pure numpy (and matplotlib, Agg backend, for the plot). The definitions:
 - **PCK@d** is the share of (frame, keypoint) pairs of *all* frames whose error is at most ``d``
   mm; a keypoint of a frame without output counts as a miss. So a tracker cannot improve PCK by
   dropping hard frames.
+- **PA-MPJPE**, **bone-length error**, **jitter** (and the truth's), **lag** and the
+  **per-keypoint bias in the body frame** (with the MPJPE left once it is removed) are defined
+  in :mod:`occ_tools.pose_metrics`; they use the frames with output, as MPJPE does.
 """
 
 from __future__ import annotations
@@ -43,6 +47,7 @@ from occ_msgs_py import topics
 from occ_msgs_py.fileio import save_figure_atomic, write_text_atomic
 from occ_msgs_py.topics import KEYPOINT_NAMES
 from occ_tools.pipeline.outputs import read_frames_csv
+from occ_tools.pose_metrics import procrustes_errors, sequence_metrics
 from occ_tools.trc import read_trc
 
 PCK_THRESHOLDS_MM = (50.0, 100.0)
@@ -117,6 +122,11 @@ class Evaluation:
     errors_mm : ndarray, shape (frames, 15)
         Per frame and keypoint, NaN where there is no output.
     lost : ndarray of bool, shape (frames,)
+    pa_errors_mm : ndarray, shape (frames, 15)
+        Per frame and keypoint after the frame's Procrustes alignment, NaN without output.
+    sequence : dict
+        :func:`occ_tools.pose_metrics.sequence_metrics` (PA-MPJPE, bone lengths, jitter, lag,
+        bias in the body frame).
     """
 
     frames: int
@@ -127,6 +137,13 @@ class Evaluation:
     pck: dict
     errors_mm: np.ndarray
     lost: np.ndarray
+    pa_errors_mm: np.ndarray | None = None
+    sequence: dict = dataclasses.field(default_factory=dict)
+
+    @property
+    def pa_mpjpe_mm(self) -> float:
+        v = self.sequence.get('pa_mpjpe_mm')
+        return float('nan') if v is None else float(v)
 
     @property
     def pck50(self) -> float:
@@ -154,6 +171,7 @@ class Evaluation:
             'frames_with_output': self.frames_with_output,
             'per_keypoint_mm': {k: num(v) for k, v in self.per_keypoint_mm.items()},
             'per_frame_mm': [num(v) for v in per_frame],
+            **self.sequence,
         }
 
 
@@ -206,12 +224,15 @@ def evaluate(predicted, ground_truth, not_tracking=None,
         pck[float(d)] = hits / denominator if denominator else float('nan')
     return Evaluation(frames=F, frames_with_output=int(has_output.sum()),
                       lost_frames=float(lost.mean()) if F else float('nan'), mpjpe_mm=mpjpe,
-                      per_keypoint_mm=per_kp, pck=pck, errors_mm=errors, lost=lost)
+                      per_keypoint_mm=per_kp, pck=pck, errors_mm=errors, lost=lost,
+                      pa_errors_mm=procrustes_errors(full, gt),
+                      sequence=sequence_metrics(full, gt))
 
 
 def plot_evaluation(ev: Evaluation, path, title: str = '', frame_rate: float | None = None
                     ) -> Path:
-    """PNG with the mean error per frame (lost frames shaded) and the error per keypoint.
+    """PNG of the evaluation: the error per frame (lost frames shaded), per keypoint (MPJPE and
+    PA-MPJPE), each keypoint's bias in the body frame and each segment's length error.
 
     Written to a temporary name and renamed. Returns the path.
     """
@@ -221,19 +242,24 @@ def plot_evaluation(ev: Evaluation, path, title: str = '', frame_rate: float | N
     import matplotlib.pyplot as plt
 
     path = Path(path)
-    fig, (ax_t, ax_k) = plt.subplots(2, 1, figsize=(9, 7), gridspec_kw={'height_ratios': [3, 2]})
+    fig = plt.figure(figsize=(11, 10))
+    grid = fig.add_gridspec(3, 2, height_ratios=[3, 2, 2])
+    ax_t = fig.add_subplot(grid[0, :])
+    ax_k = fig.add_subplot(grid[1, 0])
+    ax_b = fig.add_subplot(grid[1, 1])
+    ax_s = fig.add_subplot(grid[2, :])
     x = np.arange(ev.frames, dtype=float)
     xlabel = 'frame'
     if frame_rate:
         x = x / frame_rate
         xlabel = 'time (s)'
-    per_frame = np.full(ev.frames, np.nan)
-    has = np.any(np.isfinite(ev.errors_mm), axis=1)
-    per_frame[has] = np.nanmean(ev.errors_mm[has], axis=1)
-    worst = np.full(ev.frames, np.nan)
-    worst[has] = np.nanmax(ev.errors_mm[has], axis=1)
+    per_frame = _frame_means(ev.errors_mm, np.nanmean)
     ax_t.plot(x, per_frame, color='tab:blue', lw=1.2, label='mean over keypoints')
-    ax_t.plot(x, worst, color='tab:orange', lw=0.8, alpha=0.7, label='worst keypoint')
+    ax_t.plot(x, _frame_means(ev.errors_mm, np.nanmax), color='tab:orange', lw=0.8, alpha=0.7,
+              label='worst keypoint')
+    if ev.pa_errors_mm is not None:
+        ax_t.plot(x, _frame_means(ev.pa_errors_mm, np.nanmean), color='tab:green', lw=0.9,
+                  label='mean after Procrustes alignment')
     step = (x[1] - x[0]) if ev.frames > 1 else 1.0
     for i in np.flatnonzero(ev.lost):
         ax_t.axvspan(x[i] - 0.5 * step, x[i] + 0.5 * step, color='tab:red', alpha=0.2, lw=0)
@@ -241,18 +267,58 @@ def plot_evaluation(ev: Evaluation, path, title: str = '', frame_rate: float | N
         ax_t.axhline(d, color='grey', lw=0.6, ls='--')
     ax_t.set_xlabel(xlabel)
     ax_t.set_ylabel('error (mm)')
+    seq = ev.sequence
+
+    def mm(key):
+        v = seq.get(key)
+        return 'n/a' if v is None else f'{v:.1f}'
+
     mp = f'{ev.mpjpe_mm:.1f}' if np.isfinite(ev.mpjpe_mm) else 'n/a'
-    ax_t.set_title((title + ': ' if title else '') + f'MPJPE {mp} mm, '
-                   f'PCK50 {ev.pck50:.2f}, PCK100 {ev.pck100:.2f}, '
-                   f'lost {ev.lost.sum()}/{ev.frames} (shaded)')
+    ax_t.set_title((title + ': ' if title else '') + f'MPJPE {mp} mm, PA-MPJPE '
+                   f'{mm("pa_mpjpe_mm")} mm, PCK50 {ev.pck50:.2f}, PCK100 {ev.pck100:.2f}, '
+                   f'lost {ev.lost.sum()}/{ev.frames} (shaded)\njitter {mm("jitter_mm")} mm '
+                   f'(truth {mm("jitter_truth_mm")}), lag {seq.get("lag_frames", "n/a")} '
+                   f'frames, bone length error {mm("bone_length_error_mm")} mm', fontsize=9)
     ax_t.legend(loc='upper right', fontsize=8)
     names = list(ev.per_keypoint_mm)
-    values = [ev.per_keypoint_mm[n] for n in names]
-    ax_k.bar(np.arange(len(names)), np.nan_to_num(values), color='tab:blue')
-    ax_k.set_xticks(np.arange(len(names)), names, rotation=45, ha='right', fontsize=8)
-    ax_k.set_ylabel('MPJPE (mm)')
+    idx = np.arange(len(names))
+    ax_k.bar(idx - 0.2, np.nan_to_num([ev.per_keypoint_mm[n] for n in names]), 0.4,
+             color='tab:blue', label='MPJPE')
+    if ev.pa_errors_mm is not None:
+        with np.errstate(all='ignore'):
+            pa = np.nanmean(ev.pa_errors_mm, axis=0) if np.any(np.isfinite(
+                ev.pa_errors_mm)) else np.zeros(len(names))
+        ax_k.bar(idx + 0.2, np.nan_to_num(pa), 0.4, color='tab:green', label='PA-MPJPE')
+    ax_k.set_xticks(idx, names, rotation=45, ha='right', fontsize=8)
+    ax_k.set_ylabel('error (mm)')
+    ax_k.legend(fontsize=8)
+    bias = np.array([[np.nan if v is None else v for v in seq.get('per_keypoint_bias_mm',
+                                                                  {}).get(n, [None] * 3)]
+                     for n in names], dtype=float)
+    for a, (label, colour) in enumerate((('x forward', 'tab:red'), ('y left', 'tab:green'),
+                                         ('z up', 'tab:blue'))):
+        ax_b.bar(idx + (a - 1) * 0.27, np.nan_to_num(bias[:, a]), 0.27, color=colour,
+                 label=label)
+    ax_b.axhline(0.0, color='k', lw=0.6)
+    ax_b.set_xticks(idx, names, rotation=45, ha='right', fontsize=8)
+    ax_b.set_ylabel('mean error in the body frame (mm)')
+    ax_b.legend(fontsize=8)
+    segs = seq.get('bone_length_bias_mm', {})
+    ax_s.bar(np.arange(len(segs)), [0.0 if v is None else v for v in segs.values()],
+             color='tab:purple')
+    ax_s.axhline(0.0, color='k', lw=0.6)
+    ax_s.set_xticks(np.arange(len(segs)), list(segs), rotation=45, ha='right', fontsize=8)
+    ax_s.set_ylabel('length - true length (mm)')
     fig.tight_layout()
     return save_figure_atomic(fig, path, dpi=100)
+
+
+def _frame_means(errors_mm, reduce) -> np.ndarray:
+    """``reduce`` over the keypoints of every frame with output, NaN elsewhere."""
+    out = np.full(errors_mm.shape[0], np.nan)
+    has = np.any(np.isfinite(errors_mm), axis=1)
+    out[has] = reduce(errors_mm[has], axis=1)
+    return out
 
 
 def format_table(ev: Evaluation) -> str:
@@ -265,10 +331,22 @@ def format_table(ev: Evaluation) -> str:
              f'MPJPE         {mm(ev.mpjpe_mm).strip()} mm',
              f'PCK@50 mm     {ev.pck50:.3f}',
              f'PCK@100 mm    {ev.pck100:.3f}',
-             'per keypoint (mm):']
+             f'PA-MPJPE      {mm(ev.pa_mpjpe_mm).strip()} mm',
+             f'bone length   {_mm_or_na(ev.sequence.get("bone_length_error_mm"))} mm off',
+             f'jitter        {_mm_or_na(ev.sequence.get("jitter_mm"))} mm (truth '
+             f'{_mm_or_na(ev.sequence.get("jitter_truth_mm"))} mm)',
+             f'lag           {_mm_or_na(ev.sequence.get("lag_frames"), 2)} frames',
+             'per keypoint (mm; bias in the body frame: x forward, y left, z up):']
+    bias = ev.sequence.get('per_keypoint_bias_mm', {})
     for name, v in ev.per_keypoint_mm.items():
-        lines.append(f'  {name:<12}{mm(v)}')
+        b = bias.get(name)
+        extra = '' if not b or None in b else '   bias ' + ' '.join(f'{c:+6.1f}' for c in b)
+        lines.append(f'  {name:<12}{mm(v)}{extra}')
     return '\n'.join(lines)
+
+
+def _mm_or_na(value, digits: int = 1) -> str:
+    return 'n/a' if value is None else f'{value:.{digits}f}'
 
 
 # -- occ-mocap eval -------------------------------------------------------------------------------
