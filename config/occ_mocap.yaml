@@ -66,6 +66,7 @@ blob_tracker:
     bone_width: 0.02               # m
     joint_diameter: 0.04           # m
     tracker:                       # the algorithm (blob_tracker.tracker_params.TrackerParams)
+      method: default              # default, or paper: the paper's choices, none of the additions
       e_step: soft                 # mahalanobis (the paper), hard or soft
       em_iterations: 3             # EM iterations per repeat
       repeats: 4                   # steps ii-iv per frame

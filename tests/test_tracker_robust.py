@@ -162,3 +162,25 @@ def test_hand_goals_pull_the_wrists_of_a_too_long_arm_to_the_hands():
     # the effect grows with the weight (at the default 0.5 it is small: the forearm blob's own
     # proposal for the wrist weighs twice as much)
     assert err[0.5] <= err[0.0] and err[2.0] < 0.9 * err[0.0], err
+
+
+def test_paper_method_runs_the_papers_choices():
+    from blob_tracker.tracker_params import PAPER_CHOICES
+    # method: paper overrides the fields it names, whatever they say
+    tracker = Tracker(TrackerParams(voxel_size_m=VOXEL_M, init_raised_arms=False,
+                                    method='paper', e_step='soft', motion_model=True))
+    for name, value in PAPER_CHOICES.items():
+        assert getattr(tracker.params, name) == value, name
+    assert Tracker(PARAMS).params == PARAMS               # the default method changes nothing
+    with pytest.raises(ValueError, match='method'):
+        TrackerParams(method='magic')
+    body = walk_body()
+    for f in range(4):
+        pts = voxelise(body, 2 * f)
+        r = tracker.update(pts, np.ones(len(pts)), f)
+        assert r.state == 'tracking'
+        # none of the additions ran: no arm check, no calibration, no cell merging
+        assert not {'arms', 'calib'} & set(r.timings_ms)
+        err = np.linalg.norm(r.keypoints - body.keypoints[2 * f], axis=1).mean()
+        assert err < 0.08, err
+    assert not tracker.calibrating

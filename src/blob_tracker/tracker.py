@@ -12,8 +12,8 @@ Per frame (:meth:`Tracker.update`)::
         iv   blobs realigned to the bones                       (eqs. 17, 18)
     fit quality = share of the voxel weight near the skeleton that the blobs explain
 
-Beyond the paper (each switchable in :class:`TrackerParams`; ``docs/tracker_parameters.md``
-gives the measured gain):
+Beyond the paper (each switchable in :class:`TrackerParams`, all off with ``method: paper``;
+``docs/tracker_parameters.md`` gives the measured gain):
 
 - EM runs on the voxels merged into 4 cm cells (``em_cell_m``, :func:`blob_tracker.em.bin_points`)
   and bounds every blob's axes by a multiple of its layout size (``max_sigma_scale``);
@@ -127,7 +127,8 @@ class Tracker:
     """
 
     def __init__(self, params: TrackerParams | None = None, model: SkeletonModel | None = None):
-        self.params = params if params is not None else TrackerParams()
+        # method: paper replaces the additions' fields by the paper's choices, once, here
+        self.params = (params if params is not None else TrackerParams()).resolved()
         self.base_model = model if model is not None else load_model()
         self.state = 'searching'
         self.model: SkeletonModel | None = None

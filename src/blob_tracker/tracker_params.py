@@ -22,6 +22,19 @@ from occ_msgs_py.node_util import param_field
 
 _UNIT = (0.0, 1.0)
 
+#: The tracking methods (``TrackerParams.method``).
+METHODS = ('default', 'paper')
+#: What ``method: paper`` sets, whatever the fields say: the paper's choices of section III-C
+#: (its Mahalanobis E-step on every voxel, free blob axes, plain CCD, the previous pose as the
+#: start of a frame, blobs that only pull their own bone) and none of the additions. The
+#: automatic start stays (the paper's is by hand; a saved pose is mechanism (a), ``pose_file``),
+#: and so do the loss detection and the reported keypoints' placement.
+PAPER_CHOICES = {
+    'e_step': 'mahalanobis', 'em_cell_m': 0.0, 'max_sigma_scale': 0.0, 'ccd_restarts': 0,
+    'end_goal_weight': 0.0, 'arm_hypotheses': False, 'motion_model': False,
+    'calibration_frames': 0,
+}
+
 
 @dataclass(frozen=True)
 class TrackerParams:
@@ -32,6 +45,10 @@ class TrackerParams:
     ``docs/tracker_parameters.md``. Invalid values raise ``ValueError`` naming the field.
     """
 
+    method: str = param_field(
+        'default', description="'default' (this project's tracker) or 'paper' (the paper's "
+        'choices of section III-C, none of the additions: blob_tracker.tracker_params.'
+        'PAPER_CHOICES overrides the fields it names).', constraints='one of default, paper')
     # -- EM (step ii) ------------------------------------------------------------------------
     e_step: str = param_field(
         'soft', description="EM assignment of the voxels to the blobs: 'mahalanobis' (the "
@@ -149,6 +166,9 @@ class TrackerParams:
         "share of the subject's height (>= 0); the fit is unchanged.")
 
     def __post_init__(self):
+        if self.method not in METHODS:
+            raise ValueError(f'TrackerParams.method must be one of {METHODS}, got '
+                             f'{self.method!r}')
         if self.e_step not in E_STEPS:
             raise ValueError(f'TrackerParams.e_step must be one of {E_STEPS}, got '
                              f'{self.e_step!r}')
@@ -191,6 +211,13 @@ class TrackerParams:
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f'TrackerParams.{name} must be true or false, '
                                  f'got {getattr(self, name)!r}')
+
+    def resolved(self) -> TrackerParams:
+        """The parameters the tracker runs with: ``method: paper`` applies
+        :data:`PAPER_CHOICES` over the fields; ``'default'`` returns ``self``."""
+        if self.method == 'paper':
+            return dataclasses.replace(self, **PAPER_CHOICES)
+        return self
 
     def to_dict(self) -> dict:
         """``{field: value}`` (plain data, for YAML)."""
