@@ -89,10 +89,14 @@ blob_tracker:
       arm_hypotheses: true         # per-arm check against stock arm poses every frame
       motion_model: true           # damped constant-velocity prediction
       motion_damping: 0.5          # share of the last velocity carried over
+      pose_filter: true            # publish the alpha-beta filtered pose (blob_tracker.smoothing)
+      filter_alpha: 0.8            # pose filter position gain (1: the fit itself)
+      filter_beta: 0.4             # pose filter velocity gain per frame
       lost_threshold: 0.9          # fit quality below this is a bad frame
       lost_frames: 2               # bad frames in a row = lost, re-initialise
       quality_floor_m: 0.1         # m above the floor the fit quality ignores (shadows)
       calibration_frames: 10       # frames measuring arm and thigh lengths after a start
+      calibration_shoulders: false # also measure the shoulder centres on the hull
       calibration_spread: false    # true: the arm search one scale per frame (live capture)
       init_repeats: 30             # steps ii-iv on the initialisation frame
       min_person_height_m: 0.8     # m, smaller clusters are not a person

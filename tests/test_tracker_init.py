@@ -225,3 +225,30 @@ def test_spread_calibration_measures_the_same_arm_one_scale_per_frame():
     # frames 1-3 calibrate; at once: swapped on frame 3; spread: one scale per frame after it
     assert swapped_at[False] == 3
     assert swapped_at[True] == 3 + len(ARM_SCALES)
+
+
+def test_shoulder_centres_measured_on_the_hull_are_nearer_the_truth():
+    # the height-scaled default model's shoulders miss the procedural walker's by 23 mm on
+    # average; one upper-arm radius inside the hull's outer surface they miss by 7 mm
+    from blob_tracker.calibration import shoulder_centre
+    from occ_msgs_py.topics import KEYPOINT_NAMES
+    from skeleton_ik.fk import forward_kinematics
+    body = walk_body()
+    params = TrackerParams(**{**PARAMS.to_dict(), 'voxel_size_m': 0.02, 'calibration_frames': 0})
+    tracker = Tracker(params)
+    errors = {'model': [], 'hull': []}
+    for f in range(0, 12, 2):
+        pts = voxelise(body, f, voxel_m=0.02)
+        tracker.update(pts, np.ones(len(pts)), f)
+        model = tracker.model
+        fk = forward_kinematics(model, tracker.pose)
+        chest = model.joint_index('spine_3') + 1
+        R, P = fk.joint_rotations[chest], fk.joint_positions[chest]
+        for side in 'lr':
+            centre = shoulder_centre(model, fk, pts, side, 0.02)
+            assert centre is not None                     # the walker's arms hang
+            truth = body.keypoints[f, KEYPOINT_NAMES.index(f'{side}_shoulder')]
+            prior = model.offsets[model.joint_index(f'{side}_shoulder_flexion')]
+            errors['hull'].append(np.linalg.norm(P + R @ centre - truth))
+            errors['model'].append(np.linalg.norm(P + R @ prior - truth))
+    assert np.mean(errors['hull']) < 0.7 * np.mean(errors['model']), errors

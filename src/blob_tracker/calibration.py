@@ -16,6 +16,15 @@ its blobs are re-scaled once (:class:`SubjectCalibration`):
   puts its forearm and hand blobs in empty space or bent out of the arm's voxels, one too short
   leaves the hand's voxels to the outlier class.
 
+- **shoulders** (with ``calibration_shoulders``; the joint centres, both sides alike): the
+  blobs cannot place them (the chest blob is wider than the shoulders, and the likelihood
+  prefers them narrow), the hull can. In the chest frame (``spine_3``'s), in every calibration
+  frame where an upper arm hangs (:func:`shoulder_centre`), the joint centre is one upper-arm
+  radius (the model's radius hint) inside the hull's outer surface: inside its lateral extent
+  at the shoulder's height, and below its top above the shoulder. The median over the frames
+  and the sides replaces the model's shoulder offsets before the arm search (the arm's length
+  depends on where it hangs).
+
 Every ratio is clipped to [0.75, 1.25]. The search costs 0.3-0.9 s on the frame that ends the
 calibration, or one scale per frame over the next frames (``calibration_spread``).
 """
@@ -46,6 +55,15 @@ LIMBS = (
 )
 #: Bounds of every measured ratio.
 RATIO_RANGE = (0.75, 1.25)
+#: An upper arm hangs when its bone points within about 37 deg of the chest frame's down axis
+#: (the cosine): only then is the hull's lateral extent at the shoulder the arm's outer side.
+HANGING_COS = 0.8
+#: Half-thickness of the slabs of hull voxels the shoulder is measured in, m: along the spine
+#: and across the arm; and the depth (chest z) of the slab.
+SHOULDER_SLAB_M = 0.03
+SHOULDER_DEPTH_M = 0.09
+#: Fewest measurements (frames x sides) for the shoulders to be moved.
+SHOULDER_MIN_MEASURES = 4
 
 
 @dataclass(frozen=True, eq=False)
@@ -60,11 +78,75 @@ class CalibratedSubject:
         Its blobs (the bone blobs stretched with their bones).
     ratios : dict of str to float
         The applied ratio of each limb (``'arm'``, ``'thigh'``), clipped to :data:`RATIO_RANGE`.
+    shoulder : ndarray, shape (3,) or None
+        The left shoulder's measured offset in the chest frame (the right one mirrors it), m;
+        None when too few frames showed a hanging arm (the model's are kept).
     """
 
     model: SkeletonModel
     layout: BlobLayout
     ratios: dict
+    shoulder: np.ndarray | None = None
+
+
+def shoulder_centre(model: SkeletonModel, fk, points, side: str,
+                    voxel_size_m: float) -> np.ndarray | None:
+    r"""One side's shoulder joint centre measured on the hull, chest frame, m (module docstring).
+
+    Parameters
+    ----------
+    model : SkeletonModel
+    fk : FKResult
+        The frame's fit.
+    points : ndarray, shape (N, 3)
+        The frame's occupied voxel centres, world, m.
+    side : str
+        ``'l'`` or ``'r'``.
+    voxel_size_m : float
+        Voxel edge, m (centres lie half a voxel inside the hull's surface).
+
+    Returns
+    -------
+    ndarray, shape (3,) or None
+        ``(x up, y left, z back)`` from the end of ``spine_3`` (where the model's shoulder
+        offsets start), or None when the upper arm does not hang or the slabs hold too few
+        voxels.
+
+    .. math:: y_s = P_{98}(|y|) + v / 2 - r_{arm}\ \text{(at the shoulder's height)},\quad
+              x_s = P_{98}(x) + v / 2 - r_{arm}\ \text{(above it)}
+    """
+    chest = model.joint_index('spine_3') + 1
+    R, P = fk.joint_rotations[chest], fk.joint_positions[chest]
+    arm = model.joint_index(f'{side}_shoulder_rotation')
+    if (R.T @ fk.joint_rotations[arm + 1][:, 0])[0] > -HANGING_COS:
+        return None
+    local = (np.asarray(points) - P) @ R
+    sign = 1.0 if side == 'l' else -1.0
+    prior = model.offsets[model.joint_index(f'{side}_shoulder_flexion')]
+    radius = float(model.radii[arm])
+    lateral = sign * local[:, 1]
+    in_depth = np.abs(local[:, 2] - prior[2]) < SHOULDER_DEPTH_M
+    slab = in_depth & (np.abs(local[:, 0] - prior[0]) < SHOULDER_SLAB_M) & (lateral > 0.05)
+    if np.count_nonzero(slab) < 10:
+        return None
+    y = float(np.percentile(lateral[slab], 98)) + 0.5 * voxel_size_m - radius
+    column = in_depth & (np.abs(lateral - y) < SHOULDER_SLAB_M) \
+        & (local[:, 0] > prior[0] - 0.1) & (local[:, 0] < prior[0] + 0.15)
+    if np.count_nonzero(column) < 10:
+        return None
+    x = float(np.percentile(local[column, 0], 98)) + 0.5 * voxel_size_m - radius
+    near = (np.abs(lateral - y) < SHOULDER_SLAB_M) & (np.abs(local[:, 0] - x) < SHOULDER_SLAB_M)
+    z = float(np.median(local[near, 2])) if np.count_nonzero(near) >= 5 else float(prior[2])
+    return np.array([x, sign * y, z])
+
+
+def with_shoulders(model: SkeletonModel, left_offset) -> SkeletonModel:
+    """``model`` with the left shoulder's offset (chest frame, m) and the mirrored right one."""
+    offsets = np.array(model.offsets)
+    left = np.asarray(left_offset, dtype=float)
+    offsets[model.joint_index('l_shoulder_flexion')] = left
+    offsets[model.joint_index('r_shoulder_flexion')] = left * np.array([1.0, -1.0, 1.0])
+    return model._replace(offsets=offsets)
 
 
 def rescaled_limbs(model: SkeletonModel, layout: BlobLayout,
@@ -163,8 +245,10 @@ class SubjectCalibration:
         self.layout = layout
         self._measured: dict[str, list[float]] = {key: [] for key, *_ in LIMBS}
         self._frames: list[tuple[FrameVoxels, Pose]] = []
+        self._shoulders: list[np.ndarray] = []      # left-side offsets (right ones mirrored)
         self._search = None
         self._thigh: float | None = None
+        self._shoulder: np.ndarray | None = None
 
     def observe(self, fit: FitResult, voxels: FrameVoxels) -> CalibratedSubject | None:
         """Take one tracked frame; the re-scaled subject on the frame that ends the calibration.
@@ -195,12 +279,21 @@ class SubjectCalibration:
                 if em.updated[k] and model.lengths[j] > 0:
                     d = np.linalg.norm(em.means[k] - fit.fk.pivot_positions[j + 1])
                     self._measured[key].append(2.0 * d / model.lengths[j])
+        for side in ('lr' if self.params.calibration_shoulders else ''):
+            centre = shoulder_centre(model, fit.fk, voxels.points, side,
+                                     self.params.voxel_size_m)
+            if centre is not None:
+                self._shoulders.append(centre * np.array([1.0, 1.0 if side == 'l' else -1.0,
+                                                          1.0]))
         self._frames.append((voxels, fit.pose))
         # the arms' blob means are not the arms' measure, but the search waits for as many
         # frames with the upper-arm blobs seen as with the thigh blobs
         if min(len(v) for v in self._measured.values()) < 2 * self.params.calibration_frames:
             return None
         self._thigh = float(np.median(self._measured['thigh']))
+        if len(self._shoulders) >= SHOULDER_MIN_MEASURES:
+            self._shoulder = np.median(self._shoulders, axis=0)
+            self.model = model = with_shoulders(model, self._shoulder)
         search = arm_scale_search(self.params, model, layout, self._frames)
         if self.params.calibration_spread:
             self._search = search
@@ -211,4 +304,5 @@ class SubjectCalibration:
         ratios = {key: float(np.clip(v, *RATIO_RANGE))
                   for key, v in (('arm', arm), ('thigh', self._thigh))}
         model, layout = rescaled_limbs(self.model, self.layout, ratios)
-        return CalibratedSubject(model=model, layout=layout, ratios=ratios)
+        return CalibratedSubject(model=model, layout=layout, ratios=ratios,
+                                 shoulder=self._shoulder)

@@ -50,6 +50,7 @@ from blob_tracker.em import explained_share
 from blob_tracker.fit import FitResult, Fitter, FrameVoxels, StageTimer
 from blob_tracker.init import subject_model
 from blob_tracker.motion import ConstantVelocity
+from blob_tracker.smoothing import PoseFilter
 from blob_tracker.startup import automatic_start
 from blob_tracker.tracker_params import TrackerParams
 from occ_msgs_py.fileio import read_yaml, write_text_atomic
@@ -137,6 +138,8 @@ class Tracker:
         self._fitter: Fitter | None = None
         self._motion: ConstantVelocity | None = None
         self._calibration: SubjectCalibration | None = None
+        self._filter: PoseFilter | None = None
+        self._published: Pose | None = None
         self._bad_frames = 0
         self._loaded = False
         self._floor_z = 0.0
@@ -157,6 +160,12 @@ class Tracker:
         self._fitter = fitter if fitter is not None else Fitter(p, model, layout)
         self._motion = ConstantVelocity(model, p.motion_damping)
         self._motion.observe(pose)
+        if calibrate or self._filter is None:
+            # a (re)start: the published pose starts again from the fit
+            self._filter = PoseFilter(model, p.filter_alpha, p.filter_beta)
+            self._published = self._filter.update(pose)
+        else:        # the calibration's re-scaled model: the filter goes on
+            self._filter.model = model
         self._bad_frames = 0
         self._calibration = (SubjectCalibration(p, model, layout)
                              if calibrate and p.calibration_frames > 0 else None)
@@ -323,6 +332,7 @@ class Tracker:
         fit = self._fitter.fit(voxels, start, p.repeats, timer)
         self.pose = fit.pose
         self._motion.observe(fit.pose)
+        self._published = self._filter.update(fit.pose)
         if self._calibration is not None and fit.em is not None:
             t = time.perf_counter()
             subject = self._calibration.observe(fit, voxels)
@@ -340,13 +350,17 @@ class Tracker:
             return TrackResult(stamp_ns=int(stamp_ns), state=state, fit_quality=float(quality),
                                reinitialised=bool(reinit), timings_ms=dict(timer.ms))
         fk = fit.fk
+        pose = self.pose
+        if self.params.pose_filter:
+            pose = self._published
+            fk = forward_kinematics(self.model, pose)
         segs = fk.bone_segments()
         bones = [(s.copy(), e.copy()) for s, e in zip(segs.start, segs.end, strict=True)]
         if mix is None:
             mix = np.zeros(self.layout.num_blobs)
         blobs = [Blob(name=n, mean=m.copy(), cov=c.copy(), weight=float(x))
                  for n, m, c, x in zip(self.layout.names, fit.means, fit.covs, mix, strict=True)]
-        return TrackResult(stamp_ns=int(stamp_ns), state=state, pose=self.pose,
+        return TrackResult(stamp_ns=int(stamp_ns), state=state, pose=pose,
                            keypoints=fk.keypoints(), joint_positions=fk.joint_positions.copy(),
                            bones=bones, blobs=blobs, fit_quality=float(quality),
                            reinitialised=bool(reinit), timings_ms=dict(timer.ms))

@@ -32,7 +32,7 @@ METHODS = ('default', 'paper')
 PAPER_CHOICES = {
     'e_step': 'mahalanobis', 'em_cell_m': 0.0, 'max_sigma_scale': 0.0, 'ccd_restarts': 0,
     'end_goal_weight': 0.0, 'arm_hypotheses': False, 'motion_model': False,
-    'calibration_frames': 0,
+    'calibration_frames': 0, 'pose_filter': False,
 }
 
 
@@ -117,6 +117,16 @@ class TrackerParams:
     motion_damping: float = param_field(
         0.5, description="Share of the last frame's velocity carried into the prediction, in "
         '[0, 1] (0: the last pose).', range=_UNIT)
+    # -- the published pose (blob_tracker.smoothing) -------------------------------------------
+    pose_filter: bool = param_field(
+        True, description='Publish the pose through a causal constant-velocity (alpha-beta) '
+        "filter of the fitted poses instead of each frame's fit (the fit itself, and the next "
+        "frame's start, are unchanged).")
+    filter_alpha: float = param_field(
+        0.8, description='Position gain of the pose filter, in (0, 1] (1: the fit itself).',
+        range=_UNIT)
+    filter_beta: float = param_field(
+        0.4, description='Velocity gain of the pose filter per frame, in [0, 1].', range=_UNIT)
     # -- loss ---------------------------------------------------------------------------------
     lost_threshold: float = param_field(
         0.9, description='A frame whose fit quality (share of the voxel weight near the '
@@ -132,6 +142,9 @@ class TrackerParams:
     calibration_frames: int = param_field(
         10, description='After a start, tracked frames over which the thighs and arms are '
         'measured before the model is re-scaled once (integer >= 0; 0: no calibration).')
+    calibration_shoulders: bool = param_field(
+        False, description='The calibration also measures the shoulder joint centres on the hull '
+        '(one upper-arm radius inside its outer surface, in frames where an arm hangs).')
     calibration_spread: bool = param_field(
         False, description="Run the calibration's arm search one arm scale per frame (about "
         '30 ms each) instead of all on one frame (a 0.3-0.9 s stall): for live capture.')
@@ -189,13 +202,15 @@ class TrackerParams:
                     and math.isfinite(value) and value > 0):
                 raise ValueError(f'TrackerParams.{name} must be a positive number, '
                                  f'got {value!r}')
-        unit = ('goal_along_gain', 'motion_damping', 'lost_threshold')
+        unit = ('goal_along_gain', 'motion_damping', 'lost_threshold', 'filter_beta')
         for name in unit:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and 0.0 <= value <= 1.0):
                 raise ValueError(f'TrackerParams.{name} must be in [0, 1], got {value!r}')
-        if not (isinstance(self.eta, (int, float)) and 0.0 < self.eta <= 1.0):
-            raise ValueError(f'TrackerParams.eta must be in (0, 1], got {self.eta!r}')
+        for name in ('eta', 'filter_alpha'):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and 0.0 < value <= 1.0):
+                raise ValueError(f'TrackerParams.{name} must be in (0, 1], got {value!r}')
         if not (isinstance(self.occupancy_threshold, (int, float))
                 and 0.0 <= self.occupancy_threshold < 1.0):
             raise ValueError('TrackerParams.occupancy_threshold must be in [0, 1), got '
@@ -206,7 +221,8 @@ class TrackerParams:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
                 raise ValueError(f'TrackerParams.{name} must be a number >= 0, got {value!r}')
-        for name in ('motion_model', 'arm_hypotheses', 'calibration_spread',
+        for name in ('motion_model', 'arm_hypotheses', 'calibration_spread', 'pose_filter',
+                     'calibration_shoulders',
                      'estimate_blob_sizes', 'init_facings', 'init_swap_legs', 'init_raised_arms'):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f'TrackerParams.{name} must be true or false, '
