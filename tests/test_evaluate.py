@@ -136,6 +136,14 @@ def test_eval_command_json(tmp_path, capsys):
     assert result['lost_frames'] == pytest.approx(2 / 6)        # frame 3 (state) and 5 (no pose)
     assert set(result['per_keypoint_mm']) == set(KEYPOINT_NAMES)
     assert (out / 'eval.png').is_file() and (out / 'eval.json').is_file()
+    assert 'smoothed' not in result and not (out / 'keypoints_smoothed.trc').exists()
+    # --smooth 3 also evaluates the centred mean over 3 frames (the smoother's own test is in
+    # test_pose_metrics.py); its first and last frames are the output's own
+    assert eval_main([str(out), str(seq), '--json', '--smooth', '3']) == 0
+    smoothed = json.loads(capsys.readouterr().out)['smoothed']
+    assert smoothed['window'] == 3 and smoothed['frames'] == 6
+    assert smoothed['per_keypoint_bias_mm'].keys() == result['per_keypoint_bias_mm'].keys()
+    assert (out / 'keypoints_smoothed.trc').is_file()
 
 
 def test_eval_command_errors(tmp_path, capsys):

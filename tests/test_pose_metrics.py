@@ -139,3 +139,27 @@ def test_evaluate_carries_the_sequence_metrics():
                                atol=0.5)
     assert d['bone_length_error_mm'] == pytest.approx(0.0, abs=1e-6)
     assert d['jitter_ratio'] == pytest.approx(1.0, abs=1e-6)
+
+
+def test_centred_smoother_has_no_lag_and_keeps_lost_frames():
+    from occ_tools.keypoint_smoothing import smooth_centred
+    frames = 40
+    t = np.arange(frames, dtype=float)
+    truth = np.zeros((frames, K, 3))
+    truth[:, :, 0] = 0.01 * t[:, None]                   # a ramp: a centred mean keeps it exactly
+    noisy = truth.copy()
+    noisy[:, :, 1] = 0.005 * (-1.0) ** t[:, None]        # +-5 mm alternating
+    noisy[17] = np.nan
+    out = smooth_centred(noisy, 5)
+    assert np.all(np.isnan(out[17]))
+    np.testing.assert_allclose(out[[0, 16, 18, 39], :, 0], truth[[0, 16, 18, 39], :, 0],
+                               atol=1e-12)               # run ends: the frame itself
+    np.testing.assert_allclose(out[:, :, 0][np.isfinite(out[:, :, 0])],
+                               truth[:, :, 0][np.isfinite(out[:, :, 0])], atol=1e-12)
+    # inside a run the alternating error averages to 1/5 of itself
+    np.testing.assert_allclose(np.abs(out[5:15, :, 1]), 0.001, atol=1e-12)
+    wave = np.zeros((frames, K, 3))
+    wave[:, :, 2] = np.sin(2 * np.pi * t / 25.0)[:, None]
+    assert lag_frames(smooth_centred(wave, 5), wave) == pytest.approx(0.0, abs=0.01)
+    with pytest.raises(ValueError, match='odd'):
+        smooth_centred(noisy, 4)

@@ -11,10 +11,11 @@ Usage::
 
 prints MPJPE (mm) per keypoint and overall, PCK at 50 and 100 mm, lost frames, the metrics of
 :mod:`occ_tools.pose_metrics` (PA-MPJPE, bone-length error, jitter against the truth's, lag, the
-bias of each keypoint in the body frame) and the tracker's time per frame (mean, median, 95th
-percentile, and per stage). ``--plot`` writes the error per frame (re-initialisations marked)
-and per keypoint as a PNG. ``--grid-min`` / ``--grid-max`` replace the grid box (m; default
-:data:`DEFAULT_GRID`, the synthetic capture space with a margin).
+bias of each keypoint in the body frame), the same after the offline zero-lag smoother
+(``smoothed``, :mod:`occ_tools.keypoint_smoothing`) and the tracker's time per frame (mean,
+median, 95th percentile, and per stage). ``--plot`` writes the error per frame
+(re-initialisations marked) and per keypoint as a PNG. ``--grid-min`` / ``--grid-max`` replace
+the grid box (m; default :data:`DEFAULT_GRID`, the synthetic capture space with a margin).
 """
 
 from __future__ import annotations
@@ -35,6 +36,7 @@ from occ_fusion.fusion import OccupancyFusion
 from occ_fusion.grid import GridSpec
 from occ_msgs_py.fileio import save_figure_atomic
 from occ_msgs_py.topics import KEYPOINT_NAMES
+from occ_tools.keypoint_smoothing import DEFAULT_WINDOW, smooth_centred
 from occ_tools.pose_metrics import sequence_metrics
 from occ_tools.seq4d import open_sequence
 from occ_tools.trc import read_trc
@@ -109,6 +111,16 @@ def mpjpe_table(pred, truth) -> dict:
         'per_frame_mm': [float(v) for v in np.where(ok, np.nanmean(err, axis=1), np.nan)],
         **sequence_metrics(pred, truth),
     }
+
+
+def smoothed_table(pred, truth, window: int = DEFAULT_WINDOW) -> dict:
+    """MPJPE, PA-MPJPE, PCK@100, jitter and lag of the keypoints after the offline zero-lag
+    smoother (:func:`occ_tools.keypoint_smoothing.smooth_centred`)."""
+    smooth = smooth_centred(pred, window)
+    base = mpjpe_table(smooth, truth)
+    return {'window': window, **{k: base[k] for k in (
+        'mpjpe_mm', 'pa_mpjpe_mm', 'pck100', 'jitter_mm', 'jitter_ratio', 'lag_frames',
+        'debiased_mpjpe_mm')}}
 
 
 def run_tracker(frames, params: TrackerParams, fps: float):
@@ -228,6 +240,7 @@ def main(argv=None) -> int:
     truth = read_trc(seq.ground_truth_path).in_metres()[:len(frames)]
     kps, results, tracker = run_tracker(frames, params, seq.fps or 25.0)
     table = mpjpe_table(kps, truth)
+    table['smoothed'] = smoothed_table(kps, truth)
     table.update(arm_chain_table(tracker, truth))
     table['timing'] = timing_table(results)
     table['reinitialisations'] = int(sum(r.reinitialised for r in results))
@@ -245,6 +258,9 @@ def main(argv=None) -> int:
     print(f'PA-MPJPE {table["pa_mpjpe_mm"]} mm, bone lengths {table["bone_length_error_mm"]} '
           f'mm off, jitter {table["jitter_mm"]} mm (truth {table["jitter_truth_mm"]}), lag '
           f'{table["lag_frames"]} frames, debiased MPJPE {table["debiased_mpjpe_mm"]} mm')
+    sm = table['smoothed']
+    print(f'offline smoothed ({sm["window"]} frames, centred): MPJPE {sm["mpjpe_mm"]:.1f} mm, '
+          f'jitter {sm["jitter_ratio"]} x the truth, lag {sm["lag_frames"]} frames')
     if 'arm_chain_mm' in table:
         print(f'arm (shoulder to wrist) {table["arm_chain_mm"]:.0f} mm, ground truth '
               f'{table["arm_chain_truth_mm"]:.0f} mm')

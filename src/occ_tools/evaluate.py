@@ -46,9 +46,10 @@ import numpy as np
 from occ_msgs_py import topics
 from occ_msgs_py.fileio import save_figure_atomic, write_text_atomic
 from occ_msgs_py.topics import KEYPOINT_NAMES
+from occ_tools.keypoint_smoothing import smooth_centred
 from occ_tools.pipeline.outputs import read_frames_csv
 from occ_tools.pose_metrics import procrustes_errors, sequence_metrics
-from occ_tools.trc import read_trc
+from occ_tools.trc import read_trc, write_trc
 
 PCK_THRESHOLDS_MM = (50.0, 100.0)
 
@@ -381,8 +382,13 @@ def check_run_matches(out_dir: Path, seq_dir: Path, out_frames: int, gt_frames: 
                                        ' (--partial evaluates a run of its first frames)'))
 
 
-def evaluate_run(out_dir, seq_dir, plot_path=None, partial: bool = False):
-    """Evaluation of ``OUT_DIR`` against ``SEQ_DIR/ground_truth.trc`` (module docstring)."""
+def evaluate_run(out_dir, seq_dir, plot_path=None, partial: bool = False, smooth: int = 0):
+    """Evaluation of ``OUT_DIR`` against ``SEQ_DIR/ground_truth.trc`` (module docstring).
+
+    With ``smooth`` (an odd number of frames > 1) the keypoints smoothed offline by
+    :func:`occ_tools.keypoint_smoothing.smooth_centred` are also written to
+    ``OUT_DIR/keypoints_smoothed.trc`` and evaluated: ``(ev, plot, smoothed ev or None)``.
+    """
     out_dir, seq_dir = Path(out_dir), Path(seq_dir)
     out_trc = out_dir / 'keypoints.trc'
     gt_trc = seq_dir / 'ground_truth.trc'
@@ -408,7 +414,13 @@ def evaluate_run(out_dir, seq_dir, plot_path=None, partial: bool = False):
     ev = evaluate(pred, gt.in_metres(), not_tracking)
     plot = plot_evaluation(ev, plot_path or out_dir / 'eval.png', title=seq_dir.name,
                            frame_rate=gt.data_rate)
-    return ev, plot
+    smoothed = None
+    if smooth and smooth > 1:
+        kp = smooth_centred(pred, smooth)
+        write_trc(out_dir / 'keypoints_smoothed.trc', kp, topics.KEYPOINT_NAMES,
+                  data_rate=out.data_rate, times=out.times[idx])
+        smoothed = evaluate(kp, gt.in_metres(), not_tracking)
+    return ev, plot, smoothed
 
 
 def build_eval_parser() -> argparse.ArgumentParser:
@@ -423,23 +435,35 @@ def build_eval_parser() -> argparse.ArgumentParser:
                         'as frames without output)')
     p.add_argument('--plot', type=Path, default=None,
                    help='PNG to write (default OUT_DIR/eval.png)')
+    p.add_argument('--smooth', type=int, default=0, metavar='FRAMES',
+                   help='also evaluate the keypoints smoothed offline by a centred (zero-lag) '
+                        'mean over this odd number of frames (5 suits 25 fps), written to '
+                        'OUT_DIR/keypoints_smoothed.trc; the result goes under "smoothed"')
     return p
 
 
 def eval_main(argv=None) -> int:
     args = build_eval_parser().parse_args(argv)
     try:
-        ev, plot = evaluate_run(args.out_dir, args.seq_dir, args.plot, args.partial)
+        ev, plot, smoothed = evaluate_run(args.out_dir, args.seq_dir, args.plot, args.partial,
+                                          args.smooth)
     except ValueError as exc:
         print(f'occ-mocap eval: {exc}', file=sys.stderr)
         return 2
     result = {**ev.to_dict(), 'plot': str(plot)}
+    if smoothed is not None:
+        result['smoothed'] = {'window': args.smooth, **{
+            k: v for k, v in smoothed.to_dict().items() if k != 'per_frame_mm'}}
     write_text_atomic(Path(args.out_dir) / 'eval.json', json.dumps(result, indent=2) + '\n')
     if args.json:
         compact = {k: v for k, v in result.items() if k != 'per_frame_mm'}
         print(json.dumps(compact))
     else:
         print(format_table(ev))
+        if smoothed is not None:
+            print(f'smoothed offline ({args.smooth} frames, centred): MPJPE '
+                  f'{smoothed.mpjpe_mm:.1f} mm, PA-MPJPE {smoothed.pa_mpjpe_mm:.1f} mm, jitter '
+                  f'{smoothed.sequence.get("jitter_mm")} mm')
         print(f'plot: {plot}')
     return 0
 
