@@ -22,6 +22,8 @@ Beyond the paper (each switchable in :class:`TrackerParams`, all off with ``meth
 - the first ``calibration_frames`` frames after a start measure the upper-arm and thigh
   lengths, and the model is re-scaled once (subject dimensions, :mod:`blob_tracker.calibration`);
 - the start of a frame is the damped constant-velocity prediction (``motion_model``);
+- the published pose is the fitted poses' causal alpha-beta filter (``pose_filter``,
+  :mod:`blob_tracker.smoothing`); the fit goes on from the fit;
 - the fit quality ignores a floor layer where shadows fuse into occupancy (``quality_floor_m``);
 - the CCD solver's restart kicks come from a seeded generator: same input, same output.
 
@@ -75,15 +77,16 @@ class TrackResult:
     state : str
         ``'searching'`` (no person yet), ``'tracking'``, ``'lost'`` (re-initialising).
     pose : Pose or None
-        Root and joint angles (None unless tracking).
+        Root and joint angles (None unless tracking): the published pose, i.e. the frame's fit
+        through the pose filter when ``pose_filter`` is on (:attr:`Tracker.pose` is the fit).
     keypoints : ndarray, shape (15, 3) or None
-        ``occ_msgs_py.topics.KEYPOINT_NAMES`` order, world, m.
+        ``occ_msgs_py.topics.KEYPOINT_NAMES`` order, world, m, of ``pose``.
     joint_positions : ndarray, shape (J + 1, 3) or None
-        Root and every joint's end point, m (for drawing bones).
+        Root and every joint's end point of ``pose``, m (for drawing bones).
     bones : list of (ndarray (3,), ndarray (3,)) or None
-        Start and end of every bone with a length, m.
+        Start and end of every bone with a length, m, of ``pose``.
     blobs : list of Blob or None
-        The blobs realigned to the final pose (ellipsoid markers).
+        The blobs realigned to the frame's fit (ellipsoid markers).
     fit_quality : float
         Share of the occupancy weight near the skeleton explained by the blobs, [0, 1].
     reinitialised : bool
@@ -151,8 +154,11 @@ class Tracker:
 
     # --- set-up -----------------------------------------------------------------------------
     def _install(self, model: SkeletonModel, layout: BlobLayout, pose: Pose,
-                 fitter: Fitter | None = None, calibrate: bool = True) -> None:
-        """Track ``model`` and ``layout`` from ``pose`` (a new fitter unless one is given)."""
+                 fitter: Fitter | None = None, calibrate: bool = True,
+                 keep_filter: bool = False) -> None:
+        """Track ``model`` and ``layout`` from ``pose`` (a new fitter unless one is given); the
+        published pose starts again from ``pose`` unless ``keep_filter`` (the calibration's
+        re-scaled model of the same subject)."""
         p = self.params
         self.model = model
         self.layout = layout
@@ -160,12 +166,11 @@ class Tracker:
         self._fitter = fitter if fitter is not None else Fitter(p, model, layout)
         self._motion = ConstantVelocity(model, p.motion_damping)
         self._motion.observe(pose)
-        if calibrate or self._filter is None:
-            # a (re)start: the published pose starts again from the fit
+        if keep_filter and self._filter is not None:
+            self._filter.model = model
+        else:
             self._filter = PoseFilter(model, p.filter_alpha, p.filter_beta)
             self._published = self._filter.update(pose)
-        else:        # the calibration's re-scaled model: the filter goes on
-            self._filter.model = model
         self._bad_frames = 0
         self._calibration = (SubjectCalibration(p, model, layout)
                              if calibrate and p.calibration_frames > 0 else None)
@@ -337,7 +342,8 @@ class Tracker:
             t = time.perf_counter()
             subject = self._calibration.observe(fit, voxels)
             if subject is not None:
-                self._install(subject.model, subject.layout, self.pose, calibrate=False)
+                self._install(subject.model, subject.layout, self.pose, calibrate=False,
+                              keep_filter=True)
             timer.add('calib', t)
         return fit, crop_p, crop_w
 
