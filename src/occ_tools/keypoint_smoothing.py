@@ -8,7 +8,8 @@ eval --smooth`` (which also writes the smoothed keypoints) and reported by the d
 tracker's temporal model is the causal :mod:`blob_tracker.smoothing`.
 
 Window 5 was chosen on the tuning sequences of issue 10 (docs/tracker_parameters.md): against
-3, 7 and 9 frames and quadratic Savitzky-Golay windows it gave the lowest MPJPE on four of five.
+the mean over 3 frames and quadratic or cubic Savitzky-Golay windows of 5 to 9 frames it gave
+the lowest MPJPE on four of the five.
 """
 
 from __future__ import annotations
