@@ -278,7 +278,7 @@ def plot_evaluation(ev: Evaluation, path, title: str = '', frame_rate: float | N
     ax_t.set_title((title + ': ' if title else '') + f'MPJPE {mp} mm, PA-MPJPE '
                    f'{mm("pa_mpjpe_mm")} mm, PCK50 {ev.pck50:.2f}, PCK100 {ev.pck100:.2f}, '
                    f'lost {ev.lost.sum()}/{ev.frames} (shaded)\njitter {mm("jitter_mm")} mm '
-                   f'(truth {mm("jitter_truth_mm")}), lag {seq.get("lag_frames", "n/a")} '
+                   f'(truth {mm("jitter_truth_mm")}), lag {_mm_or_na(seq.get("lag_frames"), 2)} '
                    f'frames, bone length error {mm("bone_length_error_mm")} mm', fontsize=9)
     ax_t.legend(loc='upper right', fontsize=8)
     names = list(ev.per_keypoint_mm)
