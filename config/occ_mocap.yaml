@@ -69,6 +69,7 @@ blob_tracker:
     bone_width: 0.02               # m
     joint_diameter: 0.04           # m
     tracker:                       # the algorithm (blob_tracker.tracker_params.TrackerParams)
+      method: default              # default, or paper: the paper's choices, none of the additions
       e_step: soft                 # mahalanobis (the paper), hard or soft
       em_iterations: 3             # EM iterations per repeat
       repeats: 4                   # steps ii-iv per frame
@@ -91,10 +92,14 @@ blob_tracker:
       arm_hypotheses: true         # per-arm check against stock arm poses every frame
       motion_model: true           # damped constant-velocity prediction
       motion_damping: 0.5          # share of the last velocity carried over
+      pose_filter: true            # publish the alpha-beta filtered pose (blob_tracker.smoothing)
+      filter_alpha: 0.8            # pose filter position gain (1: the fit itself)
+      filter_beta: 0.4             # pose filter velocity gain per frame
       lost_threshold: 0.9          # fit quality below this is a bad frame
       lost_frames: 2               # bad frames in a row = lost, re-initialise
       quality_floor_m: 0.1         # m above the floor the fit quality ignores (shadows)
       calibration_frames: 10       # frames measuring arm and thigh lengths after a start
+      calibration_shoulders: false # also measure the shoulder centres on the hull
       calibration_spread: false    # true: the arm search one scale per frame (live capture)
       init_repeats: 30             # steps ii-iv on the initialisation frame
       min_person_height_m: 0.8     # m, smaller clusters are not a person

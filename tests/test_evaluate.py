@@ -123,8 +123,12 @@ def test_eval_command_json(tmp_path, capsys):
     _finished(out, seq)
     assert eval_main([str(out), str(seq), '--json']) == 0
     result = json.loads(capsys.readouterr().out)
-    for key in ('mpjpe_mm', 'pck50', 'pck100', 'lost_frames', 'frames', 'per_keypoint_mm'):
+    for key in ('mpjpe_mm', 'pck50', 'pck100', 'lost_frames', 'frames', 'per_keypoint_mm',
+                'pa_mpjpe_mm', 'bone_length_error_mm', 'jitter_mm', 'jitter_truth_mm',
+                'per_keypoint_bias_mm', 'debiased_mpjpe_mm', 'lag_frames'):
         assert key in result
+    assert set(result['per_keypoint_bias_mm']) == set(KEYPOINT_NAMES)
+    assert 0.0 <= result['pa_mpjpe_mm'] <= result['mpjpe_mm']
     assert result['frames'] == 6
     # TRC stores 6 decimals (1 um): 40 mm comes back to within a few um
     assert abs(result['mpjpe_mm'] - 40.0) < 0.01
@@ -132,6 +136,14 @@ def test_eval_command_json(tmp_path, capsys):
     assert result['lost_frames'] == pytest.approx(2 / 6)        # frame 3 (state) and 5 (no pose)
     assert set(result['per_keypoint_mm']) == set(KEYPOINT_NAMES)
     assert (out / 'eval.png').is_file() and (out / 'eval.json').is_file()
+    assert 'smoothed' not in result and not (out / 'keypoints_smoothed.trc').exists()
+    # --smooth 3 also evaluates the centred mean over 3 frames (the smoother's own test is in
+    # test_pose_metrics.py); its first and last frames are the output's own
+    assert eval_main([str(out), str(seq), '--json', '--smooth', '3']) == 0
+    smoothed = json.loads(capsys.readouterr().out)['smoothed']
+    assert smoothed['window'] == 3 and smoothed['frames'] == 6
+    assert smoothed['per_keypoint_bias_mm'].keys() == result['per_keypoint_bias_mm'].keys()
+    assert (out / 'keypoints_smoothed.trc').is_file()
 
 
 def test_eval_command_errors(tmp_path, capsys):

@@ -97,11 +97,10 @@ def valid_files(tmp_path_factory):
 def _readers():
     from occ_msgs_py.rig import load_rig
     from occ_tools.bvh import read_bvh
+    from occ_tools.rigimport import read_opencv_storage
     from occ_tools.trc import read_trc
     from skeleton_ik.model import load_model
     from skeleton_ik.pose import load_pose
-
-    from occ_tools.rigimport import read_opencv_storage
 
     return {'k.trc': read_trc, 'walk.bvh': read_bvh, 'rig.yaml': load_rig,
             'model.yaml': load_model, 'pose.yaml': load_pose, 'config.xml': read_opencv_storage}

@@ -83,7 +83,7 @@ def test_eval_turns_a_yup_trc_back(tmp_path, three_frames):
     truth = np.stack([k if k is not None else np.full((15, 3), 0.5) for k in kp])
     write_trc(seq / 'ground_truth.trc', truth, KEYPOINT_NAMES, 50.0)
     write_outputs(out, stamps, _recorder(kp, stamps), 1.0, {}, trc_axes='yup')
-    ev, _ = evaluate_run(out, seq)
+    ev, _, _ = evaluate_run(out, seq)
     # frames 0 and 2 are exact (up to the 6 decimals), frame 1 is lost
     assert ev.mpjpe_mm < 0.01
     assert ev.lost_frames == pytest.approx(1 / 3)

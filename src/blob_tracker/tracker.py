@@ -12,8 +12,8 @@ Per frame (:meth:`Tracker.update`)::
         iv   blobs realigned to the bones                       (eqs. 17, 18)
     fit quality = share of the voxel weight near the skeleton that the blobs explain
 
-Beyond the paper (each switchable in :class:`TrackerParams`; ``docs/tracker_parameters.md``
-gives the measured gain):
+Beyond the paper (each switchable in :class:`TrackerParams`, all off with ``method: paper``;
+``docs/tracker_parameters.md`` gives the measured gain):
 
 - EM runs on the voxels merged into 4 cm cells (``em_cell_m``, :func:`blob_tracker.em.bin_points`)
   and bounds every blob's axes by a multiple of its layout size (``max_sigma_scale``);
@@ -22,6 +22,8 @@ gives the measured gain):
 - the first ``calibration_frames`` frames after a start measure the upper-arm and thigh
   lengths, and the model is re-scaled once (subject dimensions, :mod:`blob_tracker.calibration`);
 - the start of a frame is the damped constant-velocity prediction (``motion_model``);
+- the published pose is the fitted poses' causal alpha-beta filter (``pose_filter``,
+  :mod:`blob_tracker.smoothing`); the fit goes on from the fit;
 - the fit quality ignores a floor layer where shadows fuse into occupancy (``quality_floor_m``);
 - the CCD solver's restart kicks come from a seeded generator: same input, same output.
 
@@ -50,6 +52,7 @@ from blob_tracker.em import explained_share
 from blob_tracker.fit import FitResult, Fitter, FrameVoxels, StageTimer
 from blob_tracker.init import subject_model
 from blob_tracker.motion import ConstantVelocity
+from blob_tracker.smoothing import PoseFilter
 from blob_tracker.startup import automatic_start
 from blob_tracker.tracker_params import TrackerParams
 from occ_msgs_py.fileio import read_yaml, write_text_atomic
@@ -74,15 +77,16 @@ class TrackResult:
     state : str
         ``'searching'`` (no person yet), ``'tracking'``, ``'lost'`` (re-initialising).
     pose : Pose or None
-        Root and joint angles (None unless tracking).
+        Root and joint angles (None unless tracking): the published pose, i.e. the frame's fit
+        through the pose filter when ``pose_filter`` is on (:attr:`Tracker.pose` is the fit).
     keypoints : ndarray, shape (15, 3) or None
-        ``occ_msgs_py.topics.KEYPOINT_NAMES`` order, world, m.
+        ``occ_msgs_py.topics.KEYPOINT_NAMES`` order, world, m, of ``pose``.
     joint_positions : ndarray, shape (J + 1, 3) or None
-        Root and every joint's end point, m (for drawing bones).
+        Root and every joint's end point of ``pose``, m (for drawing bones).
     bones : list of (ndarray (3,), ndarray (3,)) or None
-        Start and end of every bone with a length, m.
+        Start and end of every bone with a length, m, of ``pose``.
     blobs : list of Blob or None
-        The blobs realigned to the final pose (ellipsoid markers).
+        The blobs realigned to the frame's fit (ellipsoid markers).
     fit_quality : float
         Share of the occupancy weight near the skeleton explained by the blobs, [0, 1].
     reinitialised : bool
@@ -127,7 +131,8 @@ class Tracker:
     """
 
     def __init__(self, params: TrackerParams | None = None, model: SkeletonModel | None = None):
-        self.params = params if params is not None else TrackerParams()
+        # method: paper replaces the additions' fields by the paper's choices, once, here
+        self.params = (params if params is not None else TrackerParams()).resolved()
         self.base_model = model if model is not None else load_model()
         self.state = 'searching'
         self.model: SkeletonModel | None = None
@@ -136,6 +141,8 @@ class Tracker:
         self._fitter: Fitter | None = None
         self._motion: ConstantVelocity | None = None
         self._calibration: SubjectCalibration | None = None
+        self._filter: PoseFilter | None = None
+        self._published: Pose | None = None
         self._bad_frames = 0
         self._loaded = False
         self._floor_z = 0.0
@@ -147,8 +154,11 @@ class Tracker:
 
     # --- set-up -----------------------------------------------------------------------------
     def _install(self, model: SkeletonModel, layout: BlobLayout, pose: Pose,
-                 fitter: Fitter | None = None, calibrate: bool = True) -> None:
-        """Track ``model`` and ``layout`` from ``pose`` (a new fitter unless one is given)."""
+                 fitter: Fitter | None = None, calibrate: bool = True,
+                 keep_filter: bool = False) -> None:
+        """Track ``model`` and ``layout`` from ``pose`` (a new fitter unless one is given); the
+        published pose starts again from ``pose`` unless ``keep_filter`` (the calibration's
+        re-scaled model of the same subject)."""
         p = self.params
         self.model = model
         self.layout = layout
@@ -156,6 +166,11 @@ class Tracker:
         self._fitter = fitter if fitter is not None else Fitter(p, model, layout)
         self._motion = ConstantVelocity(model, p.motion_damping)
         self._motion.observe(pose)
+        if keep_filter and self._filter is not None:
+            self._filter.model = model
+        else:
+            self._filter = PoseFilter(model, p.filter_alpha, p.filter_beta)
+            self._published = self._filter.update(pose)
         self._bad_frames = 0
         self._calibration = (SubjectCalibration(p, model, layout)
                              if calibrate and p.calibration_frames > 0 else None)
@@ -322,11 +337,13 @@ class Tracker:
         fit = self._fitter.fit(voxels, start, p.repeats, timer)
         self.pose = fit.pose
         self._motion.observe(fit.pose)
+        self._published = self._filter.update(fit.pose)
         if self._calibration is not None and fit.em is not None:
             t = time.perf_counter()
             subject = self._calibration.observe(fit, voxels)
             if subject is not None:
-                self._install(subject.model, subject.layout, self.pose, calibrate=False)
+                self._install(subject.model, subject.layout, self.pose, calibrate=False,
+                              keep_filter=True)
             timer.add('calib', t)
         return fit, crop_p, crop_w
 
@@ -339,13 +356,17 @@ class Tracker:
             return TrackResult(stamp_ns=int(stamp_ns), state=state, fit_quality=float(quality),
                                reinitialised=bool(reinit), timings_ms=dict(timer.ms))
         fk = fit.fk
+        pose = self.pose
+        if self.params.pose_filter:
+            pose = self._published
+            fk = forward_kinematics(self.model, pose)
         segs = fk.bone_segments()
         bones = [(s.copy(), e.copy()) for s, e in zip(segs.start, segs.end, strict=True)]
         if mix is None:
             mix = np.zeros(self.layout.num_blobs)
         blobs = [Blob(name=n, mean=m.copy(), cov=c.copy(), weight=float(x))
                  for n, m, c, x in zip(self.layout.names, fit.means, fit.covs, mix, strict=True)]
-        return TrackResult(stamp_ns=int(stamp_ns), state=state, pose=self.pose,
+        return TrackResult(stamp_ns=int(stamp_ns), state=state, pose=pose,
                            keypoints=fk.keypoints(), joint_positions=fk.joint_positions.copy(),
                            bones=bones, blobs=blobs, fit_quality=float(quality),
                            reinitialised=bool(reinit), timings_ms=dict(timer.ms))

@@ -22,6 +22,19 @@ from occ_msgs_py.node_util import param_field
 
 _UNIT = (0.0, 1.0)
 
+#: The tracking methods (``TrackerParams.method``).
+METHODS = ('default', 'paper')
+#: What ``method: paper`` sets, whatever the fields say: the paper's choices of section III-C
+#: (its Mahalanobis E-step on every voxel, free blob axes, plain CCD, the previous pose as the
+#: start of a frame, blobs that only pull their own bone) and none of the additions. The
+#: automatic start stays (the paper's is by hand; a saved pose is mechanism (a), ``pose_file``),
+#: and so do the loss detection and the reported keypoints' placement.
+PAPER_CHOICES = {
+    'e_step': 'mahalanobis', 'em_cell_m': 0.0, 'max_sigma_scale': 0.0, 'ccd_restarts': 0,
+    'end_goal_weight': 0.0, 'arm_hypotheses': False, 'motion_model': False,
+    'calibration_frames': 0, 'pose_filter': False,
+}
+
 
 @dataclass(frozen=True)
 class TrackerParams:
@@ -32,6 +45,10 @@ class TrackerParams:
     ``docs/tracker_parameters.md``. Invalid values raise ``ValueError`` naming the field.
     """
 
+    method: str = param_field(
+        'default', description="'default' (this project's tracker) or 'paper' (the paper's "
+        'choices of section III-C, none of the additions: blob_tracker.tracker_params.'
+        'PAPER_CHOICES overrides the fields it names).', constraints='one of default, paper')
     # -- EM (step ii) ------------------------------------------------------------------------
     e_step: str = param_field(
         'soft', description="EM assignment of the voxels to the blobs: 'mahalanobis' (the "
@@ -100,6 +117,16 @@ class TrackerParams:
     motion_damping: float = param_field(
         0.5, description="Share of the last frame's velocity carried into the prediction, in "
         '[0, 1] (0: the last pose).', range=_UNIT)
+    # -- the published pose (blob_tracker.smoothing) -------------------------------------------
+    pose_filter: bool = param_field(
+        True, description='Publish the pose through a causal constant-velocity (alpha-beta) '
+        "filter of the fitted poses instead of each frame's fit (the fit itself, and the next "
+        "frame's start, are unchanged).")
+    filter_alpha: float = param_field(
+        0.8, description='Position gain of the pose filter, in (0, 1] (1: the fit itself).',
+        range=_UNIT)
+    filter_beta: float = param_field(
+        0.4, description='Velocity gain of the pose filter per frame, in [0, 1].', range=_UNIT)
     # -- loss ---------------------------------------------------------------------------------
     lost_threshold: float = param_field(
         0.9, description='A frame whose fit quality (share of the voxel weight near the '
@@ -115,6 +142,9 @@ class TrackerParams:
     calibration_frames: int = param_field(
         10, description='After a start, tracked frames over which the thighs and arms are '
         'measured before the model is re-scaled once (integer >= 0; 0: no calibration).')
+    calibration_shoulders: bool = param_field(
+        False, description='The calibration also measures the shoulder joint centres on the hull '
+        '(one upper-arm radius inside its outer surface, in frames where an arm hangs).')
     calibration_spread: bool = param_field(
         False, description="Run the calibration's arm search one arm scale per frame (about "
         '30 ms each) instead of all on one frame (a 0.3-0.9 s stall): for live capture.')
@@ -149,6 +179,9 @@ class TrackerParams:
         "share of the subject's height (>= 0); the fit is unchanged.")
 
     def __post_init__(self):
+        if self.method not in METHODS:
+            raise ValueError(f'TrackerParams.method must be one of {METHODS}, got '
+                             f'{self.method!r}')
         if self.e_step not in E_STEPS:
             raise ValueError(f'TrackerParams.e_step must be one of {E_STEPS}, got '
                              f'{self.e_step!r}')
@@ -169,13 +202,15 @@ class TrackerParams:
                     and math.isfinite(value) and value > 0):
                 raise ValueError(f'TrackerParams.{name} must be a positive number, '
                                  f'got {value!r}')
-        unit = ('goal_along_gain', 'motion_damping', 'lost_threshold')
+        unit = ('goal_along_gain', 'motion_damping', 'lost_threshold', 'filter_beta')
         for name in unit:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and 0.0 <= value <= 1.0):
                 raise ValueError(f'TrackerParams.{name} must be in [0, 1], got {value!r}')
-        if not (isinstance(self.eta, (int, float)) and 0.0 < self.eta <= 1.0):
-            raise ValueError(f'TrackerParams.eta must be in (0, 1], got {self.eta!r}')
+        for name in ('eta', 'filter_alpha'):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and 0.0 < value <= 1.0):
+                raise ValueError(f'TrackerParams.{name} must be in (0, 1], got {value!r}')
         if not (isinstance(self.occupancy_threshold, (int, float))
                 and 0.0 <= self.occupancy_threshold < 1.0):
             raise ValueError('TrackerParams.occupancy_threshold must be in [0, 1), got '
@@ -186,11 +221,19 @@ class TrackerParams:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
                 raise ValueError(f'TrackerParams.{name} must be a number >= 0, got {value!r}')
-        for name in ('motion_model', 'arm_hypotheses', 'calibration_spread',
+        for name in ('motion_model', 'arm_hypotheses', 'calibration_spread', 'pose_filter',
+                     'calibration_shoulders',
                      'estimate_blob_sizes', 'init_facings', 'init_swap_legs', 'init_raised_arms'):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f'TrackerParams.{name} must be true or false, '
                                  f'got {getattr(self, name)!r}')
+
+    def resolved(self) -> TrackerParams:
+        """The parameters the tracker runs with: ``method: paper`` applies
+        :data:`PAPER_CHOICES` over the fields; ``'default'`` returns ``self``."""
+        if self.method == 'paper':
+            return dataclasses.replace(self, **PAPER_CHOICES)
+        return self
 
     def to_dict(self) -> dict:
         """``{field: value}`` (plain data, for YAML)."""
