@@ -92,6 +92,12 @@ def test_run_writes_every_output_for_every_frame(tiny_bag, tmp_path, ros_domain_
     assert all(v > 0 for v in cpu.values())
     assert abs(cpu['total'] - sum(v for k, v in cpu.items() if k != 'total')) < 0.05
     assert 'first_output_s' in summary
+    # every drop the nodes counted, by reason (a paced run of 5 frames drops nothing)
+    drops = summary['drops']
+    assert {'rejected_images', 'lost_by_middleware', 'sets_too_few_cameras',
+            'sync_drops_late'} <= set(drops['fusion'])
+    assert drops['tracker'] == {'bad_inputs': 0}
+    assert not any(drops['fusion'].values()), drops
     # the MCAP opens with the mcap library, ros2msg schemas, every output topic, one per frame
     from occ_tools.bagio import bag_info
 
@@ -196,3 +202,21 @@ def test_skeleton_motion_is_rebuilt_from_joint_states(tmp_path):
                                    forward_kinematics(model, pose).position('l_elbow_flexion'),
                                    atol=1e-4)
     np.testing.assert_allclose(joints[3], joints[2], atol=1e-6)
+
+
+def test_drop_counts_come_from_the_last_diagnostics_by_reason():
+    from types import SimpleNamespace
+
+    from occ_tools.pipeline.outputs import drop_counts
+
+    recorder = SimpleNamespace(
+        fusion_diag={1: {'rejected_images': '1', 'sync_drops_late': '0'},
+                     3: {'rejected_images': '4', 'sync_drops_late': '2', 'lost_by_middleware': '7',
+                         'sets_too_few_cameras': '1', 'state': 'running', 'fusion_ms': '3.2'}},
+        tracker_diag={3: {'bad_inputs': '2', 'fit_quality': '0.9'}})
+    assert drop_counts(recorder) == {
+        'fusion': {'rejected_images': 4, 'sync_drops_late': 2, 'lost_by_middleware': 7,
+                   'sets_too_few_cameras': 1},
+        'tracker': {'bad_inputs': 2}}
+    assert drop_counts(SimpleNamespace(fusion_diag={}, tracker_diag={})) == {
+        'fusion': {}, 'tracker': {}}

@@ -118,7 +118,39 @@ def summarise(stamps, recorder, rows, wall_s: float, pace: dict | None) -> dict:
         'pacing': pace or {},
         'wall_s': round(wall_s, 3),
         'received': dict(recorder.received),
+        'drops': drop_counts(recorder),
     }
+
+
+#: Counters of the nodes' diagnostics that count something lost, by reason.
+FUSION_DROP_KEYS = ('rejected_images', 'not_ready_images', 'lost_by_middleware',
+                    'sets_too_few_cameras')
+TRACKER_DROP_KEYS = ('bad_inputs',)
+
+
+def drop_counts(recorder) -> dict:
+    """``{'fusion': {reason: n}, 'tracker': {reason: n}}``: every drop the nodes counted, by
+    reason, from their last diagnostics (the counters are cumulative): images rejected,
+    overwritten while the node was not ready, lost by the middleware (QoS message-lost
+    events), dropped by the synchroniser (``sync_drops_<reason>``), frame sets with too few
+    cameras; clouds the tracker could not read."""
+    def last(diags):
+        return diags[max(diags)] if diags else {}
+
+    fusion, tracker = last(recorder.fusion_diag), last(recorder.tracker_diag)
+
+    def counts(values, keys):
+        out = {}
+        for key, value in values.items():
+            if key in keys or key.startswith('sync_drops_'):
+                try:
+                    out[key] = int(value)
+                except ValueError:
+                    continue
+        return out
+
+    return {'fusion': counts(fusion, FUSION_DROP_KEYS), 'tracker': counts(tracker,
+                                                                          TRACKER_DROP_KEYS)}
 
 
 def write_frames_csv(path: Path, rows) -> None:
