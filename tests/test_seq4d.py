@@ -143,3 +143,18 @@ def test_not_a_sequence(tmp_path):
         open_sequence(tmp_path)
     with pytest.raises(ValueError, match='not a directory'):
         open_sequence(tmp_path / 'nope')
+
+
+def test_a_setup_txt_that_disagrees_with_rig_yaml_is_an_error(synth_root, tmp_path):
+    """rig.yaml wins in an occ-synth sequence; a garbage or different setup/camNN.txt beside it
+    was converted silently, so nobody knew which calibration a tool read."""
+    import shutil
+
+    other = '800 0 80 100  0 800 60 200  0 0 1 3'      # a valid camera, not rig.yaml's
+    for text, message in (('garbage', 'cam00.txt'), (other, 'not camera')):
+        root = tmp_path / f'seq_{len(text)}'
+        shutil.copytree(synth_root, root)
+        (sorted((root / 'setup').glob('cam*.txt'))[0]).write_text(text)
+        with pytest.raises(ValueError, match=message):
+            open_sequence(root)
+    assert open_sequence(synth_root).num_cameras == 3

@@ -283,6 +283,20 @@ def _open_repository(root: Path, seq: str | None, synth_meta: dict | None) -> Se
                    for i, c in enumerate(load_rig(rig_path))]
         if len(cameras) != len(order):
             raise ValueError(f'{rig_path}: {len(cameras)} cameras but {len(order)} in {setup}')
+        # rig.yaml (with distortion) is what is used; setup/camNN.txt must say the same, else
+        # one of the two is wrong and a user must know which one a tool reads
+        for k, n in enumerate(order):
+            cam = cameras[k]
+            try:
+                txt = read_projection_txt(txts[n], cam.width, cam.height, name=cam.name)
+            except ValueError as exc:
+                reason = str(exc).removeprefix(f'{txts[n]}: ')
+                raise ValueError(f'{txts[n]}: {reason} (the sequence is calibrated by '
+                                 f'{rig_path}; fix or remove the .txt)') from None
+            P, Q = cam.projection_matrix, txt.projection_matrix
+            if not np.allclose(P / np.linalg.norm(P), Q / np.linalg.norm(Q), atol=1e-4):
+                raise ValueError(f'{txts[n]}: its projection matrix is not camera {cam.name} of '
+                                 f'{rig_path}; fix or remove the .txt')
     else:
         sizes = [image_size(images[k][0]) for k in range(len(order))]
         for k in range(1, len(order)):
