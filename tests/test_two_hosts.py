@@ -54,7 +54,7 @@ PROBE = textwrap.dedent("""
     ex.add_node(node)
     start = rx()
     t0, first = time.monotonic(), None
-    while time.monotonic() - t0 < 45 and len(set(joints)) < frames:
+    while time.monotonic() - t0 < 150 and len(set(joints)) < frames:   # JIT on a cold cache
         ex.spin_once(timeout_sec=0.05)
         rx()
         if clouds and first is None:
@@ -132,13 +132,13 @@ def _exchange(tmp_path, bag, params, env):
     # host A stays up after playing: its end of the link (and so the link) goes with it, and
     # host B's processes talk to each other over the link's address too
     host_a = _host('a', ['bash', '-c', f'{VENV_BIN}/occ-replay play {bag} --reliable '
-                         '--wait-subscribers 60; echo "player exit $?"; exec sleep 150'], env)
+                         '--wait-subscribers 60; echo "player exit $?"; exec sleep 250'], env)
     try:
         subprocess.run(['ip', 'link', 'add', HOSTS['a'][0], 'type', 'veth', 'peer', 'name',
                         HOSTS['b'][0]], check=True)
         subprocess.run(['ip', 'link', 'set', HOSTS['a'][0], 'netns', str(host_a.pid)], check=True)
         subprocess.run(['ip', 'link', 'set', HOSTS['b'][0], 'netns', str(host_b.pid)], check=True)
-        out_b = host_b.communicate(timeout=150)[0]
+        out_b = host_b.communicate(timeout=200)[0]
         host_a.kill()
         out_a = host_a.communicate(timeout=30)[0]
     finally:
