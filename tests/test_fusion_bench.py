@@ -37,6 +37,12 @@ def test_bench_json_has_every_figure(tiny_sequence, capsys):
         assert 0.0 <= result[key] <= 1.0
     # the ideal hull of a person seen by 4 cameras at 5 cm overlaps the body substantially
     assert result['ideal_visual_hull_iou'] > 0.3
+    # Our fusion thresholded at 0.5 against the true body: it matches the ideal visual hull (the
+    # true silhouettes carved) of this clean sequence (measured: both 0.507, ratio 1.000). A
+    # pixel term that loses the person, or a sensor model that lets background leak in, falls
+    # below it. The floor leaves 2 % of the ideal hull for float rounding across builds.
+    assert result['iou'] >= 0.98 * result['ideal_visual_hull_iou'], result
+    assert result['iou'] > 0.49, result
     # the reference computes the same grid (float32 sums against float64)
     assert result['reference_max_abs_diff'] < 1e-3
     assert set(result['profile']) == {'pixel_terms_ms', 'window_sums_ms', 'gather_sigmoid_ms'}

@@ -17,6 +17,11 @@ def test_bench_ik_json(capsys):
                 'ms_per_solve', 'fk_matrix_us', 'fk_quaternion_us'):
         assert key in out, key
     assert 0.0 <= out['success_rate'] <= 1.0
+    # 12 seeded trials (seed 3): 10 reach every goal within 1 mm (measured success 0.833, median
+    # residual 0.97 mm, p95 17.5 mm). One fewer success is allowed (9/12), not two: a CCD step
+    # that no longer converges fails most trials.
+    assert out['success_rate'] >= 9 / 12, out
+    assert out['p95_residual_mm'] < 25.0, out
     assert out['trials'] == 12 and out['eta'] == 0.3 and out['weighting'] == 'inverse_joints'
     assert 0.0 <= out['median_residual_mm'] <= out['p95_residual_mm']
     assert out['ms_per_solve'] > 0.0
