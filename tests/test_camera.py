@@ -58,6 +58,38 @@ def test_batched_projection_equals_one_by_one():
         np.testing.assert_array_equal(batched[idx], single)
 
 
+def test_batched_projection_matches_opencv_and_the_homogeneous_matrix():
+    # Independent references for a (4, 5, 3) batch: OpenCV with distortion (its projectPoints
+    # ignores a skew term), and without distortion the homogeneous P = K [R | t]
+    # (u = (P X)_0 / (P X)_2), skew included.
+    rng = np.random.default_rng(8)
+    rvec = np.array([-0.2, 0.4, 0.05])
+    R, _ = cv2.Rodrigues(rvec)
+    t = np.array([-0.1, 0.2, 3.5])
+    K = cam.intrinsics(640.0, 660.0, 380.0, 300.0)
+    pts = rng.uniform(-0.7, 0.7, size=(4, 5, 3))
+    dist = np.array([0.1, -0.05, 2e-3, -1e-3, 0.01])
+    c = CameraModel(K=K, world2cam_R=R, world2cam_t=t, width=780, height=582, dist=dist)
+    ours, depth = c.project(pts)
+    assert ours.shape == (4, 5, 2) and depth.shape == (4, 5)
+    ref, _ = cv2.projectPoints(pts.reshape(-1, 3), rvec, t, K, dist)
+    np.testing.assert_allclose(ours, ref.reshape(4, 5, 2), atol=1e-6)
+    np.testing.assert_allclose(depth, (pts @ R.T + t)[..., 2], atol=1e-12)
+    K = cam.intrinsics(640.0, 660.0, 380.0, 300.0, skew=1.5)
+    plain = CameraModel(K=K, world2cam_R=R, world2cam_t=t, width=780, height=582)
+    h = np.concatenate([pts, np.ones((4, 5, 1))], axis=-1) @ (K @ np.c_[R, t]).T
+    np.testing.assert_allclose(plain.project(pts)[0], h[..., :2] / h[..., 2:], atol=1e-9)
+
+
+def test_in_image_bounds_are_the_outer_pixel_edges():
+    # pixel centres at 0..W-1, so the image spans [-0.5, W - 0.5) x [-0.5, H - 0.5)
+    c = simple_camera(width=4, height=3)
+    px = np.array([[-0.5, 0.0], [-0.51, 0.0], [3.49, 0.0], [3.5, 0.0], [0.0, -0.5],
+                   [0.0, 2.49], [0.0, 2.5], [np.nan, 1.0]])
+    assert c.in_image(px).tolist() == [True, False, True, False, True, True, False, False]
+    assert c.in_image(np.array([[0.4, 1.0], [0.6, 1.0]]), margin=1.0).tolist() == [False, True]
+
+
 def test_projection_matrix_round_trip():
     c = cam.look_at([3.0, -2.0, 2.5], [0.0, 0.0, 1.0], cam.intrinsics(650, 655, 390, 291),
                     780, 582, name='x')

@@ -123,3 +123,46 @@ def test_stamps():
     assert conv.as_stamp(t) is t
     assert conv.stamp_to_ns(conv.as_stamp(12_345_678_901)) == 12_345_678_901
     assert conv.stamp_to_ns(conv.as_stamp(None)) == 0
+
+
+def _raw_image(encoding, height, width, data: bytes, bigendian: bool, step=None) -> Image:
+    msg = Image(height=height, width=width, encoding=encoding, is_bigendian=int(bigendian),
+                step=step if step is not None else len(data) // height)
+    msg.data = array.array('B', data)
+    return msg
+
+
+@pytest.mark.parametrize('bigendian', [False, True])
+def test_mono16_decodes_hand_packed_bytes(bigendian):
+    # 2x3 pixels packed by struct, not by numpy: the byte order is the message's is_bigendian
+    import struct
+
+    values = [0, 1, 256, 513, 40000, 65535]
+    data = struct.pack(('>' if bigendian else '<') + '6H', *values)
+    a = conv.image_to_numpy(_raw_image('mono16', 2, 3, data, bigendian))
+    assert a.shape == (2, 3)
+    assert a.tolist() == [[0, 1, 256], [513, 40000, 65535]]
+
+
+@pytest.mark.parametrize('bigendian', [False, True])
+def test_32fc1_decodes_hand_packed_bytes_with_row_padding(bigendian):
+    import struct
+
+    order = '>' if bigendian else '<'
+    rows = [[0.5, -2.25], [1e-3, 3.0e4]]
+    # step 12: each row of two floats is followed by 4 bytes of padding
+    data = b''.join(struct.pack(order + '2f', *r) + b'\xff' * 4 for r in rows)
+    a = conv.image_to_numpy(_raw_image('32FC1', 2, 2, data, bigendian, step=12))
+    np.testing.assert_array_equal(a, np.array(rows, dtype=np.float32))
+
+
+def test_encoding_writes_the_documented_byte_layout():
+    # rgb8: row-major, R G B per pixel; mono16: little-endian (is_bigendian 0), step in bytes
+    rgb = np.array([[[1, 2, 3], [4, 5, 6]]], dtype=np.uint8)
+    msg = conv.numpy_to_image(rgb, 'rgb8')
+    assert (msg.height, msg.width, msg.step, msg.is_bigendian) == (1, 2, 6, 0)
+    assert bytes(msg.data) == bytes([1, 2, 3, 4, 5, 6])
+    msg = conv.numpy_to_image(np.array([[1, 258]], dtype=np.uint16), 'mono16')
+    assert (msg.step, bytes(msg.data)) == (4, b'\x01\x00\x02\x01')
+    msg = conv.numpy_to_image(np.array([[1.0]], dtype=np.float32)[..., None], '32FC1')
+    assert (msg.height, msg.width, msg.step, bytes(msg.data)) == (1, 1, 4, b'\x00\x00\x80\x3f')

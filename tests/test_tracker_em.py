@@ -163,3 +163,90 @@ def test_classification_log_likelihood_is_the_hard_criterion():
     np.testing.assert_allclose(ll, res.log_likelihoods[0], rtol=1e-12)
     # moving a blob off its cloud lowers it
     assert classification_log_likelihood(pts, w, means + [0.2, 0, 0], covs, log_c) < ll
+
+
+def _brute_force_logpdf(pts, means, covs):
+    """log N(x | mu_k, Sigma_k) of every point under every blob, (N, K), by scipy."""
+    from scipy.stats import multivariate_normal
+
+    return np.stack([multivariate_normal(m, c).logpdf(pts) for m, c in zip(means, covs,
+                                                                             strict=True)], 1)
+
+
+def test_hard_criterion_equals_a_brute_force_scipy_sum():
+    # Independent of _hard_estep: scipy's Gaussian log densities, the outlier class by hand.
+    rng = np.random.default_rng(12)
+    pts = np.concatenate([rng.normal(0.0, 0.05, size=(300, 3)),
+                          rng.normal(0.4, 0.08, size=(300, 3)),
+                          rng.uniform(-1.0, 1.5, size=(100, 3))])
+    w = rng.uniform(0.1, 1.0, size=len(pts))
+    means = np.array([[0.0, 0.0, 0.0], [0.4, 0.4, 0.4]])
+    covs = np.stack([_random_spd(rng, 0.05), _random_spd(rng, 0.08)])
+    log_c = -1.0
+    expected = np.sum(w * np.maximum(_brute_force_logpdf(pts, means, covs).max(axis=1), log_c))
+    ll = classification_log_likelihood(pts, w, means, covs, log_c)
+    np.testing.assert_allclose(ll, expected, rtol=1e-10)
+    res = run_em(pts, w, means, covs, e_step='hard', iterations=1, log_c=log_c)
+    np.testing.assert_allclose(res.log_likelihoods[0], expected, rtol=1e-10)
+
+
+def test_soft_criterion_equals_a_brute_force_mixture_likelihood():
+    # The starting mixture of the soft E-step: 0.95 shared by the blobs, 0.05 for the outliers.
+    from scipy.special import logsumexp
+
+    rng = np.random.default_rng(13)
+    pts = np.concatenate([rng.normal(0.0, 0.06, size=(300, 3)),
+                          rng.normal(0.3, 0.06, size=(300, 3))])
+    w = rng.uniform(0.2, 1.0, size=len(pts))
+    means = np.array([[0.02, 0.0, 0.0], [0.3, 0.3, 0.25]])
+    covs = np.stack([np.eye(3) * 0.06 ** 2, _random_spd(rng, 0.06)])
+    log_c = 0.5
+    terms = np.column_stack([_brute_force_logpdf(pts, means, covs) + np.log(0.95 / 2),
+                             np.full(len(pts), np.log(0.05) + log_c)])
+    expected = np.sum(w * logsumexp(terms, axis=1))
+    res = run_em(pts, w, means, covs, e_step='soft', iterations=1, log_c=log_c)
+    np.testing.assert_allclose(res.log_likelihoods[0], expected, rtol=1e-10)
+
+
+def test_outlier_density_is_a_blob_density_at_the_gate():
+    # closed form: a Gaussian of covariance C at Mahalanobis distance g from its mean
+    from scipy.stats import multivariate_normal
+
+    cov = np.diag([0.04, 0.01, 0.0025])
+    x = np.array([3.5 * 0.2, 0.0, 0.0])
+    expected = multivariate_normal(np.zeros(3), cov).logpdf(x)
+    np.testing.assert_allclose(outlier_log_density(np.stack([cov] * 3), 3.5), expected,
+                               rtol=1e-12)
+
+
+def test_m_step_is_the_weighted_sample_mean_and_covariance():
+    # numpy's weighted average and biased weighted covariance, against one hard EM step
+    rng = np.random.default_rng(14)
+    pts = rng.multivariate_normal([0.1, -0.2, 1.0], _random_spd(rng, 0.1), size=400)
+    w = rng.uniform(0.0, 1.0, size=400)
+    res = run_em(pts, w, np.array([[0.1, -0.2, 1.0]]), np.eye(3)[None] * 0.3 ** 2,
+                 e_step='hard', iterations=1, gate=50.0, min_sigma=1e-4, log_c=-1e9)
+    assert np.all(res.labels == 0)
+    np.testing.assert_allclose(res.means[0], np.average(pts, axis=0, weights=w), atol=1e-12)
+    np.testing.assert_allclose(res.covs[0], np.cov(pts.T, aweights=w, bias=True), atol=1e-12)
+    np.testing.assert_allclose(res.counts, [400])
+
+
+@pytest.mark.parametrize('e_step', ['mahalanobis', 'hard'])
+def test_a_blob_with_exactly_min_voxels_is_updated(e_step):
+    # The rule is "fewer than min_voxels keeps its estimate": exactly min_voxels re-estimates.
+    rng = np.random.default_rng(15)
+    near = rng.normal(scale=0.05, size=(200, 3))
+    far_mean = np.array([3.0, 0.0, 0.0])
+    covs = np.array([np.eye(3) * 0.05 ** 2, np.eye(3) * 0.05 ** 2])
+    for n_far, updated in ((10, True), (9, False)):
+        far = far_mean + rng.normal(scale=0.05, size=(n_far, 3)) + [0.05, 0.0, 0.0]
+        pts = np.concatenate([near, far])
+        res = run_em(pts, np.ones(len(pts)), np.array([[0.0, 0, 0], far_mean]), covs,
+                     e_step=e_step, iterations=1, min_voxels=10, gate=6.0, log_c=-1e9)
+        assert res.counts[1] == n_far
+        assert res.updated[1] == updated, n_far
+        if updated:
+            np.testing.assert_allclose(res.means[1], far.mean(axis=0), atol=1e-12)
+        else:
+            np.testing.assert_array_equal(res.means[1], far_mean)
