@@ -169,6 +169,12 @@ def test_play_publishes_to_a_subscriber_in_another_process(tmp_path, ros_domain_
             np.testing.assert_array_equal(img, images[i, k])
     assert infos and clocks
     assert max(conv.stamp_to_ns(c.clock) for c in clocks) == 1_120_000_000
+    # /clock: once per frame (the camera_info and images of a frame share one stamp), rising,
+    # every frame's stamp; a first one may go out before our subscription has matched.
+    frame_stamps = [1_000_000_000 + i * 40_000_000 for i in range(4)]
+    clock_stamps = [conv.stamp_to_ns(c.clock) for c in clocks]
+    assert len(clock_stamps) >= 3, clock_stamps
+    assert clock_stamps == frame_stamps[-len(clock_stamps):], clock_stamps
 
 
 @pytest.mark.ros

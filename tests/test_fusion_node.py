@@ -455,3 +455,44 @@ def test_a_node_started_after_the_player_still_gets_calibration_and_every_backgr
         proc.communicate()
         if h is not None:
             h.close()
+
+
+@pytest.mark.ros
+def test_node_on_sim_time_reports_waiting_in_sim_time_and_stamps_outputs_with_the_images(
+        context, scene):
+    """``-p use_sim_time:=true`` with a /clock publisher (as occ-replay plays a bag): the node's
+    diagnostics while it waits carry /clock's time, not the wall clock's, and its outputs keep
+    the images' stamps."""
+    from rosgraph_msgs.msg import Clock
+
+    from occ_msgs_py import topics
+    from occ_msgs_py.conversions import ns_to_stamp
+    from occ_msgs_py.node_util import reliable_qos
+
+    sim0 = 500_000_000_000      # 500 s: far from both the image stamps and the wall clock
+    h = Harness(context, scene, use_sim_time=True)
+    try:
+        assert h.node.get_parameter('use_sim_time').value is True
+        clock_pub = h.feeder.create_publisher(Clock, topics.CLOCK_TOPIC, reliable_qos(10))
+        h.wait(lambda: clock_pub.get_subscription_count() > 0, what='the node to hear /clock')
+        sent = []
+
+        def tick():
+            # 0.1 s of sim time per spin: the node's 2 s waiting report comes after 20 ticks
+            sent.append(sim0 + len(sent) * 100_000_000)
+            clock_pub.publish(Clock(clock=ns_to_stamp(sent[-1])))
+            return any(h.diag_values(i)['state'] == 'waiting' for i in range(len(h.diags)))
+
+        h.wait(tick, what='a waiting diagnostics')
+        waiting = [d for i, d in enumerate(h.diags) if h.diag_values(i)['state'] == 'waiting']
+        stamp = h.stamps(waiting)[0]
+        assert sim0 <= stamp <= sent[-1], (stamp, sim0, sent[-1])
+        assert sim0 <= h.node.get_clock().now().nanoseconds <= sent[-1]
+        h.start()
+        h.publish_frame(0)
+        h.wait(lambda: h.grids, what='a grid')
+        assert h.stamps(h.grids) == [T0_NS]
+        running = [d for i, d in enumerate(h.diags) if h.diag_values(i)['state'] == 'running']
+        assert h.stamps(running) == [T0_NS]
+    finally:
+        h.close()

@@ -247,6 +247,66 @@ def test_node_declares_typed_read_only_parameters(ros_domain_id):
 
 
 @pytest.mark.ros
+def test_node_on_sim_time_stamps_every_output_with_the_input(ros_domain_id):
+    """``-p use_sim_time:=true`` with a /clock far from the data's stamps: the node follows
+    /clock, and its joint states, keypoints and diagnostics carry the cloud's stamp."""
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter import Parameter
+    from rosgraph_msgs.msg import Clock
+    from sensor_msgs.msg import JointState, PointCloud2
+
+    from blob_tracker.node import BlobTrackerNode
+    from occ_msgs_py.node_util import reliable_qos, wait_for
+
+    sim_ns, data_ns = 700_000_000_000, 3_000_000_000
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=ros_domain_id)
+    node = probe = executor = None
+    try:
+        node = BlobTrackerNode(context=context,
+                               parameter_overrides=[Parameter('use_sim_time', value=True)])
+        probe = rclpy.create_node('sim_time_probe', context=context)
+        clock_pub = probe.create_publisher(Clock, topics.CLOCK_TOPIC, reliable_qos(10))
+        cloud_pub = probe.create_publisher(PointCloud2, topics.OCCUPANCY_POINTS_TOPIC,
+                                           reliable_qos(10))
+        got = {'joints': [], 'keypoints': [], 'diags': []}
+        probe.create_subscription(JointState, topics.JOINT_STATES_TOPIC, got['joints'].append,
+                                  reliable_qos(10))
+        probe.create_subscription(PointCloud2, topics.KEYPOINTS_TOPIC, got['keypoints'].append,
+                                  reliable_qos(10))
+        probe.create_subscription(DiagnosticArray, topics.TRACKER_DIAGNOSTICS_TOPIC,
+                                  got['diags'].append, reliable_qos(10))
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+        executor.add_node(probe)
+        assert wait_for(lambda: clock_pub.get_subscription_count() > 0
+                        and cloud_pub.get_subscription_count() > 0, 10.0, executor)
+
+        def clock_reached():
+            clock_pub.publish(Clock(clock=conv.ns_to_stamp(sim_ns)))
+            return node.get_clock().now().nanoseconds == sim_ns
+
+        assert wait_for(clock_reached, 10.0, executor), node.get_clock().now()
+        # a small ball of voxels: no person to start on, so the frame is processed and the
+        # outputs say so (an empty joint state), stamped all the same
+        pts = np.random.default_rng(0).normal([0.0, 0.0, 1.0], 0.05, size=(200, 3))
+        cloud_pub.publish(conv.array_to_pointcloud2(pts, data_ns,
+                                                    probability=np.ones(200, np.float32)))
+        assert wait_for(lambda: got['joints'] and got['diags'], 30.0, executor)
+        for msg in got['joints'] + got['keypoints'] + got['diags']:
+            assert conv.stamp_to_ns(msg.header.stamp) == data_ns
+    finally:
+        if executor is not None:
+            executor.shutdown()
+        for n in (node, probe):
+            if n is not None:
+                n.destroy_node()
+        rclpy.try_shutdown(context=context)
+
+
+@pytest.mark.ros
 def test_node_qos(ros_domain_id):
     """Outputs reliable keep last ``queue_depth``, the model latched, the input reliable or,
     with ``input_reliable: false``, best effort volatile (as the node built them by hand)."""
