@@ -5,7 +5,7 @@ PY := $(VENV)/bin/python
 NETNS := tools/netns-run
 STAMP := $(VENV)/.installed
 
-.PHONY: install demo test lint bench clean
+.PHONY: install demo test lint bench mutation clean
 
 install: $(STAMP)
 
@@ -24,5 +24,11 @@ test: $(STAMP)
 lint: $(STAMP)
 	$(VENV)/bin/ruff check src tests
 
+# Mutation testing of the core algorithm modules (about 30 minutes on 2 cores; not in `make test`):
+# per-module killed / timeout / survived in build/mutation/report.txt. See tools/mutation.py.
+mutation: $(STAMP)
+	$(PY) -m pip install -e '.[mutation]' >/dev/null
+	nice -n 19 $(PY) tools/mutation.py
+
 clean:
-	rm -rf $(VENV) build src/*.egg-info
+	rm -rf $(VENV) build mutants src/*.egg-info
