@@ -205,3 +205,146 @@ def test_rig_round_trip_and_errors(tmp_path):
     f.write_text('cameras:\n  - name: cam0\n    width: 10\n')
     with pytest.raises(CalibrationError, match='rig.yaml: camera #0 lacks'):
         load_rig(f)
+
+
+def test_camera_model_accepts_its_full_range_of_valid_input():
+    # normalised focal lengths (< 1), cy = 0, a 1x1 image, K given up to scale, 0 or 4
+    # distortion coefficients (padded to k1 k2 p1 p2 k3)
+    K = cam.intrinsics(0.8, 0.7, 0.5, 0.0)
+    c = simple_camera(K=2.0 * K, width=1, height=1, dist=[])
+    np.testing.assert_allclose(c.K, K, atol=1e-15)
+    assert c.image_shape == (1, 1) and not c.has_distortion
+    c = simple_camera(dist=[0.1, -0.2, 0.003, 0.004])
+    np.testing.assert_array_equal(c.dist, [0.1, -0.2, 0.003, 0.004, 0.0])
+    assert c.has_distortion
+    # the stored arrays are read-only: a model is a value
+    with pytest.raises(ValueError, match='read-only'):
+        c.K[0, 0] = 1.0
+
+
+@pytest.mark.parametrize('kwargs, message', [
+    (dict(K=[[1.0, 0, 0], [0, 0, 1], [0, 1, 0]]), r'^K is singular'),     # K[2, 2] = 0, det -1
+    (dict(K=cam.intrinsics(-500.0, 400.0, 320.0, 240.0)),
+     r'^focal lengths must be positive, got fx=-500.0, fy=400.0$'),
+    (dict(K=cam.intrinsics(500.0, -400.0, 320.0, 240.0)),
+     r'^focal lengths must be positive, got fx=500.0, fy=-400.0$'),
+    (dict(K=[[0.0, 1, 0], [1, 1, 0], [0, 0, 1]]), r'^focal lengths must be positive, got fx=0.0'),
+    (dict(K=[[1.0, 0, 0], [0, 0, 1], [0, 1, 1]]), r'fy=0.0$'),
+    (dict(world2cam_R=1.2 * np.eye(3)), r'^rotation is not a proper rotation'),
+    (dict(height=0), r'^image size must be positive, got 640x0'),
+    (dict(dist=np.zeros(6)), 'distortion must have 0, 4 or 5 coefficients'),
+])
+def test_camera_model_rejects_each_bad_value_with_its_own_message(kwargs, message):
+    with pytest.raises(CalibrationError, match=message):
+        simple_camera(name='', **kwargs)
+
+
+def test_projection_depth_limit_and_the_scaled_camera():
+    c = simple_camera()
+    # a point at depth exactly min_depth is behind; one 0.5 m in front of the camera is seen
+    px, depth = c.project([[0.0, 0.0, -1.5], [0.1, 0.0, -1.5]], min_depth=0.5)
+    assert np.isnan(px).all() and np.isnan(depth).all()
+    px, depth = c.project([[0.0, 0.0, -1.5]])
+    np.testing.assert_allclose(px, [[320.0, 240.0]])
+    np.testing.assert_allclose(depth, [0.5])
+    # an image resized by 1/2: pixel centres map as (p + 0.5) / 2 - 0.5, sizes are rounded
+    pts = np.random.default_rng(4).uniform(-0.5, 0.5, size=(20, 3))
+    half = c.scaled(0.5)
+    assert (half.width, half.height) == (320, 240)
+    np.testing.assert_allclose(half.project(pts)[0], (c.project(pts)[0] + 0.5) * 0.5 - 0.5,
+                               atol=1e-9)
+    assert simple_camera(width=641, height=481).scaled(0.5).image_shape == (240, 320)
+
+
+def test_look_at_close_up_and_its_errors():
+    K = cam.intrinsics(600, 600, 389.5, 290.5)
+    c = cam.look_at([0.5, 0.0, 1.0], [0.0, 0.0, 1.0], K, 780, 582)   # 0.5 m from the target
+    np.testing.assert_allclose(c.project([[0.0, 0.0, 1.0]])[0], [[389.5, 290.5]], atol=1e-9)
+    with pytest.raises(ValueError, match='coincide'):
+        cam.look_at([1.0, 0.0, 1.0], [1.0, 0.0, 1.0], K, 780, 582)
+    with pytest.raises(ValueError, match='parallel to the up vector'):
+        cam.look_at([0.0, 0.0, 3.0], [0.0, 0.0, 1.0], K, 780, 582)
+
+
+def _projection(M, t3):
+    return np.c_[np.asarray(M, dtype=float), [0.0, 0.0, t3]]
+
+
+def test_projection_matrix_singularity_test_is_relative_to_its_scale():
+    # entries of ~1000: det 1e-6 is singular (below 1e-12 * 1000^3) ...
+    with pytest.raises(CalibrationError, match='singular'):
+        cam.from_projection_matrix(_projection(np.diag([1e3, 1e3, 1e-12]), 1e-12), 4, 4)
+    # ... det 0.01 is not (a camera of focal length 1e11)
+    c = cam.from_projection_matrix(_projection(np.diag([1e3, 1e3, 1e-8]), 2e-8), 4, 4)
+    np.testing.assert_allclose(c.world2cam_t, [0.0, 0.0, 2.0])
+    # small entries: the threshold is 1e-12 itself; det 1.5e-12 passes, depth 0.5 m is in front
+    c = cam.from_projection_matrix(_projection(np.diag([1e-4, 1e-4, 1.5e-4]), 0.75e-4), 4, 4)
+    np.testing.assert_allclose(c.world2cam_t, [0.0, 0.0, 0.5], atol=1e-12)
+    np.testing.assert_allclose(c.world2cam_R, np.eye(3), atol=1e-12)
+    # the world origin exactly on the image plane (depth 0) cannot be in view
+    with pytest.raises(CalibrationError, match='behind the camera'):
+        cam.from_projection_matrix(_projection(np.eye(3), 0.0), 4, 4)
+
+
+def test_camera_names_come_from_the_file(tmp_path):
+    P = simple_camera().projection_matrix
+    assert cam.from_projection_matrix(P, 640, 480, source=tmp_path / 'cam07.txt').name == 'cam07'
+    assert cam.from_projection_matrix(P, 640, 480, name='left').name == 'left'
+    assert cam.from_projection_matrix(P, 640, 480).name == ''
+    f = tmp_path / 'cam03.txt'
+    f.write_text(' '.join(map(str, P.reshape(-1))))
+    assert cam.read_projection_txt(f, 640, 480).name == 'cam03'
+    assert cam.read_projection_txt(f, 640, 480, name='x').name == 'x'
+
+
+def test_grimage_reader_on_hand_written_files(tmp_path):
+    P = simple_camera().projection_matrix
+    numbers = ' '.join(map(str, P.reshape(-1)))
+    f = tmp_path / 'cam05.xml'
+    for text in (f'<camera>{numbers}</camera>', f'<rig><camera>{numbers}</camera></rig>'):
+        f.write_text(text)
+        c = cam.read_grimage_xml(f, 640, 480)
+        assert c.name == 'cam05'
+        np.testing.assert_allclose(c.projection_matrix, P, atol=1e-9)
+    for text in ('<rig><other/></rig>', '<camera>  </camera>', '<rig><camera/></rig>'):
+        f.write_text(text)
+        with pytest.raises(CalibrationError, match='cam05.xml: no <camera> element'):
+            cam.read_grimage_xml(f, 640, 480)
+
+
+def _write_opencv(path, **mats):
+    fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_WRITE)
+    for key, value in mats.items():
+        fs.write(key, np.asarray(value, dtype=np.float64))
+    fs.release()
+
+
+def test_opencv_reader_on_hand_written_files(tmp_path):
+    rvec = np.array([0.2, -0.1, 0.3])
+    R, _ = cv2.Rodrigues(rvec)
+    K = cam.intrinsics(500.0, 510.0, 320.0, 240.0)
+    dist = np.array([[-0.2, 0.05, 1e-3, -1e-3, 0.01]])
+    f = tmp_path / 'cam2' / 'config.xml'
+    f.parent.mkdir()
+    for rotation in (rvec.reshape(3, 1), R):
+        _write_opencv(f, CameraMatrix=K, DistortionCoeffs=dist, Rotation=rotation,
+                      Translation=[[100.0], [-200.0], [3000.0]])
+        c = cam.read_opencv_xml(f, 640, 480)
+        assert c.name == 'cam2'
+        np.testing.assert_allclose(c.world2cam_R, R, atol=1e-12)
+        np.testing.assert_allclose(c.world2cam_t, [0.1, -0.2, 3.0])       # mm -> m
+        np.testing.assert_allclose(c.dist, dist[0])
+        np.testing.assert_allclose(c.K, K)
+    c = cam.read_opencv_xml(f, 640, 480, name='n', translation_unit=1.0)
+    assert c.name == 'n'
+    np.testing.assert_allclose(c.world2cam_t, [100.0, -200.0, 3000.0])
+    cases = [(dict(CameraMatrix=np.eye(3, 4)), 'CameraMatrix must be 3x3'),
+             (dict(Rotation=[[np.nan], [0.0], [0.0]]), 'Rotation contains NaN'),
+             (dict(Rotation=np.eye(2)), 'Rotation must be a Rodrigues 3-vector or 3x3')]
+    for bad, message in cases:
+        mats = dict(CameraMatrix=K, DistortionCoeffs=dist, Rotation=R,
+                    Translation=[[0.0], [0.0], [3000.0]])
+        mats.update(bad)
+        _write_opencv(f, **mats)
+        with pytest.raises(CalibrationError, match=message):
+            cam.read_opencv_xml(f, 640, 480)

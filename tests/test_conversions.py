@@ -166,3 +166,109 @@ def test_encoding_writes_the_documented_byte_layout():
     assert (msg.step, bytes(msg.data)) == (4, b'\x01\x00\x02\x01')
     msg = conv.numpy_to_image(np.array([[1.0]], dtype=np.float32)[..., None], '32FC1')
     assert (msg.height, msg.width, msg.step, bytes(msg.data)) == (1, 1, 4, b'\x00\x00\x80\x3f')
+
+
+def test_thin_and_empty_images_keep_their_shape_and_pixels():
+    for shape in ((1, 4), (4, 1), (1, 1, 3), (3, 1, 3)):
+        enc = 'rgb8' if len(shape) == 3 else 'mono8'
+        a = np.arange(1, 1 + np.prod(shape), dtype=np.uint8).reshape(shape)
+        np.testing.assert_array_equal(conv.image_to_numpy(conv.numpy_to_image(a, enc)), a)
+    for enc, shape in (('rgb8', (0, 5, 3)), ('mono8', (0, 5)), ('mono8', (3, 0))):
+        msg = Image(height=shape[0], width=shape[1], encoding=enc,
+                    step=shape[1] * (3 if enc == 'rgb8' else 1))
+        assert conv.image_to_numpy(msg).shape == shape
+
+
+def test_a_single_channel_array_with_a_channel_axis_is_accepted_for_mono():
+    a = np.arange(6, dtype=np.uint8).reshape(2, 3, 1)
+    msg = conv.numpy_to_image(a, 'mono8')
+    assert (msg.height, msg.width, msg.step) == (2, 3, 3)
+    np.testing.assert_array_equal(conv.image_to_numpy(msg), a[..., 0])
+
+
+def test_shape_errors_say_the_shape_the_encoding_needs():
+    with pytest.raises(ValueError, match=r'rgb8 needs shape \(H, W, 3\), got \(2, 2\)'):
+        conv.numpy_to_image(np.zeros((2, 2), np.uint8), 'rgb8')
+    with pytest.raises(ValueError, match=r'mono8 needs shape \(H, W\), got \(2, 2, 3\)'):
+        conv.numpy_to_image(np.zeros((2, 2, 3), np.uint8), 'mono8')
+    # a 16-bit row of 4 pixels takes 8 bytes: a step of 7 is too small
+    msg = _raw_image('mono16', 2, 4, bytes(14), False, step=7)
+    with pytest.raises(ValueError, match='step 7 is smaller than width\\*bytes per pixel = 8'):
+        conv.image_to_numpy(msg)
+
+
+def test_stamps_split_into_integer_seconds_and_nanoseconds():
+    t = conv.ns_to_stamp(12_345_678_901)
+    assert (t.sec, t.nanosec) == (12, 345_678_901) and isinstance(t.sec, int)
+    t = conv.ns_to_stamp(1_999_999_999 * 1_000_000_000 + 5)   # near the int32 seconds limit
+    assert (t.sec, t.nanosec) == (1_999_999_999, 5)
+    t = conv.ns_to_stamp(0)
+    assert (t.sec, t.nanosec) == (0, 0)
+
+
+def _camera(dist=None):
+    c = cam.look_at([2.0, -3.0, 2.2], [0, 0, 1], cam.intrinsics(650, 640, 390, 291), 780, 582)
+    if dist is not None:
+        c = cam.CameraModel(K=c.K, world2cam_R=c.world2cam_R, world2cam_t=c.world2cam_t,
+                            width=780, height=582, dist=dist)
+    return c
+
+
+def test_camera_info_fields_and_the_distortion_models_accepted():
+    msg = conv.model_to_camera_info(_camera())
+    np.testing.assert_array_equal(msg.r, np.eye(3).reshape(-1))
+    assert len(msg.k) == 9 and len(msg.p) == 12
+    # no distortion model and no coefficients: a plain pinhole
+    msg.distortion_model = ''
+    msg.d = array.array('d')
+    back = conv.camera_info_to_model(msg)
+    assert not back.has_distortion
+    # plumb_bob with four coefficients (k1 k2 p1 p2)
+    msg = conv.model_to_camera_info(_camera())
+    msg.d = array.array('d', [-0.1, 0.01, 1e-3, 0.0])
+    np.testing.assert_allclose(conv.camera_info_to_model(msg).dist[:4], [-0.1, 0.01, 1e-3, 0.0])
+    msg.distortion_model = 'equidistant'
+    with pytest.raises(cam.CalibrationError, match='unsupported distortion model "equidistant"'):
+        conv.camera_info_to_model(msg)
+
+
+def test_camera_info_of_a_normalised_camera_and_bad_projections():
+    # K with focal lengths below 1 (normalised image coordinates) is still a camera
+    c = cam.look_at([2.0, -3.0, 2.2], [0, 0, 1], cam.intrinsics(0.8, 0.8, 0.5, 0.4), 780, 582)
+    back = conv.camera_info_to_model(conv.model_to_camera_info(c))
+    np.testing.assert_allclose(back.projection_matrix, c.projection_matrix, atol=1e-12)
+    msg = conv.model_to_camera_info(_camera())
+    p = np.asarray(msg.p).reshape(3, 4).copy()
+    p[1, 3] = np.nan
+    msg.p = p.reshape(-1)
+    with pytest.raises(cam.CalibrationError, match='K or P contains NaN'):
+        conv.camera_info_to_model(msg)
+    # K [1.5 R | t]: not a rotation, by far more than rounding
+    c = _camera()
+    msg.p = (c.K @ np.c_[1.5 * c.world2cam_R, c.world2cam_t]).reshape(-1)
+    with pytest.raises(cam.CalibrationError, match='not \\[R | t\\]'):
+        conv.camera_info_to_model(msg)
+
+
+def test_pointcloud2_edge_cases():
+    one = conv.array_to_pointcloud2([[1.0, 2.0, 3.0]], probability=np.ones(1, np.float32))
+    assert one.is_dense and one.width == 1
+    np.testing.assert_array_equal(conv.pointcloud2_xyz(one), [[1.0, 2.0, 3.0]])
+    only = conv.array_to_pointcloud2(None, intensity=np.arange(3, dtype=np.uint16))
+    assert [f.name for f in only.fields] == ['intensity']
+    np.testing.assert_array_equal(conv.pointcloud2_to_array(only)['intensity'], [0, 1, 2])
+    # a field of count 2 is a sub-array of each point
+    from sensor_msgs.msg import PointCloud2, PointField
+
+    msg = PointCloud2(height=1, width=2, point_step=8, row_step=16, is_bigendian=False)
+    msg.fields = [PointField(name='uv', offset=0, datatype=PointField.FLOAT32, count=2)]
+    msg.data = array.array('B', np.array([1, 2, 3, 4], np.float32).tobytes())
+    np.testing.assert_array_equal(conv.pointcloud2_to_array(msg)['uv'], [[1, 2], [3, 4]])
+    cloud = conv.array_to_pointcloud2(np.zeros((4, 3)))
+    cloud.row_step = 40
+    with pytest.raises(ValueError, match='row_step 40 != point_step\\*width 48'):
+        conv.pointcloud2_to_array(cloud)
+    cloud = conv.array_to_pointcloud2(np.zeros((4, 3)))
+    cloud.data = array.array('B', bytes(40))
+    with pytest.raises(ValueError, match='expected height\\*width\\*point_step = 48'):
+        conv.pointcloud2_to_array(cloud)

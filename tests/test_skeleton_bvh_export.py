@@ -53,3 +53,22 @@ def test_missing_frames_repeat_the_last_pose_and_bad_input(tmp_path):
     with pytest.raises(ValueError, match='fps'):
         write_skeleton_bvh(tmp_path / 'x.bvh', model, [pose], fps=0.0)
     assert not (tmp_path / 'x.bvh').exists()
+
+
+def test_hierarchy_nests_by_depth_and_ends_every_leaf(tmp_path):
+    model = load_model()
+    path = write_skeleton_bvh(tmp_path / 'h.bvh', model, [Pose.for_model(model)], fps=0.5)
+    bvh = read_bvh(path)
+    assert abs(bvh.fps - 0.5) < 1e-9
+    parents = [-1] + [p + 1 for p in model.parents]   # frame 0 is the root
+    leaves = {n for i, n in enumerate(model.frame_names) if i not in parents}
+    assert {n[:-len('_End')] for n in bvh.joint_names if n.endswith('_End')} == leaves
+    # each ROOT/JOINT line is indented by one tab per level below the root
+    depth = {}
+    for i, name in enumerate(model.frame_names):
+        depth[name] = 0 if i == 0 else depth[model.frame_names[parents[i]]] + 1
+    text = path.read_text().split('MOTION')[0]
+    for line in text.splitlines():
+        if line.lstrip('\t').startswith(('ROOT ', 'JOINT ')):
+            name = line.split()[1]
+            assert len(line) - len(line.lstrip('\t')) == depth[name], line

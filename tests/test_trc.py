@@ -68,3 +68,60 @@ def test_read_names_file_and_line(tmp_path):
     path.write_text('hello\n')
     with pytest.raises(ValueError, match='not a TRC file'):
         read_trc(path)
+
+
+def _trc_text(rows, header_extra='', name_line='Frame#\tTime\ta\t\t\tb'):
+    """A hand-written TRC of two markers; ``rows`` are the data lines after the blank line."""
+    lines = ['PathFileType\t4\t(X/Y/Z)\th.trc',
+             'DataRate\tCameraRate\tNumFrames\tNumMarkers\tUnits',
+             f'50\t50\t{len(rows)}\t2\tmm{header_extra}',
+             name_line, '\t\tX1\tY1\tZ1\tX2\tY2\tZ2']
+    return '\n'.join(lines + ([''] + rows if rows else [])) + '\n'
+
+
+def test_written_times_and_a_slow_rate_are_kept(tmp_path):
+    path = tmp_path / 't.trc'
+    write_trc(path, np.zeros((3, 1, 3)), ['a'], data_rate=0.5, times=[0.25, 2.5, 4.75])
+    data = read_trc(path)
+    assert data.data_rate == 0.5
+    np.testing.assert_allclose(data.times, [0.25, 2.5, 4.75])
+    with pytest.raises(ValueError, match='times must have shape'):
+        write_trc(path, np.zeros((3, 1, 3)), ['a'], data_rate=25.0, times=[0.0, 1.0])
+
+
+def test_read_hand_written_files_at_the_limits(tmp_path):
+    path = tmp_path / 'h.trc'
+    # five lines and no frame at all: a valid, empty file
+    path.write_text(_trc_text([]))
+    data = read_trc(path)
+    assert data.positions.shape == (0, 2, 3) and data.marker_names == ['a', 'b']
+    # more header values than keys (a trailing field) is accepted
+    path.write_text(_trc_text(['1\t0.0\t1\t2\t3\t4\t5\t6'], header_extra='\t50'))
+    np.testing.assert_array_equal(read_trc(path).positions[0], [[1, 2, 3], [4, 5, 6]])
+    # trailing empty fields are dropped; a row of only frame and time has every marker missing
+    path.write_text(_trc_text(['1\t0.00\t1\t2\t3\t4\t5\t6\t\t\t', '2\t0.02']))
+    data = read_trc(path)
+    np.testing.assert_array_equal(data.positions[0], [[1, 2, 3], [4, 5, 6]])
+    assert np.isnan(data.positions[1]).all() and data.frame_numbers.tolist() == [1, 2]
+    np.testing.assert_allclose(data.in_metres()[0, 1], [0.004, 0.005, 0.006])
+
+
+@pytest.mark.parametrize('rows, match', [
+    (['1\t0.0\t1\t2\t3\t4\t5\t6\t7'], r'h\.trc:7: expected up to 8 fields, got 9'),
+    (['1'], r'h\.trc:7: expected up to 8 fields, got 1'),
+])
+def test_read_rejects_rows_of_the_wrong_length(tmp_path, rows, match):
+    path = tmp_path / 'h.trc'
+    path.write_text(_trc_text(rows))
+    with pytest.raises(ValueError, match=match):
+        read_trc(path)
+
+
+def test_read_rejects_a_file_without_the_trc_header(tmp_path):
+    path = tmp_path / 'h.trc'
+    path.write_text(_trc_text(['1\t0.0\t1\t2\t3\t4\t5\t6']).replace('PathFileType', 'Path', 1))
+    with pytest.raises(ValueError, match=r'h\.trc:1: not a TRC file'):
+        read_trc(path)
+    path.write_text('PathFileType\t4\n' * 4)
+    with pytest.raises(ValueError, match='not a TRC file'):
+        read_trc(path)
