@@ -476,3 +476,39 @@ def test_shadow_term_moves_the_right_way():
 def test_shadow_params_are_checked(kwargs, word):
     with pytest.raises(ValueError, match=word):
         FusionParams(**kwargs)
+
+
+def test_background_sigma_is_the_frames_spread_above_a_scalar_floor():
+    # a noisy scene (spread ~20 levels) with a small scalar floor: sigma is the population std
+    # of the YUV frames (numpy's, independently), the floor only where the scene is flat
+    rng = np.random.default_rng(21)
+    frames = [rng.integers(60, 130, (4, 5, 3), dtype=np.uint8) for _ in range(6)]
+    frames[0][0, 0] = frames[1][0, 0] = frames[2][0, 0] = frames[3][0, 0] = 90
+    frames[4][0, 0] = frames[5][0, 0] = 90
+    model = BackgroundModel.from_frames(frames, sigma_floor=0.5)
+    yuv = np.stack([rgb_to_yuv(f) for f in frames]).astype(np.float64)
+    std = yuv.std(axis=0)
+    np.testing.assert_allclose(model.sigma[1:], std[1:], rtol=1e-4)
+    np.testing.assert_allclose(model.sigma[0, 0], 0.5)     # a flat pixel: the floor
+    np.testing.assert_array_equal(model.sigma_floor, [0.5, 0.5, 0.5])
+    one = BackgroundModel.from_frames(frames[:1], sigma_floor=2.0)
+    np.testing.assert_allclose(one.sigma, 2.0)
+    assert one.num_frames == 1
+    with pytest.raises(ValueError, match='at least one frame'):
+        BackgroundModel.from_frames([])
+
+
+def test_background_model_rejects_bad_arrays_and_images():
+    ok = np.ones((2, 2, 3))
+    for mean, sigma, message in ((np.ones((2, 2)), np.ones((2, 2)), 'shape \\(H, W, 3\\)'),
+                                 (ok, np.full((2, 2, 3), np.nan), 'NaN or infinity'),
+                                 (ok, np.zeros((2, 2, 3)), 'positive everywhere'),
+                                 (ok, np.ones((2, 3, 3)), 'differs from mean')):
+        with pytest.raises(ValueError, match=message):
+            BackgroundModel(mean, sigma)
+    with pytest.raises(ValueError, match='background frame 1: expected an image of 5x4 '
+                                         r'\(width x height\), got 5x3'):
+        BackgroundModel.from_frames([np.zeros((4, 5, 3), np.uint8), np.zeros((3, 5, 3),
+                                                                              np.uint8)])
+    with pytest.raises(ValueError, match='sigma_floor'):
+        BackgroundModel(ok, ok, sigma_floor=[1.0, 2.0])

@@ -189,3 +189,78 @@ def test_solve_root_recovers_a_moved_and_turned_body(model):
         fixed = solver.solve(start, dict(zip(KEYPOINT_NAMES, targets, strict=True)))
         np.testing.assert_array_equal(fixed.pose.root_translation, start.root_translation)
     assert reached >= 8
+
+
+def test_solver_defaults_are_the_documented_ones(model):
+    import inspect
+
+    defaults = {k: p.default for k, p in inspect.signature(CCDSolver).parameters.items()
+                if p.default is not inspect.Parameter.empty}
+    assert defaults == {'eta': 0.3, 'weighting': 'inverse_joints', 'tol_m': 1e-3,
+                        'max_iterations': 200, 'stall_iterations': 40,
+                        'min_improvement_m': 1e-5, 'restarts': 3, 'restart_kick_rad': 0.5,
+                        'root_eta': 1.0, 'seed': None}
+
+
+@pytest.mark.parametrize('kwargs, message', [
+    (dict(eta=1.5), 'eta must be in'), (dict(root_eta=0.0), 'root_eta must be in'),
+    (dict(root_eta=1.5), 'root_eta must be in'), (dict(tol_m=math.nan), 'tol_m'),
+    (dict(tol_m=0.0), 'tol_m'), (dict(max_iterations=0), 'max_iterations'),
+    (dict(stall_iterations=0), 'stall_iterations'), (dict(min_improvement_m=-1e-6), 'min_impr'),
+    (dict(restarts=-1), 'restarts'), (dict(restart_kick_rad=-0.1), 'restart_kick_rad'),
+])
+def test_solver_settings_out_of_range_are_refused(model, kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        CCDSolver(model, **kwargs)
+
+
+def test_solver_settings_at_the_edges_of_their_range_are_accepted(model):
+    solver = CCDSolver(model, eta=1.0, root_eta=1.0, stall_iterations=1, min_improvement_m=0.0,
+                       restarts=0, restart_kick_rad=0.0)
+    assert (solver.eta, solver.root_eta, solver.stall_iterations) == (1.0, 1.0, 1)
+
+
+def test_no_goal_to_reach_is_an_immediate_success(model):
+    solver = CCDSolver(model)
+    start = Pose.for_model(model)
+    for goals, weights in (({}, None), ({'l_wrist': [0.0, 0.0, 1.0]}, [0.0])):
+        result = solver.solve(start, goals, weights=weights)
+        assert (result.success, result.iterations, result.residual_m, result.reason) == (
+            True, 0, 0.0, 'no goals')
+    result = solver.solve(start, {'l_wrist': [np.inf, 0.0, 1.0]})
+    assert (result.success, result.iterations) == (False, 0) and math.isnan(result.residual_m)
+    other = Pose.for_model(chain_model(axes=[[0, 0, 1]], lengths=[1.0]), [0.0])
+    with pytest.raises(ValueError, match='start pose joints do not match'):
+        solver.solve(other, {'l_wrist': [0.0, 0.0, 1.0]})
+
+
+def test_restarts_are_counted_and_share_the_iteration_budget():
+    # the unreachable goal stalls every descent: each restart is one more, all within budget
+    chain = chain_model(axes=[[0, 0, 1], [0, 0, 1]], lengths=[1.0, 1.0])
+    start = Pose.for_model(chain, [0.5, 1.0])
+    goal = {'j2': [3.0, 0.0, 0.0]}
+    none = CCDSolver(chain, max_iterations=1000, restarts=0, seed=0).solve(start, goal)
+    assert none.reason == 'stalled'
+    one = CCDSolver(chain, max_iterations=1000, restarts=1, seed=0).solve(start, goal)
+    assert one.reason == 'stalled after 1 restart'
+    assert none.iterations < one.iterations <= 1000
+    three = CCDSolver(chain, max_iterations=1000, restarts=3, seed=0).solve(start, goal)
+    assert three.reason == 'stalled after 3 restarts' and three.iterations > one.iterations
+    # many restarts, few iterations: the budget ends the search
+    short = CCDSolver(chain, max_iterations=60, stall_iterations=5, restarts=100, seed=0)
+    result = short.solve(start, goal)
+    assert result.reason.startswith('max_iterations after ') and result.iterations == 60
+
+
+def test_dict_weights_default_to_one_for_the_goals_they_omit(model):
+    rng = np.random.default_rng(13)
+    truth = rng.uniform(model.limits[:, 0], model.limits[:, 1])
+    fk = forward_kinematics(model, Pose.for_model(model, truth))
+    goals = {'l_wrist': fk.keypoint_positions(['l_wrist'])[0] + [0.3, 0.0, 0.0],
+             'r_wrist': fk.keypoint_positions(['r_wrist'])[0] + [0.0, 0.3, 0.0]}
+    start = Pose.for_model(model, model.clamp(truth + 0.2))
+    a = CCDSolver(model, max_iterations=30, seed=0).solve(start, goals, weights={'l_wrist': 2.0})
+    b = CCDSolver(model, max_iterations=30, seed=0).solve(start, goals, weights=[2.0, 1.0])
+    np.testing.assert_array_equal(a.angles, b.angles)
+    c = CCDSolver(model, max_iterations=30, seed=0).solve(start, goals, weights=[2.0, 2.0])
+    assert not np.array_equal(a.angles, c.angles)

@@ -165,3 +165,21 @@ def test_bad_inputs_are_named(model):
         Pose(np.zeros(3), 2 * np.eye(3), np.zeros(21))
     with pytest.raises(ValueError, match='lacks the keypoints'):
         forward_kinematics(chain, Pose.for_model(chain)).keypoints()
+
+
+def test_batch_defaults_and_named_keypoints(model):
+    rng = np.random.default_rng(9)
+    angles = random_angles(model, rng, 3)
+    batch = forward_kinematics_batch(model, angles)      # root at the origin, unrotated
+    names = ['head', 'l_wrist', 'r_ankle']
+    for i in range(3):
+        fk = forward_kinematics(model, Pose.for_model(model, angles[i]))
+        np.testing.assert_array_equal(batch.pivot_positions[i], fk.pivot_positions)
+        np.testing.assert_allclose(batch.keypoint_positions(names)[i],
+                                   fk.keypoint_positions(names), atol=ATOL)
+        np.testing.assert_allclose(batch.keypoint_positions()[i], fk.keypoint_positions(),
+                                   atol=ATOL)
+    assert batch.keypoint_positions(names).shape == (3, 3, 3)
+    pos_q, quat = forward_kinematics_quaternion(model, Pose.for_model(model, angles[0]))
+    assert pos_q.shape == (model.num_joints + 1, 3) and quat.shape == (model.num_joints + 1, 4)
+    np.testing.assert_allclose(np.linalg.norm(quat, axis=1), 1.0, atol=1e-12)

@@ -250,3 +250,115 @@ def test_a_blob_with_exactly_min_voxels_is_updated(e_step):
             np.testing.assert_allclose(res.means[1], far.mean(axis=0), atol=1e-12)
         else:
             np.testing.assert_array_equal(res.means[1], far_mean)
+
+
+def test_run_em_defaults_are_the_documented_ones():
+    # The tracker passes every argument; other callers rely on the documented defaults.
+    import inspect
+
+    defaults = {k: p.default for k, p in inspect.signature(run_em).parameters.items()
+                if p.default is not inspect.Parameter.empty}
+    assert defaults == {'e_step': 'mahalanobis', 'iterations': 3, 'min_voxels': 20,
+                        'min_sigma': 0.01, 'gate': 3.5, 'tol': 1e-4, 'log_c': None,
+                        'max_sigmas': None}
+
+
+@pytest.mark.parametrize('e_step', ['hard', 'soft'])
+def test_iterations_count_the_m_steps_and_stop_at_convergence(e_step):
+    rng = np.random.default_rng(16)
+    pts = rng.normal(scale=0.05, size=(500, 3))
+    start = (np.array([[0.03, 0.0, 0.0]]), np.eye(3)[None] * 0.08 ** 2)
+    # tol -inf: every iteration runs, and the criterion is evaluated once more after the last
+    res = run_em(pts, np.ones(500), *start, e_step=e_step, iterations=3, tol=-np.inf, gate=6.0)
+    assert res.iterations == 3 and res.log_likelihoods.shape == (4,)
+    # a huge tol: the first rise is too small, EM stops after one M-step
+    res = run_em(pts, np.ones(500), *start, e_step=e_step, iterations=3, tol=1e9, gate=6.0)
+    assert res.iterations == 1 and res.log_likelihoods.shape == (2,)
+    # the default tol (1e-4 of the total weight): one blob on one cloud converges early
+    res = run_em(pts, np.ones(500), *start, e_step=e_step, iterations=50, gate=6.0)
+    assert res.iterations < 50
+
+
+@pytest.mark.parametrize('e_step', ['mahalanobis', 'hard', 'soft'])
+def test_outliers_are_labelled_minus_one_and_zero_weight_gives_no_share(e_step):
+    rng = np.random.default_rng(17)
+    pts = np.concatenate([rng.normal(scale=0.05, size=(300, 3)), [[5.0, 5.0, 5.0]]])
+    res = run_em(pts, np.ones(301), np.zeros((1, 3)), np.eye(3)[None] * 0.05 ** 2,
+                 e_step=e_step, iterations=2)
+    assert res.labels[-1] == -1 and np.mean(res.labels[:-1] == 0) > 0.98  # 3.5 sigma gate
+    zero = run_em(pts, np.zeros(301), np.zeros((1, 3)), np.eye(3)[None] * 0.05 ** 2,
+                  e_step=e_step, iterations=2)
+    np.testing.assert_array_equal(zero.mix, [0.0])
+    # total weight below 1 is still shared out (0.3 voxels' worth here)
+    small = run_em(pts[:300], np.full(300, 1e-3), np.zeros((1, 3)), np.eye(3)[None] * 0.05 ** 2,
+                   e_step=e_step, iterations=2, min_voxels=1)
+    assert small.mix[0] > 0.9 and small.updated[0]
+
+
+def test_run_em_rejects_singular_covariances_and_mismatched_shapes():
+    with pytest.raises(ValueError, match='positive definite'):
+        run_em(np.zeros((5, 3)), np.ones(5), np.zeros((1, 3)), np.zeros((1, 3, 3)))
+    with pytest.raises(ValueError, match=r'means must be \(K, 3\) and covs \(K, 3, 3\)'):
+        run_em(np.zeros((5, 3)), np.ones(5), np.zeros((2, 3)), np.eye(3)[None] * 0.01)
+
+
+def test_clip_covariances_uses_the_symmetric_part():
+    # a non-symmetric input (rounding in a caller's sums) is first symmetrised
+    cov = np.array([[0.04, 0.01, 0.0], [-0.01, 0.02, 0.0], [0.0, 0.0, 0.09]])
+    out = clip_covariances(cov[None], 0.001)[0]
+    np.testing.assert_allclose(out, 0.5 * (cov + cov.T), atol=1e-12)
+    # max_sigmas below min_sigma are raised to it: the axes end up exactly min_sigma
+    out = clip_covariances(np.eye(3)[None] * 0.04, 0.05, max_sigmas=[[0.01, 0.02, 0.03]])
+    np.testing.assert_allclose(np.linalg.eigvalsh(out[0]), [0.0025] * 3, rtol=1e-9)
+
+
+def test_explained_share_with_small_weights_and_no_blobs():
+    pts = np.array([[0.0, 0, 0], [2.0, 0, 0]])
+    w = np.array([0.2, 0.1])       # the total weight is below 1
+    share = explained_share(pts, w, np.zeros((1, 3)), np.eye(3)[None] * 0.05 ** 2, gate=3.0)
+    np.testing.assert_allclose(share, 2.0 / 3.0)
+    two = explained_share(pts, w, np.array([[0.0, 0, 0], [2.0, 0, 0]]),
+                          np.stack([np.eye(3) * 0.05 ** 2] * 2), gate=3.0)
+    np.testing.assert_allclose(two, 1.0)
+    assert explained_share(pts, w, np.zeros((0, 3)), np.zeros((0, 3, 3)), 3.0) == 0.0
+
+
+def test_bin_points_equals_a_brute_force_binning():
+    rng = np.random.default_rng(18)
+    pts = rng.uniform([0.0, -0.3, 0.2], [0.5, 0.3, 0.9], size=(2000, 3))
+    w = rng.uniform(0.0, 1.0, size=2000)
+    w[:50] = 0.0
+    cent, cw, counts = bin_points(pts, w, 0.05)
+    cells = {}
+    for p, wi, key in zip(pts, w, map(tuple, np.floor((pts - pts.min(0)) / 0.05).astype(int)),
+                          strict=True):
+        c = cells.setdefault(key, [0.0, np.zeros(3), 0])
+        c[0] += wi
+        c[1] += wi * p
+        c[2] += 1
+    assert cent.shape[0] == len(cells)
+    expected = sorted((c[0], c[2], *(c[1] / c[0] if c[0] > 0 else np.zeros(3)))
+                      for c in cells.values())
+    got = sorted(zip(cw, counts, *cent.T, strict=True))
+    np.testing.assert_allclose(got, expected, atol=1e-9)
+    empty = bin_points(np.zeros((0, 3)), np.zeros(0), 0.05)
+    assert [a.shape for a in empty] == [(0, 3), (0,), (0,)]
+
+
+def test_classification_log_likelihood_edge_cases():
+    covs = np.eye(3)[None] * 0.05 ** 2
+    assert classification_log_likelihood(np.zeros((0, 3)), np.zeros(0), np.zeros((1, 3)),
+                                         covs, -1.0) == 0.0
+    assert classification_log_likelihood(np.zeros((4, 3)), np.ones(4), np.zeros((0, 3)),
+                                         np.zeros((0, 3, 3)), -1.0) == 0.0
+    # one voxel at a blob's mean: log N(mu | mu, sigma^2 I) = -(3 log(2 pi sigma^2)) / 2
+    one = classification_log_likelihood(np.zeros((1, 3)), np.ones(1), np.zeros((1, 3)), covs,
+                                        -1e9)
+    np.testing.assert_allclose(one, -1.5 * np.log(2 * np.pi * 0.05 ** 2), rtol=1e-12)
+    # the precomputed inverse gives the same as the covariances
+    inv = (np.linalg.inv(covs), np.linalg.slogdet(covs)[1])
+    pts = np.random.default_rng(19).normal(scale=0.05, size=(50, 3))
+    np.testing.assert_allclose(
+        classification_log_likelihood(pts, np.ones(50), np.zeros((1, 3)), None, -8.0, inv),
+        classification_log_likelihood(pts, np.ones(50), np.zeros((1, 3)), covs, -8.0),
+        rtol=1e-12)

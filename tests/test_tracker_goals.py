@@ -151,3 +151,22 @@ def test_end_goals_are_merged_with_the_bone_proposals_by_weight():
     b = compute_goals(model, bones, fk.joint_positions, means, covs, np.ones(2, bool),
                       end_goals=([], np.zeros((0, 3)), []))
     np.testing.assert_array_equal(a.positions, b.positions)
+
+
+def test_compute_goals_defaults_are_the_documented_ones():
+    import inspect
+
+    defaults = {k: p.default for k, p in inspect.signature(compute_goals).parameters.items()
+                if p.default is not inspect.Parameter.empty}
+    assert defaults == {'blob_weights': None, 'axis_blobs': None, 'min_axis_ratio': 1.3,
+                        'along_gain': 0.5, 'tol_m': 1e-3, 'max_iterations': 10,
+                        'end_goals': None}
+
+
+def test_bone_table_of_a_layout_without_bone_blobs_is_empty():
+    model = load_model()
+    layout = default_layout(model)
+    none = layout.replace(roles=tuple('absorber' for _ in layout.roles))
+    table = bone_table(model, none)
+    assert [a.shape for a in (table.blob_index, table.base_frame, table.tip_frame,
+                              table.lengths, table.alphas)] == [(0,)] * 5

@@ -1,6 +1,7 @@
 """The tracker's parts on their own: the frame's voxels, one fit, the arm check, the calibration."""
 
 import numpy as np
+import pytest
 
 from _tracker_scenes import VOXEL_M, voxelise, walk_body
 from blob_tracker.arms import ARM_HYPOTHESES, ARM_JOINTS, best_arms
@@ -96,3 +97,29 @@ def test_rescaled_limbs_stretch_the_bone_blobs_and_move_the_hands():
     same, kept = rescaled_limbs(model, layout, {})
     np.testing.assert_array_equal(same.lengths, model.lengths)
     np.testing.assert_array_equal(kept.sigmas, layout.sigmas)
+
+
+def test_check_points_coerces_or_names_what_is_wrong():
+    from blob_tracker.blobs import check_points
+
+    p, w = check_points([[0.0, 1.0, 2.0]], [[0.5]])
+    assert p.shape == (1, 3) and w.shape == (1,) and p.flags.c_contiguous
+    for empty in ([], np.zeros((0, 3)), np.zeros((0,))):
+        p, w = check_points(empty, [])
+        assert p.shape == (0, 3) and w.shape == (0,)
+    p, w = check_points(np.zeros((0, 3)), np.zeros(0))
+    assert p.shape == (0, 3) and w.shape == (0,)
+    # weights exactly 0 and 1 are probabilities
+    check_points(np.zeros((2, 3)), [0.0, 1.0])
+    cases = [((np.zeros((4, 2)), np.ones(4)), r'points must have shape \(N, 3\), got \(4, 2\)'),
+             ((np.zeros((2, 2, 3)), np.ones(2)), r'points must have shape \(N, 3\)'),
+             ((np.zeros((3,)), np.ones(1)), r'points must have shape \(N, 3\)'),
+             ((np.zeros((4, 3)), np.ones(3)), r'weights must have shape \(4,\) like points, got '
+                                              r'\(3,\)'),
+             ((np.full((2, 3), np.nan), np.ones(2)), 'NaN or infinity'),
+             ((np.zeros((2, 3)), [0.5, 1.5]), r'in \[0, 1\]'),
+             ((np.zeros((2, 3)), [-0.1, 0.5]), r'in \[0, 1\]'),
+             ((np.zeros((2, 3)), [np.nan, 0.5]), r'in \[0, 1\]')]
+    for args, message in cases:
+        with pytest.raises(ValueError, match=message):
+            check_points(*args)
