@@ -183,3 +183,46 @@ def test_batch_defaults_and_named_keypoints(model):
     pos_q, quat = forward_kinematics_quaternion(model, Pose.for_model(model, angles[0]))
     assert pos_q.shape == (model.num_joints + 1, 3) and quat.shape == (model.num_joints + 1, 4)
     np.testing.assert_allclose(np.linalg.norm(quat, axis=1), 1.0, atol=1e-12)
+
+
+def test_rotation_kernels_rotate_like_scipy():
+    from skeleton_ik import _kernels
+
+    rng = np.random.default_rng(10)
+    rot = Rotation.random(random_state=6)
+    v = rng.normal(size=(7, 3))
+    out = np.empty_like(v)
+    _kernels.rotate_vectors_matrix(rot.as_matrix(), v, out)
+    np.testing.assert_allclose(out, rot.apply(v), atol=1e-12)
+    out = np.empty_like(v)
+    _kernels.rotate_vectors_quaternion(rot.as_quat()[[3, 0, 1, 2]], v, out)   # w, x, y, z
+    np.testing.assert_allclose(out, rot.apply(v), atol=1e-12)
+
+
+@pytest.mark.parametrize('case', ['quarter_turn', 'half_turn', 'mirrored'])
+def test_root_step_is_the_weighted_kabsch_fit(case):
+    # one rigid step of the root against scipy's weighted least-squares rotation
+    from skeleton_ik import _kernels
+
+    rng = np.random.default_rng(11)
+    pts = rng.normal(size=(6, 3))
+    w = rng.uniform(0.5, 2.0, size=6)
+    if case == 'mirrored':       # no rotation maps these: the best proper one is the answer
+        goals = pts * [1.0, 1.0, -1.0] + [0.2, 0.0, 0.1]
+    else:
+        angle = np.pi / 2 if case == 'quarter_turn' else np.pi
+        goals = Rotation.from_rotvec(angle * np.array([0.0, 0.6, 0.8])).apply(pts) + [0.3, -0.1, 0]
+    cp, cg = np.average(pts, axis=0, weights=w), np.average(goals, axis=0, weights=w)
+    expected = Rotation.align_vectors(goals - cg, pts - cp, weights=w)[0]
+    for eta in (1.0, 0.5):
+        root_t, root_R = np.array([0.1, 0.2, 0.3]), np.eye(3)
+        _kernels._root_step(pts, goals, w, root_t, root_R, eta)
+        step = Rotation.from_rotvec(eta * expected.as_rotvec())
+        if case == 'half_turn' and eta < 1.0:
+            # a half turn has no preferred sense: half of it is a quarter turn either way
+            got = Rotation.from_matrix(root_R).as_rotvec()
+            sign = np.sign(got @ step.as_rotvec())
+            step = Rotation.from_rotvec(sign * step.as_rotvec())
+        np.testing.assert_allclose(root_R, step.as_matrix(), atol=1e-9)
+        np.testing.assert_allclose(root_t, cp + step.apply([0.1, 0.2, 0.3] - cp)
+                                   + eta * (cg - cp), atol=1e-9)

@@ -176,16 +176,18 @@ def report() -> int:
         print('no mutmut results under mutants/: run `make mutation` first', file=sys.stderr)
         return 1
     lines = [f'{"module":<36}{"mutants":>8}{"killed":>8}{"timeout":>8}{"survived":>9}'
-             f'{"no tests":>9}{"score":>7}']
+             f'{"no tests":>9}{"other":>6}{"score":>7}']
     total = Counter()
     for mod, row in table.items():
         lines.append(f'{mod:<36}{row["mutants"]:>8}{row["killed"]:>8}{row["timeout"]:>8}'
-                     f'{row["survived"]:>9}{row["no tests"]:>9}{score(row):>7.1%}')
+                     f'{row["survived"]:>9}{row["no tests"]:>9}{row["other"]:>6}'
+                     f'{score(row):>7.1%}')
         total.update({k: row[k] for k in ('mutants', 'not_checked', *COLUMNS)})
     lines.append(f'{"all":<36}{total["mutants"]:>8}{total["killed"]:>8}{total["timeout"]:>8}'
-                 f'{total["survived"]:>9}{total["no tests"]:>9}{score(total):>7.1%}')
+                 f'{total["survived"]:>9}{total["no tests"]:>9}{total["other"]:>6}'
+                 f'{score(total):>7.1%}')
     lines.append('score = (killed + timeout) / mutants; "no tests": no selected test calls the '
-                 'function (counted as not killed)')
+                 'function; "other": suspicious or crashed; both counted as not killed')
     for row in table.values():
         for name in row['survivors']:
             lines.append(f'survived  {name}')
