@@ -512,3 +512,13 @@ def test_background_model_rejects_bad_arrays_and_images():
                                                                               np.uint8)])
     with pytest.raises(ValueError, match='sigma_floor'):
         BackgroundModel(ok, ok, sigma_floor=[1.0, 2.0])
+
+
+def test_set_background_checks_the_camera_index_and_size():
+    fusion = OccupancyFusion(_two_camera_rig(), _one_voxel_grid(), FusionParams())
+    bg = BackgroundModel(np.full((5, 5, 3), 128.0), np.full((5, 5, 3), 10.0))
+    for index in (-1, 2):
+        with pytest.raises(ValueError, match=f'camera index {index} out of range 0..1'):
+            fusion.set_background(index, bg)
+    with pytest.raises(ValueError, match='background model is 4x5, the camera is 5x5'):
+        fusion.set_background(1, BackgroundModel(np.ones((5, 4, 3)), np.ones((5, 4, 3))))

@@ -362,3 +362,11 @@ def test_classification_log_likelihood_edge_cases():
         classification_log_likelihood(pts, np.ones(50), np.zeros((1, 3)), None, -8.0, inv),
         classification_log_likelihood(pts, np.ones(50), np.zeros((1, 3)), covs, -8.0),
         rtol=1e-12)
+
+
+def test_explained_share_gate_is_in_mahalanobis_units():
+    # 3.5 sigma from a blob lies outside a 3 sigma gate, whatever the blob's density there
+    pts = np.array([[0.0, 0, 0], [3.5 * 0.05, 0, 0], [2.9 * 0.05, 0, 0]])
+    share = explained_share(pts, np.ones(3), np.zeros((1, 3)), np.eye(3)[None] * 0.05 ** 2,
+                            gate=3.0)
+    np.testing.assert_allclose(share, 2.0 / 3.0)

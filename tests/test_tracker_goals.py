@@ -170,3 +170,19 @@ def test_bone_table_of_a_layout_without_bone_blobs_is_empty():
     table = bone_table(model, none)
     assert [a.shape for a in (table.blob_index, table.base_frame, table.tip_frame,
                               table.lengths, table.alphas)] == [(0,)] * 5
+
+
+def test_layout_from_dict_names_what_is_wrong():
+    model = load_model()
+    good = {'name': 'b', 'joint': 'spine_2', 'attach': [0.05, 0, 0], 'sigmas': [0.05, 0.04, 0.03]}
+    layout = BlobLayout.from_dict({'blobs': [good]}, model, 'x.yaml')
+    assert layout.names == ('b',) and layout.roles == ('bone',)
+    assert BlobLayout.from_dict(layout.to_dict(model), model).names == ('b',)
+    cases = [([good], r'x\.yaml: expected a mapping with a list under "blobs"'),
+             ({'blobs': {'b': good}}, 'expected a mapping with a list'),
+             ({'blobs': [dict(good, attach=[0.05, 0.0])]}, 'attach must be 3 finite numbers'),
+             ({'blobs': [dict(good, sigmas=[0.05, np.nan, 0.03])]}, 'sigmas must be 3 finite'),
+             ({'blobs': [dict(good, sigmas='wide')]}, 'sigmas must be 3 finite')]
+    for data, message in cases:
+        with pytest.raises(ValueError, match=message):
+            BlobLayout.from_dict(data, model, 'x.yaml')
