@@ -163,3 +163,210 @@ def test_classification_log_likelihood_is_the_hard_criterion():
     np.testing.assert_allclose(ll, res.log_likelihoods[0], rtol=1e-12)
     # moving a blob off its cloud lowers it
     assert classification_log_likelihood(pts, w, means + [0.2, 0, 0], covs, log_c) < ll
+
+
+def _brute_force_logpdf(pts, means, covs):
+    """log N(x | mu_k, Sigma_k) of every point under every blob, (N, K), by scipy."""
+    from scipy.stats import multivariate_normal
+
+    return np.stack([multivariate_normal(m, c).logpdf(pts) for m, c in zip(means, covs,
+                                                                             strict=True)], 1)
+
+
+def test_hard_criterion_equals_a_brute_force_scipy_sum():
+    # Independent of _hard_estep: scipy's Gaussian log densities, the outlier class by hand.
+    rng = np.random.default_rng(12)
+    pts = np.concatenate([rng.normal(0.0, 0.05, size=(300, 3)),
+                          rng.normal(0.4, 0.08, size=(300, 3)),
+                          rng.uniform(-1.0, 1.5, size=(100, 3))])
+    w = rng.uniform(0.1, 1.0, size=len(pts))
+    means = np.array([[0.0, 0.0, 0.0], [0.4, 0.4, 0.4]])
+    covs = np.stack([_random_spd(rng, 0.05), _random_spd(rng, 0.08)])
+    log_c = -1.0
+    expected = np.sum(w * np.maximum(_brute_force_logpdf(pts, means, covs).max(axis=1), log_c))
+    ll = classification_log_likelihood(pts, w, means, covs, log_c)
+    np.testing.assert_allclose(ll, expected, rtol=1e-10)
+    res = run_em(pts, w, means, covs, e_step='hard', iterations=1, log_c=log_c)
+    np.testing.assert_allclose(res.log_likelihoods[0], expected, rtol=1e-10)
+
+
+def test_soft_criterion_equals_a_brute_force_mixture_likelihood():
+    # The starting mixture of the soft E-step: 0.95 shared by the blobs, 0.05 for the outliers.
+    from scipy.special import logsumexp
+
+    rng = np.random.default_rng(13)
+    pts = np.concatenate([rng.normal(0.0, 0.06, size=(300, 3)),
+                          rng.normal(0.3, 0.06, size=(300, 3))])
+    w = rng.uniform(0.2, 1.0, size=len(pts))
+    means = np.array([[0.02, 0.0, 0.0], [0.3, 0.3, 0.25]])
+    covs = np.stack([np.eye(3) * 0.06 ** 2, _random_spd(rng, 0.06)])
+    log_c = 0.5
+    terms = np.column_stack([_brute_force_logpdf(pts, means, covs) + np.log(0.95 / 2),
+                             np.full(len(pts), np.log(0.05) + log_c)])
+    expected = np.sum(w * logsumexp(terms, axis=1))
+    res = run_em(pts, w, means, covs, e_step='soft', iterations=1, log_c=log_c)
+    np.testing.assert_allclose(res.log_likelihoods[0], expected, rtol=1e-10)
+
+
+def test_outlier_density_is_a_blob_density_at_the_gate():
+    # closed form: a Gaussian of covariance C at Mahalanobis distance g from its mean
+    from scipy.stats import multivariate_normal
+
+    cov = np.diag([0.04, 0.01, 0.0025])
+    x = np.array([3.5 * 0.2, 0.0, 0.0])
+    expected = multivariate_normal(np.zeros(3), cov).logpdf(x)
+    np.testing.assert_allclose(outlier_log_density(np.stack([cov] * 3), 3.5), expected,
+                               rtol=1e-12)
+
+
+def test_m_step_is_the_weighted_sample_mean_and_covariance():
+    # numpy's weighted average and biased weighted covariance, against one hard EM step
+    rng = np.random.default_rng(14)
+    pts = rng.multivariate_normal([0.1, -0.2, 1.0], _random_spd(rng, 0.1), size=400)
+    w = rng.uniform(0.0, 1.0, size=400)
+    res = run_em(pts, w, np.array([[0.1, -0.2, 1.0]]), np.eye(3)[None] * 0.3 ** 2,
+                 e_step='hard', iterations=1, gate=50.0, min_sigma=1e-4, log_c=-1e9)
+    assert np.all(res.labels == 0)
+    np.testing.assert_allclose(res.means[0], np.average(pts, axis=0, weights=w), atol=1e-12)
+    np.testing.assert_allclose(res.covs[0], np.cov(pts.T, aweights=w, bias=True), atol=1e-12)
+    np.testing.assert_allclose(res.counts, [400])
+
+
+@pytest.mark.parametrize('e_step', ['mahalanobis', 'hard'])
+def test_a_blob_with_exactly_min_voxels_is_updated(e_step):
+    # The rule is "fewer than min_voxels keeps its estimate": exactly min_voxels re-estimates.
+    rng = np.random.default_rng(15)
+    near = rng.normal(scale=0.05, size=(200, 3))
+    far_mean = np.array([3.0, 0.0, 0.0])
+    covs = np.array([np.eye(3) * 0.05 ** 2, np.eye(3) * 0.05 ** 2])
+    for n_far, updated in ((10, True), (9, False)):
+        far = far_mean + rng.normal(scale=0.05, size=(n_far, 3)) + [0.05, 0.0, 0.0]
+        pts = np.concatenate([near, far])
+        res = run_em(pts, np.ones(len(pts)), np.array([[0.0, 0, 0], far_mean]), covs,
+                     e_step=e_step, iterations=1, min_voxels=10, gate=6.0, log_c=-1e9)
+        assert res.counts[1] == n_far
+        assert res.updated[1] == updated, n_far
+        if updated:
+            np.testing.assert_allclose(res.means[1], far.mean(axis=0), atol=1e-12)
+        else:
+            np.testing.assert_array_equal(res.means[1], far_mean)
+
+
+def test_run_em_defaults_are_the_documented_ones():
+    # The tracker passes every argument; other callers rely on the documented defaults.
+    import inspect
+
+    defaults = {k: p.default for k, p in inspect.signature(run_em).parameters.items()
+                if p.default is not inspect.Parameter.empty}
+    assert defaults == {'e_step': 'mahalanobis', 'iterations': 3, 'min_voxels': 20,
+                        'min_sigma': 0.01, 'gate': 3.5, 'tol': 1e-4, 'log_c': None,
+                        'max_sigmas': None}
+
+
+@pytest.mark.parametrize('e_step', ['hard', 'soft'])
+def test_iterations_count_the_m_steps_and_stop_at_convergence(e_step):
+    rng = np.random.default_rng(16)
+    pts = rng.normal(scale=0.05, size=(500, 3))
+    start = (np.array([[0.03, 0.0, 0.0]]), np.eye(3)[None] * 0.08 ** 2)
+    # tol -inf: every iteration runs, and the criterion is evaluated once more after the last
+    res = run_em(pts, np.ones(500), *start, e_step=e_step, iterations=3, tol=-np.inf, gate=6.0)
+    assert res.iterations == 3 and res.log_likelihoods.shape == (4,)
+    # a huge tol: the first rise is too small, EM stops after one M-step
+    res = run_em(pts, np.ones(500), *start, e_step=e_step, iterations=3, tol=1e9, gate=6.0)
+    assert res.iterations == 1 and res.log_likelihoods.shape == (2,)
+    # the default tol (1e-4 of the total weight): one blob on one cloud converges early
+    res = run_em(pts, np.ones(500), *start, e_step=e_step, iterations=50, gate=6.0)
+    assert res.iterations < 50
+
+
+@pytest.mark.parametrize('e_step', ['mahalanobis', 'hard', 'soft'])
+def test_outliers_are_labelled_minus_one_and_zero_weight_gives_no_share(e_step):
+    rng = np.random.default_rng(17)
+    pts = np.concatenate([rng.normal(scale=0.05, size=(300, 3)), [[5.0, 5.0, 5.0]]])
+    res = run_em(pts, np.ones(301), np.zeros((1, 3)), np.eye(3)[None] * 0.05 ** 2,
+                 e_step=e_step, iterations=2)
+    assert res.labels[-1] == -1 and np.mean(res.labels[:-1] == 0) > 0.98  # 3.5 sigma gate
+    zero = run_em(pts, np.zeros(301), np.zeros((1, 3)), np.eye(3)[None] * 0.05 ** 2,
+                  e_step=e_step, iterations=2)
+    np.testing.assert_array_equal(zero.mix, [0.0])
+    # total weight below 1 is still shared out (0.3 voxels' worth here)
+    small = run_em(pts[:300], np.full(300, 1e-3), np.zeros((1, 3)), np.eye(3)[None] * 0.05 ** 2,
+                   e_step=e_step, iterations=2, min_voxels=1)
+    assert small.mix[0] > 0.9 and small.updated[0]
+
+
+def test_run_em_rejects_singular_covariances_and_mismatched_shapes():
+    with pytest.raises(ValueError, match='positive definite'):
+        run_em(np.zeros((5, 3)), np.ones(5), np.zeros((1, 3)), np.zeros((1, 3, 3)))
+    with pytest.raises(ValueError, match=r'means must be \(K, 3\) and covs \(K, 3, 3\)'):
+        run_em(np.zeros((5, 3)), np.ones(5), np.zeros((2, 3)), np.eye(3)[None] * 0.01)
+
+
+def test_clip_covariances_uses_the_symmetric_part():
+    # a non-symmetric input (rounding in a caller's sums) is first symmetrised
+    cov = np.array([[0.04, 0.01, 0.0], [-0.01, 0.02, 0.0], [0.0, 0.0, 0.09]])
+    out = clip_covariances(cov[None], 0.001)[0]
+    np.testing.assert_allclose(out, 0.5 * (cov + cov.T), atol=1e-12)
+    # max_sigmas below min_sigma are raised to it: the axes end up exactly min_sigma
+    out = clip_covariances(np.eye(3)[None] * 0.04, 0.05, max_sigmas=[[0.01, 0.02, 0.03]])
+    np.testing.assert_allclose(np.linalg.eigvalsh(out[0]), [0.0025] * 3, rtol=1e-9)
+
+
+def test_explained_share_with_small_weights_and_no_blobs():
+    pts = np.array([[0.0, 0, 0], [2.0, 0, 0]])
+    w = np.array([0.2, 0.1])       # the total weight is below 1
+    share = explained_share(pts, w, np.zeros((1, 3)), np.eye(3)[None] * 0.05 ** 2, gate=3.0)
+    np.testing.assert_allclose(share, 2.0 / 3.0)
+    two = explained_share(pts, w, np.array([[0.0, 0, 0], [2.0, 0, 0]]),
+                          np.stack([np.eye(3) * 0.05 ** 2] * 2), gate=3.0)
+    np.testing.assert_allclose(two, 1.0)
+    assert explained_share(pts, w, np.zeros((0, 3)), np.zeros((0, 3, 3)), 3.0) == 0.0
+
+
+def test_bin_points_equals_a_brute_force_binning():
+    rng = np.random.default_rng(18)
+    pts = rng.uniform([0.0, -0.3, 0.2], [0.5, 0.3, 0.9], size=(2000, 3))
+    w = rng.uniform(0.0, 1.0, size=2000)
+    w[:50] = 0.0
+    cent, cw, counts = bin_points(pts, w, 0.05)
+    cells = {}
+    for p, wi, key in zip(pts, w, map(tuple, np.floor((pts - pts.min(0)) / 0.05).astype(int)),
+                          strict=True):
+        c = cells.setdefault(key, [0.0, np.zeros(3), 0])
+        c[0] += wi
+        c[1] += wi * p
+        c[2] += 1
+    assert cent.shape[0] == len(cells)
+    expected = sorted((c[0], c[2], *(c[1] / c[0] if c[0] > 0 else np.zeros(3)))
+                      for c in cells.values())
+    got = sorted(zip(cw, counts, *cent.T, strict=True))
+    np.testing.assert_allclose(got, expected, atol=1e-9)
+    empty = bin_points(np.zeros((0, 3)), np.zeros(0), 0.05)
+    assert [a.shape for a in empty] == [(0, 3), (0,), (0,)]
+
+
+def test_classification_log_likelihood_edge_cases():
+    covs = np.eye(3)[None] * 0.05 ** 2
+    assert classification_log_likelihood(np.zeros((0, 3)), np.zeros(0), np.zeros((1, 3)),
+                                         covs, -1.0) == 0.0
+    assert classification_log_likelihood(np.zeros((4, 3)), np.ones(4), np.zeros((0, 3)),
+                                         np.zeros((0, 3, 3)), -1.0) == 0.0
+    # one voxel at a blob's mean: log N(mu | mu, sigma^2 I) = -(3 log(2 pi sigma^2)) / 2
+    one = classification_log_likelihood(np.zeros((1, 3)), np.ones(1), np.zeros((1, 3)), covs,
+                                        -1e9)
+    np.testing.assert_allclose(one, -1.5 * np.log(2 * np.pi * 0.05 ** 2), rtol=1e-12)
+    # the precomputed inverse gives the same as the covariances
+    inv = (np.linalg.inv(covs), np.linalg.slogdet(covs)[1])
+    pts = np.random.default_rng(19).normal(scale=0.05, size=(50, 3))
+    np.testing.assert_allclose(
+        classification_log_likelihood(pts, np.ones(50), np.zeros((1, 3)), None, -8.0, inv),
+        classification_log_likelihood(pts, np.ones(50), np.zeros((1, 3)), covs, -8.0),
+        rtol=1e-12)
+
+
+def test_explained_share_gate_is_in_mahalanobis_units():
+    # 3.5 sigma from a blob lies outside a 3 sigma gate, whatever the blob's density there
+    pts = np.array([[0.0, 0, 0], [3.5 * 0.05, 0, 0], [2.9 * 0.05, 0, 0]])
+    share = explained_share(pts, np.ones(3), np.zeros((1, 3)), np.eye(3)[None] * 0.05 ** 2,
+                            gate=3.0)
+    np.testing.assert_allclose(share, 2.0 / 3.0)
