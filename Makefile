@@ -5,7 +5,7 @@ PY := $(VENV)/bin/python
 NETNS := tools/netns-run
 STAMP := $(VENV)/.installed
 
-.PHONY: install demo test lint bench mutation clean ros-ws
+.PHONY: install demo test test-two-hosts lint bench mutation clean ros-ws
 
 install: $(STAMP)
 
@@ -19,7 +19,11 @@ demo: $(STAMP)
 	$(NETNS) $(VENV)/bin/occ-mocap demo
 
 test: $(STAMP)
-	$(NETNS) $(PY) -m pytest -q
+	$(NETNS) $(PY) -m pytest -q -m 'not two_hosts'
+
+# The two-host recipe (network namespaces joined by a veth pair; see the README).
+test-two-hosts: $(STAMP)
+	$(NETNS) $(PY) -m pytest -q -m two_hosts
 
 # The repository as a ROS 2 workspace: colcon builds the five ament_python packages into ws/
 # (source ws/install/setup.sh, then run e.g. ws/install/occ_fusion/lib/occ_fusion/occ_fusion_node).
