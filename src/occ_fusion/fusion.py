@@ -442,6 +442,50 @@ def _sigmoid_in_place(a: np.ndarray) -> np.ndarray:
 
 # -- the fusion ------------------------------------------------------------------------------
 
+def background_terms(model: BackgroundModel) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per-pixel constants of eq. 8 for the image pass: ``(mean, 1 / sigma, log_const)``.
+
+    Returns
+    -------
+    mean, inv_sigma : ndarray, shape (H, W, 3), float32
+        YUV mean and reciprocal standard deviation (8-bit units).
+    log_const : ndarray, shape (H, W), float32
+        ``log U + sum log sigma + 1.5 log 2 pi``: ``t = log_const + |z|^2 / 2``.
+    """
+    sigma = model.sigma.astype(np.float64)
+    log_const = (LOG_UNIFORM_YUV + np.sum(np.log(sigma), axis=-1)
+                 + 1.5 * np.log(2.0 * np.pi)).astype(np.float32)
+    return (np.ascontiguousarray(model.mean, dtype=np.float32),
+            (1.0 / model.sigma).astype(np.float32), log_const)
+
+
+def shadow_terms(model: BackgroundModel, params: FusionParams) -> tuple:
+    """Per-pixel constants of the shadow-tolerant term (:func:`_image_logit_shadow`).
+
+    Returns
+    -------
+    m_hat : ndarray, shape (H, W, 3), float32
+        Direction of ``(mu - o) / sigma``.
+    m_norm : ndarray, shape (H, W), float32
+        Its length.
+    inv_sigma : ndarray, shape (H, W, 3), float32
+    log_const : ndarray, shape (H, W), float32
+        ``log U + log 2 pi + sum log sigma + log(|m| (alpha_max - alpha_min))``.
+    narrow : ndarray, shape (H, W), bool
+        Pixels whose brightness segment is shorter than ``_SHADOW_WIDE`` (exact path).
+    """
+    sigma = model.sigma.astype(np.float64)
+    m = (model.mean.astype(np.float64) - YUV_OFFSET) / sigma
+    m_norm = np.sqrt(np.sum(m * m, axis=-1))
+    m_hat = m / np.where(m_norm > 1e-12, m_norm, np.inf)[..., None]
+    width = m_norm * (params.shadow_alpha_max - params.shadow_alpha_min)
+    shadow_const = (LOG_UNIFORM_YUV + np.log(2.0 * np.pi) + np.sum(np.log(sigma), axis=-1)
+                    + np.log(np.maximum(width, 1e-300)))
+    return tuple(np.ascontiguousarray(a, dtype=np.float32)
+                 for a in (m_hat, m_norm, 1.0 / sigma, shadow_const)) + (width < _SHADOW_WIDE,)
+
+
+
 def shadow_layers(grid: GridSpec, params: FusionParams) -> int:
     """Number of voxel layers ``iz`` whose centre lies below ``params.shadow_height`` (m); none
     when it is 0 (the paper's model, whatever the grid's extent below the floor)."""
@@ -515,24 +559,13 @@ class OccupancyFusion:
             h, w = self.lookup.image_shapes[cam_index]
             raise ValueError(f'{self._camera_name(cam_index)}: background model is '
                              f'{model.shape[1]}x{model.shape[0]}, the camera is {w}x{h}')
-        sigma = model.sigma.astype(np.float64)
-        log_const = (LOG_UNIFORM_YUV + np.sum(np.log(sigma), axis=-1)
-                     + 1.5 * np.log(2.0 * np.pi)).astype(np.float32)
         self._backgrounds[cam_index] = model
-        self._bg_terms[cam_index] = (model.mean, (1.0 / model.sigma).astype(np.float32),
-                                     log_const)
+        self._bg_terms[cam_index] = background_terms(model)
         if self.shadow_layers > 0:
-            m = (model.mean.astype(np.float64) - YUV_OFFSET) / sigma
-            m_norm = np.sqrt(np.sum(m * m, axis=-1))
-            m_hat = m / np.where(m_norm > 1e-12, m_norm, np.inf)[..., None]
-            width = m_norm * (self.params.shadow_alpha_max - self.params.shadow_alpha_min)
-            shadow_const = (LOG_UNIFORM_YUV + np.log(2.0 * np.pi) + np.sum(np.log(sigma), axis=-1)
-                            + np.log(np.maximum(width, 1e-300)))
             r0, r1, c0, c1 = self._shadow_rois[cam_index]
-            rows, cols = np.nonzero(width[r0:r1, c0:c1] < _SHADOW_WIDE)
-            self._shadow_terms[cam_index] = tuple(
-                np.ascontiguousarray(a, dtype=np.float32)
-                for a in (m_hat, m_norm, 1.0 / sigma, shadow_const)) + (rows + r0, cols + c0)
+            terms = shadow_terms(model, self.params)
+            rows, cols = np.nonzero(terms[4][r0:r1, c0:c1])
+            self._shadow_terms[cam_index] = terms[:4] + (rows + r0, cols + c0)
 
     def region_of_interest(self, cam_index: int) -> tuple[int, int, int, int]:
         """``(r0, r1, c0, c1)``: rows and columns of camera ``cam_index`` that carry evidence."""

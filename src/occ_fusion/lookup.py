@@ -16,6 +16,7 @@ from __future__ import annotations
 import numpy as np
 
 from occ_fusion.grid import GridSpec
+from occ_fusion.project import RigArrays, project_points
 from occ_msgs_py.camera import CameraModel
 
 #: Voxels are projected in chunks to bound the temporary memory of CameraModel.project.
@@ -24,6 +25,10 @@ _CHUNK = 1 << 18
 
 def project_to_pixel(camera: CameraModel, points_in_world) -> tuple[np.ndarray, np.ndarray]:
     """Nearest pixel of each point's projection.
+
+    :meth:`CameraModel.project` (pinhole and distortion) and :meth:`CameraModel.in_image`,
+    then ``floor(u + 0.5)``, computed by :func:`occ_fusion.project.project_points`, the one
+    implementation of the fusion's tables (see :mod:`occ_fusion.project` for why one).
 
     Parameters
     ----------
@@ -37,17 +42,11 @@ def project_to_pixel(camera: CameraModel, points_in_world) -> tuple[np.ndarray, 
         Pixel row and column (rounded to the nearest pixel centre); -1 for both where the point is
         behind the camera or projects outside the image.
     """
-    pixels, _ = camera.project(points_in_world)
-    u, v = pixels[:, 0], pixels[:, 1]
-    seen = camera.in_image(pixels)
-    cols = np.full(u.shape, -1, dtype=np.int64)
-    rows = np.full(u.shape, -1, dtype=np.int64)
-    # floor(x + 0.5): the pixel whose centre is nearest (pixel centres at integers, OpenCV).
-    cols[seen] = np.floor(u[seen] + 0.5).astype(np.int64)
-    rows[seen] = np.floor(v[seen] + 0.5).astype(np.int64)
-    ok = (cols >= 0) & (cols < camera.width) & (rows >= 0) & (rows < camera.height)
-    cols[~ok] = -1
-    rows[~ok] = -1
+    points = np.ascontiguousarray(points_in_world, dtype=np.float64).reshape(-1, 3)
+    rows = np.empty(len(points), dtype=np.int64)
+    cols = np.empty(len(points), dtype=np.int64)
+    rig = RigArrays([camera])
+    project_points(*rig.args(), 0, points, rows, cols)
     return rows, cols
 
 
