@@ -39,7 +39,22 @@ def test_bench_json_has_every_figure(tiny_sequence, capsys):
     assert result['ideal_visual_hull_iou'] > 0.3
     # the reference computes the same grid (float32 sums against float64)
     assert result['reference_max_abs_diff'] < 1e-3
-    assert set(result['profile']) == {'pixel_terms_ms', 'window_sums_ms', 'gather_sigmoid_ms'}
+    assert set(result['profile']) == {'pixel_terms_ms', 'window_sums_ms', 'gather_sigmoid_ms',
+                                      'coarse_pass_ms', 'refine_ms', 'fine_pass_ms',
+                                      'refined_cells_mean', 'evaluated_voxels_mean'}
+    # ours is coarse to fine; the full grid beside it, on the same side of the threshold nearly
+    # everywhere (a few voxels at most per frame)
+    assert result['coarse_factor'] == 2 and result['full_grid_fps'] > 0
+    assert abs(result['iou'] - result['full_grid_iou']) < 0.02
+    assert result['full_grid_reference_max_abs_diff'] < 1e-3
+    assert 0 < result['profile']['evaluated_voxels_mean'] < result['voxels']
+
+
+def test_bench_full_grid_as_ours(tiny_sequence, capsys):
+    assert main([str(tiny_sequence), '--voxel', '0.1', '--frames', '1', '--coarse-factor', '1',
+                 '--json']) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result['full_grid_mismatch_voxels'] == 0 and 'coarse_pass_ms' not in result['profile']
 
 
 def test_bench_table_and_bad_arguments(tiny_sequence, capsys):

@@ -2,11 +2,17 @@
 
 On a synthetic sequence (``occ-synth``) it measures, on the same in-memory inputs:
 
-- ``fps``: our fusion, :meth:`OccupancyFusion.fuse` from RGB images and background models
-  (everything per frame: eqs. 2-8 per pixel, window sums, gather and sum, sigmoid);
+- ``fps``: our fusion from RGB images and background models, everything per frame: by default
+  the coarse-to-fine grid (:class:`occ_fusion.multires.CoarseFineFusion`, ``--coarse-factor``
+  2, ``--refine-threshold``), with ``--coarse-factor 1`` the full grid;
+- ``full_grid_fps``, ``full_grid_iou``: the full grid (:meth:`OccupancyFusion.fuse`: eqs. 2-8
+  at every pixel of the region of interest, window sums, gather and sum, sigmoid at every
+  voxel) on the same inputs, and ``full_grid_mismatch_voxels``: voxels on the other side of
+  ``--threshold`` in ours (mean per frame; 0 with ``--coarse-factor 1``);
 - ``reference_fps``: :func:`occ_fusion.reference.reference_fuse`, the straightforward
   Algorithm 1 (on ``--reference-frames`` frames: it is slow), and the largest difference between
-  the two grids (they compute the same thing);
+  it and ours over the voxels ours evaluates (``reference_max_abs_diff``; they compute the same
+  thing) and over the full grid (``full_grid_reference_max_abs_diff``);
 - ``visual_hull_fps``: the binary visual hull (threshold background subtraction, then carving);
 - ``paper_term_fps``, ``paper_term_iou``: the same fusion with the paper's image formation
   (eq. 8 at every height, ``shadow_height = 0``), on the same images; it and the visual hull use
@@ -16,7 +22,11 @@ On a synthetic sequence (``occ-synth``) it measures, on the same in-memory input
   (:meth:`Body.contains` at the voxel centres), ours thresholded at ``--threshold`` (0.5), the
   visual hull, and the visual hull carved from the true silhouettes (the ceiling of any
   silhouette-based method); means over the frames;
-- ``profile``: where our time goes per frame (ms): per-pixel terms, window sums, gather + sigmoid.
+- ``profile``: where the time goes per frame (ms): the full grid's per-pixel terms, window sums,
+  gather + sigmoid, and the coarse-to-fine grid's coarse pass (``coarse_pass_ms``, with the
+  pixel terms it needs), refinement (``refine_ms``: cells to refine, their tables the first
+  time) and fine pass (``fine_pass_ms``, with the pixel terms it adds); ``refined_cells_mean``,
+  ``evaluated_voxels_mean``: how much of the grid the coarse-to-fine grid evaluates.
 
 Images and silhouettes are read before any timing starts; the first call of each method is a
 warm-up (numba compiles or loads its cache) and is not timed.
@@ -38,6 +48,7 @@ from occ_fusion.background import BASELINE_SIGMA_FLOOR, DEFAULT_SIGMA_FLOOR, Bac
 from occ_fusion.fusion import FusionParams, OccupancyFusion
 from occ_fusion.grid import GridSpec
 from occ_fusion.lookup import VoxelLookup
+from occ_fusion.multires import CoarseFineFusion
 from occ_fusion.reference import reference_fuse
 from occ_fusion.visual_hull import DEFAULT_THRESHOLD, VisualHull
 
@@ -148,35 +159,94 @@ def profile_fusion(fusion: OccupancyFusion, images_per_frame) -> dict:
     return {k: 1e3 * v / n for k, v in stages.items()}
 
 
+def profile_coarse_fine(fusion: CoarseFineFusion, images_per_frame) -> dict:
+    """Milliseconds per frame in each step of :meth:`CoarseFineFusion.fuse`, and how much of
+    the grid it evaluates."""
+    from occ_fusion import multires
+
+    stages = {'coarse_pass_ms': 0.0, 'refine_ms': 0.0, 'fine_pass_ms': 0.0}
+    step = {'_start_cells': 'coarse_pass_ms', '_coarse_camera_pass': 'coarse_pass_ms',
+            '_mark_refined': 'refine_ms', '_collect_marked': 'refine_ms',
+            'project_lattice': 'refine_ms', '_fine_camera_pass': 'fine_pass_ms',
+            '_clear': 'fine_pass_ms', '_scatter': 'fine_pass_ms'}
+    originals = {name: getattr(multires, name) for name in step}
+
+    def timed(name):
+        kernel = originals[name]
+
+        def call(*args):
+            t0 = time.perf_counter()
+            result = kernel(*args)
+            stages[step[name]] += time.perf_counter() - t0
+            return result
+        return call
+
+    fusion.fuse(images_per_frame[0])
+    refined = []
+    try:
+        for name in step:
+            setattr(multires, name, timed(name))
+        for images in images_per_frame:
+            fusion.fuse(images)
+            refined.append(fusion.refined_cells)
+    finally:
+        for name, kernel in originals.items():
+            setattr(multires, name, kernel)
+    n = len(images_per_frame)
+    out = {k: 1e3 * v / n for k, v in stages.items()}
+    out['refined_cells_mean'] = float(np.mean(refined))
+    out['evaluated_voxels_mean'] = float(np.mean(refined)) * fusion.factor ** 3
+    return out
+
+
+def make_fusion(data: BenchData, params: FusionParams, coarse_factor: int,
+                refine_threshold: float):
+    """The fusion under test: coarse to fine, or the full grid for ``coarse_factor`` 1."""
+    if coarse_factor == 1:
+        return OccupancyFusion(data.cameras, data.grid, params, lookup=data.lookup)
+    return CoarseFineFusion(data.cameras, data.grid, params, factor=coarse_factor,
+                            refine_threshold=refine_threshold)
+
+
 def run_bench(data: BenchData, params: FusionParams, threshold: float = 0.5,
-              vh_threshold: float = DEFAULT_THRESHOLD, reference_frames: int = 1) -> dict:
+              vh_threshold: float = DEFAULT_THRESHOLD, reference_frames: int = 1,
+              coarse_factor: int = 2, refine_threshold: float = 0.5) -> dict:
     """Every figure of the module docstring, as a dict."""
-    fusion = OccupancyFusion(data.cameras, data.grid, params, lookup=data.lookup)
+    fusion = make_fusion(data, params, coarse_factor, refine_threshold)
+    full = OccupancyFusion(data.cameras, data.grid, params, lookup=data.lookup)
     hull = VisualHull(data.cameras, data.grid, vh_threshold, lookup=data.lookup)
     for i, bg in enumerate(data.backgrounds):
         fusion.set_background(i, bg)
+        full.set_background(i, bg)
     for i, bg in enumerate(data.baseline_backgrounds):
         hull.set_background(i, bg)
 
     probs, t_ours, t_ours_best = _timed(lambda ims: fusion.fuse(ims).copy(), data.images)
+    full_probs, t_full, _ = _timed(lambda ims: full.fuse(ims).copy(), data.images)
     # the paper's image formation (eq. 8 at every height) on the same inputs, for comparison
     paper_params = dataclasses.replace(params, shadow_height=0.0)
-    paper = OccupancyFusion(data.cameras, data.grid, paper_params, lookup=data.lookup)
+    paper = make_fusion(data, paper_params, coarse_factor, refine_threshold)
     for i, bg in enumerate(data.baseline_backgrounds):
         paper.set_background(i, bg)
     paper_probs, t_paper, _ = _timed(lambda ims: paper.fuse(ims) > threshold, data.images)
     hulls, t_vh, _ = _timed(hull.from_images, data.images)
     ideal = [hull.carve([s > 0 for s in sils]) for sils in data.silhouettes]
-    profile = profile_fusion(fusion, data.images)
+    profile = profile_fusion(full, data.images)
+    if isinstance(fusion, CoarseFineFusion):
+        profile.update(profile_coarse_fine(fusion, data.images))
 
     nref = max(1, min(reference_frames, data.num_frames))
     t_ref = 0.0
     ref_diff = 0.0
+    full_ref_diff = 0.0
     for f in range(nref):
         t0 = time.perf_counter()
         ref = reference_fuse(data.cameras, data.grid, params, data.backgrounds, data.images[f])
         t_ref += time.perf_counter() - t0
-        ref_diff = max(ref_diff, float(np.abs(ref - probs[f]).max()))
+        evaluated = probs[f] > 0   # a voxel ours evaluates has p >= sigmoid(-60) > 0
+        if np.any(evaluated):
+            ref_diff = max(ref_diff, float(np.abs(ref - probs[f])[evaluated].max()))
+        full_ref_diff = max(full_ref_diff, float(np.abs(ref - full_probs[f]).max()))
     t_ref /= nref
 
     truth = data.truth
@@ -198,6 +268,16 @@ def run_bench(data: BenchData, params: FusionParams, threshold: float = 0.5,
         'reference_frames': nref,
         'speedup_vs_reference': t_ref / t_ours,
         'reference_max_abs_diff': ref_diff,
+        'full_grid_reference_max_abs_diff': full_ref_diff,
+        'coarse_factor': coarse_factor,
+        'refine_threshold': refine_threshold,
+        'full_grid_fps': 1.0 / t_full,
+        'full_grid_iou': float(np.mean([iou(p > threshold, t)
+                                        for p, t in zip(full_probs, truth, strict=True)])),
+        'full_grid_mismatch_voxels': float(np.mean([
+            np.count_nonzero((p > threshold) != (q > threshold))
+            for p, q in zip(probs, full_probs, strict=True)])),
+        'speedup_vs_full_grid': t_full / t_ours,
         'visual_hull_fps': 1.0 / t_vh,
         'paper_term_fps': 1.0 / t_paper,
         'paper_term_iou': float(np.mean([iou(p, t) for p, t in zip(paper_probs, truth,
@@ -221,7 +301,13 @@ def format_table(r: dict) -> str:
         f"({r['grid']['voxel_size']} m)",
         f"{'method':<28}{'fps':>10}{'IoU':>10}",
         f"{'occupancy grid (ours)':<28}{r['fps']:>10.1f}{r['iou']:>10.3f}"
-        f"   (fastest frame {r['fps_fastest_frame']:.1f} fps)",
+        f"   (fastest frame {r['fps_fastest_frame']:.1f} fps; "
+        + (f"coarse factor {r['coarse_factor']}, refine threshold {r['refine_threshold']})"
+           if r['coarse_factor'] > 1 else 'the full grid)'),
+        f"{'  full grid':<28}{r['full_grid_fps']:>10.1f}{r['full_grid_iou']:>10.3f}"
+        f"   ({r['speedup_vs_full_grid']:.1f}x slower; "
+        f"{r['full_grid_mismatch_voxels']:.1f} voxels per frame on the other side of the "
+        f"threshold)",
         f"{'  same, eq. 8 everywhere':<28}{r['paper_term_fps']:>10.1f}{r['paper_term_iou']:>10.3f}"
         f"   (the paper's image formation)",
         f"{'reference Algorithm 1':<28}{r['reference_fps']:>10.2f}{'(same)':>10}",
@@ -232,9 +318,14 @@ def format_table(r: dict) -> str:
         f"IoU / ideal: {r['iou'] / max(r['ideal_visual_hull_iou'], 1e-12):.3f}",
         f"numba threads {r['threads']}, load average {r['load_average_1min']:.1f} "
         f"(other processes on the cores slow the parallel kernels)",
-        f"profile per frame: pixel terms {p['pixel_terms_ms']:.1f} ms, window sums "
+        f"profile per frame, full grid: pixel terms {p['pixel_terms_ms']:.1f} ms, window sums "
         f"{p['window_sums_ms']:.1f} ms, gather + sigmoid {p['gather_sigmoid_ms']:.1f} ms",
     ]
+    if 'coarse_pass_ms' in p:
+        lines.append(f"profile per frame, coarse to fine: coarse pass "
+                     f"{p['coarse_pass_ms']:.1f} ms, refinement {p['refine_ms']:.1f} ms, "
+                     f"fine pass {p['fine_pass_ms']:.1f} ms "
+                     f"({p['evaluated_voxels_mean']:.0f} of {r['voxels']} voxels evaluated)")
     return '\n'.join(lines)
 
 
@@ -265,6 +356,11 @@ def build_parser() -> argparse.ArgumentParser:
                    default=list(BASELINE_SIGMA_FLOOR), metavar='S',
                    help='sigma floor of the two baselines (eq. 8 at every height, '
                         'the binary visual hull), their best (default %(default)s)')
+    p.add_argument('--coarse-factor', type=int, default=2,
+                   help='fine voxels per coarse cell edge of our fusion; 1 = the full grid '
+                        '(default %(default)s)')
+    p.add_argument('--refine-threshold', type=float, default=0.5,
+                   help='coarse probability from which a cell is refined (default %(default)s)')
     p.add_argument('--threads', type=int, default=None,
                    help='numba threads (default: all cores; 1 is steadier on a busy machine)')
     for name, help_ in (('P_D', 'detection probability'), ('P_FA', 'false-alarm probability'),
@@ -300,8 +396,10 @@ def main(argv=None) -> int:
             raise ValueError(f'--frames must be >= 1, got {args.frames}')
         data = BenchData(args.seq_dir, grid, args.frames, sigma_floor=args.sigma_floor,
                          baseline_sigma_floor=args.baseline_sigma_floor)
+        if args.coarse_factor < 1:
+            raise ValueError(f'--coarse-factor must be >= 1, got {args.coarse_factor}')
         result = run_bench(data, params, args.threshold, args.vh_threshold,
-                           args.reference_frames)
+                           args.reference_frames, args.coarse_factor, args.refine_threshold)
     except (ValueError, FileNotFoundError) as exc:
         print(f'occ-mocap bench-fusion: {exc}', file=sys.stderr)
         return 2
