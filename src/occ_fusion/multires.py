@@ -190,17 +190,60 @@ def _fill_tile_shadow(tr, tc, rgb, m_hat, m_norm, inv_sigma, log_const, narrow, 
 
 # -- the passes ----------------------------------------------------------------------------------
 @numba.njit(cache=True)
-def _start_cells(cells, keys, active, prior_logit, acc, rem):
-    """acc = logit(prior), rem = number of active cameras that see the cell, for ``cells``."""
+def _count_seeing(keys, active, out):
+    """out[c] = number of active cameras that see cell ``c`` (``keys[i, c] >= 0``)."""
     m = keys.shape[0]
-    for n in range(cells.size):
-        c = cells[n]
+    for c in range(out.size):
         k = 0
         for i in range(m):
             if active[i] and keys[i, c] >= 0:
                 k += 1
-        acc[c] = prior_logit
-        rem[c] = k
+        out[c] = k
+
+
+@numba.njit(fastmath=True, cache=True)
+def _coarse_first_pass(keys_i, cells, alive, acc, rem, seeing, prior_logit, d_max, threshold,
+                       shift, frame, px, sx, consts, alpha_lo, alpha_hi):
+    """The first camera of the coarse pass over ``cells``: ``acc = logit(prior) + d``, ``rem``
+    = the other active cameras that see the cell (``seeing`` counts them all), and the cells
+    whose bound reaches ``threshold`` into ``alive`` (their ``acc``, ``rem`` are written; the
+    others' are never read again); returns how many."""
+    rgb, mean, inv_sigma, log_const, buf, tiles = px
+    m_hat, m_norm, s_inv, s_const, narrow, sbuf, stiles = sx
+    m, m64, o, table, phi, t_lo, steps = consts
+    col_mask = (1 << shift) - 1
+    kept = 0
+    for n in range(cells.size):
+        c = cells[n]
+        key = keys_i[c]
+        a = prior_logit
+        left = seeing[c]
+        if key >= 0:
+            k = key & _KEY_MASK
+            r = k >> shift
+            col = k & col_mask
+            tr = r >> TILE_ROW_SHIFT
+            tc = col >> TILE_COL_SHIFT
+            if key & LOW_BIT:
+                if stiles[tr, tc] != frame:
+                    _fill_tile_shadow(tr, tc, rgb, m_hat, m_norm, s_inv, s_const, narrow,
+                                      alpha_lo, alpha_hi, m, m64, phi, table, t_lo, steps, sbuf)
+                    stiles[tr, tc] = frame
+                d = sbuf[r, col]
+            else:
+                if tiles[tr, tc] != frame:
+                    _fill_tile(tr, tc, rgb, mean, inv_sigma, log_const, m, o, table, t_lo,
+                               steps, buf)
+                    tiles[tr, tc] = frame
+                d = buf[r, col]
+            a += d
+            left -= 1
+        if a + left * d_max >= threshold:
+            acc[c] = a
+            rem[c] = left
+            alive[kept] = c
+            kept += 1
+    return kept
 
 
 @numba.njit(fastmath=True, cache=True)
@@ -634,6 +677,8 @@ class CoarseFineFusion:
         default every cell.
     pixels : PixelTerms, optional
         Shared with another lattice of the same rig and parameters; default its own.
+    box : (lo, hi), optional
+        The first :meth:`set_box` (default the whole lattice).
 
     Attributes
     ----------
@@ -647,7 +692,8 @@ class CoarseFineFusion:
 
     def __init__(self, cameras: list[CameraModel], grid: GridSpec,
                  params: FusionParams | None = None, factor: int = 2,
-                 refine_threshold: float = 0.5, mask=None, pixels: PixelTerms | None = None):
+                 refine_threshold: float = 0.5, mask=None, pixels: PixelTerms | None = None,
+                 box=None):
         self.params = params if params is not None else FusionParams()
         if not (isinstance(factor, (int, np.integer)) and factor >= 2):
             raise ValueError(f'coarse factor must be an integer >= 2, got {factor!r}')
@@ -689,10 +735,11 @@ class CoarseFineFusion:
         self._slots_used = 0
         self._acc = np.zeros(self.num_cells, dtype=np.float32)
         self._rem = np.zeros(self.num_cells, dtype=np.int8)
+        self._seeing_cache: dict[bytes, np.ndarray] = {}
         self._facc = np.empty((0, self.factor ** 3), dtype=np.float32)
         self.refined_cells = 0
         self.coarse_cells = 0
-        self.set_box(np.zeros(3, dtype=np.int64), self.cell_shape)
+        self.set_box(*(box if box is not None else ((0, 0, 0), self.cell_shape)))
 
     # -- geometry ---------------------------------------------------------------------------
     @property
@@ -757,6 +804,18 @@ class CoarseFineFusion:
         self.pixels.begin_silhouettes(silhouette_probs)
         return self.fuse_frame()
 
+    def _seeing(self, active: np.ndarray) -> np.ndarray:
+        """Per cell, the active cameras that see it (cached per set of active cameras)."""
+        key = active.tobytes()
+        seeing = self._seeing_cache.get(key)
+        if seeing is None:
+            if len(self._seeing_cache) > 8:
+                self._seeing_cache.clear()
+            seeing = np.empty(self.num_cells, dtype=np.int8)
+            _count_seeing(self._cell_keys, active, seeing)
+            self._seeing_cache[key] = seeing
+        return seeing
+
     def coarse_pass(self, threshold: float | None = None) -> np.ndarray:
         """Step 1 alone on the frame begun in :attr:`pixels`: the cells of the box whose coarse
         probability is at least ``threshold`` (default ``refine_threshold``).
@@ -769,22 +828,24 @@ class CoarseFineFusion:
         """
         px = self.pixels
         acc, rem, alive = self._acc, self._rem, self._alive
-        alive[:] = self._box_cells
-        _start_cells(self._box_cells, self._cell_keys, px.active, np.float32(px.prior_logit),
-                     acc, rem)
-        n_alive = alive.size
         d_max = np.float32(px.d_max)
         t = np.float32(logit(self.refine_threshold if threshold is None else threshold))
         frame = np.int32(px.frame)
         alpha_lo = float(self.params.shadow_alpha_min)
         alpha_hi = float(self.params.shadow_alpha_max)
-        for i in self._order:
-            if not px.active[i]:
-                continue
+        order = [i for i in self._order if px.active[i]]
+        n_alive = 0
+        for k, i in enumerate(order):
             shift, pxa, sxa = px.args(i)
-            n_alive = _coarse_camera_pass(self._cell_keys[i], alive, n_alive, acc, rem, d_max,
-                                          t, shift, frame, pxa, sxa, px.consts, alpha_lo,
-                                          alpha_hi)
+            if k == 0:
+                n_alive = _coarse_first_pass(self._cell_keys[i], self._box_cells, alive, acc,
+                                             rem, self._seeing(px.active),
+                                             np.float32(px.prior_logit), d_max, t, shift,
+                                             frame, pxa, sxa, px.consts, alpha_lo, alpha_hi)
+            else:
+                n_alive = _coarse_camera_pass(self._cell_keys[i], alive, n_alive, acc, rem,
+                                              d_max, t, shift, frame, pxa, sxa, px.consts,
+                                              alpha_lo, alpha_hi)
         self.coarse_cells = n_alive
         self._n_alive = n_alive
         return alive[:n_alive]

@@ -165,7 +165,7 @@ def profile_coarse_fine(fusion: CoarseFineFusion, images_per_frame) -> dict:
     from occ_fusion import multires
 
     stages = {'coarse_pass_ms': 0.0, 'refine_ms': 0.0, 'fine_pass_ms': 0.0}
-    step = {'_start_cells': 'coarse_pass_ms', '_coarse_camera_pass': 'coarse_pass_ms',
+    step = {'_coarse_first_pass': 'coarse_pass_ms', '_coarse_camera_pass': 'coarse_pass_ms',
             '_mark_refined': 'refine_ms', '_collect_marked': 'refine_ms',
             'project_lattice': 'refine_ms', '_fine_camera_pass': 'fine_pass_ms',
             '_clear': 'fine_pass_ms', '_scatter': 'fine_pass_ms'}
