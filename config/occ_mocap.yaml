@@ -26,14 +26,25 @@ occ_fusion:
     background_file: ''            # '' = learn; 'bg/{name}.npz' or a directory of <name>.npz
     background_save_dir: ''        # '' = do not save the learned models
     rig_file: ''                   # '' = cameras from CameraInfo (extrinsics in P)
-    grid_min: [-1.0, -1.0, 0.0]    # grid box, world frame (m)
+    # follow: the capture volume (floor to follow_height, seen by follow_min_cameras cameras),
+    # voxel_size voxels only in a box that follows the person; fixed: the box grid_min..grid_max.
+    grid_mode: follow
+    grid_min: [-1.0, -1.0, 0.0]    # grid_mode fixed: grid box, world frame (m)
     grid_max: [1.0, 1.0, 2.0]
-    voxel_size: 0.02               # m: 100 x 100 x 100 voxels
+    voxel_size: 0.02               # m (fixed: 100 x 100 x 100 voxels)
+    coarse_factor: 2               # voxels per coarse cell edge (4 cm); 1 = every voxel, exact
+    refine_threshold: 0.5          # coarse probability from which a cell gets fine voxels
+    follow_box_size: [2.0, 2.0]    # m, x and y of the box (it spans the volume height)
+    follow_height: 2.2             # m, top of the capture volume
+    follow_min_cameras: 0          # cameras that must see a cell of the volume; 0 = all
+    follow_search_period: 5        # frames between searches of the whole volume (8 cm cells)
+    follow_min_voxels: 200         # voxels above publish_threshold: the box holds a person
+    follow_step: 0.1               # m the person moves before the box is recentred on them
     sync_slop: 0.0                 # s; 0 = exact stamps (our bags), else below half a frame
     sync_queue_size: 10            # images kept per camera while waiting for the others
     camera_timeout: 1.0            # s of stamp time before a silent camera is fused without
     publish_threshold: 0.5         # /occupancy/points holds the voxels above this
-    publish_grid: true             # /occupancy/grid: every voxel, 4 bytes each
+    publish_grid: true             # /occupancy/grid (grid_mode fixed): every voxel, 4 bytes each
     fusion:                        # sensor model, eqs. 1-8 (occ_fusion.fusion.FusionParams)
       # Defaults chosen by the sweep of python -m occ_tools.tune (4-8 cameras, clean and hard).
       P_D: 0.995                   # detection probability (eq. 5)

@@ -21,7 +21,8 @@ ROOT = Path(__file__).resolve().parents[1]
 VENV_BIN = Path(sys.executable).parent
 PERIOD_NS = 100_000_000
 T0_NS = 2_000_000_000
-GRID = {'grid_min': [-0.6, -0.6, 0.4], 'grid_max': [0.6, 0.6, 1.6], 'voxel_size': 0.1}
+GRID = {'grid_mode': 'fixed', 'grid_min': [-0.6, -0.6, 0.4], 'grid_max': [0.6, 0.6, 1.6],
+        'voxel_size': 0.1}
 
 
 # -- the params file (pure) ------------------------------------------------------------------------
@@ -129,8 +130,11 @@ class Harness:
         self.image_pubs = [self.feeder.create_publisher(Image, topics.image_topic(i),
                                                         reliable_qos(20)) for i in range(n)]
         self.points, self.grids, self.diags, self.infos = [], [], [], []
+        self.coarse_points = []
         self.feeder.create_subscription(PointCloud2, topics.OCCUPANCY_POINTS_TOPIC,
                                         self.points.append, reliable_qos(50))
+        self.feeder.create_subscription(PointCloud2, topics.OCCUPANCY_COARSE_POINTS_TOPIC,
+                                        self.coarse_points.append, reliable_qos(50))
         self.feeder.create_subscription(PointCloud2, topics.OCCUPANCY_GRID_TOPIC,
                                         self.grids.append, reliable_qos(50))
         self.feeder.create_subscription(DiagnosticArray, topics.FUSION_DIAGNOSTICS_TOPIC,
@@ -166,7 +170,8 @@ class Harness:
                 self.bg_pubs[i].publish(numpy_to_image(frame, 'rgb8', T0_NS - 10 * PERIOD_NS
                                                        + j * PERIOD_NS))
         self.wait(lambda: self.node.ready, what='the node to be ready')
-        self.wait(lambda: self.infos, what='grid_info')
+        if self.node.grid_info_pub is not None:
+            self.wait(lambda: self.infos, what='grid_info')
 
     def publish_frame(self, frame: int, cameras=None, images=None):
         """Publish one frame on ``cameras`` (default all) and spin until the node took them."""
@@ -241,6 +246,41 @@ def test_node_fuses_a_set_and_publishes_it_with_the_images_stamp(harness):
     assert values['state'] == 'running'
     assert values['cameras_fused'] == 'cam0,cam1,cam2' and values['cameras_absent'] == ''
     assert int(values['occupied_voxels']) == len(pts)
+
+
+FOLLOW = {'grid_mode': 'follow', 'voxel_size': 0.05, 'follow_box_size': [1.0, 1.0],
+          'follow_height': 2.0, 'follow_min_voxels': 20, 'follow_search_period': 2}
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize('harness', [FOLLOW], indirect=True)
+def test_follow_mode_publishes_the_box_around_the_person_and_the_search_cells(harness):
+    from occ_msgs_py.conversions import pointcloud2_to_array
+
+    harness.start()
+    for f in range(3):
+        harness.publish_frame(f)
+    harness.wait(lambda: len(harness.points) == 3 and len(harness.coarse_points) >= 2,
+                 what='points and coarse points')
+    assert harness.grids == [] and harness.infos == []   # fixed grid mode only
+    pts = pointcloud2_to_array(harness.points[-1])
+    xyz = np.stack([pts['x'], pts['y'], pts['z']], 1).astype(np.float64)
+    assert len(pts) > 200
+    # the sphere's voxels, and the phantom volume three cameras leave around it
+    assert np.mean(harness.scene.contains(xyz)) > 0.5
+    assert np.all(np.abs(xyz - [0.0, 0.0, 1.0]).max(axis=1) < 0.8)
+    values = harness.diag_values()
+    assert values['grid_mode'] == 'follow'
+    box_min = np.array(values['box_min'].split(','), dtype=float)
+    box_max = np.array(values['box_max'].split(','), dtype=float)
+    np.testing.assert_allclose(box_max[:2] - box_min[:2], 1.0, atol=0.11)
+    assert np.all(box_min[:2] < -0.3) and np.all(box_max[:2] > 0.3)   # the box holds the sphere
+    assert int(values['refined_cells']) > 0
+    # search frames (0 and 2): 0.2 m cells over the capture volume, at least the sphere's
+    coarse = pointcloud2_to_array(harness.coarse_points[-1])
+    cxyz = np.stack([coarse['x'], coarse['y'], coarse['z']], 1)
+    assert len(coarse) > 0 and np.all(coarse['probability'] > 0.5)
+    assert np.min(np.linalg.norm(cxyz - [0.0, 0.0, 1.0], axis=1)) < 0.2
 
 
 @pytest.mark.ros

@@ -23,21 +23,43 @@ arrive meanwhile are kept and fused once it is ready (an executor may serve the 
 background frames still queued on another). Then it synchronises the images by stamp
 (:class:`occ_fusion.sync.StampSynchronizer`, exact or within ``sync_slop``) and fuses each set.
 
+Grid (``grid_mode``)
+--------------------
+- ``follow`` (default): the capture volume, the cells from the floor to ``follow_height`` that
+  every camera sees (``follow_min_cameras``), found from the calibration; 2 cm voxels
+  (``voxel_size``) only in a box of ``follow_box_size`` (x, y; the whole height) that follows the
+  person, fused coarse to fine; the whole volume searched at 8 cm every
+  ``follow_search_period`` frames and whenever the box holds nobody (:mod:`occ_fusion.follow`).
+- ``fixed``: the box ``grid_min`` .. ``grid_max``, coarse to fine (``coarse_factor`` 2,
+  :mod:`occ_fusion.multires`) or every voxel (``coarse_factor`` 1: the full grid, exact).
+
+Coarse to fine, a voxel whose 4 cm cell and the cells around it score below
+``refine_threshold`` is not evaluated and reads 0; every other voxel is eq. 1 exactly as in the
+full grid.
+
 Outputs (frame ``world``, stamped with the set's stamp: the newest image stamp in it)
 -------------------------------------------------------------------------------------------
 - ``/occupancy/points`` (sensor_msgs/PointCloud2): float32 fields ``x, y, z, probability``, one
-  point per voxel centre whose probability is above ``publish_threshold`` (RViz, Foxglove).
-- ``/occupancy/grid`` (sensor_msgs/PointCloud2): the whole grid, lossless: one float32 field
-  ``probability``, ``height = 1``, ``width = nx * ny * nz``, voxels in the grid convention's C
-  order (flat index ``(ix * ny + iy) * nz + iz``, see :mod:`occ_fusion.grid`). Its geometry is
-- ``/occupancy/grid_info`` (nav_msgs/MapMetaData, reliable + transient local, published once):
-  ``resolution`` = voxel edge (m, float32: read it back with 7 significant digits),
-  ``width`` = nx, ``height`` = ny, ``origin.position`` = the grid's min *corner* (not a voxel
-  centre), identity orientation; ``nz = grid.width / (nx * ny)``. :func:`grid_from_messages`
-  decodes the pair.
+  point per voxel centre (``voxel_size`` voxels) whose probability is above
+  ``publish_threshold`` (RViz, Foxglove, the tracker): in grid_mode follow, those of the box
+  only.
+- ``/occupancy/coarse_points`` (grid_mode follow; sensor_msgs/PointCloud2, same fields): the
+  centres of the search cells (edge ``4 * voxel_size``) above 0.5 anywhere in the capture
+  volume, on the frames that search.
+- ``/occupancy/grid`` (grid_mode fixed only; sensor_msgs/PointCloud2): the whole grid: one
+  float32 field ``probability``, ``height = 1``, ``width = nx * ny * nz``, voxels in the grid
+  convention's C order (flat index ``(ix * ny + iy) * nz + iz``, see :mod:`occ_fusion.grid`);
+  lossless with ``coarse_factor`` 1, else 0 at the voxels not evaluated. Its geometry is
+- ``/occupancy/grid_info`` (grid_mode fixed only; nav_msgs/MapMetaData, reliable + transient
+  local, published once): ``resolution`` = voxel edge (m, float32: read it back with 7
+  significant digits), ``width`` = nx, ``height`` = ny, ``origin.position`` = the grid's min
+  *corner* (not a voxel centre), identity orientation; ``nz = grid.width / (nx * ny)``.
+  :func:`grid_from_messages` decodes the pair.
 - ``/occupancy/diagnostics`` (diagnostic_msgs/DiagnosticArray), per fused set and every 2 s while
   waiting: ``state``, ``cameras_active``, ``cameras_absent``, ``cameras_fused``, drop counts by
-  reason, rejected images, fusion time (ms), occupied voxels.
+  reason, rejected images, fusion time (ms), occupied voxels, ``grid_mode``, ``refined_cells``
+  and in grid_mode follow ``box_min``, ``box_max`` (the box's corners, m), ``searched``,
+  ``box_jumps`` (times the box jumped to a person the search found).
 
 Dropout and bad input
 ---------------------
@@ -68,8 +90,10 @@ from rclpy.node import Node
 from sensor_msgs.msg import CameraInfo, Image, PointCloud2
 
 from occ_fusion.background import BackgroundModel
+from occ_fusion.follow import FollowingFusion
 from occ_fusion.fusion import FusionParams, OccupancyFusion
 from occ_fusion.grid import GridSpec
+from occ_fusion.multires import CoarseFineFusion
 from occ_fusion.params import (
     FUSION_PARAM_META,
     FUSION_PREFIX,
@@ -77,6 +101,7 @@ from occ_fusion.params import (
     FusionNodeConfig,
     background_paths,
     check_config,
+    follow_params,
 )
 from occ_fusion.sync import StampSynchronizer, seconds_to_ns
 from occ_msgs_py import topics
@@ -129,14 +154,21 @@ def grid_message(prob: np.ndarray, stamp_ns: int) -> PointCloud2:
 
 
 def points_message(prob: np.ndarray, centers: np.ndarray, threshold: float,
-                   stamp_ns: int) -> PointCloud2:
+                   stamp_ns: int, index: np.ndarray | None = None) -> PointCloud2:
     """``/occupancy/points``: voxel centres (float32, m) with probability above ``threshold``.
 
-    ``centers`` is :meth:`GridSpec.centers` of ``prob``'s grid, shape (nx*ny*nz, 3).
+    ``centers`` is :meth:`GridSpec.centers` of ``prob``'s grid, shape (nx*ny*nz, 3), or a
+    GridSpec (centres computed for the points only). ``index``: the flat indices of those voxels
+    when the caller has them (:meth:`CoarseFineFusion.occupied`), ascending.
     """
     flat = prob.reshape(-1)
-    idx = np.flatnonzero(flat > threshold)
-    return array_to_pointcloud2(centers[idx], stamp=stamp_ns, frame_id=topics.WORLD_FRAME,
+    idx = np.flatnonzero(flat > threshold) if index is None else index
+    if isinstance(centers, GridSpec):
+        ijk = np.stack(np.unravel_index(idx, centers.shape), axis=1)
+        points = (centers.min_xyz + (ijk + 0.5) * centers.voxel_size).astype(np.float32)
+    else:
+        points = centers[idx]
+    return array_to_pointcloud2(points, stamp=stamp_ns, frame_id=topics.WORLD_FRAME,
                                 probability=flat[idx].astype(np.float32, copy=False))
 
 
@@ -210,12 +242,18 @@ class FusionNode(Node):
         self._throttle = LogThrottle(WARN_PERIOD_S)
         self._reported_drops = 0
 
+        self._follow = cfg.grid_mode == 'follow'
         self.points_pub = self.create_publisher(PointCloud2, topics.OCCUPANCY_POINTS_TOPIC,
                                                 reliable_qos(2))
+        self.coarse_pub = (self.create_publisher(PointCloud2,
+                                                 topics.OCCUPANCY_COARSE_POINTS_TOPIC,
+                                                 reliable_qos(2)) if self._follow else None)
         self.grid_pub = (self.create_publisher(PointCloud2, topics.OCCUPANCY_GRID_TOPIC,
-                                               reliable_qos(2)) if cfg.publish_grid else None)
-        self.grid_info_pub = self.create_publisher(MapMetaData, topics.OCCUPANCY_GRID_INFO_TOPIC,
-                                                   latched_qos())
+                                               reliable_qos(2))
+                         if cfg.publish_grid and not self._follow else None)
+        self.grid_info_pub = (self.create_publisher(MapMetaData,
+                                                    topics.OCCUPANCY_GRID_INFO_TOPIC,
+                                                    latched_qos()) if not self._follow else None)
         self.diag_pub = self.create_publisher(DiagnosticArray, topics.FUSION_DIAGNOSTICS_TOPIC,
                                               reliable_qos(10))
         image_qos = (reliable_qos if cfg.reliable_images else sensor_qos)
@@ -245,8 +283,11 @@ class FusionNode(Node):
                             incompatible_qos=lambda event: None)))
         self._wait_timer = self.create_timer(2.0, self._report_waiting)
         sync = 'exact stamps' if cfg.sync_slop == 0 else f'slop {cfg.sync_slop} s'
+        grid = (f'grid following the person ({cfg.voxel_size} m voxels in a '
+                f'{cfg.follow_box_size[0]} x {cfg.follow_box_size[1]} m box)' if self._follow
+                else str(self.grid))
         self.get_logger().info(
-            f'{n} cameras ({", ".join(c.name for c in self.cameras)}), {self.grid}, '
+            f'{n} cameras ({", ".join(c.name for c in self.cameras)}), {grid}, '
             f'input {cfg.input_mode}, sync {sync}, camera_timeout {cfg.camera_timeout} s')
 
     # -- set-up ------------------------------------------------------------------------------
@@ -281,10 +322,8 @@ class FusionNode(Node):
             return
         n = len(self.cameras)
         t0 = time.perf_counter()
-        self.get_logger().info(f'building the voxel lookup: {self.grid.num_voxels} voxels x '
-                               f'{n} cameras')
         try:
-            fusion = OccupancyFusion(list(self._models), self.grid, self.fusion_params)
+            fusion = self._build_fusion()
         except ValueError as exc:
             self.get_logger().error(f'cannot build the fusion: {exc}')
             return
@@ -299,14 +338,35 @@ class FusionNode(Node):
                 if self._learn_background:
                     self._backgrounds[i] = None
                 return
-        self._centers = self.grid.centers(dtype=np.float32)
+        if isinstance(fusion, OccupancyFusion):
+            self._centers = self.grid.centers(dtype=np.float32)
         self.fusion = fusion
-        self.grid_info_pub.publish(grid_info_message(self.grid))
+        if self.grid_info_pub is not None:
+            self.grid_info_pub.publish(grid_info_message(self.grid))
+        where = (f'a {fusion.box_grid.shape} box following the person in the capture volume '
+                 f'{fusion.volume.min_xyz.round(2).tolist()} .. '
+                 f'{fusion.volume.max_xyz.round(2).tolist()} m' if self._follow
+                 else f'{self.grid.shape} voxels')
         self.get_logger().info(
             f'ready after {time.perf_counter() - t0:.1f} s of set-up: fusing {n} cameras into '
-            f'{self.grid.shape} voxels; publishing {topics.OCCUPANCY_POINTS_TOPIC}'
-            + (f' and {topics.OCCUPANCY_GRID_TOPIC}' if self.grid_pub else ''))
+            f'{where}; publishing {topics.OCCUPANCY_POINTS_TOPIC}'
+            + (f' and {topics.OCCUPANCY_GRID_TOPIC}' if self.grid_pub else '')
+            + (f' and {topics.OCCUPANCY_COARSE_POINTS_TOPIC}' if self.coarse_pub else ''))
         self._replay_pending()
+
+    def _build_fusion(self):
+        """The fusion of ``grid_mode`` and ``coarse_factor`` for the cameras now known."""
+        cfg = self.config
+        models = list(self._models)
+        if self._follow:
+            self.get_logger().info('finding the capture volume and its coarse tables')
+            return FollowingFusion(models, self.fusion_params, follow_params(cfg))
+        self.get_logger().info(f'building the voxel lookup: {self.grid.num_voxels} voxels x '
+                               f'{len(models)} cameras')
+        if cfg.coarse_factor == 1:
+            return OccupancyFusion(models, self.grid, self.fusion_params)
+        return CoarseFineFusion(models, self.grid, self.fusion_params, cfg.coarse_factor,
+                                cfg.refine_threshold)
 
     def _report_waiting(self) -> None:
         if self.ready:
@@ -521,16 +581,37 @@ class FusionNode(Node):
         self.sets_fused += 1
         self.last_fused = synced.present
         stamp = synced.stamp_ns
-        points = points_message(prob, self._centers, self.config.publish_threshold, stamp)
+        threshold = self.config.publish_threshold
+        fusion = self.fusion
+        extra = {'grid_mode': self.config.grid_mode}
+        if isinstance(fusion, FollowingFusion):
+            grid = fusion.box_grid
+            index = fusion.occupied()
+            points = points_message(prob, grid, threshold, stamp, index)
+            extra.update(refined_cells=fusion.fine.refined_cells, searched=fusion.searched,
+                         box_jumps=fusion.jumps,
+                         box_min=','.join(f'{v:.3f}' for v in grid.min_xyz),
+                         box_max=','.join(f'{v:.3f}' for v in grid.max_xyz))
+            if fusion.searched:
+                centres, p = fusion.search_cells()
+                self.coarse_pub.publish(array_to_pointcloud2(
+                    centres.astype(np.float32), stamp=stamp, frame_id=topics.WORLD_FRAME,
+                    probability=p))
+        elif isinstance(fusion, CoarseFineFusion):
+            points = points_message(prob, self.grid, threshold, stamp, fusion.occupied(threshold))
+            extra['refined_cells'] = fusion.refined_cells
+        else:
+            points = points_message(prob, self._centers, threshold, stamp)
         self.points_pub.publish(points)
         if self.grid_pub is not None:
             self.grid_pub.publish(grid_message(prob, stamp))
         self._publish_diagnostics(stamp, state='running', occupied=int(points.width),
-                                  fused=synced.present, fusion_ms=ms)
+                                  fused=synced.present, fusion_ms=ms, extra=extra)
 
     # -- diagnostics -------------------------------------------------------------------------
     def _publish_diagnostics(self, stamp_ns: int, state: str, detail: str = '',
-                             occupied: int | None = None, fused=(), fusion_ms=None) -> None:
+                             occupied: int | None = None, fused=(), fusion_ms=None,
+                             extra: dict | None = None) -> None:
         names = [c.name for c in self.cameras]
         active = [n for n, a in zip(names, self.sync.active, strict=True) if a]
         absent = [n for n, a in zip(names, self.sync.active, strict=True) if not a]
@@ -559,7 +640,9 @@ class FusionNode(Node):
             'not_ready_images': sum(self.not_ready),
             'lost_by_middleware': sum(self.lost),
             **{f'sync_drops_{k}': v for k, v in drops.items()},
-            'voxels': self.grid.num_voxels,
+            'voxels': (self.fusion.box_grid.num_voxels if isinstance(self.fusion, FollowingFusion)
+                       else self.grid.num_voxels),
+            **(extra or {}),
         }
         if occupied is not None:
             values['occupied_voxels'] = occupied

@@ -35,6 +35,7 @@ from occ_msgs_py.topics import default_image_topics
 NODE_NAME = 'occ_fusion'
 FUSION_PREFIX = 'fusion'
 INPUT_MODES = ('images', 'silhouettes')
+GRID_MODES = ('follow', 'fixed')
 
 
 def camera_namespace_of(topic: str) -> str:
@@ -102,14 +103,45 @@ class FusionNodeConfig:
         '', description="'' = cameras from CameraInfo (extrinsics in P); else a rig YAML "
                         '(occ_msgs_py.rig) whose cameras are matched by name; camera_info is '
                         'then not needed')
+    grid_mode: str = param_field(
+        'follow', description='follow: the capture volume, fine only in a box that follows the '
+                              'person (occ_fusion.follow); fixed: the box grid_min..grid_max',
+        constraints='follow or fixed')
     grid_min: tuple[float, ...] = param_field(
-        (-1.0, -1.0, 0.0), description='grid box min corner x, y, z in world (m)',
+        (-1.0, -1.0, 0.0), description='grid_mode fixed: grid box min corner x, y, z in world (m)',
         constraints='3 values, each below grid_max')
     grid_max: tuple[float, ...] = param_field(
-        (1.0, 1.0, 2.0), description='grid box max corner x, y, z in world (m); snapped to a '
-                                     'whole number of voxels', constraints='3 values')
+        (1.0, 1.0, 2.0), description='grid_mode fixed: grid box max corner x, y, z in world (m); '
+                                     'snapped to a whole number of voxels',
+        constraints='3 values')
     voxel_size: float = param_field(
         0.02, description='voxel edge (m)', range=(0.001, 1.0))
+    coarse_factor: int = param_field(
+        2, description='voxels per coarse cell edge of the coarse-to-fine fusion '
+                       '(occ_fusion.multires); 1 = every voxel of the fixed grid (exact, slower)',
+        range=(1, 8), constraints='>= 2 in grid_mode follow')
+    refine_threshold: float = param_field(
+        0.5, description='coarse probability from which a cell and its neighbours get fine '
+                         'voxels; the other voxels read 0', range=(0.01, 0.99))
+    follow_box_size: tuple[float, ...] = param_field(
+        (2.0, 2.0), description='grid_mode follow: x, y extent of the fine box (m; it spans the '
+                                'volume height)', constraints='2 positive values')
+    follow_height: float = param_field(
+        2.2, description='grid_mode follow: top of the capture volume (m; the floor is z = 0)',
+        range=(0.1, 10.0))
+    follow_min_cameras: int = param_field(
+        0, description='grid_mode follow: cameras that must see a cell of the capture volume; '
+                       '0 = all', range=(0, 256))
+    follow_search_period: int = param_field(
+        5, description='grid_mode follow: frames between two searches of the whole volume '
+                       '(8 cm cells); also every frame while the box holds nobody',
+        range=(1, 1000))
+    follow_min_voxels: int = param_field(
+        200, description='grid_mode follow: voxels above 0.5 that make the box hold a person',
+        range=(1, 1000000))
+    follow_step: float = param_field(
+        0.1, description="grid_mode follow: move of the person's centre (m) after which the box "
+                         'is recentred on them', range=(0.0, 10.0))
     sync_slop: float = param_field(
         0.0, description='largest stamp spread inside a synchronised set (s); 0 = exact stamps',
         range=(0.0, 10.0), constraints='below half the frame period')
@@ -249,10 +281,37 @@ def background_paths(config: FusionNodeConfig, cameras: list[CameraTopics]) -> l
     return paths
 
 
+def follow_params(config: FusionNodeConfig):
+    """The :class:`~occ_fusion.follow.FollowParams` of ``config``."""
+    from occ_fusion.follow import FollowParams
+
+    return FollowParams(voxel_size=config.voxel_size, factor=config.coarse_factor,
+                        refine_threshold=config.refine_threshold, height=config.follow_height,
+                        min_cameras=config.follow_min_cameras,
+                        box_size=tuple(config.follow_box_size),
+                        search_period=config.follow_search_period,
+                        min_voxels=config.follow_min_voxels, follow_step=config.follow_step,
+                        threshold=config.publish_threshold)
+
+
 def check_config(config: FusionNodeConfig) -> tuple[list[CameraTopics], GridSpec]:
-    """Validate everything that does not need a camera; return the cameras and the grid."""
+    """Validate everything that does not need a camera; return the cameras and the grid (in
+    grid_mode follow the grid is found from the cameras later; this one is unused)."""
     cameras = resolve_cameras(config)
     grid = grid_spec(config)
+    if config.grid_mode not in GRID_MODES:
+        raise ValueError(f'parameter grid_mode must be one of {GRID_MODES}, '
+                         f'got {config.grid_mode!r}')
+    if config.grid_mode == 'follow':
+        if config.coarse_factor < 2:
+            raise ValueError('parameter coarse_factor must be >= 2 in grid_mode follow, got '
+                             f'{config.coarse_factor}')
+        if len(config.follow_box_size) != 2 or min(config.follow_box_size) <= 0:
+            raise ValueError('parameter follow_box_size needs 2 positive values (x, y, m), got '
+                             f'{list(config.follow_box_size)}')
+        if config.follow_min_cameras > len(cameras):
+            raise ValueError(f'parameter follow_min_cameras={config.follow_min_cameras} exceeds '
+                             f'the {len(cameras)} cameras')
     if config.rig_file and not os.path.isfile(config.rig_file):
         raise ValueError(f'parameter rig_file={config.rig_file!r}: no such file')
     background_paths(config, cameras)

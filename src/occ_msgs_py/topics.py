@@ -37,7 +37,13 @@ CLOCK_TOPIC = '/clock'
 # - OCCUPANCY_GRID_INFO_TOPIC: its geometry, latched (transient local): nav_msgs/MapMetaData with
 #   resolution = voxel size (m), width = nx, height = ny, origin = the grid's min corner;
 #   nz = grid width / (nx * ny).
+# - OCCUPANCY_COARSE_POINTS_TOPIC (grid_mode follow only): the search cells (8 cm by default)
+#   above 0.5 anywhere in the capture volume, same fields as OCCUPANCY_POINTS_TOPIC, on the frames
+#   that search.
+# OCCUPANCY_GRID_TOPIC and OCCUPANCY_GRID_INFO_TOPIC are published in grid_mode fixed only (the
+# following box moves; its corners are in the diagnostics).
 OCCUPANCY_POINTS_TOPIC = '/occupancy/points'
+OCCUPANCY_COARSE_POINTS_TOPIC = '/occupancy/coarse_points'
 OCCUPANCY_GRID_TOPIC = '/occupancy/grid'
 OCCUPANCY_GRID_INFO_TOPIC = '/occupancy/grid_info'
 FUSION_DIAGNOSTICS_TOPIC = '/occupancy/diagnostics'
