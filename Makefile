@@ -4,10 +4,14 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 NETNS := tools/netns-run
 STAMP := $(VENV)/.installed
+# numba's on-disk caches of every kernel (occ-mocap warm-up), redone when a source changes: a
+# node then starts without compiling anything (tests/test_jit_cache.py checks it).
+WARM := $(VENV)/.warm
+SOURCES := $(shell find src -name '*.py' 2>/dev/null)
 
 .PHONY: install demo test lint bench clean
 
-install: $(STAMP)
+install: $(WARM)
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -15,10 +19,14 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install -e '.[test]'
 	touch $(STAMP)
 
-demo: $(STAMP)
+$(WARM): $(STAMP) $(SOURCES)
+	$(VENV)/bin/occ-mocap warm-up --quiet
+	touch $(WARM)
+
+demo: $(WARM)
 	$(NETNS) $(VENV)/bin/occ-mocap demo
 
-test: $(STAMP)
+test: $(WARM)
 	$(NETNS) $(PY) -m pytest -q
 
 lint: $(STAMP)
@@ -26,3 +34,4 @@ lint: $(STAMP)
 
 clean:
 	rm -rf $(VENV) build src/*.egg-info
+	find src -name '*.nbi' -o -name '*.nbc' | xargs rm -f

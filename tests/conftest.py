@@ -40,3 +40,9 @@ def ros_domain_id() -> int:
     os.environ['ROS_DOMAIN_ID'] = str(domain)
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     return domain
+
+
+def pytest_collection_modifyitems(session, config, items):
+    """The check that the installed numba caches cover the nodes (test_jit_cache.py) first: the
+    other tests compile kernels into the same caches and would hide a gap of the warm-up."""
+    items.sort(key=lambda item: item.get_closest_marker('jit_cache') is None)

@@ -66,6 +66,7 @@ from occ_fusion.fusion import (
     _image_logit,
     _image_logit_shadow,
     _lookup,
+    _sigmoid_in_place,
     _silhouette_log_ratio,
     background_terms,
     log_normal_cdf_table,
@@ -86,8 +87,6 @@ TILE_ROW_SHIFT = 3
 TILE_COL_SHIFT = 5
 TILE_ROWS = 1 << TILE_ROW_SHIFT
 TILE_COLS = 1 << TILE_COL_SHIFT
-#: Log-odds clip before the sigmoid (as the full grid).
-_LOGIT_CLIP = 60.0
 _KEY_MASK = LOW_BIT - 1
 
 
@@ -370,10 +369,11 @@ def _fine_camera_pass(slots, n_cells, fine_keys_i, facc, shift, frame, px, sx, c
 
 
 @numba.njit(cache=True)
-def _scatter(cells, n_cells, facc, shape, factor, fine_lo, fine_shape, grid_hi, out):
-    """Sigmoid of the fine log-odds into the box's dense array ``out`` (flat, C order of
-    ``fine_shape``, whose voxel 0 is fine voxel ``fine_lo`` of the lattice); voxels at or beyond
-    ``grid_hi`` (fine index, the grid's end) are not written."""
+def _scatter(cells, n_cells, prob, shape, factor, fine_lo, fine_shape, grid_hi, out):
+    """The refined cells' fine probabilities ``prob`` (n_cells, factor**3) into the box's dense
+    array ``out`` (flat, C order of ``fine_shape``, whose voxel 0 is fine voxel ``fine_lo`` of
+    the lattice); voxels at or beyond ``grid_hi`` (fine index, the grid's end) are not
+    written."""
     ny, nz = shape[1], shape[2]
     fny, fnz = fine_shape[1], fine_shape[2]
     for n in range(n_cells):
@@ -389,9 +389,8 @@ def _scatter(cells, n_cells, facc, shape, factor, fine_lo, fine_shape, grid_hi, 
                 for dz in range(factor):
                     z = cz * factor + dz
                     if x < grid_hi[0] and y < grid_hi[1] and z < grid_hi[2]:
-                        a = min(max(facc[n, k], -_LOGIT_CLIP), _LOGIT_CLIP)
                         j = ((x - fine_lo[0]) * fny + (y - fine_lo[1])) * fnz + (z - fine_lo[2])
-                        out[j] = 1.0 / (1.0 + math.exp(-a))
+                        out[j] = prob[n, k]
                     k += 1
 
 
@@ -874,12 +873,15 @@ class CoarseFineFusion:
         frame = np.int32(px.frame)
         alpha_lo = float(self.params.shadow_alpha_min)
         alpha_hi = float(self.params.shadow_alpha_max)
-        for i in self._order:
+        # cameras in index order and numpy's float32 sigmoid, as the full grid: the same
+        # voxels get the same bits (the tracker downstream amplifies a last-bit difference)
+        for i in range(self.num_cameras):
             if not px.active[i]:
                 continue
             shift, pxa, sxa = px.args(i)
             _fine_camera_pass(slots, n_cells, self._fine_keys[i], facc, shift, frame, pxa, sxa,
                               px.consts, alpha_lo, alpha_hi)
+        _sigmoid_in_place(facc)
         out = self._out
         _clear(self._cells, self._cells.size, self.cell_shape, self.factor, self.fine_lo,
                self.fine_shape, self._grid_hi, out)

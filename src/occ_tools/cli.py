@@ -10,7 +10,7 @@ import argparse
 import sys
 
 from occ_msgs_py import __version__
-from occ_tools import demo, devloop, evaluate
+from occ_tools import demo, devloop, evaluate, warmup
 from occ_tools.bench import fusion as bench_fusion
 from occ_tools.bench import ik as bench_ik
 from occ_tools.pipeline import run
@@ -23,6 +23,7 @@ SUBCOMMANDS = {
     'run': (run.run_main, 'run fusion + tracker on a bag, write outputs'),
     'eval': (evaluate.eval_main, 'compare tracker output with ground truth'),
     'devloop': (devloop.main, 'fusion + tracker without ROS on a sequence, error and timing'),
+    'warm-up': (warmup.main, 'compile every numba kernel into the cache (make install runs it)'),
 }
 
 
