@@ -7,11 +7,15 @@ cached (sparse: voxels above 0.05) under ``--cache`` (default ``/tmp/blob_tracke
 Usage::
 
     occ-mocap devloop SEQ_DIR [--drop-camera I] [--set NAME=VALUE ...] [--json]
-                                   [--plot PNG]
+                                   [--plot PNG] [--fusion full|coarse|follow]
+                                   [--grid-min X Y Z --grid-max X Y Z]
 
 prints MPJPE (mm) per keypoint and overall, PCK at 50 and 100 mm, lost frames and the tracker's
 time per frame (mean, median, 95th percentile, and per stage). ``--plot`` writes the error per
-frame (re-initialisations marked) and per keypoint as a PNG.
+frame (re-initialisations marked) and per keypoint as a PNG. ``--fusion``: the full grid of the
+box ``--grid-min`` .. ``--grid-max`` (default, the synthetic capture space), that box coarse to
+fine (the fusion node's ``grid_mode: fixed``), or the grid that follows the person through the
+capture volume (the node's default ``grid_mode: follow``, its default parameters).
 """
 
 from __future__ import annotations
@@ -28,8 +32,10 @@ import yaml
 
 from blob_tracker.tracker import Tracker, TrackerParams
 from occ_fusion.background import BackgroundModel
+from occ_fusion.follow import FollowingFusion
 from occ_fusion.fusion import OccupancyFusion
 from occ_fusion.grid import GridSpec
+from occ_fusion.multires import CoarseFineFusion
 from occ_msgs_py.fileio import save_figure_atomic
 from occ_msgs_py.topics import KEYPOINT_NAMES
 from occ_tools.seq4d import open_sequence
@@ -38,24 +44,51 @@ from occ_tools.trc import read_trc
 #: The synthetic capture space (occ_tools.synth.rig) with a margin, 2 cm voxels.
 DEFAULT_GRID = GridSpec((-1.6, -1.6, 0.0), (1.6, 1.6, 2.1), 0.02)
 CACHE_THRESHOLD = 0.05
+FUSIONS = ('full', 'coarse', 'follow')
+
+
+def _make_fusion(kind: str, cameras, grid: GridSpec):
+    if kind == 'full':
+        return OccupancyFusion(cameras, grid)
+    if kind == 'coarse':
+        return CoarseFineFusion(cameras, grid)
+    if kind == 'follow':
+        return FollowingFusion(cameras)
+    raise ValueError(f'fusion must be one of {FUSIONS}, got {kind!r}')
+
+
+def _occupied(fusion, occ) -> tuple[np.ndarray, np.ndarray]:
+    """Centres (float32, m) and probabilities of the voxels above CACHE_THRESHOLD."""
+    if isinstance(fusion, FollowingFusion):
+        grid, sel = fusion.box_grid, fusion.fine.occupied(CACHE_THRESHOLD)
+    elif isinstance(fusion, CoarseFineFusion):
+        grid, sel = fusion.box_grid, fusion.occupied(CACHE_THRESHOLD)
+    else:
+        grid = fusion.grid
+        sel = np.flatnonzero(occ.reshape(-1) > CACHE_THRESHOLD)
+    ijk = np.stack(np.unravel_index(sel, grid.shape), axis=1)
+    centres = (grid.min_xyz + (ijk + 0.5) * grid.voxel_size).astype(np.float32)
+    return centres, occ.reshape(-1)[sel]
 
 
 def fused_frames(seq_dir, grid: GridSpec = DEFAULT_GRID, drop_camera: int | None = None,
                  cache_dir='/tmp/blob_tracker_cache', frames: int | None = None,
-                 silhouettes: bool = False, progress=None):
+                 silhouettes: bool = False, progress=None, fusion_kind: str = 'full'):
     """Per frame ``(points (N, 3), weights (N,))`` of the fused grid (voxels above 0.05).
 
     Colour images are fused against background models learned from the sequence's empty-scene
-    frames (``silhouettes=False``), or the sequence's silhouettes are fused.
+    frames (``silhouettes=False``), or the sequence's silhouettes are fused. ``fusion_kind``:
+    one of :data:`FUSIONS` (module docstring; ``grid`` is unused by ``follow``).
     """
     seq = open_sequence(seq_dir)
     n = seq.num_frames if frames is None else min(frames, seq.num_frames)
-    key = hashlib.sha1(json.dumps([str(Path(seq_dir).resolve()), grid.to_dict(), drop_camera,
-                                   silhouettes]).encode()).hexdigest()[:12]
+    spec = [str(Path(seq_dir).resolve()), grid.to_dict(), drop_camera, silhouettes]
+    if fusion_kind != 'full':   # (the cache keys of the full grid stay as they were)
+        spec.append(fusion_kind)
+    key = hashlib.sha1(json.dumps(spec).encode()).hexdigest()[:12]
     cache = Path(cache_dir) / f'{Path(seq_dir).name}_{key}'
     cache.mkdir(parents=True, exist_ok=True)
     fusion = None
-    centres = None
     out = []
     for f in range(n):
         path = cache / f'{f:06d}.npz'
@@ -64,22 +97,20 @@ def fused_frames(seq_dir, grid: GridSpec = DEFAULT_GRID, drop_camera: int | None
                 out.append((d['points'], d['weights']))
             continue
         if fusion is None:
-            fusion = OccupancyFusion(seq.cameras, grid)
+            fusion = _make_fusion(fusion_kind, list(seq.cameras), grid)
             if not silhouettes:
                 for i in range(seq.num_cameras):
                     bg = BackgroundModel.from_frames(
                         seq.read_background(i, j) for j in range(seq.num_background_frames))
                     fusion.set_background(i, bg)
-            centres = grid.centers(dtype=np.float32)
         cams = range(seq.num_cameras)
         if silhouettes:
             occ = fusion.fuse_silhouettes([None if i == drop_camera else seq.read_silhouette(i, f)
                                            for i in cams])
         else:
             occ = fusion.fuse([None if i == drop_camera else seq.read_image(i, f) for i in cams])
-        flat = occ.reshape(-1)
-        sel = np.flatnonzero(flat > CACHE_THRESHOLD)
-        pts, w = centres[sel].astype(np.float64), flat[sel].astype(np.float64)
+        centres, probs = _occupied(fusion, occ)
+        pts, w = centres.astype(np.float64), probs.astype(np.float64)
         tmp = cache / f'{f:06d}.part.npz'
         np.savez(tmp, points=pts.astype(np.float32), weights=w.astype(np.float32))
         tmp.replace(path)
@@ -201,16 +232,26 @@ def main(argv=None) -> int:
                     help='fuse the true silhouettes instead of the colour images')
     ap.add_argument('--set', action='append', default=[], metavar='NAME=VALUE',
                     help='tracker parameter override (repeatable)')
+    ap.add_argument('--fusion', choices=FUSIONS, default='full',
+                    help='full grid of the box (default), the box coarse to fine, or the grid '
+                         'that follows the person (the fusion node default)')
+    ap.add_argument('--grid-min', type=float, nargs=3, default=tuple(DEFAULT_GRID.min_xyz),
+                    metavar=('X', 'Y', 'Z'), help='box min corner, m (default %(default)s)')
+    ap.add_argument('--grid-max', type=float, nargs=3, default=tuple(DEFAULT_GRID.max_xyz),
+                    metavar=('X', 'Y', 'Z'), help='box max corner, m (default %(default)s)')
     ap.add_argument('--cache', default='/tmp/blob_tracker_cache')
     ap.add_argument('--json', action='store_true')
     ap.add_argument('--plot', type=Path, default=None, help='write the error plot (PNG) here')
     args = ap.parse_args(argv)
     params = TrackerParams.from_dict(_parse_set(args.set))
     t0 = time.perf_counter()
-    frames, seq = fused_frames(args.seq_dir, drop_camera=args.drop_camera, cache_dir=args.cache,
-                               frames=args.frames, silhouettes=args.silhouettes,
+    grid = GridSpec(args.grid_min, args.grid_max, DEFAULT_GRID.voxel_size)
+    frames, seq = fused_frames(args.seq_dir, grid=grid, drop_camera=args.drop_camera,
+                               cache_dir=args.cache, frames=args.frames,
+                               silhouettes=args.silhouettes,
                                progress=None if args.json else
-                               lambda m: print(m, file=sys.stderr, end='\r'))
+                               lambda m: print(m, file=sys.stderr, end='\r'),
+                               fusion_kind=args.fusion)
     t_fuse = time.perf_counter() - t0
     truth = read_trc(seq.ground_truth_path).in_metres()[:len(frames)]
     kps, results, tracker = run_tracker(frames, params, seq.fps or 25.0)
