@@ -211,6 +211,7 @@ class FollowingFusion:
         self.jumps = 0
         self._search_cells = np.empty(0, dtype=np.int64)
         self._occupied = np.empty(0, dtype=np.int64)
+        self._frame = self.fine.last_frame()
 
     @property
     def num_cameras(self) -> int:
@@ -237,10 +238,12 @@ class FollowingFusion:
         self.pixels.begin_silhouettes(silhouette_probs)
         return self._fuse_frame()
 
-    def occupied(self) -> np.ndarray:
+    def occupied(self, threshold: float | None = None) -> np.ndarray:
         """Flat indices (C order of :attr:`box_grid`), ascending, of the last frame's voxels
-        above ``follow.threshold``."""
-        return self._occupied
+        above ``threshold`` (default ``follow.threshold``), found among its refined cells."""
+        if threshold is None or threshold == self.follow.threshold:
+            return self._occupied
+        return self._frame.occupied(threshold)
 
     def search_cells(self) -> tuple[np.ndarray, np.ndarray]:
         """The last search's occupied cells: centres (n, 3) m and probabilities (n,)."""
@@ -267,6 +270,7 @@ class FollowingFusion:
                     prob = self.fine.fuse_frame()
                     occupied = self.fine.occupied(f.threshold)
         self.box_grid = self.fine.box_grid
+        self._frame = self.fine.last_frame()   # valid after the box moves for the next frame
         self._occupied = occupied
         self.frames += 1
         if occupied.size >= f.min_voxels:

@@ -48,6 +48,7 @@ cells of the box, and the tables of the rest cost memory, not time.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import cv2
@@ -916,8 +917,42 @@ class CoarseFineFusion:
         -------
         ndarray, shape (n,), int64, ascending
         """
-        cells = self._cells
-        out = np.empty(cells.size * self.factor ** 3, dtype=np.int64)
-        n = _occupied(cells, cells.size, self.cell_shape, self.factor, self.fine_lo,
-                      self.fine_shape, self._grid_hi, self._out, np.float32(threshold), out)
+        return self.last_frame().occupied(threshold)
+
+    def last_frame(self) -> FineFrame:
+        """The last frame's fine voxels, kept valid when the box moves afterwards."""
+        return FineFrame(self._cells, self.cell_shape, self.factor, self.fine_lo.copy(),
+                         self.fine_shape.copy(), self._grid_hi, self._out, self.box_grid)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class FineFrame:
+    """One frame of :class:`CoarseFineFusion`: its box and refined cells.
+
+    Attributes
+    ----------
+    grid : GridSpec
+        The box (:attr:`CoarseFineFusion.box_grid` of that frame).
+    probability : ndarray, shape ``grid.shape``, float32
+    """
+
+    cells: np.ndarray
+    cell_shape: np.ndarray
+    factor: int
+    fine_lo: np.ndarray
+    fine_shape: np.ndarray
+    grid_hi: np.ndarray
+    flat: np.ndarray
+    grid: GridSpec
+
+    @property
+    def probability(self) -> np.ndarray:
+        return self.flat.reshape(self.grid.shape)
+
+    def occupied(self, threshold: float) -> np.ndarray:
+        """Flat indices (C order of :attr:`grid`), ascending, of the voxels above
+        ``threshold``, found among the refined cells only."""
+        out = np.empty(self.cells.size * self.factor ** 3, dtype=np.int64)
+        n = _occupied(self.cells, self.cells.size, self.cell_shape, self.factor, self.fine_lo,
+                      self.fine_shape, self.grid_hi, self.flat, np.float32(threshold), out)
         return np.sort(out[:n])

@@ -60,7 +60,7 @@ def _make_fusion(kind: str, cameras, grid: GridSpec):
 def _occupied(fusion, occ) -> tuple[np.ndarray, np.ndarray]:
     """Centres (float32, m) and probabilities of the voxels above CACHE_THRESHOLD."""
     if isinstance(fusion, FollowingFusion):
-        grid, sel = fusion.box_grid, fusion.fine.occupied(CACHE_THRESHOLD)
+        grid, sel = fusion.box_grid, fusion.occupied(CACHE_THRESHOLD)
     elif isinstance(fusion, CoarseFineFusion):
         grid, sel = fusion.box_grid, fusion.occupied(CACHE_THRESHOLD)
     else:
