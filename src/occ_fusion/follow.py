@@ -262,7 +262,7 @@ class FollowingFusion:
         if self.searched:
             cells = self.search.coarse_pass(OCCUPIED).copy()
             self._search_cells = cells
-            self._search_log_odds = self.search.cell_log_odds(cells)
+            self._search_log_odds = self.search.coarse_log_odds().copy()
             if occupied.size < f.min_voxels and cells.size:
                 target = self._largest_group(cells)
                 if self._move_to(target):

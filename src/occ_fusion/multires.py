@@ -204,10 +204,11 @@ def _count_seeing(keys, active, out):
 @numba.njit(fastmath=True, cache=True)
 def _coarse_first_pass(keys_i, cells, alive, acc, rem, seeing, prior_logit, d_max, threshold,
                        shift, frame, px, sx, consts, alpha_lo, alpha_hi):
-    """The first camera of the coarse pass over ``cells``: ``acc = logit(prior) + d``, ``rem``
-    = the other active cameras that see the cell (``seeing`` counts them all), and the cells
-    whose bound reaches ``threshold`` into ``alive`` (their ``acc``, ``rem`` are written; the
-    others' are never read again); returns how many."""
+    """The first camera of the coarse pass over ``cells``: the cells whose bound reaches
+    ``threshold`` into ``alive``, their ``acc = logit(prior) + d`` and ``rem`` (the other active
+    cameras that see the cell; ``seeing`` counts them all) at the same positions of ``acc`` and
+    ``rem`` (kept cells' state is compact: the later passes read it in order); returns how
+    many."""
     rgb, mean, inv_sigma, log_const, buf, tiles = px
     m_hat, m_norm, s_inv, s_const, narrow, sbuf, stiles = sx
     m, m64, o, table, phi, t_lo, steps = consts
@@ -239,8 +240,8 @@ def _coarse_first_pass(keys_i, cells, alive, acc, rem, seeing, prior_logit, d_ma
             a += d
             left -= 1
         if a + left * d_max >= threshold:
-            acc[c] = a
-            rem[c] = left
+            acc[kept] = a
+            rem[kept] = left
             alive[kept] = c
             kept += 1
     return kept
@@ -249,9 +250,9 @@ def _coarse_first_pass(keys_i, cells, alive, acc, rem, seeing, prior_logit, d_ma
 @numba.njit(fastmath=True, cache=True)
 def _coarse_camera_pass(keys_i, alive, n_alive, acc, rem, d_max, threshold, shift, frame, px,
                         sx, consts, alpha_lo, alpha_hi):
-    """Add camera ``i``'s term to the cells ``alive[:n_alive]`` and keep (compacted in place,
-    order kept) those whose bound ``acc + rem * d_max`` is still at least ``threshold``;
-    returns how many are kept.
+    """Add camera ``i``'s term to the cells ``alive[:n_alive]`` (their log-odds ``acc[:n_alive]``
+    and cameras left ``rem[:n_alive]``) and keep, compacted in place in the same order, those
+    whose bound ``acc + rem * d_max`` is still at least ``threshold``; returns how many.
 
     ``px``: the image, background constants, buffer and tile stamps of the eq. 8 term; ``sx``:
     those of the shadow-tolerant term (keys with :data:`LOW_BIT`). The pixel lookup is written
@@ -284,10 +285,15 @@ def _coarse_camera_pass(keys_i, alive, n_alive, acc, rem, d_max, threshold, shif
                                steps, buf)
                     tiles[tr, tc] = frame
                 d = buf[r, col]
-            acc[c] += d
-            rem[c] -= 1
-        if acc[c] + rem[c] * d_max >= threshold:
+            a = acc[n] + d
+            left = rem[n] - 1
+        else:
+            a = acc[n]
+            left = rem[n]
+        if a + left * d_max >= threshold:
             alive[kept] = c
+            acc[kept] = a
+            rem[kept] = left
             kept += 1
     return kept
 
@@ -733,8 +739,8 @@ class CoarseFineFusion:
         self._slot_of = np.full(self.num_cells, -1, dtype=np.int32)
         self._fine_keys = np.empty((m, 0, self.factor ** 3), dtype=np.int32)
         self._slots_used = 0
-        self._acc = np.zeros(self.num_cells, dtype=np.float32)
-        self._rem = np.zeros(self.num_cells, dtype=np.int8)
+        self._acc = np.zeros(0, dtype=np.float32)   # per kept cell of the coarse pass
+        self._rem = np.zeros(0, dtype=np.int8)
         self._seeing_cache: dict[bytes, np.ndarray] = {}
         self._facc = np.empty((0, self.factor ** 3), dtype=np.float32)
         self.refined_cells = 0
@@ -759,6 +765,8 @@ class CoarseFineFusion:
             cells = cells[self._mask[cells]]
         self._box_cells = np.ascontiguousarray(cells)
         self._alive = np.empty(cells.size, dtype=np.int64)
+        self._acc = np.empty(cells.size, dtype=np.float32)
+        self._rem = np.empty(cells.size, dtype=np.int8)
         self._n_alive = 0
         self._mark = np.zeros(int(np.prod(hi - lo)), dtype=np.uint8)
         self._cells_buf = np.empty(self._mark.size, dtype=np.int64)
@@ -824,7 +832,7 @@ class CoarseFineFusion:
         -------
         ndarray, shape (n,), int64
             Their flat indices in :attr:`cell_grid` (C order), ascending. Their log-odds are
-            :meth:`cell_log_odds`.
+            :meth:`coarse_log_odds`.
         """
         px = self.pixels
         acc, rem, alive = self._acc, self._rem, self._alive
@@ -850,9 +858,10 @@ class CoarseFineFusion:
         self._n_alive = n_alive
         return alive[:n_alive]
 
-    def cell_log_odds(self, cells: np.ndarray) -> np.ndarray:
-        """Coarse log-odds of eq. 1 of ``cells`` returned by the last :meth:`coarse_pass`."""
-        return self._acc[cells]
+    def coarse_log_odds(self) -> np.ndarray:
+        """Coarse log-odds of eq. 1 of the cells the last :meth:`coarse_pass` returned, in its
+        order."""
+        return self._acc[:self._n_alive]
 
     def fuse_frame(self) -> np.ndarray:
         """Steps 1-3 on the frame begun in :attr:`pixels` (see :meth:`fuse`)."""
