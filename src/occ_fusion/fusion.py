@@ -38,6 +38,11 @@ and ``d_p^i`` depends only on the pixel, not on the voxel. So per frame the work
    carries no evidence from it), a sum over cameras and a sigmoid (numba, parallel over x slabs,
    the table streamed in C order).
 
+This is the full grid, every voxel evaluated (the node's ``coarse_factor: 1``). The node's
+default evaluates coarse 4 cm cells first and the fine voxels only where a cell may be occupied,
+computing pixel terms only where a table looks (:mod:`occ_fusion.multires`); the voxels it
+evaluates get the same pixel terms, to float32 rounding, and the same sums as here.
+
 Beyond the paper: cast shadows near the floor (``shadow_height``)
 -----------------------------------------------------------------
 With eq. 8 a floor pixel in the person's cast shadow is far from its background colour, so every

@@ -31,15 +31,18 @@ hold pixel keys (:mod:`occ_fusion.project`): coarse cells' keys for the whole la
 voxels' keys per refined cell, computed the first time the cell is refined and kept.
 
 The fine voxels that are evaluated equal the full grid's (the reference equality test holds for
-them). A fine voxel above a threshold can be missed only if its whole 3 x 3 x 3 neighbourhood of
-coarse centres scores below ``refine_threshold``: on three synthetic sequences the benchmark
-does not use (CMU 131_01 clean and hard, 05_16 hard, 8 frames each, 8 cameras, 3.2 m x 3.2 m at
-2 cm), of about 7000 voxels above 0.5 per frame, 0 to 8 (mean 1.5) were missed or gained with
-``refine_threshold`` 0.5, 0 to 1 with 0.3; the IoU against the truth moved by less than 1e-4
-either way. 0.5 is the default because the first camera then already drops every cell it sees as
-background (with 0.3 it takes two: a second pass over every cell). Window sides ``k > 1`` and
-the silhouette front end compute each camera's pixel terms densely (the window sums need the
-neighbours) and then read them the same way.
+them): the same pixels, the cameras summed in the same order, the same float32 sigmoid; only the
+pixel terms of a tile may round differently from the full grid's whole-row pass (fastmath vector
+code: 1 ulp in under 1 % of the eq. 8 terms, up to 1.4e-5 in a third of the shadow-tolerant
+ones), which moves a probability by at most 2e-6. A fine voxel above a threshold can be missed
+only if its whole 3 x 3 x 3 neighbourhood of coarse centres scores below ``refine_threshold``:
+on three synthetic sequences the benchmark does not use (CMU 131_01 clean and hard, 05_16 hard,
+8 frames each, 8 cameras, 3.2 m x 3.2 m at 2 cm), of about 7000 voxels above 0.5 per frame, 0 to
+8 (mean 1.5) were missed or gained with ``refine_threshold`` 0.5, 0 to 1 with 0.3; the IoU
+against the truth moved by less than 1e-4 either way. 0.5 is the default because the first
+camera then already drops every cell it sees as background (with 0.3 it takes two: a second pass
+over every cell). Window sides ``k > 1`` and the silhouette front end compute each camera's
+pixel terms densely (the window sums need the neighbours) and then read them the same way.
 
 The lattice may be larger than the part that is fused (:meth:`CoarseFineFusion.set_box`): a
 fine box that follows the person in a room (:mod:`occ_fusion.follow`) fuses only the coarse
