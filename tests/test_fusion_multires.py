@@ -115,11 +115,17 @@ def test_silhouettes_and_the_toy_scene_match_the_full_grid_above_the_threshold()
     cf = CoarseFineFusion(scene.cameras, grid)
     sils = scene.silhouettes()
     want = full.fuse_silhouettes(sils)
-    got = cf.fuse_silhouettes(sils)
+    got = cf.fuse_silhouettes(sils).copy()
     assert np.count_nonzero(want > 0.5) > 100
     np.testing.assert_array_equal(got > 0.5, want > 0.5)
     idx = cf.occupied(0.5)
     np.testing.assert_array_equal(idx, np.flatnonzero(want.reshape(-1) > 0.5))
+    # fine tables forgotten when more cells were refined than the box holds: the same result
+    cf._slot_limit = lambda: 10
+    again = cf.fuse_silhouettes(sils)
+    assert cf.table_resets == 1
+    np.testing.assert_array_equal(again, got)
+    del cf._slot_limit
     # a box of the lattice: the same voxels, fewer of them
     cf.set_box([5, 5, 0], [15, 15, 25])
     part = cf.fuse_silhouettes(sils)

@@ -741,7 +741,9 @@ class CoarseFineFusion:
         # fine keys of refined cells, computed the first time a cell is refined and kept
         self._slot_of = np.full(self.num_cells, -1, dtype=np.int32)
         self._fine_keys = np.empty((m, 0, self.factor ** 3), dtype=np.int32)
+        self._slot_cells = np.empty(0, dtype=np.int64)
         self._slots_used = 0
+        self.table_resets = 0
         self._acc = np.zeros(0, dtype=np.float32)   # per kept cell of the coarse pass
         self._rem = np.zeros(0, dtype=np.int8)
         self._seeing_cache: dict[bytes, np.ndarray] = {}
@@ -876,7 +878,15 @@ class CoarseFineFusion:
         n_cells, n_new = _collect_marked(mark, self.cell_shape, self.box_lo, self.box_hi,
                                          self._slot_of, self._cells_buf, self._new_buf)
         cells = self._cells_buf[:n_cells].copy()
-        self._assign_slots(self._new_buf[:n_new])
+        new = self._new_buf[:n_new]
+        if self._slots_used + n_new > self._slot_limit():
+            # a person who walked through a large room left fine tables everywhere: forget them
+            # (this frame computes its cells' again) rather than hold the whole room's
+            self._slot_of[self._slot_cells[:self._slots_used]] = -1
+            self._slots_used = 0
+            self.table_resets += 1
+            new = cells
+        self._assign_slots(new)
         slots = self._slot_of[cells]
         if self._facc.shape[0] < n_cells:
             self._facc = np.empty((max(n_cells, 2 * self._facc.shape[0]), self.factor ** 3),
@@ -904,6 +914,11 @@ class CoarseFineFusion:
         self.refined_cells = n_cells
         return out.reshape(tuple(int(v) for v in self.fine_shape))
 
+    def _slot_limit(self) -> int:
+        """Cells whose fine tables are kept at most: those of the box (4 bytes per fine voxel
+        and camera: 35 MB for the default 2 m x 2 m x 2.2 m box, 8 cameras)."""
+        return max(self._box_cells.size, 1)
+
     def _assign_slots(self, new_cells: np.ndarray) -> None:
         """Fine keys of the cells refined for the first time, kept for later frames."""
         if new_cells.size == 0:
@@ -911,14 +926,19 @@ class CoarseFineFusion:
         s0 = self._slots_used
         need = s0 + new_cells.size
         if need > self._fine_keys.shape[1]:
-            cap = min(max(need, 2 * self._fine_keys.shape[1], 4096), self.num_cells)
+            cap = min(max(need, 2 * self._fine_keys.shape[1], 4096),
+                      max(self._slot_limit(), need))
             grown = np.empty((self.num_cameras, cap, self.factor ** 3), dtype=np.int32)
             grown[:, :s0] = self._fine_keys[:, :s0]
             self._fine_keys = grown
+            cells = np.empty(cap, dtype=np.int64)
+            cells[:s0] = self._slot_cells[:s0]
+            self._slot_cells = cells
         project_lattice(*self._rig.args(), self.grid.min_xyz, self.grid.voxel_size, new_cells,
                         self.cell_shape, self.factor, self.fine_low_layers,
                         self._fine_keys[:, s0:need])
         self._slot_of[new_cells] = np.arange(s0, need, dtype=np.int32)
+        self._slot_cells[s0:need] = new_cells
         self._slots_used = need
 
     def occupied(self, threshold: float) -> np.ndarray:
