@@ -12,7 +12,8 @@ its volume (the 3.2 m x 3.2 m walk of the README costs 2.7x the 2 m cube). Here 
    on them for the next frame;
 3. every ``search_period`` frames, and at once whenever the box holds fewer than
    ``min_voxels``, the **search** fuses the whole volume at ``search_factor`` times the coarse
-   cell (8 cm by default; eq. 1 at the cell centres, the same early exit as the coarse pass).
+   cell (8 cm by default; eq. 1 at the cell centres, the same early exit as the coarse pass),
+   but for the layers below ``shadow_height``.
    A box without a person then jumps to the largest group of occupied search cells (connected
    in the floor plane) and the frame is fused again there: a person who enters anywhere is
    found in the frame in which the search sees them.
@@ -35,7 +36,7 @@ import dataclasses
 import numpy as np
 from scipy import ndimage
 
-from occ_fusion.fusion import FusionParams
+from occ_fusion.fusion import FusionParams, shadow_layers
 from occ_fusion.grid import GridSpec
 from occ_fusion.multires import CoarseFineFusion, PixelTerms
 from occ_fusion.project import RigArrays, project_lattice
@@ -188,6 +189,10 @@ class FollowingFusion:
         search_grid, search_mask = capture_volume(self.cameras, f.height, search_cell,
                                                   f.min_cameras or None)
         self.search_grid = search_grid
+        # the search skips the layers below shadow_height: a person stands above them, and
+        # their shadow-tolerant terms over the whole floor cost more than the rest of a search
+        search_mask = search_mask.copy()
+        search_mask[:, :, :shadow_layers(search_grid, self.params)] = False
         self.volume = GridSpec(search_grid.min_xyz, search_grid.max_xyz, f.voxel_size)
         coarse = GridSpec(search_grid.min_xyz, search_grid.max_xyz, cell)
         need = f.min_cameras or len(self.cameras)
