@@ -196,7 +196,6 @@ class FollowingFusion:
         self.volume = GridSpec(search_grid.min_xyz, search_grid.max_xyz, f.voxel_size)
         coarse = GridSpec(search_grid.min_xyz, search_grid.max_xyz, cell)
         need = f.min_cameras or len(self.cameras)
-        coarse_mask = cameras_seeing(self.cameras, coarse) >= need
         self.pixels = PixelTerms(self.cameras, self.params)
         shape = np.array(coarse.shape)
         self._box_cells = np.array([*(int(np.ceil(s / cell - 1e-9)) for s in f.box_size),
@@ -204,8 +203,8 @@ class FollowingFusion:
         self._box_cells = np.minimum(self._box_cells, shape)
         lo = (shape - self._box_cells) // 2
         self.fine = CoarseFineFusion(self.cameras, self.volume, self.params, f.factor,
-                                     f.refine_threshold, mask=coarse_mask, pixels=self.pixels,
-                                     box=(lo, lo + self._box_cells))
+                                     f.refine_threshold, pixels=self.pixels,
+                                     box=(lo, lo + self._box_cells), min_cameras=need)
         self.search = CoarseFineFusion(self.cameras, coarse, self.params, f.search_factor,
                                        OCCUPIED, mask=search_mask, pixels=self.pixels,
                                        box=((0, 0, 0), search_grid.shape))

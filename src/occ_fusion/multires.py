@@ -688,6 +688,8 @@ class CoarseFineFusion:
         Shared with another lattice of the same rig and parameters; default its own.
     box : (lo, hi), optional
         The first :meth:`set_box` (default the whole lattice).
+    min_cameras : int
+        Cells whose centre fewer cameras see are never fused either (0: no such limit).
 
     Attributes
     ----------
@@ -702,7 +704,7 @@ class CoarseFineFusion:
     def __init__(self, cameras: list[CameraModel], grid: GridSpec,
                  params: FusionParams | None = None, factor: int = 2,
                  refine_threshold: float = 0.5, mask=None, pixels: PixelTerms | None = None,
-                 box=None):
+                 box=None, min_cameras: int = 0):
         self.params = params if params is not None else FusionParams()
         if not (isinstance(factor, (int, np.integer)) and factor >= 2):
             raise ValueError(f'coarse factor must be an integer >= 2, got {factor!r}')
@@ -730,13 +732,16 @@ class CoarseFineFusion:
         project_lattice(*self._rig.args(), self.cell_grid.min_xyz, self.cell_grid.voxel_size,
                         np.arange(self.num_cells, dtype=np.int64), self.cell_shape, 1,
                         self.cell_low_layers, keys)
-        self._cell_keys = np.ascontiguousarray(keys[:, :, 0])
+        self._cell_keys = keys.reshape(m, self.num_cells)
         self._mask = None
         if mask is not None:
             self._mask = np.asarray(mask, dtype=bool).reshape(-1)
             if self._mask.size != self.num_cells:
                 raise ValueError(f'mask has {self._mask.size} cells, the lattice has '
                                  f'{self.num_cells}')
+        if min_cameras > 0:
+            seen = np.count_nonzero(self._cell_keys >= 0, axis=0) >= min_cameras
+            self._mask = seen if self._mask is None else self._mask & seen
         self._order = camera_order(self.cameras)
         # fine keys of refined cells, computed the first time a cell is refined and kept
         self._slot_of = np.full(self.num_cells, -1, dtype=np.int32)
