@@ -50,11 +50,13 @@ def test_bench_json_has_every_figure(tiny_sequence, capsys):
     assert 0 < result['profile']['evaluated_voxels_mean'] < result['voxels']
 
 
-def test_bench_full_grid_as_ours(tiny_sequence, capsys):
-    assert main([str(tiny_sequence), '--voxel', '0.1', '--frames', '1', '--coarse-factor', '1',
-                 '--json']) == 0
+def test_bench_full_grid_as_ours_and_the_following_grid(tiny_sequence, capsys):
+    assert main([str(tiny_sequence), '--voxel', '0.1', '--frames', '2', '--coarse-factor', '1',
+                 '--follow', '--search-period', '2', '--json']) == 0
     result = json.loads(capsys.readouterr().out)
     assert result['full_grid_mismatch_voxels'] == 0 and 'coarse_pass_ms' not in result['profile']
+    follow = result['follow']
+    assert follow['mean_ms'] > 0 and follow['volume_m3'] > 1.0 and follow['search_period'] == 2
 
 
 def test_bench_table_and_bad_arguments(tiny_sequence, capsys):

@@ -22,6 +22,10 @@ On a synthetic sequence (``occ-synth``) it measures, on the same in-memory input
   (:meth:`Body.contains` at the voxel centres), ours thresholded at ``--threshold`` (0.5), the
   visual hull, and the visual hull carved from the true silhouettes (the ceiling of any
   silhouette-based method); means over the frames;
+- with ``--follow``, ``follow``: the grid that follows the person (:mod:`occ_fusion.follow`, the
+  node's default) on the same images, frames run ``--follow-repeats`` times (its box moves):
+  median ms per frame of the frames that only fuse the box and of those that also search the
+  capture volume, the mean with a search every ``--search-period`` frames, the volume (m3);
 - ``profile``: where the time goes per frame (ms): the full grid's per-pixel terms, window sums,
   gather + sigmoid, and the coarse-to-fine grid's coarse pass (``coarse_pass_ms``, with the
   pixel terms it needs), refinement (``refine_ms``: cells to refine, their tables the first
@@ -199,6 +203,31 @@ def profile_coarse_fine(fusion: CoarseFineFusion, images_per_frame) -> dict:
     return out
 
 
+def bench_follow(data: BenchData, params: FusionParams, search_period: int = 5,
+                 repeats: int = 3) -> dict:
+    """Milliseconds per frame of :class:`FollowingFusion` on the sequence (module docstring)."""
+    from occ_fusion.follow import FollowingFusion, FollowParams
+
+    fusion = FollowingFusion(data.cameras, params, FollowParams(
+        voxel_size=data.grid.voxel_size, search_period=search_period))
+    for i, bg in enumerate(data.backgrounds):
+        fusion.set_background(i, bg)
+    fusion.fuse(data.images[0])
+    box, search = [], []
+    for _ in range(repeats):
+        for images in data.images:
+            t0 = time.perf_counter()
+            fusion.fuse(images)
+            (search if fusion.searched else box).append(time.perf_counter() - t0)
+    v = fusion.volume
+    return {'box_ms_median': 1e3 * float(np.median(box)) if box else None,
+            'search_ms_median': 1e3 * float(np.median(search)) if search else None,
+            'mean_ms': 1e3 * float(np.mean(box + search)),
+            'search_period': search_period,
+            'volume_m3': float(np.prod(v.max_xyz - v.min_xyz)),
+            'box': fusion.box_grid.to_dict()}
+
+
 def make_fusion(data: BenchData, params: FusionParams, coarse_factor: int,
                 refine_threshold: float):
     """The fusion under test: coarse to fine, or the full grid for ``coarse_factor`` 1."""
@@ -361,6 +390,10 @@ def build_parser() -> argparse.ArgumentParser:
                         '(default %(default)s)')
     p.add_argument('--refine-threshold', type=float, default=0.5,
                    help='coarse probability from which a cell is refined (default %(default)s)')
+    p.add_argument('--follow', action='store_true',
+                   help='also time the grid that follows the person (the node default)')
+    p.add_argument('--search-period', type=int, default=5,
+                   help='--follow: frames between searches of the volume (default %(default)s)')
     p.add_argument('--threads', type=int, default=None,
                    help='numba threads (default: all cores; 1 is steadier on a busy machine)')
     for name, help_ in (('P_D', 'detection probability'), ('P_FA', 'false-alarm probability'),
@@ -400,6 +433,8 @@ def main(argv=None) -> int:
             raise ValueError(f'--coarse-factor must be >= 1, got {args.coarse_factor}')
         result = run_bench(data, params, args.threshold, args.vh_threshold,
                            args.reference_frames, args.coarse_factor, args.refine_threshold)
+        if args.follow:
+            result['follow'] = bench_follow(data, params, args.search_period)
     except (ValueError, FileNotFoundError) as exc:
         print(f'occ-mocap bench-fusion: {exc}', file=sys.stderr)
         return 2
@@ -407,6 +442,12 @@ def main(argv=None) -> int:
         print(json.dumps(result))
     else:
         print(format_table(result))
+        if 'follow' in result:
+            f = result['follow']
+            print(f"following grid ({f['volume_m3']:.0f} m3 capture volume): box only "
+                  f"{f['box_ms_median']:.1f} ms, with a search {f['search_ms_median'] or 0:.1f} "
+                  f"ms, mean {f['mean_ms']:.1f} ms per frame (search every "
+                  f"{f['search_period']} frames)")
     return 0
 
 
