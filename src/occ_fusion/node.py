@@ -44,8 +44,8 @@ Outputs (frame ``world``, stamped with the set's stamp: the newest image stamp i
   ``publish_threshold`` (RViz, Foxglove, the tracker): in grid_mode follow, those of the box
   only.
 - ``/occupancy/coarse_points`` (grid_mode follow; sensor_msgs/PointCloud2, same fields): the
-  centres of the search cells (edge ``4 * voxel_size``) above 0.5 anywhere in the capture
-  volume, on the frames that search.
+  centres of the search cells (edge ``2 * coarse_factor * voxel_size``, 8 cm) above 0.5 in the
+  capture volume, on the frames that search.
 - ``/occupancy/grid`` (grid_mode fixed only; sensor_msgs/PointCloud2): the whole grid: one
   float32 field ``probability``, ``height = 1``, ``width = nx * ny * nz``, voxels in the grid
   convention's C order (flat index ``(ix * ny + iy) * nz + iz``, see :mod:`occ_fusion.grid`);
