@@ -4,10 +4,14 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 NETNS := tools/netns-run
 STAMP := $(VENV)/.installed
+# numba's on-disk caches of every kernel (occ-mocap warm-up), redone when a source changes: a
+# node then starts without compiling anything (tests/test_jit_cache.py checks it).
+WARM := $(VENV)/.warm
+SOURCES := $(shell find src -name '*.py' 2>/dev/null)
 
 .PHONY: install demo test test-two-hosts lint bench mutation clean ros-ws
 
-install: $(STAMP)
+install: $(WARM)
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -15,14 +19,18 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install -e '.[test]'
 	touch $(STAMP)
 
-demo: $(STAMP)
+$(WARM): $(STAMP) $(SOURCES)
+	$(VENV)/bin/occ-mocap warm-up --quiet
+	touch $(WARM)
+
+demo: $(WARM)
 	$(NETNS) $(VENV)/bin/occ-mocap demo
 
-test: $(STAMP)
+test: $(WARM)
 	$(NETNS) $(PY) -m pytest -q -m 'not two_hosts'
 
 # The two-host recipe (network namespaces joined by a veth pair; see the README).
-test-two-hosts: $(STAMP)
+test-two-hosts: $(WARM)
 	$(NETNS) $(PY) -m pytest -q -m two_hosts
 
 # The repository as a ROS 2 workspace: colcon builds the five ament_python packages into ws/
@@ -42,3 +50,4 @@ mutation: $(STAMP)
 
 clean:
 	rm -rf $(VENV) build ws mutants src/*.egg-info
+	find src -name '*.nbi' -o -name '*.nbc' | xargs rm -f
