@@ -346,10 +346,18 @@ def read_opencv_storage(path: os.PathLike | str) -> dict:
     return entries
 
 
+def _storage_float(v) -> float:
+    """A number of a FileStorage matrix; OpenCV writes NaN and infinity as ``.Nan``, ``.Inf``,
+    ``-.Inf``."""
+    if isinstance(v, str):
+        v = v.strip().lower().replace('.nan', 'nan').replace('.inf', 'inf')
+    return float(v)
+
+
 def _storage_matrix(rows, cols, data) -> np.ndarray:
     try:
         rows, cols = int(rows), int(cols)
-        values = np.array([float(v) for v in data], dtype=np.float64)
+        values = np.array([_storage_float(v) for v in data], dtype=np.float64)
     except (TypeError, ValueError):
         raise CalibrationError('an opencv-matrix has a rows, cols or data entry that is not '
                                'a number') from None
