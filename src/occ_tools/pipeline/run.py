@@ -80,7 +80,7 @@ from occ_tools.bagio import (
     read_raw,
     remove_stale_parts,
 )
-from occ_tools.pipeline.outputs import write_outputs
+from occ_tools.pipeline.outputs import log, write_outputs
 from occ_tools.pipeline.tf import TF_STATIC_TOPIC, TF_TYPE, camera_transforms, tf_message_cdr
 
 BIN = Path(sys.executable).parent
@@ -93,10 +93,6 @@ LOG_TAIL_LINES = 25
 
 class RunError(RuntimeError):
     """The offline run could not complete; the message says why."""
-
-
-def log(msg: str) -> None:
-    print(f'occ-mocap run: {msg}', file=sys.stderr, flush=True)
 
 
 # -- bag frames -----------------------------------------------------------------------------------
