@@ -43,6 +43,7 @@ occ_fusion:
     follow_step: 0.1               # m the person moves before the box is recentred on them
     sync_slop: 0.0                 # s; 0 = exact stamps (our bags), else below half a frame
     sync_queue_size: 10            # images kept per camera while waiting for the others
+    work_queue_size: 1             # sets waiting for the fusion; full: the oldest is skipped (counted)
     camera_timeout: 1.0            # s of stamp time before a silent camera is fused without
     min_cameras: 0                 # fuse a frame set only with this many cameras; 0 = half, rounded up
     start_grace: 10.0              # s of capture images before a camera without camera_info/background is left out
@@ -70,6 +71,7 @@ blob_tracker:
     input_topic: occupancy/points  # PointCloud2 x, y, z (+ probability) of occupied voxels
     input_reliable: true           # reliable (offline: no drop); false = best effort (live)
     queue_depth: 10                # subscription queue (messages)
+    work_queue_size: 1             # clouds waiting for the tracker; full: the oldest is skipped (counted)
     min_probability: 0.0           # drop voxels below this before tracking (0 = keep all)
     model_file: ''                 # '' = default adult skeleton (skeleton_ik)
     pose_file: ''                  # '' = automatic initialisation; else a saved pose (paper (a))

@@ -101,8 +101,11 @@ def overrides(**extra):
 
     # Three cameras see the toy scene: the default sensor model is tuned for 4-8 cameras (a
     # voxel all three agree on scores only ~0.63), so these tests use a confident one.
+    # work_queue_size 16: a camera's timeout releases several sets at once, and these tests
+    # check what is fused, not what is skipped (test_a_slow_fusion_skips_... does that).
     values = {'image_topics': [f'/cam{i}/image_raw' for i in range(3)], 'background_frames': 3,
-              'camera_timeout': 0.25, **GRID, **CONFIDENT_FUSION, **extra}
+              'camera_timeout': 0.25, 'work_queue_size': 16, **GRID, **CONFIDENT_FUSION,
+              **extra}
     return [Parameter(k, value=v) for k, v in values.items()]
 
 
@@ -174,8 +177,9 @@ class Harness:
         if self.node.grid_info_pub is not None:
             self.wait(lambda: self.infos, what='grid_info')
 
-    def publish_frame(self, frame: int, cameras=None, images=None):
-        """Publish one frame on ``cameras`` (default all) and spin until the node took them."""
+    def publish_frame(self, frame: int, cameras=None, images=None, settle=True):
+        """Publish one frame on ``cameras`` (default all) and spin until the node took them
+        and (``settle``) its fusion thread has fused what they completed."""
         from occ_msgs_py.conversions import numpy_to_image
 
         images = images if images is not None else self.scene.render(self.rng)
@@ -189,6 +193,8 @@ class Harness:
         node = self.node
         self.wait(lambda: sum(node.sync.received) + sum(node.rejected) == self.published,
                   what=f'frame {frame} to reach the node')
+        if settle:
+            assert node.wait_idle(20), f'frame {frame}: the fusion thread did not finish'
         for _ in range(3):  # let the outputs of this frame reach the probes
             self.executor.spin_once(timeout_sec=0.01)
 
@@ -247,6 +253,43 @@ def test_node_fuses_a_set_and_publishes_it_with_the_images_stamp(harness):
     assert values['state'] == 'running'
     assert values['cameras_fused'] == 'cam0,cam1,cam2' and values['cameras_absent'] == ''
     assert int(values['occupied_voxels']) == len(pts)
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize('harness', [{'work_queue_size': 1}], indirect=True)
+def test_a_slow_fusion_skips_the_older_sets_fuses_the_newest_and_counts_every_frame(harness):
+    import threading
+
+    harness.start()
+    node = harness.node
+    release = threading.Event()
+    fuse = node.fusion.fuse
+
+    def slow_fuse(items):          # the fusion of frame 0 takes until released
+        assert release.wait(20)
+        return fuse(items)
+
+    node.fusion.fuse = slow_fuse
+    harness.publish_frame(0, settle=False)
+    harness.wait(lambda: node._work.waiting == 0, what='frame 0 taken by the fusion thread')
+    for f in range(1, 6):           # frames 1-5 arrive while frame 0 is fused
+        harness.publish_frame(f, settle=False)
+    harness.publish_frame(6, cameras=(0, 1), settle=False)   # frame 6: cam2's image is lost
+    harness.publish_frame(7, settle=False)
+    assert node._work.waiting == 1  # one set waits, however many came: the newest
+    release.set()
+    harness.wait(lambda: len(harness.points) == 2, what='the two fused sets')
+    assert node.wait_idle(10)
+    harness.wait(lambda: int(harness.diag_values()['sets_fused']) == 2, what='diagnostics')
+    # frame 0 (being fused) and the newest, frame 7; 1-5 skipped, 6 incomplete
+    assert harness.stamps(harness.points) == [T0_NS, T0_NS + 7 * PERIOD_NS]
+    values = harness.diag_values()
+    assert int(values['sets_skipped']) == 5
+    assert int(values['frames_incomplete']) == 1
+    assert int(values['sets_waiting']) == 0
+    counted = sum(int(values[k]) for k in ('sets_fused', 'sets_skipped', 'frames_incomplete',
+                                           'sets_too_few_cameras', 'sets_waiting'))
+    assert counted == 8
 
 
 FOLLOW = {'grid_mode': 'follow', 'voxel_size': 0.05, 'follow_box_size': [1.0, 1.0],

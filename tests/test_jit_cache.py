@@ -50,6 +50,7 @@ start = (2 + seq.num_background_frames) * period
 for f in range(seq.num_frames):
     for i in range(n):
         fusion._on_image(i, numpy_to_image(seq.read_image(i, f), 'rgb8', start + f * period))
+    assert fusion.wait_idle(60)   # the set is fused on the node's fusion thread
 for cloud in clouds:
     tracker.on_points(cloud)
 misses, hits = compile_counts()

@@ -89,6 +89,12 @@ def test_exact_matching_emits_exactly_the_complete_frames(seed):
     sent = sum(len(s) for s in streams)
     queued = sum(sync.queued(i) for i in range(8))
     assert sync.drops['unmatched'] + queued == sent - 8 * len(expected)
+    # Frames: every frame any message of which arrived is a set, counted incomplete, or still
+    # waiting in the queues at the end.
+    seen = {p[1] for st in streams for _, p in st}
+    waiting = {e[2][1] for q in sync._queues for e in q}
+    assert len(sets) + sync.frames_incomplete + len(waiting) == len(seen)
+    assert sync.frames_incomplete == len(seen) - len(expected) - len(waiting) > 0
 
 
 @pytest.mark.parametrize('seed', [3, 4, 5])
@@ -104,6 +110,9 @@ def test_approximate_matching_with_jitter_and_loss(seed):
         assert {p[1] for p in s.items} == {s.items[0][1]}
         assert s.spread_ns <= slop
         assert s.stamp_ns == max(s.stamps_ns)
+    seen = {p[1] for st in streams for _, p in st}
+    waiting = {e[2][1] for q in sync._queues for e in q}
+    assert len(sets) + sync.frames_incomplete + len(waiting) == len(seen)
     # The same streams with exact matching find (almost) nothing: jitter breaks equality.
     exact = StampSynchronizer(8, slop_ns=0, queue_size=10)
     exact_sets, _, _ = feed(exact, interleave(rng, streams))
@@ -242,3 +251,20 @@ def test_synced_set_properties():
     s = SyncedSet(stamp_ns=30, items=('a', None, 'c'), stamps_ns=(25, None, 30))
     assert s.present == (0, 2)
     assert s.spread_ns == 5
+
+
+def test_a_frame_fused_without_a_camera_that_went_inactive_is_not_counted_incomplete():
+    sync = StampSynchronizer(3, slop_ns=0, queue_size=10)
+    t = [1_000 * MS + f * PERIOD for f in range(4)]
+    sync.add(0, t[0], 'a0')
+    sync.add(1, t[0], 'b0')                 # camera 2 never sends frame 0
+    up = sync.set_active(2, False)          # declared absent: frame 0 goes out without it
+    assert [s.stamp_ns for s in up.sets] == [t[0]]
+    sync.add(2, t[0], 'c0')                 # its late image of frame 0: dropped, frame was fused
+    assert sync.drops['inactive'] == 1
+    assert sync.frames_incomplete == 0
+    sync.add(0, t[1], 'a1')                 # frame 1: camera 1 lost; frame 2 completes
+    sync.add(0, t[2], 'a2')
+    sync.add(1, t[2], 'b2')
+    assert sync.frames_incomplete == 1
+    assert sync.stats()['frames_incomplete'] == 1

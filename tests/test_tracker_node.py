@@ -307,6 +307,57 @@ def test_node_on_sim_time_stamps_every_output_with_the_input(ros_domain_id):
 
 
 @pytest.mark.ros
+def test_a_slow_tracker_skips_the_older_clouds_and_tracks_the_newest(ros_domain_id):
+    """Clouds that come while the tracker is busy: one waits (work_queue_size 1), the newest;
+    the others are skipped and counted, and every cloud is tracked or counted."""
+    import threading
+
+    import rclpy
+
+    from blob_tracker.node import BlobTrackerNode
+
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=ros_domain_id)
+    node = None
+    try:
+        node = BlobTrackerNode(context=context)
+        release = threading.Event()
+        update = node.tracker.update
+        stamps = []
+
+        def slow_update(points, weights, stamp_ns):
+            stamps.append(stamp_ns)
+            if len(stamps) == 1:
+                assert release.wait(20)
+            return update(points, weights, stamp_ns)
+
+        node.tracker.update = slow_update
+        joints, diags = [], []
+        node.joint_pub.publish = joints.append
+        node.diag_pub.publish = diags.append
+        pts = np.random.default_rng(0).normal([0.0, 0.0, 1.0], 0.05, size=(200, 3))
+        clouds = [conv.array_to_pointcloud2(pts, 1_000_000_000 + k * 40_000_000,
+                                            probability=np.ones(200, np.float32))
+                  for k in range(6)]
+        node._take(clouds[0])
+        deadline = time.monotonic() + 10
+        while not stamps and time.monotonic() < deadline:
+            time.sleep(0.01)
+        for cloud in clouds[1:]:          # arrive while cloud 0 is tracked
+            node._take(cloud)
+        release.set()
+        assert node.wait_idle(30)
+        assert stamps == [1_000_000_000, 1_200_000_000]     # cloud 0, then the newest
+        assert [conv.stamp_to_ns(j.header.stamp) for j in joints] == stamps
+        values = {kv.key: kv.value for kv in diags[-1].status[0].values}
+        assert float(values['frames_skipped']) == 4 and float(values['frames']) == 2
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown(context=context)
+
+
+@pytest.mark.ros
 def test_node_qos(ros_domain_id):
     """Outputs reliable keep last ``queue_depth``, the model latched, the input reliable or,
     with ``input_reliable: false``, best effort volatile (as the node built them by hand)."""
@@ -435,7 +486,10 @@ def test_node_in_another_process_tracks_a_short_bag(tmp_path, ros_domain_id):
     env = dict(os.environ, ROS_DOMAIN_ID=str(ros_domain_id))
     node = subprocess.Popen(
         [str(VENV_BIN / 'blob-tracker'), '--ros-args', '--params-file',
-         str(ROOT / 'config' / 'occ_mocap.yaml'), '-p', f'tracker.voxel_size_m:={VOXEL_M}'],
+         str(ROOT / 'config' / 'occ_mocap.yaml'), '-p', f'tracker.voxel_size_m:={VOXEL_M}',
+         # every frame's outputs are checked: room for all of them while the start stalls
+         # (the live default, 1, skips to the newest cloud)
+         '-p', 'work_queue_size:=20'],
         env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     player = None
     try:

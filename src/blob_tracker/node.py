@@ -11,7 +11,12 @@ Subscribes
     Occupied voxel centres ``x, y, z`` (float32, m) and, when present, ``probability`` (float32
     in [0, 1]): the weight of each voxel in EM. A cloud without a probability field weighs every
     point 1. Reliable by default (offline runs must not drop); ``input_reliable: false`` makes it
-    best effort for live use.
+    best effort for live use. The callback only hands the cloud to the tracking thread
+    (:class:`occ_msgs_py.worker.NewestWork`); at most ``work_queue_size`` clouds wait, and when
+    the fusion publishes faster than the tracker tracks, a new cloud pushes out the oldest
+    waiting one, which is skipped and counted (``frames_skipped`` in the diagnostics, a
+    throttled warning): live, the tracker works on the newest grid, never behind a queue.
+    Every cloud received is tracked (``frames``) or skipped.
 
 Publishes (one message of each per input cloud, in this order)
 --------------------------------------------------------------
@@ -33,6 +38,7 @@ Publishes (one message of each per input cloud, in this order)
     One status ``blob_tracker: tracking`` with level OK (tracking), WARN (searching, lost) or
     ERROR (the tracker raised: a bug, logged with its traceback); message = the state; values:
     ``state``, ``fit_quality``, ``reinitialised``, ``points``, ``frames``, ``frames_lost``,
+    ``frames_skipped``,
     ``reinitialisations``, ``node_ms`` (callback wall time) and ``<stage>_ms`` for every entry
     of ``TrackResult.timings_ms`` (``em_ms``, ``goals_ms``, ``ik_ms``, ``realign_ms``,
     ``total_ms``...).
@@ -105,6 +111,7 @@ from occ_msgs_py.node_util import (
     reliable_qos,
     sensor_qos,
 )
+from occ_msgs_py.worker import NewestWork
 from skeleton_ik.model import load_model
 
 #: Errors of a bad parameter or file at start-up: one line on stderr and exit code 2.
@@ -140,11 +147,15 @@ class BlobTrackerNode(Node):
                                                latched_qos())
         self.description_pub = self.create_publisher(String, rel(topics.ROBOT_DESCRIPTION_TOPIC),
                                                      latched_qos())
-        self.subscription = self.create_subscription(PointCloud2, cfg.input_topic,
-                                                     self.on_points, input_qos)
         self.throttle = LogThrottle(5.0)
         self.counters = {'frames': 0, 'frames_lost': 0, 'reinitialisations': 0,
-                         'bad_inputs': 0}
+                         'bad_inputs': 0, 'frames_skipped': 0}
+        # Tracking runs on a thread of its own: the callback only hands the cloud over, so the
+        # next cloud the tracker works on is the newest (a full queue skips its oldest, counted).
+        self._work = NewestWork(self.on_points, size=cfg.work_queue_size, name='blob_tracker',
+                                on_error=self._work_failed)
+        self.subscription = self.create_subscription(PointCloud2, cfg.input_topic,
+                                                     self._take, input_qos)
         self._markers_shown = False
         self._published_model = None
         self._last_state = None
@@ -178,7 +189,33 @@ class BlobTrackerNode(Node):
         self.description_pub.publish(String(data=model_to_urdf(model)))
         self._published_model = model
 
+    def _take(self, msg: PointCloud2) -> None:
+        before = self._work.skipped
+        self._work.put(msg)
+        skipped = self._work.skipped
+        if skipped > before:
+            self.counters['frames_skipped'] = skipped
+            if self.throttle.ready('skipped'):
+                self.get_logger().warning(
+                    f'tracker slower than its input: skipping the older clouds, tracking the '
+                    f'newest ({skipped} skipped so far; frames_skipped in the diagnostics)')
+
+    def wait_idle(self, timeout: float | None = None) -> bool:
+        """Wait until every queued cloud is tracked; False on timeout."""
+        return self._work.wait_idle(timeout)
+
+    def _work_failed(self, exc: BaseException) -> None:
+        if self.context.ok():
+            self.get_logger().error('tracking a cloud failed:\n'
+                                    + ''.join(traceback.format_exception(exc)))
+
+    def destroy_node(self):
+        self._work.close()
+        return super().destroy_node()
+
     def on_points(self, msg: PointCloud2):
+        """One cloud's whole work: track, then publish every output (the worker calls it;
+        a test may call it directly)."""
         t0 = time.perf_counter()
         stamp = msg.header.stamp
         frame_id = msg.header.frame_id or self.config.frame_id

@@ -33,6 +33,11 @@ class TrackerNodeConfig:
                           '(live: never block the fusion node; matches any publisher)')
     queue_depth: int = param_field(
         10, description='subscription queue depth (messages)', range=(1, 1000))
+    work_queue_size: int = param_field(
+        1, description='clouds waiting for the tracker (worked on in a thread of its own); a '
+                       'cloud that finds it full pushes out the oldest waiting one, which is '
+                       'skipped and counted (frames_skipped): live, the tracker works on the '
+                       'newest grid. 0 = track in the subscription callback', range=(0, 100))
     min_probability: float = param_field(
         0.0, description='voxels whose probability is below this are dropped before tracking '
                          '(0 keeps all that the fusion node published)', range=(0.0, 1.0))

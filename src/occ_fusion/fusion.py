@@ -260,7 +260,7 @@ def log_ratio_table(f1: float, f0: float) -> np.ndarray:
     return d.astype(np.float32)
 
 
-@numba.njit(parallel=True, fastmath=True, cache=True)
+@numba.njit(nogil=True, parallel=True, fastmath=True, cache=True)
 def _image_logit(rgb, mean, inv_sigma, log_const, m, o, table, t_lo, steps, r0, c0, out):
     """``t = log U(I) - log N(I | mu, sigma)`` per pixel (eqs. 7, 8).
 
@@ -321,7 +321,7 @@ def _lookup(table, x, lo, steps):
     return table[j] + f * (table[j + 1] - table[j])
 
 
-@numba.njit(parallel=True, fastmath=True, cache=True)
+@numba.njit(nogil=True, parallel=True, fastmath=True, cache=True)
 def _image_logit_shadow(rgb, m_hat, m_norm, inv_sigma, log_const, alpha_lo, alpha_hi, m, phi,
                         table, t_lo, steps, r0, c0, out):
     """``t = log U(I) - log p_shadow(I | F=0)`` per pixel (eq. 7 and the shadow-tolerant term).
@@ -362,7 +362,7 @@ def _image_logit_shadow(rgb, m_hat, m_norm, inv_sigma, log_const, alpha_lo, alph
             out[rr, cc] = _lookup(table, out[rr, cc], t_lo, steps)
 
 
-@numba.njit(cache=True)
+@numba.njit(nogil=True, cache=True)
 def _fix_narrow(rgb, m_hat, m_norm, inv_sigma, log_const, alpha_lo, alpha_hi, m, table, t_lo,
                 steps, rows, cols, r0, c0, out):
     """The exact ``t`` at the pixels ``(rows, cols)`` whose brightness segment is short (dark
@@ -397,7 +397,7 @@ def _fix_narrow(rgb, m_hat, m_norm, inv_sigma, log_const, alpha_lo, alpha_hi, m,
         out[r - r0, c - c0] = _lookup(table, t, t_lo, steps)
 
 
-@numba.njit(parallel=True, cache=True)
+@numba.njit(nogil=True, parallel=True, cache=True)
 def _silhouette_log_ratio(s, f1, f0, out):
     """d of eq. 2 for a float silhouette probability s (closed form)."""
     h, w = out.shape
@@ -408,7 +408,7 @@ def _silhouette_log_ratio(s, f1, f0, out):
                          - math.log(f0 * p + (1.0 - f0) * (1.0 - p)))
 
 
-@numba.njit(parallel=True, fastmath=True, cache=True)
+@numba.njit(nogil=True, parallel=True, fastmath=True, cache=True)
 def _gather_sum(flat_index, buffer, active, logit_prior, nx, ny, nz, low_layers, shift, out):
     """out[v] = logit_prior + sum over active cameras that see v of buffer[flat_index[v, i]].
 

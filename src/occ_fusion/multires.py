@@ -95,7 +95,7 @@ _KEY_MASK = LOW_BIT - 1
 
 
 # -- pixel terms, one tile at a time -------------------------------------------------------------
-@numba.njit(fastmath=True, cache=True)
+@numba.njit(nogil=True, fastmath=True, cache=True)
 def _fill_tile(tr, tc, rgb, mean, inv_sigma, log_const, m, o, table, t_lo, steps, out):
     """d of eqs. 2-8 for the pixels of tile ``(tr, tc)`` (the arithmetic of
     :func:`occ_fusion.fusion._image_logit`)."""
@@ -122,7 +122,7 @@ def _fill_tile(tr, tc, rgb, mean, inv_sigma, log_const, m, o, table, t_lo, steps
             out[r, c] = _lookup(table, out[r, c], t_lo, steps)
 
 
-@numba.njit(cache=True)
+@numba.njit(nogil=True, cache=True)
 def _narrow_logit(rgb, m_hat, m_norm, inv_sigma, log_const, alpha_lo, alpha_hi, m64, r, c):
     """Exact ``t`` of the shadow-tolerant term at one pixel of short brightness segment (the
     arithmetic of :func:`occ_fusion.fusion._fix_narrow`, float64, no fastmath)."""
@@ -151,7 +151,7 @@ def _narrow_logit(rgb, m_hat, m_norm, inv_sigma, log_const, alpha_lo, alpha_hi, 
     return np.float32(np.float64(log_const[r, c]) + 0.5 * d_perp2 - cdf)
 
 
-@numba.njit(fastmath=True, cache=True)
+@numba.njit(nogil=True, fastmath=True, cache=True)
 def _fill_tile_shadow(tr, tc, rgb, m_hat, m_norm, inv_sigma, log_const, narrow, alpha_lo,
                       alpha_hi, m, m64, phi, table, t_lo, steps, out):
     """d with the shadow-tolerant background term for tile ``(tr, tc)`` (the arithmetic of
@@ -192,7 +192,7 @@ def _fill_tile_shadow(tr, tc, rgb, m_hat, m_norm, inv_sigma, log_const, narrow, 
 
 
 # -- the passes ----------------------------------------------------------------------------------
-@numba.njit(cache=True)
+@numba.njit(nogil=True, cache=True)
 def _count_seeing(keys, active, out):
     """out[c] = number of active cameras that see cell ``c`` (``keys[i, c] >= 0``)."""
     m = keys.shape[0]
@@ -204,7 +204,7 @@ def _count_seeing(keys, active, out):
         out[c] = k
 
 
-@numba.njit(fastmath=True, cache=True)
+@numba.njit(nogil=True, fastmath=True, cache=True)
 def _coarse_first_pass(keys_i, cells, alive, acc, rem, seeing, prior_logit, d_max, threshold,
                        shift, frame, px, sx, consts, alpha_lo, alpha_hi):
     """The first camera of the coarse pass over ``cells``: the cells whose bound reaches
@@ -250,7 +250,7 @@ def _coarse_first_pass(keys_i, cells, alive, acc, rem, seeing, prior_logit, d_ma
     return kept
 
 
-@numba.njit(fastmath=True, cache=True)
+@numba.njit(nogil=True, fastmath=True, cache=True)
 def _coarse_camera_pass(keys_i, alive, n_alive, acc, rem, d_max, threshold, shift, frame, px,
                         sx, consts, alpha_lo, alpha_hi):
     """Add camera ``i``'s term to the cells ``alive[:n_alive]`` (their log-odds ``acc[:n_alive]``
@@ -301,7 +301,7 @@ def _coarse_camera_pass(keys_i, alive, n_alive, acc, rem, d_max, threshold, shif
     return kept
 
 
-@numba.njit(cache=True)
+@numba.njit(nogil=True, cache=True)
 def _mark_refined(alive, n_alive, shape, box_lo, box_hi, mark):
     """Mark, in the box-local array ``mark``, every cell of ``alive[:n_alive]`` and its 26
     neighbours that lie in the box ``[box_lo, box_hi)`` (cells)."""
@@ -319,7 +319,7 @@ def _mark_refined(alive, n_alive, shape, box_lo, box_hi, mark):
                     mark[((x - box_lo[0]) * bny + (y - box_lo[1])) * bnz + (z - box_lo[2])] = 1
 
 
-@numba.njit(cache=True)
+@numba.njit(nogil=True, cache=True)
 def _collect_marked(mark, shape, box_lo, box_hi, slot_of, out_cells, out_new):
     """Cells (lattice flat indices, C order) marked in ``mark``; also those without a slot in
     ``slot_of``. Returns ``(count, new_count)``."""
@@ -342,7 +342,7 @@ def _collect_marked(mark, shape, box_lo, box_hi, slot_of, out_cells, out_new):
     return n, n_new
 
 
-@numba.njit(fastmath=True, cache=True)
+@numba.njit(nogil=True, fastmath=True, cache=True)
 def _fine_camera_pass(slots, n_cells, fine_keys_i, facc, shift, frame, px, sx, consts, alpha_lo,
                       alpha_hi):
     """Add camera ``i``'s term to every fine voxel of the refined cells (arguments as
@@ -378,7 +378,7 @@ def _fine_camera_pass(slots, n_cells, fine_keys_i, facc, shift, frame, px, sx, c
             facc[n, j] += d
 
 
-@numba.njit(cache=True)
+@numba.njit(nogil=True, cache=True)
 def _scatter(cells, n_cells, prob, shape, factor, fine_lo, fine_shape, grid_hi, out):
     """The refined cells' fine probabilities ``prob`` (n_cells, factor**3) into the box's dense
     array ``out`` (flat, C order of ``fine_shape``, whose voxel 0 is fine voxel ``fine_lo`` of
@@ -404,7 +404,7 @@ def _scatter(cells, n_cells, prob, shape, factor, fine_lo, fine_shape, grid_hi, 
                     k += 1
 
 
-@numba.njit(cache=True)
+@numba.njit(nogil=True, cache=True)
 def _clear(cells, n_cells, shape, factor, fine_lo, fine_shape, grid_hi, out):
     """Zero the fine voxels of ``cells`` in ``out`` (the previous frame's refined cells)."""
     ny, nz = shape[1], shape[2]
@@ -425,7 +425,7 @@ def _clear(cells, n_cells, shape, factor, fine_lo, fine_shape, grid_hi, out):
                             + (z - fine_lo[2])] = 0.0
 
 
-@numba.njit(cache=True)
+@numba.njit(nogil=True, cache=True)
 def _occupied(cells, n_cells, shape, factor, fine_lo, fine_shape, grid_hi, prob, threshold,
               out_index):
     """Fine voxels of the refined cells whose probability in the dense ``prob`` exceeds

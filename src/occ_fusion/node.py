@@ -34,6 +34,18 @@ arrive meanwhile are kept and fused once it is ready (an executor may serve the 
 background frames still queued on another). Then it synchronises the images by stamp
 (:class:`occ_fusion.sync.StampSynchronizer`, exact or within ``sync_slop``) and fuses each set.
 
+Live: the newest frame set, the others counted
+----------------------------------------------
+The image callbacks only convert and synchronise; complete sets are fused on a thread of the
+node's own (:class:`occ_msgs_py.worker.NewestWork`; the compiled kernels release the GIL), so
+the executor keeps taking images while a set is fused. At most ``work_queue_size`` sets wait;
+when the input is faster than the fusion, a new set pushes out the oldest waiting one: the node
+fuses the newest set and counts the one it skipped (``sets_skipped``), never a queue that grows.
+With ``reliable_images`` (the lossless offline recipe: reliable and paced) the callback waits
+for room instead and nothing is skipped. Every frame the node receives is accounted for in the
+diagnostics: ``sets_fused`` + ``sets_skipped`` + ``sets_too_few_cameras`` +
+``frames_incomplete`` (an image of it never came in time) + ``sets_waiting``.
+
 Grid (``grid_mode``)
 --------------------
 - ``follow`` (default): the capture volume, the cells from the floor to ``follow_height`` that
@@ -68,7 +80,8 @@ Outputs (frame ``world``, stamped with the set's stamp: the newest image stamp i
   :func:`grid_from_messages` decodes the pair.
 - ``/occupancy/diagnostics`` (diagnostic_msgs/DiagnosticArray), per fused set and every 2 s while
   waiting: ``state``, ``cameras_active``, ``cameras_absent``, ``cameras_fused``,
-  ``cameras_excluded``, ``min_cameras``, ``sets_too_few_cameras``, drop counts by reason,
+  ``cameras_excluded``, ``min_cameras``, ``sets_too_few_cameras``, ``sets_skipped``,
+  ``sets_waiting``, ``frames_incomplete``, image drop counts by reason,
   rejected images, fusion time (ms), occupied voxels, ``grid_mode``, ``refined_cells`` and in
   grid_mode follow ``box_min``, ``box_max`` (the box's corners, m), ``searched``, ``box_jumps``
   (times the box jumped to a person the search found).
@@ -92,6 +105,7 @@ import math
 import re
 import sys
 import time
+import traceback
 from collections import deque
 from pathlib import Path
 
@@ -142,6 +156,7 @@ from occ_msgs_py.node_util import (
     sensor_qos,
 )
 from occ_msgs_py.rig import load_rig
+from occ_msgs_py.worker import NewestWork
 
 #: Topic of the grid geometry (the consumer's key to /occupancy/grid).
 WARN_PERIOD_S = 5.0
@@ -265,6 +280,14 @@ class FusionNode(Node):
         self._fusion_ms: list[float] = []
         self._throttle = LogThrottle(WARN_PERIOD_S)
         self._reported_drops = 0
+        # Complete sets are fused on a thread of their own: the image callbacks only feed the
+        # synchroniser, so the executor keeps taking images while a set is fused and the newest
+        # set is the next one fused (a full queue skips its oldest set, counted).
+        self._work = NewestWork(self._work_item, size=cfg.work_queue_size, name='occ_fusion',
+                                on_error=self._work_failed)
+        self._block = cfg.reliable_images
+        self._building = False
+        self._replay_due = False
 
         # relative names: they resolve in the node's namespace (two rigs side by side)
         rel = topics.relative
@@ -326,6 +349,7 @@ class FusionNode(Node):
         self.get_logger().info(
             f'{n} cameras ({", ".join(c.name for c in self.cameras)}), {grid}, '
             f'input {cfg.input_mode}, sync {sync}, camera_timeout {cfg.camera_timeout} s')
+        self._try_build()     # rig_file and background_file may give everything at once
 
     # -- set-up ------------------------------------------------------------------------------
     def _models_from_rig(self, path):
@@ -363,9 +387,22 @@ class FusionNode(Node):
         return out
 
     def _try_build(self) -> None:
-        if self.fusion is not None or self._missing():
+        """Once nothing is missing, build the fusion on the fusion thread (seconds for a big
+        rig: meanwhile the executor keeps taking images, the newest of which are fused once it
+        is ready)."""
+        if self.fusion is not None or self._building or self._missing():
             return
         used = [c.index for c in self.cameras if c.index not in self._excluded]
+        self._building = True
+        self._work.put(lambda: self._build(used), block=True)
+
+    def _build(self, used: list[int]) -> None:
+        try:
+            self._build_and_start(used)
+        finally:
+            self._building = False
+
+    def _build_and_start(self, used: list[int]) -> None:
         n = len(used)
         t0 = time.perf_counter()
         try:
@@ -387,7 +424,8 @@ class FusionNode(Node):
         if isinstance(fusion, OccupancyFusion):
             self._centers = self.grid.centers(dtype=np.float32)
         self._fused_cams = used
-        self.fusion = fusion
+        self._replay_due = True
+        self.fusion = fusion     # last: the image callbacks now replay the pending images
         if self.grid_info_pub is not None:
             self.grid_info_pub.publish(grid_info_message(self.grid))
         where = (f'a {fusion.box_grid.shape} box following the person in the capture volume '
@@ -399,7 +437,6 @@ class FusionNode(Node):
             f'{where}; publishing {self.points_pub.topic_name}'
             + (f' and {self.grid_pub.topic_name}' if self.grid_pub else '')
             + (f' and {self.coarse_pub.topic_name}' if self.coarse_pub else ''))
-        self._replay_pending()
 
     def _build_fusion(self, used: list[int]):
         """The fusion of ``grid_mode`` and ``coarse_factor`` for the cameras ``used`` (indices;
@@ -418,6 +455,8 @@ class FusionNode(Node):
 
     def _report_waiting(self) -> None:
         if self.ready:
+            if self._replay_due:
+                self._replay_pending()
             self._wait_timer.cancel()
             return
         for i in range(len(self.cameras)):
@@ -443,7 +482,7 @@ class FusionNode(Node):
 
     def _exclude(self, i: int, reason: str) -> None:
         """Leave camera ``i`` out of the fusion (said once, with the reason)."""
-        if i in self._excluded or self.fusion is not None:
+        if i in self._excluded or self.fusion is not None or self._building:
             return
         self._excluded[i] = reason
         self.sync.set_active(i, False)
@@ -577,6 +616,8 @@ class FusionNode(Node):
 
     def _on_image(self, i: int, msg: Image) -> None:
         if self.fusion is not None:
+            if self._replay_due:
+                self._replay_pending()
             self._process_image(i, msg)
             return
         # Not ready: keep the newest images (the executor may serve this topic before the
@@ -584,6 +625,7 @@ class FusionNode(Node):
         pending = self._pending[i]
         if len(pending) == pending.maxlen:
             self.not_ready[i] += 1
+            self.sync.frame_dropped(stamp_to_ns(pending[0].header.stamp))
         pending.append(msg)
         stamp = stamp_to_ns(msg.header.stamp)
         self._saw(stamp)
@@ -620,6 +662,9 @@ class FusionNode(Node):
         self._finish_background(i)
 
     def _replay_pending(self) -> None:
+        """Feed the images kept while the node was starting (executor thread only), oldest
+        first; live, the fusion then skips to the newest set, counted."""
+        self._replay_due = False
         queued = sorted(((stamp_to_ns(m.header.stamp), i, m)
                          for i, q in enumerate(self._pending) for m in q), key=lambda e: e[:2])
         for q in self._pending:
@@ -662,8 +707,41 @@ class FusionNode(Node):
                 f'than {self.config.camera_timeout} s (stamp time): fusing the '
                 f'{sum(self.sync.active)} other cameras until it returns')
         for synced in update.sets:
-            self._fuse(synced)
+            self._queue_set(synced)
         self._report_drops()
+
+    def _queue_set(self, synced) -> None:
+        """Hand a complete set to the fusion thread. With ``reliable_images`` (a lossless
+        run) and for the sets kept while the node was starting, wait for room; else a full
+        queue skips its oldest set."""
+        before = self._work.skipped
+        self._work.put(synced, block=self._block)
+        if self._work.skipped > before:
+            self._warn('skipped', f'fusion slower than the input: skipping the older frame '
+                                  f'sets, fusing the newest ({self._work.skipped} skipped so '
+                                  'far; sets_skipped in the diagnostics)')
+
+    def _work_item(self, item) -> None:
+        """The fusion thread's work: building the fusion (a callable) or fusing a set."""
+        if callable(item):
+            item()
+        else:
+            self._fuse(item)
+
+    def wait_idle(self, timeout: float | None = None) -> bool:
+        """Wait until every queued set is fused (tests, and a caller feeding the callbacks
+        directly); False on timeout."""
+        return self._work.wait_idle(timeout)
+
+    def _work_failed(self, exc: BaseException) -> None:
+        if not self.context.ok():
+            return     # shutting down: a publish after the context went away
+        self.get_logger().error('fusing a frame set failed:\n' + ''.join(
+            traceback.format_exception(exc)))
+
+    def destroy_node(self):
+        self._work.close()
+        return super().destroy_node()
 
     def _report_drops(self) -> None:
         drops = self.sync.drops
@@ -764,6 +842,9 @@ class FusionNode(Node):
             'cameras_excluded': ','.join(self.cameras[i].name for i in sorted(self._excluded)),
             'min_cameras': self.min_cameras,
             'sets_too_few_cameras': self.too_few_cameras,
+            'sets_skipped': self._work.skipped,
+            'sets_waiting': self._work.waiting,
+            'frames_incomplete': self.sync.frames_incomplete,
             'lost_by_middleware': sum(self.lost),
             **{f'sync_drops_{k}': v for k, v in drops.items()},
             'voxels': (self.fusion.box_grid.num_voxels if isinstance(self.fusion, FollowingFusion)

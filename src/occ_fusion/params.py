@@ -154,6 +154,12 @@ class FusionNodeConfig:
         range=(0.0, 10.0), constraints='below half the frame period')
     sync_queue_size: int = param_field(
         10, description='images kept per camera while waiting for the others', range=(1, 1000))
+    work_queue_size: int = param_field(
+        1, description='complete frame sets waiting for the fusion (worked on in a thread of '
+                       'its own); a set that finds it full pushes out the oldest waiting one, '
+                       'which is skipped and counted (sets_skipped): live, the node fuses the '
+                       'newest set. With reliable_images the images wait instead (nothing '
+                       'skipped). 0 = fuse in the image callback', range=(0, 100))
     camera_timeout: float = param_field(
         1.0, description='stamp-time silence after which a camera is fused without (s)',
         range=(0.001, 3600.0))

@@ -61,7 +61,7 @@ class RigArrays:
         return self.R, self.t, self.K, self.dist, self.size, self.shift
 
 
-@numba.njit(cache=True)
+@numba.njit(nogil=True, cache=True)
 def pixel_key(R, t, K, dist, size, shift, i, x, y, z):
     """Key of world point ``(x, y, z)`` (m) in camera ``i``, or -1 (see the module docstring).
 
@@ -95,7 +95,7 @@ def pixel_key(R, t, K, dist, size, shift, i, x, y, z):
     return (row << shift[i]) | col
 
 
-@numba.njit(cache=True)
+@numba.njit(nogil=True, cache=True)
 def project_points(R, t, K, dist, size, shift, i, points, rows, cols):
     """Nearest pixel ``(rows, cols)`` of each world point of ``points`` (shape (n, 3), m) in
     camera ``i``; -1 for both where the camera does not see it (:func:`pixel_key`)."""
@@ -110,7 +110,7 @@ def project_points(R, t, K, dist, size, shift, i, points, rows, cols):
             cols[n] = key & mask
 
 
-@numba.njit(cache=True)
+@numba.njit(nogil=True, cache=True)
 def project_lattice(R, t, K, dist, size, shift, origin, step, cells, shape, factor, low_layers,
                     out):
     """Keys of the ``factor**3`` lattice points of each cell in ``cells``, in every camera.

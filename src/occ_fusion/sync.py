@@ -42,14 +42,26 @@ Drop reasons
 ------------
 ``late``, ``unmatched``, ``queue_full`` (the queue held ``queue_size`` messages waiting for a
 slower input; the oldest goes), ``inactive`` (arrived on, or was queued on, an inactive input).
+
+Frames
+------
+Drops count messages; ``frames_incomplete`` counts *frames*: the stamps (within ``slop`` of
+each other: one frame) of which at least one message was dropped and that no set holds, e.g. a
+frame one camera's image of which never came. A frame counted and later emitted after all (a
+set formed without an input that went inactive) is taken off the count. The frames remembered
+for this are the newest :data:`FRAME_MEMORY`; a frame of which no message arrived at all cannot
+be counted here.
 """
 
 from __future__ import annotations
 
 import bisect
 import dataclasses
+from collections import deque
 
 DROP_REASONS = ('late', 'unmatched', 'queue_full', 'inactive')
+#: Frames (set stamps, dropped frame stamps) remembered to count ``frames_incomplete``.
+FRAME_MEMORY = 256
 
 
 @dataclasses.dataclass(frozen=True)
@@ -144,6 +156,9 @@ class StampSynchronizer:
         self.emitted = 0
         self.drops_by_input: list[dict[str, int]] = [dict.fromkeys(DROP_REASONS, 0)
                                                      for _ in range(n)]
+        self.frames_incomplete = 0
+        self._emitted_stamps: deque = deque(maxlen=FRAME_MEMORY)
+        self._dropped_frames: deque = deque(maxlen=FRAME_MEMORY)
 
     # -- state ---------------------------------------------------------------------------------
     @property
@@ -165,8 +180,33 @@ class StampSynchronizer:
             raise ValueError(f'input index must be in [0, {self.num_inputs}), got {index}')
         return i
 
-    def _drop(self, index: int, reason: str, count: int = 1) -> None:
-        self.drops_by_input[index][reason] += count
+    def _drop(self, index: int, reason: str, *stamps: int) -> None:
+        self.drops_by_input[index][reason] += len(stamps)
+        for stamp in stamps:
+            self._drop_frame(stamp)
+
+    def frame_dropped(self, stamp_ns: int) -> None:
+        """Count the frame of ``stamp_ns`` as incomplete for a message dropped before it
+        reached the synchroniser (a node's own queue); it is taken off the count if the frame
+        still makes a set."""
+        self._drop_frame(int(stamp_ns))
+
+    def _drop_frame(self, stamp: int) -> None:
+        slop = self.slop_ns
+        if any(abs(stamp - s) <= slop for s in self._emitted_stamps):
+            return        # a frame that made a set without this message
+        if any(abs(stamp - s) <= slop for s in self._dropped_frames):
+            return        # already counted
+        self._dropped_frames.append(stamp)
+        self.frames_incomplete += 1
+
+    def _emitted(self, stamps) -> None:
+        self._emitted_stamps.append(max(stamps))
+        slop = self.slop_ns
+        counted = [f for f in self._dropped_frames if any(abs(f - s) <= slop for s in stamps)]
+        for f in counted:        # counted as incomplete while it still could make a set
+            self._dropped_frames.remove(f)
+            self.frames_incomplete -= 1
 
     # -- feeding -------------------------------------------------------------------------------
     def add(self, index: int, stamp_ns: int, payload) -> SyncUpdate:
@@ -182,7 +222,7 @@ class StampSynchronizer:
             if self._inactive[i] == 'declared' or (
                     self.timeout_ns is not None and newest - stamp > self.timeout_ns):
                 # A camera that returns lagging more than the timeout would only flap.
-                self._drop(i, 'inactive')
+                self._drop(i, 'inactive', stamp)
                 return SyncUpdate()
             # Taken back even if this message is late: a camera that is usually the last of its
             # frame to arrive would otherwise lose every race against the sets formed without it.
@@ -191,7 +231,7 @@ class StampSynchronizer:
             came_back = (i,)
         if ((self._last_set_ns is not None and stamp <= self._last_set_ns)
                 or (self._last_consumed[i] is not None and stamp <= self._last_consumed[i])):
-            self._drop(i, 'late')
+            self._drop(i, 'late', stamp)
             return SyncUpdate(came_back=came_back)
         self._last_seen[i] = stamp if self._last_seen[i] is None else max(self._last_seen[i],
                                                                           stamp)
@@ -200,8 +240,8 @@ class StampSynchronizer:
         bisect.insort(q, (stamp, self._seq, payload), key=lambda e: (e[0], e[1]))
         self._seq += 1
         if len(q) > self.queue_size:
-            del q[0]
-            self._drop(i, 'queue_full')
+            oldest = q.pop(0)[0]
+            self._drop(i, 'queue_full', oldest)
         went_absent = self._check_timeouts()
         sets = self._drain()
         return SyncUpdate(sets=tuple(sets), went_absent=went_absent, came_back=came_back)
@@ -223,7 +263,7 @@ class StampSynchronizer:
     def _deactivate(self, i: int, reason: str) -> None:
         self._inactive[i] = reason
         if self._queues[i]:
-            self._drop(i, 'inactive', len(self._queues[i]))
+            self._drop(i, 'inactive', *(e[0] for e in self._queues[i]))
             self._queues[i].clear()
 
     def _check_timeouts(self) -> tuple[int, ...]:
@@ -256,7 +296,7 @@ class StampSynchronizer:
                 for j in stale:
                     s, _, _ = queues[j].pop(0)
                     self._last_consumed[j] = s
-                    self._drop(j, 'unmatched')
+                    self._drop(j, 'unmatched', s)
                 continue
             if len(heads) < len(active):
                 return out  # wait for the inputs with empty queues
@@ -269,18 +309,20 @@ class StampSynchronizer:
                 stamps[j] = s
             self._last_set_ns = newest
             self.emitted += 1
+            self._emitted([s for s in stamps if s is not None])
             out.append(SyncedSet(stamp_ns=newest, items=tuple(items), stamps_ns=tuple(stamps)))
             for j in active:
                 while queues[j] and queues[j][0][0] <= newest:
                     s, _, _ = queues[j].pop(0)
                     self._last_consumed[j] = s
-                    self._drop(j, 'late')
+                    self._drop(j, 'late', s)
 
     def stats(self) -> dict:
         """A snapshot for diagnostics: received, emitted, drops (total and per input), active."""
         return {
             'received': list(self.received),
             'emitted': self.emitted,
+            'frames_incomplete': self.frames_incomplete,
             'drops': self.drops,
             'drops_by_input': [dict(d) for d in self.drops_by_input],
             'active': list(self.active),

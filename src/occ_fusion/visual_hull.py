@@ -48,7 +48,7 @@ def threshold_silhouette(image, background: BackgroundModel,
     return background.squared_distance(rgb_to_yuv(rgb)) > threshold
 
 
-@numba.njit(parallel=True, cache=True)
+@numba.njit(nogil=True, parallel=True, cache=True)
 def _carve(flat_index, buffer, active, out):
     n, m = flat_index.shape
     for v in numba.prange(n):

@@ -1,7 +1,7 @@
 """``occ-mocap run``: the whole pipeline (fusion and tracker nodes) on a bag.
 
 ``occ-mocap run BAG_DIR --out OUT_DIR [--params FILE] [--timeout S] [--pace-timeout S]
-[--trc-axes zup|yup]``
+[--trc-axes zup|yup] [--live [--rate R]]``
     1. starts ``occ-fusion`` and ``blob-tracker`` as processes through their console scripts
        (beside this Python), both with ``--ros-args --params-file FILE`` (default: the
        repository's ``config/occ_mocap.yaml`` when there is one), their logs in
@@ -23,6 +23,15 @@
     shared-memory segments, so best-effort full-size images are not lost; ``--no-dds-profile``
     to skip), and
     the fusion node gets background models learned from the bag (:func:`learn_backgrounds`).
+
+``--live [--rate R]``
+    Step 3 as a live rig delivers instead: ``occ-replay play BAG_DIR --rate R`` (default 1.0,
+    real time), best effort, not paced. When the machine is slower than the frame rate the
+    fusion node fuses the newest frame set and the tracker tracks the newest cloud; what they
+    skip is counted, and ``summary.json`` gets ``live``: frames in, processed, with a pose, the
+    fusion node's and the tracker's counts of the frames they did not process and why, and
+    ``frames_unaccounted`` (:func:`live_accounting`). Latency is then the live one: from the
+    frame's moment on the player's clock to its pose.
 
 ``summary.json``
     ``frames_in`` (capture frames in the bag), ``frames_processed`` (frames whose
@@ -280,7 +289,8 @@ def _spin_until(executor, predicate, timeout: float, watch=(), period: float = 0
 
 def run(bag_dir, out_dir, params_file=None, timeout: float = 3600.0, pace_timeout: float = 30.0,
         pace_window: int = 2, start_timeout: float = 60.0, record_grid: bool = False,
-        dds_profile: bool = True, force: bool = False, trc_axes: str = 'zup') -> dict:
+        dds_profile: bool = True, force: bool = False, trc_axes: str = 'zup',
+        live_rate: float | None = None) -> dict:
     """The offline run (module docstring). Returns the summary; raises RunError.
 
     Everything is written into ``OUT_DIR.part-<pid>`` beside ``out_dir``, renamed to ``out_dir``
@@ -290,7 +300,13 @@ def run(bag_dir, out_dir, params_file=None, timeout: float = 3600.0, pace_timeou
 
     ``dds_profile``: run every process with :data:`occ_msgs_py.dds.FASTDDS_PROFILE` (unless the
     environment already names a profile file).
+
+    ``live_rate``: play as a live rig would deliver (``--live``): at ``live_rate`` times real
+    time, best effort, not paced; the nodes work on the newest frame set and count what they
+    skip, and the summary's ``live`` says where every frame went (:func:`live_accounting`).
     """
+    if live_rate is not None and not live_rate > 0:
+        raise RunError(f'--rate must be > 0, got {live_rate}')
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
 
@@ -350,8 +366,11 @@ def run(bag_dir, out_dir, params_file=None, timeout: float = 3600.0, pace_timeou
                                   listen_only=bg_topics if background_dir else ())
         # bag time everywhere: the nodes' clocks follow the player's /clock
         sim_time = [('use_sim_time', 'true')]
-        overrides = {'occ-fusion': sim_time + ([('background_file', background_dir)]
-                                               if background_dir else []),
+        # lossless unless live: reliable images, and a frame set waits for the fusion instead
+        # of pushing out an older one
+        lossless = [('reliable_images', 'true')] if live_rate is None else []
+        overrides = {'occ-fusion': sim_time + lossless + ([('background_file', background_dir)]
+                                                          if background_dir else []),
                      'blob-tracker': sim_time}
         for name in NODE_COMMANDS:
             nodes.append(ManagedProcess(name, node_command(name, params_file,
@@ -367,10 +386,14 @@ def run(bag_dir, out_dir, params_file=None, timeout: float = 3600.0, pace_timeou
         if not _spin_until(executor, listening, start_timeout, nodes):
             raise RunError(f'the nodes did not come up within {start_timeout} s; last log lines:'
                            + ''.join(f'\n--- {p.name}\n{p.tail()}' for p in nodes))
-        player_cmd = [_tool('occ-replay'), 'play', str(bag_dir), '--fast', '--reliable',
-                      '--pace-topic', topics.JOINT_STATES_TOPIC,
-                      '--pace-timeout', str(pace_timeout), '--pace-window', str(pace_window),
-                      '--wait-subscribers', '30']
+        if live_rate is None:
+            player_cmd = [_tool('occ-replay'), 'play', str(bag_dir), '--fast', '--reliable',
+                          '--pace-topic', topics.JOINT_STATES_TOPIC,
+                          '--pace-timeout', str(pace_timeout), '--pace-window',
+                          str(pace_window), '--wait-subscribers', '30']
+        else:
+            player_cmd = [_tool('occ-replay'), 'play', str(bag_dir), '--rate', str(live_rate),
+                          '--wait-subscribers', '30']
         player = ManagedProcess('occ-replay', player_cmd, logs / 'occ-replay.log', env)
         log('playing: ' + ' '.join(player_cmd))
         deadline = t_start + timeout
@@ -392,7 +415,16 @@ def run(bag_dir, out_dir, params_file=None, timeout: float = 3600.0, pace_timeou
                            f'{player.tail()}')
         pace = _player_stats(player.log_path)
         last = stamps[-1]
-        _spin_until(executor, lambda: last in recorder.joint_wall_ns, pace_timeout, nodes)
+        if live_rate is None:
+            _spin_until(executor, lambda: last in recorder.joint_wall_ns, pace_timeout, nodes)
+        else:
+            # live: frames may be skipped, so wait until every frame is accounted for (or the
+            # outputs have been quiet for 3 s)
+            def settled():
+                quiet = (recorder.last_wall_ns is not None
+                         and time.time_ns() - recorder.last_wall_ns > 3e9)
+                return quiet or live_accounting(stamps, recorder)['frames_unaccounted'] == 0
+            _spin_until(executor, settled, pace_timeout, nodes)
         _spin_until(executor, lambda: False, 0.3, nodes)    # late diagnostics / markers
         cpu_s = {p.name: p.sample_cpu() for p in (*nodes, player)}
         cpu_s['occ-mocap run (recorder)'] = time.process_time() - cpu0
@@ -416,6 +448,8 @@ def run(bag_dir, out_dir, params_file=None, timeout: float = 3600.0, pace_timeou
                 'first_output_s': round((min(posed) - nodes[0].started_ns) / 1e9, 3)
                 if posed else None}
         cost['cpu_ms_per_frame']['total'] = round(sum(cost['cpu_ms_per_frame'].values()), 2)
+        if live_rate is not None:
+            cost['live'] = {'rate': live_rate, **live_accounting(stamps, recorder)}
         summary = write_outputs(out_dir, stamps, recorder, time.monotonic() - t_start, pace,
                                 source, trc_axes=trc_axes, extra=cost)
         _move_into_place(out_dir, final_dir)
@@ -431,6 +465,49 @@ def run(bag_dir, out_dir, params_file=None, timeout: float = 3600.0, pace_timeou
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown(context=context)
+
+
+#: Fusion diagnostics that count frames: fused, or not and why.
+FUSION_FRAME_COUNTS = ('sets_fused', 'sets_skipped', 'frames_incomplete', 'sets_too_few_cameras',
+                       'sets_waiting')
+
+
+def live_accounting(stamps, recorder) -> dict:
+    """Where every capture frame of a live run went, from the nodes' last diagnostics.
+
+    ``frames_in`` (the bag's), ``frames_processed`` (joint states received: a pose or "no
+    person"), ``poses_out`` (with a pose), the fusion node's counts (``fusion``: sets fused,
+    skipped for a newer one, incomplete -- an image never came --, too few cameras, still
+    waiting; ``lost_by_middleware``: images the middleware reported lost), the tracker's
+    (``tracker``: ``frames`` tracked, ``frames_skipped`` for a newer cloud) and
+    ``frames_unaccounted``: frames in minus those processed and those counted as not
+    processed (0 when every frame is accounted for; more when whole frames never reached the
+    fusion node, or outputs were lost on the way back).
+    """
+    def count(values, key):
+        try:
+            return int(float(values.get(key, 0)))
+        except ValueError:
+            return 0
+
+    def totals(diags, keys):
+        # the counters only grow: the largest value of each is the newest (a 'waiting' status
+        # may carry the node's clock as its stamp, so the newest stamp is not the newest status)
+        return {k: max((count(v, k) for v in diags.values()), default=0) for k in keys}
+
+    fused = totals(recorder.fusion_diag, FUSION_FRAME_COUNTS[:-1] + ('lost_by_middleware',))
+    newest = max(recorder.fusion_diag.values(), key=lambda v: count(v, 'sets_fused'),
+                 default={})
+    fused['sets_waiting'] = count(newest, 'sets_waiting')
+    tracked = totals(recorder.tracker_diag, ('frames', 'frames_skipped'))
+    processed = sum(1 for s in stamps if s in recorder.joint_wall_ns)
+    not_processed = (fused['sets_skipped'] + fused['frames_incomplete']
+                     + fused['sets_too_few_cameras'] + fused['sets_waiting']
+                     + tracked['frames_skipped'])
+    return {'frames_in': len(stamps), 'frames_processed': processed,
+            'poses_out': sum(1 for s in stamps if recorder.joint_has_pose.get(s)),
+            'fusion': fused, 'tracker': tracked,
+            'frames_unaccounted': len(stamps) - processed - not_processed}
 
 
 def _move_into_place(work_dir: Path, final_dir: Path) -> None:
@@ -481,6 +558,12 @@ def build_run_parser() -> argparse.ArgumentParser:
                    help='axes of keypoints.trc: zup (the world, default) or yup (OpenSim: X <- '
                         'y, Y <- z, Z <- x, as Pose2Sim converts); keypoints.csv and .c3d stay '
                         'z up')
+    p.add_argument('--live', action='store_true',
+                   help='play as a live rig delivers: at --rate times real time, best effort, '
+                        'not paced; the nodes fuse and track the newest frame and count what '
+                        'they skip (summary.json "live")')
+    p.add_argument('--rate', type=float, default=1.0,
+                   help='with --live: playback speed factor (default 1.0: real time)')
     p.add_argument('--record-grid', action='store_true',
                    help=f'also record {topics.OCCUPANCY_GRID_TOPIC} (large)')
     return p
@@ -496,7 +579,8 @@ def run_main(argv=None) -> int:
                 pace_timeout=args.pace_timeout, pace_window=args.pace_window,
                 start_timeout=args.start_timeout,
                 record_grid=args.record_grid, dds_profile=not args.no_dds_profile,
-                force=args.force, trc_axes=args.trc_axes)
+                force=args.force, trc_axes=args.trc_axes,
+                live_rate=args.rate if args.live else None)
     except RunError as exc:
         print(f'occ-mocap run: error: {exc}', file=sys.stderr)
         return 1
@@ -506,6 +590,14 @@ def run_main(argv=None) -> int:
     if s['frames_processed'] < s['frames_in']:
         log(f'{s["frames_in"] - s["frames_processed"]} of {s["frames_in"]} frames produced no '
             f'output (stamps in summary.json frames_missing)')
+    live = s.get('live')
+    if live:
+        f, t = live['fusion'], live['tracker']
+        print(f'live at {live["rate"]}x: {live["frames_processed"]}/{live["frames_in"]} frames '
+              f'processed ({live["poses_out"]} with a pose); not processed: fusion skipped '
+              f'{f["sets_skipped"]}, incomplete {f["frames_incomplete"]}, too few cameras '
+              f'{f["sets_too_few_cameras"]}, waiting {f["sets_waiting"]}; tracker skipped '
+              f'{t["frames_skipped"]}; unaccounted {live["frames_unaccounted"]}')
     lat = s['latency_ms_p50']
     print(f'{s["frames_out"]}/{s["frames_in"]} frames with a pose '
           f'({s["frames_tracking"]} tracking), {s["fps"]:.2f} fps end to end, latency p50 '
