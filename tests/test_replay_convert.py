@@ -76,6 +76,29 @@ def test_cli_refuses_overwrite(small_sequence, tmp_path):
     assert 'cameras:   3' in info and '/cam2/image_raw' in info
 
 
+def test_an_uncompressed_bag_holds_the_same_messages_in_plain_chunks(small_sequence, tmp_path):
+    from mcap.reader import make_reader
+
+    packed, plain = tmp_path / 'zstd', tmp_path / 'none'
+    for bag, compression in ((packed, 'zstd'), (plain, 'none')):
+        subprocess.run([str(VENV_BIN / 'occ-replay'), 'convert', str(small_sequence), str(bag),
+                        '--quiet', '--compression', compression], check=True,
+                       capture_output=True)
+
+    def content(bag):
+        return [(topic, t, bytes(conv.image_to_rgb(msg)) if hasattr(msg, 'encoding') else None)
+                for topic, t, msg in read_messages(bag)]
+
+    assert content(plain) == content(packed)
+
+    def chunk_compressions(bag):
+        with open(next(bag.glob('*.mcap')), 'rb') as f:
+            return {c.compression for c in make_reader(f).get_summary().chunk_indexes}
+
+    assert chunk_compressions(packed) == {'zstd'}
+    assert chunk_compressions(plain) == {''}
+
+
 def test_cli_names_a_bad_sequence(tmp_path):
     r = subprocess.run([str(VENV_BIN / 'occ-replay'), 'convert', str(tmp_path / 'nothing'),
                         str(tmp_path / 'bag')], capture_output=True, text=True)

@@ -288,6 +288,11 @@ class FusionNode(Node):
         self._block = cfg.reliable_images
         self._building = False
         self._replay_due = False
+        # the fusion thread wakes the executor through this once the fusion is built: the
+        # images kept meanwhile are fed at once, not with the next image (a paced player waits
+        # for their output before it sends another) nor by a timer (on sim time a paused
+        # player stops the clock)
+        self._ready_guard = self.create_guard_condition(self._on_ready)
 
         # relative names: they resolve in the node's namespace (two rigs side by side)
         rel = topics.relative
@@ -426,6 +431,7 @@ class FusionNode(Node):
         self._fused_cams = used
         self._replay_due = True
         self.fusion = fusion     # last: the image callbacks now replay the pending images
+        self._ready_guard.trigger()
         if self.grid_info_pub is not None:
             self.grid_info_pub.publish(grid_info_message(self.grid))
         where = (f'a {fusion.box_grid.shape} box following the person in the capture volume '
@@ -720,6 +726,10 @@ class FusionNode(Node):
             self._warn('skipped', f'fusion slower than the input: skipping the older frame '
                                   f'sets, fusing the newest ({self._work.skipped} skipped so '
                                   'far; sets_skipped in the diagnostics)')
+
+    def _on_ready(self) -> None:
+        if self._replay_due:
+            self._replay_pending()
 
     def _work_item(self, item) -> None:
         """The fusion thread's work: building the fusion (a callable) or fusing a set."""
