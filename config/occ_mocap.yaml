@@ -43,7 +43,8 @@ occ_fusion:
     follow_step: 0.1               # m the person moves before the box is recentred on them
     sync_slop: 0.0                 # s; 0 = exact stamps (our bags), else below half a frame
     sync_queue_size: 10            # images kept per camera while waiting for the others
-    work_queue_size: 1             # sets waiting for the fusion; full: the oldest is skipped (counted)
+    skip_stale: true               # live: fuse the newest set, count the skipped; false: every set (paced, lossless)
+    work_queue_size: 1             # sets waiting for the fusion thread
     camera_timeout: 1.0            # s of stamp time before a silent camera is fused without
     min_cameras: 0                 # fuse a frame set only with this many cameras; 0 = half, rounded up
     start_grace: 10.0              # s of capture images before a camera without camera_info/background is left out
@@ -71,7 +72,8 @@ blob_tracker:
     input_topic: occupancy/points  # PointCloud2 x, y, z (+ probability) of occupied voxels
     input_reliable: true           # reliable (offline: no drop); false = best effort (live)
     queue_depth: 10                # subscription queue (messages)
-    work_queue_size: 1             # clouds waiting for the tracker; full: the oldest is skipped (counted)
+    skip_stale: true               # live: track the newest cloud, count the skipped; false: every cloud (paced, lossless)
+    work_queue_size: 1             # clouds waiting for the tracker thread
     min_probability: 0.0           # drop voxels below this before tracking (0 = keep all)
     model_file: ''                 # '' = default adult skeleton (skeleton_ik)
     pose_file: ''                  # '' = automatic initialisation; else a saved pose (paper (a))

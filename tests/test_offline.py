@@ -98,6 +98,11 @@ def test_run_writes_every_output_for_every_frame(tiny_bag, tmp_path, ros_domain_
             'sync_drops_late'} <= set(drops['fusion'])
     assert drops['tracker'] == {'bad_inputs': 0}
     assert not any(drops['fusion'].values()), drops
+    # the backgrounds were learned from the bag before the run and loaded by the node
+    assert sorted(p.name for p in (out / 'background').glob('*.npz')) == [
+        f'cam{i}.npz' for i in range(CAMERAS)]
+    fusion_log = (out / 'logs' / 'occ-fusion.log').read_text()
+    assert 'background learned from' not in fusion_log, fusion_log
     # the MCAP opens with the mcap library, ros2msg schemas, every output topic, one per frame
     from occ_tools.bagio import bag_info
 

@@ -487,9 +487,9 @@ def test_node_in_another_process_tracks_a_short_bag(tmp_path, ros_domain_id):
     node = subprocess.Popen(
         [str(VENV_BIN / 'blob-tracker'), '--ros-args', '--params-file',
          str(ROOT / 'config' / 'occ_mocap.yaml'), '-p', f'tracker.voxel_size_m:={VOXEL_M}',
-         # every frame's outputs are checked: room for all of them while the start stalls
-         # (the live default, 1, skips to the newest cloud)
-         '-p', 'work_queue_size:=20'],
+         # every frame's outputs are checked: lossless (the live default skips to the newest
+         # cloud while the start stalls)
+         '-p', 'skip_stale:=false'],
         env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     player = None
     try:

@@ -16,7 +16,8 @@ Subscribes
     the fusion publishes faster than the tracker tracks, a new cloud pushes out the oldest
     waiting one, which is skipped and counted (``frames_skipped`` in the diagnostics, a
     throttled warning): live, the tracker works on the newest grid, never behind a queue.
-    Every cloud received is tracked (``frames``) or skipped.
+    Every cloud received is tracked (``frames``) or skipped. With ``skip_stale: false``
+    (lossless, a paced player) the callback waits for room instead: every cloud, in order.
 
 Publishes (one message of each per input cloud, in this order)
 --------------------------------------------------------------
@@ -154,6 +155,7 @@ class BlobTrackerNode(Node):
         # next cloud the tracker works on is the newest (a full queue skips its oldest, counted).
         self._work = NewestWork(self.on_points, size=cfg.work_queue_size, name='blob_tracker',
                                 on_error=self._work_failed)
+        self._block = not cfg.skip_stale
         self.subscription = self.create_subscription(PointCloud2, cfg.input_topic,
                                                      self._take, input_qos)
         self._markers_shown = False
@@ -191,7 +193,7 @@ class BlobTrackerNode(Node):
 
     def _take(self, msg: PointCloud2) -> None:
         before = self._work.skipped
-        self._work.put(msg)
+        self._work.put(msg, block=self._block)
         skipped = self._work.skipped
         if skipped > before:
             self.counters['frames_skipped'] = skipped

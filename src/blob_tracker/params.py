@@ -33,11 +33,14 @@ class TrackerNodeConfig:
                           '(live: never block the fusion node; matches any publisher)')
     queue_depth: int = param_field(
         10, description='subscription queue depth (messages)', range=(1, 1000))
+    skip_stale: bool = param_field(
+        True, description='true (live): a cloud that finds the tracker queue full pushes out '
+                          'the oldest waiting one, skipped and counted (frames_skipped), so '
+                          'the tracker works on the newest grid; false (lossless, with a paced '
+                          'player): the cloud waits for room, every cloud is tracked in order')
     work_queue_size: int = param_field(
-        1, description='clouds waiting for the tracker (worked on in a thread of its own); a '
-                       'cloud that finds it full pushes out the oldest waiting one, which is '
-                       'skipped and counted (frames_skipped): live, the tracker works on the '
-                       'newest grid. 0 = track in the subscription callback', range=(0, 100))
+        1, description='clouds waiting for the tracker, which runs on a thread of its own (see '
+                       'skip_stale); 0 = track in the subscription callback', range=(0, 100))
     min_probability: float = param_field(
         0.0, description='voxels whose probability is below this are dropped before tracking '
                          '(0 keeps all that the fusion node published)', range=(0.0, 1.0))

@@ -41,10 +41,11 @@ node's own (:class:`occ_msgs_py.worker.NewestWork`; the compiled kernels release
 the executor keeps taking images while a set is fused. At most ``work_queue_size`` sets wait;
 when the input is faster than the fusion, a new set pushes out the oldest waiting one: the node
 fuses the newest set and counts the one it skipped (``sets_skipped``), never a queue that grows.
-With ``reliable_images`` (the lossless offline recipe: reliable and paced) the callback waits
-for room instead and nothing is skipped. Every frame the node receives is accounted for in the
-diagnostics: ``sets_fused`` + ``sets_skipped`` + ``sets_too_few_cameras`` +
-``frames_incomplete`` (an image of it never came in time) + ``sets_waiting``.
+With ``skip_stale: false`` (the lossless recipe: reliable images and a paced player) the
+callback waits for room instead and nothing is skipped. Every frame the node receives is
+accounted for in the diagnostics: ``sets_fused`` + ``sets_skipped`` + ``sets_too_few_cameras``
++ ``frames_incomplete`` (an image of it never came in time, or was dropped while the node was
+starting) + ``sets_waiting``.
 
 Grid (``grid_mode``)
 --------------------
@@ -285,7 +286,7 @@ class FusionNode(Node):
         # set is the next one fused (a full queue skips its oldest set, counted).
         self._work = NewestWork(self._work_item, size=cfg.work_queue_size, name='occ_fusion',
                                 on_error=self._work_failed)
-        self._block = cfg.reliable_images
+        self._block = not cfg.skip_stale
         self._building = False
         self._replay_due = False
         # the fusion thread wakes the executor through this once the fusion is built: the
@@ -717,9 +718,8 @@ class FusionNode(Node):
         self._report_drops()
 
     def _queue_set(self, synced) -> None:
-        """Hand a complete set to the fusion thread. With ``reliable_images`` (a lossless
-        run) and for the sets kept while the node was starting, wait for room; else a full
-        queue skips its oldest set."""
+        """Hand a complete set to the fusion thread: live (``skip_stale``) a full queue
+        skips its oldest set; else wait for room (lossless)."""
         before = self._work.skipped
         self._work.put(synced, block=self._block)
         if self._work.skipped > before:

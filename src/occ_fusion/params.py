@@ -154,12 +154,15 @@ class FusionNodeConfig:
         range=(0.0, 10.0), constraints='below half the frame period')
     sync_queue_size: int = param_field(
         10, description='images kept per camera while waiting for the others', range=(1, 1000))
+    skip_stale: bool = param_field(
+        True, description='true (live): a frame set that finds the fusion queue full pushes '
+                          'out the oldest waiting one, skipped and counted (sets_skipped), so '
+                          'the node fuses the newest; false (lossless, with a paced player): '
+                          'the images wait for room, every set is fused in order')
     work_queue_size: int = param_field(
-        1, description='complete frame sets waiting for the fusion (worked on in a thread of '
-                       'its own); a set that finds it full pushes out the oldest waiting one, '
-                       'which is skipped and counted (sets_skipped): live, the node fuses the '
-                       'newest set. With reliable_images the images wait instead (nothing '
-                       'skipped). 0 = fuse in the image callback', range=(0, 100))
+        1, description='complete frame sets waiting for the fusion, which runs on a thread of '
+                       'its own (see skip_stale); 0 = fuse in the image callback',
+        range=(0, 100))
     camera_timeout: float = param_field(
         1.0, description='stamp-time silence after which a camera is fused without (s)',
         range=(0.001, 3600.0))

@@ -10,7 +10,9 @@
        OutputRecorder`, raw subscriptions) into ``OUT_DIR/output.mcap``;
     3. once the tracker listens, runs ``occ-replay play BAG_DIR --fast --reliable --pace-topic
        /joint_states``: after each capture frame the player waits for that frame's joint states,
-       so the player never outruns the pipeline and no frame is dropped for speed;
+       so the player never outruns the pipeline and no frame is dropped for speed (the fusion
+       node with ``reliable_images``, both nodes with ``skip_stale: false``: a frame waits for
+       the node's thread rather than push out an older one);
     4. waits for the last frame's output, stops the nodes (SIGINT, then waits), and writes
        ``OUT_DIR/keypoints.trc`` (the 15 keypoints per capture frame, m, one row per capture
        frame of the bag, ``NaN`` where there was no pose; z up, or Y up for OpenSim with
@@ -251,23 +253,26 @@ def learn_backgrounds(bag_dir, params_file, out_dir) -> tuple[Path | None, list[
     except (TypeError, ValueError) as exc:
         raise RunError(f'{params_file}: section {FUSION_NODE}: {exc}') from None
     in_bag = {t.name for t in bag_info(bag_dir).topics}
-    bg_topics = [c.background for c in cameras if c.background in in_bag]
+    # the node's names are relative (they resolve in its namespace); the run's nodes are in the
+    # root namespace, where the bag's absolute names are theirs
+    names = {c.index: '/' + c.background.lstrip('/') for c in cameras}
+    bg_topics = [names[c.index] for c in cameras if names[c.index] in in_bag]
     if config.input_mode != 'images' or config.background_file or not bg_topics:
         return None, bg_topics
-    missing = [c.background for c in cameras if c.background not in in_bag]
+    missing = [names[c.index] for c in cameras if names[c.index] not in in_bag]
     if missing:
         raise RunError(f'{bag_dir}: no background frames on {", ".join(missing)}')
-    frames = {c.background: [] for c in cameras}
+    frames = {names[c.index]: [] for c in cameras}
     for topic, _t, msg in read_messages(bag_dir, topics=bg_topics):
         if len(frames[topic]) < config.background_frames:
             frames[topic].append(np.array(image_to_rgb(msg)))
     out = Path(out_dir) / 'background'
     out.mkdir(parents=True, exist_ok=True)
     for c in cameras:
-        BackgroundModel.from_frames(frames[c.background],
+        BackgroundModel.from_frames(frames[names[c.index]],
                                     sigma_floor=config.background_sigma_floor
                                     ).save(out / f'{c.name}.npz')
-    log(f'learned {len(cameras)} background models from {len(frames[cameras[0].background])} '
+    log(f'learned {len(cameras)} background models from {len(frames[bg_topics[0]])} '
         f'frames each -> {out}')
     return out, bg_topics
 
@@ -366,12 +371,13 @@ def run(bag_dir, out_dir, params_file=None, timeout: float = 3600.0, pace_timeou
                                   listen_only=bg_topics if background_dir else ())
         # bag time everywhere: the nodes' clocks follow the player's /clock
         sim_time = [('use_sim_time', 'true')]
-        # lossless unless live: reliable images, and a frame set waits for the fusion instead
-        # of pushing out an older one
-        lossless = [('reliable_images', 'true')] if live_rate is None else []
+        # lossless unless live: reliable images, and a frame set or a cloud waits for the
+        # node's thread instead of pushing out an older one
+        keep = [('skip_stale', 'false')] if live_rate is None else []
+        lossless = keep + [('reliable_images', 'true')] if live_rate is None else []
         overrides = {'occ-fusion': sim_time + lossless + ([('background_file', background_dir)]
                                                           if background_dir else []),
-                     'blob-tracker': sim_time}
+                     'blob-tracker': sim_time + keep}
         for name in NODE_COMMANDS:
             nodes.append(ManagedProcess(name, node_command(name, params_file,
                                                            overrides.get(name, ())),
