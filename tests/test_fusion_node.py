@@ -669,7 +669,8 @@ def test_the_good_cameras_start_without_the_bad_one_and_small_sets_are_not_fused
         frame += 1
     assert h.node.ready and set(h.node._excluded) == {2}
     assert h.node._fused_cams == [0, 1]
-    h.wait(lambda: h.grids, what='grids from the two good cameras')
+    h.wait(lambda: h.grids and h.diag_values()['state'] == 'running',
+           what='grids from the two good cameras and their diagnostics')
     values = h.diag_values()
     assert values['cameras_fused'] == 'cam0,cam1' and values['cameras_excluded'] == 'cam2'
     # cam1 goes silent past camera_timeout (0.25 s): the sets of cam0 alone (1 < min_cameras 2)

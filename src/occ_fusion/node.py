@@ -79,8 +79,10 @@ Outputs (frame ``world``, stamped with the set's stamp: the newest image stamp i
   significant digits), ``width`` = nx, ``height`` = ny, ``origin.position`` = the grid's min
   *corner* (not a voxel centre), identity orientation; ``nz = grid.width / (nx * ny)``.
   :func:`grid_from_messages` decodes the pair.
-- ``/occupancy/diagnostics`` (diagnostic_msgs/DiagnosticArray), per fused set and every 2 s while
-  waiting: ``state``, ``cameras_active``, ``cameras_absent``, ``cameras_fused``,
+- ``/occupancy/diagnostics`` (diagnostic_msgs/DiagnosticArray), per fused set, every 2 s while
+  waiting (``state: waiting``), and once set up ``state: ready``, repeated every 2 s of wall
+  time until the first set is fused (``occ-replay play`` waits for it): ``state``,
+  ``cameras_active``, ``cameras_absent``, ``cameras_fused``,
   ``cameras_excluded``, ``min_cameras``, ``sets_too_few_cameras``, ``sets_skipped``,
   ``sets_waiting``, ``frames_incomplete``, image drop counts by reason,
   rejected images, fusion time (ms), occupied voxels, ``grid_mode``, ``refined_cells`` and in
@@ -116,6 +118,7 @@ from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Pose
 from nav_msgs.msg import MapMetaData
+from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
@@ -294,6 +297,7 @@ class FusionNode(Node):
         # for their output before it sends another) nor by a timer (on sim time a paused
         # player stops the clock)
         self._ready_guard = self.create_guard_condition(self._on_ready)
+        self._ready_timer = None
 
         # relative names: they resolve in the node's namespace (two rigs side by side)
         rel = topics.relative
@@ -433,6 +437,7 @@ class FusionNode(Node):
         self._replay_due = True
         self.fusion = fusion     # last: the image callbacks now replay the pending images
         self._ready_guard.trigger()
+        self._say_ready()
         if self.grid_info_pub is not None:
             self.grid_info_pub.publish(grid_info_message(self.grid))
         where = (f'a {fusion.box_grid.shape} box following the person in the capture volume '
@@ -730,6 +735,25 @@ class FusionNode(Node):
     def _on_ready(self) -> None:
         if self._replay_due:
             self._replay_pending()
+        if self._ready_timer is None and not self.sets_fused:
+            # "ready" every 2 s of wall time until the first set is fused: a player started
+            # after the node became ready sees it too (the waiting timer runs on the node's
+            # clock, which a paused player stops on sim time)
+            self._ready_timer = self.create_timer(2.0, self._say_ready,
+                                                  clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    def _say_ready(self) -> None:
+        """A diagnostics status with ``state`` ``ready``: built, no set fused yet (what
+        ``occ-replay play`` waits for before the capture frames)."""
+        if self.sets_fused:
+            if self._ready_timer is not None:
+                self._ready_timer.cancel()
+            return
+        stamp_ns = self._newest_input_ns
+        if stamp_ns is None:
+            now = self.get_clock().now().nanoseconds
+            stamp_ns = now if now > 0 else 0
+        self._publish_diagnostics(stamp_ns, state='ready')
 
     def _work_item(self, item) -> None:
         """The fusion thread's work: building the fusion (a callable) or fusing a set."""

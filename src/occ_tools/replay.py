@@ -34,11 +34,15 @@ Subcommands
     Every camera's position (m), viewing direction and image size, and the point the cameras
     look at together (``cameras: [{name, position_m, optical_axis, image_size, ...}]``,
     ``convergence_point_m``).
-``occ-replay play BAG_DIR [--rate R | --fast] [--loop] [--wait-subscribers S] [--reliable]
-[--pace-topic TOPIC [--pace-type TYPE] [--pace-timeout S]] [--ros-args ...]``
+``occ-replay play BAG_DIR [--rate R | --fast] [--loop] [--wait-subscribers S] [--wait-ready S]
+[--reliable] [--pace-topic TOPIC [--pace-type TYPE] [--pace-timeout S]] [--ros-args ...]``
     Waits (up to ``S`` = 30 s by default, with a progress line) until every image topic has a
     subscriber, then publishes every topic with its recorded timing (scaled by ``R``) or as fast
-    as possible, and ``/clock`` (rosgraph_msgs/Clock) so nodes can run on sim time. Capture images
+    as possible, and ``/clock`` (rosgraph_msgs/Clock) so nodes can run on sim time. Before the
+    first capture frame, when a fusion node is there but still setting up (``--wait-ready``, 30 s
+    by default), it waits for its ``ready`` status (``/occupancy/diagnostics``): the calibration
+    and the background frames are out by then, and frames played during its set-up would be
+    lost to it; the capture frames' timing starts after the wait. Capture images
     go out with sensor-data QoS (best effort, keep last 5; ``--reliable`` for offline pipelines
     that must not drop); camera_info and the background frames reliable and transient local, so
     a node started after the player still gets the calibration and every background frame.
@@ -107,6 +111,8 @@ START_NS = 1_000_000_000
 BACKGROUND_MATCH_S = 3.0
 #: Default of ``play --wait-subscribers``, s.
 WAIT_SUBSCRIBERS_S = 30.0
+#: Default of ``play --wait-ready``, s.
+WAIT_READY_S = 30.0
 
 
 # -- convert --------------------------------------------------------------------------------------
@@ -334,7 +340,7 @@ class Player:
     def __init__(self, node, bag_dir, rate: float = 1.0, fast: bool = False,
                  reliable: bool = False, pace_topic: str | None = None,
                  pace_type: str = 'sensor_msgs/msg/JointState', pace_timeout: float = 10.0,
-                 pace_window: int = 1, log=print):
+                 pace_window: int = 1, log=print, wait_ready: float = 0.0):
         if not fast and not rate > 0:
             raise ValueError(f'--rate must be > 0, got {rate}')
         if pace_window < 1:
@@ -347,6 +353,7 @@ class Player:
         self.pace_topic = pace_topic
         self.pace_timeout = pace_timeout
         self.pace_window = pace_window
+        self.wait_ready = wait_ready
         self.log = log
         self.published = 0
         self.stats = {'frames': 0, 'paced': 0, 'timed_out': 0}
@@ -370,6 +377,47 @@ class Player:
         if pace_topic:
             node.create_subscription(message_class(pace_type), pace_topic, self._on_output,
                                      reliable_qos(50))
+        self._fusion_state = None
+        if wait_ready > 0:
+            from diagnostic_msgs.msg import DiagnosticArray
+
+            node.create_subscription(DiagnosticArray,
+                                     topics.relative(topics.FUSION_DIAGNOSTICS_TOPIC),
+                                     self._on_fusion_status, reliable_qos(10))
+
+    def _on_fusion_status(self, msg) -> None:
+        for status in msg.status:
+            for kv in status.values:
+                if kv.key == 'state':
+                    self._fusion_state = kv.value
+
+    def wait_for_fusion(self) -> None:
+        """Before the first capture frame: while a fusion node is there and not yet set up
+        (it has the calibration and backgrounds sent so far, and builds its tables), wait for
+        its ``ready`` status, up to ``wait_ready`` s, saying so every 2 s; frames sent before
+        would be lost to it."""
+        diag = topics.relative(topics.FUSION_DIAGNOSTICS_TOPIC)
+        if not self.wait_ready > 0 or self.node.count_publishers(diag) == 0:
+            return
+        start = time.monotonic()
+        next_report = start + 2.0
+        while (self._fusion_state not in ('ready', 'running') and rclpy.ok()
+               and time.monotonic() - start < self.wait_ready):
+            rclpy.spin_once(self.node, timeout_sec=0.05)
+            if time.monotonic() >= next_report:
+                self.log(f'occ-replay: waiting for the fusion node to be ready (state '
+                         f'{self._fusion_state or "unknown"}, {time.monotonic() - start:.0f} of '
+                         f'{self.wait_ready:.0f} s; --wait-ready 0 plays on at once)')
+                next_report += 2.0
+        waited = time.monotonic() - start
+        if self._fusion_state in ('ready', 'running'):
+            if waited > 0.5:
+                self.log(f'occ-replay: the fusion node is ready after {waited:.1f} s; playing '
+                         'the capture frames')
+        else:
+            self.log(f'occ-replay: the fusion node is not ready after {waited:.0f} s; playing '
+                     'anyway (it keeps the newest frames and counts the others)')
+        self.stats['waited_ready_s'] = round(waited, 3)
 
     def _on_output(self, msg) -> None:
         self._latest_output_ns = max(self._latest_output_ns, stamp_to_ns(msg.header.stamp))
@@ -458,9 +506,15 @@ class Player:
         last_clock = None
         current_frame = None
         in_flight = deque()  # frame stamps sent whose output has not been waited for
+        first_pass = not shift_ns
         for topic, msgtype, t_ns, data in read_raw(self.bag_dir):
             if not rclpy.ok():
                 return False
+            if (first_pass and msgtype == 'sensor_msgs/msg/Image'
+                    and not is_background_topic(topic)):
+                first_pass = False
+                self.wait_for_fusion()
+                wall0, bag0 = time.monotonic(), None   # the frames' timing starts here
             if shift_ns:
                 t_ns += shift_ns
                 if self._has_header.setdefault(msgtype, starts_with_header(msgtype)):
@@ -502,7 +556,7 @@ def play(bag_dir, rate: float = 1.0, fast: bool = False, loop: bool = False,
          wait_subscribers: float = WAIT_SUBSCRIBERS_S, reliable: bool = False, args=None,
          pace_topic: str | None = None, pace_type: str = 'sensor_msgs/msg/JointState',
          pace_timeout: float = 10.0, pace_window: int = 1, stats: dict | None = None,
-         log=print) -> int:
+         log=print, wait_ready: float = 0.0) -> int:
     """Publish a bag onto ROS topics (a :class:`Player` in a node of its own); returns the
     number of messages published. ``stats`` (a dict) receives the player's pacing counts."""
     if not fast and not rate > 0:
@@ -516,7 +570,7 @@ def play(bag_dir, rate: float = 1.0, fast: bool = False, loop: bool = False,
     try:
         player = Player(node, bag_dir, rate=rate, fast=fast, reliable=reliable,
                         pace_topic=pace_topic, pace_type=pace_type, pace_timeout=pace_timeout,
-                        pace_window=pace_window, log=log)
+                        pace_window=pace_window, log=log, wait_ready=wait_ready)
         if wait_subscribers > 0:
             player.wait_for_subscribers(wait_subscribers)
         passes = 0
@@ -680,6 +734,11 @@ sits still becomes background).""",
                    help='wait up to S seconds (default %(default)s) for a subscriber on every '
                         'image topic (on every PointCloud2 topic in a bag without images), '
                         'so that nodes started at the same time miss nothing; 0 plays at once')
+    p.add_argument('--wait-ready', type=float, default=WAIT_READY_S, metavar='S',
+                   help='before the first capture frame, wait up to S seconds (default '
+                        '%(default)s) for a fusion node that is setting up (it has the '
+                        'calibration and backgrounds, and builds its tables) to say it is '
+                        'ready, so that no frame is lost to its start; 0 plays on at once')
     p.add_argument('--reliable', action='store_true',
                    help='reliable QoS for images (offline pipelines that must not drop)')
     p.add_argument('--pace-topic', default=None, metavar='TOPIC',
@@ -735,7 +794,7 @@ def main(argv=None) -> int:
                      wait_subscribers=args.wait_subscribers, reliable=args.reliable, args=argv,
                      pace_topic=args.pace_topic, pace_type=args.pace_type,
                      pace_timeout=args.pace_timeout, pace_window=args.pace_window,
-                     stats=stats)
+                     stats=stats, wait_ready=args.wait_ready)
             print(f'published {n} messages from {args.bag_dir}')
             if args.pace_topic:
                 print(json.dumps({'published': n, **stats}))
