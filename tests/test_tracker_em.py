@@ -260,7 +260,7 @@ def test_run_em_defaults_are_the_documented_ones():
                 if p.default is not inspect.Parameter.empty}
     assert defaults == {'e_step': 'mahalanobis', 'iterations': 3, 'min_voxels': 20,
                         'min_sigma': 0.01, 'gate': 3.5, 'tol': 1e-4, 'log_c': None,
-                        'max_sigmas': None}
+                        'max_sigmas': None, 'final_estep': True}
 
 
 @pytest.mark.parametrize('e_step', ['hard', 'soft'])

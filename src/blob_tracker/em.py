@@ -212,11 +212,199 @@ def _soft_estep_sums(points, weights, means, inv_covs, log_terms, log_out, s0, s
     return total
 
 
+@numba.njit(cache=True, inline='always')
+def _sym_eig3(a00, a01, a02, a11, a12, a22, vals, vecs):
+    """Eigen-decomposition of a symmetric 3x3 matrix by cyclic Jacobi rotations.
+
+    ``vals`` (3,) receives the eigenvalues in ascending order, the columns of ``vecs`` (3, 3)
+    the unit eigenvectors (orthonormal to round-off). Numba's LAPACK call costs microseconds
+    of set-up per matrix; the tracker decomposes a few hundred covariances per frame.
+    """
+    A = np.empty((3, 3))
+    A[0, 0] = a00
+    A[0, 1] = a01
+    A[0, 2] = a02
+    A[1, 0] = a01
+    A[1, 1] = a11
+    A[1, 2] = a12
+    A[2, 0] = a02
+    A[2, 1] = a12
+    A[2, 2] = a22
+    V = np.eye(3)
+    for _sweep in range(50):
+        off = A[0, 1] * A[0, 1] + A[0, 2] * A[0, 2] + A[1, 2] * A[1, 2]
+        diag = A[0, 0] * A[0, 0] + A[1, 1] * A[1, 1] + A[2, 2] * A[2, 2]
+        if off <= 1e-36 * diag or off == 0.0:
+            break
+        for p in range(2):
+            for q in range(p + 1, 3):
+                apq = A[p, q]
+                if apq == 0.0:
+                    continue
+                theta = (A[q, q] - A[p, p]) / (2.0 * apq)
+                t = (1.0 if theta >= 0.0 else -1.0) / (abs(theta) + math.sqrt(theta * theta
+                                                                               + 1.0))
+                c = 1.0 / math.sqrt(t * t + 1.0)
+                s = t * c
+                for r in range(3):
+                    arp = A[r, p]
+                    arq = A[r, q]
+                    A[r, p] = c * arp - s * arq
+                    A[r, q] = s * arp + c * arq
+                for r in range(3):
+                    apr = A[p, r]
+                    aqr = A[q, r]
+                    A[p, r] = c * apr - s * aqr
+                    A[q, r] = s * apr + c * aqr
+                for r in range(3):
+                    vrp = V[r, p]
+                    vrq = V[r, q]
+                    V[r, p] = c * vrp - s * vrq
+                    V[r, q] = s * vrp + c * vrq
+    d0, d1, d2 = A[0, 0], A[1, 1], A[2, 2]
+    # ascending order
+    i0, i1, i2 = 0, 1, 2
+    if d0 > d1:
+        d0, d1 = d1, d0
+        i0, i1 = i1, i0
+    if d1 > d2:
+        d1, d2 = d2, d1
+        i1, i2 = i2, i1
+    if d0 > d1:
+        d0, d1 = d1, d0
+        i0, i1 = i1, i0
+    vals[0] = d0
+    vals[1] = d1
+    vals[2] = d2
+    for r in range(3):
+        vecs[r, 0] = V[r, i0]
+        vecs[r, 1] = V[r, i1]
+        vecs[r, 2] = V[r, i2]
+
+
+@numba.njit(cache=True)
+def _inverse_logdet_kernel(covs, inv, logdet):
+    """Inverse and log-determinant of every covariance (from its eigen-decomposition);
+    returns False if one is not positive definite."""
+    vals = np.empty(3)
+    vecs = np.empty((3, 3))
+    for k in range(covs.shape[0]):
+        c = covs[k]
+        _sym_eig3(c[0, 0], 0.5 * (c[0, 1] + c[1, 0]), 0.5 * (c[0, 2] + c[2, 0]), c[1, 1],
+                  0.5 * (c[1, 2] + c[2, 1]), c[2, 2], vals, vecs)
+        if not vals[0] > 0.0:
+            return False
+        logdet[k] = math.log(vals[0]) + math.log(vals[1]) + math.log(vals[2])
+        for a in range(3):
+            for b in range(3):
+                inv[k, a, b] = (vecs[a, 0] * vecs[b, 0] / vals[0]
+                                + vecs[a, 1] * vecs[b, 1] / vals[1]
+                                + vecs[a, 2] * vecs[b, 2] / vals[2])
+    return True
+
+
+@numba.njit(cache=True)
+def _m_step_kernel(means, covs, s0, s1, s2, counts, min_voxels, min_sigma, top2, has_top,
+                   updated, inv, logdet):
+    """M-step from the E-step's sums, in place (see :func:`_m_step`), and the inverse and
+    log-determinant of every covariance for the next E-step (eigen-decomposition of the
+    clipped covariance: no second factorisation)."""
+    vals = np.empty(3)
+    vecs = np.empty((3, 3))
+    floor2 = min_sigma * min_sigma
+    for k in range(means.shape[0]):
+        updated[k] = counts[k] >= min_voxels and s0[k] > 0.0
+        if updated[k]:
+            m0 = s1[k, 0] / s0[k]
+            m1 = s1[k, 1] / s0[k]
+            m2 = s1[k, 2] / s0[k]
+            means[k, 0] = m0
+            means[k, 1] = m1
+            means[k, 2] = m2
+            c00 = s2[k, 0, 0] / s0[k] - m0 * m0
+            c01 = s2[k, 0, 1] / s0[k] - m0 * m1
+            c02 = s2[k, 0, 2] / s0[k] - m0 * m2
+            c11 = s2[k, 1, 1] / s0[k] - m1 * m1
+            c12 = s2[k, 1, 2] / s0[k] - m1 * m2
+            c22 = s2[k, 2, 2] / s0[k] - m2 * m2
+            _sym_eig3(c00, c01, c02, c11, c12, c22, vals, vecs)
+            for a in range(3):
+                v = max(vals[a], floor2)
+                if has_top:
+                    v = min(v, top2[k, a])
+                vals[a] = v
+            for a in range(3):
+                for b in range(3):
+                    covs[k, a, b] = (vecs[a, 0] * vals[0] * vecs[b, 0]
+                                     + vecs[a, 1] * vals[1] * vecs[b, 1]
+                                     + vecs[a, 2] * vals[2] * vecs[b, 2])
+        else:
+            c = covs[k]
+            _sym_eig3(c[0, 0], 0.5 * (c[0, 1] + c[1, 0]), 0.5 * (c[0, 2] + c[2, 0]), c[1, 1],
+                      0.5 * (c[1, 2] + c[2, 1]), c[2, 2], vals, vecs)
+        logdet[k] = math.log(vals[0]) + math.log(vals[1]) + math.log(vals[2])
+        for a in range(3):
+            for b in range(3):
+                inv[k, a, b] = (vecs[a, 0] * vecs[b, 0] / vals[0]
+                                + vecs[a, 1] * vecs[b, 1] / vals[1]
+                                + vecs[a, 2] * vecs[b, 2] / vals[2])
+
+
+@numba.njit(cache=True)
+def _em_loop(points, weights, means, covs, inv, logdet, soft, density, iterations, min_voxels,
+             min_sigma, top2, has_top, tol_abs, log_c, gate2, final_estep, labels, s0, s1, s2,
+             counts, updated, history):
+    """The E/M iterations of :func:`run_em` (the loop of the module docstring), in place.
+
+    ``inv``, ``logdet``: of the starting ``covs``. ``history`` (iterations + 1,) receives the
+    criterion; returns ``(entries written, M-steps run)``. ``final_estep`` False leaves out the
+    E-step after the last M-step (it only evaluates the criterion and the shares; the blobs are
+    the same).
+    """
+    k_count = means.shape[0]
+    total_w = 0.0
+    for i in range(weights.shape[0]):
+        total_w += weights[i]
+    mix = np.full(k_count, 0.95 / k_count)
+    p_out = 0.05
+    log_terms = np.empty(k_count)
+    s_out = np.zeros(1)
+    n_hist = 0
+    m_steps = 0
+    for it in range(1, iterations + 2):
+        if it > iterations and not final_estep:
+            break
+        if soft:
+            for k in range(k_count):
+                log_terms[k] = math.log(max(mix[k], 1e-300)) - 0.5 * (logdet[k] + _LOG_2PI_3)
+            log_out = math.log(p_out) + log_c if p_out > 0 else -1e300
+            crit = _soft_estep_sums(points, weights, means, inv, log_terms, log_out, s0, s1, s2,
+                                    counts, s_out, labels)
+        else:
+            crit = _hard_estep(points, weights, means, inv, logdet, density, log_c, gate2,
+                               labels, s0, s1, s2, counts)
+        history[n_hist] = crit
+        n_hist += 1
+        if it > iterations or (n_hist > 1 and history[n_hist - 1] - history[n_hist - 2]
+                               <= tol_abs):
+            break
+        if soft and total_w > 0:
+            for k in range(k_count):
+                mix[k] = max(s0[k] / total_w, 1e-12)
+            p_out = s_out[0] / total_w
+        _m_step_kernel(means, covs, s0, s1, s2, counts, min_voxels, min_sigma, top2, has_top,
+                       updated, inv, logdet)
+        m_steps += 1
+    return n_hist, m_steps
+
+
 def _inverse_and_logdet(covs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    sign, logdet = np.linalg.slogdet(covs)
-    if np.any(sign <= 0):
+    covs = np.ascontiguousarray(covs, dtype=np.float64)
+    inv = np.empty_like(covs)
+    logdet = np.empty(covs.shape[0])
+    if not _inverse_logdet_kernel(covs, inv, logdet):
         raise ValueError('blob covariances must be positive definite')
-    return np.ascontiguousarray(np.linalg.inv(covs)), np.ascontiguousarray(logdet)
+    return inv, logdet
 
 
 def clip_covariances(covs: np.ndarray, min_sigma: float, max_sigmas=None) -> np.ndarray:
@@ -234,9 +422,14 @@ def clip_covariances(covs: np.ndarray, min_sigma: float, max_sigmas=None) -> np.
     vals, vecs = np.linalg.eigh(0.5 * (covs + np.swapaxes(covs, -1, -2)))
     vals = np.maximum(vals, min_sigma ** 2)
     if max_sigmas is not None:
-        top = np.sort(np.maximum(np.asarray(max_sigmas, dtype=float), min_sigma), axis=-1) ** 2
+        top = _top2(max_sigmas, min_sigma)
         vals = np.minimum(vals, top)
     return np.einsum('kij,kj,klj->kil', vecs, vals, vecs)
+
+
+def _top2(max_sigmas, min_sigma: float) -> np.ndarray:
+    """The squared upper bounds of the axes in ascending order (see :func:`clip_covariances`)."""
+    return np.sort(np.maximum(np.asarray(max_sigmas, dtype=float), min_sigma), axis=-1) ** 2
 
 
 def outlier_log_density(covs: np.ndarray, gate: float) -> float:
@@ -251,7 +444,8 @@ def outlier_log_density(covs: np.ndarray, gate: float) -> float:
 
 def run_em(points, weights, means, covs, e_step: str = 'mahalanobis', iterations: int = 3,
            min_voxels: int = 20, min_sigma: float = 0.01, gate: float = 3.5,
-           tol: float = 1e-4, log_c: float | None = None, max_sigmas=None) -> EMResult:
+           tol: float = 1e-4, log_c: float | None = None, max_sigmas=None,
+           final_estep: bool = True) -> EMResult:
     """Fit the blobs to the weighted voxels (paper step ii).
 
     Parameters
@@ -280,6 +474,11 @@ def run_em(points, weights, means, covs, e_step: str = 'mahalanobis', iterations
         Outlier log density; default :func:`outlier_log_density` of the starting blobs.
     max_sigmas : ndarray, shape (K, 3), optional
         Upper bounds of each blob's axes, m (see :func:`clip_covariances`); default none.
+    final_estep : bool
+        Evaluate the criterion after the last M-step (one more E-step). False saves that pass
+        when only the blobs are wanted: ``means``, ``covs`` and ``updated`` are the same, while
+        ``mix``, ``counts``, ``labels`` and the last ``log_likelihoods`` entry are those of the
+        last E-step run (before the last M-step).
 
     Returns
     -------
@@ -297,40 +496,36 @@ def run_em(points, weights, means, covs, e_step: str = 'mahalanobis', iterations
     if means.shape != (k_count, 3) or covs.shape != (k_count, 3, 3):
         raise ValueError(f'means must be (K, 3) and covs (K, 3, 3), got {means.shape} and '
                          f'{covs.shape}')
+    inv, logdet = _inverse_and_logdet(covs)
     if log_c is None:
-        log_c = outlier_log_density(covs, gate)
+        log_c = float(-0.5 * (gate ** 2 + np.median(logdet) + _LOG_2PI_3))
     total_w = float(np.sum(weights))
-    n = points.shape[0]
-    updated = np.zeros(k_count, dtype=bool)
-    history = []
-    if e_step == 'soft':
-        return _run_soft(points, weights, means, covs, int(iterations), min_voxels, min_sigma,
-                         tol, log_c, total_w, max_sigmas)
-    labels = np.full(n, -1, dtype=np.int64)
+    iterations = int(iterations)
+    labels = np.full(points.shape[0], -1, dtype=np.int64)
     s0 = np.zeros(k_count)
     s1 = np.zeros((k_count, 3))
     s2 = np.zeros((k_count, 3, 3))
     counts = np.zeros(k_count)
-    density = e_step == 'hard'
-    it = 0
-    for it in range(1, int(iterations) + 2):
-        inv, logdet = _inverse_and_logdet(covs)
-        crit = _hard_estep(points, weights, means, inv, logdet, density, log_c, gate * gate,
-                           labels, s0, s1, s2, counts)
-        history.append(crit)
-        if it > int(iterations) or (len(history) > 1
-                                    and history[-1] - history[-2] <= tol * max(total_w, 1e-12)):
-            break
-        updated = _m_step(means, covs, s0, s1, s2, counts, min_voxels, min_sigma, max_sigmas)
-    iterations_run = len(history) - 1
+    updated = np.zeros(k_count, dtype=bool)
+    history = np.empty(iterations + 1)
+    top2 = (np.zeros((k_count, 3)) if max_sigmas is None
+            else np.ascontiguousarray(_top2(max_sigmas, min_sigma)))
+    n_hist, m_steps = _em_loop(points, weights, means, covs, inv, logdet, e_step == 'soft',
+                      e_step == 'hard', iterations, float(min_voxels), float(min_sigma), top2,
+                      max_sigmas is not None, tol * max(total_w, 1e-12), float(log_c),
+                      gate * gate, bool(final_estep), labels, s0, s1, s2, counts, updated,
+                      history)
     mix = s0 / total_w if total_w > 0 else np.zeros(k_count)
     return EMResult(means=means, covs=covs, mix=mix, counts=counts.copy(), updated=updated,
-                    labels=labels, log_likelihoods=np.array(history), iterations=iterations_run)
+                    labels=labels, log_likelihoods=history[:n_hist].copy(),
+                    iterations=int(m_steps))
 
 
 def _m_step(means, covs, s0, s1, s2, counts, min_voxels, min_sigma, max_sigmas) -> np.ndarray:
     """M-step from the E-step's sums, in place: the blobs with at least ``min_voxels`` voxels
-    (and some weight) get the weighted mean and covariance, clipped; returns which did."""
+    (and some weight) get the weighted mean and covariance, clipped; returns which did.
+
+    The reference of :func:`_m_step_kernel` (which :func:`run_em` runs)."""
     updated = (counts >= min_voxels) & (s0 > 0.0)
     if np.any(updated):
         mu = s1[updated] / s0[updated, None]
@@ -339,39 +534,6 @@ def _m_step(means, covs, s0, s1, s2, counts, min_voxels, min_sigma, max_sigmas) 
         covs[updated] = clip_covariances(
             cov, min_sigma, None if max_sigmas is None else np.asarray(max_sigmas)[updated])
     return updated
-
-
-def _run_soft(points, weights, means, covs, iterations, min_voxels, min_sigma, tol, log_c,
-              total_w, max_sigmas=None) -> EMResult:
-    k_count = means.shape[0]
-    mix = np.full(k_count, 0.95 / k_count)
-    mix_out = 0.05
-    history = []
-    updated = np.zeros(k_count, dtype=bool)
-    labels = np.full(points.shape[0], -1, dtype=np.int64)
-    s0 = np.zeros(k_count)
-    s1 = np.zeros((k_count, 3))
-    s2 = np.zeros((k_count, 3, 3))
-    counts = np.zeros(k_count)
-    s_out = np.zeros(1)
-    for it in range(1, iterations + 2):
-        inv, logdet = _inverse_and_logdet(covs)
-        log_terms = np.log(np.maximum(mix, 1e-300)) - 0.5 * (logdet + _LOG_2PI_3)
-        log_out = math.log(mix_out) + log_c if mix_out > 0 else -1e300
-        crit = _soft_estep_sums(points, weights, means, inv, log_terms, log_out, s0, s1, s2,
-                                counts, s_out, labels)
-        history.append(crit)
-        if it > iterations or (len(history) > 1
-                               and history[-1] - history[-2] <= tol * max(total_w, 1e-12)):
-            break
-        if total_w > 0:
-            mix = np.maximum(s0 / total_w, 1e-12)
-            mix_out = float(s_out[0] / total_w)
-        updated = _m_step(means, covs, s0, s1, s2, counts, min_voxels, min_sigma, max_sigmas)
-    share = s0 / total_w if total_w > 0 else np.zeros(k_count)
-    return EMResult(means=means, covs=covs, mix=share, counts=counts.copy(), updated=updated,
-                    labels=labels, log_likelihoods=np.array(history),
-                    iterations=len(history) - 1)
 
 
 def explained_share(points, weights, means, covs, gate: float) -> float:

@@ -197,8 +197,10 @@ class Fitter:
         fk, means, covs = self.realigned(pose)
         t = timer.add('realign', t)
         em = None
-        for _ in range(repeats):
-            em = self._em(voxels, means, covs)
+        for r in range(repeats):
+            # only the last repeat's shares are reported (FitResult.em): the others leave out
+            # the E-step that evaluates them after the last M-step (the blobs are the same)
+            em = self._em(voxels, means, covs, final_estep=r == repeats - 1)
             t = timer.add('em', t)
             goals = compute_goals(self.model, self._bones, fk.joint_positions, em.means,
                                   em.covs, em.updated, axis_blobs=self._axis_blobs,
@@ -215,13 +217,13 @@ class Fitter:
             t = timer.add('realign', t)
         return FitResult(pose=pose, fk=fk, means=means, covs=covs, em=em)
 
-    def _em(self, voxels: FrameVoxels, means, covs) -> EMResult:
+    def _em(self, voxels: FrameVoxels, means, covs, final_estep: bool = True) -> EMResult:
         p = self.params
         return run_em(voxels.em_points, voxels.em_weights, means, covs, e_step=p.e_step,
                       iterations=p.em_iterations, min_voxels=voxels.min_voxels,
                       min_sigma=p.min_sigma_m, gate=p.gate,
                       max_sigmas=None if p.max_sigma_scale <= 0 else
-                      p.max_sigma_scale * self.layout.sigmas)
+                      p.max_sigma_scale * self.layout.sigmas, final_estep=final_estep)
 
     def _end_goals(self, em: EMResult, fk: FKResult, fixed_goals):
         """The wrist goals of the hand blobs (``end_goal_weight``) and the fixed goals."""

@@ -25,8 +25,10 @@ gives no goal.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from blob_tracker.blobs import BlobLayout
@@ -111,6 +113,101 @@ def main_axes(covs) -> tuple[np.ndarray, np.ndarray]:
     return vecs[..., :, 2], np.sqrt(vals[..., 2] / vals[..., 1])
 
 
+@numba.njit(cache=True)
+def _algorithm2(goals, base_f, tip_f, lengths, alphas, w, mu, axes, use_axis, end_f, end_p,
+                end_w, frames, along_gain, tol_m, max_iterations, wsum):
+    """Steps 1-4 of Algorithm 2 repeated (see :func:`compute_goals`), in place on ``goals``;
+    ``wsum`` receives the merged weight of every frame; returns the iterations run.
+
+    The arithmetic of the former numpy version, bone by bone (the merge of step 4 sums the
+    bases, then the tips, then the fixed goals, in the same order).
+    """
+    b_count = base_f.shape[0]
+    n = goals.shape[0]
+    Bs = np.empty((b_count, 3))
+    Ts = np.empty((b_count, 3))
+    acc = np.empty((n, 3))
+    wsum[:] = 0.0
+    for b in range(b_count):
+        wsum[base_f[b]] += w[b]
+    for b in range(b_count):
+        wsum[tip_f[b]] += w[b]
+    for e in range(end_f.shape[0]):
+        wsum[end_f[e]] += end_w[e]
+    iterations = 0
+    for _ in range(max_iterations):
+        iterations += 1
+        for b in range(b_count):
+            B0 = goals[base_f[b], 0]
+            B1 = goals[base_f[b], 1]
+            B2 = goals[base_f[b], 2]
+            d0 = goals[tip_f[b], 0] - B0
+            d1 = goals[tip_f[b], 1] - B1
+            d2 = goals[tip_f[b], 2] - B2
+            norm = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+            if norm > 1e-9:
+                c0 = d0 / norm
+                c1 = d1 / norm
+                c2 = d2 / norm
+            else:
+                c0, c1, c2 = axes[b, 0], axes[b, 1], axes[b, 2]
+            if use_axis[b]:
+                sign = -1.0 if axes[b, 0] * c0 + axes[b, 1] * c1 + axes[b, 2] * c2 < 0.0 else 1.0
+                v0, v1, v2 = axes[b, 0] * sign, axes[b, 1] * sign, axes[b, 2] * sign
+            else:
+                v0, v1, v2 = c0, c1, c2
+            # 1. the tip turns about the base onto the blob axis
+            length = lengths[b]
+            T0 = B0 + length * v0
+            T1 = B1 + length * v1
+            T2 = B2 + length * v2
+            # 2. translate by the projection error of the mean onto the bone (and part of the
+            #    along-bone error of the attachment point)
+            a = alphas[b]
+            e0 = mu[b, 0] - (B0 + a * v0)
+            e1 = mu[b, 1] - (B1 + a * v1)
+            e2 = mu[b, 2] - (B2 + a * v2)
+            along = e0 * v0 + e1 * v1 + e2 * v2
+            s0 = e0 - along * v0 + along_gain * along * v0
+            s1 = e1 - along * v1 + along_gain * along * v1
+            s2 = e2 - along * v2 + along_gain * along * v2
+            T0 += s0
+            T1 += s1
+            T2 += s2
+            # 3. the base turns about the tip onto the blob axis
+            Bs[b, 0] = T0 - length * v0
+            Bs[b, 1] = T1 - length * v1
+            Bs[b, 2] = T2 - length * v2
+            Ts[b, 0] = T0
+            Ts[b, 1] = T1
+            Ts[b, 2] = T2
+        # 4. merge the proposals for each joint (a bone's tip, its children's bases)
+        acc[:, :] = 0.0
+        for b in range(b_count):
+            f = base_f[b]
+            for k in range(3):
+                acc[f, k] += w[b] * Bs[b, k]
+        for b in range(b_count):
+            f = tip_f[b]
+            for k in range(3):
+                acc[f, k] += w[b] * Ts[b, k]
+        for e in range(end_f.shape[0]):
+            f = end_f[e]
+            for k in range(3):
+                acc[f, k] += end_w[e] * end_p[e, k]
+        moved = 0.0
+        for i in range(frames.shape[0]):
+            f = frames[i]
+            for k in range(3):
+                new = acc[f, k] / wsum[f]
+                d = new - goals[f, k]
+                moved += d * d
+                goals[f, k] = new
+        if moved < tol_m * tol_m:
+            break
+    return iterations
+
+
 def compute_goals(model: SkeletonModel, bones: BoneTable, joint_positions, means, covs,
                   usable, blob_weights=None, axis_blobs=None, min_axis_ratio: float = 1.3,
                   along_gain: float = 0.5, tol_m: float = 1e-3, max_iterations: int = 10,
@@ -182,47 +279,12 @@ def compute_goals(model: SkeletonModel, bones: BoneTable, joint_positions, means
     if axis_blobs is not None:
         use_axis &= np.asarray(axis_blobs, dtype=bool)[bi]
     frames = np.unique(np.concatenate([base_f, tip_f, end_f]))
-    goals = pos.copy()
-    iterations = 0
-    for _ in range(int(max_iterations)):
-        iterations += 1
-        B = goals[base_f]
-        T = goals[tip_f]
-        bone = T - B
-        norm = np.linalg.norm(bone, axis=1, keepdims=True)
-        current = np.where(norm > 1e-9, bone / np.maximum(norm, 1e-12), axes)
-        sign = np.where(np.sum(axes * current, axis=1, keepdims=True) < 0.0, -1.0, 1.0)
-        v = np.where(use_axis[:, None], axes * sign, current)
-        # 1. the tip turns about the base onto the blob axis
-        T = B + lengths[:, None] * v
-        # 2. translate by the projection error of the mean onto the bone (and part of the
-        #    along-bone error of the attachment point)
-        err = mu - (B + alphas[:, None] * v)
-        along = np.sum(err * v, axis=1, keepdims=True)
-        shift = err - along * v + along_gain * along * v
-        B = B + shift
-        T = T + shift
-        # 3. the base turns about the tip onto the blob axis
-        B = T - lengths[:, None] * v
-        # 4. merge the proposals for each joint (a bone's tip, its children's bases)
-        acc = np.zeros_like(goals)
-        wsum = np.zeros(goals.shape[0])
-        np.add.at(acc, base_f, w[:, None] * B)
-        np.add.at(acc, tip_f, w[:, None] * T)
-        np.add.at(wsum, base_f, w)
-        np.add.at(wsum, tip_f, w)
-        np.add.at(acc, end_f, end_w[:, None] * end_p)
-        np.add.at(wsum, end_f, end_w)
-        new = goals.copy()
-        new[frames] = acc[frames] / wsum[frames, None]
-        moved = float(np.sum((new - goals) ** 2))
-        goals = new
-        if moved < tol_m ** 2:
-            break
+    goals = np.ascontiguousarray(pos.copy())
     wsum = np.zeros(goals.shape[0])
-    np.add.at(wsum, base_f, w)
-    np.add.at(wsum, tip_f, w)
-    np.add.at(wsum, end_f, end_w)
+    iterations = _algorithm2(goals, base_f, tip_f, lengths, alphas, w, mu,
+                             np.ascontiguousarray(axes), use_axis,
+                             end_f, end_p, end_w, frames, float(along_gain), float(tol_m),
+                             int(max_iterations), wsum)
     keys = tuple(ROOT_NAME if f == 0 else model.joint_names[f - 1] for f in frames)
     return GoalSet(keys=keys, positions=goals[frames], weights=wsum[frames],
                    iterations=iterations)
