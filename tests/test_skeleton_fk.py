@@ -216,7 +216,11 @@ def test_root_step_is_the_weighted_kabsch_fit(case):
     expected = Rotation.align_vectors(goals - cg, pts - cp, weights=w)[0]
     for eta in (1.0, 0.5):
         root_t, root_R = np.array([0.1, 0.2, 0.3]), np.eye(3)
-        _kernels._root_step(pts, goals, w, root_t, root_R, eta)
+        # the cached frames move with the root, rigidly
+        pos, piv = rng.normal(size=(4, 3)), rng.normal(size=(4, 3))
+        rot = Rotation.random(4, random_state=3).as_matrix()
+        pos0, piv0, rot0 = pos.copy(), piv.copy(), rot.copy()
+        _kernels._root_step(pts, goals, w, root_t, root_R, eta, pos, rot, piv)
         step = Rotation.from_rotvec(eta * expected.as_rotvec())
         if case == 'half_turn' and eta < 1.0:
             # a half turn has no preferred sense: half of it is a quarter turn either way
@@ -226,3 +230,7 @@ def test_root_step_is_the_weighted_kabsch_fit(case):
         np.testing.assert_allclose(root_R, step.as_matrix(), atol=1e-9)
         np.testing.assert_allclose(root_t, cp + step.apply([0.1, 0.2, 0.3] - cp)
                                    + eta * (cg - cp), atol=1e-9)
+        for before, after in ((pos0, pos), (piv0, piv)):
+            np.testing.assert_allclose(after, cp + step.apply(before - cp) + eta * (cg - cp),
+                                       atol=1e-9)
+        np.testing.assert_allclose(rot, step.as_matrix() @ rot0, atol=1e-9)

@@ -7,17 +7,20 @@ starts from the best of them.
 
 The score of a pose is the classification log-likelihood of the blobs realigned to it
 (eqs. 17, 18; :func:`blob_tracker.em.classification_log_likelihood`): fixed-size blobs, each
-voxel counted for the blob or the outlier class that explains it best. Each arm is scored on
+voxel counted for the blob or the outlier class that explains it best. One kernel
+(:func:`_arm_scores`) scores the start and every hypothesis of an arm: only the arm's blobs
+differ between them. Each arm is scored on
 its own against the start pose (the other arm as it is), and the winners are combined, so the
 result does not depend on which arm is tested first.
 """
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 
 from blob_tracker.blobs import BlobLayout, realign
-from blob_tracker.em import classification_log_likelihood, outlier_log_density
+from blob_tracker.em import _LOG_2PI_3, _mahalanobis2, outlier_log_density
 from skeleton_ik.fk import forward_kinematics, forward_kinematics_batch
 from skeleton_ik.model import SkeletonModel
 from skeleton_ik.pose import Pose
@@ -72,6 +75,9 @@ def best_arms(model: SkeletonModel, layout: BlobLayout, points, weights, pose: P
     # the blobs' fixed sizes: eq. 18 inverted is R diag(sigma^-2) R^T, no matrix inversion
     inv_sig2 = layout.sigmas ** -2.0
     logdets = np.sum(np.log(layout.sigmas ** 2), axis=1)
+    frames = layout.joints + 1
+    R0 = fk0.joint_rotations[frames]
+    inv0 = np.einsum('kij,kj,klj->kil', R0, inv_sig2, R0)
     hypotheses = np.array(ARM_HYPOTHESES)
     h_count = len(hypotheses)
     arms = [[model.joint_index(f'{side}_{j}') for j in ARM_JOINTS] for side in 'lr']
@@ -81,23 +87,69 @@ def best_arms(model: SkeletonModel, layout: BlobLayout, points, weights, pose: P
         trials[s * h_count:(s + 1) * h_count, idx] = hypotheses
     batch = forward_kinematics_batch(model, model.clamp(trials), pose.root_translation,
                                      pose.root_rotation)                     # eqs. 11-13
+    # eqs. 17, 18 of every hypothesis at once
+    R = batch.joint_rotations[:, frames]
+    h_means = batch.pivot_positions[:, frames] + np.einsum('hkij,kj->hki', R, layout.attach)
+    h_inv = np.einsum('hkij,kj,hklj->hkil', R, inv_sig2, R)
     for s, idx in enumerate(arms):
         # only the voxels within the arm's reach (plus a hand and a margin) can change
         # their blob between the hypotheses: score on them alone (about 3x fewer)
         shoulder = fk0.pivot_positions[idx[0] + 1]
         reach = float(model.lengths[idx[2]] + model.lengths[idx[3]]) + 0.25 * scale
         near = np.sum((points - shoulder) ** 2, axis=1) <= reach * reach
-        pts, w = points[near], weights[near]
-        best = classification_log_likelihood(pts, w, means, covs, log_c)
+        # the blobs the arm's joints move; the others are the same in every hypothesis
+        moving = np.isin(layout.joints, np.concatenate([model.subtree(j) for j in idx]))
+        hyp = slice(s * h_count, (s + 1) * h_count)
+        scores = np.empty(h_count + 1)
+        _arm_scores(np.ascontiguousarray(points[near]), np.ascontiguousarray(weights[near]),
+                    np.ascontiguousarray(means), inv0, logdets, moving,
+                    np.ascontiguousarray(h_means[hyp]), np.ascontiguousarray(h_inv[hyp]),
+                    float(log_c), scores)
+        best = scores[0]
         choice = None
         for h in range(h_count):
-            rot = batch.joint_rotations[s * h_count + h]
-            m, _ = realign(layout, batch.pivot_positions[s * h_count + h], rot)
-            R = rot[layout.joints + 1]
-            inv = np.einsum('kij,kj,klj->kil', R, inv_sig2, R)
-            score = classification_log_likelihood(pts, w, m, None, log_c, (inv, logdets))
-            if score > best:
-                best, choice = score, h
+            if scores[h + 1] > best:
+                best, choice = scores[h + 1], h
         if choice is not None:
             angles[idx] = hypotheses[choice]
     return pose.replace(angles=model.clamp(angles))
+
+
+@numba.njit(cache=True)
+def _arm_scores(points, weights, means, inv, logdets, moving, h_means, h_inv, log_c, out):
+    """Classification log-likelihood (:func:`blob_tracker.em.classification_log_likelihood`)
+    of the start blobs (``out[0]``) and of each hypothesis ``h`` (``out[h + 1]``), whose blobs
+    are the start's except the ``moving`` ones (``h_means[h]``, ``h_inv[h]``).
+
+    The best density among the blobs that do not move is found once per voxel.
+    """
+    k_count = means.shape[0]
+    h_count = h_means.shape[0]
+    for h in range(h_count + 1):
+        out[h] = 0.0
+    for i in range(points.shape[0]):
+        x0 = points[i, 0]
+        x1 = points[i, 1]
+        x2 = points[i, 2]
+        fixed = 1e300
+        start = 1e300
+        for k in range(k_count):
+            score = _mahalanobis2(inv[k], x0 - means[k, 0], x1 - means[k, 1],
+                                  x2 - means[k, 2]) + logdets[k]
+            if moving[k]:
+                if score < start:
+                    start = score
+            elif score < fixed:
+                fixed = score
+        w = weights[i]
+        out[0] += w * max(-0.5 * (min(fixed, start) + _LOG_2PI_3), log_c)
+        for h in range(h_count):
+            best = fixed
+            for k in range(k_count):
+                if not moving[k]:
+                    continue
+                score = _mahalanobis2(h_inv[h, k], x0 - h_means[h, k, 0],
+                                      x1 - h_means[h, k, 1], x2 - h_means[h, k, 2]) + logdets[k]
+                if score < best:
+                    best = score
+            out[h + 1] += w * max(-0.5 * (best + _LOG_2PI_3), log_c)

@@ -241,90 +241,168 @@ def _max_residual(points, goals, weights):
     return worst
 
 
+@njit(cache=True, inline='always')
+def _largest_eigvec4(N, q):
+    """Unit eigenvector of the largest eigenvalue of the symmetric 4x4 ``N`` (destroyed), by
+    cyclic Jacobi rotations, into ``q``."""
+    V = np.eye(4)
+    for _sweep in range(50):
+        off = 0.0
+        diag = 0.0
+        for p in range(4):
+            diag += N[p, p] * N[p, p]
+            for r in range(p + 1, 4):
+                off += N[p, r] * N[p, r]
+        if off <= 1e-36 * diag or off == 0.0:
+            break
+        for p in range(3):
+            for r in range(p + 1, 4):
+                apr = N[p, r]
+                if apr == 0.0:
+                    continue
+                theta = (N[r, r] - N[p, p]) / (2.0 * apr)
+                t = (1.0 if theta >= 0.0 else -1.0) / (abs(theta) + math.sqrt(theta * theta
+                                                                               + 1.0))
+                c = 1.0 / math.sqrt(t * t + 1.0)
+                s = t * c
+                for k in range(4):
+                    akp = N[k, p]
+                    akr = N[k, r]
+                    N[k, p] = c * akp - s * akr
+                    N[k, r] = s * akp + c * akr
+                for k in range(4):
+                    apk = N[p, k]
+                    ark = N[r, k]
+                    N[p, k] = c * apk - s * ark
+                    N[r, k] = s * apk + c * ark
+                for k in range(4):
+                    vkp = V[k, p]
+                    vkr = V[k, r]
+                    V[k, p] = c * vkp - s * vkr
+                    V[k, r] = s * vkp + c * vkr
+    best = 0
+    for p in range(1, 4):
+        if N[p, p] > N[best, best]:
+            best = p
+    for k in range(4):
+        q[k] = V[k, best]
+
+
 @njit(cache=True)
-def _root_step(goal_points, goals, weights, root_t, root_R, eta):
+def _root_step(goal_points, goals, weights, root_t, root_R, eta, pos, rot, piv):
     """Weighted least-squares rigid step of the root (Kabsch about the root), attenuated by eta.
 
     Rotation: the R minimising sum w |R (p - c) - (g - c)|^2 about the weighted centroid c of
     the current points, scaled to eta times its angle; translation: eta times the weighted mean
-    residual after that rotation. Updates ``root_t`` and ``root_R`` in place.
+    residual after that rotation. Updates ``root_t`` and ``root_R`` in place, and applies the
+    same rigid motion to every frame's end point, pivot and rotation (``pos``, ``piv``,
+    ``rot``: the skeleton moves rigidly, no new forward pass).
+
+    The rotation is Horn's closed form (the unit quaternion of the largest eigenvalue of the
+    4x4 matrix built from the weighted cross-covariance): the same minimiser as the SVD of
+    Kabsch, a proper rotation by construction, and no LAPACK call per sweep.
     """
     m = goal_points.shape[0]
     wsum = 0.0
-    cp = np.zeros(3)
-    cg = np.zeros(3)
+    cp0 = cp1 = cp2 = 0.0
+    cg0 = cg1 = cg2 = 0.0
     for g in range(m):
         w = weights[g]
         if w <= 0.0:
             continue
         wsum += w
-        for k in range(3):
-            cp[k] += w * goal_points[g, k]
-            cg[k] += w * goals[g, k]
+        cp0 += w * goal_points[g, 0]
+        cp1 += w * goal_points[g, 1]
+        cp2 += w * goal_points[g, 2]
+        cg0 += w * goals[g, 0]
+        cg1 += w * goals[g, 1]
+        cg2 += w * goals[g, 2]
     if wsum <= 0.0:
         return
-    for k in range(3):
-        cp[k] /= wsum
-        cg[k] /= wsum
-    H = np.zeros((3, 3))
+    cp0 /= wsum
+    cp1 /= wsum
+    cp2 /= wsum
+    cg0 /= wsum
+    cg1 /= wsum
+    cg2 /= wsum
+    sxx = sxy = sxz = syx = syy = syz = szx = szy = szz = 0.0
     for g in range(m):
         w = weights[g]
         if w <= 0.0:
             continue
-        for k in range(3):
-            for n in range(3):
-                H[k, n] += w * (goal_points[g, k] - cp[k]) * (goals[g, n] - cg[n])
-    U, S, Vt = np.linalg.svd(H)
-    # Kabsch: R = V diag(1, 1, d) U^T with d = sign(det(V U^T))
-    Rk = np.empty((3, 3))
-    for k in range(3):
-        for n in range(3):
-            Rk[k, n] = Vt[0, k] * U[n, 0] + Vt[1, k] * U[n, 1] + Vt[2, k] * U[n, 2]
-    det = (Rk[0, 0] * (Rk[1, 1] * Rk[2, 2] - Rk[1, 2] * Rk[2, 1])
-           - Rk[0, 1] * (Rk[1, 0] * Rk[2, 2] - Rk[1, 2] * Rk[2, 0])
-           + Rk[0, 2] * (Rk[1, 0] * Rk[2, 1] - Rk[1, 1] * Rk[2, 0]))
-    if det < 0.0:
-        for k in range(3):
-            for n in range(3):
-                Rk[k, n] -= 2.0 * Vt[2, k] * U[n, 2]
-    # attenuate: the same axis, eta times the angle
-    cos_a = min(1.0, max(-1.0, 0.5 * (Rk[0, 0] + Rk[1, 1] + Rk[2, 2] - 1.0)))
-    angle = math.acos(cos_a)
+        p0 = goal_points[g, 0] - cp0
+        p1 = goal_points[g, 1] - cp1
+        p2 = goal_points[g, 2] - cp2
+        q0 = goals[g, 0] - cg0
+        q1 = goals[g, 1] - cg1
+        q2 = goals[g, 2] - cg2
+        sxx += w * p0 * q0
+        sxy += w * p0 * q1
+        sxz += w * p0 * q2
+        syx += w * p1 * q0
+        syy += w * p1 * q1
+        syz += w * p1 * q2
+        szx += w * p2 * q0
+        szy += w * p2 * q1
+        szz += w * p2 * q2
+    N = np.empty((4, 4))
+    N[0, 0] = sxx + syy + szz
+    N[0, 1] = syz - szy
+    N[0, 2] = szx - sxz
+    N[0, 3] = sxy - syx
+    N[1, 1] = sxx - syy - szz
+    N[1, 2] = sxy + syx
+    N[1, 3] = szx + sxz
+    N[2, 2] = -sxx + syy - szz
+    N[2, 3] = syz + szy
+    N[3, 3] = -sxx - syy + szz
+    for a in range(4):
+        for b in range(a):
+            N[a, b] = N[b, a]
+    q = np.empty(4)
+    _largest_eigvec4(N, q)
+    if q[0] < 0.0:
+        for a in range(4):
+            q[a] = -q[a]
+    vnorm = math.sqrt(q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
     R_step = np.eye(3)
-    if angle > 1e-12:
-        wx = Rk[2, 1] - Rk[1, 2]
-        wy = Rk[0, 2] - Rk[2, 0]
-        wz = Rk[1, 0] - Rk[0, 1]
-        norm = math.sqrt(wx * wx + wy * wy + wz * wz)
-        if norm < 1e-9:
-            # angle close to pi: the axis is the dominant column of (R + I)
-            best_col = 0
-            best_norm = -1.0
-            for c in range(3):
-                cn = ((Rk[0, c] + (c == 0)) ** 2 + (Rk[1, c] + (c == 1)) ** 2
-                      + (Rk[2, c] + (c == 2)) ** 2)
-                if cn > best_norm:
-                    best_norm = cn
-                    best_col = c
-            wx = Rk[0, best_col] + (best_col == 0)
-            wy = Rk[1, best_col] + (best_col == 1)
-            wz = Rk[2, best_col] + (best_col == 2)
-            norm = math.sqrt(wx * wx + wy * wy + wz * wz)
-        _axis_angle_matrix(wx / norm, wy / norm, wz / norm, eta * angle, R_step)
+    if vnorm > 1e-12:
+        # attenuate: the same axis, eta times the angle
+        angle = 2.0 * math.atan2(vnorm, q[0])
+        _axis_angle_matrix(q[1] / vnorm, q[2] / vnorm, q[3] / vnorm, eta * angle, R_step)
     # rotate the whole body about cp, then translate: new point = cp + R_step (p - cp) + dt
-    new_t = np.empty(3)
-    for k in range(3):
-        new_t[k] = cp[k]
-        for n in range(3):
-            new_t[k] += R_step[k, n] * (root_t[n] - cp[n])
-    new_R = np.empty((3, 3))
-    for k in range(3):
-        for n in range(3):
-            new_R[k, n] = (R_step[k, 0] * root_R[0, n] + R_step[k, 1] * root_R[1, n]
-                           + R_step[k, 2] * root_R[2, n])
-    for k in range(3):
-        root_t[k] = new_t[k] + eta * (cg[k] - cp[k])
-    root_R[:, :] = new_R
+    d0 = eta * (cg0 - cp0)
+    d1 = eta * (cg1 - cp1)
+    d2 = eta * (cg2 - cp2)
+    _rigid_point(R_step, cp0, cp1, cp2, d0, d1, d2, root_t)
+    _rigid_rotation(R_step, root_R)
+    for f in range(pos.shape[0]):
+        _rigid_point(R_step, cp0, cp1, cp2, d0, d1, d2, pos[f])
+        _rigid_point(R_step, cp0, cp1, cp2, d0, d1, d2, piv[f])
+        _rigid_rotation(R_step, rot[f])
+
+
+@njit(cache=True, inline='always')
+def _rigid_point(R, c0, c1, c2, d0, d1, d2, x):
+    """``x = c + R (x - c) + d`` in place."""
+    v0 = x[0] - c0
+    v1 = x[1] - c1
+    v2 = x[2] - c2
+    x[0] = c0 + R[0, 0] * v0 + R[0, 1] * v1 + R[0, 2] * v2 + d0
+    x[1] = c1 + R[1, 0] * v0 + R[1, 1] * v1 + R[1, 2] * v2 + d1
+    x[2] = c2 + R[2, 0] * v0 + R[2, 1] * v1 + R[2, 2] * v2 + d2
+
+
+@njit(cache=True, inline='always')
+def _rigid_rotation(R, M):
+    """``M = R M`` in place (3x3)."""
+    for c in range(3):
+        r0 = M[0, c]
+        r1 = M[1, c]
+        r2 = M[2, c]
+        M[0, c] = R[0, 0] * r0 + R[0, 1] * r1 + R[0, 2] * r2
+        M[1, c] = R[1, 0] * r0 + R[1, 1] * r1 + R[1, 2] * r2
+        M[2, c] = R[2, 0] * r0 + R[2, 1] * r1 + R[2, 2] * r2
 
 
 @njit(cache=True)
@@ -344,8 +422,8 @@ def ccd_solve(parents, order, axes, lengths, offsets, rests, has_rest, limits, d
     positions stay current without a new forward pass (the round-off this accumulates is about
     1e-16 per update, 1e-13 m after thousands of updates; the caller recomputes the final
     residuals by a fresh forward pass). The root, if solved, takes a rigid weighted
-    least-squares step last (weights ``root_weights``, attenuation ``root_eta``), followed by a
-    forward pass.
+    least-squares step last (weights ``root_weights``, attenuation ``root_eta``), which moves
+    the cached frames rigidly as well.
 
     Returns ``(iterations, best_residual, status)`` with status 0 converged, 1 iteration cap,
     2 stalled. The best pose seen (smallest worst-goal residual) is left in ``best_*``.
@@ -434,9 +512,7 @@ def ccd_solve(parents, order, axes, lengths, offsets, rests, has_rest, limits, d
                     rot[k, 2, c] = R_step[2, 0] * r0 + R_step[2, 1] * r1 + R_step[2, 2] * r2
         if solve_root:
             _goal_points(goal_frames, goal_offsets, pos, rot, pts)
-            _root_step(pts, goals, root_weights, root_t, root_R, root_eta)
-            fk_matrix(parents, order, axes, lengths, offsets, rests, has_rest, root_t, root_R,
-                      angles, pos, rot, piv)
+            _root_step(pts, goals, root_weights, root_t, root_R, root_eta, pos, rot, piv)
         _goal_points(goal_frames, goal_offsets, pos, rot, pts)
         res = _max_residual(pts, goals, weights)
         if res < best:
