@@ -530,3 +530,86 @@ def ccd_solve(parents, order, axes, lengths, offsets, rests, has_rest, limits, d
             if since_progress >= stall_iterations:
                 return it, best, 2
     return max_iterations, best, 1
+
+
+@njit(cache=True)
+def ccd_descend(parents, order, axes, lengths, offsets, rests, has_rest, limits, depth,
+                sub_ptr, sub_idx, goal_frames, goal_offsets, goals, weights, goal_ptr, goal_idx,
+                root_weights, root_t, root_R, angles, eta, root_eta, inverse_joints, tol_m,
+                max_iterations, min_improvement_m, stall_iterations, solve_root, kicks,
+                best_angles, best_root_t, best_root_R, residuals):
+    """:func:`ccd_solve` with the restarts of :meth:`skeleton_ik.ccd.CCDSolver.solve`.
+
+    When a descent stalls above ``tol_m``, the joints that move an unmet goal (its joint and
+    every ancestor) are kicked by the next row of ``kicks`` (``(restarts, n)``, rad) from the
+    best pose so far, clamped to the limits, and the descent goes on from there; all sweeps
+    count against ``max_iterations``. The best pose over all attempts (smallest worst-goal
+    residual), clamped, is left in ``best_*`` and the distance of each goal from its point in
+    that pose in ``residuals``.
+
+    Returns ``(sweeps, best residual, status of the last descent, restarts run)``.
+    """
+    n = angles.shape[0]
+    m = goals.shape[0]
+    cur = angles.copy()
+    cur_t = root_t.copy()
+    cur_R = root_R.copy()
+    run_angles = np.empty(n)
+    run_t = np.empty(3)
+    run_R = np.empty((3, 3))
+    keep = np.inf
+    pos = np.empty((n + 1, 3))
+    rot = np.empty((n + 1, 3, 3))
+    piv = np.empty((n + 1, 3))
+    pts = np.empty((m, 3))
+    movers = np.zeros(n, dtype=np.bool_)
+    remaining = max_iterations
+    total = 0
+    done = 0
+    status = 0
+    while True:
+        its, res, status = ccd_solve(parents, order, axes, lengths, offsets, rests, has_rest,
+                                     limits, depth, sub_ptr, sub_idx, goal_frames, goal_offsets,
+                                     goals, weights, goal_ptr, goal_idx, root_weights, cur_t,
+                                     cur_R, cur, eta, root_eta, inverse_joints, tol_m,
+                                     remaining, min_improvement_m, stall_iterations, solve_root,
+                                     run_angles, run_t, run_R)
+        total += its
+        remaining -= its
+        if res < keep:
+            keep = res
+            best_angles[:] = run_angles
+            best_root_t[:] = run_t
+            best_root_R[:, :] = run_R
+        if status != 2 or done >= kicks.shape[0] or remaining <= 0:
+            break
+        # stalled in a local minimum (typically a joint pinned at a limit): kick the joints
+        # that move an unmet goal and descend again from there, keeping the best pose
+        fk_matrix(parents, order, axes, lengths, offsets, rests, has_rest, best_root_t,
+                  best_root_R, best_angles, pos, rot, piv)
+        _goal_points(goal_frames, goal_offsets, pos, rot, pts)
+        movers[:] = False
+        for g in range(m):
+            d = math.sqrt((pts[g, 0] - goals[g, 0]) ** 2 + (pts[g, 1] - goals[g, 1]) ** 2
+                          + (pts[g, 2] - goals[g, 2]) ** 2)
+            if d > tol_m and weights[g] > 0.0:
+                j = goal_frames[g]
+                while j >= 0:
+                    movers[j] = True
+                    j = parents[j]
+        for j in range(n):
+            a = best_angles[j] + kicks[done, j] if movers[j] else best_angles[j]
+            cur[j] = min(max(a, limits[j, 0]), limits[j, 1])
+        cur_t[:] = best_root_t
+        cur_R[:, :] = best_root_R
+        done += 1
+    # limits are enforced inside the loop; clamping only removes any last-ulp excursion
+    for j in range(n):
+        best_angles[j] = min(max(best_angles[j], limits[j, 0]), limits[j, 1])
+    fk_matrix(parents, order, axes, lengths, offsets, rests, has_rest, best_root_t, best_root_R,
+              best_angles, pos, rot, piv)
+    _goal_points(goal_frames, goal_offsets, pos, rot, pts)
+    for g in range(m):
+        residuals[g] = math.sqrt((pts[g, 0] - goals[g, 0]) ** 2 + (pts[g, 1] - goals[g, 1]) ** 2
+                                 + (pts[g, 2] - goals[g, 2]) ** 2)
+    return total, keep, status, done

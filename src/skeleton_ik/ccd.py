@@ -267,43 +267,35 @@ class CCDSolver:
     def _descend(self, start: Pose, keys, goal_set: _GoalSet, goal_pos, w, solve_root
                  ) -> IKResult:
         k = self._k
-        angles = np.array(start.angles, dtype=float)
-        root_t = np.array(start.root_translation, dtype=float)
-        root_R = np.array(start.root_rotation, dtype=float)
-        best_angles = np.empty_like(angles)
+        n = self.model.num_joints
+        # the restart kicks, drawn from the solver's generator before the descent; the
+        # generator then moves on by the kicks used only, as if each were drawn on its stall
+        kicks = np.zeros((self.restarts, n))
+        state = None
+        if self.restarts:
+            state = self.rng.bit_generator.state
+            kicks = self.rng.uniform(-self.restart_kick_rad, self.restart_kick_rad,
+                                     (self.restarts, n))
+        best_angles = np.empty(n)
         best_t = np.empty(3)
         best_R = np.empty((3, 3))
-        keep = (np.inf, angles.copy(), root_t.copy(), root_R.copy())
-        remaining = self.max_iterations
-        total = 0
-        restarts_done = 0
-        while True:
-            iterations, residual, status = _kernels.ccd_solve(
-                k.parents, k.order, k.axes, k.lengths, k.offsets, k.rests, k.has_rest,
-                k.limits, k.depth, self._sub_ptr, self._sub_idx, goal_set.frames,
-                goal_set.offsets, goal_pos, w, goal_set.ptr, goal_set.idx,
-                self._root_weights(goal_set, w), root_t, root_R,
-                angles, self.eta, self.root_eta, self.weighting == 'inverse_joints', self.tol_m,
-                remaining,
-                self.min_improvement_m, self.stall_iterations, solve_root, best_angles,
-                best_t, best_R)
-            total += iterations
-            remaining -= iterations
-            if residual < keep[0]:
-                keep = (residual, best_angles.copy(), best_t.copy(), best_R.copy())
-            if status != 2 or restarts_done >= self.restarts or remaining <= 0:
-                break
-            # Stalled in a local minimum (typically a joint pinned at a limit): kick the joints
-            # that move an unmet goal and descend again from there, keeping the best pose.
-            restarts_done += 1
-            angles = self._kick(keep[1], goal_set, goal_pos, w, keep)
-            root_t = keep[2].copy()
-            root_R = keep[3].copy()
-        residual, best_angles, best_t, best_R = keep
-        # limits are enforced inside the loop; clip only removes any last-ulp excursion
-        pose = Pose._trusted(best_t, best_R, self.model.clamp(best_angles),
-                             self.model.joint_names)
-        residuals = self.residuals(pose, goal_set, goal_pos)
+        residuals = np.empty(len(keys))
+        total, residual, status, restarts_done = _kernels.ccd_descend(
+            k.parents, k.order, k.axes, k.lengths, k.offsets, k.rests, k.has_rest,
+            k.limits, k.depth, self._sub_ptr, self._sub_idx, goal_set.frames,
+            goal_set.offsets, goal_pos, w, goal_set.ptr, goal_set.idx,
+            self._root_weights(goal_set, w), np.array(start.root_translation, dtype=float),
+            np.array(start.root_rotation, dtype=float), np.array(start.angles, dtype=float),
+            self.eta, self.root_eta, self.weighting == 'inverse_joints', self.tol_m,
+            self.max_iterations, self.min_improvement_m, self.stall_iterations, solve_root,
+            kicks, best_angles, best_t, best_R, residuals)
+        if state is not None and restarts_done < self.restarts:
+            self.rng.bit_generator.state = state
+            if restarts_done:
+                self.rng.uniform(-self.restart_kick_rad, self.restart_kick_rad,
+                                 (restarts_done, n))
+        remaining = self.max_iterations - total
+        pose = Pose._trusted(best_t, best_R, best_angles, self.model.joint_names)
         success = residual <= self.tol_m
         if success:
             reason = 'converged'
@@ -322,19 +314,6 @@ class CCDSolver:
             return w
         depth = np.where(goal_set.frames >= 0, self.model.depth[goal_set.frames], 0)
         return w / (depth + 1.0)
-
-    def _kick(self, angles, goal_set: _GoalSet, goal_pos, w, keep) -> np.ndarray:
-        model = self.model
-        pose = Pose._trusted(keep[2], keep[3], angles, None)
-        unmet = (self.residuals(pose, goal_set, goal_pos) > self.tol_m) & (w > 0.0)
-        movers = np.zeros(model.num_joints, dtype=bool)
-        for g in np.flatnonzero(unmet):
-            j = int(goal_set.frames[g])
-            while j >= 0:
-                movers[j] = True
-                j = int(model.parents[j])
-        kick = self.rng.uniform(-self.restart_kick_rad, self.restart_kick_rad, model.num_joints)
-        return np.ascontiguousarray(model.clamp(angles + np.where(movers, kick, 0.0)))
 
     def _weights(self, weights, keys) -> np.ndarray:
         m = len(keys)
