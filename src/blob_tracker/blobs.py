@@ -29,6 +29,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from skeleton_ik.model import SkeletonModel
@@ -287,3 +288,18 @@ def check_points(points, weights) -> tuple[np.ndarray, np.ndarray]:
     if w.size and not (np.all(np.isfinite(w)) and w.min() >= 0.0 and w.max() <= 1.0):
         raise ValueError('weights must be occupancy probabilities in [0, 1]')
     return np.ascontiguousarray(p), np.ascontiguousarray(w)
+
+
+def in_box(points, lo, hi) -> np.ndarray:
+    """Which of ``points`` (N, 3) lie in the box ``[lo, hi]`` (each (3,)), bounds included."""
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    keep = np.empty(points.shape[0], dtype=np.bool_)
+    _in_box(points, np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64), keep)
+    return keep
+
+
+@numba.njit(cache=True)
+def _in_box(points, lo, hi, keep):
+    for i in range(points.shape[0]):
+        keep[i] = (lo[0] <= points[i, 0] <= hi[0] and lo[1] <= points[i, 1] <= hi[1]
+                   and lo[2] <= points[i, 2] <= hi[2])

@@ -544,15 +544,29 @@ def explained_share(points, weights, means, covs, gate: float) -> float:
     total = float(np.sum(weights))
     if total <= 0.0 or means.shape[0] == 0:
         return 0.0
-    inv, logdet = _inverse_and_logdet(np.asarray(covs, dtype=np.float64))
-    k_count = means.shape[0]
-    labels = np.empty(points.shape[0], dtype=np.int64)
-    s0 = np.zeros(k_count)
-    _hard_estep(np.ascontiguousarray(points), np.ascontiguousarray(weights),
-                np.ascontiguousarray(means, dtype=np.float64), inv, logdet, False, 0.0,
-                gate * gate, labels, s0, np.zeros((k_count, 3)), np.zeros((k_count, 3, 3)),
-                np.zeros(k_count))
-    return float(np.sum(s0) / total)
+    inv, _ = _inverse_and_logdet(np.asarray(covs, dtype=np.float64))
+    inside = _weight_within_gate(np.ascontiguousarray(points, dtype=np.float64),
+                                 np.ascontiguousarray(weights, dtype=np.float64),
+                                 np.ascontiguousarray(means, dtype=np.float64), inv,
+                                 float(gate * gate))
+    return float(inside / total)
+
+
+@numba.njit(cache=True)
+def _weight_within_gate(points, weights, means, inv_covs, gate2):
+    """Sum of the weights of the points within ``gate2`` (squared Mahalanobis units) of some
+    blob: a point stops at the first blob that explains it."""
+    total = 0.0
+    for i in range(points.shape[0]):
+        x0 = points[i, 0]
+        x1 = points[i, 1]
+        x2 = points[i, 2]
+        for k in range(means.shape[0]):
+            if _mahalanobis2(inv_covs[k], x0 - means[k, 0], x1 - means[k, 1],
+                             x2 - means[k, 2]) <= gate2:
+                total += weights[i]
+                break
+    return total
 
 
 def bin_points(points, weights, cell_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -589,6 +603,11 @@ def bin_points(points, weights, cell_m: float) -> tuple[np.ndarray, np.ndarray, 
     idx = np.floor((points - points.min(axis=0)) / cell_m).astype(np.int64)
     dims = idx.max(axis=0) + 1
     lin = (idx[:, 0] * dims[1] + idx[:, 1]) * dims[2] + idx[:, 2]
+    cells = int(dims[0] * dims[1] * dims[2])
+    if cells <= max(16 * points.shape[0], 1 << 18):
+        # the cells in ascending order through a dense table (no sort), the sums in the
+        # points' order: the same arrays as np.unique and np.bincount
+        return _bin_dense(lin, weights, points, cells)
     _, inverse, counts = np.unique(lin, return_inverse=True, return_counts=True)
     m = counts.size
     cw = np.bincount(inverse, weights=weights, minlength=m)
@@ -597,6 +616,36 @@ def bin_points(points, weights, cell_m: float) -> tuple[np.ndarray, np.ndarray, 
     for a in range(3):
         cent[:, a] = np.bincount(inverse, weights=weights * points[:, a], minlength=m) / safe
     return cent, cw, counts.astype(np.float64)
+
+
+@numba.njit(cache=True)
+def _bin_dense(lin, weights, points, cells):
+    """:func:`bin_points` for cell indices ``lin`` below ``cells``."""
+    table = np.full(cells, -1, dtype=np.int64)
+    for i in range(lin.shape[0]):
+        table[lin[i]] = 0
+    m = 0
+    for c in range(cells):
+        if table[c] == 0:
+            table[c] = m
+            m += 1
+    cw = np.zeros(m)
+    counts = np.zeros(m)
+    sums = np.zeros((m, 3))
+    for i in range(lin.shape[0]):
+        j = table[lin[i]]
+        cw[j] += weights[i]
+        counts[j] += 1.0
+    for a in range(3):
+        for i in range(lin.shape[0]):
+            j = table[lin[i]]
+            sums[j, a] += weights[i] * points[i, a]
+    cent = np.empty((m, 3))
+    for j in range(m):
+        safe = cw[j] if cw[j] > 0 else 1.0
+        for a in range(3):
+            cent[j, a] = sums[j, a] / safe
+    return cent, cw, counts
 
 
 def classification_log_likelihood(points, weights, means, covs, log_c: float,

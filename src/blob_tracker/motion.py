@@ -14,10 +14,9 @@ velocity is per frame, so the model assumes a steady frame rate; a gap in the st
 
 from __future__ import annotations
 
-from scipy.spatial.transform import Rotation
-
 from skeleton_ik.model import SkeletonModel
 from skeleton_ik.pose import Pose
+from skeleton_ik.rotations import matrix_from_rotvec, rotvec_from_matrix
 
 
 class ConstantVelocity:
@@ -58,6 +57,6 @@ class ConstantVelocity:
         last, before = self._last, self._before
         angles = self.model.clamp(last.angles + d * (last.angles - before.angles))
         t = last.root_translation + d * (last.root_translation - before.root_translation)
-        step = Rotation.from_matrix(last.root_rotation @ before.root_rotation.T).as_rotvec()
-        R = Rotation.from_rotvec(d * step).as_matrix() @ last.root_rotation
+        step = rotvec_from_matrix(last.root_rotation @ before.root_rotation.T)
+        R = matrix_from_rotvec(d * step) @ last.root_rotation
         return last.replace(angles=angles, root_translation=t, root_rotation=R)

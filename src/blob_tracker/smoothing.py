@@ -24,10 +24,10 @@ the last two raw poses.
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from skeleton_ik.model import SkeletonModel
 from skeleton_ik.pose import Pose
+from skeleton_ik.rotations import matrix_from_rotvec, rotvec_from_matrix
 
 
 class PoseFilter:
@@ -62,7 +62,7 @@ class PoseFilter:
         """The constant-velocity prediction of the next frame's pose (None before any)."""
         if self._t is None:
             return None
-        R = Rotation.from_rotvec(self._vr).as_matrix() @ self._R
+        R = matrix_from_rotvec(self._vr) @ self._R
         return Pose._trusted(self._t + self._vt, R, self.model.clamp(self._q + self._vq),
                              self.model.joint_names)
 
@@ -81,13 +81,13 @@ class PoseFilter:
             return measured
         a, b = self.alpha, self.beta
         t_pred = self._t + self._vt
-        R_pred = Rotation.from_rotvec(self._vr).as_matrix() @ self._R
+        R_pred = matrix_from_rotvec(self._vr) @ self._R
         q_pred = self._q + self._vq
         r_t = t - t_pred
-        r_r = Rotation.from_matrix(R @ R_pred.T).as_rotvec()
+        r_r = rotvec_from_matrix(R @ R_pred.T)
         r_q = q - q_pred
         self._t = t_pred + a * r_t
-        self._R = Rotation.from_rotvec(a * r_r).as_matrix() @ R_pred
+        self._R = matrix_from_rotvec(a * r_r) @ R_pred
         self._q = self.model.clamp(q_pred + a * r_q)
         self._vt = self._vt + b * r_t
         self._vr = self._vr + b * r_r

@@ -46,7 +46,7 @@ import numpy as np
 import yaml
 
 from blob_tracker.arms import ARM_HYPOTHESES, best_arms
-from blob_tracker.blobs import Blob, BlobLayout, check_points, default_layout
+from blob_tracker.blobs import Blob, BlobLayout, check_points, default_layout, in_box
 from blob_tracker.calibration import ARM_SCALES, SubjectCalibration
 from blob_tracker.em import explained_share
 from blob_tracker.fit import FitResult, Fitter, FrameVoxels, StageTimer
@@ -248,7 +248,7 @@ class Tracker:
         m = self.params.crop_margin_m
         lo = fk.joint_positions.min(axis=0) - m
         hi = fk.joint_positions.max(axis=0) + m
-        keep = np.all((points >= lo) & (points <= hi), axis=1)
+        keep = in_box(points, lo, hi)
         return points[keep], weights[keep]
 
     def _quality(self, points, weights, means, covs) -> float:
