@@ -16,11 +16,14 @@ result does not depend on which arm is tested first.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+from functools import lru_cache
+
 import numba
 import numpy as np
 
-from blob_tracker.blobs import BlobLayout, realign
-from blob_tracker.em import _LOG_2PI_3, _mahalanobis2, outlier_log_density
+from blob_tracker.blobs import BlobLayout
+from blob_tracker.em import _LOG_2PI_3, _mahalanobis2
 from skeleton_ik.fk import forward_kinematics, forward_kinematics_batch
 from skeleton_ik.model import SkeletonModel
 from skeleton_ik.pose import Pose
@@ -67,44 +70,39 @@ def best_arms(model: SkeletonModel, layout: BlobLayout, points, weights, pose: P
     """
     if points.shape[0] == 0:
         return pose
+    setup = _setup(model, layout)
     fk0 = forward_kinematics(model, pose)
-    means, covs = realign(layout, fk0.pivot_positions, fk0.joint_rotations)
-    log_c = outlier_log_density(covs, gate)
+    # the blobs' fixed sizes: eq. 18 inverted is R diag(sigma^-2) R^T, no matrix inversion,
+    # and log det Sigma = sum log sigma^2 (outlier_log_density's median of them)
+    log_c = float(-0.5 * (gate ** 2 + np.median(setup.logdets) + _LOG_2PI_3))
+    means = np.empty((1, layout.num_blobs, 3))
+    inv0 = np.empty((1, layout.num_blobs, 3, 3))
+    _realigned(fk0.joint_rotations[None], fk0.pivot_positions[None], setup.frames,
+               layout.attach, setup.inv_sig2, means, inv0)               # eqs. 17, 18
     angles = np.array(pose.angles)
-    scale = model.height_m / 1.75
-    # the blobs' fixed sizes: eq. 18 inverted is R diag(sigma^-2) R^T, no matrix inversion
-    inv_sig2 = layout.sigmas ** -2.0
-    logdets = np.sum(np.log(layout.sigmas ** 2), axis=1)
-    frames = layout.joints + 1
-    R0 = fk0.joint_rotations[frames]
-    inv0 = np.einsum('kij,kj,klj->kil', R0, inv_sig2, R0)
-    hypotheses = np.array(ARM_HYPOTHESES)
+    hypotheses = setup.hypotheses
     h_count = len(hypotheses)
-    arms = [[model.joint_index(f'{side}_{j}') for j in ARM_JOINTS] for side in 'lr']
     # every hypothesis of both arms from the start pose (the other arm as it is), one call
     trials = np.tile(np.asarray(pose.angles, dtype=float), (2 * h_count, 1))
-    for s, idx in enumerate(arms):
+    for s, idx in enumerate(setup.arms):
         trials[s * h_count:(s + 1) * h_count, idx] = hypotheses
     batch = forward_kinematics_batch(model, model.clamp(trials), pose.root_translation,
                                      pose.root_rotation)                     # eqs. 11-13
-    # eqs. 17, 18 of every hypothesis at once
-    R = batch.joint_rotations[:, frames]
-    h_means = batch.pivot_positions[:, frames] + np.einsum('hkij,kj->hki', R, layout.attach)
-    h_inv = np.einsum('hkij,kj,hklj->hkil', R, inv_sig2, R)
-    for s, idx in enumerate(arms):
+    h_means = np.empty((2 * h_count, layout.num_blobs, 3))
+    h_inv = np.empty((2 * h_count, layout.num_blobs, 3, 3))
+    _realigned(batch.joint_rotations, batch.pivot_positions, setup.frames, layout.attach,
+               setup.inv_sig2, h_means, h_inv)
+    scores = np.empty(h_count + 1)
+    for s, idx in enumerate(setup.arms):
         # only the voxels within the arm's reach (plus a hand and a margin) can change
         # their blob between the hypotheses: score on them alone (about 3x fewer)
         shoulder = fk0.pivot_positions[idx[0] + 1]
-        reach = float(model.lengths[idx[2]] + model.lengths[idx[3]]) + 0.25 * scale
+        reach = setup.reach[s]
         near = np.sum((points - shoulder) ** 2, axis=1) <= reach * reach
-        # the blobs the arm's joints move; the others are the same in every hypothesis
-        moving = np.isin(layout.joints, np.concatenate([model.subtree(j) for j in idx]))
         hyp = slice(s * h_count, (s + 1) * h_count)
-        scores = np.empty(h_count + 1)
         _arm_scores(np.ascontiguousarray(points[near]), np.ascontiguousarray(weights[near]),
-                    np.ascontiguousarray(means), inv0, logdets, moving,
-                    np.ascontiguousarray(h_means[hyp]), np.ascontiguousarray(h_inv[hyp]),
-                    float(log_c), scores)
+                    means[0], inv0[0], setup.logdets, setup.moving[s], h_means[hyp],
+                    h_inv[hyp], log_c, scores)
         best = scores[0]
         choice = None
         for h in range(h_count):
@@ -112,7 +110,54 @@ def best_arms(model: SkeletonModel, layout: BlobLayout, points, weights, pose: P
                 best, choice = scores[h + 1], h
         if choice is not None:
             angles[idx] = hypotheses[choice]
-    return pose.replace(angles=model.clamp(angles))
+    return Pose._trusted(pose.root_translation, pose.root_rotation, model.clamp(angles),
+                         pose.joint_names)
+
+
+@dataclass(frozen=True, eq=False)
+class _Setup:
+    arms: tuple            # each arm's joints of ARM_JOINTS
+    reach: tuple           # each arm's reach from the shoulder, m
+    moving: tuple          # (K,) bool per arm: the blobs its joints move
+    frames: np.ndarray     # (K,) FK row of each blob's bone
+    inv_sig2: np.ndarray   # (K, 3) sigma^-2 of the layout
+    logdets: np.ndarray    # (K,) sum log sigma^2
+    hypotheses: np.ndarray
+
+
+@lru_cache(maxsize=16)
+def _setup(model: SkeletonModel, layout: BlobLayout) -> _Setup:
+    """What :func:`best_arms` needs of a model and its blobs (the same every frame)."""
+    arms = tuple([model.joint_index(f'{side}_{j}') for j in ARM_JOINTS] for side in 'lr')
+    scale = model.height_m / 1.75
+    reach = tuple(float(model.lengths[idx[2]] + model.lengths[idx[3]]) + 0.25 * scale
+                  for idx in arms)
+    moving = tuple(np.isin(layout.joints, np.concatenate([model.subtree(j) for j in idx]))
+                   for idx in arms)
+    return _Setup(arms=arms, reach=reach, moving=moving,
+                  frames=np.ascontiguousarray(layout.joints + 1, dtype=np.int64),
+                  inv_sig2=np.ascontiguousarray(layout.sigmas ** -2.0),
+                  logdets=np.sum(np.log(layout.sigmas ** 2), axis=1),
+                  hypotheses=np.array(ARM_HYPOTHESES))
+
+
+@numba.njit(cache=True)
+def _realigned(rot, piv, frames, attach, inv_sig2, means, inv):
+    """Eqs. 17, 18 of the blobs for ``B`` posed skeletons (``rot`` (B, n + 1, 3, 3), ``piv``
+    (B, n + 1, 3)): ``means`` (B, K, 3) and the inverse covariances ``inv`` (B, K, 3, 3),
+    ``R diag(sigma^-2) R^T``."""
+    for b in range(rot.shape[0]):
+        for k in range(frames.shape[0]):
+            f = frames[k]
+            R = rot[b, f]
+            for a in range(3):
+                means[b, k, a] = (piv[b, f, a] + R[a, 0] * attach[k, 0] + R[a, 1] * attach[k, 1]
+                                  + R[a, 2] * attach[k, 2])
+            for a in range(3):
+                for c in range(3):
+                    inv[b, k, a, c] = (R[a, 0] * inv_sig2[k, 0] * R[c, 0]
+                                       + R[a, 1] * inv_sig2[k, 1] * R[c, 1]
+                                       + R[a, 2] * inv_sig2[k, 2] * R[c, 2])
 
 
 @numba.njit(cache=True)

@@ -163,35 +163,59 @@ def _hard_estep(points, weights, means, inv_covs, logdets, density, log_c, gate2
 
 
 @numba.njit(cache=True)
-def _soft_estep_sums(points, weights, means, inv_covs, log_terms, log_out, s0, s1, s2, counts,
-                     s_out, labels):
+def _log_densities(X, Y, Z, means, inv_covs, log_terms, LP):
+    """``LP[k, i] = log_terms[k] - d_k^2(x_i) / 2`` for every blob and point (blob by blob
+    over the points' coordinate arrays ``X, Y, Z``: a loop the compiler vectorises)."""
+    n = X.shape[0]
+    for k in range(means.shape[0]):
+        m0 = means[k, 0]
+        m1 = means[k, 1]
+        m2 = means[k, 2]
+        L = inv_covs[k]
+        a00 = -0.5 * L[0, 0]
+        a11 = -0.5 * L[1, 1]
+        a22 = -0.5 * L[2, 2]
+        a01 = -L[0, 1]
+        a02 = -L[0, 2]
+        a12 = -L[1, 2]
+        c = log_terms[k]
+        for i in range(n):
+            d0 = X[i] - m0
+            d1 = Y[i] - m1
+            d2 = Z[i] - m2
+            LP[k, i] = c + (a00 * d0 * d0 + a11 * d1 * d1 + a22 * d2 * d2
+                            + a01 * d0 * d1 + a02 * d0 * d2 + a12 * d1 * d2)
+
+
+@numba.njit(cache=True)
+def _soft_estep_sums(X, Y, Z, weights, means, inv_covs, log_terms, log_out, LP, s0, s1, s2,
+                     counts, s_out, labels):
     """Soft E-step and the weighted M-step sums in one pass; returns the mixture log-likelihood.
 
+    ``X, Y, Z``: the points' coordinates, (N,) each; ``LP`` (K, N): work space.
     ``log_terms[k] = log pi_k - (log det Sigma_k + 3 log 2 pi) / 2``; ``log_out`` is
     ``log pi_0 + log c`` of the outlier class. ``s0, s1, s2`` receive ``sum w r``,
     ``sum w r x`` and ``sum w r x x^T``; ``counts`` the sum of responsibilities; ``s_out`` the
     outlier class's ``sum w r``.
     """
-    n = points.shape[0]
+    n = X.shape[0]
     k_count = means.shape[0]
     _zero_sums(s0, s1, s2, counts)
     s_out[0] = 0.0
+    _log_densities(X, Y, Z, means, inv_covs, log_terms, LP)
     lp = np.empty(k_count)
     total = 0.0
     for i in range(n):
-        x0 = points[i, 0]
-        x1 = points[i, 1]
-        x2 = points[i, 2]
         top = log_out
         best_k = -1
         for k in range(k_count):
-            d2 = _mahalanobis2(inv_covs[k], x0 - means[k, 0], x1 - means[k, 1],
-                               x2 - means[k, 2])
-            lp[k] = log_terms[k] - 0.5 * d2
-            if lp[k] > top:
-                top = lp[k]
+            v = LP[k, i]
+            lp[k] = v
+            if v > top:
+                top = v
                 best_k = k
-        acc = math.exp(log_out - top)
+        e_out = math.exp(log_out - top)
+        acc = e_out
         for k in range(k_count):
             # exp(-40) < 1e-17: such a blob takes no share of this voxel
             lp[k] = math.exp(lp[k] - top) if lp[k] - top > -40.0 else 0.0
@@ -200,7 +224,10 @@ def _soft_estep_sums(points, weights, means, inv_covs, log_terms, log_out, s0, s
         w = weights[i]
         total += w * log_sum
         labels[i] = best_k
-        s_out[0] += w * math.exp(log_out - top) / acc
+        s_out[0] += w * e_out / acc
+        x0 = X[i]
+        x1 = Y[i]
+        x2 = Z[i]
         for k in range(k_count):
             if lp[k] == 0.0:
                 continue
@@ -369,6 +396,12 @@ def _em_loop(points, weights, means, covs, inv, logdet, soft, density, iteration
     p_out = 0.05
     log_terms = np.empty(k_count)
     s_out = np.zeros(1)
+    if soft:
+        # the coordinates as three arrays, once per run (every E-step reads them)
+        X = np.ascontiguousarray(points[:, 0])
+        Y = np.ascontiguousarray(points[:, 1])
+        Z = np.ascontiguousarray(points[:, 2])
+        LP = np.empty((k_count, points.shape[0]))
     n_hist = 0
     m_steps = 0
     for it in range(1, iterations + 2):
@@ -378,8 +411,8 @@ def _em_loop(points, weights, means, covs, inv, logdet, soft, density, iteration
             for k in range(k_count):
                 log_terms[k] = math.log(max(mix[k], 1e-300)) - 0.5 * (logdet[k] + _LOG_2PI_3)
             log_out = math.log(p_out) + log_c if p_out > 0 else -1e300
-            crit = _soft_estep_sums(points, weights, means, inv, log_terms, log_out, s0, s1, s2,
-                                    counts, s_out, labels)
+            crit = _soft_estep_sums(X, Y, Z, weights, means, inv, log_terms, log_out, LP, s0,
+                                    s1, s2, counts, s_out, labels)
         else:
             crit = _hard_estep(points, weights, means, inv, logdet, density, log_c, gate2,
                                labels, s0, s1, s2, counts)
@@ -600,10 +633,10 @@ def bin_points(points, weights, cell_m: float) -> tuple[np.ndarray, np.ndarray, 
     weights = np.asarray(weights, dtype=np.float64)
     if points.shape[0] == 0:
         return np.zeros((0, 3)), np.zeros(0), np.zeros(0)
-    idx = np.floor((points - points.min(axis=0)) / cell_m).astype(np.int64)
-    dims = idx.max(axis=0) + 1
-    lin = (idx[:, 0] * dims[1] + idx[:, 1]) * dims[2] + idx[:, 2]
-    cells = int(dims[0] * dims[1] * dims[2])
+    points = np.ascontiguousarray(points)
+    weights = np.ascontiguousarray(weights)
+    lin = np.empty(points.shape[0], dtype=np.int64)
+    cells = _cell_indices(points, float(cell_m), lin)
     if cells <= max(16 * points.shape[0], 1 << 18):
         # the cells in ascending order through a dense table (no sort), the sums in the
         # points' order: the same arrays as np.unique and np.bincount
@@ -616,6 +649,27 @@ def bin_points(points, weights, cell_m: float) -> tuple[np.ndarray, np.ndarray, 
     for a in range(3):
         cent[:, a] = np.bincount(inverse, weights=weights * points[:, a], minlength=m) / safe
     return cent, cw, counts.astype(np.float64)
+
+
+@numba.njit(cache=True)
+def _cell_indices(points, cell_m, lin):
+    """C-order index of each point's ``cell_m`` cube in the box of the points (``lin``);
+    returns the number of cells of that box."""
+    lo = np.empty(3)
+    for a in range(3):
+        lo[a] = points[0, a]
+    for i in range(points.shape[0]):
+        for a in range(3):
+            lo[a] = min(lo[a], points[i, a])
+    idx = np.empty((points.shape[0], 3), dtype=np.int64)
+    dims = np.zeros(3, dtype=np.int64)
+    for i in range(points.shape[0]):
+        for a in range(3):
+            idx[i, a] = int(math.floor((points[i, a] - lo[a]) / cell_m))
+            dims[a] = max(dims[a], idx[i, a] + 1)
+    for i in range(points.shape[0]):
+        lin[i] = (idx[i, 0] * dims[1] + idx[i, 1]) * dims[2] + idx[i, 2]
+    return dims[0] * dims[1] * dims[2]
 
 
 @numba.njit(cache=True)

@@ -210,8 +210,8 @@ class Fitter:
                                   end_goals=self._end_goals(em, fk, fixed_goals))
             t = timer.add('goals', t)
             if goals.keys:
-                pose = self.solver.solve(pose, goals.as_dict(), weights=goals.weights,
-                                         solve_root=True).pose
+                pose = self.solver.solve_arrays(pose, goals.keys, goals.positions,
+                                                goals.weights, solve_root=True).pose
             t = timer.add('ik', t)
             fk, means, covs = self.realigned(pose)
             t = timer.add('realign', t)

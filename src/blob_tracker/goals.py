@@ -32,6 +32,7 @@ import numba
 import numpy as np
 
 from blob_tracker.blobs import BlobLayout
+from blob_tracker.em import _sym_eig3
 from skeleton_ik.model import ROOT_NAME, SkeletonModel
 
 
@@ -111,6 +112,20 @@ def main_axes(covs) -> tuple[np.ndarray, np.ndarray]:
     vals, vecs = np.linalg.eigh(np.asarray(covs))
     vals = np.maximum(vals, 1e-18)
     return vecs[..., :, 2], np.sqrt(vals[..., 2] / vals[..., 1])
+
+
+@numba.njit(cache=True)
+def _main_axes(covs, axes, ratios):
+    """:func:`main_axes` in a kernel (Jacobi eigen-decomposition, the same axes up to sign)."""
+    vals = np.empty(3)
+    vecs = np.empty((3, 3))
+    for k in range(covs.shape[0]):
+        c = covs[k]
+        _sym_eig3(c[0, 0], 0.5 * (c[0, 1] + c[1, 0]), 0.5 * (c[0, 2] + c[2, 0]), c[1, 1],
+                  0.5 * (c[1, 2] + c[2, 1]), c[2, 2], vals, vecs)
+        for a in range(3):
+            axes[k, a] = vecs[a, 2]
+        ratios[k] = math.sqrt(max(vals[2], 1e-18) / max(vals[1], 1e-18))
 
 
 @numba.njit(cache=True)
@@ -274,7 +289,9 @@ def compute_goals(model: SkeletonModel, bones: BoneTable, joint_positions, means
     alphas = bones.alphas[active]
     w = np.ones(bi.size) if blob_weights is None else np.asarray(blob_weights, float)[bi]
     mu = np.asarray(means, dtype=float)[bi]
-    axes, ratios = main_axes(np.asarray(covs, dtype=float)[bi])
+    axes = np.empty((bi.size, 3))
+    ratios = np.empty(bi.size)
+    _main_axes(np.ascontiguousarray(np.asarray(covs, dtype=float)[bi]), axes, ratios)
     use_axis = ratios >= min_axis_ratio
     if axis_blobs is not None:
         use_axis &= np.asarray(axis_blobs, dtype=bool)[bi]
@@ -282,7 +299,7 @@ def compute_goals(model: SkeletonModel, bones: BoneTable, joint_positions, means
     goals = np.ascontiguousarray(pos.copy())
     wsum = np.zeros(goals.shape[0])
     iterations = _algorithm2(goals, base_f, tip_f, lengths, alphas, w, mu,
-                             np.ascontiguousarray(axes), use_axis,
+                             axes, use_axis,
                              end_f, end_p, end_w, frames, float(along_gain), float(tol_m),
                              int(max_iterations), wsum)
     keys = tuple(ROOT_NAME if f == 0 else model.joint_names[f - 1] for f in frames)

@@ -238,12 +238,7 @@ class CCDSolver:
             and ``reason`` says why. Unknown goal names and wrong shapes (programming errors)
             raise ``ValueError``.
         """
-        model = self.model
-        if start_pose.joint_names is not None and start_pose.joint_names != model.joint_names:
-            raise ValueError(f'start pose joints do not match model "{model.name}"')
-        model.check_angles(start_pose.angles, 'start_pose.angles')
         keys = tuple(goals)
-        goal_set = self._goal_set(keys)
         m = len(keys)
         goal_pos = np.empty((m, 3))
         for g, key in enumerate(keys):
@@ -251,7 +246,24 @@ class CCDSolver:
             if value.shape != (3,):
                 raise ValueError(f'goal "{key}" must have shape (3,), got {value.shape}')
             goal_pos[g] = value
+        return self.solve_arrays(start_pose, keys, goal_pos, self._weights(weights, keys),
+                                 solve_root)
+
+    def solve_arrays(self, start_pose: Pose, keys: tuple, positions, weights=None,
+                     solve_root: bool = False) -> IKResult:
+        """:meth:`solve` with the goals as arrays: ``keys`` (m,) as the dict's keys,
+        ``positions`` (m, 3) world, m, ``weights`` (m,) or None (the tracker's goal sets)."""
+        model = self.model
+        if start_pose.joint_names is not None and start_pose.joint_names != model.joint_names:
+            raise ValueError(f'start pose joints do not match model "{model.name}"')
+        model.check_angles(start_pose.angles, 'start_pose.angles')
+        keys = tuple(keys)
+        m = len(keys)
+        goal_pos = np.ascontiguousarray(positions, dtype=float)
+        if goal_pos.shape != (m, 3):
+            raise ValueError(f'goal positions must have shape ({m}, 3), got {goal_pos.shape}')
         w = self._weights(weights, keys)
+        goal_set = self._goal_set(keys)
         start = Pose._trusted(start_pose.root_translation, start_pose.root_rotation,
                               model.clamp(start_pose.angles), model.joint_names)
         if not np.all(np.isfinite(goal_pos)):
