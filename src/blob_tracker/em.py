@@ -31,7 +31,7 @@ and carries no such guarantee (its classification log-likelihood is still report
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numba
 import numpy as np
@@ -74,6 +74,10 @@ class EMResult:
     labels: np.ndarray
     log_likelihoods: np.ndarray
     iterations: int
+    #: ``run_em(..., final_estep=False)`` when the E-step after the last M-step was left out:
+    #: what :func:`finish_em` needs to run it (the mixing weights, the outlier class's weight
+    #: and density, the inverse covariances and log-determinants); None otherwise.
+    pending: tuple | None = field(default=None, repr=False, compare=False)
 
 
 @numba.njit(cache=True, inline='always')
@@ -380,20 +384,20 @@ def _m_step_kernel(means, covs, s0, s1, s2, counts, min_voxels, min_sigma, top2,
 @numba.njit(cache=True)
 def _em_loop(points, weights, means, covs, inv, logdet, soft, density, iterations, min_voxels,
              min_sigma, top2, has_top, tol_abs, log_c, gate2, final_estep, labels, s0, s1, s2,
-             counts, updated, history):
+             counts, updated, history, mix):
     """The E/M iterations of :func:`run_em` (the loop of the module docstring), in place.
 
     ``inv``, ``logdet``: of the starting ``covs``. ``history`` (iterations + 1,) receives the
-    criterion; returns ``(entries written, M-steps run)``. ``final_estep`` False leaves out the
-    E-step after the last M-step (it only evaluates the criterion and the shares; the blobs are
-    the same).
+    criterion; returns ``(entries written, M-steps run, whether the E-step after the last
+    M-step was left out)``. ``final_estep`` False leaves out the E-step after the last M-step
+    (it only evaluates the criterion and the shares; the blobs are the same). ``mix`` (K + 1):
+    the soft mode's mixing weights of the blobs and the outlier class, in and out.
     """
     k_count = means.shape[0]
     total_w = 0.0
     for i in range(weights.shape[0]):
         total_w += weights[i]
-    mix = np.full(k_count, 0.95 / k_count)
-    p_out = 0.05
+    p_out = mix[k_count]
     log_terms = np.empty(k_count)
     s_out = np.zeros(1)
     if soft:
@@ -404,8 +408,10 @@ def _em_loop(points, weights, means, covs, inv, logdet, soft, density, iteration
         LP = np.empty((k_count, points.shape[0]))
     n_hist = 0
     m_steps = 0
+    left_out = False
     for it in range(1, iterations + 2):
         if it > iterations and not final_estep:
+            left_out = True
             break
         if soft:
             for k in range(k_count):
@@ -428,7 +434,8 @@ def _em_loop(points, weights, means, covs, inv, logdet, soft, density, iteration
         _m_step_kernel(means, covs, s0, s1, s2, counts, min_voxels, min_sigma, top2, has_top,
                        updated, inv, logdet)
         m_steps += 1
-    return n_hist, m_steps
+    mix[k_count] = p_out
+    return n_hist, m_steps, left_out
 
 
 def _inverse_and_logdet(covs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -541,17 +548,52 @@ def run_em(points, weights, means, covs, e_step: str = 'mahalanobis', iterations
     counts = np.zeros(k_count)
     updated = np.zeros(k_count, dtype=bool)
     history = np.empty(iterations + 1)
+    mix = np.full(k_count + 1, 0.95 / k_count)
+    mix[k_count] = 0.05
     top2 = (np.zeros((k_count, 3)) if max_sigmas is None
             else np.ascontiguousarray(_top2(max_sigmas, min_sigma)))
-    n_hist, m_steps = _em_loop(points, weights, means, covs, inv, logdet, e_step == 'soft',
+    n_hist, m_steps, left_out = _em_loop(
+                      points, weights, means, covs, inv, logdet, e_step == 'soft',
                       e_step == 'hard', iterations, float(min_voxels), float(min_sigma), top2,
                       max_sigmas is not None, tol * max(total_w, 1e-12), float(log_c),
                       gate * gate, bool(final_estep), labels, s0, s1, s2, counts, updated,
-                      history)
-    mix = s0 / total_w if total_w > 0 else np.zeros(k_count)
-    return EMResult(means=means, covs=covs, mix=mix, counts=counts.copy(), updated=updated,
+                      history, mix)
+    share = s0 / total_w if total_w > 0 else np.zeros(k_count)
+    return EMResult(means=means, covs=covs, mix=share, counts=counts.copy(), updated=updated,
                     labels=labels, log_likelihoods=history[:n_hist].copy(),
-                    iterations=int(m_steps))
+                    iterations=int(m_steps),
+                    pending=(e_step, mix, float(log_c), gate, inv, logdet) if left_out else None)
+
+
+def finish_em(points, weights, em: EMResult) -> EMResult:
+    """The E-step that ``run_em(..., final_estep=False)`` left out, run now on the same
+    ``points`` and ``weights``: the result equals ``run_em(..., final_estep=True)``'s.
+
+    ``em`` itself when nothing was left out. The fitter uses it when a repeat starts from the
+    pose of the one before (its EM would be the same) and only the shares are missing.
+    """
+    if em.pending is None:
+        return em
+    e_step, mix, log_c, gate, inv, logdet = em.pending
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    weights = np.ascontiguousarray(weights, dtype=np.float64)
+    k_count = em.means.shape[0]
+    means = em.means.copy()
+    covs = em.covs.copy()
+    labels = np.full(points.shape[0], -1, dtype=np.int64)
+    s0 = np.zeros(k_count)
+    counts = np.zeros(k_count)
+    history = np.empty(1)
+    # zero iterations: the E-step alone, with the state the last M-step left
+    _em_loop(points, weights, means, covs, inv.copy(), logdet.copy(), e_step == 'soft',
+             e_step == 'hard', 0, 0.0, 0.0, np.zeros((k_count, 3)), False, 0.0, log_c,
+             gate * gate, True, labels, s0, np.zeros((k_count, 3)), np.zeros((k_count, 3, 3)),
+             counts, np.zeros(k_count, dtype=bool), history, mix.copy())
+    total_w = float(np.sum(weights))
+    share = s0 / total_w if total_w > 0 else np.zeros(k_count)
+    return EMResult(means=em.means, covs=em.covs, mix=share, counts=counts, updated=em.updated,
+                    labels=labels, log_likelihoods=np.append(em.log_likelihoods, history[0]),
+                    iterations=em.iterations)
 
 
 def _m_step(means, covs, s0, s1, s2, counts, min_voxels, min_sigma, max_sigmas) -> np.ndarray:

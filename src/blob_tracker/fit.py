@@ -9,6 +9,11 @@ From a start pose, :meth:`Fitter.fit` runs::
              + CCD inverse kinematics, root included            (skeleton_ik.ccd, eqs. 14-16)
         iv   blobs realigned to the bones                       (eqs. 17, 18)
 
+A repeat whose inverse kinematics left the pose as it was (no descent beat its start) hands
+the next repeat the same blobs: that repeat's EM and goals would be the same, and are reused
+(the solver's next descent still differs by its restart kicks). The output is that of
+running every step.
+
 Beyond the paper:
 
 - EM runs on the voxels merged into cells of ``em_cell_m`` (:class:`FrameVoxels`,
@@ -32,7 +37,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from blob_tracker.blobs import BlobLayout, realign
-from blob_tracker.em import EMResult, bin_points, run_em
+from blob_tracker.em import EMResult, bin_points, finish_em, run_em
 from blob_tracker.goals import bone_table, compute_goals
 from blob_tracker.tracker_params import TrackerParams
 from skeleton_ik.ccd import CCDSolver
@@ -196,24 +201,38 @@ class Fitter:
         t = time.perf_counter()
         fk, means, covs = self.realigned(pose)
         t = timer.add('realign', t)
-        em = None
+        em = goals = None
+        moved = True
         for r in range(repeats):
-            # only the last repeat's shares are reported (FitResult.em): the others leave out
-            # the E-step that evaluates them after the last M-step (the blobs are the same)
-            em = self._em(voxels, means, covs, final_estep=r == repeats - 1)
-            t = timer.add('em', t)
-            goals = compute_goals(self.model, self._bones, fk.joint_positions, em.means,
-                                  em.covs, em.updated, axis_blobs=self._axis_blobs,
-                                  min_axis_ratio=p.goal_min_axis_ratio,
-                                  along_gain=p.goal_along_gain, tol_m=p.goal_tol_m,
-                                  max_iterations=p.goal_iterations,
-                                  end_goals=self._end_goals(em, fk, fixed_goals))
-            t = timer.add('goals', t)
+            last = r == repeats - 1
+            if moved:
+                # only the last repeat's shares are reported (FitResult.em): the others leave
+                # out the E-step that evaluates them after the last M-step (the blobs are the
+                # same)
+                em = self._em(voxels, means, covs, final_estep=last)
+                t = timer.add('em', t)
+                goals = compute_goals(self.model, self._bones, fk.joint_positions, em.means,
+                                      em.covs, em.updated, axis_blobs=self._axis_blobs,
+                                      min_axis_ratio=p.goal_min_axis_ratio,
+                                      along_gain=p.goal_along_gain, tol_m=p.goal_tol_m,
+                                      max_iterations=p.goal_iterations,
+                                      end_goals=self._end_goals(em, fk, fixed_goals))
+                t = timer.add('goals', t)
+            elif last:
+                # the pose did not move: this repeat's blobs, EM and goals are the last one's
+                # (the same input); only the shares of its left-out E-step are missing
+                em = finish_em(voxels.em_points, voxels.em_weights, em)
+                t = timer.add('em', t)
+            start = pose
             if goals.keys:
                 pose = self.solver.solve_arrays(pose, goals.keys, goals.positions,
                                                 goals.weights, solve_root=True).pose
             t = timer.add('ik', t)
-            fk, means, covs = self.realigned(pose)
+            moved = not (np.array_equal(pose.angles, start.angles)
+                         and np.array_equal(pose.root_translation, start.root_translation)
+                         and np.array_equal(pose.root_rotation, start.root_rotation))
+            if moved:
+                fk, means, covs = self.realigned(pose)
             t = timer.add('realign', t)
         return FitResult(pose=pose, fk=fk, means=means, covs=covs, em=em)
 
