@@ -27,6 +27,7 @@ import numpy as np
 from skeleton_ik import _kernels
 from skeleton_ik.model import SkeletonModel, check_rotation_matrix
 from skeleton_ik.pose import Pose
+from skeleton_ik.rotations import quaternion_from_matrix
 
 
 @dataclass(frozen=True)
@@ -47,10 +48,7 @@ class KernelArrays:
 
 def _matrix_to_quaternion(R: np.ndarray) -> np.ndarray:
     """Unit quaternion (w, x, y, z) of a rotation matrix, w >= 0."""
-    from scipy.spatial.transform import Rotation
-    x, y, z, w = Rotation.from_matrix(R).as_quat()
-    q = np.array([w, x, y, z])
-    return q if w >= 0 else -q
+    return np.array(quaternion_from_matrix(R))
 
 
 def kernel_arrays(model: SkeletonModel) -> KernelArrays:

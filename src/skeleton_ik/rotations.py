@@ -13,8 +13,8 @@ import math
 import numpy as np
 
 
-def rotvec_from_matrix(R) -> np.ndarray:
-    """The rotation vector of a rotation matrix (3, 3), angle in [0, pi], shape (3,)."""
+def quaternion_from_matrix(R) -> tuple[float, float, float, float]:
+    """The unit quaternion ``(w, x, y, z)`` of a rotation matrix (3, 3), ``w >= 0``."""
     (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = np.asarray(R, dtype=float).tolist()
     trace = r00 + r11 + r22
     if trace >= max(r00, r11, r22):
@@ -31,6 +31,12 @@ def rotvec_from_matrix(R) -> np.ndarray:
         w, x, y, z = (r10 - r01) / s, (r02 + r20) / s, (r12 + r21) / s, 0.25 * s
     if w < 0.0:
         w, x, y, z = -w, -x, -y, -z
+    return w, x, y, z
+
+
+def rotvec_from_matrix(R) -> np.ndarray:
+    """The rotation vector of a rotation matrix (3, 3), angle in [0, pi], shape (3,)."""
+    w, x, y, z = quaternion_from_matrix(R)
     norm = math.sqrt(x * x + y * y + z * z)
     if norm < 1e-300:
         return np.zeros(3)
