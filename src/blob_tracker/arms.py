@@ -74,7 +74,7 @@ def best_arms(model: SkeletonModel, layout: BlobLayout, points, weights, pose: P
     fk0 = forward_kinematics(model, pose)
     # the blobs' fixed sizes: eq. 18 inverted is R diag(sigma^-2) R^T, no matrix inversion,
     # and log det Sigma = sum log sigma^2 (outlier_log_density's median of them)
-    log_c = float(-0.5 * (gate ** 2 + np.median(setup.logdets) + _LOG_2PI_3))
+    log_c = float(-0.5 * (gate ** 2 + setup.median_logdet + _LOG_2PI_3))
     means = np.empty((1, layout.num_blobs, 3))
     inv0 = np.empty((1, layout.num_blobs, 3, 3))
     _realigned(fk0.joint_rotations[None], fk0.pivot_positions[None], setup.frames,
@@ -122,6 +122,7 @@ class _Setup:
     frames: np.ndarray     # (K,) FK row of each blob's bone
     inv_sig2: np.ndarray   # (K, 3) sigma^-2 of the layout
     logdets: np.ndarray    # (K,) sum log sigma^2
+    median_logdet: float
     hypotheses: np.ndarray
 
 
@@ -134,10 +135,11 @@ def _setup(model: SkeletonModel, layout: BlobLayout) -> _Setup:
                   for idx in arms)
     moving = tuple(np.isin(layout.joints, np.concatenate([model.subtree(j) for j in idx]))
                    for idx in arms)
+    logdets = np.sum(np.log(layout.sigmas ** 2), axis=1)
     return _Setup(arms=arms, reach=reach, moving=moving,
                   frames=np.ascontiguousarray(layout.joints + 1, dtype=np.int64),
                   inv_sig2=np.ascontiguousarray(layout.sigmas ** -2.0),
-                  logdets=np.sum(np.log(layout.sigmas ** 2), axis=1),
+                  logdets=logdets, median_logdet=float(np.median(logdets)),
                   hypotheses=np.array(ARM_HYPOTHESES))
 
 

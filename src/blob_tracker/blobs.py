@@ -251,12 +251,32 @@ def realign(layout: BlobLayout, pivots, rotations) -> tuple[np.ndarray, np.ndarr
     covs : ndarray, shape (K, 3, 3)
         ``R diag(sigma^2) R^T`` (eq. 18 with its missing transpose), m^2.
     """
-    frames = layout.joints + 1
-    R = np.asarray(rotations)[frames]
-    P = np.asarray(pivots)[frames]
-    means = P + np.einsum('kij,kj->ki', R, layout.attach)
-    covs = np.einsum('kij,kj,klj->kil', R, layout.sigmas ** 2, R)
+    k_count = layout.num_blobs
+    means = np.empty((k_count, 3))
+    covs = np.empty((k_count, 3, 3))
+    _realign(np.ascontiguousarray(rotations, dtype=np.float64),
+             np.ascontiguousarray(pivots, dtype=np.float64), layout.joints,
+             np.ascontiguousarray(layout.attach, dtype=np.float64),
+             np.ascontiguousarray(layout.sigmas, dtype=np.float64), means, covs)
     return means, covs
+
+
+@numba.njit(cache=True)
+def _realign(rot, piv, joints, attach, sigmas, means, covs):
+    """:func:`realign` (eqs. 17, 18), blob by blob."""
+    for k in range(joints.shape[0]):
+        f = joints[k] + 1
+        R = rot[f]
+        s0 = sigmas[k, 0] * sigmas[k, 0]
+        s1 = sigmas[k, 1] * sigmas[k, 1]
+        s2 = sigmas[k, 2] * sigmas[k, 2]
+        for a in range(3):
+            means[k, a] = piv[f, a] + (R[a, 0] * attach[k, 0] + R[a, 1] * attach[k, 1]
+                                       + R[a, 2] * attach[k, 2])
+        for a in range(3):
+            for c in range(3):
+                covs[k, a, c] = R[a, 0] * s0 * R[c, 0] + R[a, 1] * s1 * R[c, 1] \
+                    + R[a, 2] * s2 * R[c, 2]
 
 
 def sigmas_in_bone_frames(covs, rotations_of_blobs) -> np.ndarray:

@@ -611,37 +611,47 @@ def _m_step(means, covs, s0, s1, s2, counts, min_voxels, min_sigma, max_sigmas) 
     return updated
 
 
-def explained_share(points, weights, means, covs, gate: float) -> float:
+def explained_share(points, weights, means, covs, gate: float, min_z: float = -math.inf,
+                    min_weight: float = 0.0) -> float:
     """Share of the voxel weight within ``gate`` Mahalanobis units of some blob, in [0, 1].
 
-    The tracker's fit quality: it looks at the voxels, not at the solver's residual.
+    The tracker's fit quality: it looks at the voxels, not at the solver's residual. Only the
+    voxels at ``z >= min_z`` count (the tracker leaves out a floor layer); 0 when their weight
+    is below ``min_weight`` or there are no blobs.
     """
-    total = float(np.sum(weights))
-    if total <= 0.0 or means.shape[0] == 0:
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    weights = np.ascontiguousarray(weights, dtype=np.float64)
+    if points.shape[0] == 0 or np.asarray(means).shape[0] == 0:
         return 0.0
     inv, _ = _inverse_and_logdet(np.asarray(covs, dtype=np.float64))
-    inside = _weight_within_gate(np.ascontiguousarray(points, dtype=np.float64),
-                                 np.ascontiguousarray(weights, dtype=np.float64),
-                                 np.ascontiguousarray(means, dtype=np.float64), inv,
-                                 float(gate * gate))
+    inside, total = _weight_within_gate(points, weights,
+                                        np.ascontiguousarray(means, dtype=np.float64), inv,
+                                        float(gate * gate), float(min_z))
+    if total <= 0.0 or total < min_weight:
+        return 0.0
     return float(inside / total)
 
 
 @numba.njit(cache=True)
-def _weight_within_gate(points, weights, means, inv_covs, gate2):
-    """Sum of the weights of the points within ``gate2`` (squared Mahalanobis units) of some
-    blob: a point stops at the first blob that explains it."""
+def _weight_within_gate(points, weights, means, inv_covs, gate2, min_z):
+    """``(weight of the points within gate2 (squared Mahalanobis units) of some blob, weight
+    of all)``, over the points at ``z >= min_z``: a point stops at the first blob that
+    explains it."""
+    inside = 0.0
     total = 0.0
     for i in range(points.shape[0]):
         x0 = points[i, 0]
         x1 = points[i, 1]
         x2 = points[i, 2]
+        if not x2 >= min_z:
+            continue
+        total += weights[i]
         for k in range(means.shape[0]):
             if _mahalanobis2(inv_covs[k], x0 - means[k, 0], x1 - means[k, 1],
                              x2 - means[k, 2]) <= gate2:
-                total += weights[i]
+                inside += weights[i]
                 break
-    return total
+    return inside, total
 
 
 def bin_points(points, weights, cell_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

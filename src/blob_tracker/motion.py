@@ -59,4 +59,5 @@ class ConstantVelocity:
         t = last.root_translation + d * (last.root_translation - before.root_translation)
         step = rotvec_from_matrix(last.root_rotation @ before.root_rotation.T)
         R = matrix_from_rotvec(d * step) @ last.root_rotation
-        return last.replace(angles=angles, root_translation=t, root_rotation=R)
+        # clamped angles, finite, a product of rotations: no checks needed
+        return Pose._trusted(t, R, angles, last.joint_names)

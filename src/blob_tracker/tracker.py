@@ -254,12 +254,10 @@ class Tracker:
     def _quality(self, points, weights, means, covs) -> float:
         """Fit quality: explained share of the weight above the floor layer (see params)."""
         p = self.params
-        if p.quality_floor_m > 0 and points.shape[0]:
-            keep = points[:, 2] >= self._floor_z + p.quality_floor_m
-            points, weights = points[keep], weights[keep]
-        if not weights.size or np.sum(weights) < p.min_voxels:
-            return 0.0
-        return explained_share(points, weights, means, covs, p.gate)
+        floor = (self._floor_z + p.quality_floor_m if p.quality_floor_m > 0 and points.shape[0]
+                 else -np.inf)
+        return explained_share(points, weights, means, covs, p.gate, min_z=floor,
+                               min_weight=p.min_voxels)
 
     # --- per frame --------------------------------------------------------------------------
     def update(self, points, weights, stamp_ns: int) -> TrackResult:
