@@ -537,7 +537,8 @@ def ccd_descend(parents, order, axes, lengths, offsets, rests, has_rest, limits,
                 sub_ptr, sub_idx, goal_frames, goal_offsets, goals, weights, goal_ptr, goal_idx,
                 root_weights, root_t, root_R, angles, eta, root_eta, inverse_joints, tol_m,
                 max_iterations, min_improvement_m, stall_iterations, solve_root, kicks,
-                best_angles, best_root_t, best_root_R, residuals):
+                best_angles, best_root_t, best_root_R, residuals, first, first_angles,
+                first_root_t, first_root_R, first_given):
     """:func:`ccd_solve` with the restarts of :meth:`skeleton_ik.ccd.CCDSolver.solve`.
 
     When a descent stalls above ``tol_m``, the joints that move an unmet goal (its joint and
@@ -546,6 +547,11 @@ def ccd_descend(parents, order, axes, lengths, offsets, rests, has_rest, limits,
     count against ``max_iterations``. The best pose over all attempts (smallest worst-goal
     residual), clamped, is left in ``best_*`` and the distance of each goal from its point in
     that pose in ``residuals``.
+
+    The first descent (from the start pose, before any kick) is recorded in ``first``
+    ``(sweeps, residual, status)`` and ``first_*`` (its best pose); with ``first_given`` it is
+    not run again but taken from them (the caller's same start and goals as the solve that
+    recorded it: the descent is deterministic).
 
     Returns ``(sweeps, best residual, status of the last descent, restarts run)``.
     """
@@ -568,12 +574,26 @@ def ccd_descend(parents, order, axes, lengths, offsets, rests, has_rest, limits,
     done = 0
     status = 0
     while True:
-        its, res, status = ccd_solve(parents, order, axes, lengths, offsets, rests, has_rest,
-                                     limits, depth, sub_ptr, sub_idx, goal_frames, goal_offsets,
-                                     goals, weights, goal_ptr, goal_idx, root_weights, cur_t,
-                                     cur_R, cur, eta, root_eta, inverse_joints, tol_m,
-                                     remaining, min_improvement_m, stall_iterations, solve_root,
-                                     run_angles, run_t, run_R)
+        if done == 0 and first_given:
+            its, res, status = int(first[0]), first[1], int(first[2])
+            run_angles[:] = first_angles
+            run_t[:] = first_root_t
+            run_R[:, :] = first_root_R
+        else:
+            its, res, status = ccd_solve(parents, order, axes, lengths, offsets, rests,
+                                         has_rest, limits, depth, sub_ptr, sub_idx,
+                                         goal_frames, goal_offsets, goals, weights, goal_ptr,
+                                         goal_idx, root_weights, cur_t, cur_R, cur, eta,
+                                         root_eta, inverse_joints, tol_m, remaining,
+                                         min_improvement_m, stall_iterations, solve_root,
+                                         run_angles, run_t, run_R)
+            if done == 0:
+                first[0] = its
+                first[1] = res
+                first[2] = status
+                first_angles[:] = run_angles
+                first_root_t[:] = run_t
+                first_root_R[:, :] = run_R
         total += its
         remaining -= its
         if res < keep:

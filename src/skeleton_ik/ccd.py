@@ -52,6 +52,12 @@ from skeleton_ik.pose import Pose
 WEIGHTINGS = ('inverse_joints', 'uniform')
 
 
+def _same_inputs(a: tuple, b: tuple) -> bool:
+    """Whether two solves' ``(keys, solve_root, arrays...)`` are the same, exactly."""
+    return (a[0] == b[0] and a[1] == b[1]
+            and all(np.array_equal(x, y) for x, y in zip(a[2:], b[2:], strict=True)))
+
+
 @dataclass(frozen=True)
 class IKResult:
     """Outcome of one :meth:`CCDSolver.solve` call.
@@ -174,6 +180,7 @@ class CCDSolver:
                                        ).astype(np.int64)
         self._sub_idx = (np.concatenate(subtrees) if n else np.zeros(0)).astype(np.int64)
         self._goal_sets: dict = {}
+        self._first = None      # (inputs, record) of the last solve's first descent
 
     # --- goals ------------------------------------------------------------------------------
     def _resolve(self, key) -> tuple[int, np.ndarray]:
@@ -292,6 +299,16 @@ class CCDSolver:
         best_t = np.empty(3)
         best_R = np.empty((3, 3))
         residuals = np.empty(len(keys))
+        # the first descent (no kick yet) is deterministic: for the same start, goals and
+        # weights as the last solve (the tracker's repeat from an unmoved pose) it is reused
+        inputs = (keys, solve_root, start.root_translation, start.root_rotation, start.angles,
+                  goal_pos, w)
+        last = self._first
+        given = last is not None and _same_inputs(last[0], inputs)
+        if given:
+            first = last[1]
+        else:
+            first = (np.zeros(3), np.empty(n), np.empty(3), np.empty((3, 3)))
         total, residual, status, restarts_done = _kernels.ccd_descend(
             k.parents, k.order, k.axes, k.lengths, k.offsets, k.rests, k.has_rest,
             k.limits, k.depth, self._sub_ptr, self._sub_idx, goal_set.frames,
@@ -300,7 +317,9 @@ class CCDSolver:
             np.array(start.root_rotation, dtype=float), np.array(start.angles, dtype=float),
             self.eta, self.root_eta, self.weighting == 'inverse_joints', self.tol_m,
             self.max_iterations, self.min_improvement_m, self.stall_iterations, solve_root,
-            kicks, best_angles, best_t, best_R, residuals)
+            kicks, best_angles, best_t, best_R, residuals, *first, given)
+        if not given:
+            self._first = ((keys, solve_root) + tuple(np.array(a) for a in inputs[2:]), first)
         if state is not None and restarts_done < self.restarts:
             self.rng.bit_generator.state = state
             if restarts_done:
