@@ -264,3 +264,49 @@ def test_dict_weights_default_to_one_for_the_goals_they_omit(model):
     np.testing.assert_array_equal(a.angles, b.angles)
     c = CCDSolver(model, max_iterations=30, seed=0).solve(start, goals, weights=[2.0, 2.0])
     assert not np.array_equal(a.angles, c.angles)
+
+
+def test_the_generator_moves_on_by_the_kicks_used_only():
+    # the kicks are drawn before the descent; the generator is set back so that the next
+    # draw is the one a kick drawn at each stall would have left
+    chain = chain_model(axes=[[0, 0, 1], [0, 0, 1]], lengths=[1.0, 1.0])
+    start = Pose.for_model(chain, [0.5, 1.0])
+    goal = {'j2': [3.0, 0.0, 0.0]}
+    for restarts, max_iterations in ((3, 1000), (100, 60), (0, 100)):
+        solver = CCDSolver(chain, max_iterations=max_iterations, stall_iterations=5,
+                           restarts=restarts, seed=4)
+        result = solver.solve(start, goal)
+        used = int(result.reason.split(' after ')[1].split()[0]) if ' after ' in result.reason \
+            else 0
+        reference = np.random.default_rng(4)
+        if used:
+            reference.uniform(-0.5, 0.5, (used, chain.num_joints))
+        assert solver.rng.uniform() == reference.uniform(), (restarts, used)
+
+
+def test_solve_arrays_is_solve_and_a_repeated_solve_is_the_same(model):
+    rng = np.random.default_rng(21)
+    truth = rng.uniform(model.limits[:, 0], model.limits[:, 1])
+    fk = forward_kinematics(model, Pose.for_model(model, truth))
+    names = ['l_wrist', 'r_wrist', 'l_ankle', 'head_top']
+    names = [n for n in names if n in model.keypoint_names]
+    positions = fk.keypoint_positions(names) + rng.normal(scale=0.05, size=(len(names), 3))
+    start = Pose.for_model(model, model.clamp(truth + 0.3))
+    weights = rng.uniform(0.5, 2.0, len(names))
+    a = CCDSolver(model, max_iterations=40, seed=3)
+    b = CCDSolver(model, max_iterations=40, seed=3)
+    first = a.solve(start, dict(zip(names, positions, strict=True)), weights=weights,
+                    solve_root=True)
+    same = b.solve_arrays(start, tuple(names), positions, weights, solve_root=True)
+    np.testing.assert_array_equal(first.angles, same.angles)
+    assert first.reason == same.reason
+    # the second solve of the same goals from the same start reuses its first descent; a
+    # solver that forgot it descends again: the same pose, the same generator afterwards
+    again = a.solve_arrays(start, tuple(names), positions, weights, solve_root=True)
+    b._first = None
+    fresh = b.solve_arrays(start, tuple(names), positions, weights, solve_root=True)
+    np.testing.assert_array_equal(again.angles, fresh.angles)
+    np.testing.assert_array_equal(again.pose.root_rotation, fresh.pose.root_rotation)
+    assert again.iterations == fresh.iterations and a.rng.uniform() == b.rng.uniform()
+    with pytest.raises(ValueError, match='shape'):
+        a.solve_arrays(start, tuple(names), positions[:, :2])

@@ -4,10 +4,15 @@ import numpy as np
 import pytest
 
 from blob_tracker.em import (
+    _inverse_and_logdet,
+    _m_step,
+    _m_step_kernel,
+    _top2,
     bin_points,
     classification_log_likelihood,
     clip_covariances,
     explained_share,
+    finish_em,
     outlier_log_density,
     run_em,
 )
@@ -370,3 +375,90 @@ def test_explained_share_gate_is_in_mahalanobis_units():
     share = explained_share(pts, np.ones(3), np.zeros((1, 3)), np.eye(3)[None] * 0.05 ** 2,
                             gate=3.0)
     np.testing.assert_allclose(share, 2.0 / 3.0)
+
+
+@pytest.mark.parametrize('e_step', ['mahalanobis', 'hard', 'soft'])
+def test_leaving_out_the_final_e_step_keeps_the_blobs_and_finish_em_runs_it(e_step):
+    rng = np.random.default_rng(30)
+    pts, means, covs = _clouds(rng, k=4, n=300, spacing=0.3, scale=0.1)
+    w = rng.uniform(0.2, 1.0, size=len(pts))
+    start = means + rng.normal(scale=0.05, size=means.shape)
+    kwargs = dict(e_step=e_step, iterations=3, min_voxels=10, min_sigma=0.02, gate=3.0,
+                  tol=0.0, max_sigmas=np.full((4, 3), 0.3))
+    full = run_em(pts, w, start, covs, **kwargs)
+    short = run_em(pts, w, start, covs, final_estep=False, **kwargs)
+    assert full.pending is None and short.pending is not None
+    for name in ('means', 'covs', 'updated'):
+        np.testing.assert_array_equal(getattr(short, name), getattr(full, name))
+    assert short.iterations == full.iterations == 3
+    assert short.log_likelihoods.size == full.log_likelihoods.size - 1
+    done = finish_em(pts, w, short)
+    for name in ('means', 'covs', 'updated', 'mix', 'counts', 'labels', 'log_likelihoods'):
+        np.testing.assert_array_equal(getattr(done, name), getattr(full, name), err_msg=name)
+    assert done.iterations == full.iterations and finish_em(pts, w, full) is full
+
+
+def test_the_m_step_kernel_is_the_numpy_m_step():
+    rng = np.random.default_rng(31)
+    k = 6
+    pts = rng.normal(scale=0.1, size=(400, 3))
+    labels = rng.integers(0, k, size=400)
+    w = rng.uniform(0.1, 1.0, size=400)
+    s0 = np.bincount(labels, weights=w, minlength=k)
+    s1 = np.stack([np.bincount(labels, weights=w * pts[:, a], minlength=k) for a in range(3)], 1)
+    s2 = np.einsum('n,ni,nj->nij', w, pts, pts)
+    s2 = np.stack([s2[labels == j].sum(0) for j in range(k)])
+    counts = np.bincount(labels, minlength=k).astype(float)
+    counts[2] = 3.0             # too few voxels: keeps its estimate
+    max_sigmas = rng.uniform(0.02, 0.2, size=(k, 3))
+    means0 = rng.normal(size=(k, 3))
+    covs0 = np.array([np.eye(3) * 0.01] * k)
+    m_ref, c_ref = means0.copy(), covs0.copy()
+    upd_ref = _m_step(m_ref, c_ref, s0, s1, s2, counts, 10, 0.03, max_sigmas)
+    m, c = means0.copy(), covs0.copy()
+    upd = np.zeros(k, dtype=bool)
+    inv = np.empty((k, 3, 3))
+    logdet = np.empty(k)
+    _m_step_kernel(m, c, s0, s1, s2, counts, 10.0, 0.03, _top2(max_sigmas, 0.03), True, upd,
+                   inv, logdet)
+    np.testing.assert_array_equal(upd, upd_ref)
+    np.testing.assert_allclose(m, m_ref, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(c, c_ref, rtol=1e-12, atol=1e-16)
+    np.testing.assert_allclose(inv, np.linalg.inv(c_ref), rtol=1e-9)
+    np.testing.assert_allclose(logdet, np.linalg.slogdet(c_ref)[1], rtol=1e-12)
+    # the inverse of the E-step of any positive definite covariances
+    inv2, logdet2 = _inverse_and_logdet(c_ref)
+    np.testing.assert_allclose(inv2, np.linalg.inv(c_ref), rtol=1e-9)
+    with pytest.raises(ValueError, match='positive definite'):
+        _inverse_and_logdet(np.array([np.diag([1.0, 1.0, -1.0])]))
+
+
+def test_bin_points_dense_table_and_sorted_path_agree():
+    rng = np.random.default_rng(32)
+    pts = rng.uniform(0.0, 0.4, size=(500, 3))
+    w = rng.uniform(0.0, 1.0, size=500)
+    # a few far points make the box too large for the dense table: the np.unique path
+    far = np.concatenate([pts, [[500.0, 0.0, 0.0], [0.0, 400.0, 300.0]]])
+    wf = np.concatenate([w, [0.5, 0.5]])
+    for p, ww in ((pts, w), (far, wf)):
+        idx = np.floor((p - p.min(axis=0)) / 0.04).astype(np.int64)
+        dims = idx.max(axis=0) + 1
+        lin = (idx[:, 0] * dims[1] + idx[:, 1]) * dims[2] + idx[:, 2]
+        _, inverse, counts = np.unique(lin, return_inverse=True, return_counts=True)
+        cw = np.bincount(inverse, weights=ww)
+        cent = np.stack([np.bincount(inverse, weights=ww * p[:, a]) for a in range(3)], 1)
+        cent /= np.where(cw > 0, cw, 1.0)[:, None]
+        got = bin_points(p, ww, 0.04)
+        np.testing.assert_array_equal(got[0], cent)
+        np.testing.assert_array_equal(got[1], cw)
+        np.testing.assert_array_equal(got[2], counts)
+
+
+def test_explained_share_leaves_out_the_floor_and_a_light_frame():
+    pts = np.array([[0.0, 0.0, 0.05], [0.0, 0.0, 0.5], [0.02, 0.0, 0.5], [5.0, 0.0, 0.5]])
+    w = np.array([1.0, 1.0, 1.0, 2.0])
+    means = np.array([[0.0, 0.0, 0.5], [0.0, 0.0, 0.05]])
+    covs = np.array([np.eye(3) * 0.05 ** 2] * 2)
+    assert explained_share(pts, w, means, covs, 3.0) == pytest.approx(3.0 / 5.0)
+    assert explained_share(pts, w, means, covs, 3.0, min_z=0.1) == pytest.approx(2.0 / 4.0)
+    assert explained_share(pts, w, means, covs, 3.0, min_z=0.1, min_weight=4.5) == 0.0

@@ -123,3 +123,29 @@ def test_check_points_coerces_or_names_what_is_wrong():
     for args, message in cases:
         with pytest.raises(ValueError, match=message):
             check_points(*args)
+
+
+def test_arm_scores_are_the_classification_log_likelihood_of_each_hypothesis():
+    # the kernel evaluates the unmoved blobs once per voxel: the same scores as scoring every
+    # hypothesis's blobs on their own
+    from blob_tracker.arms import _arm_scores
+    from blob_tracker.em import classification_log_likelihood
+
+    rng = np.random.default_rng(40)
+    k, h = 7, 4
+    pts = rng.uniform(-0.5, 0.5, size=(300, 3))
+    w = rng.uniform(0.1, 1.0, size=300)
+    sig = rng.uniform(0.05, 0.2, size=(k, 3))
+    means = rng.uniform(-0.4, 0.4, size=(k, 3))
+    inv = np.array([np.diag(s ** -2.0) for s in sig])
+    logdets = np.sum(np.log(sig ** 2), axis=1)
+    moving = np.array([False, True, True, False, False, True, False])
+    h_means = np.repeat(means[None], h, axis=0)
+    h_means[:, moving] += rng.normal(scale=0.2, size=(h, int(moving.sum()), 3))
+    h_inv = np.repeat(inv[None], h, axis=0)
+    log_c = -2.0
+    scores = np.empty(h + 1)
+    _arm_scores(pts, w, means, inv, logdets, moving, h_means, h_inv, log_c, scores)
+    expect = [classification_log_likelihood(pts, w, m, None, log_c, (i, logdets))
+              for m, i in [(means, inv)] + list(zip(h_means, h_inv, strict=True))]
+    np.testing.assert_allclose(scores, expect, rtol=1e-12)
