@@ -201,7 +201,8 @@ def arm_scale_search(params: TrackerParams, model: SkeletonModel, layout: BlobLa
         fitter = Fitter(params, *rescaled_limbs(model, layout, {'arm': scale}))
         total = 0.0
         for voxels, pose in frames:
-            fit = fitter.fit(voxels, pose, CALIBRATION_SEARCH_REPEATS)
+            # the score is of the realigned blobs: EM's last shares are not needed
+            fit = fitter.fit(voxels, pose, CALIBRATION_SEARCH_REPEATS, final_estep=False)
             total += classification_log_likelihood(voxels.em_points, voxels.em_weights,
                                                    fit.means, fit.covs,
                                                    outlier_log_density(fit.covs, params.gate))

@@ -221,8 +221,14 @@ def _soft_estep_sums(X, Y, Z, weights, means, inv_covs, log_terms, log_out, LP, 
         e_out = math.exp(log_out - top)
         acc = e_out
         for k in range(k_count):
-            # exp(-40) < 1e-17: such a blob takes no share of this voxel
-            lp[k] = math.exp(lp[k] - top) if lp[k] - top > -40.0 else 0.0
+            # exp(-40) < 1e-17: such a blob takes no share of this voxel; the top blob's
+            # term is exp(0) = 1 exactly
+            if k == best_k:
+                lp[k] = 1.0
+            elif lp[k] - top > -40.0:
+                lp[k] = math.exp(lp[k] - top)
+            else:
+                lp[k] = 0.0
             acc += lp[k]
         log_sum = top + math.log(acc)
         w = weights[i]

@@ -175,7 +175,8 @@ class Fitter:
         return fk, means, covs
 
     def fit(self, voxels: FrameVoxels, pose: Pose, repeats: int,
-            timer: StageTimer | None = None, fixed_goals=None) -> FitResult:
+            timer: StageTimer | None = None, fixed_goals=None,
+            final_estep: bool = True) -> FitResult:
         """Steps ii-iv ``repeats`` times from ``pose``.
 
         Parameters
@@ -191,6 +192,10 @@ class Fitter:
         fixed_goals : tuple, optional
             ``(frames (g,), positions (g, 3) m, weights (g,))`` joined to every repeat's goals
             (the ankle goals of the automatic start).
+        final_estep : bool
+            False: the last repeat's EM leaves out its last E-step too (``FitResult.em``'s
+            shares, counts, labels and criterion are then those before its last M-step; the
+            blobs and the pose are the same), for callers that use the fitted blobs only.
 
         Returns
         -------
@@ -209,7 +214,7 @@ class Fitter:
                 # only the last repeat's shares are reported (FitResult.em): the others leave
                 # out the E-step that evaluates them after the last M-step (the blobs are the
                 # same)
-                em = self._em(voxels, means, covs, final_estep=last)
+                em = self._em(voxels, means, covs, final_estep=last and final_estep)
                 t = timer.add('em', t)
                 goals = compute_goals(self.model, self._bones, fk.joint_positions, em.means,
                                       em.covs, em.updated, axis_blobs=self._axis_blobs,
@@ -218,7 +223,7 @@ class Fitter:
                                       max_iterations=p.goal_iterations,
                                       end_goals=self._end_goals(em, fk, fixed_goals))
                 t = timer.add('goals', t)
-            elif last:
+            elif last and final_estep:
                 # the pose did not move: this repeat's blobs, EM and goals are the last one's
                 # (the same input); only the shares of its left-out E-step are missing
                 em = finish_em(voxels.em_points, voxels.em_weights, em)

@@ -136,8 +136,10 @@ class _Trials:
             pose = start_pose(self.model, turned, arm_abduction=arms)
         # a fresh fitter per trial: each trial's solver starts from the same seed
         self.last_fitter = Fitter(self.params, self.model, self.layout)
+        # the trials use the fitted blobs (the score, the measured sizes), not EM's shares
         fit = self.last_fitter.fit(self.voxels, pose, self.repeats,
-                                   fixed_goals=self.ankle_goals(forward, swapped))
+                                   fixed_goals=self.ankle_goals(forward, swapped),
+                                   final_estep=False)
         score = run_em(self.voxels.points, self.voxels.weights, fit.means, fit.covs,
                        e_step='hard', iterations=1, gate=self.params.gate).log_likelihoods[0]
         return InitTrial(score=score, fit=fit, forward=forward, arms=arms, swapped=swapped)
@@ -216,7 +218,9 @@ def automatic_start(params: TrackerParams, base_model: SkeletonModel, points,
     pose = best.fit.pose
     if p.arm_hypotheses:
         pose = best_arms(model, layout, voxels.em_points, voxels.em_weights, pose, p.gate)
+    # the start frame reports no EM shares (the tracker publishes zeros on it)
     fit = fitter.fit(voxels, pose, max(1, p.init_repeats - trials.repeats),
-                     fixed_goals=trials.ankle_goals(best.forward, best.swapped))
+                     fixed_goals=trials.ankle_goals(best.forward, best.swapped),
+                     final_estep=False)
     return AutomaticStart(model=model, layout=layout, fitter=fitter, fit=fit,
                           floor_z=est.floor_z)

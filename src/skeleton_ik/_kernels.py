@@ -446,6 +446,20 @@ def ccd_solve(parents, order, axes, lengths, offsets, rests, has_rest, limits, d
         return 0, best, 0
     last_progress = best
     since_progress = 0
+    # eq. 16's lambda of every (joint, goal) pair of the CSR, and which goals sit off their
+    # frame's end point: the same for every sweep
+    lams = np.empty(goal_idx.shape[0])
+    for i in range(n):
+        for gg in range(goal_ptr[i], goal_ptr[i + 1]):
+            g = goal_idx[gg]
+            lam = weights[g]
+            if inverse_joints:
+                lam = lam / (depth[goal_frames[g]] - depth[i] + 1)
+            lams[gg] = lam
+    off_goal = np.empty(m, dtype=np.bool_)
+    for g in range(m):
+        off_goal[g] = (goal_offsets[g, 0] != 0.0 or goal_offsets[g, 1] != 0.0
+                       or goal_offsets[g, 2] != 0.0)
     for it in range(1, max_iterations + 1):
         for idx in range(n - 1, -1, -1):
             i = order[idx]
@@ -465,20 +479,23 @@ def ccd_solve(parents, order, axes, lengths, offsets, rests, has_rest, limits, d
             for gg in range(g0, g1):
                 g = goal_idx[gg]
                 gf = goal_frames[g] + 1
-                off = goal_offsets[g]
-                px = pos[gf, 0] + rot[gf, 0, 0] * off[0] + rot[gf, 0, 1] * off[1] \
-                    + rot[gf, 0, 2] * off[2]
-                py = pos[gf, 1] + rot[gf, 1, 0] * off[0] + rot[gf, 1, 1] * off[1] \
-                    + rot[gf, 1, 2] * off[2]
-                pz = pos[gf, 2] + rot[gf, 2, 0] * off[0] + rot[gf, 2, 1] * off[1] \
-                    + rot[gf, 2, 2] * off[2]
+                if off_goal[g]:
+                    off = goal_offsets[g]
+                    px = pos[gf, 0] + rot[gf, 0, 0] * off[0] + rot[gf, 0, 1] * off[1] \
+                        + rot[gf, 0, 2] * off[2]
+                    py = pos[gf, 1] + rot[gf, 1, 0] * off[0] + rot[gf, 1, 1] * off[1] \
+                        + rot[gf, 1, 2] * off[2]
+                    pz = pos[gf, 2] + rot[gf, 2, 0] * off[0] + rot[gf, 2, 1] * off[1] \
+                        + rot[gf, 2, 2] * off[2]
+                else:
+                    px = pos[gf, 0]
+                    py = pos[gf, 1]
+                    pz = pos[gf, 2]
                 dtheta, movable = ccd_step_angle(bx, by, bz, ax, ay, az, px, py, pz,
                                                  goals[g, 0], goals[g, 1], goals[g, 2])
                 if not movable:
                     continue
-                lam = weights[g]
-                if inverse_joints:
-                    lam = lam / (depth[goal_frames[g]] - depth[i] + 1)
+                lam = lams[gg]
                 num += lam * dtheta       # eq. 16
                 den += lam
             if den <= 0.0:
