@@ -145,7 +145,11 @@ def test_arm_scores_are_the_classification_log_likelihood_of_each_hypothesis():
     h_inv = np.repeat(inv[None], h, axis=0)
     log_c = -2.0
     scores = np.empty(h + 1)
-    _arm_scores(pts, w, means, inv, logdets, moving, h_means, h_inv, log_c, scores)
-    expect = [classification_log_likelihood(pts, w, m, None, log_c, (i, logdets))
+    shoulder = np.array([0.1, 0.0, 0.0])
+    _arm_scores(pts, w, shoulder, 0.4 ** 2, means, inv, logdets, moving, h_means, h_inv, log_c,
+                scores)
+    near = np.sum((pts - shoulder) ** 2, axis=1) <= 0.4 ** 2
+    assert 0 < near.sum() < len(pts)
+    expect = [classification_log_likelihood(pts[near], w[near], m, None, log_c, (i, logdets))
               for m, i in [(means, inv)] + list(zip(h_means, h_inv, strict=True))]
     np.testing.assert_allclose(scores, expect, rtol=1e-12)

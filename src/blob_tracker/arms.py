@@ -23,7 +23,7 @@ import numba
 import numpy as np
 
 from blob_tracker.blobs import BlobLayout
-from blob_tracker.em import _LOG_2PI_3, _mahalanobis2
+from blob_tracker.em import _LOG_2PI_3
 from skeleton_ik.fk import forward_kinematics, forward_kinematics_batch
 from skeleton_ik.model import SkeletonModel
 from skeleton_ik.pose import Pose
@@ -70,6 +70,8 @@ def best_arms(model: SkeletonModel, layout: BlobLayout, points, weights, pose: P
     """
     if points.shape[0] == 0:
         return pose
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    weights = np.ascontiguousarray(weights, dtype=np.float64)
     setup = _setup(model, layout)
     fk0 = forward_kinematics(model, pose)
     # the blobs' fixed sizes: eq. 18 inverted is R diag(sigma^-2) R^T, no matrix inversion,
@@ -98,11 +100,9 @@ def best_arms(model: SkeletonModel, layout: BlobLayout, points, weights, pose: P
         # their blob between the hypotheses: score on them alone (about 3x fewer)
         shoulder = fk0.pivot_positions[idx[0] + 1]
         reach = setup.reach[s]
-        near = np.sum((points - shoulder) ** 2, axis=1) <= reach * reach
         hyp = slice(s * h_count, (s + 1) * h_count)
-        _arm_scores(np.ascontiguousarray(points[near]), np.ascontiguousarray(weights[near]),
-                    means[0], inv0[0], setup.logdets, setup.moving[s], h_means[hyp],
-                    h_inv[hyp], log_c, scores)
+        _arm_scores(points, weights, shoulder, reach * reach, means[0], inv0[0], setup.logdets,
+                    setup.moving[s], h_means[hyp], h_inv[hyp], log_c, scores)
         best = scores[0]
         choice = None
         for h in range(h_count):
@@ -163,40 +163,71 @@ def _realigned(rot, piv, frames, attach, inv_sig2, means, inv):
 
 
 @numba.njit(cache=True)
-def _arm_scores(points, weights, means, inv, logdets, moving, h_means, h_inv, log_c, out):
+def _fold_min(X, Y, Z, mean, L, logdet, best):
+    """``best[i] = min(best[i], d^2(x_i) + logdet)`` for one blob (the arithmetic of
+    :func:`blob_tracker.em._mahalanobis2`, over the coordinate arrays: vectorised)."""
+    m0 = mean[0]
+    m1 = mean[1]
+    m2 = mean[2]
+    l00 = L[0, 0]
+    l11 = L[1, 1]
+    l22 = L[2, 2]
+    l01 = L[0, 1]
+    l02 = L[0, 2]
+    l12 = L[1, 2]
+    for i in range(X.shape[0]):
+        d0 = X[i] - m0
+        d1 = Y[i] - m1
+        d2 = Z[i] - m2
+        score = (l00 * d0 * d0 + l11 * d1 * d1 + l22 * d2 * d2
+                 + 2.0 * (l01 * d0 * d1 + l02 * d0 * d2 + l12 * d1 * d2)) + logdet
+        if score < best[i]:
+            best[i] = score
+
+
+@numba.njit(cache=True)
+def _arm_scores(points, weights, shoulder, reach2, means, inv, logdets, moving, h_means, h_inv,
+                log_c, out):
     """Classification log-likelihood (:func:`blob_tracker.em.classification_log_likelihood`)
     of the start blobs (``out[0]``) and of each hypothesis ``h`` (``out[h + 1]``), whose blobs
-    are the start's except the ``moving`` ones (``h_means[h]``, ``h_inv[h]``).
+    are the start's except the ``moving`` ones (``h_means[h]``, ``h_inv[h]``), on the points
+    within ``sqrt(reach2)`` of the ``shoulder``.
 
-    The best density among the blobs that do not move is found once per voxel.
+    The best density among the blobs that do not move is found once per voxel; every blob is
+    evaluated over all voxels at once.
     """
-    k_count = means.shape[0]
     h_count = h_means.shape[0]
-    for h in range(h_count + 1):
-        out[h] = 0.0
+    near = np.empty(points.shape[0], dtype=np.int64)
+    n = 0
     for i in range(points.shape[0]):
-        x0 = points[i, 0]
-        x1 = points[i, 1]
-        x2 = points[i, 2]
-        fixed = 1e300
-        start = 1e300
-        for k in range(k_count):
-            score = _mahalanobis2(inv[k], x0 - means[k, 0], x1 - means[k, 1],
-                                  x2 - means[k, 2]) + logdets[k]
+        d = ((points[i, 0] - shoulder[0]) ** 2 + (points[i, 1] - shoulder[1]) ** 2
+             + (points[i, 2] - shoulder[2]) ** 2)
+        if d <= reach2:
+            near[n] = i
+            n += 1
+    X = np.empty(n)
+    Y = np.empty(n)
+    Z = np.empty(n)
+    W = np.empty(n)
+    for j in range(n):
+        X[j] = points[near[j], 0]
+        Y[j] = points[near[j], 1]
+        Z[j] = points[near[j], 2]
+        W[j] = weights[near[j]]
+    fixed = np.full(n, 1e300)
+    for k in range(means.shape[0]):
+        if not moving[k]:
+            _fold_min(X, Y, Z, means[k], inv[k], logdets[k], fixed)
+    best = fixed.copy()
+    for h in range(-1, h_count):
+        best[:] = fixed
+        for k in range(means.shape[0]):
             if moving[k]:
-                if score < start:
-                    start = score
-            elif score < fixed:
-                fixed = score
-        w = weights[i]
-        out[0] += w * max(-0.5 * (min(fixed, start) + _LOG_2PI_3), log_c)
-        for h in range(h_count):
-            best = fixed
-            for k in range(k_count):
-                if not moving[k]:
-                    continue
-                score = _mahalanobis2(h_inv[h, k], x0 - h_means[h, k, 0],
-                                      x1 - h_means[h, k, 1], x2 - h_means[h, k, 2]) + logdets[k]
-                if score < best:
-                    best = score
-            out[h + 1] += w * max(-0.5 * (best + _LOG_2PI_3), log_c)
+                if h < 0:
+                    _fold_min(X, Y, Z, means[k], inv[k], logdets[k], best)
+                else:
+                    _fold_min(X, Y, Z, h_means[h, k], h_inv[h, k], logdets[k], best)
+        total = 0.0
+        for i in range(n):
+            total += W[i] * max(-0.5 * (best[i] + _LOG_2PI_3), log_c)
+        out[h + 1] = total
