@@ -7,17 +7,23 @@ starts from the best of them.
 
 The score of a pose is the classification log-likelihood of the blobs realigned to it
 (eqs. 17, 18; :func:`blob_tracker.em.classification_log_likelihood`): fixed-size blobs, each
-voxel counted for the blob or the outlier class that explains it best. Each arm is scored on
+voxel counted for the blob or the outlier class that explains it best. One kernel
+(:func:`_arm_scores`) scores the start and every hypothesis of an arm: only the arm's blobs
+differ between them. Each arm is scored on
 its own against the start pose (the other arm as it is), and the winners are combined, so the
 result does not depend on which arm is tested first.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numba
 import numpy as np
 
-from blob_tracker.blobs import BlobLayout, realign
-from blob_tracker.em import classification_log_likelihood, outlier_log_density
+from blob_tracker.blobs import BlobLayout
+from blob_tracker.em import _LOG_2PI_3
 from skeleton_ik.fk import forward_kinematics, forward_kinematics_batch
 from skeleton_ik.model import SkeletonModel
 from skeleton_ik.pose import Pose
@@ -64,40 +70,164 @@ def best_arms(model: SkeletonModel, layout: BlobLayout, points, weights, pose: P
     """
     if points.shape[0] == 0:
         return pose
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    weights = np.ascontiguousarray(weights, dtype=np.float64)
+    setup = _setup(model, layout)
     fk0 = forward_kinematics(model, pose)
-    means, covs = realign(layout, fk0.pivot_positions, fk0.joint_rotations)
-    log_c = outlier_log_density(covs, gate)
+    # the blobs' fixed sizes: eq. 18 inverted is R diag(sigma^-2) R^T, no matrix inversion,
+    # and log det Sigma = sum log sigma^2 (outlier_log_density's median of them)
+    log_c = float(-0.5 * (gate ** 2 + setup.median_logdet + _LOG_2PI_3))
+    means = np.empty((1, layout.num_blobs, 3))
+    inv0 = np.empty((1, layout.num_blobs, 3, 3))
+    _realigned(fk0.joint_rotations[None], fk0.pivot_positions[None], setup.frames,
+               layout.attach, setup.inv_sig2, means, inv0)               # eqs. 17, 18
     angles = np.array(pose.angles)
-    scale = model.height_m / 1.75
-    # the blobs' fixed sizes: eq. 18 inverted is R diag(sigma^-2) R^T, no matrix inversion
-    inv_sig2 = layout.sigmas ** -2.0
-    logdets = np.sum(np.log(layout.sigmas ** 2), axis=1)
-    hypotheses = np.array(ARM_HYPOTHESES)
+    hypotheses = setup.hypotheses
     h_count = len(hypotheses)
-    arms = [[model.joint_index(f'{side}_{j}') for j in ARM_JOINTS] for side in 'lr']
     # every hypothesis of both arms from the start pose (the other arm as it is), one call
     trials = np.tile(np.asarray(pose.angles, dtype=float), (2 * h_count, 1))
-    for s, idx in enumerate(arms):
+    for s, idx in enumerate(setup.arms):
         trials[s * h_count:(s + 1) * h_count, idx] = hypotheses
     batch = forward_kinematics_batch(model, model.clamp(trials), pose.root_translation,
                                      pose.root_rotation)                     # eqs. 11-13
-    for s, idx in enumerate(arms):
+    h_means = np.empty((2 * h_count, layout.num_blobs, 3))
+    h_inv = np.empty((2 * h_count, layout.num_blobs, 3, 3))
+    _realigned(batch.joint_rotations, batch.pivot_positions, setup.frames, layout.attach,
+               setup.inv_sig2, h_means, h_inv)
+    scores = np.empty(h_count + 1)
+    for s, idx in enumerate(setup.arms):
         # only the voxels within the arm's reach (plus a hand and a margin) can change
         # their blob between the hypotheses: score on them alone (about 3x fewer)
         shoulder = fk0.pivot_positions[idx[0] + 1]
-        reach = float(model.lengths[idx[2]] + model.lengths[idx[3]]) + 0.25 * scale
-        near = np.sum((points - shoulder) ** 2, axis=1) <= reach * reach
-        pts, w = points[near], weights[near]
-        best = classification_log_likelihood(pts, w, means, covs, log_c)
+        reach = setup.reach[s]
+        hyp = slice(s * h_count, (s + 1) * h_count)
+        _arm_scores(points, weights, shoulder, reach * reach, means[0], inv0[0], setup.logdets,
+                    setup.moving[s], h_means[hyp], h_inv[hyp], log_c, scores)
+        best = scores[0]
         choice = None
         for h in range(h_count):
-            rot = batch.joint_rotations[s * h_count + h]
-            m, _ = realign(layout, batch.pivot_positions[s * h_count + h], rot)
-            R = rot[layout.joints + 1]
-            inv = np.einsum('kij,kj,klj->kil', R, inv_sig2, R)
-            score = classification_log_likelihood(pts, w, m, None, log_c, (inv, logdets))
-            if score > best:
-                best, choice = score, h
+            if scores[h + 1] > best:
+                best, choice = scores[h + 1], h
         if choice is not None:
             angles[idx] = hypotheses[choice]
-    return pose.replace(angles=model.clamp(angles))
+    return Pose._trusted(pose.root_translation, pose.root_rotation, model.clamp(angles),
+                         pose.joint_names)
+
+
+@dataclass(frozen=True, eq=False)
+class _Setup:
+    arms: tuple            # each arm's joints of ARM_JOINTS
+    reach: tuple           # each arm's reach from the shoulder, m
+    moving: tuple          # (K,) bool per arm: the blobs its joints move
+    frames: np.ndarray     # (K,) FK row of each blob's bone
+    inv_sig2: np.ndarray   # (K, 3) sigma^-2 of the layout
+    logdets: np.ndarray    # (K,) sum log sigma^2
+    median_logdet: float
+    hypotheses: np.ndarray
+
+
+@lru_cache(maxsize=16)
+def _setup(model: SkeletonModel, layout: BlobLayout) -> _Setup:
+    """What :func:`best_arms` needs of a model and its blobs (the same every frame)."""
+    arms = tuple([model.joint_index(f'{side}_{j}') for j in ARM_JOINTS] for side in 'lr')
+    scale = model.height_m / 1.75
+    reach = tuple(float(model.lengths[idx[2]] + model.lengths[idx[3]]) + 0.25 * scale
+                  for idx in arms)
+    moving = tuple(np.isin(layout.joints, np.concatenate([model.subtree(j) for j in idx]))
+                   for idx in arms)
+    logdets = np.sum(np.log(layout.sigmas ** 2), axis=1)
+    return _Setup(arms=arms, reach=reach, moving=moving,
+                  frames=np.ascontiguousarray(layout.joints + 1, dtype=np.int64),
+                  inv_sig2=np.ascontiguousarray(layout.sigmas ** -2.0),
+                  logdets=logdets, median_logdet=float(np.median(logdets)),
+                  hypotheses=np.array(ARM_HYPOTHESES))
+
+
+@numba.njit(cache=True)
+def _realigned(rot, piv, frames, attach, inv_sig2, means, inv):
+    """Eqs. 17, 18 of the blobs for ``B`` posed skeletons (``rot`` (B, n + 1, 3, 3), ``piv``
+    (B, n + 1, 3)): ``means`` (B, K, 3) and the inverse covariances ``inv`` (B, K, 3, 3),
+    ``R diag(sigma^-2) R^T``."""
+    for b in range(rot.shape[0]):
+        for k in range(frames.shape[0]):
+            f = frames[k]
+            R = rot[b, f]
+            for a in range(3):
+                means[b, k, a] = (piv[b, f, a] + R[a, 0] * attach[k, 0] + R[a, 1] * attach[k, 1]
+                                  + R[a, 2] * attach[k, 2])
+            for a in range(3):
+                for c in range(3):
+                    inv[b, k, a, c] = (R[a, 0] * inv_sig2[k, 0] * R[c, 0]
+                                       + R[a, 1] * inv_sig2[k, 1] * R[c, 1]
+                                       + R[a, 2] * inv_sig2[k, 2] * R[c, 2])
+
+
+@numba.njit(cache=True)
+def _fold_min(X, Y, Z, mean, L, logdet, best):
+    """``best[i] = min(best[i], d^2(x_i) + logdet)`` for one blob (the arithmetic of
+    :func:`blob_tracker.em._mahalanobis2`, over the coordinate arrays: vectorised)."""
+    m0 = mean[0]
+    m1 = mean[1]
+    m2 = mean[2]
+    l00 = L[0, 0]
+    l11 = L[1, 1]
+    l22 = L[2, 2]
+    l01 = L[0, 1]
+    l02 = L[0, 2]
+    l12 = L[1, 2]
+    for i in range(X.shape[0]):
+        d0 = X[i] - m0
+        d1 = Y[i] - m1
+        d2 = Z[i] - m2
+        score = (l00 * d0 * d0 + l11 * d1 * d1 + l22 * d2 * d2
+                 + 2.0 * (l01 * d0 * d1 + l02 * d0 * d2 + l12 * d1 * d2)) + logdet
+        if score < best[i]:
+            best[i] = score
+
+
+@numba.njit(cache=True)
+def _arm_scores(points, weights, shoulder, reach2, means, inv, logdets, moving, h_means, h_inv,
+                log_c, out):
+    """Classification log-likelihood (:func:`blob_tracker.em.classification_log_likelihood`)
+    of the start blobs (``out[0]``) and of each hypothesis ``h`` (``out[h + 1]``), whose blobs
+    are the start's except the ``moving`` ones (``h_means[h]``, ``h_inv[h]``), on the points
+    within ``sqrt(reach2)`` of the ``shoulder``.
+
+    The best density among the blobs that do not move is found once per voxel; every blob is
+    evaluated over all voxels at once.
+    """
+    h_count = h_means.shape[0]
+    near = np.empty(points.shape[0], dtype=np.int64)
+    n = 0
+    for i in range(points.shape[0]):
+        d = ((points[i, 0] - shoulder[0]) ** 2 + (points[i, 1] - shoulder[1]) ** 2
+             + (points[i, 2] - shoulder[2]) ** 2)
+        if d <= reach2:
+            near[n] = i
+            n += 1
+    X = np.empty(n)
+    Y = np.empty(n)
+    Z = np.empty(n)
+    W = np.empty(n)
+    for j in range(n):
+        X[j] = points[near[j], 0]
+        Y[j] = points[near[j], 1]
+        Z[j] = points[near[j], 2]
+        W[j] = weights[near[j]]
+    fixed = np.full(n, 1e300)
+    for k in range(means.shape[0]):
+        if not moving[k]:
+            _fold_min(X, Y, Z, means[k], inv[k], logdets[k], fixed)
+    best = fixed.copy()
+    for h in range(-1, h_count):
+        best[:] = fixed
+        for k in range(means.shape[0]):
+            if moving[k]:
+                if h < 0:
+                    _fold_min(X, Y, Z, means[k], inv[k], logdets[k], best)
+                else:
+                    _fold_min(X, Y, Z, h_means[h, k], h_inv[h, k], logdets[k], best)
+        total = 0.0
+        for i in range(n):
+            total += W[i] * max(-0.5 * (best[i] + _LOG_2PI_3), log_c)
+        out[h + 1] = total

@@ -29,6 +29,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from skeleton_ik.model import SkeletonModel
@@ -250,12 +251,32 @@ def realign(layout: BlobLayout, pivots, rotations) -> tuple[np.ndarray, np.ndarr
     covs : ndarray, shape (K, 3, 3)
         ``R diag(sigma^2) R^T`` (eq. 18 with its missing transpose), m^2.
     """
-    frames = layout.joints + 1
-    R = np.asarray(rotations)[frames]
-    P = np.asarray(pivots)[frames]
-    means = P + np.einsum('kij,kj->ki', R, layout.attach)
-    covs = np.einsum('kij,kj,klj->kil', R, layout.sigmas ** 2, R)
+    k_count = layout.num_blobs
+    means = np.empty((k_count, 3))
+    covs = np.empty((k_count, 3, 3))
+    _realign(np.ascontiguousarray(rotations, dtype=np.float64),
+             np.ascontiguousarray(pivots, dtype=np.float64), layout.joints,
+             np.ascontiguousarray(layout.attach, dtype=np.float64),
+             np.ascontiguousarray(layout.sigmas, dtype=np.float64), means, covs)
     return means, covs
+
+
+@numba.njit(cache=True)
+def _realign(rot, piv, joints, attach, sigmas, means, covs):
+    """:func:`realign` (eqs. 17, 18), blob by blob."""
+    for k in range(joints.shape[0]):
+        f = joints[k] + 1
+        R = rot[f]
+        s0 = sigmas[k, 0] * sigmas[k, 0]
+        s1 = sigmas[k, 1] * sigmas[k, 1]
+        s2 = sigmas[k, 2] * sigmas[k, 2]
+        for a in range(3):
+            means[k, a] = piv[f, a] + (R[a, 0] * attach[k, 0] + R[a, 1] * attach[k, 1]
+                                       + R[a, 2] * attach[k, 2])
+        for a in range(3):
+            for c in range(3):
+                covs[k, a, c] = R[a, 0] * s0 * R[c, 0] + R[a, 1] * s1 * R[c, 1] \
+                    + R[a, 2] * s2 * R[c, 2]
 
 
 def sigmas_in_bone_frames(covs, rotations_of_blobs) -> np.ndarray:
@@ -287,3 +308,18 @@ def check_points(points, weights) -> tuple[np.ndarray, np.ndarray]:
     if w.size and not (np.all(np.isfinite(w)) and w.min() >= 0.0 and w.max() <= 1.0):
         raise ValueError('weights must be occupancy probabilities in [0, 1]')
     return np.ascontiguousarray(p), np.ascontiguousarray(w)
+
+
+def in_box(points, lo, hi) -> np.ndarray:
+    """Which of ``points`` (N, 3) lie in the box ``[lo, hi]`` (each (3,)), bounds included."""
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    keep = np.empty(points.shape[0], dtype=np.bool_)
+    _in_box(points, np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64), keep)
+    return keep
+
+
+@numba.njit(cache=True)
+def _in_box(points, lo, hi, keep):
+    for i in range(points.shape[0]):
+        keep[i] = (lo[0] <= points[i, 0] <= hi[0] and lo[1] <= points[i, 1] <= hi[1]
+                   and lo[2] <= points[i, 2] <= hi[2])

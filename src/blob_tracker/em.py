@@ -31,7 +31,7 @@ and carries no such guarantee (its classification log-likelihood is still report
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numba
 import numpy as np
@@ -74,6 +74,10 @@ class EMResult:
     labels: np.ndarray
     log_likelihoods: np.ndarray
     iterations: int
+    #: ``run_em(..., final_estep=False)`` when the E-step after the last M-step was left out:
+    #: what :func:`finish_em` needs to run it (the mixing weights, the outlier class's weight
+    #: and density, the inverse covariances and log-determinants); None otherwise.
+    pending: tuple | None = field(default=None, repr=False, compare=False)
 
 
 @numba.njit(cache=True, inline='always')
@@ -163,44 +167,77 @@ def _hard_estep(points, weights, means, inv_covs, logdets, density, log_c, gate2
 
 
 @numba.njit(cache=True)
-def _soft_estep_sums(points, weights, means, inv_covs, log_terms, log_out, s0, s1, s2, counts,
-                     s_out, labels):
+def _log_densities(X, Y, Z, means, inv_covs, log_terms, LP):
+    """``LP[k, i] = log_terms[k] - d_k^2(x_i) / 2`` for every blob and point (blob by blob
+    over the points' coordinate arrays ``X, Y, Z``: a loop the compiler vectorises)."""
+    n = X.shape[0]
+    for k in range(means.shape[0]):
+        m0 = means[k, 0]
+        m1 = means[k, 1]
+        m2 = means[k, 2]
+        L = inv_covs[k]
+        a00 = -0.5 * L[0, 0]
+        a11 = -0.5 * L[1, 1]
+        a22 = -0.5 * L[2, 2]
+        a01 = -L[0, 1]
+        a02 = -L[0, 2]
+        a12 = -L[1, 2]
+        c = log_terms[k]
+        for i in range(n):
+            d0 = X[i] - m0
+            d1 = Y[i] - m1
+            d2 = Z[i] - m2
+            LP[k, i] = c + (a00 * d0 * d0 + a11 * d1 * d1 + a22 * d2 * d2
+                            + a01 * d0 * d1 + a02 * d0 * d2 + a12 * d1 * d2)
+
+
+@numba.njit(cache=True)
+def _soft_estep_sums(X, Y, Z, weights, means, inv_covs, log_terms, log_out, LP, s0, s1, s2,
+                     counts, s_out, labels):
     """Soft E-step and the weighted M-step sums in one pass; returns the mixture log-likelihood.
 
+    ``X, Y, Z``: the points' coordinates, (N,) each; ``LP`` (K, N): work space.
     ``log_terms[k] = log pi_k - (log det Sigma_k + 3 log 2 pi) / 2``; ``log_out`` is
     ``log pi_0 + log c`` of the outlier class. ``s0, s1, s2`` receive ``sum w r``,
     ``sum w r x`` and ``sum w r x x^T``; ``counts`` the sum of responsibilities; ``s_out`` the
     outlier class's ``sum w r``.
     """
-    n = points.shape[0]
+    n = X.shape[0]
     k_count = means.shape[0]
     _zero_sums(s0, s1, s2, counts)
     s_out[0] = 0.0
+    _log_densities(X, Y, Z, means, inv_covs, log_terms, LP)
     lp = np.empty(k_count)
     total = 0.0
     for i in range(n):
-        x0 = points[i, 0]
-        x1 = points[i, 1]
-        x2 = points[i, 2]
         top = log_out
         best_k = -1
         for k in range(k_count):
-            d2 = _mahalanobis2(inv_covs[k], x0 - means[k, 0], x1 - means[k, 1],
-                               x2 - means[k, 2])
-            lp[k] = log_terms[k] - 0.5 * d2
-            if lp[k] > top:
-                top = lp[k]
+            v = LP[k, i]
+            lp[k] = v
+            if v > top:
+                top = v
                 best_k = k
-        acc = math.exp(log_out - top)
+        e_out = math.exp(log_out - top)
+        acc = e_out
         for k in range(k_count):
-            # exp(-40) < 1e-17: such a blob takes no share of this voxel
-            lp[k] = math.exp(lp[k] - top) if lp[k] - top > -40.0 else 0.0
+            # exp(-40) < 1e-17: such a blob takes no share of this voxel; the top blob's
+            # term is exp(0) = 1 exactly
+            if k == best_k:
+                lp[k] = 1.0
+            elif lp[k] - top > -40.0:
+                lp[k] = math.exp(lp[k] - top)
+            else:
+                lp[k] = 0.0
             acc += lp[k]
         log_sum = top + math.log(acc)
         w = weights[i]
         total += w * log_sum
         labels[i] = best_k
-        s_out[0] += w * math.exp(log_out - top) / acc
+        s_out[0] += w * e_out / acc
+        x0 = X[i]
+        x1 = Y[i]
+        x2 = Z[i]
         for k in range(k_count):
             if lp[k] == 0.0:
                 continue
@@ -212,11 +249,208 @@ def _soft_estep_sums(points, weights, means, inv_covs, log_terms, log_out, s0, s
     return total
 
 
+@numba.njit(cache=True, inline='always')
+def _sym_eig3(a00, a01, a02, a11, a12, a22, vals, vecs):
+    """Eigen-decomposition of a symmetric 3x3 matrix by cyclic Jacobi rotations.
+
+    ``vals`` (3,) receives the eigenvalues in ascending order, the columns of ``vecs`` (3, 3)
+    the unit eigenvectors (orthonormal to round-off). Numba's LAPACK call costs microseconds
+    of set-up per matrix; the tracker decomposes a few hundred covariances per frame.
+    """
+    A = np.empty((3, 3))
+    A[0, 0] = a00
+    A[0, 1] = a01
+    A[0, 2] = a02
+    A[1, 0] = a01
+    A[1, 1] = a11
+    A[1, 2] = a12
+    A[2, 0] = a02
+    A[2, 1] = a12
+    A[2, 2] = a22
+    V = np.eye(3)
+    for _sweep in range(50):
+        off = A[0, 1] * A[0, 1] + A[0, 2] * A[0, 2] + A[1, 2] * A[1, 2]
+        diag = A[0, 0] * A[0, 0] + A[1, 1] * A[1, 1] + A[2, 2] * A[2, 2]
+        if off <= 1e-36 * diag or off == 0.0:
+            break
+        for p in range(2):
+            for q in range(p + 1, 3):
+                apq = A[p, q]
+                if apq == 0.0:
+                    continue
+                theta = (A[q, q] - A[p, p]) / (2.0 * apq)
+                t = (1.0 if theta >= 0.0 else -1.0) / (abs(theta) + math.sqrt(theta * theta
+                                                                               + 1.0))
+                c = 1.0 / math.sqrt(t * t + 1.0)
+                s = t * c
+                for r in range(3):
+                    arp = A[r, p]
+                    arq = A[r, q]
+                    A[r, p] = c * arp - s * arq
+                    A[r, q] = s * arp + c * arq
+                for r in range(3):
+                    apr = A[p, r]
+                    aqr = A[q, r]
+                    A[p, r] = c * apr - s * aqr
+                    A[q, r] = s * apr + c * aqr
+                for r in range(3):
+                    vrp = V[r, p]
+                    vrq = V[r, q]
+                    V[r, p] = c * vrp - s * vrq
+                    V[r, q] = s * vrp + c * vrq
+    d0, d1, d2 = A[0, 0], A[1, 1], A[2, 2]
+    # ascending order
+    i0, i1, i2 = 0, 1, 2
+    if d0 > d1:
+        d0, d1 = d1, d0
+        i0, i1 = i1, i0
+    if d1 > d2:
+        d1, d2 = d2, d1
+        i1, i2 = i2, i1
+    if d0 > d1:
+        d0, d1 = d1, d0
+        i0, i1 = i1, i0
+    vals[0] = d0
+    vals[1] = d1
+    vals[2] = d2
+    for r in range(3):
+        vecs[r, 0] = V[r, i0]
+        vecs[r, 1] = V[r, i1]
+        vecs[r, 2] = V[r, i2]
+
+
+@numba.njit(cache=True)
+def _inverse_logdet_kernel(covs, inv, logdet):
+    """Inverse and log-determinant of every covariance (from its eigen-decomposition);
+    returns False if one is not positive definite."""
+    vals = np.empty(3)
+    vecs = np.empty((3, 3))
+    for k in range(covs.shape[0]):
+        c = covs[k]
+        _sym_eig3(c[0, 0], 0.5 * (c[0, 1] + c[1, 0]), 0.5 * (c[0, 2] + c[2, 0]), c[1, 1],
+                  0.5 * (c[1, 2] + c[2, 1]), c[2, 2], vals, vecs)
+        if not vals[0] > 0.0:
+            return False
+        logdet[k] = math.log(vals[0]) + math.log(vals[1]) + math.log(vals[2])
+        for a in range(3):
+            for b in range(3):
+                inv[k, a, b] = (vecs[a, 0] * vecs[b, 0] / vals[0]
+                                + vecs[a, 1] * vecs[b, 1] / vals[1]
+                                + vecs[a, 2] * vecs[b, 2] / vals[2])
+    return True
+
+
+@numba.njit(cache=True)
+def _m_step_kernel(means, covs, s0, s1, s2, counts, min_voxels, min_sigma, top2, has_top,
+                   updated, inv, logdet):
+    """M-step from the E-step's sums, in place (see :func:`_m_step`), and the inverse and
+    log-determinant of every covariance for the next E-step (eigen-decomposition of the
+    clipped covariance: no second factorisation)."""
+    vals = np.empty(3)
+    vecs = np.empty((3, 3))
+    floor2 = min_sigma * min_sigma
+    for k in range(means.shape[0]):
+        updated[k] = counts[k] >= min_voxels and s0[k] > 0.0
+        if updated[k]:
+            m0 = s1[k, 0] / s0[k]
+            m1 = s1[k, 1] / s0[k]
+            m2 = s1[k, 2] / s0[k]
+            means[k, 0] = m0
+            means[k, 1] = m1
+            means[k, 2] = m2
+            c00 = s2[k, 0, 0] / s0[k] - m0 * m0
+            c01 = s2[k, 0, 1] / s0[k] - m0 * m1
+            c02 = s2[k, 0, 2] / s0[k] - m0 * m2
+            c11 = s2[k, 1, 1] / s0[k] - m1 * m1
+            c12 = s2[k, 1, 2] / s0[k] - m1 * m2
+            c22 = s2[k, 2, 2] / s0[k] - m2 * m2
+            _sym_eig3(c00, c01, c02, c11, c12, c22, vals, vecs)
+            for a in range(3):
+                v = max(vals[a], floor2)
+                if has_top:
+                    v = min(v, top2[k, a])
+                vals[a] = v
+            for a in range(3):
+                for b in range(3):
+                    covs[k, a, b] = (vecs[a, 0] * vals[0] * vecs[b, 0]
+                                     + vecs[a, 1] * vals[1] * vecs[b, 1]
+                                     + vecs[a, 2] * vals[2] * vecs[b, 2])
+        else:
+            c = covs[k]
+            _sym_eig3(c[0, 0], 0.5 * (c[0, 1] + c[1, 0]), 0.5 * (c[0, 2] + c[2, 0]), c[1, 1],
+                      0.5 * (c[1, 2] + c[2, 1]), c[2, 2], vals, vecs)
+        logdet[k] = math.log(vals[0]) + math.log(vals[1]) + math.log(vals[2])
+        for a in range(3):
+            for b in range(3):
+                inv[k, a, b] = (vecs[a, 0] * vecs[b, 0] / vals[0]
+                                + vecs[a, 1] * vecs[b, 1] / vals[1]
+                                + vecs[a, 2] * vecs[b, 2] / vals[2])
+
+
+@numba.njit(cache=True)
+def _em_loop(points, weights, means, covs, inv, logdet, soft, density, iterations, min_voxels,
+             min_sigma, top2, has_top, tol_abs, log_c, gate2, final_estep, labels, s0, s1, s2,
+             counts, updated, history, mix):
+    """The E/M iterations of :func:`run_em` (the loop of the module docstring), in place.
+
+    ``inv``, ``logdet``: of the starting ``covs``. ``history`` (iterations + 1,) receives the
+    criterion; returns ``(entries written, M-steps run, whether the E-step after the last
+    M-step was left out)``. ``final_estep`` False leaves out the E-step after the last M-step
+    (it only evaluates the criterion and the shares; the blobs are the same). ``mix`` (K + 1):
+    the soft mode's mixing weights of the blobs and the outlier class, in and out.
+    """
+    k_count = means.shape[0]
+    total_w = 0.0
+    for i in range(weights.shape[0]):
+        total_w += weights[i]
+    p_out = mix[k_count]
+    log_terms = np.empty(k_count)
+    s_out = np.zeros(1)
+    if soft:
+        # the coordinates as three arrays, once per run (every E-step reads them)
+        X = np.ascontiguousarray(points[:, 0])
+        Y = np.ascontiguousarray(points[:, 1])
+        Z = np.ascontiguousarray(points[:, 2])
+        LP = np.empty((k_count, points.shape[0]))
+    n_hist = 0
+    m_steps = 0
+    left_out = False
+    for it in range(1, iterations + 2):
+        if it > iterations and not final_estep:
+            left_out = True
+            break
+        if soft:
+            for k in range(k_count):
+                log_terms[k] = math.log(max(mix[k], 1e-300)) - 0.5 * (logdet[k] + _LOG_2PI_3)
+            log_out = math.log(p_out) + log_c if p_out > 0 else -1e300
+            crit = _soft_estep_sums(X, Y, Z, weights, means, inv, log_terms, log_out, LP, s0,
+                                    s1, s2, counts, s_out, labels)
+        else:
+            crit = _hard_estep(points, weights, means, inv, logdet, density, log_c, gate2,
+                               labels, s0, s1, s2, counts)
+        history[n_hist] = crit
+        n_hist += 1
+        if it > iterations or (n_hist > 1 and history[n_hist - 1] - history[n_hist - 2]
+                               <= tol_abs):
+            break
+        if soft and total_w > 0:
+            for k in range(k_count):
+                mix[k] = max(s0[k] / total_w, 1e-12)
+            p_out = s_out[0] / total_w
+        _m_step_kernel(means, covs, s0, s1, s2, counts, min_voxels, min_sigma, top2, has_top,
+                       updated, inv, logdet)
+        m_steps += 1
+    mix[k_count] = p_out
+    return n_hist, m_steps, left_out
+
+
 def _inverse_and_logdet(covs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    sign, logdet = np.linalg.slogdet(covs)
-    if np.any(sign <= 0):
+    covs = np.ascontiguousarray(covs, dtype=np.float64)
+    inv = np.empty_like(covs)
+    logdet = np.empty(covs.shape[0])
+    if not _inverse_logdet_kernel(covs, inv, logdet):
         raise ValueError('blob covariances must be positive definite')
-    return np.ascontiguousarray(np.linalg.inv(covs)), np.ascontiguousarray(logdet)
+    return inv, logdet
 
 
 def clip_covariances(covs: np.ndarray, min_sigma: float, max_sigmas=None) -> np.ndarray:
@@ -234,9 +468,14 @@ def clip_covariances(covs: np.ndarray, min_sigma: float, max_sigmas=None) -> np.
     vals, vecs = np.linalg.eigh(0.5 * (covs + np.swapaxes(covs, -1, -2)))
     vals = np.maximum(vals, min_sigma ** 2)
     if max_sigmas is not None:
-        top = np.sort(np.maximum(np.asarray(max_sigmas, dtype=float), min_sigma), axis=-1) ** 2
+        top = _top2(max_sigmas, min_sigma)
         vals = np.minimum(vals, top)
     return np.einsum('kij,kj,klj->kil', vecs, vals, vecs)
+
+
+def _top2(max_sigmas, min_sigma: float) -> np.ndarray:
+    """The squared upper bounds of the axes in ascending order (see :func:`clip_covariances`)."""
+    return np.sort(np.maximum(np.asarray(max_sigmas, dtype=float), min_sigma), axis=-1) ** 2
 
 
 def outlier_log_density(covs: np.ndarray, gate: float) -> float:
@@ -251,7 +490,8 @@ def outlier_log_density(covs: np.ndarray, gate: float) -> float:
 
 def run_em(points, weights, means, covs, e_step: str = 'mahalanobis', iterations: int = 3,
            min_voxels: int = 20, min_sigma: float = 0.01, gate: float = 3.5,
-           tol: float = 1e-4, log_c: float | None = None, max_sigmas=None) -> EMResult:
+           tol: float = 1e-4, log_c: float | None = None, max_sigmas=None,
+           final_estep: bool = True) -> EMResult:
     """Fit the blobs to the weighted voxels (paper step ii).
 
     Parameters
@@ -280,6 +520,11 @@ def run_em(points, weights, means, covs, e_step: str = 'mahalanobis', iterations
         Outlier log density; default :func:`outlier_log_density` of the starting blobs.
     max_sigmas : ndarray, shape (K, 3), optional
         Upper bounds of each blob's axes, m (see :func:`clip_covariances`); default none.
+    final_estep : bool
+        Evaluate the criterion after the last M-step (one more E-step). False saves that pass
+        when only the blobs are wanted: ``means``, ``covs`` and ``updated`` are the same, while
+        ``mix``, ``counts``, ``labels`` and the last ``log_likelihoods`` entry are those of the
+        last E-step run (before the last M-step).
 
     Returns
     -------
@@ -297,40 +542,71 @@ def run_em(points, weights, means, covs, e_step: str = 'mahalanobis', iterations
     if means.shape != (k_count, 3) or covs.shape != (k_count, 3, 3):
         raise ValueError(f'means must be (K, 3) and covs (K, 3, 3), got {means.shape} and '
                          f'{covs.shape}')
+    inv, logdet = _inverse_and_logdet(covs)
     if log_c is None:
-        log_c = outlier_log_density(covs, gate)
+        log_c = float(-0.5 * (gate ** 2 + np.median(logdet) + _LOG_2PI_3))
     total_w = float(np.sum(weights))
-    n = points.shape[0]
-    updated = np.zeros(k_count, dtype=bool)
-    history = []
-    if e_step == 'soft':
-        return _run_soft(points, weights, means, covs, int(iterations), min_voxels, min_sigma,
-                         tol, log_c, total_w, max_sigmas)
-    labels = np.full(n, -1, dtype=np.int64)
+    iterations = int(iterations)
+    labels = np.full(points.shape[0], -1, dtype=np.int64)
     s0 = np.zeros(k_count)
     s1 = np.zeros((k_count, 3))
     s2 = np.zeros((k_count, 3, 3))
     counts = np.zeros(k_count)
-    density = e_step == 'hard'
-    it = 0
-    for it in range(1, int(iterations) + 2):
-        inv, logdet = _inverse_and_logdet(covs)
-        crit = _hard_estep(points, weights, means, inv, logdet, density, log_c, gate * gate,
-                           labels, s0, s1, s2, counts)
-        history.append(crit)
-        if it > int(iterations) or (len(history) > 1
-                                    and history[-1] - history[-2] <= tol * max(total_w, 1e-12)):
-            break
-        updated = _m_step(means, covs, s0, s1, s2, counts, min_voxels, min_sigma, max_sigmas)
-    iterations_run = len(history) - 1
-    mix = s0 / total_w if total_w > 0 else np.zeros(k_count)
-    return EMResult(means=means, covs=covs, mix=mix, counts=counts.copy(), updated=updated,
-                    labels=labels, log_likelihoods=np.array(history), iterations=iterations_run)
+    updated = np.zeros(k_count, dtype=bool)
+    history = np.empty(iterations + 1)
+    mix = np.full(k_count + 1, 0.95 / k_count)
+    mix[k_count] = 0.05
+    top2 = (np.zeros((k_count, 3)) if max_sigmas is None
+            else np.ascontiguousarray(_top2(max_sigmas, min_sigma)))
+    n_hist, m_steps, left_out = _em_loop(
+                      points, weights, means, covs, inv, logdet, e_step == 'soft',
+                      e_step == 'hard', iterations, float(min_voxels), float(min_sigma), top2,
+                      max_sigmas is not None, tol * max(total_w, 1e-12), float(log_c),
+                      gate * gate, bool(final_estep), labels, s0, s1, s2, counts, updated,
+                      history, mix)
+    share = s0 / total_w if total_w > 0 else np.zeros(k_count)
+    return EMResult(means=means, covs=covs, mix=share, counts=counts.copy(), updated=updated,
+                    labels=labels, log_likelihoods=history[:n_hist].copy(),
+                    iterations=int(m_steps),
+                    pending=(e_step, mix, float(log_c), gate, inv, logdet) if left_out else None)
+
+
+def finish_em(points, weights, em: EMResult) -> EMResult:
+    """The E-step that ``run_em(..., final_estep=False)`` left out, run now on the same
+    ``points`` and ``weights``: the result equals ``run_em(..., final_estep=True)``'s.
+
+    ``em`` itself when nothing was left out. The fitter uses it when a repeat starts from the
+    pose of the one before (its EM would be the same) and only the shares are missing.
+    """
+    if em.pending is None:
+        return em
+    e_step, mix, log_c, gate, inv, logdet = em.pending
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    weights = np.ascontiguousarray(weights, dtype=np.float64)
+    k_count = em.means.shape[0]
+    means = em.means.copy()
+    covs = em.covs.copy()
+    labels = np.full(points.shape[0], -1, dtype=np.int64)
+    s0 = np.zeros(k_count)
+    counts = np.zeros(k_count)
+    history = np.empty(1)
+    # zero iterations: the E-step alone, with the state the last M-step left
+    _em_loop(points, weights, means, covs, inv.copy(), logdet.copy(), e_step == 'soft',
+             e_step == 'hard', 0, 0.0, 0.0, np.zeros((k_count, 3)), False, 0.0, log_c,
+             gate * gate, True, labels, s0, np.zeros((k_count, 3)), np.zeros((k_count, 3, 3)),
+             counts, np.zeros(k_count, dtype=bool), history, mix.copy())
+    total_w = float(np.sum(weights))
+    share = s0 / total_w if total_w > 0 else np.zeros(k_count)
+    return EMResult(means=em.means, covs=em.covs, mix=share, counts=counts, updated=em.updated,
+                    labels=labels, log_likelihoods=np.append(em.log_likelihoods, history[0]),
+                    iterations=em.iterations)
 
 
 def _m_step(means, covs, s0, s1, s2, counts, min_voxels, min_sigma, max_sigmas) -> np.ndarray:
     """M-step from the E-step's sums, in place: the blobs with at least ``min_voxels`` voxels
-    (and some weight) get the weighted mean and covariance, clipped; returns which did."""
+    (and some weight) get the weighted mean and covariance, clipped; returns which did.
+
+    The reference of :func:`_m_step_kernel` (which :func:`run_em` runs)."""
     updated = (counts >= min_voxels) & (s0 > 0.0)
     if np.any(updated):
         mu = s1[updated] / s0[updated, None]
@@ -341,56 +617,47 @@ def _m_step(means, covs, s0, s1, s2, counts, min_voxels, min_sigma, max_sigmas) 
     return updated
 
 
-def _run_soft(points, weights, means, covs, iterations, min_voxels, min_sigma, tol, log_c,
-              total_w, max_sigmas=None) -> EMResult:
-    k_count = means.shape[0]
-    mix = np.full(k_count, 0.95 / k_count)
-    mix_out = 0.05
-    history = []
-    updated = np.zeros(k_count, dtype=bool)
-    labels = np.full(points.shape[0], -1, dtype=np.int64)
-    s0 = np.zeros(k_count)
-    s1 = np.zeros((k_count, 3))
-    s2 = np.zeros((k_count, 3, 3))
-    counts = np.zeros(k_count)
-    s_out = np.zeros(1)
-    for it in range(1, iterations + 2):
-        inv, logdet = _inverse_and_logdet(covs)
-        log_terms = np.log(np.maximum(mix, 1e-300)) - 0.5 * (logdet + _LOG_2PI_3)
-        log_out = math.log(mix_out) + log_c if mix_out > 0 else -1e300
-        crit = _soft_estep_sums(points, weights, means, inv, log_terms, log_out, s0, s1, s2,
-                                counts, s_out, labels)
-        history.append(crit)
-        if it > iterations or (len(history) > 1
-                               and history[-1] - history[-2] <= tol * max(total_w, 1e-12)):
-            break
-        if total_w > 0:
-            mix = np.maximum(s0 / total_w, 1e-12)
-            mix_out = float(s_out[0] / total_w)
-        updated = _m_step(means, covs, s0, s1, s2, counts, min_voxels, min_sigma, max_sigmas)
-    share = s0 / total_w if total_w > 0 else np.zeros(k_count)
-    return EMResult(means=means, covs=covs, mix=share, counts=counts.copy(), updated=updated,
-                    labels=labels, log_likelihoods=np.array(history),
-                    iterations=len(history) - 1)
-
-
-def explained_share(points, weights, means, covs, gate: float) -> float:
+def explained_share(points, weights, means, covs, gate: float, min_z: float = -math.inf,
+                    min_weight: float = 0.0) -> float:
     """Share of the voxel weight within ``gate`` Mahalanobis units of some blob, in [0, 1].
 
-    The tracker's fit quality: it looks at the voxels, not at the solver's residual.
+    The tracker's fit quality: it looks at the voxels, not at the solver's residual. Only the
+    voxels at ``z >= min_z`` count (the tracker leaves out a floor layer); 0 when their weight
+    is below ``min_weight`` or there are no blobs.
     """
-    total = float(np.sum(weights))
-    if total <= 0.0 or means.shape[0] == 0:
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    weights = np.ascontiguousarray(weights, dtype=np.float64)
+    if points.shape[0] == 0 or np.asarray(means).shape[0] == 0:
         return 0.0
-    inv, logdet = _inverse_and_logdet(np.asarray(covs, dtype=np.float64))
-    k_count = means.shape[0]
-    labels = np.empty(points.shape[0], dtype=np.int64)
-    s0 = np.zeros(k_count)
-    _hard_estep(np.ascontiguousarray(points), np.ascontiguousarray(weights),
-                np.ascontiguousarray(means, dtype=np.float64), inv, logdet, False, 0.0,
-                gate * gate, labels, s0, np.zeros((k_count, 3)), np.zeros((k_count, 3, 3)),
-                np.zeros(k_count))
-    return float(np.sum(s0) / total)
+    inv, _ = _inverse_and_logdet(np.asarray(covs, dtype=np.float64))
+    inside, total = _weight_within_gate(points, weights,
+                                        np.ascontiguousarray(means, dtype=np.float64), inv,
+                                        float(gate * gate), float(min_z))
+    if total <= 0.0 or total < min_weight:
+        return 0.0
+    return float(inside / total)
+
+
+@numba.njit(cache=True)
+def _weight_within_gate(points, weights, means, inv_covs, gate2, min_z):
+    """``(weight of the points within gate2 (squared Mahalanobis units) of some blob, weight
+    of all)``, over the points at ``z >= min_z``: a point stops at the first blob that
+    explains it."""
+    inside = 0.0
+    total = 0.0
+    for i in range(points.shape[0]):
+        x0 = points[i, 0]
+        x1 = points[i, 1]
+        x2 = points[i, 2]
+        if not x2 >= min_z:
+            continue
+        total += weights[i]
+        for k in range(means.shape[0]):
+            if _mahalanobis2(inv_covs[k], x0 - means[k, 0], x1 - means[k, 1],
+                             x2 - means[k, 2]) <= gate2:
+                inside += weights[i]
+                break
+    return inside, total
 
 
 def bin_points(points, weights, cell_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -424,9 +691,14 @@ def bin_points(points, weights, cell_m: float) -> tuple[np.ndarray, np.ndarray, 
     weights = np.asarray(weights, dtype=np.float64)
     if points.shape[0] == 0:
         return np.zeros((0, 3)), np.zeros(0), np.zeros(0)
-    idx = np.floor((points - points.min(axis=0)) / cell_m).astype(np.int64)
-    dims = idx.max(axis=0) + 1
-    lin = (idx[:, 0] * dims[1] + idx[:, 1]) * dims[2] + idx[:, 2]
+    points = np.ascontiguousarray(points)
+    weights = np.ascontiguousarray(weights)
+    lin = np.empty(points.shape[0], dtype=np.int64)
+    cells = _cell_indices(points, float(cell_m), lin)
+    if cells <= max(16 * points.shape[0], 1 << 18):
+        # the cells in ascending order through a dense table (no sort), the sums in the
+        # points' order: the same arrays as np.unique and np.bincount
+        return _bin_dense(lin, weights, points, cells)
     _, inverse, counts = np.unique(lin, return_inverse=True, return_counts=True)
     m = counts.size
     cw = np.bincount(inverse, weights=weights, minlength=m)
@@ -435,6 +707,57 @@ def bin_points(points, weights, cell_m: float) -> tuple[np.ndarray, np.ndarray, 
     for a in range(3):
         cent[:, a] = np.bincount(inverse, weights=weights * points[:, a], minlength=m) / safe
     return cent, cw, counts.astype(np.float64)
+
+
+@numba.njit(cache=True)
+def _cell_indices(points, cell_m, lin):
+    """C-order index of each point's ``cell_m`` cube in the box of the points (``lin``);
+    returns the number of cells of that box."""
+    lo = np.empty(3)
+    for a in range(3):
+        lo[a] = points[0, a]
+    for i in range(points.shape[0]):
+        for a in range(3):
+            lo[a] = min(lo[a], points[i, a])
+    idx = np.empty((points.shape[0], 3), dtype=np.int64)
+    dims = np.zeros(3, dtype=np.int64)
+    for i in range(points.shape[0]):
+        for a in range(3):
+            idx[i, a] = int(math.floor((points[i, a] - lo[a]) / cell_m))
+            dims[a] = max(dims[a], idx[i, a] + 1)
+    for i in range(points.shape[0]):
+        lin[i] = (idx[i, 0] * dims[1] + idx[i, 1]) * dims[2] + idx[i, 2]
+    return dims[0] * dims[1] * dims[2]
+
+
+@numba.njit(cache=True)
+def _bin_dense(lin, weights, points, cells):
+    """:func:`bin_points` for cell indices ``lin`` below ``cells``."""
+    table = np.full(cells, -1, dtype=np.int64)
+    for i in range(lin.shape[0]):
+        table[lin[i]] = 0
+    m = 0
+    for c in range(cells):
+        if table[c] == 0:
+            table[c] = m
+            m += 1
+    cw = np.zeros(m)
+    counts = np.zeros(m)
+    sums = np.zeros((m, 3))
+    for i in range(lin.shape[0]):
+        j = table[lin[i]]
+        cw[j] += weights[i]
+        counts[j] += 1.0
+    for a in range(3):
+        for i in range(lin.shape[0]):
+            j = table[lin[i]]
+            sums[j, a] += weights[i] * points[i, a]
+    cent = np.empty((m, 3))
+    for j in range(m):
+        safe = cw[j] if cw[j] > 0 else 1.0
+        for a in range(3):
+            cent[j, a] = sums[j, a] / safe
+    return cent, cw, counts
 
 
 def classification_log_likelihood(points, weights, means, covs, log_c: float,

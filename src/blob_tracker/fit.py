@@ -9,6 +9,11 @@ From a start pose, :meth:`Fitter.fit` runs::
              + CCD inverse kinematics, root included            (skeleton_ik.ccd, eqs. 14-16)
         iv   blobs realigned to the bones                       (eqs. 17, 18)
 
+A repeat whose inverse kinematics left the pose as it was (no descent beat its start) hands
+the next repeat the same blobs: that repeat's EM and goals would be the same, and are reused
+(the solver's next descent still differs by its restart kicks). The output is that of
+running every step.
+
 Beyond the paper:
 
 - EM runs on the voxels merged into cells of ``em_cell_m`` (:class:`FrameVoxels`,
@@ -32,7 +37,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from blob_tracker.blobs import BlobLayout, realign
-from blob_tracker.em import EMResult, bin_points, run_em
+from blob_tracker.em import EMResult, bin_points, finish_em, run_em
 from blob_tracker.goals import bone_table, compute_goals
 from blob_tracker.tracker_params import TrackerParams
 from skeleton_ik.ccd import CCDSolver
@@ -170,7 +175,8 @@ class Fitter:
         return fk, means, covs
 
     def fit(self, voxels: FrameVoxels, pose: Pose, repeats: int,
-            timer: StageTimer | None = None, fixed_goals=None) -> FitResult:
+            timer: StageTimer | None = None, fixed_goals=None,
+            final_estep: bool = True) -> FitResult:
         """Steps ii-iv ``repeats`` times from ``pose``.
 
         Parameters
@@ -186,6 +192,10 @@ class Fitter:
         fixed_goals : tuple, optional
             ``(frames (g,), positions (g, 3) m, weights (g,))`` joined to every repeat's goals
             (the ankle goals of the automatic start).
+        final_estep : bool
+            False: the last repeat's EM leaves out its last E-step too (``FitResult.em``'s
+            shares, counts, labels and criterion are then those before its last M-step; the
+            blobs and the pose are the same), for callers that use the fitted blobs only.
 
         Returns
         -------
@@ -196,32 +206,48 @@ class Fitter:
         t = time.perf_counter()
         fk, means, covs = self.realigned(pose)
         t = timer.add('realign', t)
-        em = None
-        for _ in range(repeats):
-            em = self._em(voxels, means, covs)
-            t = timer.add('em', t)
-            goals = compute_goals(self.model, self._bones, fk.joint_positions, em.means,
-                                  em.covs, em.updated, axis_blobs=self._axis_blobs,
-                                  min_axis_ratio=p.goal_min_axis_ratio,
-                                  along_gain=p.goal_along_gain, tol_m=p.goal_tol_m,
-                                  max_iterations=p.goal_iterations,
-                                  end_goals=self._end_goals(em, fk, fixed_goals))
-            t = timer.add('goals', t)
+        em = goals = None
+        moved = True
+        for r in range(repeats):
+            last = r == repeats - 1
+            if moved:
+                # only the last repeat's shares are reported (FitResult.em): the others leave
+                # out the E-step that evaluates them after the last M-step (the blobs are the
+                # same)
+                em = self._em(voxels, means, covs, final_estep=last and final_estep)
+                t = timer.add('em', t)
+                goals = compute_goals(self.model, self._bones, fk.joint_positions, em.means,
+                                      em.covs, em.updated, axis_blobs=self._axis_blobs,
+                                      min_axis_ratio=p.goal_min_axis_ratio,
+                                      along_gain=p.goal_along_gain, tol_m=p.goal_tol_m,
+                                      max_iterations=p.goal_iterations,
+                                      end_goals=self._end_goals(em, fk, fixed_goals))
+                t = timer.add('goals', t)
+            elif last and final_estep:
+                # the pose did not move: this repeat's blobs, EM and goals are the last one's
+                # (the same input); only the shares of its left-out E-step are missing
+                em = finish_em(voxels.em_points, voxels.em_weights, em)
+                t = timer.add('em', t)
+            start = pose
             if goals.keys:
-                pose = self.solver.solve(pose, goals.as_dict(), weights=goals.weights,
-                                         solve_root=True).pose
+                pose = self.solver.solve_arrays(pose, goals.keys, goals.positions,
+                                                goals.weights, solve_root=True).pose
             t = timer.add('ik', t)
-            fk, means, covs = self.realigned(pose)
+            moved = not (np.array_equal(pose.angles, start.angles)
+                         and np.array_equal(pose.root_translation, start.root_translation)
+                         and np.array_equal(pose.root_rotation, start.root_rotation))
+            if moved:
+                fk, means, covs = self.realigned(pose)
             t = timer.add('realign', t)
         return FitResult(pose=pose, fk=fk, means=means, covs=covs, em=em)
 
-    def _em(self, voxels: FrameVoxels, means, covs) -> EMResult:
+    def _em(self, voxels: FrameVoxels, means, covs, final_estep: bool = True) -> EMResult:
         p = self.params
         return run_em(voxels.em_points, voxels.em_weights, means, covs, e_step=p.e_step,
                       iterations=p.em_iterations, min_voxels=voxels.min_voxels,
                       min_sigma=p.min_sigma_m, gate=p.gate,
                       max_sigmas=None if p.max_sigma_scale <= 0 else
-                      p.max_sigma_scale * self.layout.sigmas)
+                      p.max_sigma_scale * self.layout.sigmas, final_estep=final_estep)
 
     def _end_goals(self, em: EMResult, fk: FKResult, fixed_goals):
         """The wrist goals of the hand blobs (``end_goal_weight``) and the fixed goals."""

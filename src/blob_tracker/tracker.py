@@ -46,7 +46,7 @@ import numpy as np
 import yaml
 
 from blob_tracker.arms import ARM_HYPOTHESES, best_arms
-from blob_tracker.blobs import Blob, BlobLayout, check_points, default_layout
+from blob_tracker.blobs import Blob, BlobLayout, check_points, default_layout, in_box
 from blob_tracker.calibration import ARM_SCALES, SubjectCalibration
 from blob_tracker.em import explained_share
 from blob_tracker.fit import FitResult, Fitter, FrameVoxels, StageTimer
@@ -248,18 +248,16 @@ class Tracker:
         m = self.params.crop_margin_m
         lo = fk.joint_positions.min(axis=0) - m
         hi = fk.joint_positions.max(axis=0) + m
-        keep = np.all((points >= lo) & (points <= hi), axis=1)
+        keep = in_box(points, lo, hi)
         return points[keep], weights[keep]
 
     def _quality(self, points, weights, means, covs) -> float:
         """Fit quality: explained share of the weight above the floor layer (see params)."""
         p = self.params
-        if p.quality_floor_m > 0 and points.shape[0]:
-            keep = points[:, 2] >= self._floor_z + p.quality_floor_m
-            points, weights = points[keep], weights[keep]
-        if not weights.size or np.sum(weights) < p.min_voxels:
-            return 0.0
-        return explained_share(points, weights, means, covs, p.gate)
+        floor = (self._floor_z + p.quality_floor_m if p.quality_floor_m > 0 and points.shape[0]
+                 else -np.inf)
+        return explained_share(points, weights, means, covs, p.gate, min_z=floor,
+                               min_weight=p.min_voxels)
 
     # --- per frame --------------------------------------------------------------------------
     def update(self, points, weights, stamp_ns: int) -> TrackResult:

@@ -52,6 +52,12 @@ from skeleton_ik.pose import Pose
 WEIGHTINGS = ('inverse_joints', 'uniform')
 
 
+def _same_inputs(a: tuple, b: tuple) -> bool:
+    """Whether two solves' ``(keys, solve_root, arrays...)`` are the same, exactly."""
+    return (a[0] == b[0] and a[1] == b[1]
+            and all(np.array_equal(x, y) for x, y in zip(a[2:], b[2:], strict=True)))
+
+
 @dataclass(frozen=True)
 class IKResult:
     """Outcome of one :meth:`CCDSolver.solve` call.
@@ -174,6 +180,7 @@ class CCDSolver:
                                        ).astype(np.int64)
         self._sub_idx = (np.concatenate(subtrees) if n else np.zeros(0)).astype(np.int64)
         self._goal_sets: dict = {}
+        self._first = None      # (inputs, record) of the last solve's first descent
 
     # --- goals ------------------------------------------------------------------------------
     def _resolve(self, key) -> tuple[int, np.ndarray]:
@@ -238,12 +245,7 @@ class CCDSolver:
             and ``reason`` says why. Unknown goal names and wrong shapes (programming errors)
             raise ``ValueError``.
         """
-        model = self.model
-        if start_pose.joint_names is not None and start_pose.joint_names != model.joint_names:
-            raise ValueError(f'start pose joints do not match model "{model.name}"')
-        model.check_angles(start_pose.angles, 'start_pose.angles')
         keys = tuple(goals)
-        goal_set = self._goal_set(keys)
         m = len(keys)
         goal_pos = np.empty((m, 3))
         for g, key in enumerate(keys):
@@ -251,7 +253,24 @@ class CCDSolver:
             if value.shape != (3,):
                 raise ValueError(f'goal "{key}" must have shape (3,), got {value.shape}')
             goal_pos[g] = value
+        return self.solve_arrays(start_pose, keys, goal_pos, self._weights(weights, keys),
+                                 solve_root)
+
+    def solve_arrays(self, start_pose: Pose, keys: tuple, positions, weights=None,
+                     solve_root: bool = False) -> IKResult:
+        """:meth:`solve` with the goals as arrays: ``keys`` (m,) as the dict's keys,
+        ``positions`` (m, 3) world, m, ``weights`` (m,) or None (the tracker's goal sets)."""
+        model = self.model
+        if start_pose.joint_names is not None and start_pose.joint_names != model.joint_names:
+            raise ValueError(f'start pose joints do not match model "{model.name}"')
+        model.check_angles(start_pose.angles, 'start_pose.angles')
+        keys = tuple(keys)
+        m = len(keys)
+        goal_pos = np.ascontiguousarray(positions, dtype=float)
+        if goal_pos.shape != (m, 3):
+            raise ValueError(f'goal positions must have shape ({m}, 3), got {goal_pos.shape}')
         w = self._weights(weights, keys)
+        goal_set = self._goal_set(keys)
         start = Pose._trusted(start_pose.root_translation, start_pose.root_rotation,
                               model.clamp(start_pose.angles), model.joint_names)
         if not np.all(np.isfinite(goal_pos)):
@@ -267,43 +286,47 @@ class CCDSolver:
     def _descend(self, start: Pose, keys, goal_set: _GoalSet, goal_pos, w, solve_root
                  ) -> IKResult:
         k = self._k
-        angles = np.array(start.angles, dtype=float)
-        root_t = np.array(start.root_translation, dtype=float)
-        root_R = np.array(start.root_rotation, dtype=float)
-        best_angles = np.empty_like(angles)
+        n = self.model.num_joints
+        # the restart kicks, drawn from the solver's generator before the descent; the
+        # generator then moves on by the kicks used only, as if each were drawn on its stall
+        kicks = np.zeros((self.restarts, n))
+        state = None
+        if self.restarts:
+            state = self.rng.bit_generator.state
+            kicks = self.rng.uniform(-self.restart_kick_rad, self.restart_kick_rad,
+                                     (self.restarts, n))
+        best_angles = np.empty(n)
         best_t = np.empty(3)
         best_R = np.empty((3, 3))
-        keep = (np.inf, angles.copy(), root_t.copy(), root_R.copy())
-        remaining = self.max_iterations
-        total = 0
-        restarts_done = 0
-        while True:
-            iterations, residual, status = _kernels.ccd_solve(
-                k.parents, k.order, k.axes, k.lengths, k.offsets, k.rests, k.has_rest,
-                k.limits, k.depth, self._sub_ptr, self._sub_idx, goal_set.frames,
-                goal_set.offsets, goal_pos, w, goal_set.ptr, goal_set.idx,
-                self._root_weights(goal_set, w), root_t, root_R,
-                angles, self.eta, self.root_eta, self.weighting == 'inverse_joints', self.tol_m,
-                remaining,
-                self.min_improvement_m, self.stall_iterations, solve_root, best_angles,
-                best_t, best_R)
-            total += iterations
-            remaining -= iterations
-            if residual < keep[0]:
-                keep = (residual, best_angles.copy(), best_t.copy(), best_R.copy())
-            if status != 2 or restarts_done >= self.restarts or remaining <= 0:
-                break
-            # Stalled in a local minimum (typically a joint pinned at a limit): kick the joints
-            # that move an unmet goal and descend again from there, keeping the best pose.
-            restarts_done += 1
-            angles = self._kick(keep[1], goal_set, goal_pos, w, keep)
-            root_t = keep[2].copy()
-            root_R = keep[3].copy()
-        residual, best_angles, best_t, best_R = keep
-        # limits are enforced inside the loop; clip only removes any last-ulp excursion
-        pose = Pose._trusted(best_t, best_R, self.model.clamp(best_angles),
-                             self.model.joint_names)
-        residuals = self.residuals(pose, goal_set, goal_pos)
+        residuals = np.empty(len(keys))
+        # the first descent (no kick yet) is deterministic: for the same start, goals and
+        # weights as the last solve (the tracker's repeat from an unmoved pose) it is reused
+        inputs = (keys, solve_root, start.root_translation, start.root_rotation, start.angles,
+                  goal_pos, w)
+        last = self._first
+        given = last is not None and _same_inputs(last[0], inputs)
+        if given:
+            first = last[1]
+        else:
+            first = (np.zeros(3), np.empty(n), np.empty(3), np.empty((3, 3)))
+        total, residual, status, restarts_done = _kernels.ccd_descend(
+            k.parents, k.order, k.axes, k.lengths, k.offsets, k.rests, k.has_rest,
+            k.limits, k.depth, self._sub_ptr, self._sub_idx, goal_set.frames,
+            goal_set.offsets, goal_pos, w, goal_set.ptr, goal_set.idx,
+            self._root_weights(goal_set, w), np.array(start.root_translation, dtype=float),
+            np.array(start.root_rotation, dtype=float), np.array(start.angles, dtype=float),
+            self.eta, self.root_eta, self.weighting == 'inverse_joints', self.tol_m,
+            self.max_iterations, self.min_improvement_m, self.stall_iterations, solve_root,
+            kicks, best_angles, best_t, best_R, residuals, *first, given)
+        if not given:
+            self._first = ((keys, solve_root) + tuple(np.array(a) for a in inputs[2:]), first)
+        if state is not None and restarts_done < self.restarts:
+            self.rng.bit_generator.state = state
+            if restarts_done:
+                self.rng.uniform(-self.restart_kick_rad, self.restart_kick_rad,
+                                 (restarts_done, n))
+        remaining = self.max_iterations - total
+        pose = Pose._trusted(best_t, best_R, best_angles, self.model.joint_names)
         success = residual <= self.tol_m
         if success:
             reason = 'converged'
@@ -322,19 +345,6 @@ class CCDSolver:
             return w
         depth = np.where(goal_set.frames >= 0, self.model.depth[goal_set.frames], 0)
         return w / (depth + 1.0)
-
-    def _kick(self, angles, goal_set: _GoalSet, goal_pos, w, keep) -> np.ndarray:
-        model = self.model
-        pose = Pose._trusted(keep[2], keep[3], angles, None)
-        unmet = (self.residuals(pose, goal_set, goal_pos) > self.tol_m) & (w > 0.0)
-        movers = np.zeros(model.num_joints, dtype=bool)
-        for g in np.flatnonzero(unmet):
-            j = int(goal_set.frames[g])
-            while j >= 0:
-                movers[j] = True
-                j = int(model.parents[j])
-        kick = self.rng.uniform(-self.restart_kick_rad, self.restart_kick_rad, model.num_joints)
-        return np.ascontiguousarray(model.clamp(angles + np.where(movers, kick, 0.0)))
 
     def _weights(self, weights, keys) -> np.ndarray:
         m = len(keys)
