@@ -9,7 +9,7 @@ STAMP := $(VENV)/.installed
 WARM := $(VENV)/.warm
 SOURCES := $(shell find src -name '*.py' 2>/dev/null)
 
-.PHONY: install demo test test-two-hosts lint bench mutation clean ros-ws
+.PHONY: install demo test test-soak test-two-hosts lint bench mutation clean ros-ws
 
 install: $(WARM)
 
@@ -27,7 +27,11 @@ demo: $(WARM)
 	$(NETNS) $(VENV)/bin/occ-mocap demo
 
 test: $(WARM)
-	$(NETNS) $(PY) -m pytest -q -m 'not two_hosts'
+	$(NETNS) $(PY) -m pytest -q -m 'not two_hosts and not soak'
+
+# Minutes of the graph under a looping flood with the fusion node restarted (OCC_SOAK_S=120).
+test-soak: $(WARM)
+	$(NETNS) $(PY) -m pytest -q -s -m soak
 
 # The two-host recipe (network namespaces joined by a veth pair; see the README).
 test-two-hosts: $(WARM)

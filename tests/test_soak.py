@@ -1,0 +1,171 @@
+"""Soak (``make test-soak``, not in ``make test``): the graph on a bag played in a loop faster
+than real time for ``OCC_SOAK_S`` seconds (default 120), the fusion node killed (SIGINT) and
+started again half way. Checks: every pose comes from a grid fused from at least
+``min_cameras`` cameras, the tracker accounts for every cloud it got (tracked or skipped), no
+node's memory grows after the warm-up, and both nodes end cleanly. Prints its figures."""
+
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from occ_msgs_py import topics
+
+VENV_BIN = Path(sys.executable).parent
+CAMERAS = 8
+SOAK_S = float(os.environ.get('OCC_SOAK_S', '120'))
+
+
+def rss_mb(pid: int) -> float:
+    for line in Path(f'/proc/{pid}/status').read_text().splitlines():
+        if line.startswith('VmRSS:'):
+            return int(line.split()[1]) / 1024
+    raise RuntimeError(f'no VmRSS for {pid}')
+
+
+@pytest.mark.ros
+@pytest.mark.soak
+def test_the_graph_survives_a_looping_flood_and_a_fusion_restart(tmp_path, ros_domain_id):
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.executors import SingleThreadedExecutor
+    from sensor_msgs.msg import JointState, PointCloud2
+
+    from occ_msgs_py.conversions import stamp_to_ns
+    from occ_msgs_py.node_util import reliable_qos
+    from occ_tools.synth.procedural_motion import write_walk_bvh
+    from test_offline import small_params
+
+    motion = write_walk_bvh(tmp_path / 'walk.bvh', seconds=2.0, fps=25.0)
+    seq, bag = tmp_path / 'seq', tmp_path / 'bag'
+    subprocess.run([str(VENV_BIN / 'occ-synth'), str(seq), '--motion', str(motion),
+                    '--cameras', str(CAMERAS), '--frames', '50', '--width', '320',
+                    '--height', '240', '--background-frames', '3'],
+                   check=True, capture_output=True)
+    subprocess.run([str(VENV_BIN / 'occ-replay'), 'convert', str(seq), str(bag), '--quiet'],
+                   check=True, capture_output=True)
+    # 8 cameras at 320x240 and 2 cm voxels: a rig the tracker finds the person in (the
+    # devloop: 34 mm on this walk)
+    params = small_params(tmp_path / 'params.yaml', cameras=CAMERAS, background_frames=3,
+                          voxel=0.02)
+    min_cameras = (CAMERAS + 1) // 2
+
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=ros_domain_id)
+    probe = rclpy.create_node('soak_probe', context=context)
+    poses, empty, clouds = [], [0], [0]
+    fused_with: dict[int, int] = {}      # stamp -> cameras fused (from the fusion diagnostics)
+    tracker_counts = {}
+
+    def on_joints(msg):
+        if msg.name:
+            poses.append(stamp_to_ns(msg.header.stamp))
+        else:
+            empty[0] += 1
+
+    def on_fusion_diag(msg):
+        values = {kv.key: kv.value for kv in msg.status[0].values}
+        if values.get('state') == 'running' and values.get('cameras_fused'):
+            fused_with[stamp_to_ns(msg.header.stamp)] = len(values['cameras_fused'].split(','))
+
+    def on_tracker_diag(msg):
+        tracker_counts.update({kv.key: kv.value for kv in msg.status[0].values})
+
+    probe.create_subscription(JointState, topics.JOINT_STATES_TOPIC, on_joints, reliable_qos(50))
+    probe.create_subscription(PointCloud2, topics.OCCUPANCY_POINTS_TOPIC,
+                              lambda msg: clouds.__setitem__(0, clouds[0] + 1), reliable_qos(50))
+    probe.create_subscription(DiagnosticArray, topics.FUSION_DIAGNOSTICS_TOPIC, on_fusion_diag,
+                              reliable_qos(50))
+    probe.create_subscription(DiagnosticArray, topics.TRACKER_DIAGNOSTICS_TOPIC,
+                              on_tracker_diag, reliable_qos(50))
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(probe)
+    procs, logs = {}, []
+
+    def start(name, cmd):
+        log = open(tmp_path / f'{name}-{len(logs)}.log', 'w')
+        logs.append(log)
+        procs[name] = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT)
+
+    def spin_for(seconds):
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.05)
+
+    def node_cmd(name):
+        return [str(VENV_BIN / name), '--ros-args', '--params-file', str(params)]
+
+    rss = {'blob-tracker': [], 'occ-fusion': []}
+    codes = {}
+    try:
+        start('occ-fusion', node_cmd('occ-fusion'))
+        start('blob-tracker', node_cmd('blob-tracker'))
+        spin_for(3.0)
+        start('occ-replay', [str(VENV_BIN / 'occ-replay'), 'play', str(bag), '--rate', '2',
+                             '--loop'])
+        t0 = time.monotonic()
+        restarted = False
+        while time.monotonic() - t0 < SOAK_S:
+            spin_for(5.0)
+            for name in ('occ-fusion', 'blob-tracker', 'occ-replay'):
+                assert procs[name].poll() is None, f'{name} died: see {tmp_path}'
+            for name in rss:
+                rss[name].append((time.monotonic() - t0, restarted, rss_mb(procs[name].pid)))
+            if not restarted and time.monotonic() - t0 > SOAK_S / 2:
+                procs['occ-fusion'].send_signal(2)
+                codes['occ-fusion (killed)'] = procs['occ-fusion'].wait(timeout=20)
+                start('occ-fusion', node_cmd('occ-fusion'))
+                restarted = True
+        procs['occ-replay'].send_signal(2)
+        procs['occ-replay'].wait(timeout=20)
+        spin_for(3.0)
+    finally:
+        for name, proc in procs.items():
+            if proc.poll() is None:
+                proc.send_signal(2)
+                try:
+                    codes[name] = proc.wait(timeout=20)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+                    codes[name] = 'killed'
+        for log in logs:
+            log.close()
+        executor.shutdown()
+        probe.destroy_node()
+        rclpy.try_shutdown(context=context)
+
+    def growth(name, restarted):
+        # after the warm-up (the first third of that life), the largest rise of RSS
+        samples = [mb for _t, r, mb in rss[name] if r == restarted]
+        steady = samples[len(samples) // 3:]
+        return max(steady) - steady[0] if len(steady) > 1 else 0.0
+
+    figures = {
+        'seconds': SOAK_S, 'poses': len(poses), 'empty_joint_states': empty[0],
+        'clouds': clouds[0], 'tracker': {k: tracker_counts.get(k) for k in
+                                         ('frames', 'frames_skipped', 'frames_lost')},
+        'rss_mb_end': {name: round(v[-1][2], 1) for name, v in rss.items()},
+        'rss_growth_after_warmup_mb': {'blob-tracker': round(growth('blob-tracker', True)
+                                                             + growth('blob-tracker', False), 1),
+                                       'occ-fusion (second life)': round(
+                                           growth('occ-fusion', True), 1)},
+        'exit_codes': codes,
+    }
+    print('soak:', json.dumps(figures))
+    assert poses, figures
+    # every pose from a grid of at least min_cameras cameras (none from a thinned set)
+    thin = [s for s in poses if fused_with.get(s, 0) < min_cameras]
+    assert not thin, (thin[:5], figures)
+    # every cloud the tracker received is tracked (a joint state each) or counted as skipped
+    frames = int(float(tracker_counts['frames']))
+    skipped = int(float(tracker_counts['frames_skipped']))
+    assert frames == len(poses) + empty[0]
+    assert frames + skipped == clouds[0], figures
+    # memory flat after the warm-up: a leak of a frame's data per frame would be far more
+    for name, mb in figures['rss_growth_after_warmup_mb'].items():
+        assert mb < 30, (name, rss, figures)
+    assert all(c in (0, -2, 130) for c in codes.values()), codes
