@@ -23,18 +23,9 @@ RATE = 2.5
 
 @pytest.fixture(scope='module')
 def live_bag(tmp_path_factory):
-    from occ_tools.synth.procedural_motion import write_walk_bvh
+    from test_offline import synth_bag
 
-    root = tmp_path_factory.mktemp('live')
-    motion = write_walk_bvh(root / 'walk.bvh', seconds=4.0, fps=25.0)
-    seq, bag = root / 'seq', root / 'bag'
-    subprocess.run([str(VENV_BIN / 'occ-synth'), str(seq), '--motion', str(motion),
-                    '--cameras', str(CAMERAS), '--frames', str(FRAMES), '--width', '160',
-                    '--height', '120', '--background-frames', '3'],
-                   check=True, capture_output=True)
-    subprocess.run([str(VENV_BIN / 'occ-replay'), 'convert', str(seq), str(bag), '--quiet'],
-                   check=True, capture_output=True)
-    return bag
+    return synth_bag(tmp_path_factory.mktemp('live'), CAMERAS, FRAMES)[1]
 
 
 @pytest.mark.ros

@@ -45,21 +45,26 @@ def small_params(path: Path, cameras: int = CAMERAS, background_frames: int = 3,
     return path
 
 
-@pytest.fixture(scope='module')
-def tiny_bag(tmp_path_factory):
-    """A 4-camera, 160x120, 5-frame synthetic sequence of the embedded walk, and its bag."""
+def synth_bag(root: Path, cameras: int, frames: int, width: int = 160, height: int = 120):
+    """A synthetic sequence of the embedded walk (``frames`` at 25 fps, 3 background frames)
+    under ``root``, and its bag: ``(seq, bag)``."""
     from occ_tools.synth.procedural_motion import write_walk_bvh
 
-    root = tmp_path_factory.mktemp('tiny')
-    motion = write_walk_bvh(root / 'walk.bvh', seconds=1.0, fps=25.0)
+    motion = write_walk_bvh(root / 'walk.bvh', seconds=frames / 25.0 + 0.2, fps=25.0)
     seq, bag = root / 'seq', root / 'bag'
     subprocess.run([str(VENV_BIN / 'occ-synth'), str(seq), '--motion', str(motion),
-                    '--cameras', str(CAMERAS), '--frames', str(FRAMES), '--width', '160',
-                    '--height', '120', '--background-frames', '3'],
+                    '--cameras', str(cameras), '--frames', str(frames), '--width', str(width),
+                    '--height', str(height), '--background-frames', '3'],
                    check=True, capture_output=True)
     subprocess.run([str(VENV_BIN / 'occ-replay'), 'convert', str(seq), str(bag), '--quiet'],
                    check=True, capture_output=True)
     return seq, bag
+
+
+@pytest.fixture(scope='module')
+def tiny_bag(tmp_path_factory):
+    """A 4-camera, 160x120, 5-frame synthetic sequence of the embedded walk, and its bag."""
+    return synth_bag(tmp_path_factory.mktemp('tiny'), CAMERAS, FRAMES)
 
 
 @pytest.mark.ros

@@ -37,17 +37,9 @@ def test_the_graph_survives_a_looping_flood_and_a_fusion_restart(tmp_path, ros_d
 
     from occ_msgs_py.conversions import stamp_to_ns
     from occ_msgs_py.node_util import reliable_qos
-    from occ_tools.synth.procedural_motion import write_walk_bvh
-    from test_offline import small_params
+    from test_offline import small_params, synth_bag
 
-    motion = write_walk_bvh(tmp_path / 'walk.bvh', seconds=2.0, fps=25.0)
-    seq, bag = tmp_path / 'seq', tmp_path / 'bag'
-    subprocess.run([str(VENV_BIN / 'occ-synth'), str(seq), '--motion', str(motion),
-                    '--cameras', str(CAMERAS), '--frames', '50', '--width', '320',
-                    '--height', '240', '--background-frames', '3'],
-                   check=True, capture_output=True)
-    subprocess.run([str(VENV_BIN / 'occ-replay'), 'convert', str(seq), str(bag), '--quiet'],
-                   check=True, capture_output=True)
+    _seq, bag = synth_bag(tmp_path, CAMERAS, 50, width=320, height=240)
     # 8 cameras at 320x240 and 2 cm voxels: a rig the tracker finds the person in (the
     # devloop: 34 mm on this walk)
     params = small_params(tmp_path / 'params.yaml', cameras=CAMERAS, background_frames=3,

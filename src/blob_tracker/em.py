@@ -36,6 +36,8 @@ from dataclasses import dataclass, field
 import numba
 import numpy as np
 
+from skeleton_ik._kernels import jacobi_eigen
+
 E_STEPS = ('mahalanobis', 'hard', 'soft')
 _LOG_2PI_3 = 3.0 * math.log(2.0 * math.pi)
 
@@ -268,36 +270,7 @@ def _sym_eig3(a00, a01, a02, a11, a12, a22, vals, vecs):
     A[2, 1] = a12
     A[2, 2] = a22
     V = np.eye(3)
-    for _sweep in range(50):
-        off = A[0, 1] * A[0, 1] + A[0, 2] * A[0, 2] + A[1, 2] * A[1, 2]
-        diag = A[0, 0] * A[0, 0] + A[1, 1] * A[1, 1] + A[2, 2] * A[2, 2]
-        if off <= 1e-36 * diag or off == 0.0:
-            break
-        for p in range(2):
-            for q in range(p + 1, 3):
-                apq = A[p, q]
-                if apq == 0.0:
-                    continue
-                theta = (A[q, q] - A[p, p]) / (2.0 * apq)
-                t = (1.0 if theta >= 0.0 else -1.0) / (abs(theta) + math.sqrt(theta * theta
-                                                                               + 1.0))
-                c = 1.0 / math.sqrt(t * t + 1.0)
-                s = t * c
-                for r in range(3):
-                    arp = A[r, p]
-                    arq = A[r, q]
-                    A[r, p] = c * arp - s * arq
-                    A[r, q] = s * arp + c * arq
-                for r in range(3):
-                    apr = A[p, r]
-                    aqr = A[q, r]
-                    A[p, r] = c * apr - s * aqr
-                    A[q, r] = s * apr + c * aqr
-                for r in range(3):
-                    vrp = V[r, p]
-                    vrq = V[r, q]
-                    V[r, p] = c * vrp - s * vrq
-                    V[r, q] = s * vrp + c * vrq
+    jacobi_eigen(A, V)
     d0, d1, d2 = A[0, 0], A[1, 1], A[2, 2]
     # ascending order
     i0, i1, i2 = 0, 1, 2
@@ -319,6 +292,25 @@ def _sym_eig3(a00, a01, a02, a11, a12, a22, vals, vecs):
         vecs[r, 2] = V[r, i2]
 
 
+@numba.njit(cache=True, inline='always')
+def _cov_eig3(c, vals, vecs):
+    """:func:`_sym_eig3` of the covariance ``c`` (3, 3), symmetrised."""
+    _sym_eig3(c[0, 0], 0.5 * (c[0, 1] + c[1, 0]), 0.5 * (c[0, 2] + c[2, 0]), c[1, 1],
+              0.5 * (c[1, 2] + c[2, 1]), c[2, 2], vals, vecs)
+
+
+@numba.njit(cache=True, inline='always')
+def _inverse_from_eig3(vals, vecs, inv_k) -> float:
+    """The inverse (into ``inv_k``, (3, 3)) and the log-determinant (returned) of the matrix of
+    eigenvalues ``vals`` (all > 0) and eigenvectors ``vecs``."""
+    for a in range(3):
+        for b in range(3):
+            inv_k[a, b] = (vecs[a, 0] * vecs[b, 0] / vals[0]
+                           + vecs[a, 1] * vecs[b, 1] / vals[1]
+                           + vecs[a, 2] * vecs[b, 2] / vals[2])
+    return math.log(vals[0]) + math.log(vals[1]) + math.log(vals[2])
+
+
 @numba.njit(cache=True)
 def _inverse_logdet_kernel(covs, inv, logdet):
     """Inverse and log-determinant of every covariance (from its eigen-decomposition);
@@ -326,17 +318,10 @@ def _inverse_logdet_kernel(covs, inv, logdet):
     vals = np.empty(3)
     vecs = np.empty((3, 3))
     for k in range(covs.shape[0]):
-        c = covs[k]
-        _sym_eig3(c[0, 0], 0.5 * (c[0, 1] + c[1, 0]), 0.5 * (c[0, 2] + c[2, 0]), c[1, 1],
-                  0.5 * (c[1, 2] + c[2, 1]), c[2, 2], vals, vecs)
+        _cov_eig3(covs[k], vals, vecs)
         if not vals[0] > 0.0:
             return False
-        logdet[k] = math.log(vals[0]) + math.log(vals[1]) + math.log(vals[2])
-        for a in range(3):
-            for b in range(3):
-                inv[k, a, b] = (vecs[a, 0] * vecs[b, 0] / vals[0]
-                                + vecs[a, 1] * vecs[b, 1] / vals[1]
-                                + vecs[a, 2] * vecs[b, 2] / vals[2])
+        logdet[k] = _inverse_from_eig3(vals, vecs, inv[k])
     return True
 
 
@@ -376,15 +361,8 @@ def _m_step_kernel(means, covs, s0, s1, s2, counts, min_voxels, min_sigma, top2,
                                      + vecs[a, 1] * vals[1] * vecs[b, 1]
                                      + vecs[a, 2] * vals[2] * vecs[b, 2])
         else:
-            c = covs[k]
-            _sym_eig3(c[0, 0], 0.5 * (c[0, 1] + c[1, 0]), 0.5 * (c[0, 2] + c[2, 0]), c[1, 1],
-                      0.5 * (c[1, 2] + c[2, 1]), c[2, 2], vals, vecs)
-        logdet[k] = math.log(vals[0]) + math.log(vals[1]) + math.log(vals[2])
-        for a in range(3):
-            for b in range(3):
-                inv[k, a, b] = (vecs[a, 0] * vecs[b, 0] / vals[0]
-                                + vecs[a, 1] * vecs[b, 1] / vals[1]
-                                + vecs[a, 2] * vecs[b, 2] / vals[2])
+            _cov_eig3(covs[k], vals, vecs)
+        logdet[k] = _inverse_from_eig3(vals, vecs, inv[k])
 
 
 @numba.njit(cache=True)

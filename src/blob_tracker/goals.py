@@ -32,7 +32,7 @@ import numba
 import numpy as np
 
 from blob_tracker.blobs import BlobLayout
-from blob_tracker.em import _sym_eig3
+from blob_tracker.em import _cov_eig3
 from skeleton_ik.model import ROOT_NAME, SkeletonModel
 
 
@@ -121,8 +121,7 @@ def _main_axes(covs, axes, ratios):
     vecs = np.empty((3, 3))
     for k in range(covs.shape[0]):
         c = covs[k]
-        _sym_eig3(c[0, 0], 0.5 * (c[0, 1] + c[1, 0]), 0.5 * (c[0, 2] + c[2, 0]), c[1, 1],
-                  0.5 * (c[1, 2] + c[2, 1]), c[2, 2], vals, vecs)
+        _cov_eig3(c, vals, vecs)
         for a in range(3):
             axes[k, a] = vecs[a, 2]
         ratios[k] = math.sqrt(max(vals[2], 1e-18) / max(vals[1], 1e-18))

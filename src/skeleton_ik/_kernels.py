@@ -242,44 +242,54 @@ def _max_residual(points, goals, weights):
 
 
 @njit(cache=True, inline='always')
-def _largest_eigvec4(N, q):
-    """Unit eigenvector of the largest eigenvalue of the symmetric 4x4 ``N`` (destroyed), by
-    cyclic Jacobi rotations, into ``q``."""
-    V = np.eye(4)
+def jacobi_eigen(A, V):
+    """Cyclic Jacobi rotations of the symmetric n x n ``A`` until it is diagonal to round-off
+    (at most 50 sweeps), in place: its diagonal ends as the eigenvalues, and ``V`` (pass the
+    identity) as the unit eigenvectors (columns). Also the tracker's 3x3 covariances
+    (blob_tracker.em): numba's LAPACK call costs microseconds of set-up per matrix."""
+    n = A.shape[0]
     for _sweep in range(50):
         off = 0.0
         diag = 0.0
-        for p in range(4):
-            diag += N[p, p] * N[p, p]
-            for r in range(p + 1, 4):
-                off += N[p, r] * N[p, r]
+        for p in range(n):
+            diag += A[p, p] * A[p, p]
+            for r in range(p + 1, n):
+                off += A[p, r] * A[p, r]
         if off <= 1e-36 * diag or off == 0.0:
             break
-        for p in range(3):
-            for r in range(p + 1, 4):
-                apr = N[p, r]
+        for p in range(n - 1):
+            for r in range(p + 1, n):
+                apr = A[p, r]
                 if apr == 0.0:
                     continue
-                theta = (N[r, r] - N[p, p]) / (2.0 * apr)
+                theta = (A[r, r] - A[p, p]) / (2.0 * apr)
                 t = (1.0 if theta >= 0.0 else -1.0) / (abs(theta) + math.sqrt(theta * theta
                                                                                + 1.0))
                 c = 1.0 / math.sqrt(t * t + 1.0)
                 s = t * c
-                for k in range(4):
-                    akp = N[k, p]
-                    akr = N[k, r]
-                    N[k, p] = c * akp - s * akr
-                    N[k, r] = s * akp + c * akr
-                for k in range(4):
-                    apk = N[p, k]
-                    ark = N[r, k]
-                    N[p, k] = c * apk - s * ark
-                    N[r, k] = s * apk + c * ark
-                for k in range(4):
+                for k in range(n):
+                    akp = A[k, p]
+                    akr = A[k, r]
+                    A[k, p] = c * akp - s * akr
+                    A[k, r] = s * akp + c * akr
+                for k in range(n):
+                    apk = A[p, k]
+                    ark = A[r, k]
+                    A[p, k] = c * apk - s * ark
+                    A[r, k] = s * apk + c * ark
+                for k in range(n):
                     vkp = V[k, p]
                     vkr = V[k, r]
                     V[k, p] = c * vkp - s * vkr
                     V[k, r] = s * vkp + c * vkr
+
+
+@njit(cache=True, inline='always')
+def _largest_eigvec4(N, q):
+    """Unit eigenvector of the largest eigenvalue of the symmetric 4x4 ``N`` (destroyed), by
+    cyclic Jacobi rotations, into ``q``."""
+    V = np.eye(4)
+    jacobi_eigen(N, V)
     best = 0
     for p in range(1, 4):
         if N[p, p] > N[best, best]:
