@@ -270,14 +270,16 @@ def test_a_slow_fusion_skips_the_older_sets_fuses_the_newest_and_counts_every_fr
         return fuse(items)
 
     node.fusion.fuse = slow_fuse
-    harness.publish_frame(0, settle=False)
-    harness.wait(lambda: node._work.waiting == 0, what='frame 0 taken by the fusion thread')
-    for f in range(1, 6):           # frames 1-5 arrive while frame 0 is fused
-        harness.publish_frame(f, settle=False)
-    harness.publish_frame(6, cameras=(0, 1), settle=False)   # frame 6: cam2's image is lost
-    harness.publish_frame(7, settle=False)
-    assert node._work.waiting == 1  # one set waits, however many came: the newest
-    release.set()
+    try:    # released whatever happens: a fusion thread left blocked outlives the node
+        harness.publish_frame(0, settle=False)
+        harness.wait(lambda: node._work.waiting == 0, what='frame 0 taken by the fusion thread')
+        for f in range(1, 6):           # frames 1-5 arrive while frame 0 is fused
+            harness.publish_frame(f, settle=False)
+        harness.publish_frame(6, cameras=(0, 1), settle=False)   # frame 6: cam2's image lost
+        harness.publish_frame(7, settle=False)
+        assert node._work.waiting == 1  # one set waits, however many came: the newest
+    finally:
+        release.set()
     harness.wait(lambda: len(harness.points) == 2, what='the two fused sets')
     assert node.wait_idle(10)
     harness.wait(lambda: int(harness.diag_values()['sets_fused']) == 2, what='diagnostics')

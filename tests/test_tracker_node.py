@@ -319,9 +319,9 @@ def test_a_slow_tracker_skips_the_older_clouds_and_tracks_the_newest(ros_domain_
     context = rclpy.Context()
     rclpy.init(context=context, domain_id=ros_domain_id)
     node = None
+    release = threading.Event()
     try:
         node = BlobTrackerNode(context=context)
-        release = threading.Event()
         update = node.tracker.update
         stamps = []
 
@@ -352,6 +352,7 @@ def test_a_slow_tracker_skips_the_older_clouds_and_tracks_the_newest(ros_domain_
         values = {kv.key: kv.value for kv in diags[-1].status[0].values}
         assert float(values['frames_skipped']) == 4 and float(values['frames']) == 2
     finally:
+        release.set()     # a tracking thread left blocked would outlive the node
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown(context=context)
