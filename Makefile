@@ -27,7 +27,7 @@ demo: $(WARM)
 	$(NETNS) $(VENV)/bin/occ-mocap demo
 
 test: $(WARM)
-	$(NETNS) $(PY) -m pytest -q -m 'not two_hosts and not soak'
+	$(NETNS) $(PY) -m pytest -q -m 'not soak'
 
 # Minutes of the graph under a looping flood with the fusion node restarted (OCC_SOAK_S=120).
 test-soak: $(WARM)

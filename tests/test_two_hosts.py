@@ -7,10 +7,10 @@ cameras), host B runs occ-fusion, blob-tracker and a probe. Fast DDS discovers a
 counts what arrives and the bytes the link received. Everything stays inside namespaces this
 test makes: the link's addresses exist nowhere else.
 
-Not part of ``make test`` (``make test-two-hosts`` runs it): it passed on a quiet machine, but
-in later runs the probe on host B received the fusion's clouds and none of the tracker's joint
-states although the tracker processed the frames -- a discovery problem between processes of
-one namespace over the veth that is not understood yet, and a red CI must not hang on it.
+The probe on host B says when it knows the nodes' publishers, and only then does host A play:
+before, the probe missed the first outputs in most runs (clouds or joint states published
+before its readers had matched them: volatile, never sent again), which kept this test out of
+``make test``. The nodes keep every frame (``skip_stale: false``): the player is not paced.
 """
 
 import json
@@ -19,6 +19,8 @@ import shutil
 import subprocess
 import sys
 import textwrap
+import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -57,6 +59,17 @@ PROBE = textwrap.dedent("""
     node.create_subscription(PointCloud2, '/occupancy/points', clouds.append, reliable_qos(50))
     ex = SingleThreadedExecutor()
     ex.add_node(node)
+    # ready once the nodes' publishers are known here, and a moment more for the readers to
+    # match them: the test starts the player only then (the clouds of the first frames would
+    # otherwise go out before this probe listens: volatile, they are not sent again)
+    t_wait = time.monotonic()
+    while time.monotonic() - t_wait < 90 and not (node.count_publishers('/occupancy/points')
+                                                   and node.count_publishers('/joint_states')):
+        ex.spin_once(timeout_sec=0.05)
+    t_more = time.monotonic()
+    while time.monotonic() - t_more < 1.0:
+        ex.spin_once(timeout_sec=0.05)
+    print('probe ready', flush=True)
     start = rx()
     t0, first = time.monotonic(), None
     while time.monotonic() - t0 < 150 and len(set(joints)) < frames:   # JIT on a cold cache
@@ -96,13 +109,15 @@ def test_fusion_and_tracker_on_host_b_get_the_cameras_of_host_a(tmp_path, ros_do
     stamps = write_toy_bag(bag, scene, rng, frames=FRAMES)
     params = tmp_path / 'params.yaml'
     # reliable images, as the lossless recipe: best-effort UDP fragments get lost on a busy link
+    # the player is not paced: every frame is kept (skip_stale false), not just the newest
     fusion = {'image_topics': [f'cam{i}/image_raw' for i in range(3)], 'background_frames': 3,
-              'reliable_images': True,
+              'reliable_images': True, 'skip_stale': False,
               'camera_timeout': 5.0, **GRID,       # a busy link must not look like a dead camera
               'fusion': {k.split('.')[1]: v for k, v in CONFIDENT_FUSION.items()}}
     params.write_text(yaml.safe_dump({
         'occ_fusion': {'ros__parameters': fusion},
-        'blob_tracker': {'ros__parameters': {'tracker': {'voxel_size_m': 0.1}}}}))
+        'blob_tracker': {'ros__parameters': {'skip_stale': False,
+                                             'tracker': {'voxel_size_m': 0.1}}}}))
     env = dict(os.environ, ROS_DOMAIN_ID=str(ros_domain_id), FASTDDS_BUILTIN_TRANSPORTS='UDPv4',
                ROS_AUTOMATIC_DISCOVERY_RANGE='SUBNET')
     env.pop('FASTRTPS_DEFAULT_PROFILES_FILE', None)
@@ -137,16 +152,40 @@ def _exchange(tmp_path, bag, params, env):
                          'kill -INT %1 %2; wait'], env)
     # host A stays up after playing: its end of the link (and so the link) goes with it, and
     # host B's processes talk to each other over the link's address too
-    host_a = _host('a', ['bash', '-c', f'{VENV_BIN}/occ-replay play {bag} --reliable '
+    go = tmp_path / 'go'
+    go.unlink(missing_ok=True)
+    host_a = _host('a', ['bash', '-c', f'while [ ! -e {go} ]; do sleep 0.1; done; '
+                         f'{VENV_BIN}/occ-replay play {bag} --reliable '
                          '--wait-subscribers 60; echo "player exit $?"; exec sleep 250'], env)
+    lines_b = []
+    ready = threading.Event()
+
+    def read_b():
+        for line in host_b.stdout:
+            lines_b.append(line)
+            if line.startswith('probe ready'):
+                ready.set()
+
+    reader = threading.Thread(target=read_b, daemon=True)
     try:
         subprocess.run(['ip', 'link', 'add', HOSTS['a'][0], 'type', 'veth', 'peer', 'name',
                         HOSTS['b'][0]], check=True)
         subprocess.run(['ip', 'link', 'set', HOSTS['a'][0], 'netns', str(host_a.pid)], check=True)
         subprocess.run(['ip', 'link', 'set', HOSTS['b'][0], 'netns', str(host_b.pid)], check=True)
-        out_b = host_b.communicate(timeout=200)[0]
+        reader.start()
+        ready.wait(120)        # the probe on host B listens to the nodes: play (or give up)
+        go.touch()
+        host_b.wait(timeout=200)
+        reader.join(timeout=10)
+        out_b = ''.join(lines_b)
+        lines_a = []
+        deadline = time.monotonic() + 30      # the player may still be flushing
+        for line in host_a.stdout:
+            lines_a.append(line)
+            if line.startswith('player exit') or time.monotonic() > deadline:
+                break
         host_a.kill()
-        out_a = host_a.communicate(timeout=30)[0]
+        out_a = ''.join(lines_a) + host_a.communicate(timeout=30)[0]
     finally:
         for p in (host_a, host_b):
             if p.poll() is None:
