@@ -294,6 +294,33 @@ def test_a_slow_fusion_skips_the_older_sets_fuses_the_newest_and_counts_every_fr
     assert counted == 8
 
 
+@pytest.mark.ros
+@pytest.mark.parametrize('harness', [{'work_queue_size': 1, 'pace_topic': 'joint_states',
+                                      'pace_window': 1, 'pace_timeout': 30.0}], indirect=True)
+def test_with_a_pace_topic_the_fusion_waits_for_the_answer_and_fuses_the_newest(harness):
+    from sensor_msgs.msg import JointState
+
+    from occ_msgs_py.conversions import ns_to_stamp
+
+    answers = harness.feeder.create_publisher(JointState, '/joint_states', 10)
+    node = harness.node
+    harness.start()
+    harness.wait(lambda: node._pace_sub.get_publisher_count() > 0, what='the answer topic')
+    harness.publish_frame(0, settle=False)
+    harness.wait(lambda: len(harness.points) == 1, what='frame 0 fused')
+    for f in range(1, 4):           # no answer to frame 0 yet: these wait, the newest kept
+        harness.publish_frame(f, settle=False)
+    harness.wait(lambda: node._work.waiting == 1 and node._work.skipped == 2,
+                 what='frames 1 and 2 skipped, 3 waiting')
+    assert len(harness.points) == 1
+    msg = JointState()
+    msg.header.stamp = ns_to_stamp(T0_NS)       # the tracker finished frame 0
+    answers.publish(msg)
+    harness.wait(lambda: len(harness.points) == 2, what='frame 3 fused after the answer')
+    assert harness.stamps(harness.points) == [T0_NS, T0_NS + 3 * PERIOD_NS]
+    assert node._work.gate_timeouts == 0
+
+
 FOLLOW = {'grid_mode': 'follow', 'voxel_size': 0.05, 'follow_box_size': [1.0, 1.0],
           'follow_height': 2.0, 'follow_min_voxels': 20, 'follow_search_period': 2}
 

@@ -138,3 +138,33 @@ def test_close_stops_the_thread_and_refuses_new_items():
 def test_a_negative_size_is_refused():
     with pytest.raises(ValueError, match='queue size'):
         NewestWork(lambda item: None, size=-1)
+
+
+def test_a_closed_gate_holds_the_worker_back_and_the_newest_item_goes_when_it_opens():
+    import time
+
+    seen = []
+    is_open = [False]
+    work = NewestWork(seen.append, size=1, gate=lambda: is_open[0], gate_timeout=10)
+    try:
+        for i in range(5):
+            work.put(i)
+        time.sleep(0.2)
+        assert seen == [] and work.waiting == 1 and work.skipped == 4
+        is_open[0] = True
+        work.poke()
+        assert work.wait_idle(5)
+    finally:
+        work.close()
+    assert seen == [4] and work.gate_timeouts == 0
+
+
+def test_a_gate_that_stays_closed_holds_back_only_until_its_timeout():
+    seen = []
+    work = NewestWork(seen.append, size=1, gate=lambda: False, gate_timeout=0.1)
+    try:
+        work.put('a')
+        assert work.wait_idle(5)
+    finally:
+        work.close()
+    assert seen == ['a'] and work.gate_timeouts == 1

@@ -41,6 +41,10 @@ node's own (:class:`occ_msgs_py.worker.NewestWork`; the compiled kernels release
 the executor keeps taking images while a set is fused. At most ``work_queue_size`` sets wait;
 when the input is faster than the fusion, a new set pushes out the oldest waiting one: the node
 fuses the newest set and counts the one it skipped (``sets_skipped``), never a queue that grows.
+With ``pace_topic`` (``joint_states`` in the params file: the tracker's answers) the fusion
+thread also waits while ``pace_window`` of its published sets have no answer there (up to
+``pace_timeout``; not at all when nothing publishes on it): live, the fusion then fuses only
+frames the tracker will take, and leaves it the CPU it would spend on the others.
 With ``skip_stale: false`` (the lossless recipe: reliable images and a paced player) the
 callback waits for room instead and nothing is skipped. Every frame the node receives is
 accounted for in the diagnostics: ``sets_fused`` + ``sets_skipped`` + ``sets_too_few_cameras``
@@ -151,6 +155,7 @@ from occ_msgs_py.conversions import (
     pointcloud2_to_array,
     stamp_to_ns,
 )
+from occ_msgs_py.jit import PARALLEL_LOCK
 from occ_msgs_py.node_util import (
     LogThrottle,
     init_ros,
@@ -287,8 +292,19 @@ class FusionNode(Node):
         # Complete sets are fused on a thread of their own: the image callbacks only feed the
         # synchroniser, so the executor keeps taking images while a set is fused and the newest
         # set is the next one fused (a full queue skips its oldest set, counted).
+        # pacing on the consumer (pace_topic): stamps of the clouds published, newest answer
+        self._published_ns: deque = deque(maxlen=100)
+        self._answered_ns = -1
+        self._pace_sub = None
+        if cfg.pace_topic:
+            from sensor_msgs.msg import JointState
+
+            self._pace_sub = self.create_subscription(JointState, cfg.pace_topic,
+                                                      self._on_answer, reliable_qos(10))
         self._work = NewestWork(self._work_item, size=cfg.work_queue_size, name='occ_fusion',
-                                on_error=self._work_failed)
+                                on_error=self._work_failed,
+                                gate=self._consumer_ready if cfg.pace_topic else None,
+                                gate_timeout=cfg.pace_timeout)
         self._block = not cfg.skip_stale
         self._building = False
         self._replay_due = False
@@ -732,6 +748,22 @@ class FusionNode(Node):
                                   f'sets, fusing the newest ({self._work.skipped} skipped so '
                                   'far; sets_skipped in the diagnostics)')
 
+    def _on_answer(self, msg) -> None:
+        stamp = stamp_to_ns(msg.header.stamp)
+        if stamp > self._answered_ns:
+            self._answered_ns = stamp
+            self._work.poke()
+
+    def _consumer_ready(self) -> bool:
+        """The fusion thread's gate with ``pace_topic``: fewer than ``pace_window`` fused sets
+        unanswered, or nobody answering at all (no publisher on the topic)."""
+        if self.fusion is None:
+            return True      # building the fusion is not held back
+        unanswered = sum(1 for s in self._published_ns if s > self._answered_ns)
+        if unanswered < self.config.pace_window:
+            return True
+        return self._pace_sub.get_publisher_count() == 0
+
     def _on_ready(self) -> None:
         if self._replay_due:
             self._replay_pending()
@@ -756,11 +788,14 @@ class FusionNode(Node):
         self._publish_diagnostics(stamp_ns, state='ready')
 
     def _work_item(self, item) -> None:
-        """The fusion thread's work: building the fusion (a callable) or fusing a set."""
-        if callable(item):
-            item()
-        else:
-            self._fuse(item)
+        """The fusion thread's work: building the fusion (a callable) or fusing a set; under
+        the process's parallel-kernel lock (two fusion nodes in one process would otherwise
+        launch parallel kernels at once, which numba's workqueue layer does not survive)."""
+        with PARALLEL_LOCK:
+            if callable(item):
+                item()
+            else:
+                self._fuse(item)
 
     def wait_idle(self, timeout: float | None = None) -> bool:
         """Wait until every queued set is fused (tests, and a caller feeding the callbacks
@@ -835,6 +870,7 @@ class FusionNode(Node):
             extra['refined_cells'] = fusion.refined_cells
         else:
             points = points_message(prob, self._centers, threshold, stamp)
+        self._published_ns.append(stamp)
         self.points_pub.publish(points)
         if self.grid_pub is not None:
             self.grid_pub.publish(grid_message(prob, stamp))

@@ -163,6 +163,19 @@ class FusionNodeConfig:
         1, description='complete frame sets waiting for the fusion, which runs on a thread of '
                        'its own (see skip_stale); 0 = fuse in the image callback',
         range=(0, 100))
+    pace_topic: str = param_field(
+        '', description="'' = fuse the newest set whenever one is ready; else a "
+                        'sensor_msgs/JointState topic whose header stamp says which frame the '
+                        'consumer finished (joint_states: the tracker): while pace_window fused '
+                        'sets are unanswered there the fusion waits (up to pace_timeout), and the '
+                        'sets that come meanwhile are skipped and counted, so live the fusion '
+                        'does not fuse frames the tracker would skip. No publisher on it: no '
+                        'waiting')
+    pace_window: int = param_field(
+        2, description='fused sets that may wait for an answer on pace_topic', range=(1, 100))
+    pace_timeout: float = param_field(
+        1.0, description='longest wait for an answer on pace_topic (s, wall time)',
+        range=(0.01, 60.0))
     camera_timeout: float = param_field(
         1.0, description='stamp-time silence after which a camera is fused without (s)',
         range=(0.001, 3600.0))

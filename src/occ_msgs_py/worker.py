@@ -11,6 +11,12 @@ which is *skipped* (never worked on) and counted: under overload the node always
 newest input and says how many it skipped. ``put(item, block=True)`` waits for room instead
 (lossless: a reliable, paced pipeline in which nothing may be skipped).
 
+A ``gate`` (a function, called under the queue's lock: it must not block) holds the worker
+back before it takes an item while it returns False, at most ``gate_timeout`` s
+(``gate_timeouts`` counts the waits that ran out); :meth:`poke` makes the worker ask again. The
+fusion node uses it to fuse only as fast as the tracker answers: what piles up meanwhile is
+skipped and counted like any full queue.
+
 ``size = 0`` has no thread: ``put`` calls ``work`` at once in the caller's thread (every item,
 in order: the plain callback).
 
@@ -42,13 +48,17 @@ class NewestWork:
 
     def __init__(self, work: Callable, size: int = 1, name: str = 'worker',
                  on_error: Callable[[BaseException], None] | None = None,
-                 on_skip: Callable[[object], None] | None = None):
+                 on_skip: Callable[[object], None] | None = None,
+                 gate: Callable[[], bool] | None = None, gate_timeout: float = 1.0):
         if int(size) < 0:
             raise ValueError(f'queue size must be >= 0, got {size}')
         self._work = work
         self.size = int(size)
         self._on_error = on_error or _print_error
         self._on_skip = on_skip
+        self._gate = gate
+        self.gate_timeout = float(gate_timeout)
+        self.gate_timeouts = 0
         self._queue: deque = deque()
         self._cond = threading.Condition()
         self._busy = False
@@ -93,6 +103,11 @@ class NewestWork:
             self._on_skip(skipped)
         return True
 
+    def poke(self) -> None:
+        """Have the worker look at its ``gate`` again (it may have opened)."""
+        with self._cond:
+            self._cond.notify_all()
+
     def wait_idle(self, timeout: float | None = None) -> bool:
         """Wait until the queue is empty and no work runs; False on timeout."""
         if not self.size:
@@ -125,6 +140,16 @@ class NewestWork:
         while True:
             with self._cond:
                 self._cond.wait_for(lambda: self._closed or self._queue)
+                if self._gate is not None:
+                    # downstream busy: wait (up to gate_timeout) before taking the newest item;
+                    # meanwhile newer items push out the waiting ones
+                    deadline = time.monotonic() + self.gate_timeout
+                    while not self._closed and not self._gate():
+                        left = deadline - time.monotonic()
+                        if left <= 0:
+                            self.gate_timeouts += 1
+                            break
+                        self._cond.wait(min(left, 0.05))
                 if self._closed:
                     return
                 item = self._queue.popleft()
