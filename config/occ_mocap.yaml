@@ -45,7 +45,7 @@ occ_fusion:
     sync_queue_size: 10            # images kept per camera while waiting for the others
     skip_stale: true               # live: fuse the newest set, count the skipped; false: every set (paced, lossless)
     work_queue_size: 1             # sets waiting for the fusion thread
-    pace_topic: joint_states       # fuse only as fast as the tracker answers ('' = every newest set)
+    pace_topic: ''                 # joint_states: fuse only as fast as the tracker answers ('' = every newest set)
     pace_window: 2                 # fused sets that may wait for the tracker's answer
     pace_timeout: 1.0              # s of wall time before the fusion goes on without an answer
     camera_timeout: 1.0            # s of stamp time before a silent camera is fused without

@@ -41,10 +41,12 @@ node's own (:class:`occ_msgs_py.worker.NewestWork`; the compiled kernels release
 the executor keeps taking images while a set is fused. At most ``work_queue_size`` sets wait;
 when the input is faster than the fusion, a new set pushes out the oldest waiting one: the node
 fuses the newest set and counts the one it skipped (``sets_skipped``), never a queue that grows.
-With ``pace_topic`` (``joint_states`` in the params file: the tracker's answers) the fusion
+With ``pace_topic`` (e.g. ``joint_states``: the tracker's answers; off by default) the fusion
 thread also waits while ``pace_window`` of its published sets have no answer there (up to
 ``pace_timeout``; not at all when nothing publishes on it): live, the fusion then fuses only
-frames the tracker will take, and leaves it the CPU it would spend on the others.
+frames the tracker will take. Measured live on 8 cameras at 12.5 and 25 fps it did not pose
+more frames than without (80 and 96 against 93 and 86 of 110 at 12.5 fps, 44 against 41 at
+25 fps; the spread between runs is as large), with a higher p95 latency: hence off.
 With ``skip_stale: false`` (the lossless recipe: reliable images and a paced player) the
 callback waits for room instead and nothing is skipped. Every frame the node receives is
 accounted for in the diagnostics: ``sets_fused`` + ``sets_skipped`` + ``sets_too_few_cameras``
