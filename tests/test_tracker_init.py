@@ -252,3 +252,23 @@ def test_shoulder_centres_measured_on_the_hull_are_nearer_the_truth():
             errors['hull'].append(np.linalg.norm(P + R @ centre - truth))
             errors['model'].append(np.linalg.norm(P + R @ prior - truth))
     assert np.mean(errors['hull']) < 0.7 * np.mean(errors['model']), errors
+
+
+def test_automatic_initialisation_on_a_coarse_4_cm_grid():
+    """At 4 cm voxels the person-finding cells (cluster_cell_m, 4 cm) were the voxels
+    themselves: float32 centres on cell edges fell two to a cell and left gaps, the person
+    broke into pieces and the tracker searched for ever. The cells are now at least two
+    voxels."""
+    import dataclasses
+
+    body = walk_body()
+    params = dataclasses.replace(PARAMS, voxel_size_m=0.04)
+    tracker = Tracker(params)
+    states = []
+    for f in range(3):
+        # float32, as a PointCloud2 carries them, on a lattice off the origin as the fusion's
+        pts = voxelise(body, f, voxel_m=0.04, offset=(0.02, 0.02, 0.0)).astype(np.float32)
+        r = tracker.update(pts.astype(np.float64), np.ones(len(pts)), f)
+        states.append(r.state)
+    assert states == ['tracking'] * 3, states
+    assert np.linalg.norm(r.keypoints - body.keypoints[2], axis=1).mean() < 0.10

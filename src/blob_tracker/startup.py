@@ -201,8 +201,10 @@ def automatic_start(params: TrackerParams, base_model: SkeletonModel, points,
         Their occupancy weights.
     """
     p = params
-    est = estimate_person(points, weights, p.voxel_size_m, p.cluster_cell_m,
-                          p.min_person_height_m)
+    # cells of at least two voxels: at one voxel a cell (float32 centres on cell edges fall two
+    # to a cell) leaves gaps that break the person into pieces
+    est = estimate_person(points, weights, p.voxel_size_m,
+                          max(p.cluster_cell_m, 2.0 * p.voxel_size_m), p.min_person_height_m)
     if est is None:
         return None
     model = subject_model(base_model, est.height_m, p.pelvis_keypoint_height,

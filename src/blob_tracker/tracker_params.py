@@ -154,7 +154,8 @@ class TrackerParams:
     min_person_height_m: float = param_field(
         0.8, description='Automatic initialisation ignores clusters shorter than this, m (> 0).')
     cluster_cell_m: float = param_field(
-        0.04, description='Cell of the connectivity analysis that finds the person, m (> 0).')
+        0.04, description='Cell of the connectivity analysis that finds the person, m (> 0); '
+        'at least twice voxel_size_m is used.')
     estimate_blob_sizes: bool = param_field(
         True, description='At initialisation, measure the blob axes on the fitted voxels '
         "(within 0.6-1.6 times the model's) and refit with them.")
