@@ -149,6 +149,10 @@ class Harness:
         self.executor.add_node(self.node)
         self.executor.add_node(self.feeder)
         self.published = 0
+        # the images' arrival clock advances a frame period per frame, as from a rig in real
+        # time (the harness itself publishes as fast as it can)
+        self.wall_ns = 0
+        self.node.wall_clock_ns = lambda: self.wall_ns
 
     def close(self):
         self.executor.shutdown()
@@ -184,6 +188,7 @@ class Harness:
 
         images = images if images is not None else self.scene.render(self.rng)
         cameras = range(len(self.scene.cameras)) if cameras is None else cameras
+        self.wall_ns = frame * PERIOD_NS
         for i in cameras:
             img = images[i]
             msg = img if not isinstance(img, np.ndarray) else numpy_to_image(

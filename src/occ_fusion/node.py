@@ -101,9 +101,12 @@ a wrong person, not a thinner one. It is counted (``sets_too_few_cameras``) and 
 
 Dropout and bad input
 ---------------------
-A camera whose stamps fall ``camera_timeout`` behind the newest stamp of the others is fused
-without (said once: a warning and ``cameras_absent``) and taken back with its first fresh image
-(said once too). Time is stamp time, so a bag replayed at any rate behaves alike. An image of the
+A camera whose stamps fall ``camera_timeout`` behind the newest stamp of the others, and that
+has sent nothing for ``camera_timeout`` of wall time either, is fused without (said once: a
+warning and ``cameras_absent``) and taken back with its first fresh image (said once too). Both
+clocks: a bag replayed slowly behaves as in real time (stamp time decides), and under a flood
+(many times real time) a camera whose images the middleware dropped for a moment is not taken
+for dead (its frames are counted ``frames_incomplete`` instead). An image of the
 wrong size or encoding is rejected with a warning naming its topic (at most one per topic every
 5 s, with the count of those held back) and counts as no image at all.
 """
@@ -267,7 +270,10 @@ class FusionNode(Node):
         self._centers = None
         self._timeout_ns = seconds_to_ns(cfg.camera_timeout)
         self.sync = StampSynchronizer(n, slop_ns=seconds_to_ns(cfg.sync_slop),
-                                      queue_size=cfg.sync_queue_size, timeout_ns=self._timeout_ns)
+                                      queue_size=cfg.sync_queue_size, timeout_ns=self._timeout_ns,
+                                      wall_timeout_ns=self._timeout_ns)
+        #: the arrival clock of the images (ns; the tests give one of their own)
+        self.wall_clock_ns = time.monotonic_ns
         self._pending = [deque(maxlen=cfg.sync_queue_size) for _ in range(n)]
         self._first_capture_ns: list[int | None] = [None] * n
         self._first_capture_wall: list[float | None] = [None] * n
@@ -725,7 +731,8 @@ class FusionNode(Node):
             data = self._to_rgb(i, cam.input_topic, msg)
             if data is None:
                 return
-        update = self.sync.add(i, stamp_to_ns(msg.header.stamp), data)
+        update = self.sync.add(i, stamp_to_ns(msg.header.stamp), data,
+                               wall_ns=self.wall_clock_ns())
         for j in update.came_back:
             self.return_events += 1
             self.get_logger().info(f'{self.cameras[j].name} is back: fusing '

@@ -32,7 +32,11 @@ Dropout
 An input is *inactive* when it is declared absent (:meth:`StampSynchronizer.set_active`) or, with
 ``timeout_ns`` set, when the newest stamp seen on any input is more than ``timeout_ns`` ahead of
 its last message (stamp time, not arrival time: a bag replayed at any rate behaves the same, and
-a slow consumer does not make cameras look dead). Sets are then formed from the active inputs
+a slow consumer does not make cameras look dead) and, with ``wall_timeout_ns`` set and the
+messages' arrival times given (``add(..., wall_ns=...)``), nothing has arrived on it for
+``wall_timeout_ns`` either: a flood played at many times real time, whose images of one camera
+the middleware dropped for a moment, does not make that camera look dead; its frames are
+dropped incomplete instead. Sets are then formed from the active inputs
 only (``None`` in the inactive slots). A timed-out input becomes active again with its first
 message that is no more than ``timeout_ns`` behind the newest stamp; a declared-absent one only
 through ``set_active(i, True)``. Taking back happens even when that first message is itself
@@ -135,12 +139,15 @@ class StampSynchronizer:
     """
 
     def __init__(self, num_inputs: int, slop_ns: int = 0, queue_size: int = 10,
-                 timeout_ns: int | None = None):
+                 timeout_ns: int | None = None, wall_timeout_ns: int | None = None):
         check_sync_settings(num_inputs, slop_ns, queue_size, timeout_ns)
         self.num_inputs = int(num_inputs)
         self.slop_ns = int(slop_ns)
         self.queue_size = int(queue_size)
         self.timeout_ns = None if timeout_ns is None else int(timeout_ns)
+        self.wall_timeout_ns = None if wall_timeout_ns is None else int(wall_timeout_ns)
+        self._last_wall: list[int | None] = [None] * num_inputs
+        self._first_wall: int | None = None
         n = self.num_inputs
         # queues[i]: sorted list of (stamp_ns, seq, payload); seq keeps the sort off the payload.
         self._queues: list[list] = [[] for _ in range(n)]
@@ -209,11 +216,16 @@ class StampSynchronizer:
             self.frames_incomplete -= 1
 
     # -- feeding -------------------------------------------------------------------------------
-    def add(self, index: int, stamp_ns: int, payload) -> SyncUpdate:
-        """Offer one message; returns the sets it completed and any dropout changes."""
+    def add(self, index: int, stamp_ns: int, payload, wall_ns: int | None = None) -> SyncUpdate:
+        """Offer one message (``wall_ns``: when it arrived, for ``wall_timeout_ns``); returns
+        the sets it completed and any dropout changes."""
         i = self._check_index(index)
         stamp = int(stamp_ns)
         self.received[i] += 1
+        if wall_ns is not None:
+            self._last_wall[i] = int(wall_ns)
+            if self._first_wall is None:
+                self._first_wall = int(wall_ns)
         if self._first_ns is None:
             self._first_ns = stamp
         came_back = ()
@@ -242,7 +254,7 @@ class StampSynchronizer:
         if len(q) > self.queue_size:
             oldest = q.pop(0)[0]
             self._drop(i, 'queue_full', oldest)
-        went_absent = self._check_timeouts()
+        went_absent = self._check_timeouts(wall_ns)
         sets = self._drain()
         return SyncUpdate(sets=tuple(sets), went_absent=went_absent, came_back=came_back)
 
@@ -266,13 +278,20 @@ class StampSynchronizer:
             self._drop(i, 'inactive', *(e[0] for e in self._queues[i]))
             self._queues[i].clear()
 
-    def _check_timeouts(self) -> tuple[int, ...]:
+    def _check_timeouts(self, wall_ns: int | None = None) -> tuple[int, ...]:
         if self.timeout_ns is None:
             return ()
         gone = []
         for j in range(self.num_inputs):
             if self._inactive[j] is not None:
                 continue
+            if self.wall_timeout_ns is not None and wall_ns is not None:
+                # under overload a missing image is not a dead camera: it must also have
+                # sent nothing for wall_timeout_ns of wall time
+                last_wall = (self._last_wall[j] if self._last_wall[j] is not None
+                             else self._first_wall)
+                if int(wall_ns) - last_wall <= self.wall_timeout_ns:
+                    continue
             last = self._last_seen[j] if self._last_seen[j] is not None else self._first_ns
             if self._newest_ns - last > self.timeout_ns:
                 self._deactivate(j, 'timeout')
