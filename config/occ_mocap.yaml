@@ -48,7 +48,7 @@ occ_fusion:
     pace_topic: ''                 # joint_states: fuse only as fast as the tracker answers ('' = every newest set)
     pace_window: 2                 # fused sets that may wait for the tracker's answer
     pace_timeout: 1.0              # s of wall time before the fusion goes on without an answer
-    camera_timeout: 1.0            # s of stamp time before a silent camera is fused without
+    camera_timeout: 1.0            # s of stamp and wall time before a silent camera is fused without
     min_cameras: 0                 # fuse a frame set only with this many cameras; 0 = half, rounded up
     start_grace: 10.0              # s of capture images before a camera without camera_info/background is left out
     publish_threshold: 0.5         # /occupancy/points holds the voxels above this

@@ -258,7 +258,7 @@ def test_automatic_initialisation_on_a_coarse_4_cm_grid():
     """At 4 cm voxels the person-finding cells (cluster_cell_m, 4 cm) were the voxels
     themselves: float32 centres on cell edges fell two to a cell and left gaps, the person
     broke into pieces and the tracker searched for ever. The cells are now at least two
-    voxels."""
+    voxels when they would be no larger than one."""
     import dataclasses
 
     body = walk_body()

@@ -201,10 +201,13 @@ def automatic_start(params: TrackerParams, base_model: SkeletonModel, points,
         Their occupancy weights.
     """
     p = params
-    # cells of at least two voxels: at one voxel a cell (float32 centres on cell edges fall two
-    # to a cell) leaves gaps that break the person into pieces
-    est = estimate_person(points, weights, p.voxel_size_m,
-                          max(p.cluster_cell_m, 2.0 * p.voxel_size_m), p.min_person_height_m)
+    # a cell larger than a voxel holds a voxel centre wherever the voxels are dense; one no
+    # larger (4 cm cells on a 4 cm grid: float32 centres on cell edges fall two to a cell) leaves
+    # empty cells that break the person into pieces: then cells of two voxels
+    cell = p.cluster_cell_m
+    if cell < 1.1 * p.voxel_size_m:
+        cell = 2.0 * p.voxel_size_m
+    est = estimate_person(points, weights, p.voxel_size_m, cell, p.min_person_height_m)
     if est is None:
         return None
     model = subject_model(base_model, est.height_m, p.pelvis_keypoint_height,

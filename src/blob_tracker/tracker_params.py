@@ -155,7 +155,7 @@ class TrackerParams:
         0.8, description='Automatic initialisation ignores clusters shorter than this, m (> 0).')
     cluster_cell_m: float = param_field(
         0.04, description='Cell of the connectivity analysis that finds the person, m (> 0); '
-        'at least twice voxel_size_m is used.')
+        'one under 1.1 voxel_size_m is replaced by two voxels.')
     estimate_blob_sizes: bool = param_field(
         True, description='At initialisation, measure the blob axes on the fitted voxels '
         "(within 0.6-1.6 times the model's) and refit with them.")

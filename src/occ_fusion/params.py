@@ -177,7 +177,8 @@ class FusionNodeConfig:
         1.0, description='longest wait for an answer on pace_topic (s, wall time)',
         range=(0.01, 60.0))
     camera_timeout: float = param_field(
-        1.0, description='stamp-time silence after which a camera is fused without (s)',
+        1.0, description='silence, in stamp time and in wall time, after which a camera is '
+                         'fused without (s)',
         range=(0.001, 3600.0))
     min_cameras: int = param_field(
         0, description='a frame set is fused only with images of at least this many cameras, '
