@@ -275,23 +275,21 @@ def test_under_a_flood_a_camera_with_a_gap_is_not_dead_until_it_is_silent_in_wal
     t = [1_000 * MS + f * PERIOD for f in range(40)]
     # 40x real time: a frame arrives every 1 ms of wall time; camera 2's images of frames
     # 5-24 are lost (0.8 s of stamps, 20 ms of wall time)
-    flood = StampSynchronizer(3, queue_size=50, timeout_ns=timeout, wall_timeout_ns=timeout)
-    absent = []
-    for f, stamp in enumerate(t):
-        for i in range(3):
-            if i == 2 and 5 <= f < 25:
-                continue
-            absent += flood.add(i, stamp, f, wall_ns=f * MS).went_absent
+
+    def play(wall_per_frame_ns):
+        sync = StampSynchronizer(3, queue_size=50, timeout_ns=timeout, wall_timeout_ns=timeout)
+        absent = []
+        for f, stamp in enumerate(t):
+            for i in range(3):
+                if not (i == 2 and 5 <= f < 25):
+                    absent += sync.add(i, stamp, f, wall_ns=f * wall_per_frame_ns).went_absent
+        return sync, absent
+
+    flood, absent = play(MS)
     assert absent == []                         # never declared dead
     assert flood.frames_incomplete == 20        # its frames were dropped, and counted
     assert flood.emitted == 20
     # the same gap in real time (40 ms of wall time a frame): absent after the timeout
-    live = StampSynchronizer(3, queue_size=50, timeout_ns=timeout, wall_timeout_ns=timeout)
-    absent = []
-    for f, stamp in enumerate(t):
-        for i in range(3):
-            if i == 2 and 5 <= f < 25:
-                continue
-            absent += live.add(i, stamp, f, wall_ns=f * PERIOD).went_absent
+    live, absent = play(PERIOD)
     assert absent == [2]
     assert live.emitted > 30                    # the frames without it were fused
