@@ -766,8 +766,8 @@ class FusionNode(Node):
     def _consumer_ready(self) -> bool:
         """The fusion thread's gate with ``pace_topic``: fewer than ``pace_window`` fused sets
         unanswered, or nobody answering at all (no publisher on the topic)."""
-        if self.fusion is None:
-            return True      # building the fusion is not held back
+        if self.fusion is None or not self.context.ok():
+            return True      # building the fusion is not held back; nor is a node shutting down
         unanswered = sum(1 for s in self._published_ns if s > self._answered_ns)
         if unanswered < self.config.pace_window:
             return True
