@@ -150,7 +150,7 @@ class BlobTrackerNode(Node):
                                                      latched_qos())
         self.throttle = LogThrottle(5.0)
         self.counters = {'frames': 0, 'frames_lost': 0, 'reinitialisations': 0,
-                         'bad_inputs': 0, 'frames_skipped': 0}
+                         'bad_inputs': 0}
         # Tracking runs on a thread of its own: the callback only hands the cloud over, so the
         # next cloud the tracker works on is the newest (a full queue skips its oldest, counted).
         self._work = NewestWork(self.on_points, size=cfg.work_queue_size, name='blob_tracker',
@@ -196,7 +196,6 @@ class BlobTrackerNode(Node):
         self._work.put(msg, block=self._block)
         skipped = self._work.skipped
         if skipped > before:
-            self.counters['frames_skipped'] = skipped
             if self.throttle.ready('skipped'):
                 self.get_logger().warning(
                     f'tracker slower than its input: skipping the older clouds, tracking the '
@@ -277,7 +276,8 @@ class BlobTrackerNode(Node):
         self._markers_shown = has_pose
 
     def _counts(self, t0: float) -> dict:
-        return {**self.counters, 'node_ms': (time.perf_counter() - t0) * 1e3}
+        return {**self.counters, 'frames_skipped': self._work.skipped,
+                'node_ms': (time.perf_counter() - t0) * 1e3}
 
 
 def main(args=None) -> int:

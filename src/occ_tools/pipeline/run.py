@@ -501,7 +501,8 @@ def live_accounting(stamps, recorder) -> dict:
         # may carry the node's clock as its stamp, so the newest stamp is not the newest status)
         return {k: max((count(v, k) for v in diags.values()), default=0) for k in keys}
 
-    fused = totals(recorder.fusion_diag, FUSION_FRAME_COUNTS[:-1] + ('lost_by_middleware',))
+    fused = totals(recorder.fusion_diag, tuple(k for k in FUSION_FRAME_COUNTS
+                                               if k != 'sets_waiting') + ('lost_by_middleware',))
     newest = max(recorder.fusion_diag.values(), key=lambda v: count(v, 'sets_fused'),
                  default={})
     fused['sets_waiting'] = count(newest, 'sets_waiting')
