@@ -78,6 +78,7 @@ blob_tracker:
     skip_stale: true               # live: track the newest cloud, count the skipped; false: every cloud (paced, lossless)
     work_queue_size: 1             # clouds waiting for the tracker thread
     min_probability: 0.0           # drop voxels below this before tracking (0 = keep all)
+    min_cameras: 2                 # refuse a grid no voxel of which this many fused cameras see
     model_file: ''                 # '' = default adult skeleton (skeleton_ik)
     pose_file: ''                  # '' = automatic initialisation; else a saved pose (paper (a))
     blob_file: ''                  # blobs + subject bone lengths saved with the pose

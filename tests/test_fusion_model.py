@@ -199,6 +199,40 @@ def test_fast_fusion_equals_reference_on_random_data(seed):
                                reference_fuse_silhouettes(cams, grid, params, sils8), atol=5e-5)
 
 
+@pytest.mark.parametrize('with_distortion', [False, True])
+def test_count_views_is_the_fusions_own_in_view_test_and_the_camera_models(with_distortion):
+    """count_views (the cloud's ``cameras`` field) counts, per point, the cameras whose
+    pixel_key is not -1 -- the test the fusion's tables use -- and, away from image borders,
+    the cameras CameraModel.project puts the point in the image of."""
+    from occ_fusion.project import RigArrays, count_views, project_points
+
+    rng = np.random.default_rng(5)
+    cams = _random_rig(rng, 5, 160, 120, with_distortion)
+    rig = RigArrays(cams)
+    # around the cameras' target, beyond the images' edges, and behind some cameras
+    points = rng.uniform([-3.0, -3.0, -0.5], [3.0, 3.0, 3.0], size=(4000, 3))
+    subset = [0, 2, 3]
+    got = count_views(rig, subset, points.astype(np.float32))
+    pts32 = points.astype(np.float32).astype(np.float64)
+    expect = np.zeros(len(points), int)
+    models = np.zeros(len(points), int)
+    for i in subset:
+        rows = np.empty(len(points), np.int64)
+        cols = np.empty(len(points), np.int64)
+        project_points(*rig.args(), i, pts32, rows, cols)
+        expect += rows >= 0
+        models += cams[i].in_image(cams[i].project(pts32)[0])
+    assert got.dtype == np.uint8
+    np.testing.assert_array_equal(got, expect)
+    assert 0 < np.mean(got == 3) < 1 and np.any(got == 0)     # a mixed set of points
+    assert np.mean(got == models) > 0.999
+    assert count_views(rig, [], points).tolist() == [0] * len(points)
+    with pytest.raises(ValueError, match='outside 0..4'):
+        count_views(rig, [5], points)
+    with pytest.raises(ValueError, match=r'shape \(n, 3\)'):
+        count_views(rig, [0], points[:, :2])
+
+
 def test_log_ratio_table_matches_closed_form():
     f1, f0 = silhouette_formation(FusionParams())
     table = log_ratio_table(f1, f0)

@@ -249,11 +249,17 @@ def test_node_fuses_a_set_and_publishes_it_with_the_images_stamp(harness):
     assert np.mean(far > 0.5) < 0.2  # three cameras leave some phantom volume, not much
     # /occupancy/points: exactly the voxels above publish_threshold, at their centres
     pts = pointcloud2_to_array(harness.points[-1])
-    assert pts.dtype.names == ('x', 'y', 'z', 'probability')
+    assert pts.dtype.names == ('x', 'y', 'z', 'probability', 'cameras')
     above = prob.reshape(-1) > 0.5
     assert len(pts) == int(above.sum())
-    np.testing.assert_allclose(np.stack([pts['x'], pts['y'], pts['z']], 1),
-                               grid.centers()[above], atol=1e-6)  # float32 of metres
+    xyz = np.stack([pts['x'], pts['y'], pts['z']], 1)
+    np.testing.assert_allclose(xyz, grid.centers()[above], atol=1e-6)  # float32 of metres
+    # cameras: how many cameras see each voxel, as CameraModel.project and in_image say
+    seen = sum(cam.in_image(cam.project(xyz.astype(np.float64))[0]).astype(int)
+               for cam in harness.scene.cameras)
+    assert pts['cameras'].dtype == np.uint8
+    np.testing.assert_array_equal(pts['cameras'], seen)
+    assert pts['cameras'].max() == 3
     values = harness.diag_values()
     assert values['state'] == 'running'
     assert values['cameras_fused'] == 'cam0,cam1,cam2' and values['cameras_absent'] == ''
@@ -391,11 +397,14 @@ def test_camera_dropout_fuses_the_others_and_takes_it_back(harness):
     # less evidence than three, so fewer voxels pass 0.5 -- but the sphere's centre still does.
     occupied = [int(by_stamp[T0_NS + f * PERIOD_NS]['occupied_voxels']) for f in range(12)]
     assert max(occupied[3:10]) < min(occupied[:3] + occupied[10:])
-    from occ_msgs_py.conversions import pointcloud2_xyz
+    from occ_msgs_py.conversions import pointcloud2_to_array, pointcloud2_xyz
 
     for cloud in harness.points[3:10]:
         xyz = pointcloud2_xyz(cloud)
         assert np.min(np.linalg.norm(xyz - [0.0, 0.0, 1.0], axis=1)) < 0.1
+    # the clouds say from how many cameras: cam2's absence is in every voxel's count
+    views = [int(pointcloud2_to_array(c)['cameras'].max()) for c in harness.points]
+    assert views == [3] * 3 + [2] * 7 + [3] * 2
 
 
 @pytest.mark.ros

@@ -101,7 +101,7 @@ def test_run_writes_every_output_for_every_frame(tiny_bag, tmp_path, ros_domain_
     drops = summary['drops']
     assert {'rejected_images', 'lost_by_middleware', 'sets_too_few_cameras',
             'sync_drops_late'} <= set(drops['fusion'])
-    assert drops['tracker'] == {'bad_inputs': 0}
+    assert drops['tracker'] == {'bad_inputs': 0, 'grids_too_few_cameras': 0}
     assert not any(drops['fusion'].values()), drops
     # the backgrounds were learned from the bag before the run and loaded by the node
     assert sorted(p.name for p in (out / 'background').glob('*.npz')) == [

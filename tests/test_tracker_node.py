@@ -359,6 +359,71 @@ def test_a_slow_tracker_skips_the_older_clouds_and_tracks_the_newest(ros_domain_
 
 
 @pytest.mark.ros
+def test_a_grid_from_too_few_cameras_is_refused_and_counted(ros_domain_id):
+    """Under overload a set can lose most of its images; a grid whose voxels one camera sees is
+    a cone, not a person. The tracker reads the fusion's ``cameras`` field: below min_cameras
+    the grid is refused (not tracked, state refused, counted, "no person" out); at or above it,
+    and without the field (another publisher), it is tracked."""
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticStatus
+    from rclpy.parameter import Parameter
+
+    from blob_tracker.node import BlobTrackerNode
+
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=ros_domain_id)
+    node = None
+    try:
+        node = BlobTrackerNode(context=context, parameter_overrides=[
+            Parameter('min_cameras', value=3), Parameter('work_queue_size', value=0)])
+        tracked = []
+        update = node.tracker.update
+
+        def counting_update(points, weights, stamp_ns):
+            tracked.append(stamp_ns)
+            return update(points, weights, stamp_ns)
+
+        node.tracker.update = counting_update
+        joints, diags = [], []
+        node.joint_pub.publish = joints.append
+        node.diag_pub.publish = diags.append
+        pts = np.random.default_rng(0).normal([0.0, 0.0, 1.0], 0.05, size=(200, 3))
+        ones = np.ones(200, np.float32)
+        views = np.full(200, 1, np.uint8)
+        views[:20] = 2          # the most any voxel has: 2 cameras
+        clouds = [conv.array_to_pointcloud2(pts, 1_000_000_000, probability=ones,
+                                            cameras=views),
+                  conv.array_to_pointcloud2(pts, 1_040_000_000, probability=ones,
+                                            cameras=views + 1),
+                  conv.array_to_pointcloud2(pts, 1_080_000_000, probability=ones)]
+        for cloud in clouds:
+            node.on_points(cloud)
+        assert tracked == [1_040_000_000, 1_080_000_000]
+        # every cloud gets its joint state (processed), the refused one "no person"
+        assert [conv.stamp_to_ns(j.header.stamp) for j in joints] == [
+            1_000_000_000, 1_040_000_000, 1_080_000_000]
+        assert joints[0].name == [] and joints[0].position.tolist() == []
+        first = {kv.key: kv.value for kv in diags[0].status[0].values}
+        assert first['state'] == 'refused' and first['grid_cameras'] == '2'
+        assert first['grids_too_few_cameras'] == '1' and first['frames'] == '0'
+        assert 'fewer than min_cameras 3' in diags[0].status[0].message
+        assert diags[0].status[0].level == DiagnosticStatus.WARN
+        second = {kv.key: kv.value for kv in diags[1].status[0].values}
+        assert second['state'] != 'refused' and second['grid_cameras'] == '3'
+        last = {kv.key: kv.value for kv in diags[2].status[0].values}
+        assert last['grid_cameras'] == 'unknown' and last['grids_too_few_cameras'] == '1'
+        assert last['frames'] == '2'
+        # a signed field is not a camera count
+        node.on_points(conv.array_to_pointcloud2(pts, 1_120_000_000, probability=ones,
+                                                 cameras=views.astype(np.int16)))
+        assert 'unsigned' in diags[-1].status[0].message and len(tracked) == 2
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown(context=context)
+
+
+@pytest.mark.ros
 def test_node_qos(ros_domain_id):
     """Outputs reliable keep last ``queue_depth``, the model latched, the input reliable or,
     with ``input_reliable: false``, best effort volatile (as the node built them by hand)."""

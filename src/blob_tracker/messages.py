@@ -9,6 +9,8 @@ Reading
 -------
 :func:`cloud_to_points`
     An occupancy cloud (``/occupancy/points``) -> points (N, 3) m and weights (N,) in [0, 1].
+:func:`cloud_to_occupancy`
+    The same and the cloud's ``cameras`` field (how many fused cameras see each voxel), if any.
 :func:`keypoints_from_message`
     A keypoints cloud -> (15, 3) m, NaN rows for keypoints absent from it.
 :func:`diagnostics_values`
@@ -67,6 +69,18 @@ def cloud_to_points(msg: PointCloud2, min_probability: float = 0.0
     Raises ``ValueError`` for a cloud without x, y, z or with a probability outside [0, 1] or
     non-finite coordinates; points below ``min_probability`` are dropped.
     """
+    points, weights, _views = cloud_to_occupancy(msg, min_probability)
+    return points, weights
+
+
+def cloud_to_occupancy(msg: PointCloud2, min_probability: float = 0.0
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """:func:`cloud_to_points` and the cloud's ``cameras`` field: (N,) int64, how many fused
+    cameras see each voxel, or None when the cloud has no such field (another publisher).
+
+    Raises ``ValueError`` as :func:`cloud_to_points`, and for a ``cameras`` field that is not
+    an unsigned integer.
+    """
     cloud = pointcloud2_to_array(msg)
     names = cloud.dtype.names or ()
     for axis in 'xyz':
@@ -82,10 +96,17 @@ def cloud_to_points(msg: PointCloud2, min_probability: float = 0.0
         weights = np.ones(points.shape[0])
     if points.size and not np.all(np.isfinite(points)):
         raise ValueError('input cloud: x, y, z must be finite')
+    views = None
+    if 'cameras' in names:
+        if cloud.dtype['cameras'].kind != 'u':
+            raise ValueError(f'input cloud: "cameras" must be an unsigned integer field, got '
+                             f'{cloud.dtype["cameras"]}')
+        views = np.asarray(cloud['cameras'], dtype=np.int64)
     if min_probability > 0.0:
         keep = weights >= min_probability
         points, weights = points[keep], weights[keep]
-    return points, weights
+        views = None if views is None else views[keep]
+    return points, weights, views
 
 
 def keypoints_from_message(msg: PointCloud2) -> np.ndarray:
@@ -220,12 +241,14 @@ def markers_message(result, stamp, frame_id: str, clear: bool, sigma: float = 2.
     return out
 
 
-def diagnostics_message(result, stamp, counters: dict, error: str = '') -> DiagnosticArray:
+def diagnostics_message(result, stamp, counters: dict, error: str = '',
+                        refused: str = '') -> DiagnosticArray:
     """DiagnosticArray with the tracker's state, fit quality and timings.
 
-    Level OK when tracking, WARN otherwise, ERROR with ``error``; values ``state``,
-    ``fit_quality``, ``reinitialised``, ``<stage>_ms`` per entry of ``result.timings_ms``, then
-    ``counters`` (floats with 3 decimals).
+    Level OK when tracking, WARN otherwise, ERROR with ``error`` (state ``error``), WARN with
+    ``refused`` (state ``refused``: a grid not tracked, the reason in the message); values
+    ``state``, ``fit_quality``, ``reinitialised``, ``<stage>_ms`` per entry of
+    ``result.timings_ms``, then ``counters`` (floats with 3 decimals).
     """
     msg = DiagnosticArray()
     msg.header.stamp = as_stamp(stamp)
@@ -235,6 +258,10 @@ def diagnostics_message(result, stamp, counters: dict, error: str = '') -> Diagn
         status.level = DiagnosticStatus.ERROR
         status.message = f'tracker error: {error}'
         values.append(('state', 'error'))
+    elif refused:
+        status.level = DiagnosticStatus.WARN
+        status.message = f'grid refused: {refused}'
+        values.append(('state', 'refused'))
     else:
         state = result.state
         status.level = DiagnosticStatus.OK if state == 'tracking' else DiagnosticStatus.WARN

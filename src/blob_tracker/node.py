@@ -10,7 +10,11 @@ Subscribes
 ``/occupancy/points`` (``input_topic``; sensor_msgs/PointCloud2)
     Occupied voxel centres ``x, y, z`` (float32, m) and, when present, ``probability`` (float32
     in [0, 1]): the weight of each voxel in EM. A cloud without a probability field weighs every
-    point 1. Reliable by default (offline runs must not drop); ``input_reliable: false`` makes it
+    point 1. With a ``cameras`` field (uint8, how many fused cameras see each voxel: the fusion
+    node's), a grid none of whose voxels ``min_cameras`` cameras see is refused, not tracked:
+    state ``refused`` in the diagnostics, counted as ``grids_too_few_cameras``, and a "no
+    person" joint state; the tracker keeps its state, as for a frame that never came. Reliable
+    by default (offline runs must not drop); ``input_reliable: false`` makes it
     best effort for live use. The callback only hands the cloud to the tracking thread
     (:class:`occ_msgs_py.worker.NewestWork`); at most ``work_queue_size`` clouds wait, and when
     the fusion publishes faster than the tracker tracks, a new cloud pushes out the oldest
@@ -39,7 +43,8 @@ Publishes (one message of each per input cloud, in this order)
     One status ``blob_tracker: tracking`` with level OK (tracking), WARN (searching, lost) or
     ERROR (the tracker raised: a bug, logged with its traceback); message = the state; values:
     ``state``, ``fit_quality``, ``reinitialised``, ``points``, ``frames``, ``frames_lost``,
-    ``frames_skipped``,
+    ``frames_skipped``, ``grids_too_few_cameras``, ``grid_cameras`` (the most fused cameras
+    that see a voxel of the last grid; ``unknown`` without a ``cameras`` field),
     ``reinitialisations``, ``node_ms`` (callback wall time) and ``<stage>_ms`` for every entry
     of ``TrackResult.timings_ms`` (``em_ms``, ``goals_ms``, ``ik_ms``, ``realign_ms``,
     ``total_ms``...).
@@ -85,7 +90,7 @@ from std_msgs.msg import String
 from visualization_msgs.msg import MarkerArray
 
 from blob_tracker.messages import (
-    cloud_to_points,
+    cloud_to_occupancy,
     diagnostics_message,
     joint_state_message,
     keypoints_message,
@@ -150,7 +155,7 @@ class BlobTrackerNode(Node):
                                                      latched_qos())
         self.throttle = LogThrottle(5.0)
         self.counters = {'frames': 0, 'frames_lost': 0, 'reinitialisations': 0,
-                         'bad_inputs': 0}
+                         'bad_inputs': 0, 'grids_too_few_cameras': 0, 'grid_cameras': 'none'}
         # Tracking runs on a thread of its own: the callback only hands the cloud over, so the
         # next cloud the tracker works on is the newest (a full queue skips its oldest, counted).
         self._work = NewestWork(self.on_points, size=cfg.work_queue_size, name='blob_tracker',
@@ -221,13 +226,21 @@ class BlobTrackerNode(Node):
         stamp = msg.header.stamp
         frame_id = msg.header.frame_id or self.config.frame_id
         try:
-            points, weights = cloud_to_points(msg, self.config.min_probability)
+            points, weights, views = cloud_to_occupancy(msg, self.config.min_probability)
         except ValueError as exc:
             self.counters['bad_inputs'] += 1
             if self.throttle.ready('input'):
                 self.get_logger().error(f'{self.config.input_topic}: {exc} (frame skipped)')
             self._publish_failure(stamp, frame_id, t0, f'bad input: {exc}')
             return
+        if views is not None and views.size:
+            seen = int(views.max())
+            self.counters['grid_cameras'] = seen
+            if seen < self.config.min_cameras:
+                self._refuse(stamp, frame_id, t0, seen)
+                return
+        else:
+            self.counters['grid_cameras'] = 'unknown' if views is None else 'empty'
         try:
             result = self.tracker.update(points, weights, stamp_to_ns(stamp))
         except Exception as exc:  # a bug in the tracker: say it loudly, keep the node up
@@ -245,6 +258,19 @@ class BlobTrackerNode(Node):
         self.diag_pub.publish(diagnostics_message(result, stamp, self._counts(t0)))
         self.joint_pub.publish(joint_state_message(result.pose, self._current_model(), stamp,
                                                    frame_id))
+
+    def _refuse(self, stamp, frame_id: str, t0: float, seen: int):
+        """A grid from too few cameras: not tracked (the tracker's state is kept, as for a
+        frame that never came), said in the diagnostics, and "no person" joint states."""
+        self.counters['grids_too_few_cameras'] += 1
+        why = (f'no voxel is seen by more than {seen} fused camera{"s" * (seen != 1)}, fewer '
+               f'than min_cameras {self.config.min_cameras}')
+        if self.throttle.ready('too few'):
+            self.get_logger().warning(
+                f'{self.subscription.topic_name}: grid at {stamp_to_ns(stamp) / 1e9:.3f} s '
+                f'refused: {why} ({self.counters["grids_too_few_cameras"]} so far)')
+        self.diag_pub.publish(diagnostics_message(None, stamp, self._counts(t0), refused=why))
+        self.joint_pub.publish(joint_state_message(None, None, stamp, frame_id))
 
     def _publish_failure(self, stamp, frame_id: str, t0: float, error: str):
         """A frame without a result: the error in diagnostics, then "no person" joint states."""

@@ -44,6 +44,12 @@ class TrackerNodeConfig:
     min_probability: float = param_field(
         0.0, description='voxels whose probability is below this are dropped before tracking '
                          '(0 keeps all that the fusion node published)', range=(0.0, 1.0))
+    min_cameras: int = param_field(
+        2, description='a grid none of whose voxels this many fused cameras see (the "cameras" '
+                       'field of the cloud) is refused, not tracked: one or two views make a '
+                       'wrong person (a cone, a wedge), not a thinner one; counted as '
+                       'grids_too_few_cameras. A cloud without that field is tracked as it is',
+        range=(1, 255))
     model_file: str = param_field(
         '', description='skeleton model YAML (skeleton_ik format); empty: the default adult model')
     pose_file: str = param_field(

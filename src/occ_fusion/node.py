@@ -72,7 +72,9 @@ Outputs (frame ``world``, stamped with the set's stamp: the newest image stamp i
 - ``/occupancy/points`` (sensor_msgs/PointCloud2): float32 fields ``x, y, z, probability``, one
   point per voxel centre (``voxel_size`` voxels) whose probability is above
   ``publish_threshold`` (RViz, Foxglove, the tracker): in grid_mode follow, those of the box
-  only.
+  only; and ``cameras`` (uint8): how many of the cameras whose images were fused in this set
+  see the voxel (its centre projects into their image). The tracker refuses a grid whose
+  voxels no ``min_cameras`` cameras see; a viewer coloured by it shows the rig's coverage.
 - ``/occupancy/coarse_points`` (grid_mode follow; sensor_msgs/PointCloud2, same fields): the
   centres of the search cells (edge ``2 * coarse_factor * voxel_size``, 8 cm) above 0.5 in the
   capture volume, on the frames that search.
@@ -148,6 +150,7 @@ from occ_fusion.params import (
     check_config,
     follow_params,
 )
+from occ_fusion.project import RigArrays, count_views
 from occ_fusion.sync import StampSynchronizer, seconds_to_ns
 from occ_msgs_py import topics
 from occ_msgs_py.camera import CalibrationError
@@ -199,12 +202,15 @@ def grid_message(prob: np.ndarray, stamp_ns: int) -> PointCloud2:
 
 
 def points_message(prob: np.ndarray, centers: np.ndarray, threshold: float,
-                   stamp_ns: int, index: np.ndarray | None = None) -> PointCloud2:
+                   stamp_ns: int, index: np.ndarray | None = None,
+                   views=None) -> PointCloud2:
     """``/occupancy/points``: voxel centres (float32, m) with probability above ``threshold``.
 
     ``centers`` is :meth:`GridSpec.centers` of ``prob``'s grid, shape (nx*ny*nz, 3), or a
     GridSpec (centres computed for the points only). ``index``: the flat indices of those voxels
-    when the caller has them (:meth:`CoarseFineFusion.occupied`), ascending.
+    when the caller has them (:meth:`CoarseFineFusion.occupied`), ascending. ``views``: a
+    function of the points (n, 3) giving the ``cameras`` field (uint8: how many of the set's
+    fused cameras see each voxel, :func:`occ_fusion.project.count_views`).
     """
     flat = prob.reshape(-1)
     idx = np.flatnonzero(flat > threshold) if index is None else index
@@ -213,8 +219,9 @@ def points_message(prob: np.ndarray, centers: np.ndarray, threshold: float,
         points = (centers.min_xyz + (ijk + 0.5) * centers.voxel_size).astype(np.float32)
     else:
         points = centers[idx]
+    extra = {} if views is None else {'cameras': views(points)}
     return array_to_pointcloud2(points, stamp=stamp_ns, frame_id=topics.WORLD_FRAME,
-                                probability=flat[idx].astype(np.float32, copy=False))
+                                probability=flat[idx].astype(np.float32, copy=False), **extra)
 
 
 def grid_from_messages(cloud: PointCloud2, info: MapMetaData) -> tuple[np.ndarray, GridSpec]:
@@ -458,6 +465,7 @@ class FusionNode(Node):
         if isinstance(fusion, OccupancyFusion):
             self._centers = self.grid.centers(dtype=np.float32)
         self._fused_cams = used
+        self._view_rig = RigArrays([self._models[i] for i in used])
         self._replay_due = True
         self.fusion = fusion     # last: the image callbacks now replay the pending images
         self._ready_guard.trigger()
@@ -860,11 +868,16 @@ class FusionNode(Node):
         stamp = synced.stamp_ns
         threshold = self.config.publish_threshold
         fusion = self.fusion
+        seen_by = [k for k, item in enumerate(items) if item is not None]
+
+        def views(points):
+            return count_views(self._view_rig, seen_by, points)
+
         extra = {'grid_mode': self.config.grid_mode}
         if isinstance(fusion, FollowingFusion):
             grid = fusion.box_grid
             index = fusion.occupied()
-            points = points_message(prob, grid, threshold, stamp, index)
+            points = points_message(prob, grid, threshold, stamp, index, views)
             extra.update(refined_cells=fusion.fine.refined_cells, searched=fusion.searched,
                          box_jumps=fusion.jumps,
                          box_min=','.join(f'{v:.3f}' for v in grid.min_xyz),
@@ -875,10 +888,11 @@ class FusionNode(Node):
                     centres.astype(np.float32), stamp=stamp, frame_id=topics.WORLD_FRAME,
                     probability=p))
         elif isinstance(fusion, CoarseFineFusion):
-            points = points_message(prob, self.grid, threshold, stamp, fusion.occupied(threshold))
+            points = points_message(prob, self.grid, threshold, stamp,
+                                    fusion.occupied(threshold), views)
             extra['refined_cells'] = fusion.refined_cells
         else:
-            points = points_message(prob, self._centers, threshold, stamp)
+            points = points_message(prob, self._centers, threshold, stamp, views=views)
         self._published_ns.append(stamp)
         self.points_pub.publish(points)
         if self.grid_pub is not None:

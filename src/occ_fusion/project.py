@@ -152,3 +152,70 @@ def project_lattice(R, t, K, dist, size, shift, origin, step, cells, shape, fact
                         key = pixel_key(R, t, K, dist, size, shift, i, x, y, z)
                         out[i, n, k] = key | flag if key >= 0 else -1
                     k += 1
+
+
+@numba.njit(nogil=True, cache=True)
+def _count_views(R, t, K, dist, size, shift, cams, points, out):
+    """``out[n]`` += 1 for each camera of ``cams`` whose :func:`pixel_key` of point ``n`` is
+    not -1: the same arithmetic, with each camera's constants loaded once (calling
+    :func:`pixel_key` per point costs about six times as much)."""
+    for i in cams:
+        r00, r01, r02 = R[i, 0, 0], R[i, 0, 1], R[i, 0, 2]
+        r10, r11, r12 = R[i, 1, 0], R[i, 1, 1], R[i, 1, 2]
+        r20, r21, r22 = R[i, 2, 0], R[i, 2, 1], R[i, 2, 2]
+        t0, t1, t2 = t[i, 0], t[i, 1], t[i, 2]
+        fx, skew, cx, fy, cy = K[i, 0, 0], K[i, 0, 1], K[i, 0, 2], K[i, 1, 1], K[i, 1, 2]
+        k1, k2, p1, p2, k3 = dist[i, 0], dist[i, 1], dist[i, 2], dist[i, 3], dist[i, 4]
+        distorted = k1 != 0.0 or k2 != 0.0 or p1 != 0.0 or p2 != 0.0 or k3 != 0.0
+        width, height = size[i, 0], size[i, 1]
+        for n in range(points.shape[0]):
+            x, y, z = points[n, 0], points[n, 1], points[n, 2]
+            pcz = x * r20 + y * r21 + z * r22 + t2
+            if not pcz > MIN_DEPTH:
+                continue
+            xn = (x * r00 + y * r01 + z * r02 + t0) / pcz
+            yn = (x * r10 + y * r11 + z * r12 + t1) / pcz
+            if distorted:
+                r2 = xn * xn + yn * yn
+                radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+                xd = xn * radial + 2.0 * p1 * xn * yn + p2 * (r2 + 2.0 * xn * xn)
+                yd = yn * radial + p1 * (r2 + 2.0 * yn * yn) + 2.0 * p2 * xn * yn
+                xn, yn = xd, yd
+            u = fx * xn + skew * yn + cx
+            v = fy * yn + cy
+            if not (u >= -0.5 and u < width - 0.5 and v >= -0.5 and v < height - 0.5):
+                continue
+            col = math.floor(u + 0.5)
+            row = math.floor(v + 0.5)
+            if col < 0 or col >= width or row < 0 or row >= height:
+                continue
+            out[n] += 1
+
+
+def count_views(rig: RigArrays, cams, points) -> np.ndarray:
+    """How many of the cameras ``cams`` (indices into ``rig``) see each point: its centre
+    projects into the camera's image (:func:`pixel_key`, the test every fusion table uses).
+
+    Parameters
+    ----------
+    rig : RigArrays
+    cams : sequence of int
+        The cameras to count (those whose image was fused).
+    points : ndarray, shape (n, 3)
+        World points (m).
+
+    Returns
+    -------
+    ndarray, shape (n,), uint8
+    """
+    cams = np.asarray(cams, dtype=np.int64).reshape(-1)
+    if cams.size > 255:
+        raise ValueError(f'at most 255 cameras can be counted, got {cams.size}')
+    if cams.size and (cams.min() < 0 or cams.max() >= rig.R.shape[0]):
+        raise ValueError(f'camera indices {cams.tolist()} outside 0..{rig.R.shape[0] - 1}')
+    pts = np.ascontiguousarray(points, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise ValueError(f'points must have shape (n, 3), got {pts.shape}')
+    out = np.zeros(pts.shape[0], dtype=np.uint8)
+    _count_views(*rig.args(), cams, pts, out)
+    return out

@@ -84,17 +84,26 @@ def _fusions(cameras, config, fusion_params):
     }
 
 
-def _points(fusion, prob, threshold: float):
-    """The node's ``/occupancy/points`` of one frame (:meth:`FusionNode._fuse`)."""
+def _points(fusion, prob, threshold: float, cams):
+    """The node's ``/occupancy/points`` of one frame (:meth:`FusionNode._fuse`), with the
+    ``cameras`` field counted for the cameras ``cams``."""
     from occ_fusion.follow import FollowingFusion
     from occ_fusion.multires import CoarseFineFusion
     from occ_fusion.node import points_message
+    from occ_fusion.project import RigArrays, count_views
+
+    rig = RigArrays(cams)
+
+    def views(points):
+        return count_views(rig, range(len(cams)), points)
 
     if isinstance(fusion, FollowingFusion):
-        return points_message(prob, fusion.box_grid, threshold, 0, fusion.occupied())
+        return points_message(prob, fusion.box_grid, threshold, 0, fusion.occupied(), views)
     if isinstance(fusion, CoarseFineFusion):
-        return points_message(prob, fusion.grid, threshold, 0, fusion.occupied(threshold))
-    return points_message(prob, fusion.grid.centers(dtype=np.float32), threshold, 0)
+        return points_message(prob, fusion.grid, threshold, 0, fusion.occupied(threshold),
+                              views)
+    return points_message(prob, fusion.grid.centers(dtype=np.float32), threshold, 0,
+                          views=views)
 
 
 def warm_up(frames: int = 4, progress=print) -> dict:
@@ -135,17 +144,18 @@ def warm_up(frames: int = 4, progress=print) -> dict:
                 for f, ims in enumerate(images[:2]):
                     one_missing = [None if i == f else im for i, im in enumerate(ims)]
                     for frame in (ims, one_missing):
-                        _points(fusion, fusion.fuse(frame), config.publish_threshold)
+                        _points(fusion, fusion.fuse(frame), config.publish_threshold, cams)
                     for s in (sils[f], [s > 0 for s in sils[f]],
                               [s.astype(np.float64) / 255.0 for s in sils[f]]):
-                        _points(fusion, fusion.fuse_silhouettes(s), config.publish_threshold)
+                        _points(fusion, fusion.fuse_silhouettes(s), config.publish_threshold,
+                                cams)
         progress('warm-up: the tracker on the fused frames')
         tracker = Tracker(TrackerParams())   # the node's defaults
         fusion = _fusions(cams, config, FusionParams())['follow']
         for i, bg in enumerate(backgrounds):
             fusion.set_background(i, bg)
         for f, ims in enumerate(images * 3):
-            msg = _points(fusion, fusion.fuse(ims), config.publish_threshold)
+            msg = _points(fusion, fusion.fuse(ims), config.publish_threshold, cams)
             points, weights = cloud_to_points(msg)
             tracker.update(points, weights, int(f * 4e7))
         progress('warm-up: the visual hull (bench-fusion)')

@@ -125,7 +125,7 @@ def summarise(stamps, recorder, rows, wall_s: float, pace: dict | None) -> dict:
 #: Counters of the nodes' diagnostics that count something lost, by reason.
 FUSION_DROP_KEYS = ('rejected_images', 'not_ready_images', 'lost_by_middleware',
                     'sets_too_few_cameras')
-TRACKER_DROP_KEYS = ('bad_inputs',)
+TRACKER_DROP_KEYS = ('bad_inputs', 'grids_too_few_cameras')
 
 
 def drop_counts(recorder) -> dict:
