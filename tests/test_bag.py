@@ -300,6 +300,77 @@ def test_loop_stamps_every_pass_after_the_last(tmp_path, ros_domain_id):
     assert stamps[:9] == first + [s + shift for s in first] + [s + 2 * shift for s in first]
 
 
+@pytest.mark.ros
+def test_unplug_holds_back_a_cameras_frames_for_a_while_across_loop_passes(tmp_path,
+                                                                           ros_domain_id):
+    """--unplug cam1:0.04:0.2: the frames of cam1 from 40 ms to 200 ms of playback are not sent
+    (over the loop's passes), cam0's all are; the player says how many it held back."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from sensor_msgs.msg import Image
+
+    from occ_msgs_py.node_util import reliable_qos
+
+    bag = tmp_path / 'small'
+    write_small_bag(bag, cameras=2, frames=3)
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=ros_domain_id)
+    node = rclpy.create_node('probe', context=context)
+    stamps = {0: [], 1: []}
+    for index in stamps:
+        node.create_subscription(
+            Image, topics.image_topic(index),
+            lambda m, index=index: stamps[index].append(conv.stamp_to_ns(m.header.stamp)),
+            reliable_qos(100))
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    env = dict(os.environ, ROS_DOMAIN_ID=str(ros_domain_id))
+    proc = subprocess.Popen([str(VENV_BIN / 'occ-replay'), 'play', str(bag), '--loop',
+                             '--rate', '2', '--reliable', '--wait-subscribers', '10',
+                             '--unplug', 'cam1:0.04:0.2'], env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and len(stamps[0]) < 9 and proc.poll() is None:
+            executor.spin_once(timeout_sec=0.05)
+        for _ in range(10):
+            executor.spin_once(timeout_sec=0.02)
+    finally:
+        proc.send_signal(2)
+        out = proc.communicate(timeout=10)[0]
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+    shift = 120_000_000
+    sent = [1_000_000_000 + k * shift + i * 40_000_000 for k in range(3) for i in range(3)]
+    assert stamps[0][:9] == sent, out
+    # elapsed 0, 40, 80 | 120, 160, 200 | 240, ...: 40 to 160 ms held back
+    held = {sent[1], sent[2], sent[3], sent[4]}
+    assert [s for s in stamps[1] if s <= sent[8]] == [s for s in sent if s not in held], out
+
+
+def test_unplug_arguments_are_checked():
+    from occ_tools.replay import parse_unplug
+
+    assert parse_unplug('cam3:10:15') == (3, 10.0, 15.0)
+    assert parse_unplug('2:0:0.5') == (2, 0.0, 0.5)
+    for bad, why in (('cam3:10', 'CAM:FROM:TO'), ('left:1:2', 'not camN'),
+                     ('cam1:a:2', 'seconds'), ('cam1:5:2', 'FROM < TO'),
+                     ('cam1:1:inf', 'finite')):
+        with pytest.raises(ValueError, match=why):
+            parse_unplug(bad)
+
+
+def test_unplug_of_a_camera_the_bag_lacks_is_refused_before_playing(tmp_path, capsys):
+    from occ_tools.replay import main
+
+    bag = tmp_path / 'small'
+    write_small_bag(bag, cameras=2, frames=2)
+    assert main(['play', str(bag), '--unplug', 'cam5:0:1']) != 0
+    err = capsys.readouterr().err
+    assert 'no camera cam5' in err and 'cam0, cam1' in err
+
+
 def test_a_truncated_bag_is_one_clear_error_and_recover_salvages_its_complete_chunks(tmp_path):
     from occ_tools.bagio import BagReadError, read_raw, recover
     from occ_tools.replay import main

@@ -1,8 +1,11 @@
 """Soak (``make test-soak``, not in ``make test``): the graph on a bag played in a loop faster
-than real time for ``OCC_SOAK_S`` seconds (default 120), the fusion node killed (SIGINT) and
-started again half way. Checks: every pose comes from a grid fused from at least
-``min_cameras`` cameras, the tracker accounts for every cloud it got (tracked or skipped), no
-node's memory grows after the warm-up, and both nodes end cleanly. Prints its figures."""
+than real time for ``OCC_SOAK_S`` seconds (default 120), one camera unplugged and plugged back
+(``occ-replay play --unplug``) in the first half, the fusion node killed (SIGINT) and started
+again half way. Checks: every pose comes from a grid fused from at least ``min_cameras``
+cameras (the fusion's diagnostics and the cloud's own ``cameras`` field, which the tracker
+checks too), the unplugged camera is seen absent and taken back, the tracker accounts for
+every cloud it got (tracked, skipped or refused), no node's memory grows after the warm-up,
+and both nodes end cleanly. Prints its figures."""
 
 import json
 import os
@@ -12,6 +15,7 @@ import time
 from pathlib import Path
 
 import pytest
+import yaml
 
 from occ_msgs_py import topics
 
@@ -35,7 +39,7 @@ def test_the_graph_survives_a_looping_flood_and_a_fusion_restart(tmp_path, ros_d
     from rclpy.executors import SingleThreadedExecutor
     from sensor_msgs.msg import JointState, PointCloud2
 
-    from occ_msgs_py.conversions import stamp_to_ns
+    from occ_msgs_py.conversions import pointcloud2_to_array, stamp_to_ns
     from occ_msgs_py.node_util import reliable_qos
     from test_offline import small_params, synth_bag
 
@@ -45,12 +49,21 @@ def test_the_graph_survives_a_looping_flood_and_a_fusion_restart(tmp_path, ros_d
     params = small_params(tmp_path / 'params.yaml', cameras=CAMERAS, background_frames=3,
                           voxel=0.02)
     min_cameras = (CAMERAS + 1) // 2
+    # the tracker holds grids to the fusion's own threshold
+    data = yaml.safe_load(params.read_text())
+    data['blob_tracker']['ros__parameters']['min_cameras'] = min_cameras
+    params.write_text(yaml.safe_dump(data))
+    # cam3 unplugged from 20 % to 35 % of the run (the bag plays at 2x: playback seconds)
+    rate = 2.0
+    unplug = (3, 0.2 * SOAK_S * rate, 0.35 * SOAK_S * rate)
 
     context = rclpy.Context()
     rclpy.init(context=context, domain_id=ros_domain_id)
     probe = rclpy.create_node('soak_probe', context=context)
     poses, empty, clouds = [], [0], [0]
     fused_with: dict[int, int] = {}      # stamp -> cameras fused (from the fusion diagnostics)
+    cloud_views: dict[int, int] = {}     # stamp -> most cameras seeing a voxel (the cloud's own)
+    absent_seen: set[str] = set()
     tracker_counts = {}
 
     def on_joints(msg):
@@ -63,13 +76,23 @@ def test_the_graph_survives_a_looping_flood_and_a_fusion_restart(tmp_path, ros_d
         values = {kv.key: kv.value for kv in msg.status[0].values}
         if values.get('state') == 'running' and values.get('cameras_fused'):
             fused_with[stamp_to_ns(msg.header.stamp)] = len(values['cameras_fused'].split(','))
+            last_fused[0] = values['cameras_fused']
+        absent_seen.update(c for c in values.get('cameras_absent', '').split(',') if c)
+
+    last_fused = ['']
+
+    def on_cloud(msg):
+        clouds[0] += 1
+        views = pointcloud2_to_array(msg)['cameras']
+        if views.size:
+            cloud_views[stamp_to_ns(msg.header.stamp)] = int(views.max())
 
     def on_tracker_diag(msg):
         tracker_counts.update({kv.key: kv.value for kv in msg.status[0].values})
 
     probe.create_subscription(JointState, topics.JOINT_STATES_TOPIC, on_joints, reliable_qos(50))
-    probe.create_subscription(PointCloud2, topics.OCCUPANCY_POINTS_TOPIC,
-                              lambda msg: clouds.__setitem__(0, clouds[0] + 1), reliable_qos(50))
+    probe.create_subscription(PointCloud2, topics.OCCUPANCY_POINTS_TOPIC, on_cloud,
+                              reliable_qos(50))
     probe.create_subscription(DiagnosticArray, topics.FUSION_DIAGNOSTICS_TOPIC, on_fusion_diag,
                               reliable_qos(50))
     probe.create_subscription(DiagnosticArray, topics.TRACKER_DIAGNOSTICS_TOPIC,
@@ -97,8 +120,9 @@ def test_the_graph_survives_a_looping_flood_and_a_fusion_restart(tmp_path, ros_d
         start('occ-fusion', node_cmd('occ-fusion'))
         start('blob-tracker', node_cmd('blob-tracker'))
         spin_for(3.0)
-        start('occ-replay', [str(VENV_BIN / 'occ-replay'), 'play', str(bag), '--rate', '2',
-                             '--loop'])
+        start('occ-replay', [str(VENV_BIN / 'occ-replay'), 'play', str(bag), '--rate',
+                             str(rate), '--loop', '--unplug',
+                             f'cam{unplug[0]}:{unplug[1]:.1f}:{unplug[2]:.1f}'])
         t0 = time.monotonic()
         restarted = False
         while time.monotonic() - t0 < SOAK_S:
@@ -139,7 +163,10 @@ def test_the_graph_survives_a_looping_flood_and_a_fusion_restart(tmp_path, ros_d
     figures = {
         'seconds': SOAK_S, 'poses': len(poses), 'empty_joint_states': empty[0],
         'clouds': clouds[0], 'tracker': {k: tracker_counts.get(k) for k in
-                                         ('frames', 'frames_skipped', 'frames_lost')},
+                                         ('frames', 'frames_skipped', 'frames_lost',
+                                          'grids_too_few_cameras')},
+        'unplugged': f'cam{unplug[0]} {unplug[1]:.0f}..{unplug[2]:.0f} s of playback',
+        'cameras_seen_absent': sorted(absent_seen),
         'rss_mb_end': {name: round(v[-1][2], 1) for name, v in rss.items()},
         'rss_growth_after_warmup_mb': {'blob-tracker': round(growth('blob-tracker', True)
                                                              + growth('blob-tracker', False), 1),
@@ -152,11 +179,18 @@ def test_the_graph_survives_a_looping_flood_and_a_fusion_restart(tmp_path, ros_d
     # every pose from a grid of at least min_cameras cameras (none from a thinned set)
     thin = [s for s in poses if fused_with.get(s, 0) < min_cameras]
     assert not thin, (thin[:5], figures)
-    # every cloud the tracker received is tracked (a joint state each) or counted as skipped
+    thin = [s for s in poses if cloud_views.get(s, 0) < min_cameras]
+    assert not thin, (thin[:5], figures)
+    # the unplugged camera was seen gone, and was fused again once back
+    assert f'cam{unplug[0]}' in absent_seen, figures
+    assert f'cam{unplug[0]}' in last_fused[0].split(','), (last_fused, figures)
+    # every cloud the tracker received is tracked (a joint state each: a pose or "no
+    # person"), refused (a "no person" joint state too) or counted as skipped
     frames = int(float(tracker_counts['frames']))
     skipped = int(float(tracker_counts['frames_skipped']))
-    assert frames == len(poses) + empty[0]
-    assert frames + skipped == clouds[0], figures
+    refused = int(float(tracker_counts['grids_too_few_cameras']))
+    assert frames + refused == len(poses) + empty[0]
+    assert frames + refused + skipped == clouds[0], figures
     # memory flat after the warm-up: a leak of a frame's data per frame would be far more
     for name, mb in figures['rss_growth_after_warmup_mb'].items():
         assert mb < 30, (name, rss, figures)

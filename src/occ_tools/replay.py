@@ -35,7 +35,8 @@ Subcommands
     look at together (``cameras: [{name, position_m, optical_axis, image_size, ...}]``,
     ``convergence_point_m``).
 ``occ-replay play BAG_DIR [--rate R | --fast] [--loop] [--wait-subscribers S] [--wait-ready S]
-[--reliable] [--pace-topic TOPIC [--pace-type TYPE] [--pace-timeout S]] [--ros-args ...]``
+[--reliable] [--unplug CAM:FROM:TO] [--pace-topic TOPIC [--pace-type TYPE] [--pace-timeout S]]
+[--ros-args ...]``
     Waits (up to ``S`` = 30 s by default, with a progress line) until every image topic has a
     subscriber, then publishes every topic with its recorded timing (scaled by ``R``) or as fast
     as possible, and ``/clock`` (rosgraph_msgs/Clock) so nodes can run on sim time. Before the
@@ -47,7 +48,9 @@ Subcommands
     that must not drop); camera_info and the background frames reliable and transient local, so
     a node started after the player still gets the calibration and every background frame.
     ``--pace-topic`` makes playback wait, after each capture frame, for the pipeline's output with
-    that frame's stamp (offline runs: the player never outruns the pipeline).
+    that frame's stamp (offline runs: the player never outruns the pipeline). ``--unplug
+    cam3:10:15`` holds back camera cam3's frames from 10 to 15 s of playback, as if it were
+    unplugged (robustness tests; repeatable).
 """
 
 from __future__ import annotations
@@ -55,6 +58,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 import os
 import sys
 import time
@@ -113,6 +117,8 @@ BACKGROUND_MATCH_S = 3.0
 WAIT_SUBSCRIBERS_S = 30.0
 #: Default of ``play --wait-ready``, s.
 WAIT_READY_S = 30.0
+#: The message types of a camera's capture frames (what ``play --unplug`` holds back).
+FRAME_TYPES = ('sensor_msgs/msg/Image', 'sensor_msgs/msg/CompressedImage')
 
 
 # -- convert --------------------------------------------------------------------------------------
@@ -340,7 +346,8 @@ class Player:
     def __init__(self, node, bag_dir, rate: float = 1.0, fast: bool = False,
                  reliable: bool = False, pace_topic: str | None = None,
                  pace_type: str = 'sensor_msgs/msg/JointState', pace_timeout: float = 10.0,
-                 pace_window: int = 1, log=print, wait_ready: float = 0.0):
+                 pace_window: int = 1, log=print, wait_ready: float = 0.0,
+                 unplug: list[tuple[int, float, float]] = ()):
         if not fast and not rate > 0:
             raise ValueError(f'--rate must be > 0, got {rate}')
         if pace_window < 1:
@@ -348,6 +355,11 @@ class Player:
         self.node = node
         self.bag_dir = bag_dir
         self.info = bag_info(bag_dir)
+        check_unplug(unplug, self.info)
+        #: (camera index, from, to): seconds of playback (bag time since the first capture
+        #: frame, counted on over --loop passes) during which that camera's frames are not sent
+        self.unplug = [(cam, int(a * 1e9), int(b * 1e9)) for cam, a, b in unplug]
+        self._first_frame_ns: int | None = None
         self.rate = rate
         self.fast = fast or bool(pace_topic)
         self.pace_topic = pace_topic
@@ -356,7 +368,7 @@ class Player:
         self.wait_ready = wait_ready
         self.log = log
         self.published = 0
-        self.stats = {'frames': 0, 'paced': 0, 'timed_out': 0}
+        self.stats = {'frames': 0, 'paced': 0, 'timed_out': 0, 'unplugged_images': 0}
         self._latest_output_ns = -1
         self._has_header: dict[str, bool] = {}
         images = lossless_qos() if reliable else sensor_qos()
@@ -533,6 +545,9 @@ class Player:
             if t_ns != last_clock:
                 self.clock_pub.publish(Clock(clock=ns_to_stamp(t_ns)))
                 last_clock = t_ns
+            if self.unplug and self._unplugged(topic, msgtype, t_ns):
+                self.stats['unplugged_images'] += 1
+                continue
             self.pubs[topic].publish(data)
             self.published += 1
             if self.pace_topic and topic.endswith('/image_raw') and not is_background_topic(topic):
@@ -542,6 +557,18 @@ class Player:
         while in_flight:
             self._wait_for_output(in_flight.popleft())
         return True
+
+    def _unplugged(self, topic: str, msgtype: str, t_ns: int) -> bool:
+        """Whether this message is a capture frame of a camera unplugged at ``t_ns``
+        (``--unplug``): its images (raw, compressed, silhouettes); never its camera_info or
+        background frames, which a driver sent before."""
+        if msgtype not in FRAME_TYPES or is_background_topic(topic):
+            return False
+        if self._first_frame_ns is None:
+            self._first_frame_ns = t_ns
+        cam = topics.camera_index(topic)
+        elapsed = t_ns - self._first_frame_ns
+        return any(cam == c and a <= elapsed < b for c, a, b in self.unplug)
 
     def flush(self, timeout_s: float = 10.0) -> None:
         """Reliable samples still in flight are lost if the writer goes away: wait until every
@@ -556,21 +583,23 @@ def play(bag_dir, rate: float = 1.0, fast: bool = False, loop: bool = False,
          wait_subscribers: float = WAIT_SUBSCRIBERS_S, reliable: bool = False, args=None,
          pace_topic: str | None = None, pace_type: str = 'sensor_msgs/msg/JointState',
          pace_timeout: float = 10.0, pace_window: int = 1, stats: dict | None = None,
-         log=print, wait_ready: float = 0.0) -> int:
+         log=print, wait_ready: float = 0.0, unplug=()) -> int:
     """Publish a bag onto ROS topics (a :class:`Player` in a node of its own); returns the
     number of messages published. ``stats`` (a dict) receives the player's pacing counts."""
     if not fast and not rate > 0:
         raise ValueError(f'--rate must be > 0, got {rate}')
     if pace_window < 1:
         raise ValueError(f'--pace-window must be >= 1, got {pace_window}')
-    bag_info(bag_dir)           # a missing or malformed bag is an error before ROS starts
+    info = bag_info(bag_dir)    # a missing or malformed bag is an error before ROS starts
+    check_unplug(unplug, info)
     rclpy.init(args=args)
     node = rclpy.create_node('occ_replay')
     player = None
     try:
         player = Player(node, bag_dir, rate=rate, fast=fast, reliable=reliable,
                         pace_topic=pace_topic, pace_type=pace_type, pace_timeout=pace_timeout,
-                        pace_window=pace_window, log=log, wait_ready=wait_ready)
+                        pace_window=pace_window, log=log, wait_ready=wait_ready,
+                        unplug=unplug)
         if wait_subscribers > 0:
             player.wait_for_subscribers(wait_subscribers)
         passes = 0
@@ -588,7 +617,36 @@ def play(bag_dir, rate: float = 1.0, fast: bool = False, loop: bool = False,
     return player.published if player is not None else 0
 
 
+def check_unplug(unplug, info) -> None:
+    """ValueError naming a camera of ``--unplug`` that the bag does not have."""
+    cams = {topics.camera_index(t.name) for t in info.topics} - {None}
+    for cam, _start, _end in unplug:
+        if cam not in cams:
+            raise ValueError(f'--unplug: the bag has no camera {topics.camera_name(cam)} (it '
+                             f'has {", ".join(topics.camera_name(c) for c in sorted(cams))})')
+
+
 # -- command line ---------------------------------------------------------------------------------
+def parse_unplug(item: str) -> tuple[int, float, float]:
+    """``--unplug CAM:FROM:TO`` (``cam3:10:15`` or ``3:10:15``; seconds) -> ``(3, 10.0, 15.0)``;
+    ValueError saying what is wrong."""
+    parts = item.split(':')
+    if len(parts) != 3:
+        raise ValueError(f'--unplug {item!r}: expected CAM:FROM:TO (e.g. cam3:10:15, seconds)')
+    cam, start, end = parts
+    index = topics.camera_index(f'/{cam}/x') if cam.startswith('cam') else (
+        int(cam) if cam.isdigit() else None)
+    if index is None:
+        raise ValueError(f'--unplug {item!r}: camera {cam!r} is not camN or N')
+    try:
+        a, b = float(start), float(end)
+    except ValueError:
+        raise ValueError(f'--unplug {item!r}: FROM and TO must be seconds') from None
+    if not (0.0 <= a < b) or not math.isfinite(b):
+        raise ValueError(f'--unplug {item!r}: need 0 <= FROM < TO (finite seconds)')
+    return index, a, b
+
+
 def _pairs(items, flag: str, cast=str) -> dict | None:
     """``['cam0=a.mp4', ...]`` -> ``{'cam0': 'a.mp4'}``; ValueError naming the flag."""
     if not items:
@@ -741,6 +799,10 @@ sits still becomes background).""",
                         'ready, so that no frame is lost to its start; 0 plays on at once')
     p.add_argument('--reliable', action='store_true',
                    help='reliable QoS for images (offline pipelines that must not drop)')
+    p.add_argument('--unplug', action='append', default=[], metavar='CAM:FROM:TO',
+                   help='do not send the frames of camera CAM (camN or N) from FROM to TO '
+                        'seconds of playback (bag time since the first capture frame, counted '
+                        'on over --loop passes), as if it were unplugged; repeatable')
     p.add_argument('--pace-topic', default=None, metavar='TOPIC',
                    help='after each frame, wait for a message stamped with it on TOPIC')
     p.add_argument('--pace-type', default='sensor_msgs/msg/JointState',
@@ -794,8 +856,11 @@ def main(argv=None) -> int:
                      wait_subscribers=args.wait_subscribers, reliable=args.reliable, args=argv,
                      pace_topic=args.pace_topic, pace_type=args.pace_type,
                      pace_timeout=args.pace_timeout, pace_window=args.pace_window,
-                     stats=stats, wait_ready=args.wait_ready)
-            print(f'published {n} messages from {args.bag_dir}')
+                     stats=stats, wait_ready=args.wait_ready,
+                     unplug=[parse_unplug(u) for u in args.unplug])
+            print(f'published {n} messages from {args.bag_dir}'
+                  + (f'; {stats.get("unplugged_images", 0)} images of unplugged cameras held '
+                     'back' if args.unplug else ''))
             if args.pace_topic:
                 print(json.dumps({'published': n, **stats}))
     except BrokenPipeError:
