@@ -53,6 +53,7 @@ occ_fusion:
     start_grace: 10.0              # s of capture images before a camera without camera_info/background is left out
     publish_threshold: 0.5         # /occupancy/points holds the voxels above this
     publish_grid: true             # /occupancy/grid (grid_mode fixed): every voxel, 4 bytes each
+    publish_tf: true               # /tf_static: the cameras' optical frames in world (needs tf2_msgs)
     fusion:                        # sensor model, eqs. 1-8 (occ_fusion.fusion.FusionParams)
       # Defaults chosen by the sweep of python -m occ_tools.tune (4-8 cameras, clean and hard).
       P_D: 0.995                   # detection probability (eq. 5)
@@ -83,6 +84,7 @@ blob_tracker:
     pose_file: ''                  # '' = automatic initialisation; else a saved pose (paper (a))
     blob_file: ''                  # blobs + subject bone lengths saved with the pose
     frame_id: world                # frame of the outputs when the input has none
+    publish_tf: true               # /tf: the subject's links in world per posed frame (needs tf2_msgs)
     publish_markers: true          # /skeleton/markers: bones, joints, blob ellipsoids
     marker_sigma: 2.0              # ellipsoid semi-axes in standard deviations
     bone_width: 0.02               # m

@@ -267,6 +267,34 @@ def test_node_fuses_a_set_and_publishes_it_with_the_images_stamp(harness):
 
 
 @pytest.mark.ros
+def test_the_cameras_go_out_on_tf_static_once_set_up(harness):
+    """/tf_static (latched, as tf2's static broadcaster): every camera's optical frame in world,
+    at its centre, looking along its z; a subscriber that comes later still gets it."""
+    from occ_msgs_py import tf as live_tf
+
+    if live_tf.TFMessage is None:
+        pytest.skip(live_tf.UNAVAILABLE)
+    got = []
+    harness.start()
+    harness.feeder.create_subscription(live_tf.TFMessage, live_tf.TF_STATIC_TOPIC, got.append,
+                                       live_tf.tf_static_qos())
+    harness.wait(lambda: got, what='/tf_static')
+    (msg,) = got
+    frames = {t.child_frame_id: t for t in msg.transforms}
+    assert set(frames) == {'cam0_optical', 'cam1_optical', 'cam2_optical'}
+    for i, cam in enumerate(harness.scene.cameras):
+        t = frames[f'cam{i}_optical']
+        assert t.header.frame_id == 'world'
+        v = t.transform.translation
+        np.testing.assert_allclose([v.x, v.y, v.z], cam.center_in_world, atol=1e-9)
+        q = t.transform.rotation
+        from scipy.spatial.transform import Rotation
+
+        R = Rotation.from_quat([q.x, q.y, q.z, q.w]).as_matrix()
+        np.testing.assert_allclose(R, cam.world2cam_R.T, atol=1e-9)
+
+
+@pytest.mark.ros
 @pytest.mark.parametrize('harness', [{'work_queue_size': 1}], indirect=True)
 def test_a_slow_fusion_skips_the_older_sets_fuses_the_newest_and_counts_every_frame(harness):
     import threading
@@ -691,10 +719,68 @@ def test_a_camera_without_a_pose_or_with_a_bad_calibration_is_left_out(harness):
            what='the waiting diagnostics')
     assert not h.node.ready                 # one usable camera < min_cameras 2: still waiting
     assert set(h.node._excluded) == {1, 2}
-    assert 'not the fixed frame' in h.node._excluded[1]
+    assert 'not the fixed frame' in h.node._excluded[1], h.node._excluded[1]
     assert 'K is singular' in h.node._excluded[2]
     values = h.diag_values()
     assert values['state'] == 'waiting' and 'min_cameras' in h.diags[-1].status[0].message
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize('harness', [{'start_grace': 1.0, 'min_cameras': 2}], indirect=True)
+def test_drivers_cameras_are_placed_by_the_rigs_tf_static(harness):
+    """Camera drivers: camera_info in each camera's optical frame, P = K'[I|0], and the rig's
+    /tf_static (world -> rig -> camN_link -> camN_optical_frame, as a URDF and
+    robot_state_publisher give it). cam0 and cam1 are placed by it exactly; cam2's frame is
+    not on /tf_static, so after start_grace it is left out, saying which frames were heard."""
+    from scipy.spatial.transform import Rotation
+
+    from occ_msgs_py import tf as live_tf
+    from occ_msgs_py.conversions import model_to_camera_info, numpy_to_image
+
+    if live_tf.TFMessage is None:
+        pytest.skip(live_tf.UNAVAILABLE)
+    h = harness
+    cams = h.scene.cameras
+    infos, transforms = [], []
+    rig_t, rig_R = np.array([0.5, -0.2, 0.0]), Rotation.from_euler('z', 0.7).as_matrix()
+    transforms.append(('world', 'rig', rig_t, rig_R))
+    optical = Rotation.from_euler('xyz', [-np.pi / 2, 0, -np.pi / 2]).as_matrix()
+    for i, c in enumerate(cams):
+        info = model_to_camera_info(c, stamp=T0_NS - PERIOD_NS)
+        info.header.frame_id = f'cam{i}_optical_frame'
+        K = c.K
+        info.p = [K[0, 0], K[0, 1], K[0, 2], 0.0, 0.0, K[1, 1], K[1, 2], 0.0, 0.0, 0.0, 1.0,
+                  0.0]
+        infos.append(info)
+        # the camera's optical frame in world, split into rig -> link -> optical
+        R_wc, t_wc = c.world2cam_R.T, c.center_in_world
+        R_link = R_wc @ optical.T                       # link: x forward, z up (REP 103)
+        R_rl, t_rl = rig_R.T @ R_link, rig_R.T @ (t_wc - rig_t)
+        if i < 2:
+            transforms += [('rig', f'cam{i}_link', t_rl, R_rl),
+                           (f'cam{i}_link', f'cam{i}_optical_frame', np.zeros(3), optical)]
+    pub = h.feeder.create_publisher(live_tf.TFMessage, live_tf.TF_STATIC_TOPIC,
+                                    live_tf.tf_static_qos())
+    pub.publish(live_tf.transforms_message(transforms, T0_NS))
+    _start_with_infos(h, infos)
+    h.wait(lambda: h.node._models[0] is not None and h.node._models[1] is not None,
+           what='cam0 and cam1 placed by /tf_static')
+    for i in (0, 1):
+        np.testing.assert_allclose(h.node._models[i].world2cam_R, cams[i].world2cam_R,
+                                   atol=1e-9)
+        np.testing.assert_allclose(h.node._models[i].world2cam_t, cams[i].world2cam_t,
+                                   atol=1e-9)
+    assert h.node._models[2] is None
+    for frame in range(20):                 # capture images; after start_grace cam2 goes
+        for i, img in enumerate(h.scene.render(h.rng)):
+            h.image_pubs[i].publish(numpy_to_image(img, 'rgb8', T0_NS + frame * PERIOD_NS))
+        end = time.monotonic() + 0.1
+        while time.monotonic() < end:
+            h.executor.spin_once(timeout_sec=0.01)
+    h.wait(lambda: 2 in h.node._excluded, what='cam2 left out')
+    why = h.node._excluded[2]
+    assert "'cam2_optical_frame'" in why and 'cam1_optical_frame' in why, why
+    h.wait(lambda: h.node.ready and h.points, what='grids from cam0 and cam1')
 
 
 @pytest.mark.ros

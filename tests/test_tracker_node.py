@@ -424,6 +424,52 @@ def test_a_grid_from_too_few_cameras_is_refused_and_counted(ros_domain_id):
 
 
 @pytest.mark.ros
+def test_each_posed_frame_goes_out_on_tf_as_the_urdfs_links(ros_domain_id):
+    """/tf per frame with a pose, stamped with the cloud: the links of /robot_description at
+    their world poses (link_poses); nothing on a frame without a pose."""
+    import rclpy
+    from scipy.spatial.transform import Rotation
+
+    from blob_tracker.node import BlobTrackerNode
+    from blob_tracker.robot_model import link_poses
+    from occ_msgs_py import tf as live_tf
+
+    if live_tf.TFMessage is None:
+        pytest.skip(live_tf.UNAVAILABLE)
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=ros_domain_id)
+    node = None
+    try:
+        node = BlobTrackerNode(context=context)
+        model, posed = _result()
+        _, lost = _result(with_pose=False)
+        results = iter([posed, lost])
+        node.tracker.update = lambda points, weights, stamp_ns: next(results)
+        node.tracker.model = model
+        sent = []
+        node.tf_pub.publish = sent.append
+        pts = np.random.default_rng(0).normal([0.0, 0.0, 1.0], 0.05, size=(50, 3))
+        for k in range(2):
+            node.on_points(conv.array_to_pointcloud2(pts, 2_000_000_000 + k * 40_000_000))
+        (msg,) = sent
+        links = link_poses(model, posed.pose)
+        assert {t.child_frame_id for t in msg.transforms} == set(links)
+        for t in msg.transforms:
+            assert t.header.frame_id == 'world'
+            assert conv.stamp_to_ns(t.header.stamp) == 2_000_000_000
+            pos, R = links[t.child_frame_id]
+            v, q = t.transform.translation, t.transform.rotation
+            np.testing.assert_allclose([v.x, v.y, v.z], pos, atol=1e-12)
+            np.testing.assert_allclose(Rotation.from_quat([q.x, q.y, q.z, q.w]).as_matrix(), R,
+                                       atol=1e-9)
+        assert node.tf_pub.topic_name == '/tf'
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown(context=context)
+
+
+@pytest.mark.ros
 def test_node_qos(ros_domain_id):
     """Outputs reliable keep last ``queue_depth``, the model latched, the input reliable or,
     with ``input_reliable: false``, best effort volatile (as the node built them by hand)."""

@@ -67,6 +67,10 @@ Publishes (one message of each per input cloud, in this order)
     its joints are the names of ``/joint_states`` (the six root joints as a floating chain from
     ``world``), so robot_state_publisher, RViz's RobotModel and Foxglove's URDF display show
     the tracked skeleton with the calibrated dimensions.
+``/tf`` (tf2_msgs/TFMessage, reliable, depth 100; ``publish_tf``, when tf2_msgs imports)
+    Per frame with a pose, before the joint states: the world pose of every link of that URDF
+    (``root`` and one ``<joint>_link`` per joint; the virtual root chain left out), stamped with
+    the frame, so a TF viewer shows the skeleton without robot_state_publisher.
 
 Parameters
 ----------
@@ -104,9 +108,9 @@ from blob_tracker.params import (
     tracker_param_meta,
     tracker_params_from_values,
 )
-from blob_tracker.robot_model import model_to_urdf
+from blob_tracker.robot_model import link_poses, model_to_urdf
 from blob_tracker.tracker import Tracker, TrackerParams
-from occ_msgs_py import topics
+from occ_msgs_py import tf, topics
 from occ_msgs_py.conversions import stamp_to_ns
 from occ_msgs_py.node_util import (
     LogThrottle,
@@ -151,6 +155,11 @@ class BlobTrackerNode(Node):
                                                reliable)
         self.model_pub = self.create_publisher(String, rel(topics.SKELETON_MODEL_TOPIC),
                                                latched_qos())
+        self.tf_pub = None
+        if cfg.publish_tf and tf.TFMessage is not None:
+            self.tf_pub = self.create_publisher(tf.TFMessage, tf.TF_TOPIC, tf.tf_qos())
+        elif cfg.publish_tf:
+            self.get_logger().info(f'no {tf.TF_TOPIC} for the skeleton: {tf.UNAVAILABLE}')
         self.description_pub = self.create_publisher(String, rel(topics.ROBOT_DESCRIPTION_TOPIC),
                                                      latched_qos())
         self.throttle = LogThrottle(5.0)
@@ -255,6 +264,10 @@ class BlobTrackerNode(Node):
             result.keypoints if result.pose is not None else None, stamp, frame_id))
         if self.markers_pub is not None:
             self._publish_markers(result, stamp, frame_id)
+        if self.tf_pub is not None and result.pose is not None:
+            self.tf_pub.publish(tf.transforms_message(
+                [(frame_id, link, t, R) for link, (t, R)
+                 in link_poses(self._current_model(), result.pose).items()], stamp))
         self.diag_pub.publish(diagnostics_message(result, stamp, self._counts(t0)))
         self.joint_pub.publish(joint_state_message(result.pose, self._current_model(), stamp,
                                                    frame_id))

@@ -61,6 +61,10 @@ class TrackerNodeConfig:
     frame_id: str = param_field(
         WORLD_FRAME, description="frame of the outputs when the input has none (the input's "
                                  'frame_id is kept otherwise)')
+    publish_tf: bool = param_field(
+        True, description='publish /tf per posed frame: the world pose of every link of the '
+                          "subject's URDF (/robot_description), stamped with the frame (needs "
+                          'tf2_msgs)')
     publish_markers: bool = param_field(
         True, description='publish /skeleton/markers (bones, joints, blob ellipsoids)')
     marker_sigma: float = param_field(

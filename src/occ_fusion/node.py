@@ -14,10 +14,14 @@ Inputs
 - ``camera_info_topics`` (sensor_msgs/CameraInfo), unless ``rig_file`` gives the cameras:
   subscribed best effort + volatile, which every publisher matches (reliable, best effort,
   transient local), and reliable + transient local for a latched publisher's last message.
-  The pose comes from ``P`` only when ``header.frame_id`` is the fixed frame ``world`` (the
-  project's own bags: ``P = K [R | t]``); a driver's ``P`` is ``K' [I | 0]`` in the camera's
-  optical frame, so such a camera has no known pose: it is left out with a warning naming it
-  (there is no tf2 here to look the pose up; ``occ-replay rig-import`` writes a rig file);
+  The pose comes, in this order, from ``rig_file``; from ``/tf_static`` (tf2_msgs/TFMessage,
+  reliable + transient local, when tf2_msgs imports) for a camera_info in a frame other than
+  ``world`` -- a driver's, whose ``P`` is ``K' [I | 0]`` in the camera's optical frame: its
+  ``K`` and ``D`` and the pose of ``header.frame_id`` in ``world`` through the chain of static
+  transforms (:class:`occ_msgs_py.tf.StaticTransforms`); from ``P`` when ``header.frame_id``
+  is the fixed frame ``world`` (the project's own bags: ``P = K [R | t]``). A camera whose
+  pose is still unknown ``start_grace`` s after the capture images began is left out with a
+  warning naming it and what is missing (``occ-replay rig-import`` writes a rig file);
 - ``background_topics``: the first ``background_frames`` empty-scene frames per camera are the
   background model (or ``background_file`` loads saved ones). If a camera's capture images have
   run for ``camera_timeout`` of stamp time (or 10 s of wall time) and fewer frames came (a bag
@@ -87,6 +91,9 @@ Outputs (frame ``world``, stamped with the set's stamp: the newest image stamp i
   significant digits), ``width`` = nx, ``height`` = ny, ``origin.position`` = the grid's min
   *corner* (not a voxel centre), identity orientation; ``nz = grid.width / (nx * ny)``.
   :func:`grid_from_messages` decodes the pair.
+- ``/tf_static`` (tf2_msgs/TFMessage, reliable + transient local; ``publish_tf``, when
+  tf2_msgs imports), once set up: every fused camera's optical frame ``camN_optical`` (x right,
+  y down, z forward) in ``world``, from its calibration: RViz and Foxglove show the rig.
 - ``/occupancy/diagnostics`` (diagnostic_msgs/DiagnosticArray), per fused set, every 2 s while
   waiting (``state: waiting``), and once set up ``state: ready``, repeated every 2 s of wall
   time until the first set is fused (``occ-replay play`` waits for it): ``state``,
@@ -152,11 +159,12 @@ from occ_fusion.params import (
 )
 from occ_fusion.project import RigArrays, count_views
 from occ_fusion.sync import StampSynchronizer, seconds_to_ns
-from occ_msgs_py import topics
+from occ_msgs_py import tf, topics
 from occ_msgs_py.camera import CalibrationError
 from occ_msgs_py.conversions import (
     array_to_pointcloud2,
     camera_info_to_model,
+    driver_camera_info_to_model,
     image_to_numpy,
     message_to_rgb,
     ns_to_stamp,
@@ -346,6 +354,12 @@ class FusionNode(Node):
                                                     latched_qos()) if not self._follow else None)
         self.diag_pub = self.create_publisher(
             DiagnosticArray, rel(topics.FUSION_DIAGNOSTICS_TOPIC), reliable_qos(10))
+        self.tf_static_pub = None
+        if cfg.publish_tf and tf.TFMessage is not None:
+            self.tf_static_pub = self.create_publisher(tf.TFMessage, tf.TF_STATIC_TOPIC,
+                                                       tf.tf_static_qos())
+        elif cfg.publish_tf:
+            self.get_logger().info(f'no {tf.TF_STATIC_TOPIC} for the cameras: {tf.UNAVAILABLE}')
         image_qos = (reliable_qos if cfg.reliable_images else sensor_qos)
         self._bg_subs: list[list] = [[] for _ in range(n)]
         for cam in self.cameras:
@@ -390,6 +404,13 @@ class FusionNode(Node):
         self.get_logger().info(
             f'{n} cameras ({", ".join(c.name for c in self.cameras)}), {grid}, '
             f'input {cfg.input_mode}, sync {sync}, camera_timeout {cfg.camera_timeout} s')
+        # A driver's camera_info is in its optical frame: the rig's /tf_static places it.
+        self._tf_static = tf.StaticTransforms()
+        self._tf_waiting: dict[int, CameraInfo] = {}
+        self._pose_from_tf: set[int] = set()
+        if not cfg.rig_file and tf.TFMessage is not None:
+            self.create_subscription(tf.TFMessage, tf.TF_STATIC_TOPIC, self._on_tf_static,
+                                     tf.tf_static_qos())
         self._try_build()     # rig_file and background_file may give everything at once
 
     # -- set-up ------------------------------------------------------------------------------
@@ -470,6 +491,11 @@ class FusionNode(Node):
         self.fusion = fusion     # last: the image callbacks now replay the pending images
         self._ready_guard.trigger()
         self._say_ready()
+        # the cameras placed by the rig file or by P (those placed by /tf_static are on it)
+        ours = {i: self._models[i] for i in used if i not in self._pose_from_tf}
+        if self.tf_static_pub is not None and ours:
+            self.tf_static_pub.publish(tf.transforms_message(tf.camera_transforms(ours),
+                                                             self.get_clock().now().to_msg()))
         if self.grid_info_pub is not None:
             self.grid_info_pub.publish(grid_info_message(self.grid))
         where = (f'a {fusion.box_grid.shape} box following the person in the capture volume '
@@ -582,10 +608,16 @@ class FusionNode(Node):
             return
         frame = msg.header.frame_id
         if self._info_p[i] is None and frame != topics.WORLD_FRAME:
-            # A driver's P is K'[I|0] in the camera's own optical frame: no pose in the world.
-            self._exclude(i, f'{self.cameras[i].camera_info} is in frame {frame!r}, not the '
-                             f'fixed frame {topics.WORLD_FRAME!r}, so its P holds no pose; give '
-                             'the camera poses in rig_file (occ-replay rig-import writes one)')
+            # A driver's P is K'[I|0] in the camera's own optical frame: no pose in the world;
+            # the rig's /tf_static may place that frame.
+            if tf.TFMessage is None:
+                self._exclude(i, f'{self.cameras[i].camera_info} is in frame {frame!r}, not the '
+                                 f'fixed frame {topics.WORLD_FRAME!r}, so its P holds no pose, '
+                                 f'and /tf_static cannot be read ({tf.UNAVAILABLE}); give the '
+                                 'camera poses in rig_file (occ-replay rig-import writes one)')
+                return
+            self._tf_waiting[i] = msg
+            self._pose_from_tf_static(i)
             return
         p = tuple(msg.p)
         if self._info_p[i] is not None:
@@ -602,6 +634,40 @@ class FusionNode(Node):
         self._info_p[i] = p
         self._models[i] = model
         self.get_logger().info(f'{self.cameras[i].camera_info}: {model.width}x{model.height}')
+        self._try_build()
+
+    def _on_tf_static(self, msg) -> None:
+        for problem in self._tf_static.add_message(msg):
+            self._warn(f'tf {problem}', f'{tf.TF_STATIC_TOPIC}: {problem}; left out')
+        for i in list(self._tf_waiting):
+            self._pose_from_tf_static(i)
+
+    def _pose_from_tf_static(self, i: int) -> None:
+        """Camera ``i``'s model from its driver's camera_info and the pose of its frame in
+        ``world`` through ``/tf_static``; until that is known, the reason it is not."""
+        msg = self._tf_waiting[i]
+        cam = self.cameras[i]
+        frame = msg.header.frame_id
+        try:
+            t, R = self._tf_static.lookup(topics.WORLD_FRAME, frame)
+        except LookupError as exc:
+            self._info_problem[i] = (f'{cam.camera_info} is in frame {frame!r}, not the fixed '
+                                     f'frame {topics.WORLD_FRAME!r}, and {exc}; publish the '
+                                     'camera poses on /tf_static or give them in rig_file')
+            return
+        try:
+            model = driver_camera_info_to_model(msg, t, R, name=cam.name)
+        except (CalibrationError, ValueError) as exc:
+            del self._tf_waiting[i]
+            self._exclude(i, str(exc))
+            return
+        del self._tf_waiting[i]
+        self._info_p[i] = tuple(msg.p)
+        self._models[i] = model
+        self._pose_from_tf.add(i)
+        self.get_logger().info(f'{cam.camera_info}: {model.width}x{model.height}, placed by '
+                               f'{tf.TF_STATIC_TOPIC} ({topics.WORLD_FRAME} -> {frame}: centre '
+                               f'{np.round(t, 3).tolist()} m)')
         self._try_build()
 
     def _to_rgb(self, i: int, topic: str, msg):

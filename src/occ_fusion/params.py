@@ -193,6 +193,9 @@ class FusionNodeConfig:
         range=(0.0, 1.0))
     publish_grid: bool = param_field(
         True, description='publish the full grid on /occupancy/grid (4 bytes per voxel)')
+    publish_tf: bool = param_field(
+        True, description="publish /tf_static once set up: every fused camera's optical frame "
+                          '(camN_optical) in world, from its calibration (needs tf2_msgs)')
 
 
 #: Descriptions and ranges of the ``fusion.*`` parameters (FusionParams' own defaults).

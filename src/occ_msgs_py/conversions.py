@@ -214,9 +214,23 @@ def camera_info_to_model(msg: CameraInfo, name: str = '') -> CameraModel:
     camera (zero K, a P that is not a projection, unsupported distortion model).
     """
     where = name or 'camera_info'
-    K = np.asarray(msg.k, dtype=np.float64).reshape(3, 3)
+    K = _intrinsics(msg, where)
     P = np.asarray(msg.p, dtype=np.float64).reshape(3, 4)
-    if not (np.all(np.isfinite(K)) and np.all(np.isfinite(P))):
+    if not np.all(np.isfinite(P)):
+        raise CalibrationError(f'{where}: K or P contains NaN or infinity')
+    Rt = np.linalg.solve(K, P)
+    U, _, Vt = np.linalg.svd(Rt[:, :3])
+    R = U @ Vt
+    if not np.allclose(R, Rt[:, :3], atol=1e-5):
+        raise CalibrationError(f'{where}: K^-1 P is not [R | t] with a rotation R')
+    return CameraModel(K=K, world2cam_R=R, world2cam_t=Rt[:, 3], width=msg.width,
+                       height=msg.height, dist=list(msg.d), name=name)
+
+
+def _intrinsics(msg: CameraInfo, where: str) -> np.ndarray:
+    """``K`` of a CameraInfo, checked with its distortion model (CalibrationError)."""
+    K = np.asarray(msg.k, dtype=np.float64).reshape(3, 3)
+    if not np.all(np.isfinite(K)):
         raise CalibrationError(f'{where}: K or P contains NaN or infinity')
     if abs(np.linalg.det(K)) < 1e-12:
         raise CalibrationError(f'{where}: K is singular (is the camera_info filled in?)')
@@ -224,12 +238,23 @@ def camera_info_to_model(msg: CameraInfo, name: str = '') -> CameraModel:
     if model not in ('plumb_bob', 'rational_polynomial') or len(msg.d) not in (0, 4, 5):
         raise CalibrationError(f'{where}: unsupported distortion model "{model}" with '
                                f'{len(msg.d)} coefficients (need plumb_bob, 5)')
-    Rt = np.linalg.solve(K, P)
-    U, _, Vt = np.linalg.svd(Rt[:, :3])
-    R = U @ Vt
-    if not np.allclose(R, Rt[:, :3], atol=1e-5):
-        raise CalibrationError(f'{where}: K^-1 P is not [R | t] with a rotation R')
-    return CameraModel(K=K, world2cam_R=R, world2cam_t=Rt[:, 3], width=msg.width,
+    return K
+
+
+def driver_camera_info_to_model(msg: CameraInfo, t_world, R_world, name: str = '') -> CameraModel:
+    """A camera driver's CameraInfo (``K``, ``D`` of the raw image in its optical frame
+    ``header.frame_id``) and that frame's pose in ``world`` (``x_world = R_world x_cam +
+    t_world``, e.g. from ``/tf_static``): the camera model. ``P`` is not read (a driver's is
+    ``K'[I|0]`` of the rectified image). CalibrationError as :func:`camera_info_to_model`."""
+    where = name or 'camera_info'
+    K = _intrinsics(msg, where)
+    R = np.asarray(R_world, dtype=np.float64)
+    t = np.asarray(t_world, dtype=np.float64)
+    if R.shape != (3, 3) or t.shape != (3,) or not (np.all(np.isfinite(R))
+                                                     and np.all(np.isfinite(t))):
+        raise CalibrationError(f'{where}: the pose of {msg.header.frame_id!r} in world is not a '
+                               'finite (3,) translation and (3, 3) rotation')
+    return CameraModel(K=K, world2cam_R=R.T, world2cam_t=-R.T @ t, width=msg.width,
                        height=msg.height, dist=list(msg.d), name=name)
 
 

@@ -1,7 +1,8 @@
 """``/tf`` and ``/tf_static`` for ``output.mcap``, serialised through rosbags' type store.
 
-There is no tf2_msgs wheel for rclpy here, so these messages are built and CDR-serialised with
-the rosbags Jazzy type store (``tf2_msgs/msg/TFMessage``) and written raw into the MCAP file:
+The recorder needs no tf2_msgs (the nodes' live transforms, :mod:`occ_msgs_py.tf`, do): these
+messages are built and CDR-serialised with the rosbags Jazzy type store
+(``tf2_msgs/msg/TFMessage``) and written raw into the MCAP file:
 Foxglove's 3D panel then places the skeleton's links (the URDF on ``/robot_description``) and
 the cameras with no custom work.
 
@@ -18,10 +19,12 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from occ_msgs_py import topics
+from occ_msgs_py.tf import TF_STATIC_TOPIC, TF_TOPIC, camera_transforms
 from occ_tools.bagio import typestore
 
-TF_TOPIC = '/tf'
-TF_STATIC_TOPIC = '/tf_static'
+__all__ = ['TF_STATIC_TOPIC', 'TF_TOPIC', 'TF_TYPE', 'camera_transforms', 'skeleton_transforms',
+           'tf_message_cdr']
+
 TF_TYPE = 'tf2_msgs/msg/TFMessage'
 
 
@@ -63,11 +66,3 @@ def skeleton_transforms(model, pose) -> list:
     return [(topics.WORLD_FRAME, link, t, R) for link, (t, R) in link_poses(model, pose).items()]
 
 
-def camera_transforms(cameras: dict) -> list:
-    """``(world, camN_optical, t, R)`` of each camera, ``cameras`` mapping index to model."""
-    out = []
-    for i, cam in sorted(cameras.items()):
-        R = np.asarray(cam.world2cam_R, dtype=float).T          # camera axes in the world
-        t = -R @ np.asarray(cam.world2cam_t, dtype=float)      # camera centre
-        out.append((topics.WORLD_FRAME, topics.optical_frame(i), t, R))
-    return out
