@@ -88,6 +88,10 @@ def test_in_image_bounds_are_the_outer_pixel_edges():
                    [0.0, 2.49], [0.0, 2.5], [np.nan, 1.0]])
     assert c.in_image(px).tolist() == [True, False, True, False, True, True, False, False]
     assert c.in_image(np.array([[0.4, 1.0], [0.6, 1.0]]), margin=1.0).tolist() == [False, True]
+    # the margin shrinks both axes: v in [0.5, 1.5) and u in [0.5, 2.5) with margin 1
+    assert c.in_image(np.array([[1.0, 0.4], [1.0, 0.6], [1.0, 1.49], [1.0, 1.5], [2.49, 1.0],
+                                [2.5, 1.0]]), margin=1.0).tolist() == [
+        False, True, True, False, True, False]
 
 
 def test_projection_matrix_round_trip():

@@ -406,6 +406,92 @@ def test_shadow_term_by_hand_against_quadrature():
                                rtol=1e-12)
 
 
+@pytest.mark.parametrize('width', [1e-8, 0.5])
+def test_shadow_term_of_a_black_background_pixel_against_quadrature(width):
+    """A background pixel at the black point (the brightness segment shrinks to a point): below
+    a width of 1e-6 sigma the closed form's Phi(b) - Phi(a) is replaced by its limit
+    ``width * phi``; at 0.5 sigma the exact difference is used. Both against quadrature of the
+    definition, tightly enough that moving the threshold or the limit's formula fails."""
+    from scipy.integrate import quad
+
+    sigma = np.array([[[1.0, 1.0, 1.0]]])
+    eps = width / 0.6                              # |m| (alpha_max - alpha_min) = width
+    # along Y, whose offset is 0: the model's float32 mean keeps eps to 1e-7 relative
+    bg = BackgroundModel(YUV_OFFSET + np.array([eps, 0.0, 0.0])[None, None], sigma,
+                         sigma_floor=(1e-9,) * 3)
+    mu_c = bg.mean[0, 0].astype(np.float64) - YUV_OFFSET
+    assert mu_c[0] == pytest.approx(eps, rel=1e-6)
+    for yuv_c in (np.array([0.5, -0.3, 0.2]), np.array([2.0, 1.0, 0.0])):
+        def density(alpha, yuv_c=yuv_c):
+            z = yuv_c - alpha * mu_c
+            return math.exp(-0.5 * float(z @ z)) / (2 * math.pi) ** 1.5 / 0.6
+        value, _ = quad(density, 0.5, 1.1, epsabs=0.0, epsrel=1e-12, limit=200)
+        got = bg.log_density_shadow((YUV_OFFSET + yuv_c)[None, None], 0.5, 1.1)[0, 0]
+        assert got == pytest.approx(math.log(value), abs=1e-9)
+
+
+def test_the_interpolation_tables_span_their_ranges_exactly():
+    """log_ratio_table and log_normal_cdf_table: one sample per 1/64 from the low end to the high
+    end inclusive (the kernels index them as lo + j / steps and clamp at the last entry)."""
+    from scipy.special import log_ndtr
+
+    from occ_fusion import fusion as f
+
+    d = log_ratio_table(0.7, 0.2)
+    assert d.shape == (int((f._T_HI - f._T_LO) * f._T_STEPS) + 1,) == (3073,)
+    for j in (0, 1536, 3072):
+        t = f._T_LO + j / f._T_STEPS
+        expect = math.log(0.7 * math.exp(t) + 0.3) - math.log(0.2 * math.exp(t) + 0.8)
+        assert d[j] == pytest.approx(expect, abs=1e-6)
+    phi = log_normal_cdf_table()
+    assert phi.shape == (int((f._PHI_HI - f._PHI_LO) * f._PHI_STEPS) + 1,) == (2433,)
+    assert phi[0] == pytest.approx(log_ndtr(-30.0), rel=1e-6)
+    assert phi[-1] == pytest.approx(log_ndtr(8.0), abs=1e-9)
+
+
+def test_a_given_lookup_must_be_of_the_same_grid_and_rig():
+    """OccupancyFusion(lookup=...) reuses a table only for the grid and rig it was made for."""
+    from occ_fusion.lookup import VoxelLookup
+
+    rng = np.random.default_rng(3)
+    cams = _random_rig(rng, 3, 40, 30, with_distortion=False)
+    grid = GridSpec([-0.2, -0.2, 0.8], [0.2, 0.2, 1.2], 0.1)
+    lookup = VoxelLookup(cams, grid)
+    assert OccupancyFusion(cams, grid, lookup=lookup).lookup is lookup
+    other = GridSpec([-0.2, -0.2, 0.8], [0.2, 0.2, 1.2], 0.1)      # equal, but another grid
+    with pytest.raises(ValueError, match='another grid or rig'):
+        OccupancyFusion(cams, other, lookup=lookup)
+    with pytest.raises(ValueError, match='another grid or rig'):
+        OccupancyFusion(cams[:2], grid, lookup=lookup)
+
+
+def test_a_background_file_without_its_floor_or_frame_count_loads_with_the_defaults(tmp_path):
+    """Files saved before ``sigma_floor`` and ``num_frames`` were stored load with the default
+    floor and 0 frames."""
+    from occ_fusion.background import DEFAULT_SIGMA_FLOOR
+
+    mean = np.full((2, 3, 3), 100.0, np.float32)
+    sigma = np.full((2, 3, 3), 5.0, np.float32)
+    np.savez(tmp_path / 'old.npz', mean=mean, sigma=sigma)
+    bg = BackgroundModel.load(tmp_path / 'old.npz')
+    assert tuple(bg.sigma_floor) == tuple(DEFAULT_SIGMA_FLOOR) and bg.num_frames == 0
+    np.savez(tmp_path / 'new.npz', mean=mean, sigma=sigma, sigma_floor=np.array([1.0, 2.0, 3.0]),
+             num_frames=7)
+    bg = BackgroundModel.load(tmp_path / 'new.npz')
+    assert tuple(bg.sigma_floor) == (1.0, 2.0, 3.0) and bg.num_frames == 7
+
+
+@pytest.mark.parametrize('name', ['P_D', 'P_FA', 'p_S', 'p_R'])
+def test_probabilities_at_their_bounds_are_accepted(name):
+    """0 and 1 are probabilities: accepted (with the other defaults eq. 2 stays defined); just
+    outside them, refused."""
+    for value in (0.0, 1.0):
+        assert getattr(FusionParams(**{name: value}), name) == value
+    for value in (-1e-9, 1.0 + 1e-9):
+        with pytest.raises(ValueError, match=f'{name} must be a probability'):
+            FusionParams(**{name: value})
+
+
 def test_log_normal_cdf_diff_in_both_tails():
     from scipy.special import ndtr
     a = np.array([-3.0, -0.5, 0.2, 10.0, -40.0])

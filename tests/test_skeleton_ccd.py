@@ -202,6 +202,137 @@ def test_solver_defaults_are_the_documented_ones(model):
                         'root_eta': 1.0, 'seed': None}
 
 
+def test_solver_uses_the_documented_defaults_when_none_are_given(model):
+    """What a solver built without arguments does, not what its signature says (a default
+    changed in the code -- or by a mutation tool -- is caught here): its settings, and a solve
+    with a fixed seed equal to one with every default passed explicitly."""
+    plain = CCDSolver(model, seed=4)
+    assert (plain.eta, plain.weighting, plain.tol_m, plain.max_iterations,
+            plain.stall_iterations, plain.min_improvement_m, plain.restarts,
+            plain.restart_kick_rad, plain.root_eta) == (
+        0.3, 'inverse_joints', 1e-3, 200, 40, 1e-5, 3, 0.5, 1.0)
+    explicit = CCDSolver(model, eta=0.3, weighting='inverse_joints', tol_m=1e-3,
+                         max_iterations=200, stall_iterations=40, min_improvement_m=1e-5,
+                         restarts=3, restart_kick_rad=0.5, root_eta=1.0, seed=4)
+    rng = np.random.default_rng(8)
+    target = Pose.for_model(model, model.clamp(rng.uniform(-0.6, 0.6, model.num_joints)),
+                            root_translation=[0.2, 0.1, 0.9])
+    goals = dict(zip(KEYPOINT_NAMES, forward_kinematics(model, target).keypoints(),
+                     strict=True))
+    start = Pose.for_model(model, np.zeros(model.num_joints), root_translation=[0.0, 0.0, 0.9])
+    a = plain.solve(start, goals, solve_root=True)
+    b = explicit.solve(start, goals, solve_root=True)
+    np.testing.assert_array_equal(a.pose.angles, b.pose.angles)
+    assert (a.iterations, a.residual_m, a.reason) == (b.iterations, b.residual_m, b.reason)
+    # the input is sensitive to the settings: another eta takes another path
+    c = CCDSolver(model, eta=0.6, seed=4).solve(start, goals, solve_root=True)
+    assert c.iterations != a.iterations or not np.array_equal(c.pose.angles, a.pose.angles)
+
+
+def test_the_restart_count_is_said_in_words(model):
+    """IKResult.reason names the restarts it took, plural from two on."""
+    solver = CCDSolver(model, tol_m=1e-9, max_iterations=200, stall_iterations=2,
+                       min_improvement_m=0.05, restarts=2, seed=1)
+    rng = np.random.default_rng(3)
+    goals = {'l_wrist': rng.normal([0.0, 0.0, 5.0], 0.1)}     # out of reach: never converges
+    start = Pose.for_model(model, np.zeros(model.num_joints), root_translation=[0.0, 0.0, 0.9])
+    result = solver.solve(start, goals)
+    assert not result.success
+    assert result.reason.endswith('after 2 restarts'), result.reason
+    one = CCDSolver(model, tol_m=1e-9, max_iterations=200, stall_iterations=2,
+                    min_improvement_m=0.05, restarts=1, seed=1).solve(start, goals)
+    assert one.reason.endswith('after 1 restart'), one.reason
+
+
+def test_root_step_weights_are_eq16s_lambda_with_the_root_at_depth_0(model):
+    """The root step weighs each goal by w / (joints between the root and its frame + 1):
+    1 for a goal on the root itself, 1/2 for one on a first joint, and so on (counted here from
+    the model's parents, not its depth table); uniform weighting keeps w."""
+    solver = CCDSolver(model)
+    keys = ('root', 'pelvis', 'spine_1', 'l_wrist', 'r_ankle', 'head')
+    goal_set = solver._goal_set(keys)
+    w = np.array([1.0, 2.0, 0.5, 1.0, 3.0, 1.5])
+
+    def joints_above(frame):
+        n = 0
+        while frame >= 0:
+            n += 1
+            frame = int(model.parents[frame])
+        return n
+
+    expect = w / np.array([joints_above(int(f)) + 1 for f in goal_set.frames])
+    np.testing.assert_allclose(solver._root_weights(goal_set, w), expect, rtol=1e-15)
+    assert expect[0] == 1.0 and expect[2] == 0.25      # root (depth 0), spine_1 (depth 1)
+    uniform = CCDSolver(model, weighting='uniform')
+    np.testing.assert_array_equal(uniform._root_weights(uniform._goal_set(keys), w), w)
+
+
+def test_the_generator_moves_on_by_the_restart_kicks_used_only(model):
+    """Restart kicks are drawn before the descent; the solver's generator is then left as if
+    only the kicks used had been drawn: none after a solve that converged, all after one that
+    used every restart."""
+    n = model.num_joints
+    rng = np.random.default_rng(8)
+    target = Pose.for_model(model, model.clamp(rng.uniform(-0.3, 0.3, n)),
+                            root_translation=[0.0, 0.0, 0.9])
+    goals = dict(zip(KEYPOINT_NAMES, forward_kinematics(model, target).keypoints(),
+                     strict=True))
+    solver = CCDSolver(model, seed=7)
+    result = solver.solve(target, goals)              # starts at the answer: no restart
+    assert result.success and 'restart' not in result.reason
+    assert solver.rng.uniform() == np.random.default_rng(7).uniform()
+    solver = CCDSolver(model, seed=7, tol_m=1e-9, max_iterations=400, stall_iterations=2,
+                       min_improvement_m=0.05, restarts=3, restart_kick_rad=0.4)
+    far = {'l_wrist': np.array([0.0, 0.0, 5.0])}       # out of reach: every restart used
+    result = solver.solve(target, far)
+    assert result.reason.endswith('after 3 restarts'), result.reason
+    fresh = np.random.default_rng(7)
+    fresh.uniform(-0.4, 0.4, (3, n))
+    assert solver.rng.uniform() == fresh.uniform()
+
+
+def test_keypoints_with_an_offset_are_reached_where_fk_puts_them():
+    """A model whose keypoints sit off their joints' end points (every keypoint of the default
+    model has a zero offset): CCD's residuals and goals use the offsets, so goals from FK of a
+    pose are reached (to tol_m from most starts near the pose, within 15 mm from all), and the
+    residual is measured on FK's keypoints, offsets included."""
+    import dataclasses
+
+    base = load_model()
+    rng = np.random.default_rng(21)
+    # markers on the skin: a few keypoints a few cm off their joints
+    offsets = np.zeros_like(base.keypoint_offsets)
+    for name in ('head', 'l_elbow', 'l_wrist', 'r_ankle'):
+        offsets[base.keypoint_names.index(name)] = rng.uniform(-0.05, 0.05, 3)
+    model = dataclasses.replace(base, keypoint_offsets=offsets)
+    target = Pose.for_model(model, model.clamp(rng.uniform(-0.5, 0.5, model.num_joints)),
+                            root_translation=[0.1, -0.1, 0.95])
+    fk = forward_kinematics(model, target)
+    plain_fk = forward_kinematics(base, target)
+    moved = np.linalg.norm(fk.keypoints() - plain_fk.keypoints(), axis=1)
+    assert np.count_nonzero(moved > 1e-3) == 4
+    goals = dict(zip(KEYPOINT_NAMES, fk.keypoints(), strict=True))
+    solver = CCDSolver(model, seed=2)
+    reached = 0
+    for k in range(8):
+        start = Pose.for_model(model, model.clamp(
+            target.angles + np.random.default_rng(k).normal(0, 0.15, model.num_joints)),
+            root_translation=target.root_translation, root_rotation=target.root_rotation)
+        result = solver.solve(start, goals)
+        got = forward_kinematics(model, result.pose).keypoints()
+        # residual_m: the largest goal distance, measured on FK's keypoints (offsets and all)
+        distances = np.linalg.norm(got - fk.keypoints(), axis=1)
+        assert result.residual_m == pytest.approx(np.max(distances), rel=1e-6, abs=1e-9)
+        np.testing.assert_allclose(result.residuals_m, distances, atol=1e-9)
+        reached += result.success
+        start_error = np.max(np.linalg.norm(
+            forward_kinematics(model, start).keypoints() - fk.keypoints(), axis=1))
+        assert result.residual_m < min(0.015, start_error / 5)
+    # off-joint points converge less often than end points (measured: 3 of 8 to tol_m, the
+    # others within 3-10 mm; without offsets all 8)
+    assert reached >= 3
+
+
 @pytest.mark.parametrize('kwargs, message', [
     (dict(eta=1.5), 'eta must be in'), (dict(root_eta=0.0), 'root_eta must be in'),
     (dict(root_eta=1.5), 'root_eta must be in'), (dict(tol_m=math.nan), 'tol_m'),

@@ -20,7 +20,9 @@ own (``kernels``): cosmic-ray's operators (the same kinds as above) on the lines
 ``@njit`` functions, a seeded sample of ``KERNEL_SAMPLE`` mutants per module (every one would
 take hours: each recompiles its kernels), each applied by cosmic-ray to a copy of ``src/``
 under ``build/mutation/kernel-tree`` and tested there with a ``NUMBA_CACHE_DIR`` of its own,
-new and empty, so the mutated source is what numba compiles and runs.
+new and empty, so the mutated source is what numba compiles and runs, and with
+``NUMBA_BOUNDSCHECK=1``, so that a mutant writing past an array raises instead of corrupting
+memory unseen.
 
 Usage: ``tools/mutation.py [run|kernels|report]`` (default: all three).
 """
@@ -112,6 +114,10 @@ def kernels() -> int:
             with tempfile.TemporaryDirectory(prefix='numba-', dir=BUILD) as cache:
                 os.environ['NUMBA_CACHE_DIR'] = cache
                 os.environ['PYTHONPATH'] = str(tree / 'src')
+                # numba checks no bounds by default: a mutant that writes past an array (a
+                # scratch array made smaller, a loop over 4 of 3 axes) would corrupt memory
+                # silently; with bounds checks it raises IndexError and fails the tests
+                os.environ['NUMBA_BOUNDSCHECK'] = '1'
                 command = (f'{sys.executable} -m pytest -x -q -p no:cacheprovider '
                            + ' '.join(tests))
                 result = mutate_and_test([spec], command, 600)
@@ -126,6 +132,7 @@ def kernels() -> int:
                   f'{spec.operator_name}: {outcome}', flush=True)
         results[module] = {'kernel_mutants': len(specs), 'sampled': rows}
     os.environ.pop('PYTHONPATH', None)
+    os.environ.pop('NUMBA_BOUNDSCHECK', None)
     BUILD.mkdir(parents=True, exist_ok=True)
     (BUILD / 'kernels.json').write_text(json.dumps(results, indent=1) + '\n')
     return 0
