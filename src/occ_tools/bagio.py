@@ -463,6 +463,88 @@ def read_raw(bag_dir, topics=None) -> Iterator[tuple[str, str, int, bytes]]:
         raise _unreadable(bag_dir, exc) from None
 
 
+class ReadAhead:
+    """Iterate ``(topic, msgtype, t, data)`` of :func:`read_raw` read by a thread of its own,
+    at most ``max_bytes`` of message data ahead of the consumer: the player reads and
+    decompresses the next frame set while it waits (for its pacing, or for the time of the next
+    message) instead of on the way of the frame it sends. An error of the reader is raised in
+    the consumer, at the message where it happened; :meth:`close` (or leaving a ``with`` block)
+    stops the thread.
+    """
+
+    def __init__(self, messages, max_bytes: int = 64 << 20):
+        import threading
+        from collections import deque
+
+        if max_bytes < 1:
+            raise ValueError(f'max_bytes must be >= 1, got {max_bytes}')
+        self._messages = messages
+        self._max = int(max_bytes)
+        self._items = deque()
+        self._bytes = 0
+        self._done = False
+        self._error: BaseException | None = None
+        self._closed = False
+        self._cond = threading.Condition()
+        self._thread = threading.Thread(target=self._read, name='bag-read-ahead', daemon=True)
+        self._thread.start()
+
+    def _read(self) -> None:
+        try:
+            for item in self._messages:
+                size = len(item[3])
+                with self._cond:
+                    # one message is always let in, however large: no deadlock on a big one
+                    while self._bytes and self._bytes + size > self._max and not self._closed:
+                        self._cond.wait()
+                    if self._closed:
+                        return
+                    self._items.append(item)
+                    self._bytes += size
+                    self._cond.notify_all()
+        except BaseException as exc:  # handed to the consumer, raised there
+            with self._cond:
+                self._error = exc
+        finally:
+            close = getattr(self._messages, 'close', None)
+            if close is not None:
+                close()
+            with self._cond:
+                self._done = True
+                self._cond.notify_all()
+
+    def __iter__(self):
+        return self
+
+    def __next__(self):
+        with self._cond:
+            while not self._items and not self._done:
+                self._cond.wait()
+            if self._items:
+                item = self._items.popleft()
+                self._bytes -= len(item[3])
+                self._cond.notify_all()
+                return item
+            if self._error is not None:
+                error, self._error = self._error, None
+                raise error
+            raise StopIteration
+
+    def close(self) -> None:
+        with self._cond:
+            self._closed = True
+            self._items.clear()
+            self._bytes = 0
+            self._cond.notify_all()
+        self._thread.join(timeout=10)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
 def recover(bag, out_dir, overwrite: bool = False) -> dict:
     """Salvage the complete chunks of a truncated or corrupt bag into a new bag directory.
 
