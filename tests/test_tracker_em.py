@@ -462,3 +462,105 @@ def test_explained_share_leaves_out_the_floor_and_a_light_frame():
     assert explained_share(pts, w, means, covs, 3.0) == pytest.approx(3.0 / 5.0)
     assert explained_share(pts, w, means, covs, 3.0, min_z=0.1) == pytest.approx(2.0 / 4.0)
     assert explained_share(pts, w, means, covs, 3.0, min_z=0.1, min_weight=4.5) == 0.0
+
+
+def _defaults_scene():
+    """A frame on which every default of :func:`run_em` changes the result: a flat cloud (its
+    thin axis, 3 mm, is below min_sigma), a second blob of exactly 20 voxels (min_voxels), a
+    start far enough off that EM needs iterations, voxels beyond 3.5 sigma (the gate)."""
+    rng = np.random.default_rng(40)
+    flat = rng.normal(scale=[0.06, 0.04, 0.003], size=(400, 3))
+    small = np.array([1.0, 0.0, 0.0]) + rng.normal(scale=0.03, size=(20, 3))
+    pts = np.concatenate([flat, small])
+    w = rng.uniform(0.3, 1.0, size=len(pts))
+    means = np.array([[0.03, 0.02, 0.0], [1.02, 0.0, 0.0]])
+    covs = np.array([np.eye(3) * 0.08 ** 2, np.eye(3) * 0.04 ** 2])
+    return pts, w, means, covs
+
+
+def _em_fields(res):
+    return {'means': res.means, 'covs': res.covs, 'mix': res.mix, 'counts': res.counts,
+            'updated': res.updated, 'labels': res.labels,
+            'log_likelihoods': res.log_likelihoods, 'iterations': np.array(res.iterations),
+            'pending': np.array(res.pending is None)}
+
+
+def _em_equal(a, b) -> bool:
+    fa, fb = _em_fields(a), _em_fields(b)
+    return all(fa[k].shape == fb[k].shape and np.array_equal(fa[k], fb[k]) for k in fa)
+
+
+# (parameter, its documented default, a clearly different value, other arguments that make the
+# scene sensitive to the parameter)
+_RUN_EM_DEFAULTS = [
+    ('e_step', 'mahalanobis', 'hard', {}),
+    # tol -inf: every iteration runs, so one more or one fewer shows
+    ('iterations', 3, 2, {'tol': -np.inf}),
+    ('min_voxels', 20, 21, {}),
+    ('min_sigma', 0.01, 0.02, {}),
+    ('gate', 3.5, 4.5, {}),
+    # the default tol stops this scene after 3 M-steps; 50 lets tol alone decide
+    ('tol', 1e-4, 1.0, {'iterations': 50}),
+    ('log_c', None, -50.0, {}),
+    ('max_sigmas', None, np.full((2, 3), 0.03), {}),
+    # tol -inf: EM does not stop on its own before the last iteration (after which the
+    # criterion was evaluated anyway)
+    ('final_estep', True, False, {'tol': -np.inf}),
+]
+
+
+@pytest.mark.parametrize('name, default, other, kwargs', _RUN_EM_DEFAULTS,
+                         ids=[c[0] for c in _RUN_EM_DEFAULTS])
+def test_run_em_default_behaves_as_the_documented_value(name, default, other, kwargs):
+    """run_em without an argument equals run_em with its documented default (README/docstring
+    value, hard-coded here), on a scene where the argument matters: a changed default in the
+    code, or mutmut's default mutants (which inspect.signature does not see), fail it."""
+    pts, w, means, covs = _defaults_scene()
+    implicit = run_em(pts, w, means, covs, **kwargs)
+    explicit = run_em(pts, w, means, covs, **kwargs, **{name: default})
+    for key, value in _em_fields(implicit).items():
+        np.testing.assert_array_equal(value, _em_fields(explicit)[key], err_msg=key)
+    # the scene is sensitive to the parameter: another value gives another result
+    assert not _em_equal(implicit, run_em(pts, w, means, covs, **kwargs, **{name: other})), name
+
+
+def test_run_em_default_outlier_density_is_the_gates_blob_density():
+    """The default log_c is outlier_log_density(starting covs, gate) (docstring): with the
+    default gate 3.5 and with another gate, passing that value explicitly gives the same
+    criterion; a wrong default (another gate, another blob) would not."""
+    pts, w, means, covs = _defaults_scene()
+    for kwargs in ({'e_step': 'hard'}, {'e_step': 'hard', 'gate': 2.5}):
+        implicit = run_em(pts, w, means, covs, **kwargs)
+        log_c = outlier_log_density(covs, kwargs.get('gate', 3.5))
+        explicit = run_em(pts, w, means, covs, log_c=log_c, **kwargs)
+        np.testing.assert_allclose(implicit.log_likelihoods, explicit.log_likelihoods,
+                                   rtol=1e-12)
+        np.testing.assert_array_equal(implicit.labels, explicit.labels)
+        shifted = run_em(pts, w, means, covs, log_c=log_c + 1.0, **kwargs)
+        assert not np.allclose(shifted.log_likelihoods, implicit.log_likelihoods, rtol=1e-12)
+
+
+def _explained_share_scene():
+    # voxels below z = 0 (some inside the blob, one outside the gate) and a total weight of
+    # 0.75 (exact in binary), below 1: both defaults matter here
+    pts = np.array([[0.0, 0.0, -0.02], [0.0, 0.0, 0.02], [0.0, 0.0, -0.5], [0.03, 0.0, 0.0]])
+    w = np.array([0.125, 0.25, 0.25, 0.125])
+    return pts, w, np.zeros((1, 3)), np.eye(3)[None] * 0.05 ** 2
+
+
+def test_explained_share_defaults_behave_as_documented():
+    """explained_share's defaults: min_z = -inf (every voxel counts, also below z = 0) and
+    min_weight = 0 (any positive weight gives a share): calling it without them equals passing
+    those values; min_z = 0 or min_weight = 1 change the share on this scene. Kills mutmut's
+    -inf -> +inf and 0.0 -> 1.0 default mutants. A weight exactly min_weight is not "below"
+    it: it still gives the share."""
+    pts, w, means, covs = _explained_share_scene()
+    implicit = explained_share(pts, w, means, covs, 3.0)
+    # 3 of the 4 voxels (weight 0.5 of 0.75) lie within 3 sigma of the blob
+    assert implicit == pytest.approx(0.5 / 0.75, rel=1e-12)
+    assert explained_share(pts, w, means, covs, 3.0, min_z=-np.inf) == implicit
+    assert explained_share(pts, w, means, covs, 3.0, min_weight=0.0) == implicit
+    # only z >= 0: 2 voxels, both inside
+    assert explained_share(pts, w, means, covs, 3.0, min_z=0.0) == pytest.approx(1.0)
+    assert explained_share(pts, w, means, covs, 3.0, min_weight=1.0) == 0.0
+    assert explained_share(pts, w, means, covs, 3.0, min_weight=0.75) == implicit

@@ -186,3 +186,142 @@ def test_layout_from_dict_names_what_is_wrong():
     for data, message in cases:
         with pytest.raises(ValueError, match=message):
             BlobLayout.from_dict(data, model, 'x.yaml')
+
+
+def _goals_scene():
+    """Two bones on which every default of compute_goals changes the goals: the first blob
+    8 cm along its bone from its attachment point (along_gain, tol_m, max_iterations), the
+    second blob's main axis turned 20 deg with sigma_1 / sigma_2 = 5 / 3, between 1.3 and 2.3
+    (min_axis_ratio, axis_blobs), the elbow shared by both bones (blob_weights)."""
+    model = _chain()
+    layout = BlobLayout(names=('a', 'b'), joints=np.array([0, 1]),
+                        attach=np.array([[0.2, 0, 0], [0.15, 0, 0]]),
+                        sigmas=np.array([[0.1, 0.03, 0.02], [0.05, 0.03, 0.02]]),
+                        roles=('bone', 'bone'))
+    fk = forward_kinematics(model, Pose.for_model(model))
+    means, covs = realign(layout, fk.pivot_positions, fk.joint_rotations)
+    means[0] += [0.08, 0.0, 0.0]
+    R = rotation_about_axis([0, 0, 1], math.radians(20))
+    covs[1] = R @ covs[1] @ R.T
+    return model, bone_table(model, layout), fk.joint_positions, means, covs
+
+
+# (parameter, its documented default, a clearly different value, other arguments that make the
+# scene sensitive to the parameter)
+_COMPUTE_GOALS_DEFAULTS = [
+    ('blob_weights', None, [1.0, 3.0], {}),
+    ('blob_weights', [1.0, 1.0], [1.0, 3.0], {}),            # "default 1"
+    ('axis_blobs', None, [True, False], {}),
+    ('axis_blobs', [True, True], [True, False], {}),         # "default all"
+    ('min_axis_ratio', 1.3, 2.0, {}),
+    ('along_gain', 0.5, 1.0, {}),
+    ('tol_m', 1e-3, 1e-2, {}),
+    # tol 0 is never met: exactly max_iterations iterations run
+    ('max_iterations', 10, 9, {'tol_m': 0.0}),
+    ('end_goals', None, ([2], [[0.8, 0.0, 0.0]], [1.0]), {}),
+]
+
+
+@pytest.mark.parametrize('name, default, other, kwargs', _COMPUTE_GOALS_DEFAULTS,
+                         ids=[f'{c[0]}-{i}' for i, c in enumerate(_COMPUTE_GOALS_DEFAULTS)])
+def test_compute_goals_default_behaves_as_the_documented_value(name, default, other, kwargs):
+    """compute_goals without an argument equals compute_goals with its documented default
+    (docstring value, hard-coded here), on a scene where the argument matters: a changed
+    default, or mutmut's default mutants (1.3 -> 2.3, 0.5 -> 1.5, 1e-3 -> 1.001, 10 -> 11),
+    fail it."""
+    model, bones, joints, means, covs = _goals_scene()
+    usable = np.ones(2, bool)
+    implicit = compute_goals(model, bones, joints, means, covs, usable, **kwargs)
+    explicit = compute_goals(model, bones, joints, means, covs, usable, **kwargs,
+                             **{name: default})
+    assert implicit.keys == explicit.keys and implicit.iterations == explicit.iterations
+    np.testing.assert_array_equal(implicit.positions, explicit.positions)
+    np.testing.assert_array_equal(implicit.weights, explicit.weights)
+    changed = compute_goals(model, bones, joints, means, covs, usable, **kwargs,
+                            **{name: other})
+    assert (changed.iterations != implicit.iterations
+            or changed.positions.shape != implicit.positions.shape
+            or not np.array_equal(changed.positions, implicit.positions)), name
+
+
+def _one_bone_along(d):
+    """One 0.4 m bone along x from the origin, its blob's mean ``d`` further along the bone
+    than its attachment point (0.2 m), its main axis along the bone (sigma_1 / sigma_2 = 5)."""
+    model = chain_model([[0, 0, 1]], [0.4])
+    layout = BlobLayout(names=('a',), joints=np.array([0]), attach=np.array([[0.2, 0, 0]]),
+                        sigmas=np.array([[0.1, 0.02, 0.02]]), roles=('bone',))
+    fk = forward_kinematics(model, Pose.for_model(model))
+    mean = np.array([[0.2 + d, 0.0, 0.0]])
+    cov = np.diag([0.1, 0.02, 0.02])[None] ** 2
+    return model, bone_table(model, layout), fk.joint_positions, mean, cov
+
+
+# how far the blob lies along its bone from its attachment point, m: chosen so that, with the
+# default along_gain and tol_m, the last iteration that does not stop moved the goals by only
+# 2 % more than tol_m (a tolerance 2 % looser stops one iteration earlier)
+_ALONG_D = 0.0925
+
+
+@pytest.mark.parametrize('kwargs, iterations', [
+    ({}, 8),                                   # the defaults: tol_m stops it
+    ({'tol_m': 0.0}, 10),                      # max_iterations (default 10) stops it
+    ({'max_iterations': 3}, 3),
+    ({'tol_m': 1.2e-3}, 7),                    # a looser tolerance: one iteration fewer
+    ({'along_gain': 0.25, 'max_iterations': 20}, 14),
+])
+def test_goal_iterations_follow_the_closed_form_along_the_bone(kwargs, iterations):
+    """Algorithm 2's iterations on one bone whose blob lies d = 9.25 cm along it, against the
+    closed form: the axis is the bone's, so each iteration moves both ends along the bone by
+    along_gain g times the remaining error, which shrinks by (1 - g): after k iterations the
+    bone has moved d (1 - (1 - g)^k), and iteration k moved the goals by
+    sqrt(2) g d (1 - g)^(k - 1) (root of the sum of squares over the two ends). It stops at the
+    first k where that is below tol_m, or at max_iterations. With g = 0.5, tol 1e-3: iteration
+    7 moved 1.022 mm, iteration 8 0.511 mm, so 8; tol 1.2e-3 stops at 7; g = 0.25: iteration
+    13 moved 1.036 mm, 14 0.777 mm. Protects the iteration count (off by one in the loop or the
+    counter), the stopping test and its tolerance (to 2 %), and the along-bone step."""
+    d = _ALONG_D
+    model, bones, joints, mean, cov = _one_bone_along(d)
+    g = kwargs.get('along_gain', 0.5)
+    tol = kwargs.get('tol_m', 1e-3)
+    moved = [math.sqrt(2.0) * g * d * (1.0 - g) ** (k - 1) for k in range(1, iterations + 1)]
+    # the chosen cases are clear of the stopping threshold (rounding cannot decide them)
+    assert all(m > 1.01 * tol for m in moved[:-1])
+    assert iterations == kwargs.get('max_iterations', 10) or moved[-1] < 0.99 * tol
+    goals = compute_goals(model, bones, joints, mean, cov, [True], **kwargs)
+    assert goals.iterations == iterations
+    shift = d * (1.0 - (1.0 - g) ** iterations)
+    g_dict = goals.as_dict()
+    np.testing.assert_allclose(g_dict['root'], [shift, 0.0, 0.0], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(g_dict['j1'], [0.4 + shift, 0.0, 0.0], rtol=0, atol=1e-12)
+    # one iteration more or fewer would move the goals this far (far above 1e-12)
+    assert d * g * (1.0 - g) ** iterations > 1e-6
+
+
+def test_goals_translate_in_one_iteration_and_stop_in_the_next_with_full_along_gain():
+    """along_gain = 1 corrects the whole along-bone error at once: the first iteration moves
+    the bone by exactly d, the second moves nothing and stops (2 iterations, not 1 or 3)."""
+    model, bones, joints, mean, cov = _one_bone_along(0.1)
+    goals = compute_goals(model, bones, joints, mean, cov, [True], along_gain=1.0)
+    assert goals.iterations == 2
+    np.testing.assert_allclose(goals.positions, [[0.1, 0, 0], [0.5, 0, 0]], rtol=0, atol=1e-12)
+
+
+def test_a_blob_at_exactly_min_axis_ratio_steers_its_bone():
+    """The rule is "below min_axis_ratio the axis is not used": a blob whose sigma_1 / sigma_2
+    is exactly the threshold (2, from exact binary sigmas 1/8 and 1/16 m on a diagonal
+    covariance) turns its bone onto its axis; a threshold just above it does not."""
+    model = chain_model([[0, 0, 1]], [0.4])
+    layout = BlobLayout(names=('a',), joints=np.array([0]), attach=np.array([[0.2, 0, 0]]),
+                        sigmas=np.array([[0.125, 0.0625, 0.03125]]), roles=('bone',))
+    bones = bone_table(model, layout)
+    # the current bone points 30 deg off the blob's axis (x), the blob's mean at its middle
+    c, s = math.cos(math.radians(30)), math.sin(math.radians(30))
+    joints = np.array([[0.0, 0.0, 0.0], [0.4 * c, 0.4 * s, 0.0]])
+    mean = np.array([[0.2 * c, 0.2 * s, 0.0]])
+    cov = np.diag([0.125, 0.0625, 0.03125])[None] ** 2
+    at = compute_goals(model, bones, joints, mean, cov, [True], min_axis_ratio=2.0).as_dict()
+    d = at['j1'] - at['root']
+    np.testing.assert_allclose(d / np.linalg.norm(d), [1.0, 0.0, 0.0], atol=1e-9)
+    above = compute_goals(model, bones, joints, mean, cov, [True],
+                          min_axis_ratio=2.0 + 1e-9).as_dict()
+    np.testing.assert_allclose(above['j1'] - above['root'], joints[1], atol=1e-9)

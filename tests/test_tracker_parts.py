@@ -1,17 +1,20 @@
 """The tracker's parts on their own: the frame's voxels, one fit, the arm check, the calibration."""
 
+import math
+
 import numpy as np
 import pytest
 
 from _tracker_scenes import VOXEL_M, voxelise, walk_body
 from blob_tracker.arms import ARM_HYPOTHESES, ARM_JOINTS, best_arms
-from blob_tracker.blobs import default_layout
+from blob_tracker.blobs import BlobLayout, default_layout, realign
 from blob_tracker.calibration import rescaled_limbs
 from blob_tracker.fit import Fitter, FrameVoxels
 from blob_tracker.startup import automatic_start
 from blob_tracker.tracker import TrackerParams
 from skeleton_ik.fk import forward_kinematics
-from skeleton_ik.model import load_model
+from skeleton_ik.model import load_model, model_from_dict
+from skeleton_ik.pose import Pose
 
 PARAMS = TrackerParams(voxel_size_m=VOXEL_M, init_raised_arms=False)
 
@@ -153,3 +156,221 @@ def test_arm_scores_are_the_classification_log_likelihood_of_each_hypothesis():
     expect = [classification_log_likelihood(pts[near], w[near], m, None, log_c, (i, logdets))
               for m, i in [(means, inv)] + list(zip(h_means, h_inv, strict=True))]
     np.testing.assert_allclose(scores, expect, rtol=1e-12)
+
+
+def _two_blobs(**changes):
+    fields = dict(names=('a', 'b'), joints=np.array([0, 1]), attach=np.zeros((2, 3)),
+                  sigmas=np.full((2, 3), 0.05), roles=('bone', 'absorber'))
+    fields.update(changes)
+    return BlobLayout(**fields)
+
+
+def test_blob_layout_names_each_wrong_shape_and_size():
+    """BlobLayout's checks, one fault at a time (so that each condition of the shape test
+    counts on its own, not only together): the message names the sizes expected and got, the
+    roles, the blob and its sigmas. Sigma 0 is refused (positive means > 0), a sigma of 0.5 m
+    is valid (no bound at 1 m), NaN and infinity are refused although NaN <= 0 is False."""
+    _two_blobs()
+    _two_blobs(sigmas=np.full((2, 3), 0.5), joints=[0.0, 1.0], attach=[[0, 0, 0]] * 2)
+    need = r'BlobLayout: 2 names need joints \(2,\), attach \(2, 3\) and sigmas \(2, 3\); got '
+    cases = [
+        (dict(joints=np.array([0, 1, 2])), need + r'\(3,\), \(2, 3\), \(2, 3\)$'),
+        (dict(joints=np.array([[0, 1]])), need + r'\(1, 2\), \(2, 3\), \(2, 3\)$'),
+        (dict(attach=np.zeros((2, 2))), need + r'\(2,\), \(2, 2\), \(2, 3\)$'),
+        (dict(attach=np.zeros((3, 3))), need + r'\(2,\), \(3, 3\), \(2, 3\)$'),
+        (dict(sigmas=np.full(6, 0.05)), need + r'\(2,\), \(2, 3\), \(6,\)$'),
+        (dict(sigmas=np.full((2, 4), 0.05)), need + r'\(2,\), \(2, 3\), \(2, 4\)$'),
+        (dict(roles=('bone',)), r'^BlobLayout: 2 names but 1 roles$'),
+        (dict(roles=('bone', 'bone', 'bone')), r'^BlobLayout: 2 names but 3 roles$'),
+        (dict(roles=('bone', 'hand')),
+         r"""^blob "b": role must be one of \('bone', 'absorber'\), got 'hand'$"""),
+        (dict(sigmas=np.array([[0.05, 0.0, 0.05], [0.05] * 3])),
+         r'^blob "a": sigmas must be positive, got \[0\.05, 0\.0, 0\.05\]$'),
+        (dict(sigmas=np.array([[0.05] * 3, [0.05, 0.05, -0.01]])),
+         r'^blob "b": sigmas must be positive, got \[0\.05, 0\.05, -0\.01\]$'),
+        (dict(sigmas=np.array([[0.05] * 3, [np.nan, 0.05, 0.05]])),
+         r'^blob "b": sigmas must be positive, got \[nan, 0\.05, 0\.05\]$'),
+        (dict(sigmas=np.array([[0.05, np.inf, 0.05], [0.05] * 3])),
+         r'^blob "a": sigmas must be positive, got \[0\.05, inf, 0\.05\]$'),
+        (dict(names=('a', 'a')), r'^BlobLayout: blob names are not unique$'),
+    ]
+    for changes, message in cases:
+        with pytest.raises(ValueError, match=message):
+            _two_blobs(**changes)
+
+
+def test_blob_layout_keeps_read_only_copies():
+    """The layout's arrays are its own read-only copies: changing the caller's arrays after
+    construction changes nothing in the layout, the caller's arrays stay writable, and writing
+    into the layout's arrays raises. Names and roles become tuples of str."""
+    joints = np.array([0, 1], dtype=np.int64)
+    attach = np.array([[0.1, 0.0, 0.0], [0.2, 0.0, 0.0]])
+    sigmas = np.full((2, 3), 0.05)
+    layout = _two_blobs(names=['a', np.str_('b')], joints=joints, attach=attach,
+                        sigmas=sigmas, roles=['bone', 'absorber'])
+    joints[0] = 5
+    attach[0, 0] = 9.0
+    sigmas[1, 2] = 7.0
+    np.testing.assert_array_equal(layout.joints, [0, 1])
+    np.testing.assert_array_equal(layout.attach, [[0.1, 0.0, 0.0], [0.2, 0.0, 0.0]])
+    np.testing.assert_array_equal(layout.sigmas, np.full((2, 3), 0.05))
+    assert joints.flags.writeable and attach.flags.writeable and sigmas.flags.writeable
+    for name in ('joints', 'attach', 'sigmas'):
+        value = getattr(layout, name)
+        assert not value.flags.writeable, name
+        with pytest.raises(ValueError, match='read-only'):
+            value[0] = 1
+    assert layout.joints.dtype == np.int64
+    assert layout.names == ('a', 'b') and type(layout.names[1]) is str
+    assert layout.roles == ('bone', 'absorber') and isinstance(layout.roles, tuple)
+
+
+# A default adult of H = 1.75 m. Cross-section sizes of the body parts (m), breadth (lateral,
+# the bone frame's y) and depth (front to back, z), from Winter's anthropometric figure where it
+# gives one (hip width 0.191 H, chest width 0.174 H, foot breadth 0.055 H) and common adult
+# measurements elsewhere; the ranges are wide (about +-15 %). A blob of a uniformly filled
+# elliptic cross-section of semi-axis a has sigma a / 2, so sigma = breadth / 4.
+_BREADTH_DEPTH_M = {
+    'pelvis': ((0.29, 0.38), (0.18, 0.26)),
+    'abdomen': ((0.26, 0.34), (0.18, 0.26)),
+    'chest': ((0.28, 0.36), (0.19, 0.27)),
+    'neck': ((0.09, 0.14), (0.09, 0.14)),
+    'head': ((0.14, 0.17), (0.18, 0.21)),
+    'upper_arm': ((0.08, 0.12), (0.08, 0.12)),
+    'forearm': ((0.06, 0.10), (0.06, 0.10)),
+    'thigh': ((0.13, 0.18), (0.13, 0.18)),
+    'shank': ((0.09, 0.12), (0.09, 0.12)),
+}
+
+
+def _rest(model):
+    layout = default_layout(model)
+    fk = forward_kinematics(model, Pose.for_model(model))
+    means, covs = realign(layout, fk.pivot_positions, fk.joint_rotations)
+    return layout, fk, means, covs
+
+
+def test_default_bone_blobs_sit_on_their_bones_and_have_human_sizes():
+    """default_layout's tuning constants against the body: every bone blob's mean lies on its
+    bone at the middle, between the joint ends (at rest and in a bent pose, from forward
+    kinematics, not from the layout); along the bone a limb blob has the standard deviation of
+    a uniform rod of the bone's length (l / sqrt 12), a trunk or head blob at least that and at
+    most half the bone (it stays within its segment); across the bone breadth and depth match
+    a human's (table above), the trunk wider than deep, the head longer than wide and about as
+    tall as wide. A changed size constant, cross-section ratio or attachment fails it."""
+    model = load_model()
+    layout, fk, rest_means, _ = _rest(model)
+    angles = model.clamp(np.random.default_rng(41).uniform(-1.0, 1.0, model.num_joints))
+    bent = forward_kinematics(model, Pose.for_model(model, angles=angles))
+    bent_means, _ = realign(layout, bent.pivot_positions, bent.joint_rotations)
+    for f, means in ((fk, rest_means), (bent, bent_means)):
+        for k in np.flatnonzero(layout.is_bone):
+            frame = layout.joints[k] + 1
+            base, tip = f.pivot_positions[frame], f.joint_positions[frame]
+            np.testing.assert_allclose(means[k], 0.5 * (base + tip), rtol=0, atol=1e-12,
+                                       err_msg=layout.names[k])
+    for k in np.flatnonzero(layout.is_bone):
+        name = layout.names[k]
+        part = name[2:] if name[:2] in ('l_', 'r_') else name
+        length = model.lengths[layout.joints[k]]
+        sx, sy, sz = layout.sigmas[k]
+        rod = length / math.sqrt(12.0)
+        if part in ('upper_arm', 'forearm', 'thigh', 'shank', 'neck'):
+            assert sx == pytest.approx(rod, rel=1e-12), name
+        else:
+            assert rod - 1e-12 <= sx <= 0.5 * length, name
+        (b_lo, b_hi), (d_lo, d_hi) = _BREADTH_DEPTH_M[part]
+        assert b_lo <= 4.0 * sy <= b_hi, (name, 4.0 * sy)
+        assert d_lo <= 4.0 * sz <= d_hi, (name, 4.0 * sz)
+        if part in ('pelvis', 'abdomen', 'chest'):
+            assert sy > sz, name
+    head = layout.sigmas[layout.names.index('head')]
+    assert head[2] > head[1] and 0.8 <= head[0] / head[1] <= 1.25
+
+
+def test_default_hand_and_foot_blobs_hang_where_hands_and_feet_are():
+    """The absorber blobs' constants against a standing adult (1.75 m; Winter: hand length
+    0.108 H, foot length 0.152 H, ankle height 0.039 H, foot breadth 0.055 H): a hand's centre
+    lies straight below its wrist by a third to two thirds of the hand length; a foot's
+    centre lies below its ankle but above the ground, forward of the ankle by a fifth to two
+    fifths of the foot length, not sideways; the sizes are those of a hand (longer than wide,
+    thinner across the palm) and a foot (longest forward). A changed offset or size fails it,
+    and so does a wrong reference height (1.75 m) of the scale."""
+    model = load_model()
+    H = model.height_m
+    assert H == 1.75
+    layout, fk, means, _ = _rest(model)
+    for side in 'lr':
+        wrist = fk.joint_positions[model.joint_index(f'{side}_elbow_flexion') + 1]
+        ankle = fk.joint_positions[model.joint_index(f'{side}_knee_flexion') + 1]
+        hand = layout.names.index(f'{side}_hand')
+        foot = layout.names.index(f'{side}_foot')
+        below = wrist - means[hand]
+        np.testing.assert_allclose(below[:2], 0.0, atol=1e-12)
+        assert 0.108 * H / 3 <= below[2] <= 2 * 0.108 * H / 3, below
+        drop = ankle[2] - means[foot][2]
+        assert 0.0 < drop < 0.039 * H, drop
+        forward = means[foot][0] - ankle[0]
+        assert 0.152 * H / 5 <= forward <= 2 * 0.152 * H / 5, forward
+        assert means[foot][1] == pytest.approx(ankle[1], abs=1e-12)
+        # bone frame of the forearm and shank: x along the limb, y lateral, z forward
+        along, across, front = layout.sigmas[hand]
+        assert 0.035 <= along <= 0.06 and 0.01 <= across < front <= 0.04 and front < along
+        up, lateral, forward_sigma = layout.sigmas[foot]
+        assert 0.015 <= up <= 0.04 and 0.02 <= lateral <= 0.04
+        # the foot's breadth as a uniform width: sigma = 0.055 H / sqrt(12) = 2.8 cm
+        assert lateral == pytest.approx(0.055 * H / math.sqrt(12.0), rel=0.15)
+        assert 0.05 <= forward_sigma <= 0.085 and forward_sigma > max(up, lateral)
+
+
+def test_default_layout_is_left_right_symmetric():
+    """The default model is left/right symmetric at rest: every left blob is the mirror image
+    (y -> -y) of its right blob in the world, mean and covariance, and in the layout the
+    mirrored blobs carry mirrored attachments (y negated) and equal sizes. A constant changed
+    on one side only (a limb's cross-section ratio) fails it."""
+    model = load_model()
+    layout, _, means, covs = _rest(model)
+    M = np.diag([1.0, -1.0, 1.0])
+    pairs = [(layout.names.index(n), layout.names.index('r_' + n[2:]))
+             for n in layout.names if n.startswith('l_')]
+    assert len(pairs) == 6
+    for left, right in pairs:
+        np.testing.assert_allclose(means[left], M @ means[right], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(covs[left], M @ covs[right] @ M, rtol=0, atol=1e-15)
+        np.testing.assert_array_equal(layout.attach[left], layout.attach[right] * [1, -1, 1])
+        np.testing.assert_array_equal(layout.sigmas[left], layout.sigmas[right])
+        assert layout.roles[left] == layout.roles[right]
+    # the trunk blobs lie on the midline
+    for k, name in enumerate(layout.names):
+        if name[:2] not in ('l_', 'r_'):
+            assert means[k][1] == pytest.approx(0.0, abs=1e-12), name
+
+
+def test_default_layout_scales_with_the_subject_and_fills_in_missing_radii():
+    """A subject of another height gets the same layout scaled by height / 1.75 m, the
+    absorbers' constant offsets and sizes included; a model without radius hints gets 5 cm
+    (scaled) for every bone blob's cross-section, a limb's radius, not 0 (which BlobLayout
+    refuses) nor the hint of another part."""
+    model = load_model()
+    base = default_layout(model)
+    s = 1.5 / 1.75
+    small = default_layout(model.scaled(1.5))
+    np.testing.assert_allclose(small.attach, base.attach * s, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(small.sigmas, base.sigmas * s, rtol=1e-12)
+    data = model.to_dict()
+    for entry in data['joints']:
+        entry.pop('radius', None)
+    unhinted = model_from_dict(data)
+    assert np.all(unhinted.radii == 0.0)
+    for height in (1.75, 1.5):
+        bare = unhinted.scaled(height)
+        layout = default_layout(bare)
+        r = 0.05 * height / 1.75
+        hinted = default_layout(model.scaled(height))
+        for k in np.flatnonzero(layout.is_bone):
+            # the cross-section is the hinted one with the hint replaced by r
+            hint = model.radii[layout.joints[k]] * height / 1.75
+            np.testing.assert_allclose(layout.sigmas[k, 1:], hinted.sigmas[k, 1:] * r / hint,
+                                       rtol=1e-12, err_msg=layout.names[k])
+            rod = bare.lengths[layout.joints[k]] / math.sqrt(12.0)
+            assert layout.sigmas[k, 0] >= rod * (1.0 - 1e-12), layout.names[k]
