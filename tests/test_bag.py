@@ -460,3 +460,87 @@ def test_read_ahead_keeps_order_stays_bounded_and_passes_errors_on():
     assert len(produced) < 20
     with pytest.raises(ValueError, match='max_bytes'):
         ReadAhead(iter(()), max_bytes=0)
+
+
+@pytest.mark.ros
+def test_nothing_of_the_first_capture_frame_goes_out_before_the_fusion_is_ready(tmp_path,
+                                                                               ros_domain_id):
+    """--wait-ready: the calibration and the backgrounds go out, then the player waits for the
+    fusion node's ready status before the first capture frame -- its camera_info and /clock
+    tick included, which come before its images (a tick sent before the wait made the first
+    frame's latency count the node's set-up)."""
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+    from rclpy.executors import SingleThreadedExecutor
+    from rosgraph_msgs.msg import Clock
+    from sensor_msgs.msg import CameraInfo, Image
+
+    from occ_msgs_py.node_util import latched_qos, reliable_qos
+    from occ_tools.bagio import bag_info
+    from occ_tools.replay import first_capture_stamp
+
+    bag = tmp_path / 'small'
+    c = cam.look_at([3, 0, 2], [0, 0, 1], cam.intrinsics(20, 20, 7.5, 5.5), 16, 12)
+    img = np.zeros((12, 16, 3), np.uint8)
+    with AtomicBagWriter(bag) as w:
+        w.write(topics.camera_info_topic(0), conv.model_to_camera_info(c, 900_000_000),
+                900_000_000)
+        w.write(topics.background_topic(0), conv.numpy_to_image(img, 'rgb8', 950_000_000),
+                950_000_000)
+        for i in range(3):
+            stamp = 1_000_000_000 + i * 40_000_000
+            w.write(topics.camera_info_topic(0), conv.model_to_camera_info(c, stamp), stamp)
+            w.write(topics.image_topic(0), conv.numpy_to_image(img, 'rgb8', stamp), stamp)
+    assert first_capture_stamp(bag, bag_info(bag)) == 1_000_000_000
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=ros_domain_id)
+    node = rclpy.create_node('fake_fusion', context=context)
+    arrivals = []            # (what, stamp ns, monotonic time)
+    node.create_subscription(Clock, topics.CLOCK_TOPIC, lambda m: arrivals.append(
+        ('clock', conv.stamp_to_ns(m.clock), time.monotonic())), reliable_qos(100))
+    node.create_subscription(CameraInfo, topics.camera_info_topic(0), lambda m: arrivals.append(
+        ('info', conv.stamp_to_ns(m.header.stamp), time.monotonic())), latched_qos())
+    node.create_subscription(Image, topics.image_topic(0), lambda m: arrivals.append(
+        ('image', conv.stamp_to_ns(m.header.stamp), time.monotonic())), reliable_qos(100))
+    diag = node.create_publisher(DiagnosticArray, topics.FUSION_DIAGNOSTICS_TOPIC,
+                                 reliable_qos(10))
+
+    def status(state):
+        msg = DiagnosticArray()
+        msg.status = [DiagnosticStatus(values=[KeyValue(key='state', value=state)])]
+        diag.publish(msg)
+
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    env = dict(os.environ, ROS_DOMAIN_ID=str(ros_domain_id))
+    proc = subprocess.Popen([str(VENV_BIN / 'occ-replay'), 'play', str(bag), '--reliable',
+                             '--wait-subscribers', '10', '--wait-ready', '20'], env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        start = time.monotonic()
+        ready_at = None
+        while time.monotonic() - start < 30 and proc.poll() is None:
+            executor.spin_once(timeout_sec=0.02)
+            if ready_at is None:
+                status('waiting')
+                calibrated = [a[2] for a in arrivals if a[0] == 'info' and a[1] == 900_000_000]
+                # "set up" 1.5 s after the calibration came
+                if calibrated and time.monotonic() - calibrated[0] > 1.5:
+                    ready_at = time.monotonic()
+                    status('ready')
+        for _ in range(20):
+            executor.spin_once(timeout_sec=0.02)
+        out = proc.communicate(timeout=10)[0]
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+    assert ready_at is not None, (arrivals, out)
+    capture = [a for a in arrivals if a[1] >= 1_000_000_000]
+    assert {a[0] for a in capture} == {'clock', 'info', 'image'}, (arrivals, out)
+    early = [a for a in capture if a[2] < ready_at]
+    assert not early, (early, out)
+    # the calibration went out before the wait (the node needs it to get ready)
+    assert min(a[2] for a in arrivals if a[0] == 'info' and a[1] == 900_000_000) < ready_at

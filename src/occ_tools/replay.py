@@ -364,6 +364,7 @@ class Player:
         #: frame, counted on over --loop passes) during which that camera's frames are not sent
         self.unplug = [(cam, int(a * 1e9), int(b * 1e9)) for cam, a, b in unplug]
         self._first_frame_ns: int | None = None
+        self._first_capture_ns = first_capture_stamp(bag_dir, self.info)
         self.rate = rate
         self.fast = fast or bool(pace_topic)
         self.pace_topic = pace_topic
@@ -532,8 +533,11 @@ class Player:
         for topic, msgtype, t_ns, data in messages:
             if not rclpy.ok():
                 return False
-            if (first_pass and msgtype == 'sensor_msgs/msg/Image'
-                    and not is_background_topic(topic)):
+            # the first message of the first capture frame (its camera_info comes before its
+            # images): nothing of that frame, /clock included, goes out before the wait
+            if first_pass and (t_ns >= self._first_capture_ns if self._first_capture_ns
+                               is not None else msgtype in FRAME_TYPES
+                               and not is_background_topic(topic)):
                 first_pass = False
                 self.wait_for_fusion()
                 wall0, bag0 = time.monotonic(), None   # the frames' timing starts here
@@ -625,6 +629,22 @@ def play(bag_dir, rate: float = 1.0, fast: bool = False, loop: bool = False,
         node.destroy_node()
         rclpy.try_shutdown()
     return player.published if player is not None else 0
+
+
+def first_capture_stamp(bag_dir, info) -> int | None:
+    """The log time of the bag's first capture image (of any camera; backgrounds aside), or
+    None in a bag without one. Reads the first message of the image topics only."""
+    names = [t.name for t in info.topics
+             if t.msgtype in FRAME_TYPES and not is_background_topic(t.name)]
+    if not names:
+        return None
+    messages = read_raw(bag_dir, names)
+    try:
+        for _topic, _type, t_ns, _data in messages:
+            return t_ns          # in log-time order: the first of them all
+    finally:
+        messages.close()
+    return None
 
 
 def check_unplug(unplug, info) -> None:
