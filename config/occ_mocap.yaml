@@ -80,6 +80,7 @@ blob_tracker:
     work_queue_size: 1             # clouds waiting for the tracker thread
     min_probability: 0.0           # drop voxels below this before tracking (0 = keep all)
     min_cameras: 2                 # refuse a grid no voxel of which this many fused cameras see
+    warm_start: true               # track a synthetic person at start: kernels loaded before the first frame
     model_file: ''                 # '' = default adult skeleton (skeleton_ik)
     pose_file: ''                  # '' = automatic initialisation; else a saved pose (paper (a))
     blob_file: ''                  # blobs + subject bone lengths saved with the pose

@@ -125,6 +125,26 @@ def test_cloud_to_points_weights_and_errors():
     assert empty_pts.shape == (0, 3) and empty_w.shape == (0,)
 
 
+def test_warm_start_tracks_a_synthetic_person_and_keeps_nothing():
+    """The node's warm start: a throwaway tracker finds the synthetic person standing on the
+    floor, tracks it through the limb calibration, and the node's own tracker is untouched."""
+    from blob_tracker.tracker import Tracker, TrackerParams
+    from blob_tracker.warm import synthetic_person, warm_start
+    from skeleton_ik.model import load_model
+
+    model = load_model()
+    person = synthetic_person(model, 0.02)
+    lo, hi = person.min(axis=0), person.max(axis=0)
+    assert 0.0 < lo[2] < 0.05 and 1.6 < hi[2] < 1.85          # feet on the floor, 1.75 m model
+    assert hi[1] - lo[1] > 0.6                                   # arms away from the body
+    params = TrackerParams()
+    node_tracker = Tracker(params, model=model)
+    result = warm_start(params, model)
+    assert result['state'] == 'tracking'
+    assert result['frames'] == params.calibration_frames + 4
+    assert node_tracker.state == 'searching' and node_tracker.model is None
+
+
 def test_markers_ids_namespaces_and_deleteall():
     from visualization_msgs.msg import Marker
 

@@ -110,6 +110,7 @@ from blob_tracker.params import (
 )
 from blob_tracker.robot_model import link_poses, model_to_urdf
 from blob_tracker.tracker import Tracker, TrackerParams
+from blob_tracker.warm import warm_start
 from occ_msgs_py import tf, topics
 from occ_msgs_py.conversions import stamp_to_ns
 from occ_msgs_py.node_util import (
@@ -140,6 +141,12 @@ class BlobTrackerNode(Node):
         self.tracker_params: TrackerParams = tracker_params_from_values(values, TrackerParams)
         cfg = self.config
         self.tracker = self._make_tracker(cfg)
+        if cfg.warm_start:
+            # before the publishers and the subscription: a paced player waits for our
+            # joint_states publisher, so no cloud comes while this runs
+            warm = warm_start(self.tracker_params, self.tracker.base_model)
+            self.get_logger().info(f'warm start: kernels loaded, {warm["frames"]} frames of a '
+                                   f'synthetic person tracked in {warm["seconds"]:.2f} s')
         reliable = reliable_qos(cfg.queue_depth)
         input_qos = reliable if cfg.input_reliable else sensor_qos(cfg.queue_depth)
         # relative names: they resolve in the node's namespace (two rigs side by side)

@@ -50,6 +50,10 @@ class TrackerNodeConfig:
                        'wrong person (a cone, a wedge), not a thinner one; counted as '
                        'grids_too_few_cameras. A cloud without that field is tracked as it is',
         range=(1, 255))
+    warm_start: bool = param_field(
+        True, description='at start, before subscribing, track a synthetic person with a '
+                          'throwaway tracker (about 1 s), so that the first real frame does '
+                          'not wait for the compiled kernels to load (blob_tracker.warm)')
     model_file: str = param_field(
         '', description='skeleton model YAML (skeleton_ik format); empty: the default adult model')
     pose_file: str = param_field(
