@@ -412,56 +412,6 @@ def test_a_killed_writer_leaves_no_part_folder_behind_for_long(tmp_path):
     assert not orphan.exists() and bag_info(bag).message_count == 2
 
 
-def test_read_ahead_keeps_order_stays_bounded_and_passes_errors_on():
-    """The player's reader thread: the same messages in the same order, never more than
-    max_bytes ahead of the consumer, the reader's error raised where it happened, and close()
-    stops a reader that is still going."""
-    import threading
-
-    from occ_tools.bagio import ReadAhead
-
-    produced = []
-    lock = threading.Lock()
-
-    def messages(n, fail_at=None):
-        try:
-            for i in range(n):
-                if i == fail_at:
-                    raise OSError('disk gone')
-                with lock:
-                    produced.append(i)
-                yield ('/t', 'x', i, b'\0' * 100)
-        finally:
-            with lock:
-                produced.append('closed')
-
-    consumed = []
-    with ReadAhead(messages(50), max_bytes=300) as ahead:
-        for item in ahead:
-            time.sleep(0.002)
-            with lock:
-                # 3 messages of 100 bytes queued, the one handed over and one the reader holds
-                # while it waits for room: never more
-                assert len([p for p in produced if p != 'closed']) - len(consumed) <= 5
-            consumed.append(item[2])
-    assert consumed == list(range(50)) and produced[-1] == 'closed'
-
-    got = []
-    with pytest.raises(OSError, match='disk gone'):
-        for item in ReadAhead(messages(10, fail_at=6), max_bytes=10_000):
-            got.append(item[2])
-    assert got == [0, 1, 2, 3, 4, 5]         # every message before the error, then the error
-
-    produced.clear()
-    ahead = ReadAhead(messages(10_000), max_bytes=200)
-    assert next(ahead)[2] == 0
-    ahead.close()                            # the consumer stops early: the reader stops too
-    assert not ahead._thread.is_alive() and produced[-1] == 'closed'
-    assert len(produced) < 20
-    with pytest.raises(ValueError, match='max_bytes'):
-        ReadAhead(iter(()), max_bytes=0)
-
-
 @pytest.mark.ros
 def test_nothing_of_the_first_capture_frame_goes_out_before_the_fusion_is_ready(tmp_path,
                                                                                ros_domain_id):

@@ -83,7 +83,6 @@ from occ_tools.bagio import (
     SEQUENCE_KEY,
     AtomicBagWriter,
     BagExistsError,
-    ReadAhead,
     bag_info,
     message_class,
     read_raw,
@@ -118,9 +117,6 @@ BACKGROUND_MATCH_S = 3.0
 WAIT_SUBSCRIBERS_S = 30.0
 #: Default of ``play --wait-ready``, s.
 WAIT_READY_S = 30.0
-#: How far the player's reader thread reads ahead (bytes of messages): three 8-camera
-#: 780x582 rgb8 frame sets.
-READ_AHEAD_BYTES = 36 << 20
 #: The message types of a camera's capture frames (what ``play --unplug`` holds back).
 FRAME_TYPES = ('sensor_msgs/msg/Image', 'sensor_msgs/msg/CompressedImage')
 
@@ -517,20 +513,14 @@ class Player:
 
     def play_once(self, shift_ns: int = 0) -> bool:
         """One pass through the bag, every stamp (header and ``/clock``) moved by ``shift_ns``;
-        False when ROS shut down during it. The bag is read a few frame sets ahead by a thread
-        (:class:`occ_tools.bagio.ReadAhead`), so reading and decompressing is off the path of
-        the frame being sent."""
-        first_pass = not shift_ns
-        with ReadAhead(read_raw(self.bag_dir), READ_AHEAD_BYTES) as messages:
-            return self._play_messages(messages, shift_ns, first_pass)
-
-    def _play_messages(self, messages, shift_ns: int, first_pass: bool) -> bool:
+        False when ROS shut down during it."""
         wall0 = time.monotonic()
         bag0 = None
         last_clock = None
         current_frame = None
         in_flight = deque()  # frame stamps sent whose output has not been waited for
-        for topic, msgtype, t_ns, data in messages:
+        first_pass = not shift_ns
+        for topic, msgtype, t_ns, data in read_raw(self.bag_dir):
             if not rclpy.ok():
                 return False
             # the first message of the first capture frame (its camera_info comes before its
