@@ -1,6 +1,7 @@
 """Bags: atomic MCAP writing, reading back with rosbags and mcap, info, and playback onto topics
 received by a subscriber in another process."""
 
+import contextlib
 import os
 import subprocess
 import sys
@@ -17,6 +18,25 @@ from occ_tools.bagio import AtomicBagWriter, BagExistsError, bag_info, read_mess
 from occ_tools.replay import format_info
 
 VENV_BIN = Path(sys.executable).parent
+
+
+@contextlib.contextmanager
+def probe_node(ros_domain_id, name='probe'):
+    """``(node, executor)`` in a context of its own, shut down on leaving."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=ros_domain_id)
+    node = rclpy.create_node(name, context=context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    try:
+        yield node, executor
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
 
 
 def write_small_bag(bag_dir, cameras=3, frames=4, overwrite=False):
@@ -305,42 +325,33 @@ def test_unplug_holds_back_a_cameras_frames_for_a_while_across_loop_passes(tmp_p
                                                                            ros_domain_id):
     """--unplug cam1:0.04:0.2: the frames of cam1 from 40 ms to 200 ms of playback are not sent
     (over the loop's passes), cam0's all are; the player says how many it held back."""
-    import rclpy
-    from rclpy.executors import SingleThreadedExecutor
     from sensor_msgs.msg import Image
 
     from occ_msgs_py.node_util import reliable_qos
 
     bag = tmp_path / 'small'
     write_small_bag(bag, cameras=2, frames=3)
-    context = rclpy.Context()
-    rclpy.init(context=context, domain_id=ros_domain_id)
-    node = rclpy.create_node('probe', context=context)
-    stamps = {0: [], 1: []}
-    for index in stamps:
-        node.create_subscription(
-            Image, topics.image_topic(index),
-            lambda m, index=index: stamps[index].append(conv.stamp_to_ns(m.header.stamp)),
-            reliable_qos(100))
-    executor = SingleThreadedExecutor(context=context)
-    executor.add_node(node)
-    env = dict(os.environ, ROS_DOMAIN_ID=str(ros_domain_id))
-    proc = subprocess.Popen([str(VENV_BIN / 'occ-replay'), 'play', str(bag), '--loop',
-                             '--rate', '2', '--reliable', '--wait-subscribers', '10',
-                             '--unplug', 'cam1:0.04:0.2'], env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    try:
-        deadline = time.monotonic() + 30
-        while time.monotonic() < deadline and len(stamps[0]) < 9 and proc.poll() is None:
-            executor.spin_once(timeout_sec=0.05)
-        for _ in range(10):
-            executor.spin_once(timeout_sec=0.02)
-    finally:
-        proc.send_signal(2)
-        out = proc.communicate(timeout=10)[0]
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown(context=context)
+    with probe_node(ros_domain_id) as (node, executor):
+        stamps = {0: [], 1: []}
+        for index in stamps:
+            node.create_subscription(
+                Image, topics.image_topic(index),
+                lambda m, index=index: stamps[index].append(conv.stamp_to_ns(m.header.stamp)),
+                reliable_qos(100))
+        env = dict(os.environ, ROS_DOMAIN_ID=str(ros_domain_id))
+        proc = subprocess.Popen([str(VENV_BIN / 'occ-replay'), 'play', str(bag), '--loop',
+                                 '--rate', '2', '--reliable', '--wait-subscribers', '10',
+                                 '--unplug', 'cam1:0.04:0.2'], env=env,
+                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        try:
+            deadline = time.monotonic() + 30
+            while time.monotonic() < deadline and len(stamps[0]) < 9 and proc.poll() is None:
+                executor.spin_once(timeout_sec=0.05)
+            for _ in range(10):
+                executor.spin_once(timeout_sec=0.02)
+        finally:
+            proc.send_signal(2)
+            out = proc.communicate(timeout=10)[0]
     shift = 120_000_000
     sent = [1_000_000_000 + k * shift + i * 40_000_000 for k in range(3) for i in range(3)]
     assert stamps[0][:9] == sent, out
@@ -419,9 +430,7 @@ def test_nothing_of_the_first_capture_frame_goes_out_before_the_fusion_is_ready(
     fusion node's ready status before the first capture frame -- its camera_info and /clock
     tick included, which come before its images (a tick sent before the wait made the first
     frame's latency count the node's set-up)."""
-    import rclpy
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-    from rclpy.executors import SingleThreadedExecutor
     from rosgraph_msgs.msg import Clock
     from sensor_msgs.msg import CameraInfo, Image
 
@@ -442,51 +451,48 @@ def test_nothing_of_the_first_capture_frame_goes_out_before_the_fusion_is_ready(
             w.write(topics.camera_info_topic(0), conv.model_to_camera_info(c, stamp), stamp)
             w.write(topics.image_topic(0), conv.numpy_to_image(img, 'rgb8', stamp), stamp)
     assert first_capture_stamp(bag, bag_info(bag)) == 1_000_000_000
-    context = rclpy.Context()
-    rclpy.init(context=context, domain_id=ros_domain_id)
-    node = rclpy.create_node('fake_fusion', context=context)
-    arrivals = []            # (what, stamp ns, monotonic time)
-    node.create_subscription(Clock, topics.CLOCK_TOPIC, lambda m: arrivals.append(
-        ('clock', conv.stamp_to_ns(m.clock), time.monotonic())), reliable_qos(100))
-    node.create_subscription(CameraInfo, topics.camera_info_topic(0), lambda m: arrivals.append(
-        ('info', conv.stamp_to_ns(m.header.stamp), time.monotonic())), latched_qos())
-    node.create_subscription(Image, topics.image_topic(0), lambda m: arrivals.append(
-        ('image', conv.stamp_to_ns(m.header.stamp), time.monotonic())), reliable_qos(100))
-    diag = node.create_publisher(DiagnosticArray, topics.FUSION_DIAGNOSTICS_TOPIC,
-                                 reliable_qos(10))
+    with probe_node(ros_domain_id, 'fake_fusion') as (node, executor):
+        arrivals = []            # (what, stamp ns, monotonic time)
+        for msg_type, topic, what, stamp_of, qos in (
+                (Clock, topics.CLOCK_TOPIC, 'clock', lambda m: m.clock, reliable_qos(100)),
+                (CameraInfo, topics.camera_info_topic(0), 'info', lambda m: m.header.stamp,
+                 latched_qos()),
+                (Image, topics.image_topic(0), 'image', lambda m: m.header.stamp,
+                 reliable_qos(100))):
+            node.create_subscription(msg_type, topic, lambda m, what=what, stamp_of=stamp_of:
+                                     arrivals.append((what, conv.stamp_to_ns(stamp_of(m)),
+                                                      time.monotonic())), qos)
+        diag = node.create_publisher(DiagnosticArray, topics.FUSION_DIAGNOSTICS_TOPIC,
+                                     reliable_qos(10))
 
-    def status(state):
-        msg = DiagnosticArray()
-        msg.status = [DiagnosticStatus(values=[KeyValue(key='state', value=state)])]
-        diag.publish(msg)
+        def status(state):
+            msg = DiagnosticArray()
+            msg.status = [DiagnosticStatus(values=[KeyValue(key='state', value=state)])]
+            diag.publish(msg)
 
-    executor = SingleThreadedExecutor(context=context)
-    executor.add_node(node)
-    env = dict(os.environ, ROS_DOMAIN_ID=str(ros_domain_id))
-    proc = subprocess.Popen([str(VENV_BIN / 'occ-replay'), 'play', str(bag), '--reliable',
-                             '--wait-subscribers', '10', '--wait-ready', '20'], env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    try:
-        start = time.monotonic()
-        ready_at = None
-        while time.monotonic() - start < 30 and proc.poll() is None:
-            executor.spin_once(timeout_sec=0.02)
-            if ready_at is None:
-                status('waiting')
-                calibrated = [a[2] for a in arrivals if a[0] == 'info' and a[1] == 900_000_000]
-                # "set up" 1.5 s after the calibration came
-                if calibrated and time.monotonic() - calibrated[0] > 1.5:
-                    ready_at = time.monotonic()
-                    status('ready')
-        for _ in range(20):
-            executor.spin_once(timeout_sec=0.02)
-        out = proc.communicate(timeout=10)[0]
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown(context=context)
+        env = dict(os.environ, ROS_DOMAIN_ID=str(ros_domain_id))
+        proc = subprocess.Popen([str(VENV_BIN / 'occ-replay'), 'play', str(bag), '--reliable',
+                                 '--wait-subscribers', '10', '--wait-ready', '20'], env=env,
+                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        try:
+            start = time.monotonic()
+            ready_at = None
+            while time.monotonic() - start < 30 and proc.poll() is None:
+                executor.spin_once(timeout_sec=0.02)
+                if ready_at is None:
+                    status('waiting')
+                    calibrated = [a[2] for a in arrivals
+                                  if a[0] == 'info' and a[1] == 900_000_000]
+                    # "set up" 1.5 s after the calibration came
+                    if calibrated and time.monotonic() - calibrated[0] > 1.5:
+                        ready_at = time.monotonic()
+                        status('ready')
+            for _ in range(20):
+                executor.spin_once(timeout_sec=0.02)
+            out = proc.communicate(timeout=10)[0]
+        finally:
+            if proc.poll() is None:
+                proc.kill()
     assert ready_at is not None, (arrivals, out)
     capture = [a for a in arrivals if a[1] >= 1_000_000_000]
     assert {a[0] for a in capture} == {'clock', 'info', 'image'}, (arrivals, out)

@@ -1,6 +1,7 @@
 """The tracker node: message building (pure), parameters and the params file, and the node end
 to end in another process on a short bag of occupancy clouds."""
 
+import contextlib
 import os
 import subprocess
 import sys
@@ -36,6 +37,28 @@ from occ_msgs_py import topics
 ROOT = Path(__file__).resolve().parents[1]
 VENV_BIN = Path(sys.executable).parent
 K = len(topics.KEYPOINT_NAMES)
+
+
+@contextlib.contextmanager
+def tracker_node(ros_domain_id, **params):
+    """A BlobTrackerNode in a context of its own (``params`` as parameter overrides), shut
+    down on leaving."""
+    import rclpy
+    from rclpy.parameter import Parameter
+
+    from blob_tracker.node import BlobTrackerNode
+
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=ros_domain_id)
+    node = None
+    try:
+        node = BlobTrackerNode(context=context, parameter_overrides=[
+            Parameter(k, value=v) for k, v in params.items()])
+        yield node
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown(context=context)
 
 
 def _rotation(seed):
@@ -384,18 +407,9 @@ def test_a_grid_from_too_few_cameras_is_refused_and_counted(ros_domain_id):
     a cone, not a person. The tracker reads the fusion's ``cameras`` field: below min_cameras
     the grid is refused (not tracked, state refused, counted, "no person" out); at or above it,
     and without the field (another publisher), it is tracked."""
-    import rclpy
     from diagnostic_msgs.msg import DiagnosticStatus
-    from rclpy.parameter import Parameter
 
-    from blob_tracker.node import BlobTrackerNode
-
-    context = rclpy.Context()
-    rclpy.init(context=context, domain_id=ros_domain_id)
-    node = None
-    try:
-        node = BlobTrackerNode(context=context, parameter_overrides=[
-            Parameter('min_cameras', value=3), Parameter('work_queue_size', value=0)])
+    with tracker_node(ros_domain_id, min_cameras=3, work_queue_size=0) as node:
         tracked = []
         update = node.tracker.update
 
@@ -437,30 +451,20 @@ def test_a_grid_from_too_few_cameras_is_refused_and_counted(ros_domain_id):
         node.on_points(conv.array_to_pointcloud2(pts, 1_120_000_000, probability=ones,
                                                  cameras=views.astype(np.int16)))
         assert 'unsigned' in diags[-1].status[0].message and len(tracked) == 2
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown(context=context)
 
 
 @pytest.mark.ros
 def test_each_posed_frame_goes_out_on_tf_as_the_urdfs_links(ros_domain_id):
     """/tf per frame with a pose, stamped with the cloud: the links of /robot_description at
     their world poses (link_poses); nothing on a frame without a pose."""
-    import rclpy
     from scipy.spatial.transform import Rotation
 
-    from blob_tracker.node import BlobTrackerNode
     from blob_tracker.robot_model import link_poses
     from occ_msgs_py import tf as live_tf
 
     if live_tf.TFMessage is None:
         pytest.skip(live_tf.UNAVAILABLE)
-    context = rclpy.Context()
-    rclpy.init(context=context, domain_id=ros_domain_id)
-    node = None
-    try:
-        node = BlobTrackerNode(context=context)
+    with tracker_node(ros_domain_id) as node:
         model, posed = _result()
         _, lost = _result(with_pose=False)
         results = iter([posed, lost])
@@ -483,10 +487,6 @@ def test_each_posed_frame_goes_out_on_tf_as_the_urdfs_links(ros_domain_id):
             np.testing.assert_allclose(Rotation.from_quat([q.x, q.y, q.z, q.w]).as_matrix(), R,
                                        atol=1e-9)
         assert node.tf_pub.topic_name == '/tf'
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown(context=context)
 
 
 @pytest.mark.ros
