@@ -352,3 +352,32 @@ def test_opencv_reader_on_hand_written_files(tmp_path):
         _write_opencv(f, **mats)
         with pytest.raises(CalibrationError, match=message):
             cam.read_opencv_xml(f, 640, 480)
+
+
+@pytest.mark.parametrize('ext', ['yml', 'xml'])
+def test_opencv_storage_files_written_by_opencv_itself_read_back(tmp_path, ext):
+    """read_opencv_storage (our parser: OpenCV's aborts the process on some malformed files)
+    against files that cv2.FileStorage writes: every matrix and number as OpenCV wrote it."""
+    import cv2
+
+    rng = np.random.default_rng(12)
+    K = np.array([[612.5, 0.0, 390.25], [0.0, 611.75, 291.5], [0.0, 0.0, 1.0]])
+    dist = rng.normal(0, 0.1, (1, 5))
+    R = cam.look_at([3, 1, 2], [0, 0, 1], K, 780, 582).world2cam_R
+    t = rng.normal(0, 1, (3, 1))
+    path = str(tmp_path / f'calib.{ext}')
+    fs = cv2.FileStorage(path, cv2.FILE_STORAGE_WRITE)
+    for name, value in (('CameraMatrix', K), ('DistortionCoeffs', dist), ('Rotation', R),
+                        ('Translation', t)):
+        fs.write(name, value)
+    fs.write('image_Width', 780)
+    fs.write('image_Height', 582)
+    fs.write('square_size', 0.025)
+    fs.release()
+    entries = cam.read_opencv_storage(path)
+    for name, value in (('CameraMatrix', K), ('DistortionCoeffs', dist), ('Rotation', R),
+                        ('Translation', t)):
+        assert entries[name].shape == value.shape, name
+        np.testing.assert_allclose(entries[name], value, rtol=1e-15, atol=0, err_msg=name)
+    assert entries['image_Width'] == 780 and entries['image_Height'] == 582
+    assert entries['square_size'] == pytest.approx(0.025, rel=1e-15)

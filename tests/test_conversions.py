@@ -272,3 +272,32 @@ def test_pointcloud2_edge_cases():
     cloud.data = array.array('B', bytes(40))
     with pytest.raises(ValueError, match='expected height\\*width\\*point_step = 48'):
         conv.pointcloud2_to_array(cloud)
+
+
+def test_a_drivers_camera_info_and_its_frames_pose_give_the_camera():
+    c = cam.look_at([3.0, 0.0, 2.0], [0.0, 0.0, 1.0], cam.intrinsics(500, 500, 320, 240),
+                    640, 480)
+    info = conv.model_to_camera_info(c)
+    info.header.frame_id = 'cam0_optical_frame'
+    info.p = [500.0, 0, 320, 0, 0, 500, 240, 0, 0, 0, 1, 0]   # a driver's K'[I|0]
+    R_world = c.world2cam_R.T
+    model = conv.driver_camera_info_to_model(info, c.center_in_world, R_world, name='cam0')
+    np.testing.assert_allclose(model.world2cam_R, c.world2cam_R, atol=1e-12)
+    np.testing.assert_allclose(model.world2cam_t, c.world2cam_t, atol=1e-12)
+    p = np.array([[0.2, 0.1, 1.2]])
+    np.testing.assert_allclose(model.project(p)[0], c.project(p)[0], atol=1e-9)
+    # the driver's distortion is kept, its P is not read
+    info.d = [0.1, -0.02, 0.001, 0.002, 0.0]
+    info.p = [0.0] * 12
+    distorted = conv.driver_camera_info_to_model(info, c.center_in_world, R_world, name='cam0')
+    np.testing.assert_allclose(distorted.dist, [0.1, -0.02, 0.001, 0.002, 0.0])
+    assert (distorted.width, distorted.height, distorted.name) == (640, 480, 'cam0')
+    for bad, why in ((dict(R_world=np.eye(3) * np.nan), 'not a finite'),
+                     (dict(t_world=[0.0, 1.0]), 'not a finite')):
+        args = dict(t_world=c.center_in_world, R_world=R_world) | bad
+        with pytest.raises(cam.CalibrationError, match=why):
+            conv.driver_camera_info_to_model(info, args['t_world'], args['R_world'],
+                                             name='cam0')
+    info.k = [0.0] * 9
+    with pytest.raises(cam.CalibrationError, match='K is singular'):
+        conv.driver_camera_info_to_model(info, c.center_in_world, R_world, name='cam0')

@@ -441,3 +441,26 @@ def test_solve_arrays_is_solve_and_a_repeated_solve_is_the_same(model):
     assert again.iterations == fresh.iterations and a.rng.uniform() == b.rng.uniform()
     with pytest.raises(ValueError, match='shape'):
         a.solve_arrays(start, tuple(names), positions[:, :2])
+
+
+def test_residuals_are_each_goals_distance_from_its_point_in_the_pose():
+    """CCDSolver.residuals: per goal, the distance from the goal to its point on the skeleton
+    in a pose (a joint's end point, a keypoint with its offset, the root), against forward
+    kinematics."""
+    import dataclasses
+
+    base = load_model()
+    offsets = np.zeros_like(base.keypoint_offsets)
+    offsets[base.keypoint_names.index('l_wrist')] = [0.02, -0.03, 0.01]
+    model = dataclasses.replace(base, keypoint_offsets=offsets)
+    rng = np.random.default_rng(30)
+    pose = Pose.for_model(model, model.clamp(rng.uniform(-0.5, 0.5, model.num_joints)),
+                          root_translation=[0.3, 0.1, 0.9])
+    fk = forward_kinematics(model, pose)
+    solver = CCDSolver(model)
+    keys = ('l_wrist', 'head', 'spine_3', 'root')
+    points = np.array([fk.keypoint_positions(['l_wrist'])[0], fk.keypoint_positions(['head'])[0],
+                       fk.position('spine_3'), pose.root_translation])
+    goals = points + rng.normal(0, 0.05, (4, 3))
+    got = solver.residuals(pose, solver._goal_set(keys), goals)
+    np.testing.assert_allclose(got, np.linalg.norm(goals - points, axis=1), rtol=1e-12)

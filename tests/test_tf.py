@@ -163,22 +163,3 @@ def test_static_transforms_read_a_tf_message_and_name_the_bad_transforms():
     np.testing.assert_allclose(t, [1.0, 0, 0])
     np.testing.assert_allclose(R_back, R, atol=1e-12)
     assert buf.frames == {'world', 'a'}
-
-
-def test_a_drivers_camera_info_and_its_frames_pose_give_the_camera():
-    from occ_msgs_py.conversions import driver_camera_info_to_model, model_to_camera_info
-
-    c = cam.look_at([3.0, 0.0, 2.0], [0.0, 0.0, 1.0], cam.intrinsics(500, 500, 320, 240),
-                    640, 480)
-    info = model_to_camera_info(c)
-    info.header.frame_id = 'cam0_optical_frame'
-    info.p = [500.0, 0, 320, 0, 0, 500, 240, 0, 0, 0, 1, 0]   # a driver's K'[I|0]
-    R_world = c.world2cam_R.T
-    model = driver_camera_info_to_model(info, c.center_in_world, R_world, name='cam0')
-    np.testing.assert_allclose(model.world2cam_R, c.world2cam_R, atol=1e-12)
-    np.testing.assert_allclose(model.world2cam_t, c.world2cam_t, atol=1e-12)
-    p = np.array([[0.2, 0.1, 1.2]])
-    np.testing.assert_allclose(model.project(p)[0], c.project(p)[0], atol=1e-9)
-    info.k = [0.0] * 9
-    with pytest.raises(cam.CalibrationError, match='K is singular'):
-        driver_camera_info_to_model(info, c.center_in_world, R_world, name='cam0')

@@ -328,9 +328,13 @@ def test_explained_share_with_small_weights_and_no_blobs():
     assert explained_share(pts, w, np.zeros((0, 3)), np.zeros((0, 3, 3)), 3.0) == 0.0
 
 
-def test_bin_points_equals_a_brute_force_binning():
+@pytest.mark.parametrize('lo, hi', [
+    ([0.0, -0.3, 0.2], [0.5, 0.3, 0.9]),      # z the longest side
+    ([0.0, -1.0, 0.2], [0.5, 1.0, 0.5]),      # y the longest: every index of the cell table
+])
+def test_bin_points_equals_a_brute_force_binning(lo, hi):
     rng = np.random.default_rng(18)
-    pts = rng.uniform([0.0, -0.3, 0.2], [0.5, 0.3, 0.9], size=(2000, 3))
+    pts = rng.uniform(lo, hi, size=(2000, 3))
     w = rng.uniform(0.0, 1.0, size=2000)
     w[:50] = 0.0
     cent, cw, counts = bin_points(pts, w, 0.05)

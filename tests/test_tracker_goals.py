@@ -325,3 +325,27 @@ def test_a_blob_at_exactly_min_axis_ratio_steers_its_bone():
     above = compute_goals(model, bones, joints, mean, cov, [True],
                           min_axis_ratio=2.0 + 1e-9).as_dict()
     np.testing.assert_allclose(above['j1'] - above['root'], joints[1], atol=1e-9)
+
+
+def test_main_axes_kernel_and_numpy_agree_with_a_constructed_covariance():
+    """goals' Jacobi kernel (_main_axes, what compute_goals uses) and main_axes (numpy eigh)
+    give the axis and the ratio a covariance was built from: R diag(s^2) R^T with known s."""
+    from scipy.spatial.transform import Rotation
+
+    from blob_tracker.goals import _main_axes, main_axes
+
+    rng = np.random.default_rng(17)
+    R = Rotation.random(50, random_state=3).as_matrix()
+    s = np.sort(rng.uniform(0.01, 0.2, (50, 3)), axis=1)      # s3 largest
+    s[:5, 2] = s[:5, 1] * 1.0001                                 # nearly round ones too
+    covs = np.einsum('kij,kj,klj->kil', R, s ** 2, R)
+    expect_axes, expect_ratio = R[:, :, 2], s[:, 2] / s[:, 1]
+    axes, ratios = main_axes(covs)
+    k_axes, k_ratios = np.empty((50, 3)), np.empty(50)
+    _main_axes(covs, k_axes, k_ratios)
+    for got_axes, got_ratios in ((axes, ratios), (k_axes, k_ratios)):
+        np.testing.assert_allclose(got_ratios, expect_ratio, rtol=1e-9)
+        # the axis up to its sign, where the two largest sigmas are not (nearly) equal
+        dots = np.abs(np.sum(got_axes[5:] * expect_axes[5:], axis=1))
+        np.testing.assert_allclose(dots, 1.0, atol=1e-8)
+        np.testing.assert_allclose(np.linalg.norm(got_axes, axis=1), 1.0, atol=1e-12)

@@ -374,3 +374,19 @@ def test_default_layout_scales_with_the_subject_and_fills_in_missing_radii():
                                        rtol=1e-12, err_msg=layout.names[k])
             rod = bare.lengths[layout.joints[k]] / math.sqrt(12.0)
             assert layout.sigmas[k, 0] >= rod * (1.0 - 1e-12), layout.names[k]
+
+
+def test_in_box_is_the_points_inside_the_closed_box():
+    """blobs.in_box (the kernel the tracker crops its cloud with) against numpy's comparison,
+    corners included (a point on a face is inside)."""
+    from blob_tracker.blobs import in_box
+
+    rng = np.random.default_rng(9)
+    points = rng.uniform(-1.0, 1.0, (2000, 3))
+    lo, hi = np.array([-0.3, -0.5, 0.0]), np.array([0.4, 0.2, 0.7])
+    points[:6] = [lo, hi, [lo[0], 0.0, 0.3], [hi[0], 0.0, 0.3], [0.0, lo[1] - 1e-9, 0.3],
+                  [0.0, 0.0, hi[2] + 1e-9]]
+    expect = np.all((points >= lo) & (points <= hi), axis=1)
+    got = in_box(points, lo, hi)
+    np.testing.assert_array_equal(got, expect)
+    assert got[:6].tolist() == [True, True, True, True, False, False]
