@@ -92,8 +92,9 @@ Outputs (frame ``world``, stamped with the set's stamp: the newest image stamp i
   *corner* (not a voxel centre), identity orientation; ``nz = grid.width / (nx * ny)``.
   :func:`grid_from_messages` decodes the pair.
 - ``/tf_static`` (tf2_msgs/TFMessage, reliable + transient local; ``publish_tf``, when
-  tf2_msgs imports), once set up: every fused camera's optical frame ``camN_optical`` (x right,
-  y down, z forward) in ``world``, from its calibration: RViz and Foxglove show the rig.
+  tf2_msgs imports), once set up: the optical frame ``camN_optical`` (x right, y down, z
+  forward) in ``world`` of every fused camera that the rig file or ``P`` placed (one placed by
+  ``/tf_static`` is on it already): RViz and Foxglove show the rig.
 - ``/occupancy/diagnostics`` (diagnostic_msgs/DiagnosticArray), per fused set, every 2 s while
   waiting (``state: waiting``), and once set up ``state: ready``, repeated every 2 s of wall
   time until the first set is fused (``occ-replay play`` waits for it): ``state``,

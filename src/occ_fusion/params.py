@@ -194,8 +194,9 @@ class FusionNodeConfig:
     publish_grid: bool = param_field(
         True, description='publish the full grid on /occupancy/grid (4 bytes per voxel)')
     publish_tf: bool = param_field(
-        True, description="publish /tf_static once set up: every fused camera's optical frame "
-                          '(camN_optical) in world, from its calibration (needs tf2_msgs)')
+        True, description='publish /tf_static once set up: the optical frame (camN_optical) in '
+                          'world of every fused camera the rig file or P placed (needs '
+                          'tf2_msgs)')
 
 
 #: Descriptions and ranges of the ``fusion.*`` parameters (FusionParams' own defaults).
