@@ -15,7 +15,7 @@ and its children. Algorithm 2, for every bone, with the current goals of its bas
 4. the goals that several bones propose for one joint (a bone's tip, its children's bases) are
    merged into their weighted mean;
 
-repeated while the goals still move (sum of squared displacements above ``tol_m^2``), at most
+repeated while the goals still move (sum of squared displacements at least ``tol_m^2``), at most
 ``max_iterations`` times. A blob whose covariance is nearly isotropic in the plane of its two
 largest axes (``ratio < min_axis_ratio``) has no reliable main axis: its bone keeps its current
 direction and only translates; so does a blob the layout does not make longer along its bone
