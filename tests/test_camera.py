@@ -381,3 +381,139 @@ def test_opencv_storage_files_written_by_opencv_itself_read_back(tmp_path, ext):
         np.testing.assert_allclose(entries[name], value, rtol=1e-15, atol=0, err_msg=name)
     assert entries['image_Width'] == 780 and entries['image_Height'] == 582
     assert entries['square_size'] == pytest.approx(0.025, rel=1e-15)
+
+
+@pytest.mark.parametrize('k22, ok', [(1e-12, True), (0.999e-12, False)])
+def test_camera_model_singularity_bound_on_k22_is_strict(k22, ok):
+    """K is taken up to scale down to K[2, 2] = 1e-12 itself (the bound is strict): such a K
+    (det 1, not singular) is divided by K[2, 2]; anything smaller is refused as singular."""
+    K = np.diag([1e6, 1e6, k22])
+    if ok:
+        c = simple_camera(K=K)
+        np.testing.assert_allclose(c.K, np.diag([1e6 / k22, 1e6 / k22, 1.0]), rtol=1e-15)
+    else:
+        with pytest.raises(CalibrationError, match='K is singular'):
+            simple_camera(K=K)
+
+
+def test_look_at_bounds_on_distance_and_up_are_strict():
+    """look_at refuses a target closer than 1e-9 m and an up vector whose cross product with
+    the viewing direction is shorter than 1e-9; exactly 1e-9 (the bound is strict) still gives
+    the camera: looking along +x from the origin with up +z, the image x axis is -y."""
+    K = cam.intrinsics(600, 600, 389.5, 290.5)
+    # the inputs sit on the bounds: |(1e-9, 0, 0)| and |(1, 0, 0) x (0, 0, 1e-9)| are 1e-9
+    assert np.linalg.norm([1e-9, 0.0, 0.0]) == 1e-9
+    assert np.linalg.norm(np.cross([1.0, 0.0, 0.0], [0.0, 0.0, 1e-9])) == 1e-9
+    c = cam.look_at([0.0, 0.0, 0.0], [1e-9, 0.0, 0.0], K, 780, 582)
+    np.testing.assert_allclose(c.world2cam_R, [[0, -1, 0], [0, 0, -1], [1, 0, 0]], atol=1e-15)
+    c = cam.look_at([0.0, 0.0, 0.0], [2.0, 0.0, 0.0], K, 780, 582, up=(0.0, 0.0, 1e-9))
+    np.testing.assert_allclose(c.world2cam_R, [[0, -1, 0], [0, 0, -1], [1, 0, 0]], atol=1e-15)
+    with pytest.raises(ValueError, match='coincide'):
+        cam.look_at([0.0, 0.0, 0.0], [0.999e-9, 0.0, 0.0], K, 780, 582)
+    with pytest.raises(ValueError, match='parallel to the up vector'):
+        cam.look_at([0.0, 0.0, 0.0], [2.0, 0.0, 0.0], K, 780, 582, up=(0.0, 0.0, 0.999e-9))
+
+
+def test_projection_matrix_exactly_at_the_singularity_bound_is_accepted():
+    """The singularity test of from_projection_matrix is strict: a left block whose |det| equals
+    1e-12 * max|M|^3 exactly (diag(8, 8, 8e-12): the bound 1e-12 * 512) is a camera, here of
+    focal length 1e12 at depth 1 m; a little less is singular."""
+    M = np.diag([8.0, 8.0, 8e-12])
+    assert abs(np.linalg.det(M)) == 1e-12 * 8.0 ** 3      # the input sits on the bound
+    c = cam.from_projection_matrix(_projection(M, 8e-12), 4, 4)
+    np.testing.assert_allclose(c.K, np.diag([1e12, 1e12, 1.0]), rtol=1e-12)
+    np.testing.assert_allclose(c.world2cam_t, [0.0, 0.0, 1.0], rtol=1e-12)
+    with pytest.raises(CalibrationError, match='singular'):
+        cam.from_projection_matrix(_projection(np.diag([8.0, 8.0, 7.9e-12]), 8e-12), 4, 4)
+
+
+def test_grimage_reader_keeps_a_given_name(tmp_path):
+    """read_grimage_xml names the camera after its file only when no name is given."""
+    f = tmp_path / 'cam05.xml'
+    f.write_text('<camera>' + ' '.join(map(str, simple_camera().projection_matrix.reshape(-1)))
+                 + '</camera>')
+    assert cam.read_grimage_xml(f, 640, 480, name='left').name == 'left'
+    assert cam.read_grimage_xml(f, 640, 480).name == 'cam05'
+
+
+def test_opencv_storage_errors_name_the_file_and_the_problem(tmp_path):
+    """read_opencv_storage's CalibrationErrors: an unreadable path gives the OS's reason once
+    (os.strerror, not the exception's repr); a storage without entries, XML or YAML, is no
+    calibration; a matrix whose data does not hold rows * cols numbers, or with a negative
+    size (also next to a zero one: -1 x 0 holds 0 numbers), or whose data is not a sequence
+    (a quoted "123" is not the numbers 1, 2, 3) is refused with the size it claims."""
+    import errno
+    import os
+    import re
+
+    with pytest.raises(CalibrationError) as info:
+        cam.read_opencv_storage(tmp_path)
+    assert str(info.value) == f'{tmp_path}: cannot read ({os.strerror(errno.EISDIR)})'
+    f = tmp_path / 'calib.yml'
+    for text in ('<?xml version="1.0"?>\n<opencv_storage>\n</opencv_storage>\n',
+                 '%YAML:1.0\n---\n{}\n'):
+        f.write_text(text)
+        with pytest.raises(CalibrationError, match='calib.yml: not an OpenCV FileStorage file '
+                                                   r'\(no entries\)'):
+            cam.read_opencv_storage(f)
+
+    def xml(rows, cols, data):
+        return ('<?xml version="1.0"?>\n<opencv_storage>\n<M type_id="opencv-matrix">'
+                f'<rows>{rows}</rows><cols>{cols}</cols><dt>d</dt><data>{data}</data></M>\n'
+                '</opencv_storage>\n')
+
+    def yml(rows, cols, data):
+        return (f'%YAML:1.0\n---\nM: !!opencv-matrix\n   rows: {rows}\n   cols: {cols}\n'
+                f'   dt: d\n   data: {data}\n')
+
+    cases = [(xml(2, 2, '1 2 3'), r'2x2 holds 3 numbers'),
+             (yml(2, 2, '[1, 2, 3]'), r'2x2 holds 3 numbers'),
+             (xml(-1, 0, ''), r'-1x0 holds 0 numbers'),
+             (yml(0, -1, '[]'), r'0x-1 holds 0 numbers'),
+             (yml(-2, -3, '[1, 2, 3, 4, 5, 6]'), r'-2x-3 holds 6 numbers'),
+             (yml(1, 3, '"123"'), r'1x3 holds 0 numbers')]
+    for text, message in cases:
+        f.write_text(text)
+        with pytest.raises(CalibrationError,
+                           match=f'^{re.escape(str(f))}: an opencv-matrix of {message}$'):
+            cam.read_opencv_storage(f)
+
+
+@pytest.mark.parametrize('ext', ['yml', 'xml'])
+def test_opencv_storage_reads_empty_matrices_and_numbers_as_opencv_writes_them(tmp_path, ext):
+    """Matrices with no rows or no columns, as cv2.FileStorage writes them (0x0, 0x3, 2x0:
+    ``data: []``), read back as empty arrays of that shape; a 1x1 matrix stays a (1, 1) array;
+    a number is a float whatever its YAML type, any other text is kept as text."""
+    import cv2
+
+    path = tmp_path / f'calib.{ext}'
+    fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_WRITE)
+    for name, shape in (('E', (0, 0)), ('A', (0, 3)), ('B', (2, 0))):
+        fs.write(name, np.zeros(shape))
+    fs.write('One', np.array([[2.5]]))
+    fs.write('n', 780)
+    fs.write('word', 'abc')
+    fs.release()
+    entries = cam.read_opencv_storage(path)
+    for name, shape in (('E', (0, 0)), ('A', (0, 3)), ('B', (2, 0))):
+        assert isinstance(entries[name], np.ndarray) and entries[name].shape == shape, name
+    assert isinstance(entries['One'], np.ndarray) and entries['One'].tolist() == [[2.5]]
+    assert type(entries['n']) is float and entries['n'] == 780.0
+    assert entries['word'] == 'abc'
+
+
+def test_opencv_yaml_converts_only_number_and_text_scalars(tmp_path):
+    """In YAML, numbers and text are the scalars read_opencv_storage converts (a quoted "0.25"
+    is the number 0.25, an int a float); values of other YAML types -- a list, a date, a
+    !!binary blob whose bytes spell a number -- are kept as PyYAML built them."""
+    import datetime
+
+    f = tmp_path / 'calib.yml'
+    f.write_text('%YAML:1.0\n---\nq: "0.25"\nn: 3\nlist: [1, 2]\nday: 2020-01-02\n'
+                 'blob: !!binary MTIz\n')         # base64 of b'123'
+    entries = cam.read_opencv_storage(f)
+    assert type(entries['q']) is float and entries['q'] == 0.25
+    assert type(entries['n']) is float and entries['n'] == 3.0
+    assert entries['list'] == [1, 2]
+    assert entries['day'] == datetime.date(2020, 1, 2)
+    assert entries['blob'] == b'123'

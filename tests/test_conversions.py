@@ -301,3 +301,49 @@ def test_a_drivers_camera_info_and_its_frames_pose_give_the_camera():
     info.k = [0.0] * 9
     with pytest.raises(cam.CalibrationError, match='K is singular'):
         conv.driver_camera_info_to_model(info, c.center_in_world, R_world, name='cam0')
+
+
+#: channels of each encoding, from its definition (REP 104 / sensor_msgs image_encodings)
+CHANNELS = {'rgb8': 3, 'bgr8': 3, 'mono8': 1, 'mono16': 1, '32FC1': 1, 'yuv422': 2, 'uyvy': 2,
+            'yuv422_yuy2': 2, 'yuyv': 2, 'bayer_rggb8': 1, 'bayer_bggr8': 1, 'bayer_gbrg8': 1,
+            'bayer_grbg8': 1}
+
+
+@pytest.mark.parametrize('encoding', sorted(CHANNELS))
+def test_empty_images_of_every_encoding_keep_the_channel_axis(encoding):
+    """An image without rows (or without columns) decodes to the empty array of the shape the
+    encoding gives a full one: (H, W, C) for several channels -- packed YUV's two included --,
+    (H, W) for one."""
+    ch = CHANNELS[encoding]
+    itemsize = np.dtype(conv.IMAGE_ENCODINGS[encoding][1]).itemsize
+    assert set(CHANNELS) == set(conv.IMAGE_ENCODINGS)
+    for h, w in ((0, 4), (3, 0)):
+        msg = Image(height=h, width=w, encoding=encoding, step=w * ch * itemsize)
+        a = conv.image_to_numpy(msg)
+        assert a.shape == ((h, w, ch) if ch > 1 else (h, w)), (h, w)
+        # and the encoder writes the same message from that array (it raised a memoryview
+        # TypeError on a zero in the shape)
+        back = conv.numpy_to_image(a, encoding)
+        assert (back.height, back.width, back.step, len(back.data)) == (h, w, msg.step, 0)
+
+
+def test_packed_yuv_arrays_need_two_channels():
+    """numpy_to_image refuses an (H, W, 3) array for a two-channel (packed 4:2:2) encoding, and
+    says the shape it needs."""
+    for enc in ('yuv422', 'uyvy', 'yuv422_yuy2', 'yuyv'):
+        with pytest.raises(ValueError,
+                           match=rf'^encoding {enc} needs shape \(H, W, 2\), got \(2, 4, 3\)$'):
+            conv.numpy_to_image(np.zeros((2, 4, 3), np.uint8), enc)
+
+
+def test_camera_info_errors_name_the_camera():
+    """driver_camera_info_to_model's errors start with the camera's name, or 'camera_info' when
+    it has none."""
+    info = conv.model_to_camera_info(_camera())
+    info.k = [0.0] * 9
+    for name, prefix in (('cam4', 'cam4'), ('', 'camera_info')):
+        with pytest.raises(cam.CalibrationError, match=f'^{prefix}: K is singular'):
+            conv.driver_camera_info_to_model(info, [0.0, 0.0, 0.0], np.eye(3), name=name)
+        with pytest.raises(cam.CalibrationError, match=f'^{prefix}: the pose of'):
+            conv.driver_camera_info_to_model(conv.model_to_camera_info(_camera()), [0.0, 1.0],
+                                             np.eye(3), name=name)

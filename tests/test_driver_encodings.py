@@ -8,7 +8,7 @@ OpenCV's encoder.
 
 import numpy as np
 import pytest
-from sensor_msgs.msg import CompressedImage
+from sensor_msgs.msg import CompressedImage, Image
 
 from occ_msgs_py import conversions as conv
 
@@ -95,3 +95,34 @@ def test_bad_compressed_images_are_clear_errors():
         conv.compressed_to_rgb(CompressedImage(format='theora', data=b'x'))
     with pytest.raises(ValueError, match='accepted'):
         conv.image_to_rgb(conv.numpy_to_image(np.zeros((2, 2), np.uint16), 'mono16'))
+
+
+@pytest.mark.parametrize('encoding', ['yuv422', 'uyvy', 'yuv422_yuy2', 'yuyv', *sorted(PATTERNS)])
+@pytest.mark.parametrize('h, w', [(0, 4), (2, 0)])
+def test_empty_driver_images_are_empty_rgb(encoding, h, w):
+    """An empty packed-YUV or Bayer image (no rows or no columns) is an empty (H, W, 3) RGB
+    image, not an OpenCV error."""
+    ch = 2 if encoding in ('yuv422', 'uyvy', 'yuv422_yuy2', 'yuyv') else 1
+    msg = Image(height=h, width=w, encoding=encoding, step=w * ch)
+    out = conv.image_to_rgb(msg)
+    assert out.shape == (h, w, 3) and out.dtype == np.uint8
+
+
+@pytest.mark.parametrize('encoding', ['yuv422', 'uyvy', 'yuv422_yuy2', 'yuyv'])
+def test_odd_width_yuv_error_says_the_width(encoding):
+    """The error for an odd-width packed YUV image names the encoding and the width."""
+    with pytest.raises(ValueError, match=rf'^{encoding} images need an even width, got 5$'):
+        conv.image_to_rgb(conv.numpy_to_image(np.zeros((4, 5, 2), np.uint8), encoding))
+
+
+def test_undecodable_compressed_images_say_their_format_and_size():
+    """compressed_to_rgb refuses empty data with its ValueError (OpenCV's imdecode would assert),
+    and its message names the format (or 'no format') and the number of bytes."""
+    with pytest.raises(ValueError, match=r'^compressed image \(jpeg, 0 bytes\) does not decode$'):
+        conv.compressed_to_rgb(CompressedImage(format='jpeg', data=b''))
+    with pytest.raises(ValueError, match=r'^compressed image \(no format, 0 bytes\) does not'):
+        conv.compressed_to_rgb(CompressedImage(format='', data=b''))
+    with pytest.raises(ValueError, match=r'^compressed image \(png, 9 bytes\) does not decode$'):
+        conv.compressed_to_rgb(CompressedImage(format='png', data=b'not a png'))
+    with pytest.raises(ValueError, match=r'^compressed image \(no format, 9 bytes\) does not'):
+        conv.compressed_to_rgb(CompressedImage(format='', data=b'not a png'))

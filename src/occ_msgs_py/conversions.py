@@ -66,8 +66,10 @@ def ns_to_stamp(ns: int) -> Time:
 
 
 def _bytes_to_array(buf) -> array.array:
+    """The bytes of a C-contiguous array (any shape, empty ones too: memoryview.cast refuses
+    a zero in the shape) as the ``uint8[]`` field type rclpy takes without a copy per item."""
     out = array.array('B')
-    out.frombytes(memoryview(buf).cast('B'))
+    out.frombytes(np.ascontiguousarray(buf).reshape(-1).view(np.uint8))
     return out
 
 
