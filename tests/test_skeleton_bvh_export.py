@@ -7,7 +7,7 @@ import pytest
 from occ_tools.bvh import read_bvh
 from skeleton_ik.bvh_export import write_skeleton_bvh
 from skeleton_ik.fk import forward_kinematics
-from skeleton_ik.model import load_model
+from skeleton_ik.model import chain_model, load_model
 from skeleton_ik.pose import Pose
 
 
@@ -72,3 +72,25 @@ def test_hierarchy_nests_by_depth_and_ends_every_leaf(tmp_path):
         if line.lstrip('\t').startswith(('ROOT ', 'JOINT ')):
             name = line.split()[1]
             assert len(line) - len(line.lstrip('\t')) == depth[name], line
+
+
+def test_a_first_joint_offset_from_the_root_keeps_the_root_at_the_root(tmp_path):
+    """A model whose first joint (frame 1) pivots away from the root (every joint of the
+    default model that hangs on the root pivots on it): the root's position channel is the
+    root's own position, so read back every joint still lands where FK puts it."""
+    import dataclasses
+
+    chain = chain_model(axes=[[0, 0, 1], [0, 1, 0], [1, 0, 0]], lengths=[0.3, 0.2, 0.1])
+    offsets = np.zeros((3, 3))
+    offsets[0] = [0.05, -0.02, 0.1]
+    model = dataclasses.replace(chain, offsets=offsets)
+    poses = random_poses(model, 3, np.random.default_rng(5))
+    bvh = read_bvh(write_skeleton_bvh(tmp_path / 'offset.bvh', model, poses, fps=10.0))
+    positions = bvh.global_positions()
+    for f, pose in enumerate(poses):
+        fk = forward_kinematics(model, pose)
+        assert not np.allclose(fk.pivot_positions[1], fk.pivot_positions[0], atol=0.05)
+        for i, name in enumerate(model.frame_names):
+            np.testing.assert_allclose(positions[f, bvh.joint_names.index(name)],
+                                       fk.pivot_positions[i], atol=2e-5,
+                                       err_msg=f'frame {f} joint {name}')

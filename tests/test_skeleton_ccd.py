@@ -464,3 +464,176 @@ def test_residuals_are_each_goals_distance_from_its_point_in_the_pose():
     goals = points + rng.normal(0, 0.05, (4, 3))
     got = solver.residuals(pose, solver._goal_set(keys), goals)
     np.testing.assert_allclose(got, np.linalg.norm(goals - points, axis=1), rtol=1e-12)
+
+
+def test_a_repeated_solve_reuses_its_first_descent_and_only_then(monkeypatch):
+    """The first descent of a solve with the same keys, solve_root, start pose, goal positions
+    and weights as the last solve is taken from its record, not run again (the kernel is told
+    so by its last argument, ``first_given``); any of them changed, it is run again. Goals of
+    other keys at the same positions are another problem: the answer is a fresh solver's."""
+    from skeleton_ik import _kernels
+
+    given = []
+    real = _kernels.ccd_descend
+
+    def spy(*args):
+        given.append(bool(args[-1]))
+        return real(*args)
+
+    monkeypatch.setattr(_kernels, 'ccd_descend', spy)
+    chain = chain_model(axes=[[0, 0, 1], [0, 1, 0], [0, 1, 0]], lengths=[0.4, 0.3, 0.2])
+    start = Pose.for_model(chain, [0.2, -0.3, 0.4])
+    keys = ('j3', 'j2')
+    positions = np.array([[0.3, 0.4, 0.2], [0.2, 0.3, 0.1]])
+    weights = np.array([1.0, 0.5])
+    solver = CCDSolver(chain, max_iterations=30, restarts=0)
+    first = solver.solve_arrays(start, keys, positions, weights)
+    again = solver.solve_arrays(start, keys, positions, weights)
+    assert given == [False, True]
+    np.testing.assert_array_equal(again.angles, first.angles)
+    assert (again.iterations, again.residual_m, again.reason) == (
+        first.iterations, first.residual_m, first.reason)
+    moved = Pose.for_model(chain, [0.2, -0.3, 0.4], root_translation=[0.0, 0.0, 0.1])
+    changes = [
+        (start, ('j2', 'j3'), positions, weights, False),    # other keys, same arrays
+        (start, keys, positions, weights, True),             # solve_root
+        (moved, keys, positions, weights, False),            # root translation
+        (Pose.for_model(chain, [0.2, -0.3, 0.5]), keys, positions, weights, False),
+        (start, keys, positions + [0.0, 0.0, 0.01], weights, False),
+        (start, keys, positions, weights * 2.0, False),
+    ]
+    for pose, k, p, w, root in changes:
+        solver.solve_arrays(start, keys, positions, weights)     # the record to compare with
+        given.clear()
+        got = solver.solve_arrays(pose, k, p, w, solve_root=root)
+        assert given == [False], (k, root)
+        want = CCDSolver(chain, max_iterations=30, restarts=0).solve_arrays(pose, k, p, w,
+                                                                            solve_root=root)
+        np.testing.assert_array_equal(got.angles, want.angles)
+        np.testing.assert_array_equal(got.pose.root_translation, want.pose.root_translation)
+        assert got.iterations == want.iterations
+
+
+def test_solve_arrays_leaves_the_root_where_the_start_puts_it_by_default(model):
+    """solve_arrays' solve_root defaults to False, as solve's: goals a rigid shift away from the
+    start's keypoints (which moving the root would meet) leave the root untouched."""
+    start = Pose.for_model(model, root_translation=[0.1, 0.0, 0.9])
+    keys = ('l_wrist', 'r_wrist', 'head', 'l_ankle', 'r_ankle')
+    positions = (forward_kinematics(model, start).keypoint_positions(keys)
+                 + [0.05, -0.04, 0.03])
+    plain = CCDSolver(model, max_iterations=20, seed=0).solve_arrays(start, keys, positions)
+    np.testing.assert_array_equal(plain.pose.root_translation, start.root_translation)
+    np.testing.assert_array_equal(plain.pose.root_rotation, start.root_rotation)
+    fixed = CCDSolver(model, max_iterations=20, seed=0).solve_arrays(start, keys, positions,
+                                                                     solve_root=False)
+    np.testing.assert_array_equal(plain.angles, fixed.angles)
+    rooted = CCDSolver(model, max_iterations=20, seed=0).solve_arrays(start, keys, positions,
+                                                                      solve_root=True)
+    assert not np.array_equal(rooted.pose.root_translation, start.root_translation)
+
+
+@pytest.mark.parametrize('tol', [0.5, 0.25])
+def test_a_goal_exactly_tol_m_away_is_met(tol):
+    """``success``: every goal *within* tol_m, the bound included. A one-bone chain along x
+    whose end (1, 0, 0) is exactly ``tol`` short of its goal (distances exact in binary)."""
+    chain = chain_model(axes=[[0, 0, 1]], lengths=[1.0])
+    solver = CCDSolver(chain, tol_m=tol)
+    result = solver.solve(Pose.for_model(chain), {'j1': [1.0 + tol, 0.0, 0.0]})
+    assert result.residual_m == tol
+    assert (result.success, result.reason, result.iterations) == (True, 'converged', 0)
+    farther = solver.solve(Pose.for_model(chain), {'j1': [1.0 + 2 * tol, 0.0, 0.0]})
+    assert not farther.success
+    assert farther.residual_m == pytest.approx(2 * tol, rel=1e-12)
+
+
+def test_a_stall_one_sweep_before_the_cap_is_a_stall_and_at_the_cap_the_cap():
+    """reason: 'stalled' when the descent stops with sweeps of the budget left (one is
+    enough), 'max_iterations' when it used them all."""
+    chain = chain_model(axes=[[0, 0, 1], [0, 0, 1]], lengths=[1.0, 1.0])
+    start = Pose.for_model(chain, [0.5, 1.0])
+    goal = {'j2': [3.0, 0.0, 0.0]}          # out of reach: the descent stalls
+    free = CCDSolver(chain, max_iterations=1000, stall_iterations=5, restarts=0).solve(start,
+                                                                                       goal)
+    assert free.reason == 'stalled'
+    sweeps = free.iterations
+    spare = CCDSolver(chain, max_iterations=sweeps + 1, stall_iterations=5, restarts=0)
+    result = spare.solve(start, goal)
+    assert (result.reason, result.iterations) == ('stalled', sweeps)
+    capped = CCDSolver(chain, max_iterations=sweeps, stall_iterations=5, restarts=0)
+    result = capped.solve(start, goal)
+    assert (result.reason, result.iterations) == ('max_iterations', sweeps)
+
+
+def test_a_model_of_the_root_alone_is_solved_by_moving_the_root():
+    """A model without joints (only the 6-DOF root) builds a solver; with solve_root the root
+    goes to its goal, without it the root stays and the goal is reported unmet."""
+    empty = chain_model(axes=np.zeros((0, 3)), lengths=[])
+    assert empty.num_joints == 0
+    start = Pose.for_model(empty, root_translation=[0.0, 0.0, 1.0])
+    # the default weighting's root weights once indexed the (empty) depth table with the
+    # root goal's frame -1: an IndexError
+    for solver in (CCDSolver(empty, restarts=0),
+                   CCDSolver(empty, weighting='uniform', restarts=0)):
+        result = solver.solve(start, {'root': [0.3, -0.2, 1.1]}, solve_root=True)
+        assert result.success
+        np.testing.assert_allclose(result.pose.root_translation, [0.3, -0.2, 1.1], atol=1e-12)
+        stay = solver.solve(start, {'root': [0.3, -0.2, 1.1]})
+        assert not stay.success
+        np.testing.assert_allclose(stay.residual_m, math.sqrt(0.14), rtol=1e-12)
+        np.testing.assert_array_equal(stay.pose.root_translation, [0.0, 0.0, 1.0])
+
+
+def _kernels_as_plain_python(monkeypatch):
+    """Swap the FK and CCD kernels for their plain-Python bodies (``py_func``), where numpy
+    checks every index: a buffer too small for what a kernel writes or reads raises IndexError
+    instead of corrupting memory unseen (the compiled kernels check none)."""
+    from skeleton_ik import _kernels
+
+    for name in ('fk_matrix', 'ccd_solve', 'ccd_descend', '_goal_points', '_max_residual'):
+        monkeypatch.setattr(_kernels, name, getattr(_kernels, name).py_func)
+
+
+def test_a_solve_with_the_kernels_bounds_checked_equals_the_compiled_one(monkeypatch):
+    """The arrays CCDSolver hands the kernels (each joint's subtree table, the goal tables, the
+    records of the first descent) cover every index the kernels use: a solve with restarts
+    and the root step, run with the kernels as plain Python, gives the compiled solve's
+    answer."""
+    chain = chain_model(axes=[[0, 0, 1], [0, 1, 0], [0, 1, 0], [1, 0, 0]],
+                        lengths=[0.4, 0.3, 0.2, 0.1], limits=[[-2, 2]] * 4)
+    start = Pose.for_model(chain, [0.3, -0.2, 0.4, 0.1], root_translation=[0.0, 0.0, 0.5])
+    goals = {'j4': [0.3, 0.3, 0.9], 'j2': [0.2, 0.2, 0.8], 'root': [0.05, 0.0, 0.5]}
+
+    def solve():
+        solver = CCDSolver(chain, max_iterations=25, stall_iterations=3, restarts=2,
+                           tol_m=1e-6, seed=5)
+        return solver.solve(start, goals, solve_root=True), solver.solve(start, goals)
+
+    with monkeypatch.context() as patch:
+        _kernels_as_plain_python(patch)
+        plain = solve()
+    compiled = solve()
+    for a, b in zip(plain, compiled, strict=True):
+        np.testing.assert_allclose(a.angles, b.angles, atol=1e-9)
+        np.testing.assert_allclose(a.pose.root_translation, b.pose.root_translation, atol=1e-9)
+        assert (a.iterations, a.reason) == (b.iterations, b.reason)
+
+
+def test_residuals_of_every_joint_with_the_kernel_bounds_checked(monkeypatch):
+    """CCDSolver.residuals for a goal on every joint (the last ones in file order included) and
+    every keypoint, against forward kinematics, with the FK kernel run as plain Python: the
+    buffers residuals gives the kernel hold every frame it writes."""
+    model = load_model()
+    rng = np.random.default_rng(40)
+    pose = Pose.for_model(model, model.clamp(rng.uniform(-0.5, 0.5, model.num_joints)),
+                          root_translation=[0.2, -0.1, 0.9])
+    keys = tuple(model.joint_names) + tuple(model.keypoint_names) + ('root',)
+    solver = CCDSolver(model)
+    goal_set = solver._goal_set(keys)
+    goals = np.zeros((len(keys), 3)) + [0.1, 0.2, 1.0] + rng.normal(0, 0.3, (len(keys), 3))
+    with monkeypatch.context() as patch:
+        _kernels_as_plain_python(patch)
+        got = solver.residuals(pose, goal_set, goals)
+    fk = forward_kinematics(model, pose)
+    points = np.concatenate([fk.joint_positions[1:], fk.keypoint_positions(),
+                             fk.joint_positions[:1]])
+    np.testing.assert_allclose(got, np.linalg.norm(goals - points, axis=1), rtol=1e-12)

@@ -234,3 +234,60 @@ def test_root_step_is_the_weighted_kabsch_fit(case):
             np.testing.assert_allclose(after, cp + step.apply(before - cp) + eta * (cg - cp),
                                        atol=1e-9)
         np.testing.assert_allclose(rot, step.as_matrix() @ rot0, atol=1e-9)
+
+
+def test_fk_buffers_hold_every_frame_the_kernels_write(model, monkeypatch):
+    """The arrays forward_kinematics, forward_kinematics_quaternion and forward_kinematics_batch
+    hand to the kernels (every frame's end point, pivot and rotation) hold every element the
+    kernels write: checked with the kernels run as plain Python (``py_func``), where numpy
+    checks every index (the compiled kernels check none; an overrun corrupts memory unseen).
+    The results still agree with the compiled path."""
+    from skeleton_ik import _kernels
+
+    rng = np.random.default_rng(12)
+    angles = random_angles(model, rng, 3)
+    t = rng.normal(size=(3, 3))
+    R = Rotation.random(3, random_state=6).as_matrix()
+    pose = Pose.for_model(model, angles[0], t[0], R[0])
+    with monkeypatch.context() as patch:
+        for name in ('fk_matrix', 'fk_quaternion', 'fk_matrix_batch'):
+            patch.setattr(_kernels, name, getattr(_kernels, name).py_func)
+        fk = forward_kinematics(model, pose)
+        pos_q, quat = forward_kinematics_quaternion(model, pose)
+        batch = forward_kinematics_batch(model, angles, t, R)
+    n1 = model.num_joints + 1
+    assert fk.joint_rotations.shape == (n1, 3, 3)
+    assert batch.pivot_positions.shape == (3, n1, 3)
+    compiled = forward_kinematics(model, pose)
+    np.testing.assert_allclose(fk.joint_positions, compiled.joint_positions, atol=ATOL)
+    np.testing.assert_allclose(fk.joint_rotations, compiled.joint_rotations, atol=ATOL)
+    np.testing.assert_allclose(fk.pivot_positions, compiled.pivot_positions, atol=ATOL)
+    compiled_q = forward_kinematics_quaternion(model, pose)
+    np.testing.assert_allclose(pos_q, compiled_q[0], atol=ATOL)
+    np.testing.assert_allclose(quat, compiled_q[1], atol=ATOL)
+    compiled_b = forward_kinematics_batch(model, angles, t, R)
+    np.testing.assert_allclose(batch.joint_positions, compiled_b.joint_positions, atol=ATOL)
+    np.testing.assert_allclose(batch.pivot_positions, compiled_b.pivot_positions, atol=ATOL)
+
+
+def test_batch_root_rotations_are_held_to_the_single_rotations_tolerance(model):
+    """forward_kinematics_batch accepts per-pose root rotations up to the bound
+    check_rotation_matrix puts on one (``max |R R^T - I| <= 1e-6``, the bound included) and
+    refuses them beyond it, as it does for a single (3, 3) root rotation. ``R`` below has
+    ``(R R^T)[0, 1] = 1e-6`` exactly (products of 1 and 0) and its other errors ~1e-12."""
+    from skeleton_ik.model import check_rotation_matrix
+
+    angles = np.zeros((2, model.num_joints))
+    for eps, ok in ((1e-6, True), (1.5e-6, False)):
+        R = np.array([[1.0, 0.0, 0.0], [eps, 1.0, 0.0], [0.0, 0.0, 1.0]])
+        assert np.max(np.abs(R @ R.T - np.eye(3))) == eps
+        for roots in (R, np.stack([np.eye(3), R])):
+            if ok:
+                check_rotation_matrix(R, 'R')
+                batch = forward_kinematics_batch(model, angles, None, roots)
+                np.testing.assert_array_equal(batch.joint_rotations[1, 0], R)
+            else:
+                with pytest.raises(ValueError, match='not a rotation matri'):
+                    check_rotation_matrix(R, 'R')
+                with pytest.raises(ValueError, match='root_rotations .*not a? ?rotation'):
+                    forward_kinematics_batch(model, angles, None, roots)

@@ -343,7 +343,11 @@ class CCDSolver:
         """Weights of the root step: eq. 16's lambda with the root as the joint (depth 0)."""
         if self.weighting == 'uniform':
             return w
-        depth = np.where(goal_set.frames >= 0, self.model.depth[goal_set.frames], 0)
+        # root goals (frame -1) are at depth 0; index only the joints' frames (a model of the
+        # root alone has no depth to read)
+        depth = np.zeros(len(goal_set.frames))
+        joint = goal_set.frames >= 0
+        depth[joint] = self.model.depth[goal_set.frames[joint]]
         return w / (depth + 1.0)
 
     def _weights(self, weights, keys) -> np.ndarray:
