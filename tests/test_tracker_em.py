@@ -328,15 +328,23 @@ def test_explained_share_with_small_weights_and_no_blobs():
     assert explained_share(pts, w, np.zeros((0, 3)), np.zeros((0, 3, 3)), 3.0) == 0.0
 
 
-@pytest.mark.parametrize('lo, hi', [
-    ([0.0, -0.3, 0.2], [0.5, 0.3, 0.9]),      # z the longest side
-    ([0.0, -1.0, 0.2], [0.5, 1.0, 0.5]),      # y the longest: every index of the cell table
+@pytest.mark.parametrize('lo, hi, far', [
+    ([0.0, -0.3, 0.2], [0.5, 0.3, 0.9], False),      # z the longest side
+    ([0.0, -1.0, 0.2], [0.5, 1.0, 0.5], False),      # y the longest: every index of the table
+    # two far voxels (one of weight 0) make the box too large for the dense table: the
+    # np.unique path, with weightless cells too
+    ([0.0, -0.3, 0.2], [0.5, 0.3, 0.9], True),
 ])
-def test_bin_points_equals_a_brute_force_binning(lo, hi):
+def test_bin_points_equals_a_brute_force_binning(lo, hi, far):
+    """bin_points against a cell-by-cell Python sum, on both of its paths: the weight, count
+    and weighted mean of every non-empty cell (mean 0 for a cell of weight 0)."""
     rng = np.random.default_rng(18)
     pts = rng.uniform(lo, hi, size=(2000, 3))
     w = rng.uniform(0.0, 1.0, size=2000)
     w[:50] = 0.0
+    if far:
+        pts = np.concatenate([pts, [[900.0, 0.0, 0.5], [0.2, 700.0, 0.3]]])
+        w = np.append(w, [0.0, 0.7])
     cent, cw, counts = bin_points(pts, w, 0.05)
     cells = {}
     for p, wi, key in zip(pts, w, map(tuple, np.floor((pts - pts.min(0)) / 0.05).astype(int)),
@@ -568,3 +576,155 @@ def test_explained_share_defaults_behave_as_documented():
     assert explained_share(pts, w, means, covs, 3.0, min_z=0.0) == pytest.approx(1.0)
     assert explained_share(pts, w, means, covs, 3.0, min_weight=1.0) == 0.0
     assert explained_share(pts, w, means, covs, 3.0, min_weight=0.75) == implicit
+
+
+@pytest.mark.parametrize('e_step', ['mahalanobis', 'hard', 'soft'])
+def test_scaling_the_weights_scales_only_the_criterion(e_step):
+    """EM is invariant to a common factor of the weights: the M-step is a weighted mean, the
+    shares are shares, and the stopping rule is relative to the total weight ("tol times the
+    total weight", so also for a total below 1). Scaling by 2^-20 (exact in binary) gives the
+    same blobs, iterations, labels and shares, and the criterion times 2^-20 -- for run_em and
+    for run_em(final_estep=False) + finish_em. Guards the total weight in the tolerance (a
+    floor of 1 instead of 1e-12 would stop the light run early) and finish_em's shares for a
+    total weight below 1."""
+    pts, w, means, covs = _defaults_scene()
+    scale = 2.0 ** -20
+    assert w.sum() * scale < 1e-3
+    ref = run_em(pts, w, means, covs, e_step=e_step, iterations=50)
+    assert 1 < ref.iterations < 50          # stopped by tol, not by the iteration cap
+    light = run_em(pts, w * scale, means, covs, e_step=e_step, iterations=50)
+    # as many iterations as ref ran: the E-step after the last M-step is the one left out
+    short = run_em(pts, w * scale, means, covs, e_step=e_step, iterations=ref.iterations,
+                   final_estep=False)
+    assert short.pending is not None
+    done = finish_em(pts, w * scale, short)
+    for res in (light, done):
+        assert res.iterations == ref.iterations
+        for name in ('means', 'covs', 'updated', 'labels', 'counts', 'mix'):
+            np.testing.assert_array_equal(getattr(res, name), getattr(ref, name), err_msg=name)
+        np.testing.assert_array_equal(res.log_likelihoods, ref.log_likelihoods * scale)
+    if e_step != 'soft':
+        # the hard shares: the assigned weight of each blob over the total
+        expected = [w[ref.labels == k].sum() / w.sum() for k in range(len(means))]
+        np.testing.assert_allclose(done.mix, expected, rtol=1e-12)
+
+
+@pytest.mark.parametrize('e_step', ['mahalanobis', 'hard', 'soft'])
+def test_shares_are_zero_without_any_weight(e_step):
+    """Voxels all of weight 0 (an empty occupancy): no blob explains any weight, so every
+    share is 0 (not 0/0), in run_em and in finish_em; the labels are still the E-step's."""
+    pts, w, means, covs = _defaults_scene()
+    zero = np.zeros_like(w)
+    # tol -inf: all iterations run (a flat criterion would stop EM before the last one)
+    full = run_em(pts, zero, means, covs, e_step=e_step, tol=-np.inf)
+    short = run_em(pts, zero, means, covs, e_step=e_step, tol=-np.inf, final_estep=False)
+    assert short.pending is not None
+    done = finish_em(pts, zero, short)
+    for res in (full, done):
+        np.testing.assert_array_equal(res.mix, np.zeros(len(means)))
+        np.testing.assert_array_equal(res.means, means)    # no weight: nothing re-estimated
+    np.testing.assert_array_equal(done.labels, full.labels)
+    assert np.any(full.labels >= 0)
+
+
+@pytest.mark.parametrize('e_step', ['mahalanobis', 'hard', 'soft'])
+def test_pending_mixture_weights_are_the_blobs_and_the_outlier_class(e_step):
+    """What run_em(final_estep=False) leaves for finish_em: the mixing weights of the K blobs
+    and of the outlier class (K + 1 numbers, a mixture's weights: they sum to 1), the outlier
+    density and gate given, and the inverse and log-determinant of the final covariances."""
+    pts, w, means, covs = _defaults_scene()
+    # tol -inf: EM runs to the last iteration, whose E-step is the one left out
+    short = run_em(pts, w, means, covs, e_step=e_step, log_c=-3.0, gate=4.0, tol=-np.inf,
+                   final_estep=False)
+    step, mix, log_c, gate, inv, logdet = short.pending
+    assert (step, log_c, gate) == (e_step, -3.0, 4.0)
+    assert mix.shape == (len(means) + 1,)
+    np.testing.assert_allclose(mix.sum(), 1.0, rtol=1e-9)
+    if e_step != 'soft':
+        # only the soft mode re-estimates them: the starting 0.95 / K and 0.05
+        np.testing.assert_allclose(mix, [0.95 / 2, 0.95 / 2, 0.05], rtol=1e-15)
+    np.testing.assert_allclose(inv, np.linalg.inv(short.covs), rtol=1e-9)
+    np.testing.assert_allclose(logdet, np.linalg.slogdet(short.covs)[1], rtol=1e-12)
+
+
+def test_numpy_m_step_rule_at_its_boundaries():
+    """The reference M-step (_m_step) and its kernel on hand-made sums: a blob of exactly
+    min_voxels voxels and a total weight below 1 is re-estimated (mean s1/s0, covariance
+    s2/s0 - mu mu^T); one of min_voxels voxels but no weight at all, and one of
+    min_voxels - 1 voxels, keep their estimates; without upper bounds (max_sigmas None)."""
+    mu = np.array([0.1, 0.2, 0.3])
+    cov = np.array([[0.01, 0.002, 0.0], [0.002, 0.02, 0.001], [0.0, 0.001, 0.03]])
+    s0 = np.array([0.5, 0.0, 2.0])
+    s1 = s0[:, None] * mu
+    s2 = s0[:, None, None] * (cov + np.outer(mu, mu))
+    counts = np.array([20.0, 20.0, 19.0])
+    means0 = np.zeros((3, 3))
+    covs0 = np.stack([np.eye(3) * 0.04] * 3)
+    m, c = means0.copy(), covs0.copy()
+    upd = _m_step(m, c, s0, s1, s2, counts, 20, 0.01, None)
+    np.testing.assert_array_equal(upd, [True, False, False])
+    np.testing.assert_allclose(m[0], mu, rtol=1e-14)
+    np.testing.assert_allclose(c[0], cov, atol=1e-15)
+    np.testing.assert_array_equal(m[1:], means0[1:])
+    np.testing.assert_array_equal(c[1:], covs0[1:])
+    mk, ck = means0.copy(), covs0.copy()
+    updk = np.zeros(3, dtype=bool)
+    _m_step_kernel(mk, ck, s0, s1, s2, counts, 20.0, 0.01, np.zeros((3, 3)), False, updk,
+                   np.empty((3, 3, 3)), np.empty(3))
+    np.testing.assert_array_equal(updk, upd)
+    np.testing.assert_allclose(mk, m, atol=1e-15)
+    np.testing.assert_allclose(ck, c, atol=1e-15)
+
+
+def test_clip_covariances_takes_one_row_of_bounds_for_every_blob():
+    """max_sigmas as one row (3,) bounds every blob alike (numpy broadcasting): the same as
+    the row repeated for each blob, sorted ascending before it is applied."""
+    rng = np.random.default_rng(41)
+    covs = np.stack([_random_spd(rng, 0.2) for _ in range(3)])
+    row = [0.3, 0.1, 0.15]
+    np.testing.assert_array_equal(clip_covariances(covs, 0.01, row),
+                                  clip_covariances(covs, 0.01, np.tile(row, (3, 1))))
+    vals = np.linalg.eigvalsh(clip_covariances(np.stack([np.eye(3)] * 2), 0.01, row))
+    np.testing.assert_allclose(vals, [[0.01, 0.0225, 0.09]] * 2, rtol=1e-9)
+
+
+def test_one_voxel_and_empty_inputs_given_as_lists():
+    """A single voxel is a cloud like any other: bin_points makes it one cell (its centre, its
+    weight, count 1), explained_share counts it (share 1 inside the gate, 0 outside). No
+    voxels or no blobs given as empty lists: bin_points returns empty arrays,
+    explained_share and classification_log_likelihood 0. Zero total weight (all voxels
+    weightless or below min_z) gives a share of 0, not 0/0."""
+    one = np.array([[0.3, -0.2, 1.1]])
+    cent, cw, counts = bin_points(one, [0.25], 0.05)
+    np.testing.assert_array_equal(cent, one)
+    np.testing.assert_array_equal(cw, [0.25])
+    np.testing.assert_array_equal(counts, [1.0])
+    blob = (one + [0.01, 0.0, 0.0], np.eye(3)[None] * 0.05 ** 2)
+    assert explained_share(one, [0.25], *blob, gate=3.0) == 1.0
+    assert explained_share(one, [0.25], one + [1.0, 0.0, 0.0], blob[1], gate=3.0) == 0.0
+    assert [a.shape for a in bin_points([], [], 0.05)] == [(0, 3), (0,), (0,)]
+    assert explained_share([], [], *blob, gate=3.0) == 0.0
+    assert explained_share(one, [0.25], [], [], gate=3.0) == 0.0
+    assert classification_log_likelihood([], [], *blob, log_c=-1.0) == 0.0
+    assert explained_share(one, [0.0], *blob, gate=3.0) == 0.0
+    assert explained_share(one, [0.25], *blob, gate=3.0, min_z=2.0) == 0.0
+
+
+def test_bin_points_paths_agree_for_signed_weights():
+    """bin_points' two paths (the dense cell table, and np.unique when the box is too large)
+    give the same arrays for any weights: here weights +-0.5 (exact), so that some cells sum
+    to exactly 0 and some below 0 (their centroid is sum w x, the divisor taken as 1). One far
+    voxel of weight 0 forces the np.unique path; it adds the last cell (largest x index) and
+    leaves the others' cells and order unchanged."""
+    rng = np.random.default_rng(42)
+    pts = rng.uniform(0.0, 0.2, size=(400, 3))
+    w = rng.choice([-0.5, 0.5], size=400)
+    dense = bin_points(pts, w, 0.05)
+    assert np.any(dense[1] == 0.0) and np.any(dense[1] < 0.0)
+    # the box with the far voxel: 10^5 cells along x, 1.6e6 in all, above the dense table's
+    # bound (2^18 cells for this few voxels)
+    far = bin_points(np.concatenate([pts, [[5000.0, 0.1, 0.1]]]), np.append(w, 0.0), 0.05)
+    for a, b in zip(dense, far, strict=True):
+        np.testing.assert_array_equal(a, b[:-1])
+    np.testing.assert_array_equal(far[0][-1], [0.0, 0.0, 0.0])   # weight 0: no mean, 0
+    np.testing.assert_array_equal([far[1][-1], far[2][-1]], [0.0, 1.0])
