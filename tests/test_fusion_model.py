@@ -302,6 +302,8 @@ def test_bad_inputs_raise_naming_the_camera():
     ({'P_D': 1.2}, 'P_D'), ({'P_FA': -0.1}, 'P_FA'), ({'p_S': 2}, 'p_S'), ({'k': 2}, 'k'),
     ({'k': 0}, 'k'), ({'prior': 0.0}, 'prior'), ({'prior': 1.0}, 'prior'),
     ({'p_S': 1.0, 'P_D': 1.0}, 'certain'),
+    # p(F=1|G) = 0 is as certain as 1: f1 = P_D = 0, or f0 = P_FA = 0 with p_R = 0
+    ({'p_S': 1.0, 'P_D': 0.0}, 'certain'), ({'p_S': 1.0, 'P_FA': 0.0, 'p_R': 0.0}, 'certain'),
 ])
 def test_params_are_checked(kwargs, word):
     with pytest.raises(ValueError, match=word):
@@ -642,3 +644,95 @@ def test_set_background_checks_the_camera_index_and_size():
             fusion.set_background(index, bg)
     with pytest.raises(ValueError, match='background model is 4x5, the camera is 5x5'):
         fusion.set_background(1, BackgroundModel(np.ones((5, 4, 3)), np.ones((5, 4, 3))))
+
+
+def test_shadow_layers_are_the_centres_strictly_below_the_height_and_none_at_0():
+    """shadow_layers counts the voxel layers whose centre lies *below* shadow_height (a centre
+    exactly at the height is not), and gives none for a height of 0 even when the grid reaches
+    below the floor (the paper's model). Grid z centres -0.375, -0.125, ..., 0.875 (exact)."""
+    grid = GridSpec([-0.5, -0.5, -0.5], [0.5, 0.5, 1.0], 0.25)
+    np.testing.assert_array_equal(grid.axis_centers()[2],
+                                  [-0.375, -0.125, 0.125, 0.375, 0.625, 0.875])
+    for height, layers in ((0.0, 0), (0.1, 2), (0.375, 3), (0.376, 4), (5.0, 6)):
+        assert shadow_layers(grid, FusionParams(shadow_height=height)) == layers, height
+
+
+def test_no_shadow_layer_means_empty_shadow_regions():
+    """With shadow_height = 0 no voxel reads the shadow-tolerant block: every camera's
+    shadow_region_of_interest is the empty box (0, 0, 0, 0) that VoxelLookup gives for no
+    voxel, and shadow_log_ratios is empty (no background needed for it)."""
+    cams = _two_camera_rig()
+    fusion = OccupancyFusion(cams, _one_voxel_grid(), FusionParams(shadow_height=0.0))
+    assert fusion.shadow_layers == 0
+    image = np.zeros((5, 5, 3), dtype=np.uint8)
+    for i in range(2):
+        assert fusion.shadow_region_of_interest(i) == (0, 0, 0, 0)
+        assert fusion.shadow_region_of_interest(i) == fusion.lookup.regions_of_interest(0, 0)[i]
+        assert fusion.shadow_log_ratios(i, image).size == 0
+    # the voxel (at 1 m) has layers below a 2 m height: then the box is the normal one
+    high = OccupancyFusion(cams, _one_voxel_grid(), FusionParams(shadow_height=2.0))
+    assert high.shadow_layers == 1
+    assert high.shadow_region_of_interest(0) == high.region_of_interest(0) != (0, 0, 0, 0)
+
+
+def test_errors_name_an_unnamed_camera_by_its_index_alone():
+    """Error messages name a camera "camera i (name)", or just "camera i" when it has no
+    name (no empty parentheses)."""
+    K = intrinsics(10.0, 10.0, 2.0, 2.0)
+    unnamed = [look_at((0.0, -2.0, 1.0), (0.0, 0.0, 1.0), K, 5, 5),
+               look_at((2.0, 0.0, 1.0), (0.0, 0.0, 1.0), K, 5, 5)]
+    small = BackgroundModel(np.ones((5, 4, 3)), np.ones((5, 4, 3)))
+    for cams, label in ((unnamed, 'camera 1'), (_two_camera_rig(), r'camera 1 \(camB\)')):
+        fusion = OccupancyFusion(cams, _one_voxel_grid())
+        with pytest.raises(ValueError, match=f'^{label}: background model is 4x5'):
+            fusion.set_background(1, small)
+
+
+def test_shadow_terms_take_the_exact_path_for_segments_shorter_than_the_wide_limit():
+    """shadow_terms' last array marks the pixels whose whitened brightness segment
+    |m| (alpha_max - alpha_min) is *shorter* than _SHADOW_WIDE (the exact path): a segment of
+    exactly that length is not (|m| = 2 _SHADOW_WIDE, a range of 1/2, both exact in binary),
+    a slightly shorter one and a black background pixel are."""
+    from occ_fusion.fusion import _SHADOW_WIDE, shadow_terms
+
+    sigma = 4.0
+    y_at = 2.0 * _SHADOW_WIDE * sigma                # m = (y, 0, 0) / sigma, |m| = 2 WIDE
+    mean = np.array([[[y_at, 128.0, 128.0], [y_at - 0.01, 128.0, 128.0],
+                      [y_at + 0.01, 128.0, 128.0], [0.0, 128.0, 128.0]]])
+    model = BackgroundModel(mean, np.full(mean.shape, sigma))
+    params = FusionParams(shadow_alpha_min=0.5, shadow_alpha_max=1.0)
+    m_hat, m_norm, inv_sigma, log_const, narrow = shadow_terms(model, params)
+    assert float(m_norm[0, 0]) * (1.0 - 0.5) == _SHADOW_WIDE
+    assert narrow.tolist() == [[False, True, False, True]]
+    np.testing.assert_allclose(m_hat[0, :3], [[1.0, 0.0, 0.0]] * 3, atol=1e-7)
+    np.testing.assert_allclose(inv_sigma, 1.0 / sigma)
+
+
+def test_background_load_errors_name_the_file_once(tmp_path):
+    """BackgroundModel.load puts the file's path in front of an error that does not name it
+    (a file whose arrays the constructor refuses) and leaves an error that already names it
+    as it is (the path once, not twice)."""
+    import re
+
+    bad = tmp_path / 'bad.npz'
+    np.savez(bad, mean=np.zeros((2, 3)), sigma=np.ones((2, 3)))
+    with pytest.raises(ValueError) as err:
+        BackgroundModel.load(bad)
+    assert re.match(re.escape(f'{bad}: background mean must have shape (H, W, 3)'),
+                    str(err.value)), str(err.value)
+    other = tmp_path / 'other.npz'
+    np.savez(other, x=np.zeros(3))
+    with pytest.raises(ValueError, match='not a background model') as err:
+        BackgroundModel.load(other)
+    assert str(err.value).count(str(other)) == 1, str(err.value)
+
+
+def test_a_model_given_as_arrays_was_learned_from_no_frame(tmp_path):
+    """num_frames counts the frames a model was learned from: 0 for one built from arrays
+    without it (the documented default), also after a save and load; from_frames counts."""
+    model = BackgroundModel(np.full((2, 2, 3), 100.0), np.full((2, 2, 3), 5.0))
+    assert model.num_frames == 0
+    model.save(tmp_path / 'bg.npz')
+    assert BackgroundModel.load(tmp_path / 'bg.npz').num_frames == 0
+    frames = [np.full((2, 2, 3), 100, np.uint8)] * 3
+    assert BackgroundModel.from_frames(frames).num_frames == 3

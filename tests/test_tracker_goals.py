@@ -349,3 +349,79 @@ def test_main_axes_kernel_and_numpy_agree_with_a_constructed_covariance():
         dots = np.abs(np.sum(got_axes[5:] * expect_axes[5:], axis=1))
         np.testing.assert_allclose(dots, 1.0, atol=1e-8)
         np.testing.assert_allclose(np.linalg.norm(got_axes, axis=1), 1.0, atol=1e-12)
+
+
+def _three_bones():
+    """Three 0.3 m bones along x (four FK rows: root, j1, j2, j3), more rows than 3 so that
+    per-row arrays cannot be confused with per-coordinate ones."""
+    model = chain_model([[0, 0, 1]] * 3, [0.3, 0.3, 0.3])
+    layout = BlobLayout(names=('a', 'b', 'c'), joints=np.array([0, 1, 2]),
+                        attach=np.array([[0.15, 0, 0]] * 3),
+                        sigmas=np.array([[0.1, 0.03, 0.02]] * 3), roles=('bone',) * 3)
+    fk = forward_kinematics(model, Pose.for_model(model))
+    means, covs = realign(layout, fk.pivot_positions, fk.joint_rotations)
+    return model, layout, fk, means, covs
+
+
+def test_end_goals_alone_are_their_weighted_means_keyed_by_frame_without_iterating():
+    """Without a usable bone blob the goals are the end goals only, merged per frame into
+    their weighted mean, keyed 'root' for FK row 0 and by joint name for row f (joint f - 1),
+    weighted by the sum of their weights, and no Algorithm 2 iteration runs."""
+    model, layout, fk, means, covs = _three_bones()
+    end = ([3, 0, 3], [[1.0, 0.0, 0.0], [0.0, 0.2, 0.0], [0.7, 0.3, 0.0]], [1.0, 0.5, 3.0])
+    g = compute_goals(model, bone_table(model, layout), fk.joint_positions, means, covs,
+                      np.zeros(3, bool), end_goals=end)
+    assert g.keys == ('root', 'j3')
+    assert g.iterations == 0
+    np.testing.assert_allclose(g.positions, [[0.0, 0.2, 0.0],
+                                             [(1.0 + 3 * 0.7) / 4, 0.9 / 4, 0.0]], atol=1e-12)
+    np.testing.assert_allclose(g.weights, [0.5, 4.0], atol=1e-12)
+
+
+def test_goal_weights_sum_the_blobs_proposing_each_joint_on_a_longer_chain():
+    """Every joint's weight is the sum of the weights of the bones that propose it (its
+    bone's tip and its child's base): on three bones with blobs sitting on them, the goals
+    stay put and the weights are 1, 2, 2, 1, or w_a, w_a + w_b, w_b + w_c, w_c."""
+    model, layout, fk, means, covs = _three_bones()
+    bones = bone_table(model, layout)
+    g = compute_goals(model, bones, fk.joint_positions, means, covs, np.ones(3, bool))
+    assert g.keys == ('root', 'j1', 'j2', 'j3')
+    np.testing.assert_allclose(g.positions, fk.joint_positions, atol=1e-9)
+    np.testing.assert_array_equal(g.weights, [1.0, 2.0, 2.0, 1.0])
+    g = compute_goals(model, bones, fk.joint_positions, means, covs, np.ones(3, bool),
+                      blob_weights=[1.0, 2.0, 4.0])
+    np.testing.assert_array_equal(g.weights, [1.0, 3.0, 6.0, 4.0])
+
+
+def test_a_blob_on_a_joint_of_length_0_is_refused():
+    """bone_table refuses a 'bone' blob on a joint without a bone (length exactly 0, no pivot
+    offset either), naming the blob and the joint."""
+    model = chain_model([[0, 0, 1], [0, 0, 1]], [0.4, 0.0])
+    layout = BlobLayout(names=('a', 'b'), joints=np.array([0, 1]),
+                        attach=np.array([[0.2, 0, 0], [0.0, 0, 0]]),
+                        sigmas=np.array([[0.1, 0.03, 0.02]] * 2), roles=('bone', 'bone'))
+    with pytest.raises(ValueError, match=r'blob "b" is on joint "j2", which has no bone'):
+        bone_table(model, layout)
+    assert bone_table(model, layout.replace(roles=('bone', 'absorber'))).blob_index.tolist() == [0]
+
+
+def test_axis_blobs_cannot_make_a_round_blob_steer_its_bone():
+    """axis_blobs only removes blobs from those whose axis is used: a blob listed in it whose
+    sigma_1 / sigma_2 = 1.2 is below min_axis_ratio (1.3) still leaves its bone's direction
+    alone (the bone 30 deg off the blob's x axis, its mean at the bone's middle: the goals do
+    not move)."""
+    model = chain_model([[0, 0, 1]], [0.4])
+    layout = BlobLayout(names=('a',), joints=np.array([0]), attach=np.array([[0.2, 0, 0]]),
+                        sigmas=np.array([[0.12, 0.1, 0.03]]), roles=('bone',))
+    bones = bone_table(model, layout)
+    c, s = math.cos(math.radians(30)), math.sin(math.radians(30))
+    joints = np.array([[0.0, 0.0, 0.0], [0.4 * c, 0.4 * s, 0.0]])
+    mean = np.array([[0.2 * c, 0.2 * s, 0.0]])
+    cov = np.diag([0.12, 0.1, 0.03])[None] ** 2
+    g = compute_goals(model, bones, joints, mean, cov, [True], axis_blobs=[True])
+    np.testing.assert_allclose(g.positions, joints, atol=1e-9)
+    # with a threshold below its ratio the same blob does turn the bone onto x
+    g = compute_goals(model, bones, joints, mean, cov, [True], axis_blobs=[True],
+                      min_axis_ratio=1.1)
+    d = g.positions[1] - g.positions[0]
+    np.testing.assert_allclose(d / np.linalg.norm(d), [1.0, 0.0, 0.0], atol=1e-9)

@@ -390,3 +390,16 @@ def test_in_box_is_the_points_inside_the_closed_box():
     got = in_box(points, lo, hi)
     np.testing.assert_array_equal(got, expect)
     assert got[:6].tolist() == [True, True, True, True, False, False]
+
+
+@pytest.mark.parametrize('n', [0, 1, 2, 4])
+def test_in_box_gives_one_flag_per_point_of_a_small_cloud(n):
+    """in_box returns an (N,) mask for N points, also when N is not 3 (the coordinates per
+    point): none, one, two or four points, against numpy's comparison."""
+    from blob_tracker.blobs import in_box
+
+    points = np.array([[0.0, 0.0, 0.0], [2.0, 0.0, 0.0], [0.5, 0.5, 0.5], [0.0, -2.0, 0.0]])[:n]
+    lo, hi = np.array([-1.0, -1.0, -1.0]), np.array([1.0, 1.0, 1.0])
+    got = in_box(points, lo, hi)
+    assert got.shape == (n,)
+    np.testing.assert_array_equal(got, np.all((points >= lo) & (points <= hi), axis=1))
