@@ -145,6 +145,10 @@ def run() -> int:
     shutil.rmtree(cache, ignore_errors=True)
     cache.mkdir(parents=True)
     os.environ['NUMBA_CACHE_DIR'] = str(cache)
+    # a mutant that sizes a kernel's array too small (or indexes past it) raises IndexError
+    # instead of writing past the array: a clean failure, not a segfault of the test process
+    # (which mutmut reports as "other", not killed)
+    os.environ['NUMBA_BOUNDSCHECK'] = '1'
     restrict_operators()
     from mutmut.__main__ import cli
 
