@@ -55,6 +55,16 @@ def test_params_file_lists_every_parameter_with_its_default():
     assert grid.shape == (100, 100, 100)
 
 
+@pytest.mark.parametrize('config', sorted((ROOT / 'config').glob('*.yaml')), ids=lambda p: p.name)
+def test_every_params_file_names_only_parameters_the_fusion_node_has(config):
+    """ROS ignores a parameter the node never declares (the node warns of each): every
+    params file of the project names only declared ones."""
+    section = yaml.safe_load(config.read_text()).get(NODE_NAME)
+    assert section is not None, f'{config.name}: no {NODE_NAME} section'
+    declared = {name for name, _t, _d in parameter_table()}
+    assert set(_flatten(section['ros__parameters'])) - declared == set()
+
+
 def test_config_checks_name_the_parameter(tmp_path):
     with pytest.raises(ValueError, match='camera_info_topics'):
         check_config(FusionNodeConfig(image_topics=('/a/image_raw', '/b/image_raw'),

@@ -241,6 +241,43 @@ def test_params_file_section_matches_the_code():
     assert TrackerParams.from_dict(tracker) == TrackerParams()
 
 
+@pytest.mark.parametrize('config', sorted((ROOT / 'config').glob('*.yaml')), ids=lambda p: p.name)
+def test_every_params_file_names_only_parameters_the_tracker_has(config):
+    """ROS ignores a parameter the node never declares: a params file still naming one that
+    was removed (uu_seated.yaml had five) or misspelt keeps the default without a word."""
+    section = yaml.safe_load(config.read_text()).get(NODE_NAME)
+    assert section is not None, f'{config.name}: no {NODE_NAME} section'
+    declared = {name for name, *_ in all_parameters()}
+    assert set(flatten_section(section['ros__parameters'])) - declared == set()
+
+
+@pytest.mark.ros
+def test_parameters_the_node_does_not_have_are_named_with_the_closest_one(ros_domain_id):
+    """The node warns of every parameter it was given and does not have (ROS itself says
+    nothing), with the declared name closest to it; the declared ones are not named."""
+    import rclpy
+    from rclpy.parameter import Parameter
+
+    from blob_tracker.node import BlobTrackerNode as cls
+    from occ_msgs_py.node_util import unknown_parameters
+
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=ros_domain_id)
+    try:
+        node = cls(context=context, parameter_overrides=[
+            Parameter('tracker.lost_treshold', value=0.5), Parameter('marker_sigma', value=3.0),
+            Parameter('frobnicate', value=True), Parameter('warm_start', value=False)])
+        try:
+            assert unknown_parameters(node) == [
+                'parameter "frobnicate" is not a parameter of blob_tracker: ignored',
+                'parameter "tracker.lost_treshold" is not a parameter of blob_tracker: ignored '
+                '(did you mean "tracker.lost_threshold"?)']
+        finally:
+            node.destroy_node()
+    finally:
+        rclpy.shutdown(context=context)
+
+
 def test_every_tracker_parameter_has_a_description():
     meta = tracker_param_meta(TrackerParams)
     assert set(meta) == set(TrackerParams.__dataclass_fields__)

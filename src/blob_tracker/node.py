@@ -121,6 +121,7 @@ from occ_msgs_py.node_util import (
     read_dataclass,
     reliable_qos,
     sensor_qos,
+    unknown_parameters,
 )
 from occ_msgs_py.worker import NewestWork
 from skeleton_ik.model import load_model
@@ -139,6 +140,8 @@ class BlobTrackerNode(Node):
         values = declare_dataclass(self, TrackerParams, TRACKER_PREFIX,
                                    tracker_param_meta(TrackerParams))
         self.tracker_params: TrackerParams = tracker_params_from_values(values, TrackerParams)
+        for line in unknown_parameters(self):
+            self.get_logger().warning(line)
         cfg = self.config
         self.tracker = self._make_tracker(cfg)
         if cfg.warm_start:

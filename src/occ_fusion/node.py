@@ -180,6 +180,7 @@ from occ_msgs_py.node_util import (
     read_dataclass,
     reliable_qos,
     sensor_qos,
+    unknown_parameters,
 )
 from occ_msgs_py.rig import load_rig
 from occ_msgs_py.worker import NewestWork
@@ -268,6 +269,8 @@ class FusionNode(Node):
         self.config: FusionNodeConfig = read_dataclass(self, FusionNodeConfig)
         self.fusion_params: FusionParams = read_dataclass(self, FusionParams, FUSION_PREFIX,
                                                           FUSION_PARAM_META)
+        for line in unknown_parameters(self):
+            self.get_logger().warning(line)
         self.cameras, self.grid = check_config(self.config)
         cfg = self.config
         n = len(self.cameras)

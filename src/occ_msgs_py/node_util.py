@@ -156,6 +156,27 @@ def declare_dataclass(node, cls, prefix: str = '', meta: Mapping[str, ParamMeta]
     return values
 
 
+def unknown_parameters(node) -> list[str]:
+    """Lines naming the parameters given to ``node`` (``--params-file``, ``-p``, overrides)
+    that it never declared, each with the closest declared name: ROS ignores them without a
+    word, so a misspelt ``lost_treshold`` would silently leave the default in force. Call it
+    once every parameter is declared."""
+    import difflib
+
+    # rclpy keeps what it was given in this attribute (since Dashing) and offers no getter
+    given = getattr(node, '_parameter_overrides', {}) or {}
+    declared = sorted(node.get_parameters_by_prefix(''))
+    lines = []
+    for name in sorted(given):
+        if node.has_parameter(name):
+            continue
+        close = difflib.get_close_matches(name, declared, n=1, cutoff=0.75)
+        hint = f' (did you mean "{close[0]}"?)' if close else ''
+        lines.append(f'parameter "{name}" is not a parameter of {node.get_name()}: '
+                     f'ignored{hint}')
+    return lines
+
+
 def read_dataclass(node, cls, prefix: str = '', meta: Mapping[str, ParamMeta] | None = None):
     """Declare ``cls``'s parameters on ``node`` and return the frozen instance they make."""
     return cls(**declare_dataclass(node, cls, prefix, meta))
