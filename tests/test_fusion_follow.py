@@ -9,6 +9,7 @@ from occ_fusion.follow import FollowingFusion, FollowParams, capture_volume
 from occ_fusion.fusion import FusionParams, OccupancyFusion
 from occ_fusion.grid import GridSpec
 from occ_fusion.toy_scene import ToyScene, make_toy_scene
+from occ_msgs_py.camera import intrinsics, look_at
 
 # six cameras that agree about a voxel are sure of it; fewer leave a soft, wide hull
 PARAMS = FusionParams(P_D=0.9, P_FA=0.05, p_S=0.9, p_R=0.1, prior=0.1)
@@ -51,6 +52,27 @@ def test_capture_volume_is_what_every_camera_sees(scene):
     assert np.all(np.abs(grid.min_xyz[:2]) < 3.5) and np.all(np.abs(grid.max_xyz[:2]) < 3.5)
     with pytest.raises(ValueError, match='min_cameras'):
         capture_volume(scene.cameras, 2.0, 0.2, min_cameras=7)
+
+
+def test_capture_volume_of_cameras_on_one_side_reaches_past_them():
+    """Four cameras on an arc, all at y <= -3 m, looking at a person 1 m past the arc's
+    centre line (y = +1), as in the Utrecht rig: the volume holds the person (the box of the
+    camera centres ended at the last camera's y and cut the person in two) but not the cone
+    the cameras share out to the horizon (no farther from where they look than the farthest
+    camera stands)."""
+    K = intrinsics(250.0, 250.0, 160.0, 120.0)
+    target = np.array([0.0, 1.0, 1.0])
+    cams = [look_at([4.0 * np.sin(a), 1.0 - 4.0 * np.cos(a), 2.0], target, K, 320, 240,
+                    name=f'cam{i}') for i, a in enumerate(np.radians([-45, -15, 15, 45]))]
+    assert max(c.center_in_world[1] for c in cams) < -1.8
+    grid, mask = capture_volume(cams, 2.0, 0.1)
+    for p in ([0.0, 1.0, 1.0], [0.0, 1.3, 0.5], [0.0, 0.7, 1.7]):    # the person, head to foot
+        assert np.all(grid.index_of([p])[0] >= 0), p
+        assert mask[tuple(grid.index_of([p])[0])], p
+    # every camera stands 4 m from the target (in the floor plane): nothing farther than
+    # that from it, but for the 0.4 m cells of the footprint search (two of them at most)
+    assert 1.0 - 4.0 - 0.8 <= grid.min_xyz[1] and grid.max_xyz[1] <= 1.0 + 4.0 + 0.8
+    assert -4.0 - 0.8 <= grid.min_xyz[0] and grid.max_xyz[0] <= 4.0 + 0.8
 
 
 def test_the_box_follows_the_object_and_keeps_the_full_grids_voxels(scene):

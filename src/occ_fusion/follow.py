@@ -41,6 +41,7 @@ from occ_fusion.grid import GridSpec
 from occ_fusion.multires import CoarseFineFusion, PixelTerms
 from occ_fusion.project import RigArrays, project_lattice
 from occ_msgs_py.camera import CameraModel
+from occ_msgs_py.rig import convergence_point
 
 #: Probability above which a voxel or a search cell counts as occupied (as publish_threshold).
 OCCUPIED = 0.5
@@ -87,15 +88,8 @@ def capture_volume(cameras: list[CameraModel], height: float, cell: float,
         raise ValueError(f'min_cameras must be in 1..{len(cameras)}, got {min_cameras!r}')
     if not height > 0:
         raise ValueError(f'the capture volume height must be positive, got {height!r}')
-    centres = np.array([c.center_in_world for c in cameras])
-    lo_xy = np.floor((np.maximum(centres[:, :2].min(0), centres[:, :2].mean(0) - extent))
-                     / cell) * cell
-    hi_xy = np.ceil((np.minimum(centres[:, :2].max(0), centres[:, :2].mean(0) + extent))
-                    / cell) * cell
-    if np.any(hi_xy - lo_xy < cell):   # one camera, or all on a line: a square around them
-        mid = centres[:, :2].mean(0)
-        lo_xy, hi_xy = np.floor((mid - extent) / cell) * cell, np.ceil((mid + extent) / cell) * cell
     nz = max(1, int(np.ceil(height / cell - 1e-9)))
+    lo_xy, hi_xy = _seen_footprint(cameras, height, cell, need, extent)
     search = GridSpec([*lo_xy, 0.0], [*hi_xy, nz * cell], cell)
     seen = cameras_seeing(cameras, search) >= need
     if not seen.any():
@@ -104,6 +98,46 @@ def capture_volume(cameras: list[CameraModel], height: float, cell: float,
     lo = search.min_xyz + np.array([ix[0], iy[0], 0]) * cell
     hi = search.min_xyz + np.array([ix[-1] + 1, iy[-1] + 1, nz]) * cell
     return GridSpec(lo, hi, cell), seen[ix[0]:ix[-1] + 1, iy[0]:iy[-1] + 1, :]
+
+
+def _seen_footprint(cameras, height: float, cell: float, need: int, extent: float
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """Floor-plan box (multiples of ``cell``) of the points below ``height`` that ``need``
+    cameras see together and that lie no farther from the point the cameras look at together
+    (:func:`occ_msgs_py.rig.convergence_point`) than the farthest camera stands from it, in
+    the floor plane (at most ``extent``).
+
+    Not the box of the camera centres: cameras along one wall, or on an arc in front of the
+    person, see together a volume that reaches past them (the Utrecht rig's four cameras all
+    stand at y < -0.08 m and the person sits at y -0.8 .. 0.6 m). Nor all they see together:
+    two cameras side by side see together a cone that runs to the horizon. The footprint is
+    found on cells of about 0.4 m, grown by one such cell for the cells whose centre is not
+    seen but whose corner is; the caller then works at ``cell`` inside it only. Cameras
+    whose axes do not meet (parallel, or one camera) are taken to look at their centroid.
+    Raises ValueError when no coarse cell is seen by ``need`` cameras.
+    """
+    centres = np.array([c.center_in_world for c in cameras])
+    try:
+        aim = convergence_point(cameras)[0][:2]
+    except ValueError:
+        aim = centres[:, :2].mean(0)
+    reach = min(float(extent), float(np.max(np.linalg.norm(centres[:, :2] - aim, axis=1))))
+    k = max(1, int(np.ceil(0.4 / cell - 1e-9)))
+    big = k * cell
+    lo = np.floor((aim - reach) / big) * big
+    hi = np.ceil((aim + reach) / big) * big
+    nz = max(1, int(np.ceil(height / big - 1e-9)))
+    coarse = GridSpec([*lo, 0.0], [*hi, nz * big], big)
+    seen = (cameras_seeing(cameras, coarse) >= need).any(axis=2)
+    xy = coarse.centers().reshape(*coarse.shape, 3)[:, :, 0, :2]
+    seen &= np.linalg.norm(xy - aim, axis=2) <= reach + big
+    if not seen.any():
+        raise ValueError(f'no point between the floor and {height} m is seen by {need} '
+                         f'cameras within {reach:.1f} m of where they look')
+    ix, iy = np.flatnonzero(seen.any(axis=1)), np.flatnonzero(seen.any(axis=0))
+    first = lo + (np.array([ix[0], iy[0]]) - 1) * big
+    last = lo + (np.array([ix[-1], iy[-1]]) + 2) * big
+    return np.maximum(first, lo - big), np.minimum(last, hi + big)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -19,6 +19,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+import numpy as np
 import yaml
 
 from occ_msgs_py.camera import CalibrationError, CameraModel
@@ -75,3 +76,30 @@ def load_rig(path: os.PathLike | str) -> list[CameraModel]:
     """Read a rig file; :class:`CalibrationError` names the file, the camera and the problem."""
     path = Path(path)
     return rig_from_dict(read_yaml(path, 'rig file', CalibrationError), source=path)
+
+
+def convergence_point(cameras) -> tuple[np.ndarray, float]:
+    """The point nearest to every camera's optical axis (least squares), and the RMS distance.
+
+    .. math::
+        \\min_p \\sum_i \\| (I - d_i d_i^T)(p - c_i) \\|^2
+        \\;\\Rightarrow\\; \\Big[\\sum_i (I - d_i d_i^T)\\Big] p = \\sum_i (I - d_i d_i^T) c_i
+
+    with ``c_i`` the centre and ``d_i`` the unit optical axis of camera ``i`` (world, m).
+    ValueError when the axes are parallel (no single point).
+    """
+    A = np.zeros((3, 3))
+    b = np.zeros(3)
+    projs = []
+    for cam in cameras:
+        d = cam.world2cam_R[2]
+        P = np.eye(3) - np.outer(d, d)
+        A += P
+        b += P @ cam.center_in_world
+        projs.append((P, cam.center_in_world))
+    if len(cameras) < 2 or np.linalg.cond(A) > 1e8:
+        raise ValueError('the optical axes are parallel (or there is one camera): they do not '
+                         'meet near one point')
+    p = np.linalg.solve(A, b)
+    rms = float(np.sqrt(np.mean([np.sum((P @ (p - c)) ** 2) for P, c in projs])))
+    return p, rms

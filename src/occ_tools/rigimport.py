@@ -83,7 +83,7 @@ from occ_msgs_py.camera import (
     from_projection_matrix,
 )
 from occ_msgs_py.camera import read_opencv_storage as read_storage_entries
-from occ_msgs_py.rig import load_rig, rig_from_dict, save_rig
+from occ_msgs_py.rig import convergence_point, load_rig, rig_from_dict, save_rig
 from occ_msgs_py.topics import camera_name
 
 FORMATS = ('auto', 'opencv', 'ros', 'toml', 'qca', 'matrix', 'rig')
@@ -757,33 +757,6 @@ def import_rig(paths, out_path, fmt='auto', units='auto', up='auto', floor_heigh
 
 
 # -- rig-info ---------------------------------------------------------------------------------
-def convergence_point(cameras) -> tuple[np.ndarray, float]:
-    """The point nearest to every camera's optical axis (least squares), and the RMS distance.
-
-    .. math::
-        \\min_p \\sum_i \\| (I - d_i d_i^T)(p - c_i) \\|^2
-        \\;\\Rightarrow\\; \\Big[\\sum_i (I - d_i d_i^T)\\Big] p = \\sum_i (I - d_i d_i^T) c_i
-
-    with ``c_i`` the centre and ``d_i`` the unit optical axis of camera ``i`` (world, m).
-    ValueError when the axes are parallel (no single point).
-    """
-    A = np.zeros((3, 3))
-    b = np.zeros(3)
-    projs = []
-    for cam in cameras:
-        d = cam.world2cam_R[2]
-        P = np.eye(3) - np.outer(d, d)
-        A += P
-        b += P @ cam.center_in_world
-        projs.append((P, cam.center_in_world))
-    if len(cameras) < 2 or np.linalg.cond(A) > 1e8:
-        raise ValueError('the optical axes are parallel (or there is one camera): they do not '
-                         'meet near one point')
-    p = np.linalg.solve(A, b)
-    rms = float(np.sqrt(np.mean([np.sum((P @ (p - c)) ** 2) for P, c in projs])))
-    return p, rms
-
-
 def rig_report(cameras) -> dict:
     """What ``rig-info --json`` prints: the cameras and where they look together."""
     cams = []
