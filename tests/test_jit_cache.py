@@ -46,6 +46,10 @@ for j in range(seq.num_background_frames):
     for i in range(n):
         fusion._on_background(i, numpy_to_image(seq.read_background(i, j), 'rgb8',
                                                 (1 + j) * period))
+# the fusion is built on the node's fusion thread: wait for it, or (on a loaded machine) the
+# first set arrives while it is being built, waits, and the second one replaces it (live mode
+# fuses the newest set): one cloud instead of two
+assert fusion.wait_idle(60) and fusion.ready
 start = (2 + seq.num_background_frames) * period
 for f in range(seq.num_frames):
     for i in range(n):
