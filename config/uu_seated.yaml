@@ -9,11 +9,12 @@
 #   the whole room at 4 cm finds the person and chair within x -0.18..0.74, y -0.80..0.56,
 #   z 0..1.82 m in every frame, so the box is that with a margin of about 0.3 m (less above the
 #   head): 1.6 x 2.0 x 2.0 m, 800 k voxels at 2 cm;
+#   grid_mode fixed: the person stays on the chair (the following grid, the default, fuses a
+#   2 x 2 x 2.24 m box: twice the time, 13.7 against 17.9 fps end to end);
 # - tracker.lost_threshold 0.5 instead of 0.9: the chair is occupied too and no blob explains it,
-#   so the fit quality stays at 0.60-0.78 (median 0.71) whatever the pose; with 0.9 every second
-#   frame is "bad", the tracker re-initialises 214 times in 426 frames (1.3 s each: 0.95 fps, the
-#   skeleton jumps a median 98 mm a frame); with 0.5 it starts once and keeps tracking (4.1 fps,
-#   44 mm). Measured with occ-mocap run + occ-mocap consistency (README, Measured figures).
+#   so the fit quality stays at 0.68-0.83 (median 0.78) whatever the pose: with 0.9 every frame
+#   would be "bad"; with 0.5 it starts once and keeps tracking, 426 of 426 frames. Measured with
+#   occ-mocap run + occ-mocap consistency (README, Measured figures).
 #
 # ROS 2 params file: ros2 run ... --ros-args --params-file.
 # Units: metres, seconds. Doubles must be written with a decimal point (1.0, not 1): ROS
@@ -32,6 +33,7 @@ occ_fusion:
     background_file: ''            # '' = learn; 'bg/{name}.npz' or a directory of <name>.npz
     background_save_dir: ''        # '' = do not save the learned models
     rig_file: ''                   # '' = cameras from CameraInfo (extrinsics in P)
+    grid_mode: fixed               # the box below: the person stays on the chair
     grid_min: [-0.5, -1.1, 0.0]    # grid box, world frame (m): the chair and the person
     grid_max: [1.1, 0.9, 2.0]
     voxel_size: 0.02               # m: 80 x 100 x 100 voxels

@@ -305,3 +305,23 @@ def test_uu_seated_rig_is_turned_over_and_converges_on_the_chair(uu_dir, tmp_pat
     # the person sits near the origin (tests/test_fusion_real.py: x -0.4..1.1, y -1..0.9)
     assert -0.4 < p[0] < 1.1 and -1.3 < p[1] < 0.9 and 0.5 < p[2] < 2.0, p
     assert all(c['image_size'] == [644, 486] for c in report['cameras'])
+
+
+def test_uu_seated_capture_volume_holds_the_whole_seated_person(uu_dir, tmp_path):
+    """The four Utrecht cameras all stand at y < -0.08 m, the person sits at x -0.18..0.74,
+    y -0.80..0.56, z 0..1.82 m (config/uu_seated.yaml): the following grid's capture volume
+    holds every point of that box (it once ended at the box of the camera centres, cut the
+    person at y -0.08 and the skeleton folded into the lap)."""
+    from occ_fusion.follow import capture_volume
+
+    out = tmp_path / 'uu.yaml'
+    assert replay_main(['rig-import', str(uu_dir), str(out)]) == 0
+    cameras = load_rig(out)
+    assert max(c.center_in_world[1] for c in cameras) < 0.0
+    grid, mask = capture_volume(cameras, 2.24, 0.08)
+    xs, ys, zs = np.meshgrid(np.linspace(-0.18, 0.74, 8), np.linspace(-0.80, 0.56, 8),
+                             np.linspace(0.05, 1.8, 8), indexing='ij')
+    person = np.stack([xs.ravel(), ys.ravel(), zs.ravel()], axis=1)
+    ijk = grid.index_of(person)
+    assert np.all(ijk >= 0), person[np.any(ijk < 0, axis=1)][:3]
+    assert mask[ijk[:, 0], ijk[:, 1], ijk[:, 2]].all()
