@@ -76,11 +76,12 @@ def test_cli_refuses_overwrite(small_sequence, tmp_path):
     assert 'cameras:   3' in info and '/cam2/image_raw' in info
 
 
-def test_an_uncompressed_bag_holds_the_same_messages_in_plain_chunks(small_sequence, tmp_path):
+def test_every_compression_holds_the_same_messages(small_sequence, tmp_path):
+    """zstd (default), lz4 and none: the same messages, in chunks of that compression."""
     from mcap.reader import make_reader
 
-    packed, plain = tmp_path / 'zstd', tmp_path / 'none'
-    for bag, compression in ((packed, 'zstd'), (plain, 'none')):
+    bags = {c: tmp_path / c for c in ('zstd', 'lz4', 'none')}
+    for compression, bag in bags.items():
         subprocess.run([str(VENV_BIN / 'occ-replay'), 'convert', str(small_sequence), str(bag),
                         '--quiet', '--compression', compression], check=True,
                        capture_output=True)
@@ -89,14 +90,19 @@ def test_an_uncompressed_bag_holds_the_same_messages_in_plain_chunks(small_seque
         return [(topic, t, bytes(conv.image_to_rgb(msg)) if hasattr(msg, 'encoding') else None)
                 for topic, t, msg in read_messages(bag)]
 
-    assert content(plain) == content(packed)
+    assert content(bags['none']) == content(bags['zstd']) == content(bags['lz4'])
 
     def chunk_compressions(bag):
         with open(next(bag.glob('*.mcap')), 'rb') as f:
             return {c.compression for c in make_reader(f).get_summary().chunk_indexes}
 
-    assert chunk_compressions(packed) == {'zstd'}
-    assert chunk_compressions(plain) == {''}
+    assert chunk_compressions(bags['zstd']) == {'zstd'}
+    assert chunk_compressions(bags['lz4']) == {'lz4'}
+    assert chunk_compressions(bags['none']) == {''}
+    from occ_tools.bagio import AtomicBagWriter
+
+    with pytest.raises(ValueError, match=r"compression must be one of \('zstd', 'lz4', 'none'\)"):
+        AtomicBagWriter(tmp_path / 'x', compression='gzip')
 
 
 def test_cli_names_a_bad_sequence(tmp_path):

@@ -118,12 +118,18 @@ class BagExistsError(FileExistsError):
     pass
 
 
+#: MCAP chunk compressions the writers offer. Read back per 8-camera 780x582 frame set on the
+#: 2-core machine: zstd 20.5 ms, lz4 8.7 ms (1.26 GB/s), none a copy; sizes 0.48, 0.79 and 1 of
+#: the raw images (``occ-replay convert --compression``).
+COMPRESSIONS = ('zstd', 'lz4', 'none')
+
+
 class McapWriter:
     """One ROS 2 MCAP file, written atomically: the only MCAP writer of the project.
 
     Profile ``ros2``, one ``ros2msg`` schema per message type (from the rosbags Jazzy type store),
-    ``cdr`` channels, zstd-compressed chunks: the file opens in Foxglove, with the ``mcap``
-    library, in ``rosbags`` and, inside a bag directory (:class:`AtomicBagWriter`), in
+    ``cdr`` channels, compressed chunks (zstd by default): the file opens in Foxglove, with the
+    ``mcap`` library, in ``rosbags`` and, inside a bag directory (:class:`AtomicBagWriter`), in
     ``ros2 bag``. The data goes to ``<name>.part-<pid>`` beside ``path`` and is renamed to
     ``path`` by :meth:`close`; :meth:`abort` (or an exception in a ``with`` block) removes it, so
     no file under the final name is ever partial.
@@ -132,20 +138,24 @@ class McapWriter:
     ----------
     path : path-like
         Final file name.
-    compress : bool
-        zstd-compress the chunks.
+    compression : {'zstd', 'lz4', 'none'}
+        Chunk compression (:data:`COMPRESSIONS`).
     """
 
-    def __init__(self, path, compress: bool = True):
+    def __init__(self, path, compression: str = 'zstd'):
         from mcap.writer import CompressionType, Writer
+
+        if compression not in COMPRESSIONS:
+            raise ValueError(f'compression must be one of {COMPRESSIONS}, got {compression!r}')
 
         self.path = Path(path)
         self.tmp = self.path.with_name(f'{self.path.name}.part-{os.getpid()}')
         self.path.parent.mkdir(parents=True, exist_ok=True)
         remove_stale_parts(self.path)
         self._file = open(self.tmp, 'wb')
-        self._writer = Writer(self._file, compression=CompressionType.ZSTD if compress
-                              else CompressionType.NONE)
+        self._writer = Writer(self._file, compression={
+            'zstd': CompressionType.ZSTD, 'lz4': CompressionType.LZ4,
+            'none': CompressionType.NONE}[compression])
         self._writer.start(profile='ros2', library='occ-mocap')
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
@@ -266,20 +276,22 @@ class AtomicBagWriter:
         Final directory of the bag. Must not exist unless ``overwrite``.
     overwrite : bool
         Replace an existing bag (only once the new one is complete).
-    compress : bool
-        zstd-compress the MCAP chunks.
+    compression : {'zstd', 'lz4', 'none'}
+        MCAP chunk compression (:data:`COMPRESSIONS`).
     custom_data : dict of str to str, optional
         rosbag2's ``custom_data`` of ``metadata.yaml`` (e.g. the sequence a bag was made from,
         :func:`bag_custom_data` reads it back).
     """
 
-    def __init__(self, bag_dir, overwrite: bool = False, compress: bool = True,
+    def __init__(self, bag_dir, overwrite: bool = False, compression: str = 'zstd',
                  custom_data: dict | None = None):
         self.bag_dir = Path(bag_dir)
         if self.bag_dir.exists() and not overwrite:
             raise BagExistsError(f'{self.bag_dir} exists; pass --force to overwrite it')
         self.overwrite = overwrite
-        self.compress = compress
+        if compression not in COMPRESSIONS:
+            raise ValueError(f'compression must be one of {COMPRESSIONS}, got {compression!r}')
+        self.compression = compression
         self.custom_data = dict(custom_data or {})
         self.tmp_dir = self.bag_dir.with_name(f'{self.bag_dir.name}.part-{os.getpid()}')
         self.file_name = f'{self.bag_dir.name}_0.mcap'
@@ -295,7 +307,7 @@ class AtomicBagWriter:
         if self.tmp_dir.exists():
             shutil.rmtree(self.tmp_dir)
         self.tmp_dir.mkdir()
-        self._mcap = McapWriter(self.tmp_dir / self.file_name, compress=self.compress)
+        self._mcap = McapWriter(self.tmp_dir / self.file_name, compression=self.compression)
         return self
 
     def add_topic(self, topic: str, msgtype: str) -> int:

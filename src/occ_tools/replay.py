@@ -79,6 +79,7 @@ from occ_msgs_py.conversions import model_to_camera_info, ns_to_stamp, numpy_to_
 from occ_msgs_py.node_util import latched_qos, lossless_qos, reliable_qos, sensor_qos
 from occ_msgs_py.topics import is_background_topic
 from occ_tools.bagio import (
+    COMPRESSIONS,
     FRAMES_KEY,
     SEQUENCE_KEY,
     AtomicBagWriter,
@@ -210,12 +211,13 @@ def _image_sets(seq, with_silh: bool, pool):
 
 def convert(seq_dir, bag_dir, force: bool = False, silhouettes: str = 'auto',
             fps: float | None = None, quiet: bool = False, video: VideoOptions | None = None,
-            log=None, compress: bool = True) -> dict:
+            log=None, compression: str = 'zstd') -> dict:
     """Convert a sequence (images or videos, :func:`open_source`) to a bag; returns a summary
     (frames, cameras, bytes, seconds, notes). ``log`` (default: stderr) receives the notes of
-    the video reader, only its warnings when ``quiet``. ``compress`` False writes the chunks
-    uncompressed: about twice the size, but a player reads it for a tenth of the CPU (live
-    playback on a small machine)."""
+    the video reader, only its warnings when ``quiet``. ``compression`` (MCAP chunks,
+    :data:`occ_tools.bagio.COMPRESSIONS`): ``zstd`` the smallest; ``lz4`` about 1.6 times that
+    and read in less than half the CPU; ``none`` twice zstd's size, read at the cost of a copy
+    (live playback on a small machine)."""
     t_start = time.monotonic()
     seq = open_source(seq_dir, video)
     notes = list(getattr(seq, 'notes', []))
@@ -243,7 +245,7 @@ def convert(seq_dir, bag_dir, force: bool = False, silhouettes: str = 'auto',
     if seq_dir is not None:
         source[SEQUENCE_KEY] = str(Path(seq_dir).resolve())
     with AtomicBagWriter(bag_dir, overwrite=force, custom_data=source,
-                         compress=compress) as bag, \
+                         compression=compression) as bag, \
             ThreadPoolExecutor(max_workers=2) as pool:
         for c in range(n_cams):
             bag.add_topic(topics.camera_info_topic(c), 'sensor_msgs/msg/CameraInfo')
@@ -743,10 +745,11 @@ sits still becomes background).""",
                    help='the recording (left out with --video)')
     c.add_argument('bag_dir', type=Path, help='the bag directory to write')
     c.add_argument('--force', action='store_true', help='overwrite an existing bag')
-    c.add_argument('--compression', choices=('zstd', 'none'), default='zstd',
-                   help='MCAP chunk compression: zstd (default, about half the size) or none '
-                        '(twice the size; playing it costs a tenth of the CPU to read: for '
-                        'live playback at full rate on a small machine)')
+    c.add_argument('--compression', choices=COMPRESSIONS, default='zstd',
+                   help='MCAP chunk compression: zstd (default, the smallest: about half the '
+                        "raw images), lz4 (about 1.6 times zstd's size, read back in less "
+                        "than half its CPU) or none (twice zstd's size; read at the cost of a "
+                        'copy: live playback at full rate on a small machine)')
     c.add_argument('--silhouettes', choices=('auto', 'yes', 'no'), default='auto',
                    help='write /camN/silhouette (auto: when the sequence has no background)')
     c.add_argument('--fps', type=float, default=None,
@@ -842,7 +845,7 @@ def main(argv=None) -> int:
             seq_dir, bag_dir = _convert_paths(args)
             s = convert(seq_dir, bag_dir, force=args.force, silhouettes=args.silhouettes,
                         fps=args.fps, quiet=args.quiet, video=video_options(args),
-                        compress=args.compression == 'zstd')
+                        compression=args.compression)
             print(f'wrote {bag_dir}: {s["frames"]} frames + {s["background_frames"]} '
                   f'background x {s["cameras"]} cameras, {s["bytes"] / 1e6:.1f} MB '
                   f'({s["bytes_per_frame"] / 1e6:.2f} MB per frame set) in {s["seconds"]:.1f} s '
