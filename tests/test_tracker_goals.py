@@ -306,19 +306,24 @@ def test_goals_translate_in_one_iteration_and_stop_in_the_next_with_full_along_g
     np.testing.assert_allclose(goals.positions, [[0.1, 0, 0], [0.5, 0, 0]], rtol=0, atol=1e-12)
 
 
+def _bone_30_degrees_off_its_blob(sigmas):
+    """One 0.4 m bone pointing 30 deg off the x axis of its blob (axes ``sigmas`` along x, y,
+    z), the blob's mean at the bone's middle: ``(model, bones, joints, mean, cov)``."""
+    model = chain_model([[0, 0, 1]], [0.4])
+    layout = BlobLayout(names=('a',), joints=np.array([0]), attach=np.array([[0.2, 0, 0]]),
+                        sigmas=np.array([sigmas]), roles=('bone',))
+    c, s = math.cos(math.radians(30)), math.sin(math.radians(30))
+    joints = np.array([[0.0, 0.0, 0.0], [0.4 * c, 0.4 * s, 0.0]])
+    mean = np.array([[0.2 * c, 0.2 * s, 0.0]])
+    cov = np.diag(sigmas)[None] ** 2
+    return model, bone_table(model, layout), joints, mean, cov
+
+
 def test_a_blob_at_exactly_min_axis_ratio_steers_its_bone():
     """The rule is "below min_axis_ratio the axis is not used": a blob whose sigma_1 / sigma_2
     is exactly the threshold (2, from exact binary sigmas 1/8 and 1/16 m on a diagonal
     covariance) turns its bone onto its axis; a threshold just above it does not."""
-    model = chain_model([[0, 0, 1]], [0.4])
-    layout = BlobLayout(names=('a',), joints=np.array([0]), attach=np.array([[0.2, 0, 0]]),
-                        sigmas=np.array([[0.125, 0.0625, 0.03125]]), roles=('bone',))
-    bones = bone_table(model, layout)
-    # the current bone points 30 deg off the blob's axis (x), the blob's mean at its middle
-    c, s = math.cos(math.radians(30)), math.sin(math.radians(30))
-    joints = np.array([[0.0, 0.0, 0.0], [0.4 * c, 0.4 * s, 0.0]])
-    mean = np.array([[0.2 * c, 0.2 * s, 0.0]])
-    cov = np.diag([0.125, 0.0625, 0.03125])[None] ** 2
+    model, bones, joints, mean, cov = _bone_30_degrees_off_its_blob([0.125, 0.0625, 0.03125])
     at = compute_goals(model, bones, joints, mean, cov, [True], min_axis_ratio=2.0).as_dict()
     d = at['j1'] - at['root']
     np.testing.assert_allclose(d / np.linalg.norm(d), [1.0, 0.0, 0.0], atol=1e-9)
@@ -410,14 +415,7 @@ def test_axis_blobs_cannot_make_a_round_blob_steer_its_bone():
     sigma_1 / sigma_2 = 1.2 is below min_axis_ratio (1.3) still leaves its bone's direction
     alone (the bone 30 deg off the blob's x axis, its mean at the bone's middle: the goals do
     not move)."""
-    model = chain_model([[0, 0, 1]], [0.4])
-    layout = BlobLayout(names=('a',), joints=np.array([0]), attach=np.array([[0.2, 0, 0]]),
-                        sigmas=np.array([[0.12, 0.1, 0.03]]), roles=('bone',))
-    bones = bone_table(model, layout)
-    c, s = math.cos(math.radians(30)), math.sin(math.radians(30))
-    joints = np.array([[0.0, 0.0, 0.0], [0.4 * c, 0.4 * s, 0.0]])
-    mean = np.array([[0.2 * c, 0.2 * s, 0.0]])
-    cov = np.diag([0.12, 0.1, 0.03])[None] ** 2
+    model, bones, joints, mean, cov = _bone_30_degrees_off_its_blob([0.12, 0.1, 0.03])
     g = compute_goals(model, bones, joints, mean, cov, [True], axis_blobs=[True])
     np.testing.assert_allclose(g.positions, joints, atol=1e-9)
     # with a threshold below its ratio the same blob does turn the bone onto x
