@@ -75,6 +75,19 @@ def test_capture_volume_of_cameras_on_one_side_reaches_past_them():
     assert -4.0 - 0.8 <= grid.min_xyz[0] and grid.max_xyz[0] <= 4.0 + 0.8
 
 
+def test_capture_volume_of_parallel_cameras_reaches_the_person_in_front():
+    """Three cameras side by side on a wall, looking the same way (their axes never meet): the
+    volume is what they see together, and holds a person 3 m in front of the wall."""
+    K = intrinsics(250.0, 250.0, 160.0, 120.0)
+    cams = [look_at([x, 0.0, 2.0], [x, 5.0, 1.0], K, 320, 240, name=f'cam{i}')
+            for i, x in enumerate((-0.5, 0.0, 0.5))]
+    grid, mask = capture_volume(cams, 2.0, 0.1, extent=8.0)
+    for p in ([0.0, 3.0, 1.0], [0.0, 3.0, 0.3], [0.2, 3.5, 1.6]):
+        ijk = grid.index_of([p])[0]
+        assert np.all(ijk >= 0) and mask[tuple(ijk)], p
+    assert grid.max_xyz[1] <= 8.0 + 0.8
+
+
 def test_the_box_follows_the_object_and_keeps_the_full_grids_voxels(scene):
     scene, rng = scene
     ff = _fusion(scene, rng)

@@ -112,16 +112,20 @@ def _seen_footprint(cameras, height: float, cell: float, need: int, extent: floa
     stand at y < -0.08 m and the person sits at y -0.8 .. 0.6 m). Nor all they see together:
     two cameras side by side see together a cone that runs to the horizon. The footprint is
     found on cells of about 0.4 m, grown by one such cell for the cells whose centre is not
-    seen but whose corner is; the caller then works at ``cell`` inside it only. Cameras
-    whose axes do not meet (parallel, or one camera) are taken to look at their centroid.
-    Raises ValueError when no coarse cell is seen by ``need`` cameras.
+    seen but whose corner is; the caller then works at ``cell`` inside it only. For cameras
+    whose axes do not meet (parallel, or one camera) it is all they see together within
+    ``extent`` of their centroid. Raises ValueError when no coarse cell is seen by ``need`` cameras.
     """
     centres = np.array([c.center_in_world for c in cameras])
     try:
         aim = convergence_point(cameras)[0][:2]
+        reach = min(float(extent),
+                    float(np.max(np.linalg.norm(centres[:, :2] - aim, axis=1))))
     except ValueError:
+        # parallel axes (cameras side by side, looking the same way) or one camera: no point
+        # they look at; all they see together within ``extent`` of them
         aim = centres[:, :2].mean(0)
-    reach = min(float(extent), float(np.max(np.linalg.norm(centres[:, :2] - aim, axis=1))))
+        reach = float(extent)
     k = max(1, int(np.ceil(0.4 / cell - 1e-9)))
     big = k * cell
     lo = np.floor((aim - reach) / big) * big
