@@ -4,7 +4,9 @@ than real time for ``OCC_SOAK_S`` seconds (default 120), one camera unplugged an
 again half way. Checks: every pose comes from a grid fused from at least ``min_cameras``
 cameras (the fusion's diagnostics and the cloud's own ``cameras`` field, which the tracker
 checks too), the unplugged camera is seen absent and taken back, the tracker accounts for
-every cloud it got (tracked, skipped or refused), no node's memory grows after the warm-up,
+every cloud it got (tracked, skipped or refused; the probe's count exceeds it by at most the
+clouds of the seconds in which the tracker re-discovers the restarted fusion), no node's memory
+grows after the warm-up,
 and both nodes end cleanly. Prints its figures."""
 
 import json
@@ -116,6 +118,7 @@ def test_the_graph_survives_a_looping_flood_and_a_fusion_restart(tmp_path, ros_d
 
     rss = {'blob-tracker': [], 'occ-fusion': []}
     codes = {}
+    restart_window = [None, None]     # clouds the probe had when the new fusion started, 5 s on
     try:
         start('occ-fusion', node_cmd('occ-fusion'))
         start('blob-tracker', node_cmd('blob-tracker'))
@@ -131,9 +134,12 @@ def test_the_graph_survives_a_looping_flood_and_a_fusion_restart(tmp_path, ros_d
                 assert procs[name].poll() is None, f'{name} died: see {tmp_path}'
             for name in rss:
                 rss[name].append((time.monotonic() - t0, restarted, rss_mb(procs[name].pid)))
+            if restarted and restart_window[1] is None:
+                restart_window[1] = clouds[0]      # one 5 s step after the new fusion began
             if not restarted and time.monotonic() - t0 > SOAK_S / 2:
                 procs['occ-fusion'].send_signal(2)
                 codes['occ-fusion (killed)'] = procs['occ-fusion'].wait(timeout=20)
+                restart_window[0] = clouds[0]
                 start('occ-fusion', node_cmd('occ-fusion'))
                 restarted = True
         procs['occ-replay'].send_signal(2)
@@ -174,13 +180,23 @@ def test_the_graph_survives_a_looping_flood_and_a_fusion_restart(tmp_path, ros_d
                                            growth('occ-fusion', True), 1)},
         'exit_codes': codes,
     }
+    figures['clouds_not_reaching_the_tracker'] = clouds[0] - sum(
+        int(float(tracker_counts.get(k, 0))) for k in
+        ('frames', 'frames_skipped', 'grids_too_few_cameras'))
+    figures['clouds_in_the_5_s_after_the_restart'] = (
+        None if restart_window[1] is None else restart_window[1] - restart_window[0])
     print('soak:', json.dumps(figures))
     assert poses, figures
-    # every pose from a grid of at least min_cameras cameras (none from a thinned set)
-    thin = [s for s in poses if fused_with.get(s, 0) < min_cameras]
+    # every pose from a grid of at least min_cameras cameras (none from a thinned set), by the
+    # fusion's diagnostics and by the cloud's own field; a pose whose diagnostics or cloud the
+    # probe did not get (the fusion killed between its cloud and its diagnostics) is judged by
+    # the other, and none may lack both
+    thin = [s for s in poses if s in fused_with and fused_with[s] < min_cameras]
     assert not thin, (thin[:5], figures)
-    thin = [s for s in poses if cloud_views.get(s, 0) < min_cameras]
+    thin = [s for s in poses if s in cloud_views and cloud_views[s] < min_cameras]
     assert not thin, (thin[:5], figures)
+    unknown = [s for s in poses if s not in fused_with and s not in cloud_views]
+    assert not unknown, (unknown[:5], figures)
     # the unplugged camera was seen gone, and was fused again once back
     assert f'cam{unplug[0]}' in absent_seen, figures
     assert f'cam{unplug[0]}' in last_fused[0].split(','), (last_fused, figures)
@@ -190,7 +206,16 @@ def test_the_graph_survives_a_looping_flood_and_a_fusion_restart(tmp_path, ros_d
     skipped = int(float(tracker_counts['frames_skipped']))
     refused = int(float(tracker_counts['grids_too_few_cameras']))
     assert frames + refused == len(poses) + empty[0]
-    assert frames + refused + skipped == clouds[0], figures
+    # The probe may hear the restarted fusion's first clouds before the tracker has matched
+    # the new publisher (volatile: those are never sent to it): the tracker may account for
+    # fewer clouds than the probe got, by no more than the probe got in the 5 s after the
+    # restart; never for more.
+    accounted = frames + refused + skipped
+    assert accounted <= clouds[0], figures
+    if restart_window[1] is not None:
+        assert clouds[0] - accounted <= restart_window[1] - restart_window[0], figures
+    else:
+        assert accounted == clouds[0], figures
     # memory flat after the warm-up: a leak of a frame's data per frame would be far more
     for name, mb in figures['rss_growth_after_warmup_mb'].items():
         assert mb < 30, (name, rss, figures)
