@@ -386,6 +386,30 @@ def test_node_on_sim_time_stamps_every_output_with_the_input(ros_domain_id):
         rclpy.try_shutdown(context=context)
 
 
+
+def _record_outputs(node, hold=None):
+    """Record what ``node`` tracks and publishes: ``(stamps tracked, joint states,
+    diagnostics)``; with ``hold`` (an Event) the first tracked cloud waits for it (a slow
+    tracker)."""
+    update = node.tracker.update
+    stamps, joints, diags = [], [], []
+
+    def recording_update(points, weights, stamp_ns):
+        stamps.append(stamp_ns)
+        if hold is not None and len(stamps) == 1:
+            assert hold.wait(20)
+        return update(points, weights, stamp_ns)
+
+    node.tracker.update = recording_update
+    node.joint_pub.publish = joints.append
+    node.diag_pub.publish = diags.append
+    return stamps, joints, diags
+
+
+def _blob_of_points():
+    """200 points of a 5 cm blob 1 m up (seeded)."""
+    return np.random.default_rng(0).normal([0.0, 0.0, 1.0], 0.05, size=(200, 3))
+
 @pytest.mark.ros
 def test_a_slow_tracker_skips_the_older_clouds_and_tracks_the_newest(ros_domain_id):
     """Clouds that come while the tracker is busy: one waits (work_queue_size 1), the newest;
@@ -402,20 +426,8 @@ def test_a_slow_tracker_skips_the_older_clouds_and_tracks_the_newest(ros_domain_
     release = threading.Event()
     try:
         node = BlobTrackerNode(context=context)
-        update = node.tracker.update
-        stamps = []
-
-        def slow_update(points, weights, stamp_ns):
-            stamps.append(stamp_ns)
-            if len(stamps) == 1:
-                assert release.wait(20)
-            return update(points, weights, stamp_ns)
-
-        node.tracker.update = slow_update
-        joints, diags = [], []
-        node.joint_pub.publish = joints.append
-        node.diag_pub.publish = diags.append
-        pts = np.random.default_rng(0).normal([0.0, 0.0, 1.0], 0.05, size=(200, 3))
+        stamps, joints, diags = _record_outputs(node, hold=release)
+        pts = _blob_of_points()
         clouds = [conv.array_to_pointcloud2(pts, 1_000_000_000 + k * 40_000_000,
                                             probability=np.ones(200, np.float32))
                   for k in range(6)]
@@ -447,18 +459,8 @@ def test_a_grid_from_too_few_cameras_is_refused_and_counted(ros_domain_id):
     from diagnostic_msgs.msg import DiagnosticStatus
 
     with tracker_node(ros_domain_id, min_cameras=3, work_queue_size=0) as node:
-        tracked = []
-        update = node.tracker.update
-
-        def counting_update(points, weights, stamp_ns):
-            tracked.append(stamp_ns)
-            return update(points, weights, stamp_ns)
-
-        node.tracker.update = counting_update
-        joints, diags = [], []
-        node.joint_pub.publish = joints.append
-        node.diag_pub.publish = diags.append
-        pts = np.random.default_rng(0).normal([0.0, 0.0, 1.0], 0.05, size=(200, 3))
+        tracked, joints, diags = _record_outputs(node)
+        pts = _blob_of_points()
         ones = np.ones(200, np.float32)
         views = np.full(200, 1, np.uint8)
         views[:20] = 2          # the most any voxel has: 2 cameras
