@@ -386,7 +386,6 @@ def test_node_on_sim_time_stamps_every_output_with_the_input(ros_domain_id):
         rclpy.try_shutdown(context=context)
 
 
-
 def _record_outputs(node, hold=None):
     """Record what ``node`` tracks and publishes: ``(stamps tracked, joint states,
     diagnostics)``; with ``hold`` (an Event) the first tracked cloud waits for it (a slow
