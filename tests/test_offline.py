@@ -164,6 +164,25 @@ def test_run_errors_are_clear(tmp_path, capsys):
     assert 'not a rosbag2 directory' in capsys.readouterr().err
 
 
+def test_a_params_file_for_another_rig_is_named_with_both_camera_counts(tiny_bag, tmp_path):
+    """The project's params file names 8 cameras; a 4-camera bag run with it stops before any
+    node starts, saying both counts and what to pass (it said only "no background frames on
+    /cam4/background/image_raw, ..."). A bag that has the cameras but lacks some of their
+    backgrounds keeps the plain message."""
+    from occ_tools.pipeline.run import RunError, learn_backgrounds
+
+    _seq, bag = tiny_bag
+    with pytest.raises(RunError, match=r'names 8 cameras in image_topics, the bag has 4 '
+                                       r'\(/cam0/image_raw, .*/cam3/image_raw\); pass --params'):
+        learn_backgrounds(bag, ROOT / 'config' / 'occ_mocap.yaml', tmp_path / 'out')
+    data = yaml.safe_load(small_params(tmp_path / 'p.yaml').read_text())
+    fusion = data['occ_fusion']['ros__parameters']
+    fusion['background_topics'][3] = '/cam3/bg_elsewhere'
+    (tmp_path / 'p.yaml').write_text(yaml.safe_dump(data))
+    with pytest.raises(RunError, match=r'no background frames on /cam3/bg_elsewhere$'):
+        learn_backgrounds(bag, tmp_path / 'p.yaml', tmp_path / 'out')
+
+
 @pytest.mark.ros
 def test_run_reports_a_node_that_dies(tiny_bag, tmp_path, ros_domain_id, capsys):
     _, bag = tiny_bag

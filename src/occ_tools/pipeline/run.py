@@ -261,6 +261,16 @@ def learn_backgrounds(bag_dir, params_file, out_dir) -> tuple[Path | None, list[
         return None, bg_topics
     missing = [names[c.index] for c in cameras if names[c.index] not in in_bag]
     if missing:
+        images = sorted(t for t in in_bag if t.endswith('/image_raw')
+                        and not t.endswith('/background/image_raw'))
+        absent = [c for c in cameras if '/' + c.image.lstrip('/') not in in_bag]
+        if absent:     # the params file is for another rig
+            raise RunError(
+                f'{bag_dir}: no background frames on {", ".join(missing)}: the params file '
+                f'({params_file or "the defaults"}) names {len(cameras)} cameras in '
+                f'image_topics, the bag has {len(images)} ({", ".join(images)}); pass '
+                f'--params with image_topics for the bag\'s cameras (config/uu_seated.yaml '
+                f'is an example)')
         raise RunError(f'{bag_dir}: no background frames on {", ".join(missing)}')
     frames = {names[c.index]: [] for c in cameras}
     for topic, _t, msg in read_messages(bag_dir, topics=bg_topics):
