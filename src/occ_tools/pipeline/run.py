@@ -269,7 +269,7 @@ def learn_backgrounds(bag_dir, params_file, out_dir) -> tuple[Path | None, list[
                 f'{bag_dir}: no background frames on {", ".join(missing)}: the params file '
                 f'({params_file or "the defaults"}) names {len(cameras)} cameras in '
                 f'image_topics, the bag has {len(images)} ({", ".join(images)}); pass '
-                f'--params with image_topics for the bag\'s cameras (config/uu_seated.yaml '
+                f"--params with image_topics for the bag's cameras (config/uu_seated.yaml "
                 f'is an example)')
         raise RunError(f'{bag_dir}: no background frames on {", ".join(missing)}')
     frames = {names[c.index]: [] for c in cameras}
