@@ -163,7 +163,7 @@ def unknown_parameters(node) -> list[str]:
     once every parameter is declared."""
     import difflib
 
-    # rclpy keeps what it was given in this attribute (since Dashing) and offers no getter
+    # rclpy keeps what the node was given in this private attribute and offers no getter
     given = getattr(node, '_parameter_overrides', {}) or {}
     declared = sorted(node.get_parameters_by_prefix(''))
     lines = []
