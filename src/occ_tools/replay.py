@@ -361,7 +361,6 @@ class Player:
         #: (camera index, from, to): seconds of playback (bag time since the first capture
         #: frame, counted on over --loop passes) during which that camera's frames are not sent
         self.unplug = [(cam, int(a * 1e9), int(b * 1e9)) for cam, a, b in unplug]
-        self._first_frame_ns: int | None = None
         self._first_capture_ns = first_capture_stamp(bag_dir, self.info)
         self.rate = rate
         self.fast = fast or bool(pace_topic)
@@ -570,10 +569,8 @@ class Player:
         background frames, which a driver sent before."""
         if msgtype not in FRAME_TYPES or is_background_topic(topic):
             return False
-        if self._first_frame_ns is None:
-            self._first_frame_ns = t_ns
         cam = topics.camera_index(topic)
-        elapsed = t_ns - self._first_frame_ns
+        elapsed = t_ns - self._first_capture_ns    # a capture frame: the bag has one
         return any(cam == c and a <= elapsed < b for c, a, b in self.unplug)
 
     def flush(self, timeout_s: float = 10.0) -> None:
