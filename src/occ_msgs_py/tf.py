@@ -62,9 +62,8 @@ def camera_transforms(cameras: dict) -> list:
     (:class:`occ_msgs_py.camera.CameraModel`): its centre and its axes in the world."""
     out = []
     for i, cam in sorted(cameras.items()):
-        R = np.asarray(cam.world2cam_R, dtype=float).T          # camera axes in the world
-        t = -R @ np.asarray(cam.world2cam_t, dtype=float)      # camera centre
-        out.append((topics.WORLD_FRAME, topics.optical_frame(i), t, R))
+        out.append((topics.WORLD_FRAME, topics.optical_frame(i), cam.center_in_world,
+                    cam.world2cam_R.T))                       # camera axes in the world
     return out
 
 
