@@ -163,3 +163,36 @@ def test_static_transforms_read_a_tf_message_and_name_the_bad_transforms():
     np.testing.assert_allclose(t, [1.0, 0, 0])
     np.testing.assert_allclose(R_back, R, atol=1e-12)
     assert buf.frames == {'world', 'a'}
+
+
+@pytest.mark.parametrize('names', [('world', 'a'), ('w', 'abc'), ('world', 'left_forearm_link'),
+                                   ('', 'xyz1'), ('wo', 'a')])
+def test_tf_message_cdr_is_the_type_stores_bytes(names):
+    """The recorder writes TFMessage CDR itself (no rosbags message objects per frame): byte
+    for byte what rosbags' serialize_cdr writes, frame names of every length modulo 4 (the
+    string padding and the float64 alignment that follows), no transforms at all included."""
+    store = typestore()
+    types = store.types
+    rng = np.random.default_rng(len(names[1]))
+    transforms = [(names[0], names[1] + str(k) * k, rng.normal(size=3),
+                   Rotation.from_rotvec(rng.normal(size=3)).as_matrix()) for k in range(4)]
+    for items, stamp in ((transforms, 7_000_000_123), ([], 0)):
+        msgs = []
+        for parent, child, t, R in items:
+            x, y, z, w = Rotation.from_matrix(R).as_quat()
+            msgs.append(types['geometry_msgs/msg/TransformStamped'](
+                header=types['std_msgs/msg/Header'](
+                    stamp=types['builtin_interfaces/msg/Time'](sec=stamp // 10**9,
+                                                               nanosec=stamp % 10**9),
+                    frame_id=parent),
+                child_frame_id=child,
+                transform=types['geometry_msgs/msg/Transform'](
+                    translation=types['geometry_msgs/msg/Vector3'](x=t[0], y=t[1], z=t[2]),
+                    rotation=types['geometry_msgs/msg/Quaternion'](x=x, y=y, z=z, w=w))))
+        expected = bytes(store.serialize_cdr(types[TF_TYPE](transforms=msgs), TF_TYPE))
+        assert tf_message_cdr(items, stamp) == expected
+
+
+def test_tf_message_cdr_refuses_a_negative_stamp():
+    with pytest.raises(ValueError, match='>= 0'):
+        tf_message_cdr([], -1)

@@ -66,6 +66,26 @@ def starts_with_header(msgtype: str) -> bool:
                 and fields[1][0][1][1] == 'std_msgs/msg/Header')
 
 
+def _cdr_order(data, need: int) -> str:
+    """The struct byte order of CDR bytes (``<`` or ``>``) from their encapsulation header;
+    ``ValueError`` for data shorter than ``need`` bytes or an unknown encapsulation."""
+    if len(data) < need or data[0] != 0 or data[1] not in (0, 1):
+        raise ValueError('not a CDR message with a header stamp')
+    return '<' if data[1] == 1 else '>'
+
+
+def header_stamp_ns(data, offset: int = 0) -> int:
+    """The ``header.stamp`` (ns) of CDR bytes of a message whose body, ``offset`` bytes after
+    the 4-byte encapsulation header (a multiple of 4), starts with a ``std_msgs/Header``: int32
+    ``sec``, uint32 ``nanosec``, in the encapsulation's byte order. Read without
+    deserialising the message (``ValueError`` as :func:`shift_header_stamp`)."""
+    import struct
+
+    order = _cdr_order(data, 12 + offset)
+    sec, nanosec = struct.unpack_from(order + 'iI', data, 4 + offset)
+    return sec * 1_000_000_000 + nanosec
+
+
 def shift_header_stamp(data: bytes, shift_ns: int) -> bytes:
     """CDR bytes of a message that starts with a ``std_msgs/Header``, its ``header.stamp``
     moved by ``shift_ns`` (the stamp is the first field after the 4-byte encapsulation
@@ -75,11 +95,8 @@ def shift_header_stamp(data: bytes, shift_ns: int) -> bytes:
     """
     import struct
 
-    if len(data) < 12 or data[0] != 0 or data[1] not in (0, 1):
-        raise ValueError('not a CDR message with a header stamp')
-    order = '<' if data[1] == 1 else '>'
-    sec, nanosec = struct.unpack_from(order + 'iI', data, 4)
-    total = sec * 1_000_000_000 + nanosec + int(shift_ns)
+    order = _cdr_order(data, 12)
+    total = header_stamp_ns(data) + int(shift_ns)
     if total < 0:
         raise ValueError(f'shifted stamp {total} ns is negative')
     out = bytearray(data)

@@ -27,6 +27,7 @@ round to the callback. All processes run on one machine, one clock.
 
 from __future__ import annotations
 
+import struct
 import time
 
 import yaml
@@ -36,7 +37,7 @@ from blob_tracker.messages import keypoints_from_message
 from occ_msgs_py import topics
 from occ_msgs_py.conversions import stamp_to_ns
 from occ_msgs_py.node_util import latched_qos, reliable_qos, sensor_qos
-from occ_tools.bagio import McapWriter, message_class
+from occ_tools.bagio import McapWriter, header_stamp_ns, message_class
 from occ_tools.pipeline.tf import TF_TOPIC, TF_TYPE, skeleton_transforms, tf_message_cdr
 from skeleton_ik.model import model_from_dict
 
@@ -51,6 +52,10 @@ OUTPUT_TOPICS = {
     topics.TRACKER_DIAGNOSTICS_TOPIC: 'diagnostic_msgs/msg/DiagnosticArray',
 }
 GRID_TOPICS = {topics.OCCUPANCY_GRID_TOPIC: 'sensor_msgs/msg/PointCloud2'}
+#: Recorded without deserialising (:func:`_raw_stamp_and_points`): only their stamps are needed.
+RAW_TOPICS = {topics.OCCUPANCY_POINTS_TOPIC: 'sensor_msgs/msg/PointCloud2',
+              topics.OCCUPANCY_GRID_TOPIC: 'sensor_msgs/msg/PointCloud2',
+              topics.SKELETON_MARKERS_TOPIC: 'visualization_msgs/msg/MarkerArray'}
 #: Latched topics (transient local): recorded with a matching QoS so late joining works.
 LATCHED_TOPICS = {topics.SKELETON_MODEL_TOPIC: 'std_msgs/msg/String',
                   topics.ROBOT_DESCRIPTION_TOPIC: 'std_msgs/msg/String',
@@ -132,6 +137,13 @@ class OutputRecorder:
 
         wall = _source_ns(info)
         self.received[topic] = self.received.get(topic, 0) + 1
+        if topic in RAW_TOPICS:       # only the stamp (and a cloud's size) is needed: no copy
+            stamp, points = _raw_stamp_and_points(RAW_TOPICS[topic], data, self.latest_clock_ns)
+            if topic == topics.OCCUPANCY_POINTS_TOPIC:
+                self.points_count[stamp] = points
+            if self.mcap is not None:
+                self.mcap.write_raw(topic, data, stamp, wall)
+            return
         msg = deserialize_message(data, self._classes[topic])
         stamp = self._message_stamp(topic, msg)
         if topic == topics.JOINT_STATES_TOPIC:
@@ -151,8 +163,6 @@ class OutputRecorder:
             self.tracker_diag[stamp] = _diag_values(msg)
         elif topic == topics.FUSION_DIAGNOSTICS_TOPIC:
             self.fusion_diag[stamp] = _diag_values(msg)
-        elif topic == topics.OCCUPANCY_POINTS_TOPIC:
-            self.points_count[stamp] = int(msg.width) * int(msg.height)
         if self.mcap is not None:
             self.mcap.write_raw(topic, data, stamp, wall)
 
@@ -175,6 +185,24 @@ class OutputRecorder:
         if markers:
             return stamp_to_ns(markers[0].header.stamp)
         return self.latest_clock_ns
+
+
+def _raw_stamp_and_points(msgtype: str, data, clock_ns: int) -> tuple[int, int]:
+    """``(stamp ns, points)`` from the CDR bytes of a PointCloud2 (its header stamp, ``height *
+    width``) or a MarkerArray (its first marker's stamp, else ``clock_ns``; points 0), read in
+    place: deserialising a frame's markers and cloud into rclpy objects only to read a stamp
+    cost the recorder about 2 ms a frame."""
+    if msgtype == 'visualization_msgs/msg/MarkerArray':
+        order = '<' if len(data) > 1 and data[1] == 1 else '>'
+        (count,) = struct.unpack_from(order + 'I', data, 4)
+        return (header_stamp_ns(data, offset=4) if count else clock_ns), 0
+    stamp = header_stamp_ns(data)
+    order = '<' if data[1] == 1 else '>'
+    (name_len,) = struct.unpack_from(order + 'I', data, 12)   # header.frame_id, NUL included
+    at = 16 + name_len
+    at += -(at - 4) % 4
+    height, width = struct.unpack_from(order + 'II', data, at)
+    return stamp, int(height) * int(width)
 
 
 def _diag_values(msg) -> dict:

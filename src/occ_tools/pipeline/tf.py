@@ -1,8 +1,9 @@
-"""``/tf`` and ``/tf_static`` for ``output.mcap``, serialised through rosbags' type store.
+"""``/tf`` and ``/tf_static`` for ``output.mcap``, CDR written directly.
 
 The recorder needs no tf2_msgs (the nodes' live transforms, :mod:`occ_msgs_py.tf`, do): these
-messages are built and CDR-serialised with the rosbags Jazzy type store
-(``tf2_msgs/msg/TFMessage``) and written raw into the MCAP file:
+messages are CDR-serialised here, the bytes the rosbags Jazzy type store writes for a
+``tf2_msgs/msg/TFMessage`` (without building its message objects), and written raw into the
+MCAP file:
 Foxglove's 3D panel then places the skeleton's links (the URDF on ``/robot_description``) and
 the cameras with no custom work.
 
@@ -15,12 +16,13 @@ the cameras with no custom work.
 
 from __future__ import annotations
 
+import struct
+
 import numpy as np
 from scipy.spatial.transform import Rotation
 
 from occ_msgs_py import topics
 from occ_msgs_py.tf import TF_STATIC_TOPIC, TF_TOPIC, camera_transforms
-from occ_tools.bagio import typestore
 
 __all__ = ['TF_STATIC_TOPIC', 'TF_TOPIC', 'TF_TYPE', 'camera_transforms', 'skeleton_transforms',
            'tf_message_cdr']
@@ -28,8 +30,21 @@ __all__ = ['TF_STATIC_TOPIC', 'TF_TOPIC', 'TF_TYPE', 'camera_transforms', 'skele
 TF_TYPE = 'tf2_msgs/msg/TFMessage'
 
 
+def _cdr_string(out: bytearray, text: str) -> None:
+    """A CDR string at the end of ``out``: uint32 length (with the NUL), bytes, NUL; the
+    length aligned to 4 relative to the body (after the 4-byte encapsulation header)."""
+    raw = text.encode()
+    out += bytes(-(len(out) - 4) % 4)
+    out += struct.pack('<I', len(raw) + 1)
+    out += raw
+    out += b'\0'
+
+
 def tf_message_cdr(transforms, stamp_ns: int) -> bytes:
-    """CDR bytes of a ``tf2_msgs/TFMessage``.
+    """CDR bytes (little endian) of a ``tf2_msgs/TFMessage``, the bytes rosbags'
+    ``serialize_cdr`` writes for it (``tests/test_tf.py`` compares the two), written directly:
+    the recorder writes one per tracked frame, and building rosbags' message objects for the
+    20 links cost about 4 ms a frame.
 
     Parameters
     ----------
@@ -38,25 +53,24 @@ def tf_message_cdr(transforms, stamp_ns: int) -> bytes:
     stamp_ns : int
         Stamp of every transform, ns.
     """
-    store = typestore()
-    types = store.types
-    Time = types['builtin_interfaces/msg/Time']
-    Header = types['std_msgs/msg/Header']
-    Vector3 = types['geometry_msgs/msg/Vector3']
-    Quaternion = types['geometry_msgs/msg/Quaternion']
-    Transform = types['geometry_msgs/msg/Transform']
-    TransformStamped = types['geometry_msgs/msg/TransformStamped']
-    TFMessage = types[TF_TYPE]
-    stamp = Time(sec=int(stamp_ns) // 1_000_000_000, nanosec=int(stamp_ns) % 1_000_000_000)
-    out = []
-    for parent, child, t, R in transforms:
-        x, y, z, w = Rotation.from_matrix(np.asarray(R, dtype=float)).as_quat()  # ROS order
-        out.append(TransformStamped(
-            header=Header(stamp=stamp, frame_id=str(parent)), child_frame_id=str(child),
-            transform=Transform(translation=Vector3(x=float(t[0]), y=float(t[1]), z=float(t[2])),
-                                rotation=Quaternion(x=float(x), y=float(y), z=float(z),
-                                                    w=float(w)))))
-    return bytes(store.serialize_cdr(TFMessage(transforms=out), TF_TYPE))
+    transforms = list(transforms)
+    stamp_ns = int(stamp_ns)
+    if stamp_ns < 0:
+        raise ValueError(f'stamp must be >= 0 ns, got {stamp_ns}')
+    sec, nanosec = divmod(stamp_ns, 1_000_000_000)
+    quats = (Rotation.from_matrix(np.asarray([R for *_, R in transforms], dtype=float)
+                                  .reshape(-1, 3, 3)).as_quat() if transforms else ())
+    out = bytearray(b'\x00\x01\x00\x00')          # CDR, little endian
+    out += struct.pack('<I', len(transforms))
+    for (parent, child, t, _R), q in zip(transforms, quats, strict=True):
+        out += bytes(-(len(out) - 4) % 4)
+        out += struct.pack('<iI', sec, nanosec)
+        _cdr_string(out, str(parent))
+        _cdr_string(out, str(child))
+        out += bytes(-(len(out) - 4) % 8)             # float64 fields align to 8
+        t = np.asarray(t, dtype=float).reshape(3)
+        out += struct.pack('<7d', t[0], t[1], t[2], q[0], q[1], q[2], q[3])  # x y z w: ROS order
+    return bytes(out)
 
 
 def skeleton_transforms(model, pose) -> list:
