@@ -60,6 +60,9 @@ PART_NAMES = tuple(c[0] for c in CAPSULES) + tuple(e[0] for e in ELLIPSOIDS)
 REFERENCE_LEG_LENGTH = 0.80
 #: Distance from the skull base (the Head joint) to the head ellipsoid's centre, body scale 1, m.
 HEAD_CENTER_OFFSET = 0.09
+#: The heel (the foot capsule's back end) lies this far below the ankle along the shin, body
+#: scale 1, m.
+HEEL_DROP = 0.04
 
 
 def _unit(v, fallback):
@@ -135,7 +138,7 @@ class Body:
         s = body_scale
         for side in 'lr':
             shin = _unit(J[f'{side}_ankle'] - J[f'{side}_knee'], (0.0, 0.0, -1.0))
-            J[f'{side}_heel'] = J[f'{side}_ankle'] + 0.04 * s * shin
+            J[f'{side}_heel'] = J[f'{side}_ankle'] + HEEL_DROP * s * shin
         caps_a = np.stack([J[a] for _, a, _, _ in CAPSULES], axis=1)
         caps_b = np.stack([J[b] for _, _, b, _ in CAPSULES], axis=1)
         caps_r = np.array([r for *_, r in CAPSULES]) * s

@@ -51,7 +51,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help='clean: mild noise only; hard: every effect at realistic strength')
     p.add_argument('--set', action='append', default=[], metavar='NAME=VALUE',
                    help='override one render option of the preset, e.g. shadow=true, '
-                        'noise_level=3 (repeatable)')
+                        'noise_level=3, chair=true (a chair under a seated person, in the '
+                        'capture frames only) (repeatable)')
     p.add_argument('--background-frames', type=int, default=20)
     p.add_argument('--start-frame', type=int, default=0,
                    help='first frame of the clip, at the output frame rate')

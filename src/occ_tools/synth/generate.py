@@ -5,7 +5,8 @@ Output layout (``OUT_DIR``; NN = 00.., NNN = 000.., frames 000000..)::
     setup/camNN.txt                                 12 numbers, row-major 3x4 world->pixel P
     rig.yaml                                        occ_msgs_py.rig file (K, R, t, size)
     sequence.yaml                                   fps, frames, cameras, size, name, preset,
-                                                    effect levels, seed, motion file, placement
+                                                    effect levels, seed, motion file, placement,
+                                                    chair (its boxes in world metres, or null)
     <seq>/Pictures/cam-NNN/img_NNNNNN.png           RGB images
     <seq>/SilhouettesPictures/cam-NNN/silh_NNNNNN.png  true silhouettes, mono, 255 = body
     Background/cam-NNN/img_NNNNNN.png               empty-scene frames (before the capture)
@@ -19,6 +20,11 @@ Placement: the motion is resampled to ``fps``, cut to the requested frames, move
 horizontal centre of the pelvis trajectory's bounding box is at the origin and the lowest point
 of the feet over the clip is at z = 0. A person who leaves the capture space is simply partly or
 wholly out of view.
+
+Chair (render option ``chair``, ``--set chair=true``): a chair is placed under the person from
+the placed body at the clip's first frame (:func:`occ_tools.synth.chair.place_chair`; a person
+who is not seated there is refused) and drawn into the capture frames but not the background
+frames; ``sequence.yaml`` records its boxes under ``chair``.
 """
 
 from __future__ import annotations
@@ -40,6 +46,7 @@ from occ_msgs_py.rig import save_rig
 from occ_msgs_py.topics import KEYPOINT_NAMES
 from occ_tools.bvh import canonical_positions, read_bvh
 from occ_tools.synth.body import Body
+from occ_tools.synth.chair import place_chair
 from occ_tools.synth.render import EFFECTS, PRESETS, Renderer, RenderOptions
 from occ_tools.synth.rig import default_rig
 from occ_tools.trc import write_trc
@@ -153,12 +160,18 @@ def generate(out_dir: os.PathLike | str, config: SynthConfig, force: bool = Fals
         raise FileExistsError(f'{out_dir} exists (use --force to replace it)')
     options = config.render_options
     body, offset, src_fps = placed_body(config)
+    chair = place_chair(body, 0) if options.chair else None
     cameras = default_rig(config.cameras, config.width, config.height)
     seq = config.sequence_name
     F, B, N = body.num_frames, config.background_frames, len(cameras)
     progress(f'occ-synth: {N} cameras {config.width}x{config.height}, {F} frames at '
              f'{config.fps:g} fps + {B} background frames, preset {config.preset}, '
              f'seed {config.seed}')
+    if chair is not None:
+        seat = chair.box('seat').centre
+        progress(f'occ-synth: chair at ({seat[0]:.2f}, {seat[1]:.2f}) m, seat top '
+                 f'{chair.seat_top:.2f} m, facing ({chair.forward[0]:.2f}, '
+                 f'{chair.forward[1]:.2f})')
 
     out_dir.parent.mkdir(parents=True, exist_ok=True)
     tmp = out_dir.parent / f'.{out_dir.name}.partial-{os.getpid()}'
@@ -166,7 +179,8 @@ def generate(out_dir: os.PathLike | str, config: SynthConfig, force: bool = Fals
         shutil.rmtree(tmp)
     tmp.mkdir()
     try:
-        _write_all(tmp, config, options, body, offset, src_fps, cameras, seq, progress)
+        _write_all(tmp, config, options, body, offset, src_fps, cameras, seq, progress,
+                   chair)
         if out_dir.exists():
             if not force:
                 raise FileExistsError(f'{out_dir} appeared while writing (use --force)')
@@ -182,7 +196,8 @@ def generate(out_dir: os.PathLike | str, config: SynthConfig, force: bool = Fals
     return out_dir
 
 
-def _write_all(root: Path, config, options, body, offset, src_fps, cameras, seq, progress):
+def _write_all(root: Path, config, options, body, offset, src_fps, cameras, seq, progress,
+               chair=None):
     t0 = time.monotonic()
     F, B, N = body.num_frames, config.background_frames, len(cameras)
     (root / 'setup').mkdir()
@@ -196,7 +211,7 @@ def _write_all(root: Path, config, options, body, offset, src_fps, cameras, seq,
         for d in (pics, silhs) + ((bgs,) if B else ()):
             (d / f'cam-{i:03d}').mkdir(parents=True)
 
-    renderer = Renderer(cameras, options, config.seed)
+    renderer = Renderer(cameras, options, config.seed, chair=chair)
     progress(f'occ-synth: scene ready ({time.monotonic() - t0:.1f} s)')
     pending = []
     with concurrent.futures.ThreadPoolExecutor(max_workers=2) as pool:
@@ -244,6 +259,7 @@ def _write_all(root: Path, config, options, body, offset, src_fps, cameras, seq,
         'motion_fps': float(src_fps),
         'start_frame': int(config.start_frame),
         'placement_offset_m': [float(x) for x in offset],
+        'chair': chair.to_dict() if chair is not None else None,
         'ground_truth': 'ground_truth.trc',
         'body': 'ground_truth_body.npz',
         'keypoints': list(KEYPOINT_NAMES),

@@ -1,16 +1,32 @@
-"""A procedural walking motion written as BVH: the demo's embedded default.
+"""Procedural motions written as BVH: the demo's walk (the embedded default) and a seated person.
 
 The real motion capture in ../shared/data/motions belongs to others and must not be copied into
-the repository, yet ``make demo`` has to run on a machine without it. This module writes a small
-BVH file of our own: a person walking on a circle (so that they stay inside a 3 m x 3 m capture
-space) with leg swing, knee flexion, pelvis bob and sway, counter-rotating arm swing and bent
-elbows. It uses the 3ds-Max-friendly CMU joint names (Hips, LeftHip, LeftKnee, LeftAnkle, Chest,
-Chest2, lowerneck, Neck, Head, LeftCollar, LeftShoulder, LeftElbow, LeftWrist, LFingers, ...),
-metres, Y up, like cmu_131_01.bvh, so it
-goes through the same BVH reader as the real files.
+the repository, yet ``make demo`` has to run on a machine without it. This module writes small
+BVH files of our own. They use the 3ds-Max-friendly CMU joint names (Hips, LeftHip, LeftKnee,
+LeftAnkle, Chest, Chest2, lowerneck, Neck, Head, LeftCollar, LeftShoulder, LeftElbow, LeftWrist,
+LFingers, ...), metres, Y up, like cmu_131_01.bvh, so they go through the same BVH reader as the
+real files.
 
-It is a kinematic sketch, not a biomechanical gait model (feet slide a little), which is all a
-tracker test needs: the ground truth is whatever the file says.
+``walk`` (:func:`walk_angles`, :func:`write_walk_bvh`)
+    A person walking on a circle (so that they stay inside a 3 m x 3 m capture space) with leg
+    swing, knee flexion, pelvis bob and sway, counter-rotating arm swing and bent elbows.
+``sit`` (:func:`sit_angles`, :func:`write_sit_bvh`)
+    A person sitting on a chair (:data:`SIT_ROOT_HEIGHT`): hips and knees flexed 90 deg
+    (thighs horizontal, shins vertical, feet flat on the floor, the legs still), the trunk
+    upright with a slow forward/back and side sway of a few degrees, the head turning and
+    nodding slowly, and arms that keep moving: over a :data:`SIT_PERIOD_S` cycle each hand rests
+    on its thigh, then the right one reaches forward, the left goes to the face, the left
+    gestures out to the side with a waving forearm, the right goes to the face; the poses are
+    blended with smoothsteps and small sinusoids ride on top. Render it with
+    ``occ-synth ... --set chair=true`` for the chair (:mod:`occ_tools.synth.chair`).
+
+Command line::
+
+    python -m occ_tools.synth.procedural_motion OUT.bvh [--motion walk|sit] [--seconds 8]
+        [--fps 60] [--facing DEG]
+
+These are kinematic sketches, not biomechanical models (the walk's feet slide a little), which
+is all a tracker test needs: the ground truth is whatever the file says.
 """
 
 from __future__ import annotations
@@ -22,6 +38,7 @@ from pathlib import Path
 import numpy as np
 
 from occ_msgs_py.fileio import write_text_atomic
+from occ_tools.synth.body import CAPSULES, HEEL_DROP, REFERENCE_LEG_LENGTH
 
 # (name, parent, offset in metres in the parent's frame, Y up, person facing +Z)
 _JOINTS = [
@@ -94,12 +111,165 @@ def walk_angles(num_frames: int, fps: float, radius: float = 0.8, speed: float =
     return root, ang
 
 
+
+# -- the seated person ----------------------------------------------------------------------------
+def _seated_root_height() -> float:
+    """Height of the Hips joint (m) that puts the feet on the floor with the shins vertical.
+
+    Thighs (almost) horizontal and shins vertical put the ankle ``hip_drop + knee_drop + shin``
+    below the root; the
+    rendered foot (:class:`occ_tools.synth.body.Body`) is a capsule from the heel, which is
+    ``HEEL_DROP * s`` below the ankle, of radius ``r_foot * s``, where the body scale ``s`` is
+    the leg length over ``REFERENCE_LEG_LENGTH``; with the ankle at
+    :data:`SIT_ANKLE_FLEXION` the toe tip is as low as the heel, so the sole is flat.
+    """
+    off = {name: np.asarray(o) for name, _, o in _JOINTS}
+    hip_drop = -off['LeftHip'][1]
+    thigh, shin = -off['LeftKnee'][1], -off['LeftAnkle'][1]
+    knee_drop = thigh * np.cos(np.radians(SIT_HIP_FLEXION))
+    scale = float(np.clip((thigh + shin) / REFERENCE_LEG_LENGTH, 0.6, 1.5))
+    foot_radius = dict((c[0], c[3]) for c in CAPSULES)['l_foot']
+    return float(hip_drop + knee_drop + shin + (HEEL_DROP + foot_radius) * scale)
+
+
+#: Hip flexion of the seated pose (deg); the knee flexes as much, so the shin is vertical. Not
+#: exactly 90: the ZXY Euler angles of a 90 deg X rotation are gimbal-locked, and the BVH
+#: reader's resampling would warn about it. The knees are 4 mm below the hips.
+SIT_HIP_FLEXION = 89.5
+#: Ankle flexion of the seated pose (deg): the toe tip as low as the heel, the sole flat.
+SIT_ANKLE_FLEXION = -5.0
+#: Height of the Hips joint (the pelvis keypoint) of the seated person above the floor, m
+#: (0.58 m for this skeleton); the hip joints are 0.06 m lower (0.52 m), about on the knees'
+#: level, and the thighs' undersides, where the chair's seat goes, at 0.43 m.
+SIT_ROOT_HEIGHT = _seated_root_height()
+#: The arms' choreography repeats after this many seconds.
+SIT_PERIOD_S = 8.0
+
+# Arm poses of the LEFT arm: shoulder (Z, X, Y), elbow X, wrist X rotations in degrees (BVH
+# frame: Y up, the person facing +Z, +X to their left; a negative X rotation swings a hanging
+# segment forward). The right arm mirrors them (Z and Y negated). Found by fitting elbow and
+# wrist targets relative to the root (hand on the thigh, hand 0.5 m in front at chest height,
+# hand at the chin, hand out to the side).
+_ARM_POSES = {
+    'lap': ((5.0, -11.0, -20.0), -62.0, -14.0),       # hand resting on the middle of the thigh
+    'reach': ((-19.0, -77.0, -29.0), -8.0, 2.0),      # reaching forward, arm almost straight
+    'face': ((-8.0, -60.0, -34.0), -126.0, -6.0),     # hand at the chin / cheek
+    'gesture': ((36.0, -22.0, 27.0), -84.0, -2.0),    # out to the side, forearm raised
+}
+_POSE_NAMES = tuple(_ARM_POSES)
+# (time in the cycle s, pose): held between equal neighbours, smoothstep-blended between others.
+_ARM_SCHEDULE = {
+    'Right': ((0.0, 'lap'), (1.0, 'lap'), (1.8, 'reach'), (2.8, 'reach'), (3.6, 'lap'),
+              (4.6, 'lap'), (5.4, 'face'), (6.4, 'face'), (7.2, 'lap'), (8.0, 'lap')),
+    'Left': ((0.0, 'lap'), (2.0, 'lap'), (2.8, 'face'), (3.8, 'face'), (4.6, 'gesture'),
+             (5.8, 'gesture'), (6.6, 'lap'), (8.0, 'lap')),
+}
+
+
+def _smoothstep(x):
+    x = np.clip(x, 0.0, 1.0)
+    return x * x * (3.0 - 2.0 * x)
+
+
+def _blend_schedule(t, schedule, values):
+    """Per time ``t`` (F,), the smoothstep blend of ``values[pose]`` (C,) along ``schedule``."""
+    times = np.array([k for k, _ in schedule])
+    table = np.array([values[name] for _, name in schedule], dtype=np.float64)   # (K, C)
+    tc = np.mod(t, SIT_PERIOD_S)
+    i = np.clip(np.searchsorted(times, tc, side='right') - 1, 0, len(times) - 2)
+    w = _smoothstep((tc - times[i]) / (times[i + 1] - times[i]))[:, None]
+    return (1.0 - w) * table[i] + w * table[i + 1]
+
+
+def sit_angles(num_frames: int, fps: float, facing_deg: float = 0.0):
+    """Root position (F, 3) m and per-joint Z, X, Y Euler angles (F, J, 3) degrees of a person
+    sitting on a chair, facing ``facing_deg`` about the vertical from the file's +Z."""
+    if not np.isfinite(facing_deg):
+        raise ValueError(f'facing must be finite, got {facing_deg}')
+    t = np.arange(num_frames) / fps
+    n = len(_JOINTS)
+    ang = np.zeros((num_frames, n, 3))           # columns: Z, X, Y rotation (deg)
+    idx = {name: i for i, (name, _, _) in enumerate(_JOINTS)}
+
+    def put(name, axis, values):
+        ang[:, idx[name], 'ZXY'.index(axis)] = values
+
+    def add(name, axis, values):
+        ang[:, idx[name], 'ZXY'.index(axis)] += values
+
+    # The root stays put; its rotation turns the whole person (legs included), so the trunk's
+    # sway is on the Chest joints and the pelvis keeps still on the seat.
+    root = np.tile([0.0, SIT_ROOT_HEIGHT, 0.0], (num_frames, 1))
+    put('Hips', 'Y', np.full(num_frames, float(facing_deg)))
+    for side in ('Left', 'Right'):
+        put(f'{side}Hip', 'X', np.full(num_frames, -SIT_HIP_FLEXION))  # thighs forward
+        put(f'{side}Knee', 'X', np.full(num_frames, SIT_HIP_FLEXION))  # shins vertical
+        put(f'{side}Ankle', 'X', np.full(num_frames, SIT_ANKLE_FLEXION))
+
+    # Arms: the scheduled poses, plus one-hot weights of each pose to modulate the extras.
+    one_hot = {name: np.eye(len(_POSE_NAMES))[k] for k, name in enumerate(_POSE_NAMES)}
+    w_reach = np.zeros(num_frames)
+    for side, sign, phase in (('Left', 1.0, 0.0), ('Right', -1.0, 1.9)):
+        values = {name: np.concatenate([shoulder, [elbow, wrist], one_hot[name]])
+                  for name, (shoulder, elbow, wrist) in _ARM_POSES.items()}
+        b = _blend_schedule(t, _ARM_SCHEDULE[side], values)
+        w = {name: b[:, 5 + k] for k, name in enumerate(_POSE_NAMES)}
+        sz, sx, sy, ex, wx = b[:, 0], b[:, 1], b[:, 2], b[:, 3], b[:, 4]
+        # Always a little alive: slow small shoulder and elbow motion, one-sided (more flexion
+        # only) so that a resting hand lifts off its thigh rather than sinking into it.
+        sx = sx + 1.5 * (np.sin(2 * np.pi * 0.27 * t + phase) - 1.0)
+        ex = ex + 2.5 * (np.sin(2 * np.pi * 0.35 * t + 2.0 * phase) - 1.0)
+        # Gesturing: the forearm waves and the upper arm rocks out and in.
+        ex = ex + 22.0 * w['gesture'] * np.sin(2 * np.pi * 1.1 * t + phase)
+        sz = sz + 8.0 * w['gesture'] * np.sin(2 * np.pi * 0.6 * t + phase)
+        # Reaching: the hand sweeps slowly left and right, up and down.
+        sy = sy + 12.0 * w['reach'] * np.sin(2 * np.pi * 0.5 * t + phase)
+        sx = sx + 6.0 * w['reach'] * np.sin(2 * np.pi * 0.8 * t + phase)
+        # At the face: a small rubbing of the chin.
+        ex = ex + 5.0 * w['face'] * np.sin(2 * np.pi * 1.4 * t + phase)
+        put(f'{side}Shoulder', 'Z', sign * sz)
+        put(f'{side}Shoulder', 'X', sx)
+        put(f'{side}Shoulder', 'Y', sign * sy)
+        put(f'{side}Elbow', 'X', np.minimum(ex, -3.0))   # never hyperextended
+        put(f'{side}Wrist', 'X', wx)
+        w_reach = np.maximum(w_reach, w['reach'])
+
+    # Trunk: upright, swaying a few degrees forward/back and sideways; leaning into a reach.
+    put('Chest', 'X', 2.5 * np.sin(2 * np.pi * t / 6.0) + 6.0 * w_reach)
+    put('Chest', 'Z', 2.0 * np.sin(2 * np.pi * t / 8.5 + 0.7))
+    put('Chest2', 'Y', 4.0 * np.sin(2 * np.pi * t / 9.0 + 1.0))
+    # Head: turning slowly from side to side and nodding a little.
+    put('Neck', 'X', np.full(num_frames, 3.0))
+    put('Neck', 'Y', 25.0 * np.sin(2 * np.pi * t / 7.0))
+    add('Head', 'X', 6.0 * np.sin(2 * np.pi * t / 5.0 + 1.0))
+    return root, ang
+
 def write_walk_bvh(path, seconds: float = 8.0, fps: float = 60.0, **walk) -> Path:
     """Write the procedural walk to ``path`` (atomically) and return the path."""
-    if seconds <= 0 or fps <= 0:
+    num_frames = _num_frames(seconds, fps)
+    root, ang = walk_angles(num_frames, fps, **walk)
+    return _write_bvh(path, root, ang, fps)
+
+
+def write_sit_bvh(path, seconds: float = 8.0, fps: float = 60.0, **sit) -> Path:
+    """Write the procedural seated motion (:func:`sit_angles`) to ``path`` and return the path."""
+    num_frames = _num_frames(seconds, fps)
+    root, ang = sit_angles(num_frames, fps, **sit)
+    return _write_bvh(path, root, ang, fps)
+
+
+def _num_frames(seconds: float, fps: float) -> int:
+    if not (np.isfinite(seconds) and np.isfinite(fps) and seconds > 0 and fps > 0):
         raise ValueError(f'seconds and fps must be > 0, got {seconds}, {fps}')
     num_frames = int(round(seconds * fps))
-    root, ang = walk_angles(num_frames, fps, **walk)
+    if num_frames < 1:
+        raise ValueError(f'{seconds} s at {fps} fps is less than one frame')
+    return num_frames
+
+
+def _write_bvh(path, root, ang, fps: float) -> Path:
+    """Write root positions (F, 3) and Z, X, Y angles (F, J, 3) of :data:`_JOINTS` as BVH."""
+    num_frames = root.shape[0]
     children = {}
     for name, parent, _ in _JOINTS:
         children.setdefault(parent, []).append(name)
@@ -144,13 +314,31 @@ def write_walk_bvh(path, seconds: float = 8.0, fps: float = 60.0, **walk) -> Pat
     return write_text_atomic(path, '\n'.join(lines) + '\n')
 
 
+MOTIONS = ('walk', 'sit')
+
+
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description='Write the procedural walking motion as BVH.')
+    parser = argparse.ArgumentParser(
+        description='Write a procedural motion as BVH: the walk on a circle (default) or a '
+                    'person seated on a chair (render it with occ-synth --set chair=true).')
     parser.add_argument('out', type=Path)
+    parser.add_argument('--motion', choices=MOTIONS, default='walk')
     parser.add_argument('--seconds', type=float, default=8.0)
     parser.add_argument('--fps', type=float, default=60.0)
+    parser.add_argument('--facing', type=float, default=None, metavar='DEG',
+                        help='sit only: heading of the seated person about the vertical, from '
+                             'the BVH +Z axis (deg, default 0)')
     args = parser.parse_args(argv)
-    write_walk_bvh(args.out, args.seconds, args.fps)
+    try:
+        if args.motion == 'sit':
+            facing = 0.0 if args.facing is None else args.facing
+            write_sit_bvh(args.out, args.seconds, args.fps, facing_deg=facing)
+        elif args.facing is not None:
+            parser.error('--facing applies to --motion sit only')
+        else:
+            write_walk_bvh(args.out, args.seconds, args.fps)
+    except ValueError as exc:
+        parser.error(str(exc))
     print(f'wrote {args.out}')
     return 0
 

@@ -1,9 +1,19 @@
-"""Renderer of synthetic sequences: the static scene, the volumetric body, and image effects.
+"""Renderer of synthetic sequences: the static scene, a chair, the volumetric body, image effects.
 
 Per camera, the empty room is ray cast once (:func:`occ_tools.synth.scene.render_scene`). Per
 frame, the body's capsules and ellipsoids are intersected analytically with the pixel rays, only
-inside each primitive's projected bounding box (numba kernels); the nearest hit in front of the
-scene wins. Effects, each with a switch and a level (:class:`RenderOptions`):
+inside each primitive's projected bounding box (numba kernels), against a depth buffer that
+starts at the scene's depth: the nearest hit wins.
+
+``chair`` (:class:`RenderOptions`, off by default) puts a chair under a seated person
+(:mod:`occ_tools.synth.chair`, placed by :func:`occ_tools.synth.generate.generate` from the body
+at frame 0 and handed to :class:`Renderer`). It stands in the capture frames only, not in the
+background frames (``background=True``: plates of the empty room), like the chair of a real
+recording: it is ray cast once per camera and composited over the room by depth into a second
+view used for capture frames, so per pixel the nearest of room, chair and body wins. Where the
+chair hides the body the pixel is not silhouette. The chair casts no shadow and receives none.
+
+Effects, each with a switch and a level (:class:`RenderOptions`):
 
 - ``texture``: contrast of the procedural scene textures (0: flat colours).
 - ``shadow``: a soft shadow of the person on the floor, cast by an overhead directional light
@@ -19,7 +29,7 @@ scene wins. Effects, each with a switch and a level (:class:`RenderOptions`):
   the shirt's stripes toward the walls) by ``camouflage_level`` in [0, 1].
 
 The silhouette returned with each image is the true one: the pixels whose ray hits the body
-before the scene, computed before any effect (a shadow is not silhouette).
+before the scene and the chair, computed before any effect (a shadow is not silhouette).
 """
 
 from __future__ import annotations
@@ -34,6 +44,7 @@ import numpy as np
 import occ_msgs_py.jit  # noqa: F401  (numba threading layer, before any kernel runs)
 from occ_msgs_py.camera import CameraModel
 from occ_tools.synth.body import Body
+from occ_tools.synth.chair import Chair, composite, render_chair
 from occ_tools.synth.scene import FLOOR_COLOUR, WALL_COLOURS, SceneView, render_scene
 
 #: Unit vector from the floor toward the (directional) key light, world frame.
@@ -58,8 +69,11 @@ class RenderOptions:
     drift_period: float = 12.0          # s
     camouflage: bool = False
     camouflage_level: float = 0.8       # 0..1
+    chair: bool = False                 # a chair under a seated person, capture frames only
 
     def __post_init__(self):
+        if not isinstance(self.chair, bool | np.bool_):
+            raise ValueError(f'chair must be true or false, got {self.chair!r}')
         for name in ('texture_level', 'shadow_level', 'camouflage_level'):
             v = getattr(self, name)
             if not 0.0 <= v <= 1.0:
@@ -78,7 +92,9 @@ class RenderOptions:
         return float(getattr(self, f'{effect}_level')) if getattr(self, effect) else 0.0
 
     def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
+        d = dataclasses.asdict(self)
+        d['chair'] = bool(self.chair)
+        return d
 
 
 EFFECTS = ('texture', 'shadow', 'noise', 'drift', 'camouflage')
@@ -387,14 +403,40 @@ class Renderer:
     options : RenderOptions
     seed : int
         Seeds textures, drift phases and noise: equal seeds give identical images.
+    chair : Chair, optional
+        The chair (:func:`occ_tools.synth.chair.place_chair`), required with
+        ``options.chair`` and refused without it.
+
+    Attributes
+    ----------
+    views : list of SceneView
+        The empty room per camera (background frames).
+    capture_views : list of SceneView
+        What stands behind the person in capture frames: ``views``, or the room with the chair.
+    chair_views : list of ChairView or None
+        The chair alone per camera (None without a chair).
     """
 
-    def __init__(self, cameras: list[CameraModel], options: RenderOptions, seed: int):
+    def __init__(self, cameras: list[CameraModel], options: RenderOptions, seed: int,
+                 chair: Chair | None = None):
+        if options.chair and chair is None:
+            raise ValueError('render option chair=true needs the chair: '
+                             'Renderer(..., chair=place_chair(body))')
+        if chair is not None and not options.chair:
+            raise ValueError('a chair was given but the render option chair is false')
         self.cameras = list(cameras)
         self.options = options
         self.seed = int(seed)
         texture = options.level('texture')
         self.views: list[SceneView] = [render_scene(c, texture, self.seed) for c in self.cameras]
+        self.chair = chair
+        self.chair_views = None
+        self.capture_views: list[SceneView] = self.views
+        if chair is not None:
+            self.chair_views = [render_chair(c, chair, v.rays, texture, self.seed)
+                                for c, v in zip(self.cameras, self.views, strict=True)]
+            self.capture_views = [composite(v, cv)
+                                  for v, cv in zip(self.views, self.chair_views, strict=True)]
         rng = np.random.default_rng(self.seed)
         self._drift_phase = rng.uniform(0.0, 2.0 * np.pi)
         self._drift_cam_phase = rng.uniform(0.0, 2.0 * np.pi, size=len(self.cameras))
@@ -457,7 +499,7 @@ class Renderer:
         Parameters
         ----------
         body : Body or None
-            None renders the empty scene.
+            None renders no person.
         frame : int
             Frame of ``body``.
         time_s : float
@@ -466,6 +508,9 @@ class Renderer:
             Keys the noise (with the seed, camera and ``background``).
         shadow : tuple, optional
             :meth:`shadow_map` of this frame (shared by all cameras; computed when omitted).
+        background : bool
+            A background frame: the empty room, without the chair (and a separate noise
+            stream); otherwise the chair, if any, stands in the room.
 
         Returns
         -------
@@ -475,7 +520,7 @@ class Renderer:
             True silhouette before any effect, 255 = body.
         """
         cam = self.cameras[cam_index]
-        view = self.views[cam_index]
+        view = self.views[cam_index] if background else self.capture_views[cam_index]
         buf = self._buffers_for(cam_index)
         gain = self.gain(cam_index, time_s)
         H, W = cam.image_shape

@@ -4,7 +4,13 @@ The room is the box ``[-ROOM_HALF_SIZE, ROOM_HALF_SIZE]^2 x [0, ROOM_HEIGHT]`` (
 stands outside the camera ring (more than :data:`occ_tools.synth.rig.RING_RADIUS` from the z
 axis), so no prop ever hides a person inside the capture space from a ring camera. Textures are
 procedural (tiles, panels, hashed value noise) with a contrast level in [0, 1]; level 0 gives
-flat-coloured surfaces.
+flat-coloured surfaces. Box faces are shaded by their orientation (x faces 0.85, y faces 0.75,
+tops 1.0 of the prop's colour), without a light direction.
+
+The one exception to "no prop hides the person" is the chair of a seated sequence (render
+option ``chair``): it is not part of this static scene, because it must not appear in the
+background plates; :mod:`occ_tools.synth.chair` ray casts it separately (shaded the same way)
+and the renderer composites it into the capture frames by depth.
 """
 
 from __future__ import annotations
