@@ -108,5 +108,6 @@ blob_tracker:
       init_raised_arms: true       # automatic start also tries raised-arm poses
       init_ankle_goal_weight: 1.5  # automatic start: ankles above the feet on the floor (0: off)
       init_swap_legs: true         # automatic start also tries the legs exchanged
+      init_seated: true            # automatic start also tries a seated pose (feet on the floor)
       pelvis_keypoint_height: 0.07 # pelvis keypoint above the hip line, share of height
       pelvis_keypoint_back: 0.02   # pelvis keypoint behind the hip line, share of height

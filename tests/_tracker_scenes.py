@@ -9,7 +9,7 @@ import numpy as np
 
 from occ_tools.bvh import canonical_positions, read_bvh
 from occ_tools.synth.body import Body
-from occ_tools.synth.procedural_motion import write_walk_bvh
+from occ_tools.synth.procedural_motion import write_sit_bvh, write_walk_bvh
 
 VOXEL_M = 0.03
 
@@ -21,6 +21,16 @@ def walk_body(tmp_root: str = '/tmp') -> Body:
     with tempfile.TemporaryDirectory(dir=tmp_root) as d:
         path = write_walk_bvh(f'{d}/walk.bvh', seconds=2.0, fps=25.0)
         bvh = read_bvh(path)
+        body = Body.from_joints(canonical_positions(bvh), bvh.fps)
+    return body.translated([0.0, 0.0, -float(body.lowest_point().min())])
+
+
+@lru_cache(maxsize=1)
+def sit_body(tmp_root: str = '/tmp') -> Body:
+    """The procedural seated motion (1 s at 25 fps, no chair), feet on the floor."""
+    import tempfile
+    with tempfile.TemporaryDirectory(dir=tmp_root) as d:
+        bvh = read_bvh(write_sit_bvh(f'{d}/sit.bvh', seconds=1.0, fps=25.0, facing_deg=30.0))
         body = Body.from_joints(canonical_positions(bvh), bvh.fps)
     return body.translated([0.0, 0.0, -float(body.lowest_point().min())])
 

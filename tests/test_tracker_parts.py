@@ -1,15 +1,17 @@
 """The tracker's parts on their own: the frame's voxels, one fit, the arm check, the calibration."""
 
+import dataclasses
 import math
 
 import numpy as np
 import pytest
 
-from _tracker_scenes import VOXEL_M, voxelise, walk_body
+from _tracker_scenes import VOXEL_M, sit_body, voxelise, walk_body
 from blob_tracker.arms import ARM_HYPOTHESES, ARM_JOINTS, best_arms
 from blob_tracker.blobs import BlobLayout, default_layout, realign
 from blob_tracker.calibration import rescaled_limbs
 from blob_tracker.fit import Fitter, FrameVoxels
+from blob_tracker.init import seated_height_ratio
 from blob_tracker.startup import automatic_start
 from blob_tracker.tracker import TrackerParams
 from skeleton_ik.fk import forward_kinematics
@@ -49,6 +51,41 @@ def test_the_start_and_a_refit_explain_the_frame():
     moved = np.linalg.norm(again.fk.keypoints() - start.fit.fk.keypoints(), axis=1)
     assert moved.mean() < 0.02, moved
     assert automatic_start(PARAMS, load_model(), np.zeros((0, 3)), np.zeros(0)) is None
+
+
+def _flexion(start, name):
+    return start.fit.pose.angles[start.model.joint_index(name)]
+
+
+def test_a_seated_person_starts_seated_and_a_standing_one_standing():
+    """The seated trial (init_seated) wins on a seated body, hips and knees bent, its height
+    from the seated extent; on the walk the standing start stays; off, a seated body gets the
+    standing start's wrong height."""
+    body = sit_body()
+    pts = voxelise(body, 0)
+    start = automatic_start(PARAMS, load_model(), pts, np.ones(len(pts)))
+    for side in 'lr':
+        assert abs(_flexion(start, f'{side}_hip_flexion') - math.pi / 2) < 0.35
+        assert abs(_flexion(start, f'{side}_knee_flexion') - math.pi / 2) < 0.35
+    err = np.linalg.norm(start.fit.fk.keypoints() - body.keypoints[0], axis=1)
+    assert err.mean() < 0.06, err
+    truth_h = walk_body().height(0)          # the same procedural subject, standing
+    assert abs(start.model.height_m - truth_h) < 0.1 * truth_h
+    standing = automatic_start(dataclasses.replace(PARAMS, init_seated=False), load_model(),
+                               pts, np.ones(len(pts)))
+    assert standing.model.height_m < 0.85 * truth_h      # the seated extent taken as height
+    walk = walk_body()
+    wpts = voxelise(walk, 0)
+    both = automatic_start(PARAMS, load_model(), wpts, np.ones(len(wpts)))
+    assert abs(both.model.height_m - walk.height(0)) < 0.05 * walk.height(0)
+    assert max(_flexion(both, 'l_knee_flexion'), _flexion(both, 'r_knee_flexion')) < 0.8
+
+
+def test_seated_height_ratio_is_the_models_proportion():
+    model = load_model()
+    ratio = seated_height_ratio(model)
+    assert 0.7 < ratio < 0.8              # anthropometric seated extent: about 3/4 of the height
+    assert seated_height_ratio(model.scaled(1.4)) == pytest.approx(ratio)
 
 
 def test_best_arms_puts_a_folded_arm_back_to_a_stock_pose():

@@ -21,13 +21,16 @@ From one frame's occupied voxels, with no hand adjustment:
    are :mod:`blob_tracker.startup`).
 
 Supported starting poses: a person standing upright (walking, standing, the start of most
-dances) with the arms anywhere from hanging down to a T pose, feet visible on the floor. Not
-supported: lying, sitting, crouching, or a handstand (the vertical extent is not the height and
-"upright" is wrong), and starts where the person touches another large object (it joins their
-component). When the feet cannot tell front from back (both feet hidden, or a component shorter
-than the feet band), the facing is taken as the one that makes the torso's depth axis point away
-from the centroid of the arms' voxels below the shoulders, which is a guess; tracking then
-corrects a wrong guess only if the motion makes it obvious.
+dances) with the arms anywhere from hanging down to a T pose, feet visible on the floor; and a
+person sitting upright with the feet on the floor (:func:`seated_pose`: hips and knees bent a
+quarter turn, the height from the seated extent, :func:`seated_height_ratio`; the start tries it
+beside the standing poses and keeps what fits better). A chair joins the person's component
+(it touches them) and no blob explains it: it pulls the blobs (see the README's seated
+figures). Not supported: lying, crouching, or a handstand (the vertical extent is not the
+height and neither pose is right). When the feet cannot tell front from back (both feet
+hidden, or a component shorter than the feet band), the facing is taken as the one that makes
+the torso's depth axis point away from the centroid of the arms' voxels below the shoulders,
+which is a guess; tracking then corrects a wrong guess only if the motion makes it obvious.
 """
 
 from __future__ import annotations
@@ -222,6 +225,74 @@ def start_pose(model: SkeletonModel, estimate: PersonEstimate, arm_abduction=(0.
     if 'l_hip_flexion' in model.joint_names:
         hip_drop = -float(model.offsets[model.joint_index('l_hip_flexion')][2])
     z = estimate.floor_z + 0.045 * estimate.height_m + leg * np.cos(leg_abduction) + hip_drop
+    t = np.array([estimate.center_xy[0], estimate.center_xy[1], z])
+    return Pose.for_model(model, angles=angles, root_translation=t, root_rotation=R)
+
+
+#: Hip and knee flexion of the seated start, rad: thighs forward, shins down.
+SEATED_FLEXION = 0.5 * np.pi
+
+
+#: The seated start's arms with the hands on the thighs: shoulder flexion and abduction, elbow
+#: flexion, rad.
+LAP_ARMS = (0.3, 0.08, 1.3)
+
+
+def _seated_angles(model: SkeletonModel, arm_abduction=(0.25, 0.25),
+                   lap: bool = False) -> np.ndarray:
+    flexion, abduction, elbow = LAP_ARMS if lap else (0.0, None, 0.15)
+    angles = model.zero_angles()
+    for name, value in (('l_shoulder_abduction', abduction or arm_abduction[0]),
+                        ('r_shoulder_abduction', abduction or arm_abduction[1]),
+                        ('l_shoulder_flexion', flexion), ('r_shoulder_flexion', flexion),
+                        ('l_elbow_flexion', elbow), ('r_elbow_flexion', elbow),
+                        ('l_hip_flexion', SEATED_FLEXION), ('r_hip_flexion', SEATED_FLEXION),
+                        ('l_knee_flexion', SEATED_FLEXION), ('r_knee_flexion', SEATED_FLEXION)):
+        if name in model.joint_names:
+            angles[model.joint_index(name)] = value
+    return model.clamp(angles)
+
+
+def _keypoint_z(model: SkeletonModel, angles, name: str) -> float:
+    """Height of keypoint ``name`` above the root in the upright pose with ``angles``."""
+    from skeleton_ik.fk import forward_kinematics
+
+    pose = Pose.for_model(model, angles=angles, root_translation=np.zeros(3),
+                          root_rotation=np.eye(3))
+    return float(forward_kinematics(model, pose).keypoints()[model.keypoint_index(name)][2])
+
+
+def seated_height_ratio(model: SkeletonModel) -> float:
+    """The seated extent (soles to the top of the head, :func:`seated_pose`) over the standing
+    height, for ``model`` (any scale: the ratio is the model's proportions'): the standing start
+    pose's gap between the head keypoint and the top (the height) is kept, and the root drops
+    from straight legs to a knee's height above the ankles."""
+    if not {'head', 'l_ankle'} <= set(model.keypoint_names):
+        raise ValueError(f'model "{model.name}" has no head or l_ankle keypoint for a seated '
+                         'start')
+    h = model.height_m
+    stand = model.clamp(model.zero_angles())
+    sit = _seated_angles(model)
+    head_stand = _keypoint_z(model, stand, 'head') - _keypoint_z(model, stand, 'l_ankle')
+    head_sit = _keypoint_z(model, sit, 'head') - _keypoint_z(model, sit, 'l_ankle')
+    top_gap = h - 0.045 * h - head_stand        # head keypoint to the top, standing
+    return (0.045 * h + head_sit + top_gap) / h
+
+
+def seated_pose(model: SkeletonModel, estimate: PersonEstimate,
+                arm_abduction=(0.25, 0.25), lap: bool = False) -> Pose:
+    """The seated start pose of a model already scaled to the subject: facing
+    ``estimate.forward``, thighs forward and shins down (:data:`SEATED_FLEXION`), the trunk
+    upright, the arms hanging (``arm_abduction`` as :func:`start_pose`'s) or, with ``lap``, the
+    hands on the thighs (:data:`LAP_ARMS`: a hanging arm beside a chair's seat is where the
+    seat's voxels are); the hips above ``estimate.center_xy`` (the voxels at hip height
+    of the seated extent: the lower trunk) and the ankles an ankle height (4.5 % of the height)
+    above the floor."""
+    f = estimate.forward / np.linalg.norm(estimate.forward)
+    up = np.array([0.0, 0.0, 1.0])
+    R = np.column_stack([f, np.cross(up, f), up])
+    angles = _seated_angles(model, arm_abduction, lap)
+    z = estimate.floor_z + 0.045 * estimate.height_m - _keypoint_z(model, angles, 'l_ankle')
     t = np.array([estimate.center_xy[0], estimate.center_xy[1], z])
     return Pose.for_model(model, angles=angles, root_translation=t, root_rotation=R)
 

@@ -10,7 +10,14 @@ log-likelihood of one E-step, :func:`blob_tracker.em.run_em`):
    band the wrong way);
 2. from the best facing, each arm and both arms raised to the side (``init_raised_arms``);
 3. the best pose with the legs' angles exchanged (``init_swap_legs``): in a lunge or a crossed
-   stance the fit can end with both legs in one leg's voxels.
+   stance the fit can end with both legs in one leg's voxels;
+4. seated (``init_seated``): the model scaled to the height a seated person of this extent has
+   (:func:`blob_tracker.init.seated_height_ratio`), from the best facing of the standing fits
+   and its half turn in the seated pose with the arms hanging
+   (:func:`blob_tracker.init.seated_pose`), then from the best of them with the hands on the
+   thighs; it replaces the standing fits when it scores better. A standing person's voxels fit
+   a seated skeleton badly (its thighs stick out of the legs' voxels) and a seated person's fit
+   a standing one badly.
 
 Every trial fits half of ``init_repeats`` with goals for the ankles above the feet found on the
 floor (``init_ankle_goal_weight``). The blob sizes are then measured on the best fit
@@ -34,6 +41,8 @@ from blob_tracker.init import (
     PersonEstimate,
     ankle_goals,
     estimate_person,
+    seated_height_ratio,
+    seated_pose,
     start_pose,
     subject_model,
 )
@@ -103,8 +112,9 @@ class _Trials:
     """The fits from the start poses of one frame (module docstring)."""
 
     def __init__(self, params: TrackerParams, model: SkeletonModel, layout: BlobLayout,
-                 estimate: PersonEstimate, points, voxels: FrameVoxels):
+                 estimate: PersonEstimate, points, voxels: FrameVoxels, seated: bool = False):
         self.params = params
+        self.seated = seated
         self.model = model
         self.layout = layout
         self.estimate = estimate
@@ -133,7 +143,8 @@ class _Trials:
         """Fit from ``pose`` (default: the upright start pose facing ``forward``)."""
         if pose is None:
             turned = dataclasses.replace(self.estimate, forward=forward)
-            pose = start_pose(self.model, turned, arm_abduction=arms)
+            pose = (seated_pose if self.seated else start_pose)(self.model, turned,
+                                                                arm_abduction=arms)
         # a fresh fitter per trial: each trial's solver starts from the same seed
         self.last_fitter = Fitter(self.params, self.model, self.layout)
         # the trials use the fitted blobs (the score, the measured sizes), not EM's shares
@@ -145,16 +156,23 @@ class _Trials:
         return InitTrial(score=score, fit=fit, forward=forward, arms=arms, swapped=swapped)
 
     def best(self) -> InitTrial:
-        """Steps 1-3 of the module docstring; the best trial."""
+        """Steps 1-3 of the module docstring (step 4 when seated); the best trial."""
         p = self.params
         best = None
         f = self.estimate.forward
-        for quarter in range(4 if p.init_facings else 1):
+        # seated: the standing fits' best facing (the estimate handed in) and its half turn
+        quarters = ((0, 2) if self.seated else range(4)) if p.init_facings else (0,)
+        for quarter in quarters:
             c, s = math.cos(quarter * math.pi / 2), math.sin(quarter * math.pi / 2)
             forward = np.array([c * f[0] - s * f[1], s * f[0] + c * f[1], 0.0])
             trial = self.trial(forward, (0.25, 0.25))
             if best is None or trial.score > best.score:
                 best = trial
+        if self.seated:
+            turned = dataclasses.replace(self.estimate, forward=best.forward)
+            trial = self.trial(best.forward, best.arms,
+                               seated_pose(self.model, turned, lap=True))
+            return trial if trial.score > best.score else best
         if p.init_raised_arms:
             for arms in RAISED_ARMS:
                 trial = self.trial(best.forward, arms)
@@ -216,6 +234,17 @@ def automatic_start(params: TrackerParams, base_model: SkeletonModel, points,
     voxels = FrameVoxels.prepare(points[est.mask], weights[est.mask], p)
     trials = _Trials(p, model, layout, est, points, voxels)
     best = trials.best()
+    if p.init_seated:
+        sat = dataclasses.replace(est, height_m=est.height_m / seated_height_ratio(base_model),
+                                  forward=best.forward)
+        sat_model = subject_model(base_model, sat.height_m, p.pelvis_keypoint_height,
+                                  p.pelvis_keypoint_back)
+        sat_trials = _Trials(p, sat_model, default_layout(sat_model), sat, points, voxels,
+                             seated=True)
+        sat_best = sat_trials.best()
+        if sat_best.score > best.score:
+            est, model, trials, best = sat, sat_model, sat_trials, sat_best
+            layout = trials.layout
     fitter = trials.last_fitter
     if p.estimate_blob_sizes and best.fit.em is not None:
         layout = measured_layout(layout, best.fit)

@@ -171,6 +171,10 @@ class TrackerParams:
     init_swap_legs: bool = param_field(
         True, description='Automatic initialisation also fits from the best pose with the legs '
         'exchanged and keeps the better fit.')
+    init_seated: bool = param_field(
+        True, description='Automatic initialisation also fits a seated pose (hips and knees '
+        'bent a quarter turn, the height from the seated extent) and keeps it where it fits '
+        'better than the standing ones.')
     # -- reported keypoints ------------------------------------------------------------------
     pelvis_keypoint_height: float = param_field(
         0.07, description='Height of the reported pelvis keypoint above the hip-joint line, '
@@ -224,7 +228,8 @@ class TrackerParams:
                 raise ValueError(f'TrackerParams.{name} must be a number >= 0, got {value!r}')
         for name in ('motion_model', 'arm_hypotheses', 'calibration_spread', 'pose_filter',
                      'calibration_shoulders',
-                     'estimate_blob_sizes', 'init_facings', 'init_swap_legs', 'init_raised_arms'):
+                     'estimate_blob_sizes', 'init_facings', 'init_swap_legs', 'init_raised_arms',
+                     'init_seated'):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f'TrackerParams.{name} must be true or false, '
                                  f'got {getattr(self, name)!r}')
