@@ -15,9 +15,10 @@ log-likelihood of one E-step, :func:`blob_tracker.em.run_em`):
    (:func:`blob_tracker.init.seated_height_ratio`), from the best facing of the standing fits
    and its half turn in the seated pose with the arms hanging
    (:func:`blob_tracker.init.seated_pose`), then from the best of them with the hands on the
-   thighs; it replaces the standing fits when it scores better. A standing person's voxels fit
-   a seated skeleton badly (its thighs stick out of the legs' voxels) and a seated person's fit
-   a standing one badly.
+   thighs; it replaces the standing fits when it scores better. It is tried only when the
+   standing fits explain less than :data:`SEATED_TRIAL_BELOW` of the voxel weight. A standing
+   person's voxels fit a seated skeleton badly (its thighs stick out of the legs' voxels) and a
+   seated person's fit a standing one badly.
 
 Every trial fits half of ``init_repeats`` with goals for the ankles above the feet found on the
 floor (``init_ankle_goal_weight``). The blob sizes are then measured on the best fit
@@ -35,7 +36,7 @@ import numpy as np
 
 from blob_tracker.arms import best_arms
 from blob_tracker.blobs import BlobLayout, default_layout, sigmas_in_bone_frames
-from blob_tracker.em import run_em
+from blob_tracker.em import explained_share, run_em
 from blob_tracker.fit import FitResult, Fitter, FrameVoxels
 from blob_tracker.init import (
     PersonEstimate,
@@ -52,6 +53,11 @@ from skeleton_ik.pose import Pose
 
 #: Shoulder abductions (left, right) of the raised-arm trials, rad (0.25 hangs an arm).
 RAISED_ARMS = ((1.5, 0.25), (0.25, 1.5), (1.5, 1.5))
+#: The seated trials run only when the standing fits explain less than this share of the
+#: person's voxel weight (:func:`blob_tracker.em.explained_share`): measured on the first frame
+#: of five standing sequences (walks and dances, clean and hard) 0.88-0.98, of four seated ones
+#: (with and without a chair) 0.40-0.69; the seated trials cost about 70 ms.
+SEATED_TRIAL_BELOW = 0.8
 #: Leg joints exchanged between the sides by the leg-swap trial (left and right use mirrored
 #: conventions, so exchanging the angles mirrors the legs).
 LEG_JOINTS = ('hip_flexion', 'hip_abduction', 'hip_rotation', 'knee_flexion')
@@ -234,7 +240,8 @@ def automatic_start(params: TrackerParams, base_model: SkeletonModel, points,
     voxels = FrameVoxels.prepare(points[est.mask], weights[est.mask], p)
     trials = _Trials(p, model, layout, est, points, voxels)
     best = trials.best()
-    if p.init_seated:
+    if p.init_seated and explained_share(voxels.points, voxels.weights, best.fit.means,
+                                         best.fit.covs, p.gate) < SEATED_TRIAL_BELOW:
         sat = dataclasses.replace(est, height_m=est.height_m / seated_height_ratio(base_model),
                                   forward=best.forward)
         sat_model = subject_model(base_model, sat.height_m, p.pelvis_keypoint_height,
