@@ -9,12 +9,14 @@
 #   the whole room at 4 cm finds the person and chair within x -0.18..0.74, y -0.80..0.56,
 #   z 0..1.82 m in every frame, so the box is that with a margin of about 0.3 m (less above the
 #   head): 1.6 x 2.0 x 2.0 m, 800 k voxels at 2 cm;
-#   grid_mode fixed: the person stays on the chair (the following grid, the default, fuses a
-#   2 x 2 x 2.24 m box: twice the time, 13.7 against 17.9 fps end to end);
-# - tracker.lost_threshold 0.5 instead of 0.9: the chair is occupied too and no blob explains it,
-#   so the fit quality stays at 0.68-0.83 (median 0.78) whatever the pose: with 0.9 every frame
-#   would be "bad"; with 0.5 it starts once and keeps tracking, 426 of 426 frames. Measured with
-#   occ-mocap run + occ-mocap consistency (README, Measured figures).
+#   grid_mode fixed: the person stays on the chair (with the following grid, the default, the
+#   seated start folds the knees up above the hips: README, Measured figures);
+# - tracker.lost_threshold 0.5 instead of 0.9: the chair is occupied too and no blob is meant to
+#   explain it; the fit quality was 0.68-0.83 (median 0.78) with the standing start, where 0.9
+#   made every frame "bad", and is 0.90-0.94 with the seated start (its 2.41 m subject, the horse
+#   mask taken for head, explains more of the chair), just at 0.9; with 0.5 it starts once and
+#   keeps tracking, 426 of 426 frames. Measured with occ-mocap run + occ-mocap consistency
+#   (README, Measured figures).
 #
 # ROS 2 params file: ros2 run ... --ros-args --params-file.
 # Units: metres, seconds. Doubles must be written with a decimal point (1.0, not 1): ROS

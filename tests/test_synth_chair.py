@@ -49,7 +49,8 @@ def seqs(sit_bvh, tmp_path_factory):
     root = tmp_path_factory.mktemp('seqs')
     out = {}
     for name, opts in (('chair', dict(chair=True)), ('no_chair', dict(chair=False)),
-                       ('absent', dict(absent=True))):
+                       ('absent', dict(absent=True)),
+                       ('chair_bg', dict(chair=True, chair_in_background=True))):
         out[name] = open_sequence(generate(root / name, _config(sit_bvh, **opts),
                                            progress=lambda m: None))
     return out
@@ -215,6 +216,23 @@ def test_chair_only_in_capture_frames(seqs):
         differs = np.any(img != ref, axis=-1)
         assert not np.any(differs & ~shown)
     assert seen == CAMS
+
+
+def test_chair_in_background_puts_it_in_the_plates_and_keeps_the_capture(seqs):
+    """chair_in_background: the background plates show the chair (a background recorded with
+    the chair in place); the capture frames are those of chair=true."""
+    chair, chair_bg, no_chair = seqs['chair'], seqs['chair_bg'], seqs['no_chair']
+    frames = _digest(chair.root / chair.name, '*.png')
+    assert frames and frames == _digest(chair_bg.root / chair_bg.name, '*.png')
+    renderer = _chair_renderer(chair)
+    for c in range(CAMS):
+        visible = renderer.chair_views[c].depth < renderer.views[c].depth
+        with_chair = chair_bg.read_background(c, 0).astype(int)
+        empty = no_chair.read_background(c, 0).astype(int)
+        assert np.abs(with_chair[visible] - empty[visible]).sum(-1).mean() > 40
+        assert np.array_equal(with_chair[~visible], empty[~visible])
+    with pytest.raises(ValueError, match='needs chair=true'):
+        RenderOptions(chair_in_background=True)
 
 
 def test_chair_occludes_the_body_and_the_body_the_chair(seqs):

@@ -9,9 +9,11 @@ starts at the scene's depth: the nearest hit wins.
 (:mod:`occ_tools.synth.chair`, placed by :func:`occ_tools.synth.generate.generate` from the body
 at frame 0 and handed to :class:`Renderer`). It stands in the capture frames only, not in the
 background frames (``background=True``: plates of the empty room), like the chair of a real
-recording: it is ray cast once per camera and composited over the room by depth into a second
-view used for capture frames, so per pixel the nearest of room, chair and body wins. Where the
-chair hides the body the pixel is not silhouette. The chair casts no shadow and receives none.
+recording (``chair_in_background``: in the background plates too, as a recording whose
+background was taken with the chair in place): it is ray cast once per camera and composited
+over the room by depth into a second view used for capture frames, so per pixel the nearest of
+room, chair and body wins. Where the chair hides the body the pixel is not silhouette. The chair
+casts no shadow and receives none.
 
 Effects, each with a switch and a level (:class:`RenderOptions`):
 
@@ -70,10 +72,14 @@ class RenderOptions:
     camouflage: bool = False
     camouflage_level: float = 0.8       # 0..1
     chair: bool = False                 # a chair under a seated person, capture frames only
+    chair_in_background: bool = False   # the chair in the background plates too
 
     def __post_init__(self):
-        if not isinstance(self.chair, bool | np.bool_):
-            raise ValueError(f'chair must be true or false, got {self.chair!r}')
+        for name in ('chair', 'chair_in_background'):
+            if not isinstance(getattr(self, name), bool | np.bool_):
+                raise ValueError(f'{name} must be true or false, got {getattr(self, name)!r}')
+        if self.chair_in_background and not self.chair:
+            raise ValueError('chair_in_background=true needs chair=true')
         for name in ('texture_level', 'shadow_level', 'camouflage_level'):
             v = getattr(self, name)
             if not 0.0 <= v <= 1.0:
@@ -94,6 +100,7 @@ class RenderOptions:
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
         d['chair'] = bool(self.chair)
+        d['chair_in_background'] = bool(self.chair_in_background)
         return d
 
 
@@ -509,8 +516,9 @@ class Renderer:
         shadow : tuple, optional
             :meth:`shadow_map` of this frame (shared by all cameras; computed when omitted).
         background : bool
-            A background frame: the empty room, without the chair (and a separate noise
-            stream); otherwise the chair, if any, stands in the room.
+            A background frame: the empty room, without the chair unless
+            ``chair_in_background`` (and a separate noise stream); otherwise the chair, if
+            any, stands in the room.
 
         Returns
         -------
@@ -520,7 +528,8 @@ class Renderer:
             True silhouette before any effect, 255 = body.
         """
         cam = self.cameras[cam_index]
-        view = self.views[cam_index] if background else self.capture_views[cam_index]
+        empty = background and not self.options.chair_in_background
+        view = self.views[cam_index] if empty else self.capture_views[cam_index]
         buf = self._buffers_for(cam_index)
         gain = self.gain(cam_index, time_s)
         H, W = cam.image_shape
