@@ -191,7 +191,7 @@ def _raw_stamp_and_points(msgtype: str, data, clock_ns: int) -> tuple[int, int]:
     """``(stamp ns, points)`` from the CDR bytes of a PointCloud2 (its header stamp, ``height *
     width``) or a MarkerArray (its first marker's stamp, else ``clock_ns``; points 0), read in
     place: deserialising a frame's markers and cloud into rclpy objects only to read a stamp
-    cost the recorder about 2 ms a frame."""
+    cost the recorder about 1.5 ms a frame (the markers 1.3 ms)."""
     if msgtype == 'visualization_msgs/msg/MarkerArray':
         order = '<' if len(data) > 1 and data[1] == 1 else '>'
         (count,) = struct.unpack_from(order + 'I', data, 4)

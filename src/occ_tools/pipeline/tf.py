@@ -44,7 +44,7 @@ def tf_message_cdr(transforms, stamp_ns: int) -> bytes:
     """CDR bytes (little endian) of a ``tf2_msgs/TFMessage``, the bytes rosbags'
     ``serialize_cdr`` writes for it (``tests/test_tf.py`` compares the two), written directly:
     the recorder writes one per tracked frame, and building rosbags' message objects for the
-    20 links cost about 4 ms a frame.
+    22 links of the default model cost 2.5 ms a frame (0.2 ms here).
 
     Parameters
     ----------
