@@ -597,7 +597,11 @@ def test_a_node_started_after_the_player_still_gets_calibration_and_every_backgr
     from occ_msgs_py.node_util import sensor_qos, wait_for
 
     bag = tmp_path / 'toy'
-    stamps = write_toy_bag(bag, *scene, frames=40, background=3)
+    # 20 s of capture frames: the player (and with it the latched camera_info and background
+    # frames) must outlive the late node's start, which under load (a fresh clone's first run,
+    # DDS discovery, the kernels loaded) took more than the 4 s of 40 frames; the test ends
+    # as soon as a grid is out (the player is killed then)
+    stamps = write_toy_bag(bag, *scene, frames=200, background=3)
     env = dict(os.environ, ROS_DOMAIN_ID=str(ros_domain_id))
     proc = subprocess.Popen(
         [str(VENV_BIN / 'occ-replay'), 'play', str(bag), '--wait-subscribers', '0'],
