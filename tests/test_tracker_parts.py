@@ -13,7 +13,7 @@ from blob_tracker.calibration import rescaled_limbs
 from blob_tracker.fit import Fitter, FrameVoxels
 from blob_tracker.init import seated_height_ratio
 from blob_tracker.startup import automatic_start
-from blob_tracker.tracker import TrackerParams
+from blob_tracker.tracker import Tracker, TrackerParams
 from skeleton_ik.fk import forward_kinematics
 from skeleton_ik.model import load_model, model_from_dict
 from skeleton_ik.pose import Pose
@@ -64,6 +64,7 @@ def test_a_seated_person_starts_seated_and_a_standing_one_standing():
     body = sit_body()
     pts = voxelise(body, 0)
     start = automatic_start(PARAMS, load_model(), pts, np.ones(len(pts)))
+    assert start.seated
     for side in 'lr':
         assert abs(_flexion(start, f'{side}_hip_flexion') - math.pi / 2) < 0.35
         assert abs(_flexion(start, f'{side}_knee_flexion') - math.pi / 2) < 0.35
@@ -74,10 +75,20 @@ def test_a_seated_person_starts_seated_and_a_standing_one_standing():
     standing = automatic_start(dataclasses.replace(PARAMS, init_seated=False), load_model(),
                                pts, np.ones(len(pts)))
     assert standing.model.height_m < 0.85 * truth_h      # the seated extent taken as height
+    assert not standing.seated
     walk = walk_body()
     wpts = voxelise(walk, 0)
     both = automatic_start(PARAMS, load_model(), wpts, np.ones(len(wpts)))
+    assert not both.seated
     assert abs(both.model.height_m - walk.height(0)) < 0.05 * walk.height(0)
+    tracker = Tracker(PARAMS)
+    assert tracker.start_kind == ''
+    tracker.update(pts, np.ones(len(pts)), 0)
+    assert tracker.start_kind == 'seated'
+    tracker.update(wpts, np.ones(len(wpts)), 1)
+    tracker.reset()
+    tracker.update(wpts, np.ones(len(wpts)), 2)
+    assert tracker.start_kind == 'standing'
     assert max(_flexion(both, 'l_knee_flexion'), _flexion(both, 'r_knee_flexion')) < 0.8
 
 

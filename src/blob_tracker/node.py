@@ -307,6 +307,11 @@ class BlobTrackerNode(Node):
             self.counters['frames_lost'] += 1
         if result.reinitialised:
             self.counters['reinitialisations'] += 1
+            model = self.tracker.model
+            if model is not None:
+                self.get_logger().info(
+                    f'start ({self.tracker.start_kind}): a subject {model.height_m:.2f} m tall, '
+                    f'at {stamp_to_ns(stamp) / 1e9:.3f} s')
         if result.state != self._last_state:
             self.get_logger().info(f'state {self._last_state} -> {result.state} at '
                                    f'{stamp_to_ns(stamp) / 1e9:.3f} s')

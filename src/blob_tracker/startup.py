@@ -105,6 +105,8 @@ class AutomaticStart:
         The final fit.
     floor_z : float
         Height of the floor, m.
+    seated : bool
+        Whether the seated trials won (``init_seated``).
     """
 
     model: SkeletonModel
@@ -112,6 +114,7 @@ class AutomaticStart:
     fitter: Fitter
     fit: FitResult
     floor_z: float
+    seated: bool = False
 
 
 class _Trials:
@@ -264,4 +267,4 @@ def automatic_start(params: TrackerParams, base_model: SkeletonModel, points,
                      fixed_goals=trials.ankle_goals(best.forward, best.swapped),
                      final_estep=False)
     return AutomaticStart(model=model, layout=layout, fitter=fitter, fit=fit,
-                          floor_z=est.floor_z)
+                          floor_z=est.floor_z, seated=trials.seated)

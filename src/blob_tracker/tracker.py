@@ -146,6 +146,9 @@ class Tracker:
         self._bad_frames = 0
         self._loaded = False
         self._floor_z = 0.0
+        #: How the track last started: ``'standing'`` or ``'seated'`` (the automatic start's
+        #: winning trials, ``init_seated``), ``'loaded'`` (``load_initial``), '' before any.
+        self.start_kind = ''
 
     @property
     def calibrating(self) -> bool:
@@ -210,6 +213,7 @@ class Tracker:
         self._install(model, layout, pose, calibrate=not measured)
         self.state = 'tracking'
         self._loaded = True
+        self.start_kind = 'loaded'
 
     def save_initial(self, pose_file: os.PathLike | str, blob_file: os.PathLike | str) -> None:
         """Write the pose and blobs (and the subject's dimensions) for :meth:`load_initial`."""
@@ -237,6 +241,7 @@ class Tracker:
         start = automatic_start(self.params, self.base_model, points, weights)
         if start is not None:
             self._floor_z = start.floor_z
+            self.start_kind = 'seated' if start.seated else 'standing'
             self._install(start.model, start.layout, start.fit.pose, start.fitter)
         timer.add('init', t)
         return None if start is None else start.fit
