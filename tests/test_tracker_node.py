@@ -734,3 +734,42 @@ def test_node_in_another_process_tracks_a_short_bag(tmp_path, ros_domain_id):
     # (whose keypoints are BVH joint centres), and this test checks the node's plumbing, not
     # the tracker's accuracy (occ-mocap eval measures that).
     assert np.sum(errors < 0.12) >= FRAMES - 1, f'per-frame errors (m): {np.round(errors, 3)}'
+
+
+def test_finish_outlasts_a_keyboard_interrupt_that_comes_late(monkeypatch):
+    """A SIGINT's KeyboardInterrupt that reaches a node's main() after spin returned (rclpy
+    shut the context down first) must not escape the clean-up: finish() ignores SIGINT (again,
+    when the interrupt lands while it does so) and then destroys the node and shuts down."""
+    import signal
+
+    import rclpy
+
+    from occ_msgs_py import node_util
+
+    calls = []
+
+    class Node:
+        def destroy_node(self):
+            calls.append('destroy')
+
+    real = signal.signal
+    previous = signal.getsignal(signal.SIGINT)
+    late = ['pending']
+
+    def setting(sig, handler):
+        if late:
+            late.pop()
+            raise KeyboardInterrupt          # the late one, landing right here
+        calls.append(('ignore', sig, handler))
+        return real(sig, handler)
+
+    monkeypatch.setattr(signal, 'signal', setting)
+    monkeypatch.setattr(rclpy, 'try_shutdown', lambda: calls.append('shutdown'))
+    try:
+        node_util.finish(Node())
+        assert calls == [('ignore', signal.SIGINT, signal.SIG_IGN), 'destroy', 'shutdown']
+        calls.clear()
+        node_util.finish(None)                # no node: only the shutdown
+        assert calls == [('ignore', signal.SIGINT, signal.SIG_IGN), 'shutdown']
+    finally:
+        real(signal.SIGINT, previous)

@@ -116,6 +116,7 @@ from occ_msgs_py.conversions import stamp_to_ns
 from occ_msgs_py.node_util import (
     LogThrottle,
     declare_dataclass,
+    finish,
     init_ros,
     latched_qos,
     read_dataclass,
@@ -356,8 +357,7 @@ def main(args=None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
+        finish(node)
     return 0
 
 

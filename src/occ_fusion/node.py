@@ -175,6 +175,7 @@ from occ_msgs_py.conversions import (
 from occ_msgs_py.jit import PARALLEL_LOCK
 from occ_msgs_py.node_util import (
     LogThrottle,
+    finish,
     init_ros,
     latched_qos,
     read_dataclass,
@@ -1044,9 +1045,7 @@ def main(args=None):
         print(f'occ-fusion: {exc}', file=sys.stderr)
         return 1
     finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+        finish(node)
     return 0
 
 

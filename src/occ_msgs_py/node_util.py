@@ -293,3 +293,31 @@ def wait_for(predicate: Callable[[], bool], timeout: float, executor=None,
         else:
             time.sleep(min(period, remaining))
     return True
+
+
+def finish(node) -> None:
+    """``node.destroy_node()`` (when there is a node) and ``rclpy.try_shutdown()`` at the end of
+    a node's ``main()``, proof against the SIGINT that ended its spin.
+
+    On SIGINT rclpy's handler shuts the context down (``rclpy.spin`` returns through
+    ``ExternalShutdownException``) and also hands the signal on to Python's handler, whose
+    ``KeyboardInterrupt`` may come a moment later: inside this clean-up it would escape
+    ``main()`` and the process would die of SIGINT (exit status -2; seen now and then in
+    ``tests/test_ros_workspace.py``). So SIGINT is ignored first (a KeyboardInterrupt that comes
+    while that is being set is caught and the setting done again), then the node is destroyed.
+    """
+    import signal
+
+    import rclpy
+
+    for _ in range(10):
+        try:
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
+            break
+        except KeyboardInterrupt:
+            continue
+        except ValueError:        # not the main thread: nothing to ignore it from
+            break
+    if node is not None:
+        node.destroy_node()
+    rclpy.try_shutdown()
