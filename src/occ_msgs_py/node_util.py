@@ -305,6 +305,8 @@ def finish(node) -> None:
     ``main()`` and the process would die of SIGINT (exit status -2; seen now and then in
     ``tests/test_ros_workspace.py``). So SIGINT is ignored first (a KeyboardInterrupt that comes
     while that is being set is caught and the setting done again), then the node is destroyed.
+    SIGINT stays ignored: this is for the end of a node process's ``main()`` (the nodes' mains
+    run as processes of their own; a caller that goes on must restore its handler).
     """
     import signal
 
