@@ -240,10 +240,15 @@ LAP_ARMS = (0.3, 0.08, 1.3)
 
 def _seated_angles(model: SkeletonModel, arm_abduction=(0.25, 0.25),
                    lap: bool = False) -> np.ndarray:
-    flexion, abduction, elbow = LAP_ARMS if lap else (0.0, None, 0.15)
+    if lap:
+        flexion, abduction, elbow = LAP_ARMS
+        abductions = (abduction, abduction)
+    else:
+        flexion, elbow = 0.0, 0.15
+        abductions = arm_abduction
     angles = model.zero_angles()
-    for name, value in (('l_shoulder_abduction', abduction or arm_abduction[0]),
-                        ('r_shoulder_abduction', abduction or arm_abduction[1]),
+    for name, value in (('l_shoulder_abduction', abductions[0]),
+                        ('r_shoulder_abduction', abductions[1]),
                         ('l_shoulder_flexion', flexion), ('r_shoulder_flexion', flexion),
                         ('l_elbow_flexion', elbow), ('r_elbow_flexion', elbow),
                         ('l_hip_flexion', SEATED_FLEXION), ('r_hip_flexion', SEATED_FLEXION),

@@ -66,7 +66,7 @@ def starts_with_header(msgtype: str) -> bool:
                 and fields[1][0][1][1] == 'std_msgs/msg/Header')
 
 
-def _cdr_order(data, need: int) -> str:
+def cdr_byte_order(data, need: int = 4) -> str:
     """The struct byte order of CDR bytes (``<`` or ``>``) from their encapsulation header;
     ``ValueError`` for data shorter than ``need`` bytes or an unknown encapsulation."""
     if len(data) < need or data[0] != 0 or data[1] not in (0, 1):
@@ -81,7 +81,7 @@ def header_stamp_ns(data, offset: int = 0) -> int:
     deserialising the message (``ValueError`` as :func:`shift_header_stamp`)."""
     import struct
 
-    order = _cdr_order(data, 12 + offset)
+    order = cdr_byte_order(data, 12 + offset)
     sec, nanosec = struct.unpack_from(order + 'iI', data, 4 + offset)
     return sec * 1_000_000_000 + nanosec
 
@@ -95,8 +95,8 @@ def shift_header_stamp(data: bytes, shift_ns: int) -> bytes:
     """
     import struct
 
-    order = _cdr_order(data, 12)
     total = header_stamp_ns(data) + int(shift_ns)
+    order = cdr_byte_order(data)
     if total < 0:
         raise ValueError(f'shifted stamp {total} ns is negative')
     out = bytearray(data)
@@ -141,6 +141,11 @@ class BagExistsError(FileExistsError):
 COMPRESSIONS = ('zstd', 'lz4', 'none')
 
 
+def _check_compression(compression: str) -> None:
+    if compression not in COMPRESSIONS:
+        raise ValueError(f'compression must be one of {COMPRESSIONS}, got {compression!r}')
+
+
 class McapWriter:
     """One ROS 2 MCAP file, written atomically: the only MCAP writer of the project.
 
@@ -162,9 +167,7 @@ class McapWriter:
     def __init__(self, path, compression: str = 'zstd'):
         from mcap.writer import CompressionType, Writer
 
-        if compression not in COMPRESSIONS:
-            raise ValueError(f'compression must be one of {COMPRESSIONS}, got {compression!r}')
-
+        _check_compression(compression)
         self.path = Path(path)
         self.tmp = self.path.with_name(f'{self.path.name}.part-{os.getpid()}')
         self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -306,8 +309,7 @@ class AtomicBagWriter:
         if self.bag_dir.exists() and not overwrite:
             raise BagExistsError(f'{self.bag_dir} exists; pass --force to overwrite it')
         self.overwrite = overwrite
-        if compression not in COMPRESSIONS:
-            raise ValueError(f'compression must be one of {COMPRESSIONS}, got {compression!r}')
+        _check_compression(compression)   # before anything is written, not at __enter__
         self.compression = compression
         self.custom_data = dict(custom_data or {})
         self.tmp_dir = self.bag_dir.with_name(f'{self.bag_dir.name}.part-{os.getpid()}')

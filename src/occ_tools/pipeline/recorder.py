@@ -37,7 +37,7 @@ from blob_tracker.messages import keypoints_from_message
 from occ_msgs_py import topics
 from occ_msgs_py.conversions import stamp_to_ns
 from occ_msgs_py.node_util import latched_qos, reliable_qos, sensor_qos
-from occ_tools.bagio import McapWriter, header_stamp_ns, message_class
+from occ_tools.bagio import McapWriter, cdr_byte_order, header_stamp_ns, message_class
 from occ_tools.pipeline.tf import TF_TOPIC, TF_TYPE, skeleton_transforms, tf_message_cdr
 from skeleton_ik.model import model_from_dict
 
@@ -192,12 +192,11 @@ def _raw_stamp_and_points(msgtype: str, data, clock_ns: int) -> tuple[int, int]:
     width``) or a MarkerArray (its first marker's stamp, else ``clock_ns``; points 0), read in
     place: deserialising a frame's markers and cloud into rclpy objects only to read a stamp
     cost the recorder about 1.5 ms a frame (the markers 1.3 ms)."""
+    order = cdr_byte_order(data, 8)
     if msgtype == 'visualization_msgs/msg/MarkerArray':
-        order = '<' if len(data) > 1 and data[1] == 1 else '>'
         (count,) = struct.unpack_from(order + 'I', data, 4)
         return (header_stamp_ns(data, offset=4) if count else clock_ns), 0
     stamp = header_stamp_ns(data)
-    order = '<' if data[1] == 1 else '>'
     (name_len,) = struct.unpack_from(order + 'I', data, 12)   # header.frame_id, NUL included
     at = 16 + name_len
     at += -(at - 4) % 4
