@@ -44,6 +44,10 @@ from scipy import ndimage
 from skeleton_ik.model import SkeletonModel
 from skeleton_ik.pose import Pose
 
+#: Height of the ankle joint centre above the soles, as a fraction of the standing height
+#: (anthropometric): where the start puts the ankles, and the top of the feet band.
+ANKLE_HEIGHT_RATIO = 0.045
+
 
 @dataclass(frozen=True)
 class PersonEstimate:
@@ -145,7 +149,7 @@ def estimate_person(points, weights, voxel_size_m: float, cell_m: float = 0.04,
     _, vecs = np.linalg.eigh(xy.T @ xy)
     lateral = vecs[:, 1]
     forward = np.array([-lateral[1], lateral[0]])
-    feet = _band(p, floor_z, height, 0.0, 0.045)
+    feet = _band(p, floor_z, height, 0.0, ANKLE_HEIGHT_RATIO)
     shins = _band(p, floor_z, height, 0.10, 0.22)
     from_feet = feet.shape[0] >= 5 and shins.shape[0] >= 5
     if from_feet:
@@ -179,7 +183,7 @@ def ankle_goals(points, estimate: PersonEstimate, forward) -> dict:
     """
     p = np.asarray(points)[estimate.mask]
     h = estimate.height_m
-    feet = _band(p, estimate.floor_z, h, 0.0, 0.045)
+    feet = _band(p, estimate.floor_z, h, 0.0, ANKLE_HEIGHT_RATIO)
     f = np.asarray(forward, dtype=float)[:2]
     f = f / np.linalg.norm(f)
     left = np.array([-f[1], f[0]])
@@ -191,7 +195,7 @@ def ankle_goals(points, estimate: PersonEstimate, forward) -> dict:
     out = {}
     for name, sel in found.items():
         xy = feet[sel, :2].mean(axis=0) - 0.03 * h * f
-        out[name] = np.array([xy[0], xy[1], estimate.floor_z + 0.045 * h])
+        out[name] = np.array([xy[0], xy[1], estimate.floor_z + ANKLE_HEIGHT_RATIO * h])
     return out
 
 
@@ -224,7 +228,8 @@ def start_pose(model: SkeletonModel, estimate: PersonEstimate, arm_abduction=(0.
     hip_drop = 0.0
     if 'l_hip_flexion' in model.joint_names:
         hip_drop = -float(model.offsets[model.joint_index('l_hip_flexion')][2])
-    z = estimate.floor_z + 0.045 * estimate.height_m + leg * np.cos(leg_abduction) + hip_drop
+    z = (estimate.floor_z + ANKLE_HEIGHT_RATIO * estimate.height_m + leg * np.cos(leg_abduction)
+         + hip_drop)
     t = np.array([estimate.center_xy[0], estimate.center_xy[1], z])
     return Pose.for_model(model, angles=angles, root_translation=t, root_rotation=R)
 
@@ -280,8 +285,8 @@ def seated_height_ratio(model: SkeletonModel) -> float:
     sit = _seated_angles(model)
     head_stand = _keypoint_z(model, stand, 'head') - _keypoint_z(model, stand, 'l_ankle')
     head_sit = _keypoint_z(model, sit, 'head') - _keypoint_z(model, sit, 'l_ankle')
-    top_gap = h - 0.045 * h - head_stand        # head keypoint to the top, standing
-    return (0.045 * h + head_sit + top_gap) / h
+    top_gap = h - ANKLE_HEIGHT_RATIO * h - head_stand    # head keypoint to the top, standing
+    return (ANKLE_HEIGHT_RATIO * h + head_sit + top_gap) / h
 
 
 def seated_pose(model: SkeletonModel, estimate: PersonEstimate,
@@ -297,7 +302,8 @@ def seated_pose(model: SkeletonModel, estimate: PersonEstimate,
     up = np.array([0.0, 0.0, 1.0])
     R = np.column_stack([f, np.cross(up, f), up])
     angles = _seated_angles(model, arm_abduction, lap)
-    z = estimate.floor_z + 0.045 * estimate.height_m - _keypoint_z(model, angles, 'l_ankle')
+    z = (estimate.floor_z + ANKLE_HEIGHT_RATIO * estimate.height_m
+         - _keypoint_z(model, angles, 'l_ankle'))
     t = np.array([estimate.center_xy[0], estimate.center_xy[1], z])
     return Pose.for_model(model, angles=angles, root_translation=t, root_rotation=R)
 
