@@ -95,12 +95,14 @@ blob_tracker:
       goal_iterations: 10          # Algorithm 2 iterations, at most
       end_goal_weight: 0.5         # weight of the wrist goals from the hand blobs (0: none)
       arm_hypotheses: true         # per-arm check against stock arm poses every frame
+      arm_trunk_clearance_m: 0.08  # the check keeps no forearm this near the trunk's axis (0: off)
       motion_model: true           # damped constant-velocity prediction
       motion_damping: 0.5          # share of the last velocity carried over
       lost_threshold: 0.5          # fit quality below this is a bad frame (0.9 default)
       lost_frames: 2               # bad frames in a row = lost, re-initialise
       quality_floor_m: 0.1         # m above the floor the fit quality ignores (shadows)
       calibration_frames: 10       # frames measuring arm and thigh lengths after a start
+      calibration_elbows: false    # also split the arm where the blob axes meet at the elbow
       calibration_spread: false    # true: the arm search one scale per frame (live capture)
       init_repeats: 30             # steps ii-iv on the initialisation frame
       min_person_height_m: 0.8     # m, smaller clusters are not a person

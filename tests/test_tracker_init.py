@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from _tracker_scenes import VOXEL_M, voxelise, walk_body
+from blob_tracker.blobs import default_layout
 from blob_tracker.init import estimate_person
 from blob_tracker.joint_state import ROOT_JOINT_NAMES, joint_state_to_pose, pose_to_joint_state
 from blob_tracker.tracker import Tracker, TrackerParams
@@ -272,3 +273,61 @@ def test_automatic_initialisation_on_a_coarse_4_cm_grid():
         states.append(r.state)
     assert states == ['tracking'] * 3, states
     assert np.linalg.norm(r.keypoints - body.keypoints[2], axis=1).mean() < 0.10
+
+
+def _bone_blob(start, direction, length, sigma_along=0.08, sigma_across=0.03):
+    """The mean and covariance of a blob half-way along a bone."""
+    d = np.asarray(direction, dtype=float) / np.linalg.norm(direction)
+    cov = sigma_across ** 2 * np.eye(3) + (sigma_along ** 2 - sigma_across ** 2) * np.outer(d, d)
+    return np.asarray(start, dtype=float) + 0.5 * length * d, cov
+
+
+def test_the_elbow_is_where_the_arm_blob_axes_meet_and_only_at_a_bend():
+    from blob_tracker.calibration import elbow_from_axes
+    shoulder = np.array([0.1, 0.2, 1.4])
+    elbow = shoulder + 0.3 * np.array([0.0, 0.0, -1.0])
+    upper = _bone_blob(shoulder, [0.0, 0.0, -1.0], 0.3)
+    bent = _bone_blob(elbow, [1.0, 0.0, -0.3], 0.25)
+    np.testing.assert_allclose(elbow_from_axes(*upper, *bent), elbow, atol=1e-9)
+    # a straight (or nearly straight) arm has no corner; axes that miss each other say nothing
+    assert elbow_from_axes(*upper, *_bone_blob(elbow, [0.1, 0.0, -1.0], 0.25)) is None
+    off = _bone_blob(elbow + [0.0, 0.05, 0.0], [1.0, 0.0, -0.3], 0.25)
+    assert elbow_from_axes(*upper, *off) is None
+
+
+def test_the_measured_upper_arm_splits_the_searched_arm():
+    from blob_tracker.calibration import ELBOW_MIN_MEASURES, SubjectCalibration
+    model = load_model().scaled(1.75)
+    calibration = SubjectCalibration(TrackerParams(), model, default_layout(model))
+    upper = float(model.lengths[model.joint_index('l_shoulder_rotation')])
+    calibration._upper_arms = [1.1 * upper] * (ELBOW_MIN_MEASURES - 1)
+    assert calibration._arm_split(0.95) is None
+    calibration._upper_arms += [1.1 * upper, 5.0]      # the median ignores an outlier
+    # the upper arm measured, the forearm the searched ratio
+    assert calibration._arm_split(0.95) == {'upper_arm': pytest.approx(1.1), 'forearm': 0.95}
+    # each ratio stays within the calibration's bounds
+    calibration._upper_arms = [2.0 * upper] * ELBOW_MIN_MEASURES
+    assert calibration._arm_split(0.5) == {'upper_arm': 1.25, 'forearm': 0.75}
+
+
+def test_the_calibration_splits_the_arm_where_the_elbows_bend_and_only_when_asked():
+    from _tracker_scenes import sit_body
+    body = sit_body()                        # the seated motion bends the elbows
+    frames = [voxelise(body, f, voxel_m=0.02) for f in range(8)]
+    true_upper = float(np.median(np.linalg.norm(body.keypoints[:, 3] - body.keypoints[:, 4],
+                                                axis=1)))
+    arms = {}
+    for on in (False, True):
+        tracker = Tracker(TrackerParams(voxel_size_m=0.02, calibration_frames=3,
+                                        calibration_elbows=on))
+        for f, pts in enumerate(frames):
+            assert tracker.update(pts, np.ones(len(pts)), f).state == 'tracking'
+        assert tracker._calibration is None          # calibrated
+        m = tracker.model
+        arms[on] = (m.lengths[m.joint_index('l_shoulder_rotation')],
+                    m.lengths[m.joint_index('l_elbow_flexion')])
+    # the split moves the upper arm alone (measured within 5 % of the truth: 302 mm against
+    # 290) and leaves the forearm at the searched ratio
+    assert arms[True][0] != arms[False][0]
+    assert arms[True][1] == pytest.approx(arms[False][1])
+    assert abs(arms[True][0] - true_upper) < 0.05 * true_upper

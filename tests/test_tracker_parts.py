@@ -126,6 +126,45 @@ def test_best_arms_puts_a_folded_arm_back_to_a_stock_pose():
     assert best_arms(model, layout, np.zeros((0, 3)), np.zeros(0), folded, 3.5) is folded
 
 
+def test_best_arms_never_keeps_a_forearm_inside_the_trunk():
+    from blob_tracker.arms import _forearm_in_trunk, _setup
+    body = walk_body()
+    pts = voxelise(body, 0)
+    start = automatic_start(PARAMS, load_model(), pts, np.ones(len(pts)))
+    model, layout, pose = start.model, start.layout, start.fit.pose
+    setup = _setup(model, layout)
+    left = [model.joint_index(f'l_{j}') for j in ARM_JOINTS]
+
+    def inside(p):
+        fk = forward_kinematics(model, p)
+        e = setup.forearms[0]
+        return bool(_forearm_in_trunk(fk.pivot_positions[None, e], fk.joint_positions[None, e],
+                                      fk.joint_positions[setup.trunk],
+                                      PARAMS.arm_trunk_clearance_m * setup.scale)[0])
+
+    angles = np.array(pose.angles)
+    angles[left] = (0.0, 0.0, 1.4, 2.0)     # turned in, bent: the forearm across the belly
+    folded = pose.replace(angles=model.clamp(angles))
+    assert inside(folded) and not inside(pose)
+    # without the hanging forearm's and hand's voxels the classification score keeps the
+    # forearm in the trunk's voxels; the clearance puts the arm back to a stock pose outside
+    elbow, wrist = body.keypoints[0, 4], body.keypoints[0, 5]
+    d = pts - elbow
+    t = np.clip(d @ (wrist - elbow) / np.sum((wrist - elbow) ** 2), 0.0, 1.6)
+    rest = pts[np.linalg.norm(d - t[:, None] * (wrist - elbow), axis=1) > 0.07]
+    kept = best_arms(model, layout, rest, np.ones(len(rest)), folded, PARAMS.gate, 0.0)
+    assert inside(kept)
+    fixed = best_arms(model, layout, rest, np.ones(len(rest)), folded, PARAMS.gate,
+                      PARAMS.arm_trunk_clearance_m)
+    assert not inside(fixed)
+    stock = []
+    for hyp in ARM_HYPOTHESES:
+        trial = np.array(folded.angles)
+        trial[left] = hyp
+        stock.append(tuple(model.clamp(trial)[left]))
+    assert tuple(fixed.angles[left]) in stock
+
+
 def test_rescaled_limbs_stretch_the_bone_blobs_and_move_the_hands():
     model = load_model()
     layout = default_layout(model)

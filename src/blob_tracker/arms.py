@@ -12,6 +12,16 @@ voxel counted for the blob or the outlier class that explains it best. One kerne
 differ between them. Each arm is scored on
 its own against the start pose (the other arm as it is), and the winners are combined, so the
 result does not depend on which arm is tested first.
+
+A forearm inside the trunk is no pose (``arm_trunk_clearance_m``, beyond the paper): where the
+hull merges a hanging arm with the hip, the fit can fold the forearm into the trunk's voxels,
+which explain it about as well, and the classification score then keeps it there. So a
+hypothesis whose forearm passes nearer than the clearance to the trunk's axis (the spine
+bones from the root to the base of the neck; the forearm sampled from 30 % of its length to
+the wrist, :data:`FOREARM_SAMPLES`) never wins, and a start whose forearm does loses to the
+best hypothesis that does not. (In the ground truth of the synthetic walks a forearm stays
+0.13-0.23 m from that axis, 5th percentile; where the tracked wrist was more than 15 cm off,
+the tracked forearm's median distance was 0.09-0.11 m.)
 """
 
 from __future__ import annotations
@@ -42,10 +52,12 @@ ARM_HYPOTHESES = (
 )
 #: The joints of one arm that a hypothesis sets, in the order of :data:`ARM_HYPOTHESES`.
 ARM_JOINTS = ('shoulder_flexion', 'shoulder_abduction', 'shoulder_rotation', 'elbow_flexion')
+#: Where along the forearm (elbow 0, wrist 1) its clearance from the trunk is tested.
+FOREARM_SAMPLES = np.linspace(0.3, 1.0, 8)
 
 
 def best_arms(model: SkeletonModel, layout: BlobLayout, points, weights, pose: Pose,
-              gate: float) -> Pose:
+              gate: float, trunk_clearance_m: float = 0.0) -> Pose:
     """``pose`` with each arm at its best-scoring angles (see the module docstring).
 
     Parameters
@@ -61,6 +73,10 @@ def best_arms(model: SkeletonModel, layout: BlobLayout, points, weights, pose: P
         The start pose of the frame.
     gate : float
         Outlier gate, Mahalanobis units (``TrackerParams.gate``).
+    trunk_clearance_m : float
+        ``TrackerParams.arm_trunk_clearance_m`` (0: no test): a forearm nearer than this (for
+        a 1.75 m subject; scaled with the height) to the trunk's axis is inside the trunk
+        (module docstring).
 
     Returns
     -------
@@ -95,6 +111,18 @@ def best_arms(model: SkeletonModel, layout: BlobLayout, points, weights, pose: P
     _realigned(batch.joint_rotations, batch.pivot_positions, setup.frames, layout.attach,
                setup.inv_sig2, h_means, h_inv)
     scores = np.empty(h_count + 1)
+    check = trunk_clearance_m > 0
+    if check:
+        # both arms' forearms, the start's and every hypothesis's, in one test
+        el, er = setup.forearms
+        elbows = np.concatenate([fk0.pivot_positions[[el, er]], batch.pivot_positions[:h_count, el],
+                                 batch.pivot_positions[h_count:, er]])
+        wrists = np.concatenate([fk0.joint_positions[[el, er]], batch.joint_positions[:h_count, el],
+                                 batch.joint_positions[h_count:, er]])
+        flags = _forearm_in_trunk(elbows, wrists, fk0.joint_positions[setup.trunk],
+                                  trunk_clearance_m * setup.scale)
+        inside0 = flags[:2]
+        inside = (flags[2:2 + h_count], flags[2 + h_count:])
     for s, idx in enumerate(setup.arms):
         # only the voxels within the arm's reach (plus a hand and a margin) can change
         # their blob between the hypotheses: score on them alone (about 3x fewer)
@@ -103,6 +131,12 @@ def best_arms(model: SkeletonModel, layout: BlobLayout, points, weights, pose: P
         hyp = slice(s * h_count, (s + 1) * h_count)
         _arm_scores(points, weights, shoulder, reach * reach, means[0], inv0[0], setup.logdets,
                     setup.moving[s], h_means[hyp], h_inv[hyp], log_c, scores)
+        if check:
+            # a forearm inside the trunk is no pose: the start loses to any hypothesis that is
+            # not inside, and no hypothesis inside wins
+            if inside0[s] and not np.all(inside[s]):
+                scores[0] = -np.inf
+            scores[1:][inside[s]] = -np.inf
         best = scores[0]
         choice = None
         for h in range(h_count):
@@ -114,9 +148,25 @@ def best_arms(model: SkeletonModel, layout: BlobLayout, points, weights, pose: P
                          pose.joint_names)
 
 
+def _forearm_in_trunk(elbows, wrists, trunk, clearance) -> np.ndarray:
+    """(B,) True where a sample of the forearm ``elbows`` (B, 3) -> ``wrists`` (B, 3)
+    (:data:`FOREARM_SAMPLES`) lies nearer than ``clearance`` to the polyline ``trunk`` (P, 3)."""
+    samples = elbows[:, None] + FOREARM_SAMPLES[None, :, None] * (wrists - elbows)[:, None]
+    pts = samples.reshape(-1, 3)
+    best = np.full(pts.shape[0], np.inf)
+    for a, b in zip(trunk[:-1], trunk[1:], strict=True):
+        ab = b - a
+        t = np.clip((pts - a) @ ab / max(float(ab @ ab), 1e-12), 0.0, 1.0)
+        best = np.minimum(best, np.linalg.norm(pts - (a + t[:, None] * ab), axis=1))
+    return np.any(best.reshape(samples.shape[:2]) < clearance, axis=1)
+
+
 @dataclass(frozen=True, eq=False)
 class _Setup:
     arms: tuple            # each arm's joints of ARM_JOINTS
+    forearms: tuple        # each arm's FK row of its forearm (elbow_flexion)
+    trunk: np.ndarray      # FK rows of the trunk's axis: root, spine_1, spine_2, spine_3
+    scale: float           # the subject's height over 1.75 m
     reach: tuple           # each arm's reach from the shoulder, m
     moving: tuple          # (K,) bool per arm: the blobs its joints move
     frames: np.ndarray     # (K,) FK row of each blob's bone
@@ -136,7 +186,10 @@ def _setup(model: SkeletonModel, layout: BlobLayout) -> _Setup:
     moving = tuple(np.isin(layout.joints, np.concatenate([model.subtree(j) for j in idx]))
                    for idx in arms)
     logdets = np.sum(np.log(layout.sigmas ** 2), axis=1)
-    return _Setup(arms=arms, reach=reach, moving=moving,
+    forearms = tuple(model.joint_index(f'{side}_elbow_flexion') + 1 for side in 'lr')
+    trunk = np.array([0] + [model.joint_index(n) + 1 for n in ('spine_1', 'spine_2', 'spine_3')])
+    return _Setup(arms=arms, forearms=forearms, trunk=trunk, scale=scale, reach=reach,
+                  moving=moving,
                   frames=np.ascontiguousarray(layout.joints + 1, dtype=np.int64),
                   inv_sig2=np.ascontiguousarray(layout.sigmas ** -2.0),
                   logdets=logdets, median_logdet=float(np.median(logdets)),

@@ -25,6 +25,17 @@ its blobs are re-scaled once (:class:`SubjectCalibration`):
   and the sides replaces the model's shoulder offsets before the arm search (the arm's length
   depends on where it hangs).
 
+- **the split of the arm** (with ``calibration_elbows``, default off; both sides alike): the
+  search scales the upper arm and the forearm together, and the fitted elbow sits where the
+  model's split of the arm puts it. Where the elbow is bent, the hull shows it: the main axes
+  of the upper-arm and forearm blobs' EM estimates meet there (:func:`elbow_from_axes`). In
+  every calibration frame where they meet at an angle (the elbow bent by more than about
+  37 deg) and pass within :data:`ELBOW_AXES_GAP_M` of each other, the upper arm is the distance
+  from the fitted shoulder to their closest approach; with at least
+  :data:`ELBOW_MIN_MEASURES` measurements its median is the upper arm, and the forearm keeps
+  the searched arm's ratio. (Giving the forearm the rest of the searched chain instead measured
+  worse: ``docs/tracker_parameters.md``.)
+
 Every ratio is clipped to [0.75, 1.25]. The search costs 0.3-0.9 s on the frame that ends the
 calibration, or one scale per frame over the next frames (``calibration_spread``).
 """
@@ -53,6 +64,17 @@ LIMBS = (
     ('arm', 'upper_arm', 'shoulder_rotation', ('shoulder_rotation', 'elbow_flexion')),
     ('thigh', 'thigh', 'hip_rotation', ('hip_rotation',)),
 )
+#: Every re-scaled limb: key to the joints re-scaled per side (the split of the arm into its
+#: two bones replaces ``'arm'`` where it is measured).
+SCALED_JOINTS = {key: joints for key, _blob, _joint, joints in LIMBS} | {
+    'upper_arm': ('shoulder_rotation',), 'forearm': ('elbow_flexion',)}
+#: The elbow is measured where the upper-arm and forearm blob axes meet at more than about
+#: 37 deg (the cosine of their angle below this) ...
+ELBOW_AXES_COS = 0.8
+#: ... and pass within this of each other, m.
+ELBOW_AXES_GAP_M = 0.03
+#: Fewest measurements (frames x sides) for the arm's split to be measured.
+ELBOW_MIN_MEASURES = 4
 #: Bounds of every measured ratio.
 RATIO_RANGE = (0.75, 1.25)
 #: An upper arm hangs when its bone points within about 37 deg of the chest frame's down axis
@@ -77,7 +99,8 @@ class CalibratedSubject:
     layout : BlobLayout
         Its blobs (the bone blobs stretched with their bones).
     ratios : dict of str to float
-        The applied ratio of each limb (``'arm'``, ``'thigh'``), clipped to :data:`RATIO_RANGE`.
+        The applied ratio of each limb (``'arm'`` or, where the elbows were measured,
+        ``'upper_arm'`` and ``'forearm'``; ``'thigh'``), clipped to :data:`RATIO_RANGE`.
     shoulder : ndarray, shape (3,) or None
         The left shoulder's measured offset in the chest frame (the right one mirrors it), m;
         None when too few frames showed a hanging arm (the model's are kept).
@@ -87,6 +110,43 @@ class CalibratedSubject:
     layout: BlobLayout
     ratios: dict
     shoulder: np.ndarray | None = None
+
+
+def elbow_from_axes(upper_mean, upper_cov, fore_mean, fore_cov) -> np.ndarray | None:
+    r"""The elbow where the main axes of the upper-arm and forearm blobs meet, world, m.
+
+    Parameters
+    ----------
+    upper_mean, fore_mean : array-like, shape (3,)
+        The blobs' EM means, m.
+    upper_cov, fore_cov : array-like, shape (3, 3)
+        Their EM covariances, m^2 (the main axis is the eigenvector of the largest eigenvalue).
+
+    Returns
+    -------
+    ndarray, shape (3,) or None
+        The mid-point of the two axis lines' closest approach; None where the axes are within
+        about 37 deg of parallel (:data:`ELBOW_AXES_COS`: a straight arm has no corner) or pass
+        further than :data:`ELBOW_AXES_GAP_M` apart.
+
+    .. math:: \min_{s, t} \| (m_u + s\,a_u) - (m_f + t\,a_f) \|
+    """
+    mu = np.asarray(upper_mean, dtype=float)
+    mf = np.asarray(fore_mean, dtype=float)
+    au = np.linalg.eigh(np.asarray(upper_cov, dtype=float))[1][:, -1]
+    af = np.linalg.eigh(np.asarray(fore_cov, dtype=float))[1][:, -1]
+    b = float(au @ af)
+    if abs(b) >= ELBOW_AXES_COS:
+        return None
+    w = mu - mf
+    d, e = float(au @ w), float(af @ w)
+    den = 1.0 - b * b
+    su = (b * e - d) / den
+    tf = (e - b * d) / den
+    pu, pf = mu + su * au, mf + tf * af
+    if np.linalg.norm(pu - pf) > ELBOW_AXES_GAP_M:
+        return None
+    return 0.5 * (pu + pf)
 
 
 def shoulder_centre(model: SkeletonModel, fk, points, side: str,
@@ -151,7 +211,7 @@ def with_shoulders(model: SkeletonModel, left_offset) -> SkeletonModel:
 
 def rescaled_limbs(model: SkeletonModel, layout: BlobLayout,
                    ratios: dict) -> tuple[SkeletonModel, BlobLayout]:
-    """``(model, layout)`` with the limbs of :data:`LIMBS` scaled by ``ratios[key]``.
+    """``(model, layout)`` with the limbs of :data:`SCALED_JOINTS` scaled by ``ratios[key]``.
 
     The bone blobs stretch with their bone (attachment point and along-bone sigma); an absorber
     past a bone's end (a hand) moves with the end. Limbs missing from ``ratios`` are unchanged.
@@ -159,7 +219,7 @@ def rescaled_limbs(model: SkeletonModel, layout: BlobLayout,
     lengths = {}
     sigmas = np.array(layout.sigmas)
     attach = np.array(layout.attach)
-    for key, _blob, _joint, joints in LIMBS:
+    for key, joints in SCALED_JOINTS.items():
         if key not in ratios:
             continue
         ratio = float(ratios[key])
@@ -245,6 +305,7 @@ class SubjectCalibration:
         self.model = model
         self.layout = layout
         self._measured: dict[str, list[float]] = {key: [] for key, *_ in LIMBS}
+        self._upper_arms: list[float] = []       # measured by the blob axes, m
         self._frames: list[tuple[FrameVoxels, Pose]] = []
         self._shoulders: list[np.ndarray] = []      # left-side offsets (right ones mirrored)
         self._search = None
@@ -280,6 +341,15 @@ class SubjectCalibration:
                 if em.updated[k] and model.lengths[j] > 0:
                     d = np.linalg.norm(em.means[k] - fit.fk.pivot_positions[j + 1])
                     self._measured[key].append(2.0 * d / model.lengths[j])
+        for side in ('lr' if self.params.calibration_elbows else ''):
+            ku = layout.names.index(f'{side}_upper_arm')
+            kf = layout.names.index(f'{side}_forearm')
+            if em.updated[ku] and em.updated[kf]:
+                elbow = elbow_from_axes(em.means[ku], em.covs[ku], em.means[kf], em.covs[kf])
+                if elbow is not None:
+                    j = model.joint_index(f'{side}_shoulder_rotation')
+                    self._upper_arms.append(
+                        float(np.linalg.norm(elbow - fit.fk.pivot_positions[j + 1])))
         for side in ('lr' if self.params.calibration_shoulders else ''):
             centre = shoulder_centre(model, fit.fk, voxels.points, side,
                                      self.params.voxel_size_m)
@@ -304,6 +374,20 @@ class SubjectCalibration:
     def _finish(self, arm: float) -> CalibratedSubject:
         ratios = {key: float(np.clip(v, *RATIO_RANGE))
                   for key, v in (('arm', arm), ('thigh', self._thigh))}
+        split = self._arm_split(ratios['arm'])
+        if split is not None:
+            del ratios['arm']
+            ratios.update(split)
         model, layout = rescaled_limbs(self.model, self.layout, ratios)
         return CalibratedSubject(model=model, layout=layout, ratios=ratios,
                                  shoulder=self._shoulder)
+
+    def _arm_split(self, arm_ratio: float) -> dict | None:
+        """``{'upper_arm': ratio, 'forearm': ratio}`` (module docstring): the measured upper arm
+        over the model's, and the searched ``arm_ratio`` for the forearm, each clipped to
+        :data:`RATIO_RANGE`; None with fewer than :data:`ELBOW_MIN_MEASURES` measurements."""
+        if len(self._upper_arms) < ELBOW_MIN_MEASURES:
+            return None
+        upper = float(self.model.lengths[self.model.joint_index('l_shoulder_rotation')])
+        return {'upper_arm': float(np.clip(np.median(self._upper_arms) / upper, *RATIO_RANGE)),
+                'forearm': float(np.clip(arm_ratio, *RATIO_RANGE))}

@@ -261,7 +261,8 @@ def automatic_start(params: TrackerParams, base_model: SkeletonModel, points,
         fitter = fitter.resized(layout)
     pose = best.fit.pose
     if p.arm_hypotheses:
-        pose = best_arms(model, layout, voxels.em_points, voxels.em_weights, pose, p.gate)
+        pose = best_arms(model, layout, voxels.em_points, voxels.em_weights, pose, p.gate,
+                         p.arm_trunk_clearance_m)
     # the start frame reports no EM shares (the tracker publishes zeros on it)
     fit = fitter.fit(voxels, pose, max(1, p.init_repeats - trials.repeats),
                      fixed_goals=trials.ankle_goals(best.forward, best.swapped),

@@ -18,7 +18,8 @@ Beyond the paper (each switchable in :class:`TrackerParams`, all off with ``meth
 - EM runs on the voxels merged into 4 cm cells (``em_cell_m``, :func:`blob_tracker.em.bin_points`)
   and bounds every blob's axes by a multiple of its layout size (``max_sigma_scale``);
 - before each frame's fit, each arm is scored against a few stock arm poses and starts from the
-  best (``arm_hypotheses``, classification log-likelihood of the realigned blobs);
+  best (``arm_hypotheses``, classification log-likelihood of the realigned blobs); a forearm
+  inside the trunk never wins (``arm_trunk_clearance_m``);
 - the first ``calibration_frames`` frames after a start measure the upper-arm and thigh
   lengths, and the model is re-scaled once (subject dimensions, :mod:`blob_tracker.calibration`);
 - the start of a frame is the damped constant-velocity prediction (``motion_model``);
@@ -335,7 +336,7 @@ class Tracker:
         t = timer.add('bin', t)
         if p.arm_hypotheses:
             start = best_arms(self.model, self.layout, voxels.em_points, voxels.em_weights,
-                              start, p.gate)
+                              start, p.gate, p.arm_trunk_clearance_m)
             timer.add('arms', t)
         fit = self._fitter.fit(voxels, start, p.repeats, timer)
         self.pose = fit.pose

@@ -111,6 +111,10 @@ class TrackerParams:
     arm_hypotheses: bool = param_field(
         True, description='Before each fit, score each arm against stock arm poses '
         '(classification log-likelihood of the realigned blobs) and start it from the best.')
+    arm_trunk_clearance_m: float = param_field(
+        0.08, description='The arm check never keeps a forearm that passes nearer than this to '
+        "the trunk's axis (the spine bones), m for a 1.75 m subject, scaled with the height "
+        '(>= 0; 0: no test). Needs arm_hypotheses.')
     motion_model: bool = param_field(
         True, description='Start each frame from the damped constant-velocity prediction '
         'instead of the last pose.')
@@ -145,6 +149,10 @@ class TrackerParams:
     calibration_shoulders: bool = param_field(
         False, description='The calibration also measures the shoulder joint centres on the hull '
         '(one upper-arm radius inside its outer surface, in frames where an arm hangs).')
+    calibration_elbows: bool = param_field(
+        False, description='The calibration also splits the arm: where an elbow is bent, the '
+        'upper arm reaches from the shoulder to where the upper-arm and forearm blob axes meet; '
+        "the forearm keeps the arm search's ratio.")
     calibration_spread: bool = param_field(
         False, description="Run the calibration's arm search one arm scale per frame (about "
         '30 ms each) instead of all on one frame (a 0.3-0.9 s stall): for live capture.')
@@ -221,13 +229,14 @@ class TrackerParams:
             raise ValueError('TrackerParams.occupancy_threshold must be in [0, 1), got '
                              f'{self.occupancy_threshold!r}')
         for name in ('crop_margin_m', 'end_goal_weight', 'init_ankle_goal_weight',
+                     'arm_trunk_clearance_m',
                      'pelvis_keypoint_height', 'pelvis_keypoint_back', 'em_cell_m',
                      'max_sigma_scale', 'quality_floor_m'):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
                 raise ValueError(f'TrackerParams.{name} must be a number >= 0, got {value!r}')
         for name in ('motion_model', 'arm_hypotheses', 'calibration_spread', 'pose_filter',
-                     'calibration_shoulders',
+                     'calibration_shoulders', 'calibration_elbows',
                      'estimate_blob_sizes', 'init_facings', 'init_swap_legs', 'init_raised_arms',
                      'init_seated'):
             if not isinstance(getattr(self, name), bool):
