@@ -98,6 +98,7 @@ blob_tracker:
       eta: 0.3                     # CCD attenuation (eq. 15)
       ccd_iterations: 60           # CCD sweeps per solve, at most
       ccd_restarts: 3              # seeded random restarts of a stalled CCD solve
+      ccd_seed: 0                  # their seed: the same seed, the same output
       min_voxels: 15               # a blob with fewer keeps its previous estimate
       min_sigma_m: 0.012           # m, smallest blob axis
       gate: 3.5                    # Mahalanobis outlier gate (EM and fit quality)
@@ -123,7 +124,7 @@ blob_tracker:
       quality_floor_m: 0.1         # m above the floor the fit quality ignores (shadows)
       calibration_frames: 10       # frames measuring arm and thigh lengths after a start
       calibration_shoulders: false # also measure the shoulder centres on the hull
-      calibration_elbows: false    # also split the arm where the blob axes meet at the elbow
+      calibration_elbows: true     # also split the arm where the blob axes meet at the elbow
       calibration_spread: false    # true: the arm search one scale per frame (live capture)
       init_repeats: 30             # steps ii-iv on the initialisation frame
       min_person_height_m: 0.8     # m, smaller clusters are not a person

@@ -75,3 +75,38 @@ def test_fused_grid_overlaps_the_true_body(tracked):
     # views leave some phantom volume between the limbs, which caps it below 1)
     assert np.mean(scores) > 0.79, np.round(scores, 3)
     assert min(scores) > 0.75, np.round(scores, 3)
+
+
+def test_the_spread_over_ccd_seeds_starts_from_the_tracked_seed(tracked):
+    import dataclasses
+
+    from occ_tools.devloop import seed_spread
+    _, frames, kps, _, truth = tracked
+    params = TrackerParams(voxel_size_m=VOXEL)
+    first = mpjpe_table(kps, truth)
+    spread = seed_spread(frames, truth, params, 25.0, 3, first)
+    assert spread['count'] == 3 and spread['ccd_seeds'] == [0, 1, 2]
+    assert spread['mpjpe_mm'][0] == first['mpjpe_mm']
+    assert spread['min_mm'] <= spread['mean_mm'] <= spread['max_mm']
+    assert spread['sd_mm'] == pytest.approx(np.std(spread['mpjpe_mm'], ddof=1))
+    # each seed's figure is the tracker's with that seed, and the same seed repeats it
+    again, _, _ = run_tracker(frames, dataclasses.replace(params, ccd_seed=2), 25.0)
+    assert mpjpe_table(again, truth)['mpjpe_mm'] == spread['mpjpe_mm'][2]
+    with pytest.raises(ValueError, match='seeds'):
+        seed_spread(frames, truth, params, 25.0, 0, first)
+
+
+def test_the_ccd_seed_seeds_the_solver():
+    from blob_tracker.blobs import default_layout
+    from blob_tracker.fit import Fitter
+    from skeleton_ik.model import load_model
+
+    model = load_model()
+    layout = default_layout(model)
+    draws = {seed: Fitter(TrackerParams(ccd_seed=seed), model, layout).solver.rng.random(4)
+             for seed in (0, 1)}
+    assert not np.array_equal(draws[0], draws[1])
+    np.testing.assert_array_equal(Fitter(TrackerParams(), model, layout).solver.rng.random(4),
+                                  draws[0])
+    with pytest.raises(ValueError, match='ccd_seed'):
+        TrackerParams(ccd_seed=-1)

@@ -25,7 +25,7 @@ its blobs are re-scaled once (:class:`SubjectCalibration`):
   and the sides replaces the model's shoulder offsets before the arm search (the arm's length
   depends on where it hangs).
 
-- **the split of the arm** (with ``calibration_elbows``, default off; both sides alike): the
+- **the split of the arm** (with ``calibration_elbows``, default on; both sides alike): the
   search scales the upper arm and the forearm together, and the fitted elbow sits where the
   model's split of the arm puts it. Where the elbow is bent, the hull shows it: the main axes
   of the upper-arm and forearm blobs' EM estimates meet there (:func:`elbow_from_axes`). In

@@ -143,7 +143,7 @@ class Fitter:
         # the same input (the first version used an unseeded solver)
         self.solver = CCDSolver(model, eta=params.eta, max_iterations=params.ccd_iterations,
                                 stall_iterations=max(5, params.ccd_iterations // 4),
-                                restarts=params.ccd_restarts, seed=0)
+                                restarts=params.ccd_restarts, seed=params.ccd_seed)
         self._bones = bone_table(model, layout)
         sig = layout.sigmas
         self._axis_blobs = sig[:, 0] >= 1.2 * np.max(sig[:, 1:], axis=1)

@@ -69,6 +69,10 @@ class TrackerParams:
         3, description='Random restarts of a stalled CCD solve, from a seeded generator '
         "(integer >= 0; 0 is the paper's plain CCD).")
     # -- the blobs and the voxels ------------------------------------------------------------
+    ccd_seed: int = param_field(
+        0, description="Seed of the CCD solver's restart kicks (integer >= 0): the same seed, "
+        'the same output; another seed shows how much a result owes to them '
+        '(occ-mocap devloop --seeds).')
     min_voxels: int = param_field(
         15, description='A blob with fewer voxels keeps its previous estimate in EM (voxels, '
         'integer >= 0; scaled by the share of points left by em_cell_m).')
@@ -150,7 +154,7 @@ class TrackerParams:
         False, description='The calibration also measures the shoulder joint centres on the hull '
         '(one upper-arm radius inside its outer surface, in frames where an arm hangs).')
     calibration_elbows: bool = param_field(
-        False, description='The calibration also splits the arm: where an elbow is bent, the '
+        True, description='The calibration also splits the arm: where an elbow is bent, the '
         'upper arm reaches from the shoulder to where the upper-arm and forearm blob axes meet; '
         "the forearm keeps the arm search's ratio.")
     calibration_spread: bool = param_field(
@@ -203,7 +207,7 @@ class TrackerParams:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
                 raise ValueError(f'TrackerParams.{name} must be an integer >= 1, got {value!r}')
-        for name in ('min_voxels', 'calibration_frames', 'ccd_restarts'):
+        for name in ('min_voxels', 'calibration_frames', 'ccd_restarts', 'ccd_seed'):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
                 raise ValueError(f'TrackerParams.{name} must be an integer >= 0, got {value!r}')

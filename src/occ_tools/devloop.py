@@ -8,13 +8,16 @@ Usage::
 
     occ-mocap devloop SEQ_DIR [--drop-camera I] [--set NAME=VALUE ...] [--json]
                                [--plot PNG] [--fusion full|coarse|follow]
-                               [--grid-min X Y Z --grid-max X Y Z]
+                               [--grid-min X Y Z --grid-max X Y Z] [--seeds N]
 
 prints MPJPE (mm) per keypoint and overall, PCK at 50 and 100 mm, lost frames, the metrics of
 :mod:`occ_tools.pose_metrics` (PA-MPJPE, bone-length error, jitter against the truth's, lag, the
 bias of each keypoint in the body frame), the same after the offline zero-lag smoother
 (``smoothed``, :mod:`occ_tools.keypoint_smoothing`) and the tracker's time per frame (mean,
-median, 95th percentile, and per stage). ``--plot`` writes the error per frame
+median, 95th percentile, and per stage). ``--seeds N`` also tracks with the CCD seeds
+(``tracker.ccd_seed``) 1 .. N-1 and reports the MPJPE's mean, sd and range over the N
+(``seeds`` in the JSON; every other figure is of the first seed): one run says little, another
+seed moves a sequence by several millimetres. ``--plot`` writes the error per frame
 (re-initialisations marked) and per keypoint as a PNG. ``--fusion``: the full grid of the box
 ``--grid-min`` .. ``--grid-max`` (default, the synthetic capture space), that box coarse to
 fine (the fusion node's ``grid_mode: fixed``), or the grid that follows the person through the
@@ -24,6 +27,7 @@ capture volume (the node's default ``grid_mode: follow``, its default parameters
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import hashlib
 import json
 import sys
@@ -166,6 +170,30 @@ def run_tracker(frames, params: TrackerParams, fps: float):
     return kps, results, tracker
 
 
+def seed_spread(frames, truth, params: TrackerParams, fps: float, count: int,
+                first: dict) -> dict:
+    """The MPJPE over the CCD seeds ``params.ccd_seed`` (already tracked: ``first``, its
+    :func:`mpjpe_table`) and the next ``count - 1``: how much of a figure the solver's restart
+    kicks decide (``--seeds``).
+
+    Returns ``{'count', 'ccd_seeds', 'mpjpe_mm' (one per seed), 'mean_mm', 'sd_mm' (sample
+    standard deviation), 'min_mm', 'max_mm', 'lost_frames' (one per seed)}``.
+    """
+    if count < 1:
+        raise ValueError(f'--seeds must be >= 1, got {count}')
+    seeds = [params.ccd_seed + k for k in range(count)]
+    values, lost = [first['mpjpe_mm']], [first['lost_frames']]
+    for seed in seeds[1:]:
+        kps, _, _ = run_tracker(frames, dataclasses.replace(params, ccd_seed=seed), fps)
+        t = mpjpe_table(kps, truth)
+        values.append(t['mpjpe_mm'])
+        lost.append(t['lost_frames'])
+    v = np.array(values)
+    return {'count': count, 'ccd_seeds': seeds, 'mpjpe_mm': [float(x) for x in v],
+            'mean_mm': float(v.mean()), 'sd_mm': float(v.std(ddof=1)) if count > 1 else 0.0,
+            'min_mm': float(v.min()), 'max_mm': float(v.max()), 'lost_frames': lost}
+
+
 def arm_chain_table(tracker, truth) -> dict:
     """The subject's arm as the tracker ended up measuring it against the ground truth's.
 
@@ -258,7 +286,12 @@ def main(argv=None) -> int:
     ap.add_argument('--cache', default='/tmp/blob_tracker_cache')
     ap.add_argument('--json', action='store_true')
     ap.add_argument('--plot', type=Path, default=None, help='write the error plot (PNG) here')
+    ap.add_argument('--seeds', type=int, default=1,
+                    help='also track with the CCD seeds 1 .. N-1 (tracker.ccd_seed) and report '
+                         "the MPJPE's spread over the N seeds (default 1: seed 0 alone)")
     args = ap.parse_args(argv)
+    if args.seeds < 1:
+        ap.error(f'--seeds must be >= 1, got {args.seeds}')
     params = TrackerParams.from_dict(_parse_set(args.set))
     grid = GridSpec(args.grid_min, args.grid_max, DEFAULT_GRID.voxel_size)
     t0 = time.perf_counter()
@@ -278,6 +311,8 @@ def main(argv=None) -> int:
     table['reinitialisations'] = int(sum(r.reinitialised for r in results))
     table['fit_quality_min'] = float(min(r.fit_quality for r in results))
     table['fuse_or_cache_s'] = t_fuse
+    if args.seeds > 1:
+        table['seeds'] = seed_spread(frames, truth, params, seq.fps or 25.0, args.seeds, table)
     if args.plot is not None:
         plot_errors(table, results, args.plot, title=Path(args.seq_dir).name)
     if args.json:
@@ -293,6 +328,10 @@ def main(argv=None) -> int:
     sm = table['smoothed']
     print(f'offline smoothed ({sm["window"]} frames, centred): MPJPE {sm["mpjpe_mm"]:.1f} mm, '
           f'jitter {sm["jitter_ratio"]} x the truth, lag {sm["lag_frames"]} frames')
+    if 'seeds' in table:
+        sd = table['seeds']
+        print(f'over {sd["count"]} CCD seeds: MPJPE mean {sd["mean_mm"]:.1f} mm, sd '
+              f'{sd["sd_mm"]:.1f}, {sd["min_mm"]:.1f} .. {sd["max_mm"]:.1f}')
     if 'arm_chain_mm' in table:
         print(f'arm (shoulder to wrist) {table["arm_chain_mm"]:.0f} mm, ground truth '
               f'{table["arm_chain_truth_mm"]:.0f} mm')
