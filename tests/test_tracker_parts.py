@@ -99,6 +99,17 @@ def test_seated_height_ratio_is_the_models_proportion():
     assert seated_height_ratio(model.scaled(1.4)) == pytest.approx(ratio)
 
 
+def _stock_arms(model, pose, arm):
+    """The angles of the joints ``arm`` in each of :data:`ARM_HYPOTHESES` from ``pose``
+    (clamped into the limits), as tuples."""
+    stock = []
+    for hyp in ARM_HYPOTHESES:
+        trial = np.array(pose.angles)
+        trial[arm] = hyp
+        stock.append(tuple(model.clamp(trial)[arm]))
+    return stock
+
+
 def test_best_arms_puts_a_folded_arm_back_to_a_stock_pose():
     body = walk_body()
     pts = voxelise(body, 0)
@@ -109,12 +120,7 @@ def test_best_arms_puts_a_folded_arm_back_to_a_stock_pose():
     angles[left] = (0.3, -0.3, 0.0, 2.5)                 # folded against the chest
     folded = pose.replace(angles=model.clamp(angles))
     fixed = best_arms(model, layout, pts, np.ones(len(pts)), folded, PARAMS.gate)
-    stock = []
-    for hyp in ARM_HYPOTHESES:
-        trial = np.array(folded.angles)
-        trial[left] = hyp
-        stock.append(tuple(model.clamp(trial)[left]))
-    assert tuple(fixed.angles[left]) in stock
+    assert tuple(fixed.angles[left]) in _stock_arms(model, folded, left)
     # the wrist back near the body's (the fold put it on the chest)
     wrist = 5                                   # l_wrist in KEYPOINT_NAMES
     err = {name: np.linalg.norm(forward_kinematics(model, p).keypoints()[wrist]
@@ -157,12 +163,7 @@ def test_best_arms_never_keeps_a_forearm_inside_the_trunk():
     fixed = best_arms(model, layout, rest, np.ones(len(rest)), folded, PARAMS.gate,
                       PARAMS.arm_trunk_clearance_m)
     assert not inside(fixed)
-    stock = []
-    for hyp in ARM_HYPOTHESES:
-        trial = np.array(folded.angles)
-        trial[left] = hyp
-        stock.append(tuple(model.clamp(trial)[left]))
-    assert tuple(fixed.angles[left]) in stock
+    assert tuple(fixed.angles[left]) in _stock_arms(model, folded, left)
 
 
 def test_rescaled_limbs_stretch_the_bone_blobs_and_move_the_hands():
