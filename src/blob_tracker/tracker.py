@@ -20,8 +20,9 @@ Beyond the paper (each switchable in :class:`TrackerParams`, all off with ``meth
 - before each frame's fit, each arm is scored against a few stock arm poses and starts from the
   best (``arm_hypotheses``, classification log-likelihood of the realigned blobs); a forearm
   inside the trunk never wins (``arm_trunk_clearance_m``);
-- the first ``calibration_frames`` frames after a start measure the upper-arm and thigh
-  lengths, and the model is re-scaled once (subject dimensions, :mod:`blob_tracker.calibration`);
+- the first ``calibration_frames`` frames after a start measure the arm (and where an elbow
+  bends, its upper arm: ``calibration_elbows``) and the thighs, and the model is re-scaled once
+  (subject dimensions, :mod:`blob_tracker.calibration`);
 - the start of a frame is the damped constant-velocity prediction (``motion_model``);
 - the published pose is the fitted poses' causal alpha-beta filter (``pose_filter``,
   :mod:`blob_tracker.smoothing`); the fit goes on from the fit;
