@@ -115,7 +115,8 @@ blob_tracker:
       arm_hypotheses: true         # per-arm check against stock arm poses every frame
       arm_trunk_clearance_m: 0.08  # the check keeps no forearm this near the trunk's axis (0: off)
       motion_model: true           # damped constant-velocity prediction
-      motion_damping: 0.5          # share of the last velocity carried over
+      motion_damping: 1.0          # share of the last velocity carried over
+      motion_angles: false         # predict the root translation alone (true: the angles too)
       pose_filter: true            # publish the alpha-beta filtered pose (blob_tracker.smoothing)
       filter_alpha: 0.8            # pose filter position gain (1: the fit itself)
       filter_beta: 0.4             # pose filter velocity gain per frame

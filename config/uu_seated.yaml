@@ -98,7 +98,8 @@ blob_tracker:
       arm_hypotheses: true         # per-arm check against stock arm poses every frame
       arm_trunk_clearance_m: 0.08  # the check keeps no forearm this near the trunk's axis (0: off)
       motion_model: true           # damped constant-velocity prediction
-      motion_damping: 0.5          # share of the last velocity carried over
+      motion_damping: 1.0          # share of the last velocity carried over
+      motion_angles: false         # predict the root translation alone (true: the angles too)
       lost_threshold: 0.5          # fit quality below this is a bad frame (0.9 default)
       lost_frames: 2               # bad frames in a row = lost, re-initialise
       quality_floor_m: 0.1         # m above the floor the fit quality ignores (shadows)

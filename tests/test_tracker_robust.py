@@ -184,3 +184,34 @@ def test_paper_method_runs_the_papers_choices():
         err = np.linalg.norm(r.keypoints - body.keypoints[2 * f], axis=1).mean()
         assert err < 0.08, err
     assert not tracker.calibrating
+
+
+def test_the_motion_model_extrapolates_the_root_translation_alone_by_default():
+    from blob_tracker.motion import ConstantVelocity
+    from skeleton_ik.model import load_model, rotation_about_axis
+    from skeleton_ik.pose import Pose
+
+    model = load_model()
+    knee = model.joint_index('l_knee_flexion')
+    a0, a1 = model.zero_angles(), model.zero_angles()
+    a0[knee], a1[knee] = 0.2, 0.5
+    before = Pose.for_model(model, angles=a0, root_translation=[0.0, 0.0, 1.0])
+    last = Pose.for_model(model, angles=a1, root_translation=[0.04, 0.0, 1.0],
+                          root_rotation=rotation_about_axis([0, 0, 1], 0.1))
+    params = TrackerParams()
+    assert params.motion_model and not params.motion_angles and params.motion_damping == 1.0
+    root_only = ConstantVelocity(model, params.motion_damping, params.motion_angles)
+    full = ConstantVelocity(model, 0.5, angles=True)
+    for cv in (root_only, full):
+        cv.observe(before)
+        cv.observe(last)
+    p = root_only.predict()
+    np.testing.assert_allclose(p.root_translation, [0.08, 0.0, 1.0])
+    np.testing.assert_array_equal(p.angles, last.angles)
+    np.testing.assert_array_equal(p.root_rotation, last.root_rotation)
+    # with the angles, half the last step of each (damping 0.5), the rotation too
+    q = full.predict()
+    np.testing.assert_allclose(q.root_translation, [0.06, 0.0, 1.0])
+    assert q.angles[knee] == pytest.approx(0.65)
+    np.testing.assert_allclose(q.root_rotation, rotation_about_axis([0, 0, 1], 0.15),
+                               atol=1e-12)

@@ -10,6 +10,13 @@ start of frame ``t + 1`` can be extrapolated from the poses of frames ``t`` and 
 ``damping`` in [0, 1]: 0 is the paper's behaviour, 1 an undamped constant velocity. The
 velocity is per frame, so the model assumes a steady frame rate; a gap in the stamps larger than
 ``max_gap_frames`` frame periods drops the history (no extrapolation across a jump).
+
+With ``angles=False`` (the tracker's default, ``TrackerParams.motion_angles``) only the root
+translation is extrapolated, and the joint angles and the root rotation are the last pose's: a
+body's path is smooth, but its limbs swing to and fro, and a constant-velocity angle overshoots
+where they turn (devloop over 5 CCD seeds on twelve tuning sequences: 49.57 mm with the angles
+and rotation at damping 0.5, 48.04 with no prediction, 46.05 with the root translation alone at
+damping 1; ``docs/tracker_parameters.md``).
 """
 
 from __future__ import annotations
@@ -28,13 +35,17 @@ class ConstantVelocity:
         For the joint limits.
     damping : float
         Share of the last frame's velocity carried into the prediction, in [0, 1].
+    angles : bool
+        Extrapolate the joint angles and the root rotation too (True), or the root translation
+        alone (False).
     """
 
-    def __init__(self, model: SkeletonModel, damping: float = 0.5):
+    def __init__(self, model: SkeletonModel, damping: float = 0.5, angles: bool = True):
         if not 0.0 <= float(damping) <= 1.0:
             raise ValueError(f'motion damping must be in [0, 1], got {damping}')
         self.model = model
         self.damping = float(damping)
+        self.angles = bool(angles)
         self._last: Pose | None = None
         self._before: Pose | None = None
 
@@ -55,8 +66,10 @@ class ConstantVelocity:
             return self._last
         d = self.damping
         last, before = self._last, self._before
-        angles = self.model.clamp(last.angles + d * (last.angles - before.angles))
         t = last.root_translation + d * (last.root_translation - before.root_translation)
+        if not self.angles:
+            return Pose._trusted(t, last.root_rotation, last.angles, last.joint_names)
+        angles = self.model.clamp(last.angles + d * (last.angles - before.angles))
         step = rotvec_from_matrix(last.root_rotation @ before.root_rotation.T)
         R = matrix_from_rotvec(d * step) @ last.root_rotation
         # clamped angles, finite, a product of rotations: no checks needed

@@ -169,7 +169,7 @@ class Tracker:
         self.layout = layout
         self.pose = pose
         self._fitter = fitter if fitter is not None else Fitter(p, model, layout)
-        self._motion = ConstantVelocity(model, p.motion_damping)
+        self._motion = ConstantVelocity(model, p.motion_damping, p.motion_angles)
         self._motion.observe(pose)
         if keep_filter and self._filter is not None:
             self._filter.model = model

@@ -121,10 +121,14 @@ class TrackerParams:
         '(>= 0; 0: no test). Needs arm_hypotheses.')
     motion_model: bool = param_field(
         True, description='Start each frame from the damped constant-velocity prediction '
-        'instead of the last pose.')
+        '(of the root translation alone unless motion_angles) instead of the last pose.')
     motion_damping: float = param_field(
-        0.5, description="Share of the last frame's velocity carried into the prediction, in "
+        1.0, description="Share of the last frame's velocity carried into the prediction, in "
         '[0, 1] (0: the last pose).', range=_UNIT)
+    motion_angles: bool = param_field(
+        False, description='The prediction extrapolates the joint angles and the root rotation '
+        'too (true; use motion_damping 0.5), or the root translation alone (false): limbs swing '
+        'to and fro, and a constant-velocity angle overshoots where they turn.')
     # -- the published pose (blob_tracker.smoothing) -------------------------------------------
     pose_filter: bool = param_field(
         True, description='Publish the pose through a causal constant-velocity (alpha-beta) '
@@ -239,7 +243,8 @@ class TrackerParams:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
                 raise ValueError(f'TrackerParams.{name} must be a number >= 0, got {value!r}')
-        for name in ('motion_model', 'arm_hypotheses', 'calibration_spread', 'pose_filter',
+        for name in ('motion_model', 'motion_angles', 'arm_hypotheses', 'calibration_spread',
+                     'pose_filter',
                      'calibration_shoulders', 'calibration_elbows',
                      'estimate_blob_sizes', 'init_facings', 'init_swap_legs', 'init_raised_arms',
                      'init_seated'):
