@@ -16,9 +16,10 @@ responsiveness (1: the measurement itself). The rotation is filtered in the tang
 the predicted rotation, so a subject turning around is no special case. Causal: each output
 uses only the frames up to it. The joint angles are clamped to the model's limits.
 
-:meth:`PoseFilter.predict` is also where the tracker starts the next frame's fit when the filter
-is on (``TrackerParams.pose_filter``): the smoothed velocity extrapolates without the noise of
-the last two raw poses.
+:meth:`PoseFilter.predict` is the filter's own constant-velocity prediction of the next pose.
+The tracker does not start its fits from it: the next frame starts from the fit through
+:mod:`blob_tracker.motion` (``motion_model``), and the filter only shapes what is published
+(feeding the filter back into the fits measured worse: ``docs/tracker_parameters.md``).
 """
 
 from __future__ import annotations
