@@ -283,16 +283,16 @@ def _bone_blob(start, direction, length, sigma_along=0.08, sigma_across=0.03):
 
 
 def test_the_elbow_is_where_the_arm_blob_axes_meet_and_only_at_a_bend():
-    from blob_tracker.calibration import elbow_from_axes
+    from blob_tracker.goals import corner_from_axes
     shoulder = np.array([0.1, 0.2, 1.4])
     elbow = shoulder + 0.3 * np.array([0.0, 0.0, -1.0])
     upper = _bone_blob(shoulder, [0.0, 0.0, -1.0], 0.3)
     bent = _bone_blob(elbow, [1.0, 0.0, -0.3], 0.25)
-    np.testing.assert_allclose(elbow_from_axes(*upper, *bent), elbow, atol=1e-9)
+    np.testing.assert_allclose(corner_from_axes(*upper, *bent), elbow, atol=1e-9)
     # a straight (or nearly straight) arm has no corner; axes that miss each other say nothing
-    assert elbow_from_axes(*upper, *_bone_blob(elbow, [0.1, 0.0, -1.0], 0.25)) is None
+    assert corner_from_axes(*upper, *_bone_blob(elbow, [0.1, 0.0, -1.0], 0.25)) is None
     off = _bone_blob(elbow + [0.0, 0.05, 0.0], [1.0, 0.0, -0.3], 0.25)
-    assert elbow_from_axes(*upper, *off) is None
+    assert corner_from_axes(*upper, *off) is None
 
 
 def test_the_measured_upper_arm_splits_the_searched_arm():

@@ -28,13 +28,13 @@ its blobs are re-scaled once (:class:`SubjectCalibration`):
 - **the split of the arm** (with ``calibration_elbows``, default on; both sides alike): the
   search scales the upper arm and the forearm together, and the fitted elbow sits where the
   model's split of the arm puts it. Where the elbow is bent, the hull shows it: the main axes
-  of the upper-arm and forearm blobs' EM estimates meet there (:func:`elbow_from_axes`). In
-  every calibration frame where they meet at an angle (the elbow bent by more than about
-  37 deg) and pass within :data:`ELBOW_AXES_GAP_M` of each other, the upper arm is the distance
-  from the fitted shoulder to their closest approach; with at least
-  :data:`ELBOW_MIN_MEASURES` measurements its median is the upper arm, and the forearm keeps
-  the searched arm's ratio. (Giving the forearm the rest of the searched chain instead measured
-  worse: ``docs/tracker_parameters.md``.)
+  of the upper-arm and forearm blobs' EM estimates meet there
+  (:func:`blob_tracker.goals.corner_from_axes`: at more than about 37 deg, within 3 cm of each
+  other). In every calibration frame where they do, the upper arm is the distance from the
+  fitted shoulder to their closest approach; with at least :data:`ELBOW_MIN_MEASURES`
+  measurements its median is the upper arm, and the forearm keeps the searched arm's ratio.
+  (Giving the forearm the rest of the searched chain instead measured worse:
+  ``docs/tracker_parameters.md``.)
 
 Every ratio is clipped to [0.75, 1.25]. The search costs 0.3-0.9 s on the frame that ends the
 calibration, or one scale per frame over the next frames (``calibration_spread``).
@@ -49,6 +49,7 @@ import numpy as np
 from blob_tracker.blobs import BlobLayout
 from blob_tracker.em import classification_log_likelihood, outlier_log_density
 from blob_tracker.fit import FitResult, Fitter, FrameVoxels
+from blob_tracker.goals import corner_from_axes
 from blob_tracker.tracker_params import TrackerParams
 from skeleton_ik.model import SkeletonModel
 from skeleton_ik.pose import Pose
@@ -68,11 +69,6 @@ LIMBS = (
 #: two bones replaces ``'arm'`` where it is measured).
 SCALED_JOINTS = {key: joints for key, _blob, _joint, joints in LIMBS} | {
     'upper_arm': ('shoulder_rotation',), 'forearm': ('elbow_flexion',)}
-#: The elbow is measured where the upper-arm and forearm blob axes meet at more than about
-#: 37 deg (the cosine of their angle below this) ...
-ELBOW_AXES_COS = 0.8
-#: ... and pass within this of each other, m.
-ELBOW_AXES_GAP_M = 0.03
 #: Fewest measurements (frames x sides) for the arm's split to be measured.
 ELBOW_MIN_MEASURES = 4
 #: Bounds of every measured ratio.
@@ -110,43 +106,6 @@ class CalibratedSubject:
     layout: BlobLayout
     ratios: dict
     shoulder: np.ndarray | None = None
-
-
-def elbow_from_axes(upper_mean, upper_cov, fore_mean, fore_cov) -> np.ndarray | None:
-    r"""The elbow where the main axes of the upper-arm and forearm blobs meet, world, m.
-
-    Parameters
-    ----------
-    upper_mean, fore_mean : array-like, shape (3,)
-        The blobs' EM means, m.
-    upper_cov, fore_cov : array-like, shape (3, 3)
-        Their EM covariances, m^2 (the main axis is the eigenvector of the largest eigenvalue).
-
-    Returns
-    -------
-    ndarray, shape (3,) or None
-        The mid-point of the two axis lines' closest approach; None where the axes are within
-        about 37 deg of parallel (:data:`ELBOW_AXES_COS`: a straight arm has no corner) or pass
-        further than :data:`ELBOW_AXES_GAP_M` apart.
-
-    .. math:: \min_{s, t} \| (m_u + s\,a_u) - (m_f + t\,a_f) \|
-    """
-    mu = np.asarray(upper_mean, dtype=float)
-    mf = np.asarray(fore_mean, dtype=float)
-    au = np.linalg.eigh(np.asarray(upper_cov, dtype=float))[1][:, -1]
-    af = np.linalg.eigh(np.asarray(fore_cov, dtype=float))[1][:, -1]
-    b = float(au @ af)
-    if abs(b) >= ELBOW_AXES_COS:
-        return None
-    w = mu - mf
-    d, e = float(au @ w), float(af @ w)
-    den = 1.0 - b * b
-    su = (b * e - d) / den
-    tf = (e - b * d) / den
-    pu, pf = mu + su * au, mf + tf * af
-    if np.linalg.norm(pu - pf) > ELBOW_AXES_GAP_M:
-        return None
-    return 0.5 * (pu + pf)
 
 
 def shoulder_centre(model: SkeletonModel, fk, points, side: str,
@@ -345,7 +304,7 @@ class SubjectCalibration:
             ku = layout.names.index(f'{side}_upper_arm')
             kf = layout.names.index(f'{side}_forearm')
             if em.updated[ku] and em.updated[kf]:
-                elbow = elbow_from_axes(em.means[ku], em.covs[ku], em.means[kf], em.covs[kf])
+                elbow = corner_from_axes(em.means[ku], em.covs[ku], em.means[kf], em.covs[kf])
                 if elbow is not None:
                     j = model.joint_index(f'{side}_shoulder_rotation')
                     self._upper_arms.append(

@@ -304,3 +304,48 @@ def compute_goals(model: SkeletonModel, bones: BoneTable, joint_positions, means
     keys = tuple(ROOT_NAME if f == 0 else model.joint_names[f - 1] for f in frames)
     return GoalSet(keys=keys, positions=goals[frames], weights=wsum[frames],
                    iterations=iterations)
+
+
+#: A corner (a bent elbow or knee) is where the main axes of its two bones' blobs meet, when
+#: they do at more than about 37 deg (the cosine of their angle below this) ...
+CORNER_AXES_COS = 0.8
+#: ... and pass within this of each other, m.
+CORNER_AXES_GAP_M = 0.03
+
+
+def corner_from_axes(upper_mean, upper_cov, fore_mean, fore_cov) -> np.ndarray | None:
+    r"""Where the main axes of the blobs of two bones meet (a bent elbow or knee), world, m.
+
+    Parameters
+    ----------
+    upper_mean, fore_mean : array-like, shape (3,)
+        The EM means of the blobs of the upper bone (upper arm, thigh) and of the lower one
+        (forearm, shank), m.
+    upper_cov, fore_cov : array-like, shape (3, 3)
+        Their EM covariances, m^2 (the main axis is the eigenvector of the largest eigenvalue).
+
+    Returns
+    -------
+    ndarray, shape (3,) or None
+        The mid-point of the two axis lines' closest approach; None where the axes are within
+        about 37 deg of parallel (:data:`CORNER_AXES_COS`: a straight limb has no corner) or pass
+        further than :data:`CORNER_AXES_GAP_M` apart.
+
+    .. math:: \min_{s, t} \| (m_u + s\,a_u) - (m_f + t\,a_f) \|
+    """
+    mu = np.asarray(upper_mean, dtype=float)
+    mf = np.asarray(fore_mean, dtype=float)
+    au = np.linalg.eigh(np.asarray(upper_cov, dtype=float))[1][:, -1]
+    af = np.linalg.eigh(np.asarray(fore_cov, dtype=float))[1][:, -1]
+    b = float(au @ af)
+    if abs(b) >= CORNER_AXES_COS:
+        return None
+    w = mu - mf
+    d, e = float(au @ w), float(af @ w)
+    den = 1.0 - b * b
+    su = (b * e - d) / den
+    tf = (e - b * d) / den
+    pu, pf = mu + su * au, mf + tf * af
+    if np.linalg.norm(pu - pf) > CORNER_AXES_GAP_M:
+        return None
+    return 0.5 * (pu + pf)
