@@ -110,3 +110,11 @@ def test_the_ccd_seed_seeds_the_solver():
                                   draws[0])
     with pytest.raises(ValueError, match='ccd_seed'):
         TrackerParams(ccd_seed=-1)
+
+
+def test_devloop_refuses_fewer_than_one_seed(capsys):
+    from occ_tools.devloop import main
+    with pytest.raises(SystemExit) as exc:
+        main(['/nonexistent/sequence', '--seeds', '0'])
+    assert exc.value.code == 2
+    assert '--seeds must be >= 1' in capsys.readouterr().err
