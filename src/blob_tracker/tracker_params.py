@@ -68,11 +68,11 @@ class TrackerParams:
     ccd_restarts: int = param_field(
         3, description='Random restarts of a stalled CCD solve, from a seeded generator '
         "(integer >= 0; 0 is the paper's plain CCD).")
-    # -- the blobs and the voxels ------------------------------------------------------------
     ccd_seed: int = param_field(
         0, description="Seed of the CCD solver's restart kicks (integer >= 0): the same seed, "
         'the same output; another seed shows how much a result owes to them '
         '(occ-mocap devloop --seeds).')
+    # -- the blobs and the voxels ------------------------------------------------------------
     min_voxels: int = param_field(
         15, description='A blob with fewer voxels keeps its previous estimate in EM (voxels, '
         'integer >= 0; scaled by the share of points left by em_cell_m).')

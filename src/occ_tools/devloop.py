@@ -14,10 +14,10 @@ prints MPJPE (mm) per keypoint and overall, PCK at 50 and 100 mm, lost frames, t
 :mod:`occ_tools.pose_metrics` (PA-MPJPE, bone-length error, jitter against the truth's, lag, the
 bias of each keypoint in the body frame), the same after the offline zero-lag smoother
 (``smoothed``, :mod:`occ_tools.keypoint_smoothing`) and the tracker's time per frame (mean,
-median, 95th percentile, and per stage). ``--seeds N`` also tracks with the CCD seeds
-(``tracker.ccd_seed``) 1 .. N-1 and reports the MPJPE's mean, sd and range over the N
-(``seeds`` in the JSON; every other figure is of the first seed): one run says little, another
-seed moves a sequence by several millimetres. ``--plot`` writes the error per frame
+median, 95th percentile, and per stage). ``--seeds N`` also tracks with the N-1 CCD seeds
+after ``tracker.ccd_seed`` (seeds 0 .. N-1 by default) and reports the MPJPE's mean, sd and
+range over the N (``seeds`` in the JSON; every other figure is of the first seed): one run says
+little, another seed moves a sequence by several millimetres. ``--plot`` writes the error per frame
 (re-initialisations marked) and per keypoint as a PNG. ``--fusion``: the full grid of the box
 ``--grid-min`` .. ``--grid-max`` (default, the synthetic capture space), that box coarse to
 fine (the fusion node's ``grid_mode: fixed``), or the grid that follows the person through the
@@ -287,8 +287,8 @@ def main(argv=None) -> int:
     ap.add_argument('--json', action='store_true')
     ap.add_argument('--plot', type=Path, default=None, help='write the error plot (PNG) here')
     ap.add_argument('--seeds', type=int, default=1,
-                    help='also track with the CCD seeds 1 .. N-1 (tracker.ccd_seed) and report '
-                         "the MPJPE's spread over the N seeds (default 1: seed 0 alone)")
+                    help='also track with the N-1 CCD seeds after tracker.ccd_seed (0 unless '
+                         "--set) and report the MPJPE's spread over the N (default 1: one run)")
     args = ap.parse_args(argv)
     if args.seeds < 1:
         ap.error(f'--seeds must be >= 1, got {args.seeds}')
