@@ -32,7 +32,7 @@ from functools import lru_cache
 import numba
 import numpy as np
 
-from blob_tracker.blobs import BlobLayout
+from blob_tracker.blobs import BlobLayout, squared_distances_to_segment
 from blob_tracker.em import _LOG_2PI_3
 from skeleton_ik.fk import forward_kinematics, forward_kinematics_batch
 from skeleton_ik.model import SkeletonModel
@@ -155,10 +155,8 @@ def _forearm_in_trunk(elbows, wrists, trunk, clearance) -> np.ndarray:
     pts = samples.reshape(-1, 3)
     best = np.full(pts.shape[0], np.inf)
     for a, b in zip(trunk[:-1], trunk[1:], strict=True):
-        ab = b - a
-        t = np.clip((pts - a) @ ab / max(float(ab @ ab), 1e-12), 0.0, 1.0)
-        best = np.minimum(best, np.linalg.norm(pts - (a + t[:, None] * ab), axis=1))
-    return np.any(best.reshape(samples.shape[:2]) < clearance, axis=1)
+        best = np.minimum(best, squared_distances_to_segment(pts, a, b))
+    return np.any(best.reshape(samples.shape[:2]) < clearance * clearance, axis=1)
 
 
 @dataclass(frozen=True, eq=False)

@@ -310,6 +310,14 @@ def check_points(points, weights) -> tuple[np.ndarray, np.ndarray]:
     return np.ascontiguousarray(p), np.ascontiguousarray(w)
 
 
+def squared_distances_to_segment(points, a, b) -> np.ndarray:
+    """Squared distance of each of ``points`` (N, 3) to the segment ``a``-``b`` (each (3,)),
+    m^2 (a segment of no length is its point)."""
+    ab = b - a
+    t = np.clip((points - a) @ ab / max(float(ab @ ab), 1e-12), 0.0, 1.0)
+    return np.sum((points - (a + t[:, None] * ab)) ** 2, axis=1)
+
+
 def in_box(points, lo, hi) -> np.ndarray:
     """Which of ``points`` (N, 3) lie in the box ``[lo, hi]`` (each (3,)), bounds included."""
     points = np.ascontiguousarray(points, dtype=np.float64)

@@ -335,8 +335,7 @@ def corner_from_axes(upper_mean, upper_cov, fore_mean, fore_cov) -> np.ndarray |
     """
     mu = np.asarray(upper_mean, dtype=float)
     mf = np.asarray(fore_mean, dtype=float)
-    au = np.linalg.eigh(np.asarray(upper_cov, dtype=float))[1][:, -1]
-    af = np.linalg.eigh(np.asarray(fore_cov, dtype=float))[1][:, -1]
+    (au, af), _ = main_axes(np.stack([upper_cov, fore_cov]).astype(float))
     b = float(au @ af)
     if abs(b) >= CORNER_AXES_COS:
         return None

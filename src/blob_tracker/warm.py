@@ -17,6 +17,7 @@ import time
 
 import numpy as np
 
+from blob_tracker.blobs import squared_distances_to_segment
 from skeleton_ik.fk import forward_kinematics
 from skeleton_ik.model import SkeletonModel
 from skeleton_ik.pose import Pose
@@ -49,9 +50,7 @@ def synthetic_person(model: SkeletonModel, voxel_m: float, pose: Pose | None = N
     grid = np.stack(np.meshgrid(*axes, indexing='ij'), axis=-1).reshape(-1, 3)
     inside = np.zeros(len(grid), dtype=bool)
     for a, b, radius in zip(starts, ends, r, strict=True):
-        ab = b - a
-        t = np.clip((grid - a) @ ab / max(float(ab @ ab), 1e-12), 0.0, 1.0)
-        inside |= np.sum((grid - (a + t[:, None] * ab)) ** 2, axis=1) <= radius * radius
+        inside |= squared_distances_to_segment(grid, a, b) <= radius * radius
     points = grid[inside & (grid[:, 2] > 0.0)]
     return points + np.array([x_offset_m, 0.0, 0.0])
 
