@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import zstandard
 
 from occ_msgs_py import camera as cam
 from occ_msgs_py import conversions as conv
@@ -500,3 +501,31 @@ def test_nothing_of_the_first_capture_frame_goes_out_before_the_fusion_is_ready(
     assert not early, (early, out)
     # the calibration went out before the wait (the node needs it to get ready)
     assert min(a[2] for a in arrivals if a[0] == 'info' and a[1] == 900_000_000) < ready_at
+
+
+def test_zstd_chunks_are_read_in_one_call_with_the_same_bytes_and_checks(tmp_path, monkeypatch):
+    from backports import zstd
+    from rosbags.rosbag2 import storage_mcap
+
+    from occ_tools import bagio
+
+    assert bagio.FAST_ZSTD and storage_mcap.DECOMPRESSORS['zstd'] is bagio._zstd_chunk
+    bag = tmp_path / 'small'
+    write_small_bag(bag, cameras=2, frames=3)
+    fast = list(bagio.read_raw(bag))
+    with monkeypatch.context() as m:       # rosbags' own decompressor
+        m.setitem(storage_mcap.DECOMPRESSORS, 'zstd', lambda data, _size: zstd.decompress(data))
+        own = list(bagio.read_raw(bag))
+    assert len(fast) == 12 and fast == own
+    # a frame without its content size decompresses into the chunk record's size
+    payload = bytes(range(256)) * 50
+    bare = zstandard.ZstdCompressor(write_content_size=False).compress(payload)
+    assert bagio._zstd_chunk(bare, len(payload)) == payload
+    # a damaged chunk is still one clear error naming the bag (rosbags checks the CRC)
+    (data,) = bag.glob('*.mcap')
+    raw = bytearray(data.read_bytes())
+    at = raw.find(zstandard.FRAME_HEADER) + 40
+    raw[at:at + 8] = b'\xff' * 8
+    data.write_bytes(bytes(raw))
+    with pytest.raises(bagio.BagReadError, match=str(bag)):
+        list(bagio.read_raw(bag))

@@ -22,9 +22,11 @@ import shutil
 from collections.abc import Iterator
 from pathlib import Path
 
+import zstandard
 from mcap.exceptions import McapError
 from rclpy.serialization import deserialize_message, serialize_message
 from rosbags.rosbag2 import Reader
+from rosbags.rosbag2 import storage_mcap as _rosbags_mcap
 from rosbags.typesys import Stores, get_typestore
 
 from occ_msgs_py.fileio import write_text_atomic
@@ -34,6 +36,31 @@ _TYPESTORE = None
 #: ``occ-replay convert``; ``occ-mocap eval`` checks them against the sequence it is given).
 SEQUENCE_KEY = 'occ_mocap.sequence'
 FRAMES_KEY = 'occ_mocap.frames'
+
+
+def _zstd_chunk(data: bytes, size: int) -> bytes:
+    """One MCAP zstd chunk decompressed in one call into a buffer of its size (the frame's
+    recorded content size, or the chunk record's ``size`` where the frame has none)."""
+    # a decompressor per call: rosbags may read on several threads, and one is not shareable
+    return zstandard.ZstdDecompressor().decompress(data, max_output_size=size)
+
+
+def use_fast_zstd() -> bool:
+    """Make rosbags' MCAP reader decompress zstd chunks with :func:`_zstd_chunk`; True when it
+    does (rosbags 0.10-0.11 look the decompressor up in ``storage_mcap.DECOMPRESSORS``).
+
+    rosbags calls ``backports.zstd.decompress``, which grows its output in a Python loop: a
+    1.36 MB image chunk took 3.1 ms against 1.2 ms in one call (this project's 2-core machine),
+    and the player spent half its CPU there. rosbags still checks the size and the CRC.
+    """
+    table = getattr(_rosbags_mcap, 'DECOMPRESSORS', None)
+    if not isinstance(table, dict) or 'zstd' not in table:
+        return False    # another rosbags: its own decompressor stays
+    table['zstd'] = _zstd_chunk
+    return True
+
+
+FAST_ZSTD = use_fast_zstd()
 
 
 def typestore():
