@@ -12,7 +12,7 @@ import yaml
 
 from occ_msgs_py import topics
 from occ_tools.pipeline.outputs import percentile, stage_statistics
-from occ_tools.pipeline.run import run_main
+from occ_tools.pipeline.run import RECORDER_NAME, SteadyCpu, run_main
 
 ROOT = Path(__file__).resolve().parents[1]
 VENV_BIN = Path(sys.executable).parent
@@ -65,6 +65,21 @@ def synth_bag(root: Path, cameras: int, frames: int, width: int = 160, height: i
 def tiny_bag(tmp_path_factory):
     """A 4-camera, 160x120, 5-frame synthetic sequence of the embedded walk, and its bag."""
     return synth_bag(tmp_path_factory.mktemp('tiny'), CAMERAS, FRAMES)
+
+
+def test_steady_cpu_counts_only_the_frames_after_the_first_fifth():
+    steady = SteadyCpu(50)
+    assert steady.start_after == 10
+    steady.mark(3, {'occ-fusion': 1.0}, 2.0)          # start-up: not counted
+    steady.mark(12, {'occ-fusion': 1.5}, 2.5)         # the span starts here
+    steady.mark(30, {'occ-fusion': 9.0}, 9.0)         # later marks change nothing
+    got = steady.summary(50, {'occ-fusion': 2.26, RECORDER_NAME: 2.88})   # 38 frames later
+    assert got == {'cpu_ms_per_frame_steady': {'occ-fusion': 20.0, RECORDER_NAME: 10.0,
+                                               'total': 30.0}, 'steady_frames': 38}
+    short = SteadyCpu(5)
+    short.mark(1, {'occ-fusion': 1.0}, 1.0)
+    assert short.summary(5, {'occ-fusion': 2.0, RECORDER_NAME: 2.0}) == {}   # 4 frames: none
+    assert SteadyCpu(100).summary(100, {}) == {}      # never reached a fifth
 
 
 @pytest.mark.ros

@@ -45,7 +45,9 @@
     tracker and the fusion node: ``tracker.em``, ``tracker.total``, ``fusion.<...>``), the player's
     pacing counts, the run's wall time, ``cpu_ms_per_frame`` (CPU milliseconds, user + system,
     of every process of the run per processed frame, and their ``total``: on two cores what the
-    machine pays), ``first_output_s`` (seconds from the nodes' start to the first pose), and
+    machine pays), ``cpu_ms_per_frame_steady`` and ``steady_frames`` (the same once a fifth of
+    the frames are out: what a further frame costs, start-up left out; :class:`SteadyCpu`),
+    ``first_output_s`` (seconds from the nodes' start to the first pose), and
     ``source``: where the frames came from (``bag``
     path, ``bag_frames``, first and last stamp, and ``sequence``, the sequence ``occ-replay
     convert`` made the bag from, or null), which ``occ-mocap eval`` checks.
@@ -98,6 +100,8 @@ BIN = Path(sys.executable).parent
 REPO_CONFIG = Path(__file__).resolve().parents[3] / 'config' / 'occ_mocap.yaml'
 NODE_COMMANDS = ('occ-fusion', 'blob-tracker')
 LOG_TAIL_LINES = 25
+#: the run's own process (it records the outputs) in ``cpu_ms_per_frame``
+RECORDER_NAME = 'occ-mocap run (recorder)'
 
 
 
@@ -146,6 +150,37 @@ def bag_cameras(bag_dir) -> dict:
 
 
 # -- processes ------------------------------------------------------------------------------------
+class SteadyCpu:
+    """CPU per frame once the run is going: from the moment a fifth of the frames are out
+    (start-up, the automatic start and the limb calibration behind) to the end, every process's
+    CPU time over the frames processed in between. Start-up (imports, tables, background
+    models) is most of a short run's ``cpu_ms_per_frame``; this is what each further frame
+    costs."""
+
+    #: the share of the frames out before the steady span begins
+    FROM = 0.2
+
+    def __init__(self, frames: int):
+        self.start_after = max(1, int(round(frames * self.FROM)))
+        self.first = None       # (frames done, {process: CPU s}) at the span's start
+
+    def mark(self, done: int, cpu_s: dict, recorder_cpu_s: float) -> None:
+        """Called with the frames out so far and every process's CPU seconds."""
+        if self.first is None and done >= self.start_after:
+            self.first = (done, {**cpu_s, RECORDER_NAME: recorder_cpu_s})
+
+    def summary(self, processed: int, cpu_s: dict) -> dict:
+        """``cpu_ms_per_frame_steady`` (per process and ``total``) and ``steady_frames``, or
+        nothing when the span has fewer than 5 frames (a short or stalled run)."""
+        if self.first is None or processed - self.first[0] < 5:
+            return {}
+        done0, cpu0 = self.first
+        n = processed - done0
+        per = {name: round(1e3 * (c - cpu0.get(name, 0.0)) / n, 2) for name, c in cpu_s.items()}
+        per['total'] = round(sum(per.values()), 2)
+        return {'cpu_ms_per_frame_steady': per, 'steady_frames': n}
+
+
 class ManagedProcess:
     """A child process whose stdout and stderr go to a log file; ``tail()`` reads it back."""
 
@@ -414,6 +449,7 @@ def run(bag_dir, out_dir, params_file=None, timeout: float = 3600.0, pace_timeou
         log('playing: ' + ' '.join(player_cmd))
         deadline = t_start + timeout
         last_report, last_done = 0.0, -1
+        steady = SteadyCpu(len(stamps))
         while player.alive():
             if time.monotonic() > deadline:
                 raise RunError(f'timed out after {timeout} s with '
@@ -423,6 +459,8 @@ def run(bag_dir, out_dir, params_file=None, timeout: float = 3600.0, pace_timeou
                 p.sample_cpu()
             now = time.monotonic()
             done = sum(1 for s in stamps if s in recorder.joint_wall_ns)
+            steady.mark(done, {p.name: p.cpu_s for p in (*nodes, player)},
+                        time.process_time() - cpu0)
             if (done != last_done and now - last_report >= 1.0) or now - last_report >= 10.0:
                 last_report, last_done = now, done
                 log(f'{done}/{len(stamps)} frames out ({now - t_start:.0f} s)')
@@ -443,7 +481,7 @@ def run(bag_dir, out_dir, params_file=None, timeout: float = 3600.0, pace_timeou
             _spin_until(executor, settled, pace_timeout, nodes)
         _spin_until(executor, lambda: False, 0.3, nodes)    # late diagnostics / markers
         cpu_s = {p.name: p.sample_cpu() for p in (*nodes, player)}
-        cpu_s['occ-mocap run (recorder)'] = time.process_time() - cpu0
+        cpu_s[RECORDER_NAME] = time.process_time() - cpu0
         for p in nodes:
             code = p.stop()
             if code not in (0, -signal.SIGINT, 130):
@@ -464,6 +502,7 @@ def run(bag_dir, out_dir, params_file=None, timeout: float = 3600.0, pace_timeou
                 'first_output_s': round((min(posed) - nodes[0].started_ns) / 1e9, 3)
                 if posed else None}
         cost['cpu_ms_per_frame']['total'] = round(sum(cost['cpu_ms_per_frame'].values()), 2)
+        cost.update(steady.summary(processed, cpu_s))
         if live_rate is not None:
             cost['live'] = {'rate': live_rate, **live_accounting(stamps, recorder)}
         summary = write_outputs(out_dir, stamps, recorder, time.monotonic() - t_start, pace,
