@@ -50,6 +50,7 @@ occ_fusion:
     pace_timeout: 1.0              # s of wall time before the fusion goes on without an answer
     camera_timeout: 1.0            # s of stamp and wall time before a silent camera is fused without
     min_cameras: 0                 # fuse a frame set only with this many cameras; 0 = half, rounded up
+    watch_calibration: false       # keep camera_info subscriptions after calibrating, to warn on a change
     start_grace: 10.0              # s of capture images before a camera without camera_info/background is left out
     publish_threshold: 0.5         # /occupancy/points holds the voxels above this
     publish_grid: true             # /occupancy/grid (grid_mode fixed): every voxel, 4 bytes each

@@ -277,6 +277,42 @@ def test_node_fuses_a_set_and_publishes_it_with_the_images_stamp(harness):
 
 
 @pytest.mark.ros
+@pytest.mark.parametrize('watch', [False, True])
+def test_a_calibrated_camera_stops_taking_camera_info_unless_watched(context, scene, watch,
+                                                                     capfd):
+    """Once a camera has its calibration its camera_info subscriptions go (a driver's
+    camera_info with every image costs the executor a callback each), unless
+    watch_calibration, which warns when the calibration changes; the first one is kept either
+    way. Our publishers carry no event handlers and the subscriptions only those we use."""
+    from occ_msgs_py.conversions import model_to_camera_info
+
+    h = Harness(context, scene, watch_calibration=watch)
+    try:
+        h.start()
+        info_subs = [s for s in h.node.subscriptions if s.topic_name.endswith('/camera_info')]
+        assert len(info_subs) == (6 if watch else 0)      # two per camera while watched
+        ours = [p for p in h.node.publishers if p.topic_name not in ('/rosout',
+                                                                      '/parameter_events')]
+        assert len(ours) >= 4 and all(p.event_handlers == [] for p in ours)
+        images = [s for s in h.node.subscriptions if s.topic_name.endswith('/image_raw')]
+        assert len(images) == 3 and all(len(s.event_handlers) == 2 for s in images)  # QoS, lost
+        first = h.node._models[0]
+        moved = model_to_camera_info(scene[0].cameras[0], stamp=T0_NS)
+        moved.p[3] += 10.0
+        h.info_pubs[0].publish(moved)
+        h.publish_frame(0)
+        h.wait(lambda: h.points, what='a cloud')
+        assert h.node._models[0] is first
+        end = time.monotonic() + 0.5
+        while time.monotonic() < end:
+            h.executor.spin_once(timeout_sec=0.01)
+        said = 'calibration changed' in capfd.readouterr().err
+        assert said == watch
+    finally:
+        h.close()
+
+
+@pytest.mark.ros
 def test_the_cameras_go_out_on_tf_static_once_set_up(harness):
     """/tf_static (latched, as tf2's static broadcaster): every camera's optical frame in world,
     at its centre, looking along its z; a subscriber that comes later still gets it."""

@@ -138,7 +138,6 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Pose
 from nav_msgs.msg import MapMetaData
 from rclpy.clock import Clock, ClockType
-from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
@@ -178,9 +177,11 @@ from occ_msgs_py.node_util import (
     finish,
     init_ros,
     latched_qos,
+    publisher_events,
     read_dataclass,
     reliable_qos,
     sensor_qos,
+    subscription_events,
     unknown_parameters,
 )
 from occ_msgs_py.rig import load_rig
@@ -327,8 +328,9 @@ class FusionNode(Node):
         if cfg.pace_topic:
             from sensor_msgs.msg import JointState
 
-            self._pace_sub = self.create_subscription(JointState, cfg.pace_topic,
-                                                      self._on_answer, reliable_qos(10))
+            self._pace_sub = self.create_subscription(
+                JointState, cfg.pace_topic, self._on_answer, reliable_qos(10),
+                event_callbacks=subscription_events(self, cfg.pace_topic))
         self._work = NewestWork(self._work_item, size=cfg.work_queue_size, name='occ_fusion',
                                 on_error=self._work_failed,
                                 gate=self._consumer_ready if cfg.pace_topic else None,
@@ -346,48 +348,55 @@ class FusionNode(Node):
         # relative names: they resolve in the node's namespace (two rigs side by side)
         rel = topics.relative
         self._follow = cfg.grid_mode == 'follow'
+        # no event handlers on our publishers, few on the subscriptions: rclpy's executor walks
+        # all of them on every message (node_util.publisher_events)
+        pub_events = publisher_events()
         self.points_pub = self.create_publisher(PointCloud2, rel(topics.OCCUPANCY_POINTS_TOPIC),
-                                                reliable_qos(2))
+                                                reliable_qos(2), event_callbacks=pub_events)
         self.coarse_pub = (self.create_publisher(PointCloud2,
                                                  rel(topics.OCCUPANCY_COARSE_POINTS_TOPIC),
-                                                 reliable_qos(2)) if self._follow else None)
+                                                 reliable_qos(2), event_callbacks=pub_events)
+                           if self._follow else None)
         self.grid_pub = (self.create_publisher(PointCloud2, rel(topics.OCCUPANCY_GRID_TOPIC),
-                                               reliable_qos(2))
+                                               reliable_qos(2), event_callbacks=pub_events)
                          if cfg.publish_grid and not self._follow else None)
         self.grid_info_pub = (self.create_publisher(MapMetaData,
                                                     rel(topics.OCCUPANCY_GRID_INFO_TOPIC),
-                                                    latched_qos()) if not self._follow else None)
+                                                    latched_qos(), event_callbacks=pub_events)
+                              if not self._follow else None)
         self.diag_pub = self.create_publisher(
-            DiagnosticArray, rel(topics.FUSION_DIAGNOSTICS_TOPIC), reliable_qos(10))
+            DiagnosticArray, rel(topics.FUSION_DIAGNOSTICS_TOPIC), reliable_qos(10),
+            event_callbacks=pub_events)
         self.tf_static_pub = None
         if cfg.publish_tf and tf.TFMessage is not None:
             self.tf_static_pub = self.create_publisher(tf.TFMessage, tf.TF_STATIC_TOPIC,
-                                                       tf.tf_static_qos())
+                                                       tf.tf_static_qos(),
+                                                       event_callbacks=pub_events)
         elif cfg.publish_tf:
             self.get_logger().info(f'no {tf.TF_STATIC_TOPIC} for the cameras: {tf.UNAVAILABLE}')
         image_qos = (reliable_qos if cfg.reliable_images else sensor_qos)
         self._bg_subs: list[list] = [[] for _ in range(n)]
+        self._info_subs: list[list] = [[] for _ in range(n)]
         for cam in self.cameras:
             i = cam.index
-            events = SubscriptionEventCallbacks(
-                message_lost=lambda event, i=i: self._on_lost(i, event))
             compressed = cfg.image_transport == 'compressed' and not self._silhouettes
-            self.create_subscription(CompressedImage if compressed else Image,
-                                     cam.input_topic + '/compressed' if compressed
-                                     else cam.input_topic,
+            image_topic = cam.input_topic + '/compressed' if compressed else cam.input_topic
+            self.create_subscription(CompressedImage if compressed else Image, image_topic,
                                      lambda msg, i=i: self._on_image(i, msg),
                                      image_qos(max(5, cfg.sync_queue_size)),
-                                     event_callbacks=events)
+                                     event_callbacks=subscription_events(
+                                         self, image_topic,
+                                         message_lost=lambda event, i=i: self._on_lost(i, event)))
             if not cfg.rig_file:
                 # Best effort + volatile matches every driver's publisher (reliable, best
                 # effort, transient local); the latched twin also gets a transient-local
-                # publisher's last message from before this node started.
+                # publisher's last message from before this node started. Both go once the
+                # camera has its calibration (unless watch_calibration).
                 for qos in (sensor_qos(5), latched_qos()):
-                    self.create_subscription(
+                    self._info_subs[i].append(self.create_subscription(
                         CameraInfo, cam.camera_info,
                         lambda msg, i=i: self._on_camera_info(i, msg), qos,
-                        event_callbacks=SubscriptionEventCallbacks(
-                            incompatible_qos=lambda event: None))
+                        event_callbacks=subscription_events()))
             if self._learn_background:
                 # Best effort (reliable with reliable_images) matches every publisher but loses
                 # frames in a burst (a bag played fast); the latched twin (reliable, transient
@@ -399,8 +408,7 @@ class FusionNode(Node):
                 for qos in qos_list:
                     self._bg_subs[i].append(self.create_subscription(
                         Image, cam.background, lambda msg, i=i: self._on_background(i, msg),
-                        qos(depth), event_callbacks=SubscriptionEventCallbacks(
-                            incompatible_qos=lambda event: None)))
+                        qos(depth), event_callbacks=subscription_events()))
         self._wait_timer = self.create_timer(2.0, self._report_waiting)
         sync = 'exact stamps' if cfg.sync_slop == 0 else f'slop {cfg.sync_slop} s'
         grid = (f'grid following the person ({cfg.voxel_size} m voxels in a '
@@ -415,7 +423,9 @@ class FusionNode(Node):
         self._pose_from_tf: set[int] = set()
         if not cfg.rig_file and tf.TFMessage is not None:
             self.create_subscription(tf.TFMessage, tf.TF_STATIC_TOPIC, self._on_tf_static,
-                                     tf.tf_static_qos())
+                                     tf.tf_static_qos(),
+                                     event_callbacks=subscription_events(self,
+                                                                         tf.TF_STATIC_TOPIC))
         self._try_build()     # rig_file and background_file may give everything at once
 
     # -- set-up ------------------------------------------------------------------------------
@@ -639,7 +649,18 @@ class FusionNode(Node):
         self._info_p[i] = p
         self._models[i] = model
         self.get_logger().info(f'{self.cameras[i].camera_info}: {model.width}x{model.height}')
+        self._calibrated(i)
         self._try_build()
+
+    def _calibrated(self, i: int) -> None:
+        """Camera ``i`` has its calibration, kept for the node's life: unless
+        ``watch_calibration``, its camera_info subscriptions go (each message a driver sends
+        with every image would cost the executor a callback; see ``watch_calibration``)."""
+        if self.config.watch_calibration:
+            return
+        for sub in self._info_subs[i]:
+            self.destroy_subscription(sub)
+        self._info_subs[i] = []
 
     def _on_tf_static(self, msg) -> None:
         for problem in self._tf_static.add_message(msg):
@@ -670,6 +691,7 @@ class FusionNode(Node):
         self._info_p[i] = tuple(msg.p)
         self._models[i] = model
         self._pose_from_tf.add(i)
+        self._calibrated(i)
         self.get_logger().info(f'{cam.camera_info}: {model.width}x{model.height}, placed by '
                                f'{tf.TF_STATIC_TOPIC} ({topics.WORLD_FRAME} -> {frame}: centre '
                                f'{np.round(t, 3).tolist()} m)')

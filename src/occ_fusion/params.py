@@ -184,6 +184,11 @@ class FusionNodeConfig:
         0, description='a frame set is fused only with images of at least this many cameras, '
                        'and the node starts only with this many usable cameras; 0 = half the '
                        'cameras, rounded up', range=(0, 1000))
+    watch_calibration: bool = param_field(
+        False, description="keep each camera_info subscription after its camera's first "
+                           'calibration, to warn when the calibration changes (the first one '
+                           'is kept either way; a driver sends camera_info with every image, '
+                           'and each costs the node a callback: off, the subscriptions go)')
     start_grace: float = param_field(
         10.0, description='wall-clock seconds of capture images after which a camera still '
                           'without a usable camera_info or any background frame is left out '

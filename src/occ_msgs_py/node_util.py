@@ -222,6 +222,39 @@ def lossless_qos():
 
 
 # -- start-up ------------------------------------------------------------------------------------
+def publisher_events():
+    """Event callbacks for our publishers: none.
+
+    rclpy gives every publisher and subscription two event handlers by default (incompatible
+    QoS, incompatible type), and its executor walks every handler of the node on every callback
+    it runs: measured on the 2-core machine, each handler adds about 3.7 us and each
+    subscription about 4 us to every message the node takes (a node with 40 idle subscriptions:
+    660 us a message with the defaults, 362 us without; 200 us with none). The fusion node had
+    70 of them for 9 messages a frame set. A subscriber whose QoS does not match ours is told
+    on its own side (RViz and Foxglove say so)."""
+    from rclpy.event_handler import PublisherEventCallbacks
+
+    return PublisherEventCallbacks(use_default_callbacks=False)
+
+
+def subscription_events(node=None, topic: str = '', message_lost=None):
+    """Event callbacks for a subscription: with ``node``, one warning (naming ``topic``) when a
+    publisher's QoS does not match ours, so its messages never arrive; ``message_lost`` when
+    given; nothing else (see :func:`publisher_events` for why)."""
+    from rclpy.event_handler import SubscriptionEventCallbacks
+    from rclpy.qos import qos_policy_name_from_kind
+
+    incompatible = None
+    if node is not None:
+        def incompatible(event):
+            node.get_logger().warning(
+                f'{topic}: a publisher offers QoS incompatible with this subscription (last '
+                f'policy {qos_policy_name_from_kind(event.last_policy_kind)}); its messages do '
+                'not arrive')
+    return SubscriptionEventCallbacks(incompatible_qos=incompatible, message_lost=message_lost,
+                                      use_default_callbacks=False)
+
+
 def init_ros(args=None) -> None:
     """``rclpy.init(args=args)``, with a user's mistake on the command line as one clear
     ``ValueError`` instead of rcl's traceback: a ``--params-file`` that does not exist, cannot be

@@ -76,7 +76,14 @@ from rosgraph_msgs.msg import Clock
 
 from occ_msgs_py import topics
 from occ_msgs_py.conversions import model_to_camera_info, ns_to_stamp, numpy_to_image, stamp_to_ns
-from occ_msgs_py.node_util import latched_qos, lossless_qos, reliable_qos, sensor_qos
+from occ_msgs_py.node_util import (
+    latched_qos,
+    lossless_qos,
+    publisher_events,
+    reliable_qos,
+    sensor_qos,
+    subscription_events,
+)
 from occ_msgs_py.topics import is_background_topic
 from occ_tools.bagio import (
     COMPRESSIONS,
@@ -384,20 +391,26 @@ class Player:
                 qos = images
             else:
                 qos = reliable_qos()
-            # relative: --ros-args -r __ns:=/lab1 plays the bag into that namespace
+            # relative: --ros-args -r __ns:=/lab1 plays the bag into that namespace; no event
+            # handlers (the executor walks them all on every message it takes)
             self.pubs[t.name] = node.create_publisher(message_class(t.msgtype),
-                                                      topics.relative(t.name), qos)
-        self.clock_pub = node.create_publisher(Clock, topics.CLOCK_TOPIC, reliable_qos())
+                                                      topics.relative(t.name), qos,
+                                                      event_callbacks=publisher_events())
+        self.clock_pub = node.create_publisher(Clock, topics.CLOCK_TOPIC, reliable_qos(),
+                                               event_callbacks=publisher_events())
         if pace_topic:
             node.create_subscription(message_class(pace_type), pace_topic, self._on_output,
-                                     reliable_qos(50))
+                                     reliable_qos(50),
+                                     event_callbacks=subscription_events(node, pace_topic))
         self._fusion_state = None
+        self._status_sub = None
         if wait_ready > 0:
             from diagnostic_msgs.msg import DiagnosticArray
 
-            node.create_subscription(DiagnosticArray,
-                                     topics.relative(topics.FUSION_DIAGNOSTICS_TOPIC),
-                                     self._on_fusion_status, reliable_qos(10))
+            diag = topics.relative(topics.FUSION_DIAGNOSTICS_TOPIC)
+            self._status_sub = node.create_subscription(
+                DiagnosticArray, diag, self._on_fusion_status, reliable_qos(10),
+                event_callbacks=subscription_events(node, diag))
 
     def _on_fusion_status(self, msg) -> None:
         for status in msg.status:
@@ -412,6 +425,7 @@ class Player:
         would be lost to it."""
         diag = topics.relative(topics.FUSION_DIAGNOSTICS_TOPIC)
         if not self.wait_ready > 0 or self.node.count_publishers(diag) == 0:
+            self._drop_status_sub()
             return
         start = time.monotonic()
         next_report = start + 2.0
@@ -432,6 +446,14 @@ class Player:
             self.log(f'occ-replay: the fusion node is not ready after {waited:.0f} s; playing '
                      'anyway (it keeps the newest frames and counts the others)')
         self.stats['waited_ready_s'] = round(waited, 3)
+        self._drop_status_sub()
+
+    def _drop_status_sub(self) -> None:
+        """The fusion's status is read only before the first capture frame; its subscription
+        would cost a callback per frame after it."""
+        if self._status_sub is not None:
+            self.node.destroy_subscription(self._status_sub)
+            self._status_sub = None
 
     def _on_output(self, msg) -> None:
         self._latest_output_ns = max(self._latest_output_ns, stamp_to_ns(msg.header.stamp))

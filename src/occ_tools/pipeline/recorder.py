@@ -36,7 +36,7 @@ from blob_tracker.joint_state import joint_state_to_pose
 from blob_tracker.messages import keypoints_from_message
 from occ_msgs_py import topics
 from occ_msgs_py.conversions import stamp_to_ns
-from occ_msgs_py.node_util import latched_qos, reliable_qos, sensor_qos
+from occ_msgs_py.node_util import latched_qos, reliable_qos, sensor_qos, subscription_events
 from occ_tools.bagio import McapWriter, cdr_byte_order, header_stamp_ns, message_class
 from occ_tools.pipeline.tf import TF_TOPIC, TF_TYPE, skeleton_transforms, tf_message_cdr
 from skeleton_ik.model import model_from_dict
@@ -81,7 +81,8 @@ class OutputRecorder:
         ``{topic: msgtype}``; default :data:`OUTPUT_TOPICS`.
     listen_only : sequence of str
         sensor_msgs/Image topics to subscribe to (best effort, raw) without recording, so that a
-        player waiting for subscribers on every image topic starts.
+        player waiting for subscribers on every image topic starts; dropped with the first
+        cloud (:meth:`stop_listening`).
     """
 
     def __init__(self, node, mcap: McapWriter | None, topics_to_record=None, listen_only=()):
@@ -119,18 +120,32 @@ class OutputRecorder:
             if mcap is not None:
                 mcap.add_topic(topic, msgtype)
             qos = latched if topic in LATCHED_TOPICS else reliable
+            # one QoS warning each, no other event handlers (node_util.publisher_events)
             node.create_subscription(cls, topic,
                                      lambda data, info, t=topic: self._on_raw(t, data, info),
-                                     qos, raw=True)
-        for topic in listen_only:
-            node.create_subscription(Image, topic, lambda _data: None, sensor_qos(1), raw=True)
-        node.create_subscription(Clock, topics.CLOCK_TOPIC, self._on_clock, reliable_qos(1000))
+                                     qos, raw=True,
+                                     event_callbacks=subscription_events(node, topic))
+        # the background topics' listeners go once the capture frames come (stop_listening)
+        self._listeners = [node.create_subscription(Image, topic, lambda _data: None,
+                                                    sensor_qos(1), raw=True,
+                                                    event_callbacks=subscription_events())
+                           for topic in listen_only]
+        node.create_subscription(Clock, topics.CLOCK_TOPIC, self._on_clock, reliable_qos(1000),
+                                 event_callbacks=subscription_events(node, topics.CLOCK_TOPIC))
 
     # -- callbacks ----------------------------------------------------------------------------
     def _on_clock(self, msg, info) -> None:
         t = stamp_to_ns(msg.clock)
         self.clock_wall_ns.setdefault(t, _source_ns(info))
         self.latest_clock_ns = max(self.latest_clock_ns, t)
+
+    def stop_listening(self) -> None:
+        """Drop the ``listen_only`` subscriptions (called with the first cloud: the player
+        sends the background frames before any capture frame). Every subscription costs the
+        executor work on every message it takes."""
+        for sub in self._listeners:
+            self.node.destroy_subscription(sub)
+        self._listeners = []
 
     def _on_raw(self, topic: str, data: bytes, info) -> None:
         from rclpy.serialization import deserialize_message
@@ -141,6 +156,7 @@ class OutputRecorder:
             stamp, points = _raw_stamp_and_points(RAW_TOPICS[topic], data, self.latest_clock_ns)
             if topic == topics.OCCUPANCY_POINTS_TOPIC:
                 self.points_count[stamp] = points
+                self.stop_listening()
             if self.mcap is not None:
                 self.mcap.write_raw(topic, data, stamp, wall)
             return
