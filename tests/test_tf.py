@@ -196,3 +196,24 @@ def test_tf_message_cdr_is_the_type_stores_bytes(names):
 def test_tf_message_cdr_refuses_a_negative_stamp():
     with pytest.raises(ValueError, match='>= 0'):
         tf_message_cdr([], -1)
+
+
+def test_tf_message_cdr_reads_back_in_rclpy_as_transforms_message_and_checks_the_same():
+    """The tracker publishes tf_message_cdr's bytes raw: rclpy reads them as the message
+    transforms_message builds, and both refuse what is not a rotation."""
+    from rclpy.serialization import deserialize_message, serialize_message
+
+    from occ_msgs_py import tf
+
+    if tf.TFMessage is None:
+        pytest.skip(tf.UNAVAILABLE)
+    R = Rotation.from_rotvec([0.3, -0.2, 1.1]).as_matrix()
+    items = [('world', 'pelvis', [0.1, 0.2, 0.9], R), ('pelvis', 'ab', [0.0, 0.0, 0.1], R.T)]
+    expected = deserialize_message(serialize_message(tf.transforms_message(items, 7_000_000_123)),
+                                   tf.TFMessage)
+    assert deserialize_message(tf_message_cdr(items, 7_000_000_123), tf.TFMessage) == expected
+    for bad in ([('world', 'a', [0, 0, np.nan], np.eye(3))], [('world', 'a', [0, 0, 0],
+                                                                2 * np.eye(3))]):
+        for write in (tf.transforms_message, tf_message_cdr):
+            with pytest.raises(ValueError, match='finite|orthonormal'):
+                write(bad, 5)

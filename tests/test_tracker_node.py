@@ -21,6 +21,7 @@ from blob_tracker.messages import (
     joint_state_message,
     keypoints_from_message,
     keypoints_message,
+    markers_cdr,
     markers_message,
 )
 from blob_tracker.params import (
@@ -190,6 +191,27 @@ def test_markers_ids_namespaces_and_deleteall():
     _, lost = _result(with_pose=False)
     cleared = markers_message(lost, 7, 'world', clear=True)
     assert [m.action for m in cleared.markers] == [Marker.DELETEALL]
+
+
+@pytest.mark.parametrize('case', ['posed', 'posed_cleared', 'lost_cleared', 'lost'])
+def test_markers_cdr_is_the_markers_message(case):
+    """The node publishes markers_cdr's bytes: rclpy reads them back as the message that
+    markers_message builds (every field, strings of every length modulo 4 in the names)."""
+    from rclpy.serialization import deserialize_message, serialize_message
+    from visualization_msgs.msg import MarkerArray
+
+    import dataclasses
+
+    _, result = _result(with_pose=case.startswith('posed'))
+    result = dataclasses.replace(result, blobs=[dataclasses.replace(blob, name='b' * k)
+                                                for k, blob in enumerate(result.blobs or ())])
+    clear = case.endswith('cleared')
+    args = (result, 1_234_567_891, 'world', clear, 2.5, 0.03, 0.05)
+    expected = deserialize_message(serialize_message(markers_message(*args)), MarkerArray)
+    got = deserialize_message(markers_cdr(*args), MarkerArray)
+    assert got == expected
+    assert len(got.markers) == {'posed': 5, 'posed_cleared': 6, 'lost_cleared': 1,
+                                'lost': 0}[case]
 
 
 def test_joint_state_rebuilds_the_pose():
@@ -513,7 +535,10 @@ def test_each_posed_frame_goes_out_on_tf_as_the_urdfs_links(ros_domain_id):
         pts = np.random.default_rng(0).normal([0.0, 0.0, 1.0], 0.05, size=(50, 3))
         for k in range(2):
             node.on_points(conv.array_to_pointcloud2(pts, 2_000_000_000 + k * 40_000_000))
-        (msg,) = sent
+        (raw,) = sent                # the CDR bytes, published raw
+        from rclpy.serialization import deserialize_message
+
+        msg = deserialize_message(raw, live_tf.TFMessage)
         links = link_poses(model, posed.pose)
         assert {t.child_frame_id for t in msg.transforms} == set(links)
         for t in msg.transforms:

@@ -46,7 +46,13 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from blob_tracker.joint_state import pose_to_joint_state
 from occ_msgs_py import topics
-from occ_msgs_py.conversions import array_to_pointcloud2, as_stamp, pointcloud2_to_array
+from occ_msgs_py.cdr import CdrWriter
+from occ_msgs_py.conversions import (
+    array_to_pointcloud2,
+    as_stamp,
+    pointcloud2_to_array,
+    stamp_to_ns,
+)
 from skeleton_ik.rotations import quaternion_from_matrix
 
 #: ``name`` of the tracker's DiagnosticStatus.
@@ -175,70 +181,125 @@ def ellipsoid_axes(cov, sigma: float = 2.0) -> tuple[np.ndarray, np.ndarray]:
         Rotation whose columns are the eigenvectors (right-handed), ROS order x, y, z, w.
     """
     cov = np.asarray(cov, dtype=np.float64)
-    if cov.shape != (3, 3) or not np.all(np.isfinite(cov)):
+    if cov.shape != (3, 3):
         raise ValueError(f'blob covariance must be a finite (3, 3) array, got {cov.shape}')
-    eigvals, eigvecs = np.linalg.eigh(0.5 * (cov + cov.T))
-    if np.linalg.det(eigvecs) < 0:
-        eigvecs[:, 2] = -eigvecs[:, 2]
-    scale = 2.0 * sigma * np.sqrt(np.maximum(eigvals, 0.0))
+    scales, quats = ellipsoids_axes(cov[None], sigma)
+    return scales[0], quats[0]
+
+
+def ellipsoids_axes(covs, sigma: float = 2.0) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`ellipsoid_axes` of many blobs at once, covariances (N, 3, 3) -> scales (N, 3) and
+    quaternions (N, 4, x y z w): one batched eigendecomposition for all of a frame's blobs."""
+    covs = np.asarray(covs, dtype=np.float64)
+    if covs.ndim != 3 or covs.shape[1:] != (3, 3) or not np.all(np.isfinite(covs)):
+        raise ValueError(f'blob covariance must be a finite (3, 3) array, got {covs.shape[1:]}')
+    eigvals, eigvecs = np.linalg.eigh(0.5 * (covs + covs.transpose(0, 2, 1)))
+    eigvecs[np.linalg.det(eigvecs) < 0, :, 2] *= -1.0     # right-handed
+    scales = 2.0 * sigma * np.sqrt(np.maximum(eigvals, 0.0))
     # the eigenvectors are orthonormal to rounding: Shepperd's quaternion of them, as scipy's
     # Rotation.from_matrix gives it (w >= 0 here), in 1.4 us against its 102 us per blob
-    w, x, y, z = quaternion_from_matrix(eigvecs)
-    return scale, np.array([x, y, z, w])
+    quats = np.array([quaternion_from_matrix(v) for v in eigvecs]).reshape(-1, 4)[:, [1, 2, 3, 0]]
+    return scales, quats
+
+
+def _marker_specs(result, clear: bool, sigma: float, bone_width: float,
+                  joint_diameter: float) -> list[tuple]:
+    """What :func:`markers_message` and :func:`markers_cdr` carry, marker by marker: ``(ns,
+    id, type, action, position (3,), orientation xyzw (4,), scale (3,), rgba (4,), points (K, 3)
+    or None, text)``."""
+    origin, identity = (0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0)
+    specs = []
+    if clear:
+        specs.append(('', 0, 0, Marker.DELETEALL, origin, identity, (0.0, 0.0, 0.0),
+                      (0.0, 0.0, 0.0, 0.0), None, ''))
+    if result is None or result.pose is None:
+        return specs
+    if result.bones:
+        ends = np.asarray([p for bone in result.bones for p in bone], dtype=np.float64)
+        specs.append(('bones', 0, Marker.LINE_LIST, Marker.ADD, origin, identity,
+                      (float(bone_width), 0.0, 0.0), BONE_RGBA, ends.reshape(-1, 3), ''))
+    if result.joint_positions is not None:
+        d = float(joint_diameter)
+        specs.append(('joints', 0, Marker.SPHERE_LIST, Marker.ADD, origin, identity, (d, d, d),
+                      JOINT_RGBA, np.asarray(result.joint_positions, dtype=np.float64)
+                      .reshape(-1, 3), ''))
+    blobs = list(result.blobs or ())
+    if blobs:
+        scales, quats = ellipsoids_axes([blob.cov for blob in blobs], sigma)
+    for i, blob in enumerate(blobs):
+        scale, q = scales[i], quats[i]
+        r, g, b = BLOB_COLOURS[i % len(BLOB_COLOURS)]
+        specs.append(('blobs', i, Marker.SPHERE, Marker.ADD,
+                      tuple(float(v) for v in blob.mean), tuple(float(v) for v in q),
+                      tuple(max(float(v), 1e-4) for v in scale),
+                      (float(r), float(g), float(b), BLOB_ALPHA), None, str(blob.name)))
+    return specs
 
 
 def markers_message(result, stamp, frame_id: str, clear: bool, sigma: float = 2.0,
                     bone_width: float = 0.02, joint_diameter: float = 0.04) -> MarkerArray:
     """MarkerArray of a TrackResult; ``clear`` puts a DELETEALL first. With no pose only the
     DELETEALL (if ``clear``) is in the array. Ids are stable from frame to frame (``bones`` 0,
-    ``joints`` 0, ``blobs`` i), so viewers update in place."""
+    ``joints`` 0, ``blobs`` i), so viewers update in place. :func:`markers_cdr` writes the
+    same message's bytes directly (what the node publishes)."""
     stamp = as_stamp(stamp)
     out = MarkerArray()
-
-    def marker(ns, mid, mtype):
+    for (ns, mid, mtype, action, position, orientation, scale, rgba, points,
+         text) in _marker_specs(result, clear, sigma, bone_width, joint_diameter):
         m = Marker()
         m.header.stamp = stamp
         m.header.frame_id = frame_id
-        m.ns, m.id, m.type, m.action = ns, int(mid), mtype, Marker.ADD
-        m.pose.orientation.w = 1.0
-        m.frame_locked = False
-        return m
-
-    if clear:
-        m = Marker()
-        m.header.stamp = stamp
-        m.header.frame_id = frame_id
-        m.action = Marker.DELETEALL
-        out.markers.append(m)
-    if result is None or result.pose is None:
-        return out
-    if result.bones:
-        bones = marker('bones', 0, Marker.LINE_LIST)
-        bones.scale.x = float(bone_width)
-        bones.color.r, bones.color.g, bones.color.b, bones.color.a = BONE_RGBA
-        for start, end in result.bones:
-            bones.points.append(Point(x=float(start[0]), y=float(start[1]), z=float(start[2])))
-            bones.points.append(Point(x=float(end[0]), y=float(end[1]), z=float(end[2])))
-        out.markers.append(bones)
-    if result.joint_positions is not None:
-        joints = marker('joints', 0, Marker.SPHERE_LIST)
-        joints.scale.x = joints.scale.y = joints.scale.z = float(joint_diameter)
-        joints.color.r, joints.color.g, joints.color.b, joints.color.a = JOINT_RGBA
-        for p in np.asarray(result.joint_positions, dtype=np.float64):
-            joints.points.append(Point(x=float(p[0]), y=float(p[1]), z=float(p[2])))
-        out.markers.append(joints)
-    for i, blob in enumerate(result.blobs or ()):
-        scale, q = ellipsoid_axes(blob.cov, sigma)
-        m = marker('blobs', i, Marker.SPHERE)
-        m.pose.position.x, m.pose.position.y, m.pose.position.z = (float(v) for v in blob.mean)
+        m.ns, m.id, m.type, m.action = ns, int(mid), mtype, action
+        m.pose.position.x, m.pose.position.y, m.pose.position.z = position
         (m.pose.orientation.x, m.pose.orientation.y, m.pose.orientation.z,
-         m.pose.orientation.w) = (float(v) for v in q)
-        m.scale.x, m.scale.y, m.scale.z = (max(float(v), 1e-4) for v in scale)
-        r, g, b = BLOB_COLOURS[i % len(BLOB_COLOURS)]
-        m.color.r, m.color.g, m.color.b, m.color.a = float(r), float(g), float(b), BLOB_ALPHA
-        m.text = str(blob.name)
+         m.pose.orientation.w) = orientation
+        m.scale.x, m.scale.y, m.scale.z = scale
+        m.color.r, m.color.g, m.color.b, m.color.a = rgba
+        m.frame_locked = False
+        if points is not None:
+            m.points = [Point(x=float(p[0]), y=float(p[1]), z=float(p[2])) for p in points]
+        m.text = text
         out.markers.append(m)
     return out
+
+
+def markers_cdr(result, stamp, frame_id: str, clear: bool, sigma: float = 2.0,
+                bone_width: float = 0.02, joint_diameter: float = 0.04) -> bytes:
+    """The CDR bytes of :func:`markers_message` (same arguments), written directly
+    (:class:`occ_msgs_py.cdr.CdrWriter`) for ``Publisher.publish(bytes)``: building and
+    serialising the message objects of a 22-marker array cost about 1 ms a frame on the 2-core
+    machine. Every field of the Jazzy ``visualization_msgs/Marker`` is written, in order."""
+    stamp_ns = stamp_to_ns(as_stamp(stamp))
+    specs = _marker_specs(result, clear, sigma, bone_width, joint_diameter)
+    w = CdrWriter()
+    w.u32(len(specs))
+    for (ns, mid, mtype, action, position, orientation, scale, rgba, points, text) in specs:
+        w.stamp(stamp_ns)                       # header
+        w.string(frame_id)
+        w.string(ns)
+        w.i32s(int(mid), int(mtype), int(action))
+        w.f64s(*position, *orientation, *scale)  # pose, scale
+        w.f32s(*rgba)                           # color
+        w.i32s(0, 0)                            # lifetime (sec, nanosec): forever
+        w.boolean(False)                        # frame_locked
+        pts = np.zeros((0, 3)) if points is None else points
+        w.u32(len(pts))                         # points
+        if len(pts):
+            w.align(8)
+            w.raw(np.ascontiguousarray(pts, dtype='<f8').tobytes())
+        w.u32(0)                                # colors
+        w.string('')                            # texture_resource
+        w.stamp(0)                              # texture (CompressedImage): header,
+        w.string('')
+        w.string('')                            # format,
+        w.u32(0)                                # data
+        w.u32(0)                                # uv_coordinates
+        w.string(text)
+        w.string('')                            # mesh_resource
+        w.string('')                            # mesh_file: filename,
+        w.u32(0)                                # data
+        w.boolean(False)                        # mesh_use_embedded_materials
+    return w.getvalue()
 
 
 def diagnostics_message(result, stamp, counters: dict, error: str = '',

@@ -98,7 +98,7 @@ from blob_tracker.messages import (
     diagnostics_message,
     joint_state_message,
     keypoints_message,
-    markers_message,
+    markers_cdr,
     model_yaml,
 )
 from blob_tracker.params import (
@@ -119,9 +119,11 @@ from occ_msgs_py.node_util import (
     finish,
     init_ros,
     latched_qos,
+    publisher_events,
     read_dataclass,
     reliable_qos,
     sensor_qos,
+    subscription_events,
     unknown_parameters,
 )
 from occ_msgs_py.worker import NewestWork
@@ -155,24 +157,29 @@ class BlobTrackerNode(Node):
         input_qos = reliable if cfg.input_reliable else sensor_qos(cfg.queue_depth)
         # relative names: they resolve in the node's namespace (two rigs side by side)
         rel = topics.relative
+        # no event handlers: rclpy's executor walks them all on every message
+        # (node_util.publisher_events)
+        ev = {'event_callbacks': publisher_events()}
         self.keypoints_pub = self.create_publisher(PointCloud2, rel(topics.KEYPOINTS_TOPIC),
-                                                   reliable)
+                                                   reliable, **ev)
         self.markers_pub = (self.create_publisher(MarkerArray,
-                                                  rel(topics.SKELETON_MARKERS_TOPIC), reliable)
+                                                  rel(topics.SKELETON_MARKERS_TOPIC), reliable,
+                                                  **ev)
                             if cfg.publish_markers else None)
         self.diag_pub = self.create_publisher(DiagnosticArray,
-                                              rel(topics.TRACKER_DIAGNOSTICS_TOPIC), reliable)
+                                              rel(topics.TRACKER_DIAGNOSTICS_TOPIC), reliable,
+                                              **ev)
         self.joint_pub = self.create_publisher(JointState, rel(topics.JOINT_STATES_TOPIC),
-                                               reliable)
+                                               reliable, **ev)
         self.model_pub = self.create_publisher(String, rel(topics.SKELETON_MODEL_TOPIC),
-                                               latched_qos())
+                                               latched_qos(), **ev)
         self.tf_pub = None
         if cfg.publish_tf and tf.TFMessage is not None:
-            self.tf_pub = self.create_publisher(tf.TFMessage, tf.TF_TOPIC, tf.tf_qos())
+            self.tf_pub = self.create_publisher(tf.TFMessage, tf.TF_TOPIC, tf.tf_qos(), **ev)
         elif cfg.publish_tf:
             self.get_logger().info(f'no {tf.TF_TOPIC} for the skeleton: {tf.UNAVAILABLE}')
         self.description_pub = self.create_publisher(String, rel(topics.ROBOT_DESCRIPTION_TOPIC),
-                                                     latched_qos())
+                                                     latched_qos(), **ev)
         self.throttle = LogThrottle(5.0)
         self.counters = {'frames': 0, 'frames_lost': 0, 'reinitialisations': 0,
                          'bad_inputs': 0, 'grids_too_few_cameras': 0, 'grid_cameras': 'none'}
@@ -181,8 +188,9 @@ class BlobTrackerNode(Node):
         self._work = NewestWork(self.on_points, size=cfg.work_queue_size, name='blob_tracker',
                                 on_error=self._work_failed)
         self._block = not cfg.skip_stale
-        self.subscription = self.create_subscription(PointCloud2, cfg.input_topic,
-                                                     self._take, input_qos)
+        self.subscription = self.create_subscription(
+            PointCloud2, cfg.input_topic, self._take, input_qos,
+            event_callbacks=subscription_events(self, cfg.input_topic))
         self._markers_shown = False
         self._published_model = None
         self._last_state = None
@@ -276,9 +284,11 @@ class BlobTrackerNode(Node):
         if self.markers_pub is not None:
             self._publish_markers(result, stamp, frame_id)
         if self.tf_pub is not None and result.pose is not None:
-            self.tf_pub.publish(tf.transforms_message(
+            # CDR written directly and published raw, as the markers (0.1 against 0.4 ms)
+            self.tf_pub.publish(tf.tf_message_cdr(
                 [(frame_id, link, t, R) for link, (t, R)
-                 in link_poses(self._current_model(), result.pose).items()], stamp))
+                 in link_poses(self._current_model(), result.pose).items()],
+                stamp_to_ns(stamp)))
         self.diag_pub.publish(diagnostics_message(result, stamp, self._counts(t0)))
         self.joint_pub.publish(joint_state_message(result.pose, self._current_model(), stamp,
                                                    frame_id))
@@ -325,7 +335,8 @@ class BlobTrackerNode(Node):
         clear = bool(result.reinitialised) or (self._markers_shown and not has_pose)
         if has_pose or clear:
             cfg = self.config
-            self.markers_pub.publish(markers_message(
+            # the bytes of markers_message, written directly: 0.3 against 1.0 ms a frame
+            self.markers_pub.publish(markers_cdr(
                 result, stamp, frame_id, clear, cfg.marker_sigma, cfg.bone_width,
                 cfg.joint_diameter))
         self._markers_shown = has_pose

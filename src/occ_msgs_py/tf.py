@@ -12,7 +12,8 @@ transient local, depth 1 (a viewer started later still gets the cameras).
 - :func:`camera_transforms`: every camera's optical frame (``camN_optical``: x right, y down,
   z forward, REP 103) in ``world``, from its calibration (the fusion node, once).
 - :func:`transforms_message`: ``(parent, child, t, R)`` tuples -> one TFMessage, every
-  transform with one stamp (the tracker, per posed frame: the links of the subject's URDF).
+  transform with one stamp; :func:`tf_message_cdr` its CDR bytes, written directly (the
+  tracker publishes those, per posed frame: the links of the subject's URDF).
 - :class:`StaticTransforms`: what ``/tf_static`` says, and the pose of one frame in another
   through it (the fusion node: a driver's camera, whose camera_info is in its optical frame,
   placed in ``world`` by the rig's static transforms).
@@ -24,6 +25,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from occ_msgs_py import topics
+from occ_msgs_py.cdr import CdrWriter
 from occ_msgs_py.conversions import as_stamp
 
 try:
@@ -67,6 +69,23 @@ def camera_transforms(cameras: dict) -> list:
     return out
 
 
+def _checked(transforms) -> tuple[np.ndarray, np.ndarray]:
+    """Translations (N, 3) and quaternions (N, 4, x y z w: ROS order) of ``(parent, child, t,
+    R)`` tuples; ValueError for a non-finite translation or a rotation that is not one."""
+    if not transforms:
+        return np.zeros((0, 3)), np.zeros((0, 4))
+    R = np.array([np.asarray(r, dtype=float) for _p, _c, _t, r in transforms])
+    t = np.array([np.asarray(v, dtype=float) for _p, _c, v, _r in transforms])
+    if R.shape[1:] != (3, 3) or t.shape[1:] != (3,):
+        raise ValueError(f'transforms need (3,) translations and (3, 3) rotations, got '
+                         f'{t.shape[1:]} and {R.shape[1:]}')
+    if not (np.all(np.isfinite(t)) and np.all(np.isfinite(R))):
+        raise ValueError('transforms must be finite')
+    if np.max(np.abs(R @ R.transpose(0, 2, 1) - np.eye(3))) > 1e-6:
+        raise ValueError('a transform rotation is not orthonormal')
+    return t, Rotation.from_matrix(R).as_quat()
+
+
 def transforms_message(transforms, stamp):
     """A ``tf2_msgs/TFMessage`` of ``(parent, child, translation (3,) m, rotation (3, 3))``
     tuples (the pose of ``child`` in ``parent``), all stamped ``stamp`` (Time or ns).
@@ -80,18 +99,7 @@ def transforms_message(transforms, stamp):
 
     transforms = list(transforms)
     msg = TFMessage()
-    if not transforms:
-        return msg
-    R = np.array([np.asarray(r, dtype=float) for _p, _c, _t, r in transforms])
-    t = np.array([np.asarray(v, dtype=float) for _p, _c, v, _r in transforms])
-    if R.shape[1:] != (3, 3) or t.shape[1:] != (3,):
-        raise ValueError(f'transforms need (3,) translations and (3, 3) rotations, got '
-                         f'{t.shape[1:]} and {R.shape[1:]}')
-    if not (np.all(np.isfinite(t)) and np.all(np.isfinite(R))):
-        raise ValueError('transforms must be finite')
-    if np.max(np.abs(R @ R.transpose(0, 2, 1) - np.eye(3))) > 1e-6:
-        raise ValueError('a transform rotation is not orthonormal')
-    q = Rotation.from_matrix(R).as_quat()       # x, y, z, w: ROS order
+    t, q = _checked(transforms)
     stamp = as_stamp(stamp)
     for (parent, child, _t, _r), ti, qi in zip(transforms, t, q, strict=True):
         ts = TransformStamped()
@@ -104,6 +112,35 @@ def transforms_message(transforms, stamp):
         rot.x, rot.y, rot.z, rot.w = (float(v) for v in qi)
         msg.transforms.append(ts)
     return msg
+
+
+def tf_message_cdr(transforms, stamp_ns: int) -> bytes:
+    """The CDR bytes of :func:`transforms_message` (little endian; zeros where Fast CDR leaves
+    its padding unset), written directly (:mod:`occ_msgs_py.cdr`): the tracker publishes them
+    raw with every posed frame, and ``output.mcap`` records them; it needs no tf2_msgs.
+    Building the message objects for the 22 links of the default model cost 0.4 ms, 0.1 ms
+    here; ``tests/test_tf.py`` checks the bytes against rosbags' ``serialize_cdr`` and rclpy.
+
+    Parameters
+    ----------
+    transforms : iterable of (parent, child, translation (3,) m, rotation (3, 3))
+        The pose of frame ``child`` in frame ``parent``.
+    stamp_ns : int
+        Stamp of every transform, ns (>= 0).
+    """
+    transforms = list(transforms)
+    stamp_ns = int(stamp_ns)
+    if stamp_ns < 0:
+        raise ValueError(f'stamp must be >= 0 ns, got {stamp_ns}')
+    t, q = _checked(transforms)
+    out = CdrWriter()
+    out.u32(len(transforms))
+    for (parent, child, _t, _R), ti, qi in zip(transforms, t, q, strict=True):
+        out.stamp(stamp_ns)
+        out.string(parent)
+        out.string(child)
+        out.f64s(*ti, *qi)
+    return out.getvalue()
 
 
 # -- reading /tf_static: a camera's pose from a driver's TF tree -----------------------------------
