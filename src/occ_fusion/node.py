@@ -13,7 +13,9 @@ Inputs
   ``silhouette_topics``;
 - ``camera_info_topics`` (sensor_msgs/CameraInfo), unless ``rig_file`` gives the cameras:
   subscribed best effort + volatile, which every publisher matches (reliable, best effort,
-  transient local), and reliable + transient local for a latched publisher's last message.
+  transient local), and reliable + transient local for a latched publisher's last message;
+  both subscriptions of a camera go once it has its calibration, which is kept for the node's
+  life (``watch_calibration: true`` keeps them, to warn when a calibration changes).
   The pose comes, in this order, from ``rig_file``; from ``/tf_static`` (tf2_msgs/TFMessage,
   reliable + transient local, when tf2_msgs imports) for a camera_info in a frame other than
   ``world`` -- a driver's, whose ``P`` is ``K' [I | 0]`` in the camera's optical frame: its
