@@ -230,7 +230,7 @@ def publisher_events():
     it runs: measured on the 2-core machine, each handler adds about 3.7 us and each
     subscription about 4 us to every message the node takes (a node with 40 idle subscriptions:
     660 us a message with the defaults, 362 us without; 200 us with none). The fusion node had
-    70 of them for 9 messages a frame set. A subscriber whose QoS does not match ours is told
+    70 handlers and 26 subscriptions for the 17 messages of a frame set. A subscriber whose QoS does not match ours is told
     on its own side (RViz and Foxglove say so)."""
     from rclpy.event_handler import PublisherEventCallbacks
 
