@@ -197,10 +197,10 @@ def test_markers_ids_namespaces_and_deleteall():
 def test_markers_cdr_is_the_markers_message(case):
     """The node publishes markers_cdr's bytes: rclpy reads them back as the message that
     markers_message builds (every field, strings of every length modulo 4 in the names)."""
+    import dataclasses
+
     from rclpy.serialization import deserialize_message, serialize_message
     from visualization_msgs.msg import MarkerArray
-
-    import dataclasses
 
     _, result = _result(with_pose=case.startswith('posed'))
     result = dataclasses.replace(result, blobs=[dataclasses.replace(blob, name='b' * k)

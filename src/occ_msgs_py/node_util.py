@@ -230,8 +230,8 @@ def publisher_events():
     it runs: measured on the 2-core machine, each handler adds about 3.7 us and each
     subscription about 4 us to every message the node takes (a node with 40 idle subscriptions:
     660 us a message with the defaults, 362 us without; 200 us with none). The fusion node had
-    70 handlers and 26 subscriptions for the 17 messages of a frame set. A subscriber whose QoS does not match ours is told
-    on its own side (RViz and Foxglove say so)."""
+    70 handlers and 26 subscriptions for the 17 messages of a frame set. A subscriber whose
+    QoS does not match ours is told on its own side (RViz and Foxglove say so)."""
     from rclpy.event_handler import PublisherEventCallbacks
 
     return PublisherEventCallbacks(use_default_callbacks=False)
