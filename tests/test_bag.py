@@ -521,6 +521,10 @@ def test_zstd_chunks_are_read_in_one_call_with_the_same_bytes_and_checks(tmp_pat
     payload = bytes(range(256)) * 50
     bare = zstandard.ZstdCompressor(write_content_size=False).compress(payload)
     assert bagio._zstd_chunk(bare, len(payload)) == payload
+    # a chunk of two zstd frames (valid zstd) comes out whole, through rosbags' own path
+    two = zstandard.ZstdCompressor().compress(payload) + zstandard.ZstdCompressor().compress(
+        b'xyz' * 500)
+    assert bagio._zstd_chunk(two, len(payload) + 1500) == payload + b'xyz' * 500
     # a damaged chunk is still one clear error naming the bag (rosbags checks the CRC)
     (data,) = bag.glob('*.mcap')
     raw = bytearray(data.read_bytes())

@@ -40,9 +40,14 @@ FRAMES_KEY = 'occ_mocap.frames'
 
 def _zstd_chunk(data: bytes, size: int) -> bytes:
     """One MCAP zstd chunk decompressed in one call into a buffer of its size (the frame's
-    recorded content size, or the chunk record's ``size`` where the frame has none)."""
+    recorded content size, or the chunk record's ``size`` where the frame has none). A chunk of
+    several zstd frames (valid, though no writer we know makes one) comes out short from that
+    call, which stops at the first frame: it goes through rosbags' own decompressor."""
     # a decompressor per call: rosbags may read on several threads, and one is not shareable
-    return zstandard.ZstdDecompressor().decompress(data, max_output_size=size)
+    out = zstandard.ZstdDecompressor().decompress(data, max_output_size=size)
+    if len(out) != size and _ROSBAGS_ZSTD is not None:
+        out = _ROSBAGS_ZSTD(data, size)
+    return out
 
 
 def use_fast_zstd() -> bool:
@@ -53,11 +58,18 @@ def use_fast_zstd() -> bool:
     1.36 MB image chunk took 3.1 ms against 1.2 ms in one call (this project's 2-core machine),
     and the player spent half its CPU there. rosbags still checks the size and the CRC.
     """
+    global _ROSBAGS_ZSTD
     table = getattr(_rosbags_mcap, 'DECOMPRESSORS', None)
     if not isinstance(table, dict) or 'zstd' not in table:
         return False    # another rosbags: its own decompressor stays
+    if table['zstd'] is not _zstd_chunk:
+        _ROSBAGS_ZSTD = table['zstd']
     table['zstd'] = _zstd_chunk
     return True
+
+
+#: rosbags' own zstd decompressor, for the chunks :func:`_zstd_chunk` hands back to it.
+_ROSBAGS_ZSTD = None
 
 
 FAST_ZSTD = use_fast_zstd()
