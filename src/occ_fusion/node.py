@@ -658,11 +658,15 @@ class FusionNode(Node):
         """Camera ``i`` has its calibration, kept for the node's life: unless
         ``watch_calibration``, its camera_info subscriptions go (each message a driver sends
         with every image would cost the executor a callback; see ``watch_calibration``)."""
-        if self.config.watch_calibration:
-            return
-        for sub in self._info_subs[i]:
+        if not self.config.watch_calibration:
+            self._unsubscribe(self._info_subs, i)
+
+    def _unsubscribe(self, subs: list[list], i: int) -> None:
+        """Destroy camera ``i``'s subscriptions in ``subs`` (``_info_subs`` or ``_bg_subs``):
+        each one costs the executor work on every message the node takes."""
+        for sub in subs[i]:
             self.destroy_subscription(sub)
-        self._info_subs[i] = []
+        subs[i] = []
 
     def _on_tf_static(self, msg) -> None:
         for problem in self._tf_static.add_message(msg):
@@ -739,9 +743,7 @@ class FusionNode(Node):
         model = BackgroundModel.from_frames(frames, sigma_floor=self.config.background_sigma_floor)
         self._bg_frames[i] = []
         self._backgrounds[i] = model
-        for sub in self._bg_subs[i]:
-            self.destroy_subscription(sub)
-        self._bg_subs[i] = []
+        self._unsubscribe(self._bg_subs, i)
         self.get_logger().info(f'{cam.name}: background learned from {model.num_frames} frames '
                                f'of {cam.background}')
         if self.config.background_save_dir:
