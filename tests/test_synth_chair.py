@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 import yaml
 
+from occ_fusion.props import Props
 from occ_msgs_py.topics import KEYPOINT_NAMES
 from occ_tools.bvh import canonical_positions, read_bvh, skeleton_scheme
 from occ_tools.seq4d import open_sequence
@@ -189,6 +190,23 @@ def test_chair_metadata_and_geometry(seqs):
     # The seat is centred on the person sideways.
     left = np.cross([0, 0, 1], fwd)
     assert abs(np.mean((seat - pelvis) @ left)) < 0.01
+
+
+def test_the_chair_is_written_as_props_the_fusion_reads(seqs):
+    props = Props.load(seqs['chair'].root / 'props.yaml')
+    assert not (seqs['no_chair'].root / 'props.yaml').exists()
+    boxes = {b['name']: b for b in yaml.safe_load(
+        (seqs['chair'].root / 'sequence.yaml').read_text())['chair']['boxes']}
+    assert props.names == ('seat', 'back_rest')
+    # every corner of every chair box is inside the props (faces included, rounding allowed)
+    for box in boxes.values():
+        corners = np.array(box['corners_m'])
+        centre = corners.mean(axis=0)
+        assert np.all(props.inside(centre + 0.999 * (corners - centre))), box['name']
+    # the seat block stands on the floor and ends at the seat's top
+    seat = np.array(boxes['seat']['corners_m'])
+    assert props.centres[0, 2] - props.sizes[0, 2] / 2 == pytest.approx(0.0, abs=1e-6)
+    assert props.centres[0, 2] + props.sizes[0, 2] / 2 == pytest.approx(seat[:, 2].max(), abs=1e-6)
 
 
 def test_chair_only_in_capture_frames(seqs):

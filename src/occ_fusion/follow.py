@@ -197,6 +197,8 @@ class FollowingFusion:
     cameras : list of CameraModel
     params : FusionParams, optional
     follow : FollowParams, optional
+    props : occ_fusion.props.Props, optional
+        Static props, for the fine box and the search alike (:class:`CoarseFineFusion`).
 
     Attributes
     ----------
@@ -211,7 +213,7 @@ class FollowingFusion:
     """
 
     def __init__(self, cameras: list[CameraModel], params: FusionParams | None = None,
-                 follow: FollowParams | None = None):
+                 follow: FollowParams | None = None, props=None):
         self.params = params if params is not None else FusionParams()
         self.follow = follow if follow is not None else FollowParams()
         f = self.follow
@@ -242,10 +244,11 @@ class FollowingFusion:
         lo = (shape - self._box_cells) // 2
         self.fine = CoarseFineFusion(self.cameras, self.volume, self.params, f.factor,
                                      f.refine_threshold, pixels=self.pixels,
-                                     box=(lo, lo + self._box_cells), min_cameras=need)
+                                     box=(lo, lo + self._box_cells), min_cameras=need,
+                                     props=props)
         self.search = CoarseFineFusion(self.cameras, coarse, self.params, f.search_factor,
                                        OCCUPIED, mask=search_mask, pixels=self.pixels,
-                                       box=((0, 0, 0), search_grid.shape))
+                                       box=((0, 0, 0), search_grid.shape), props=props)
         self._search_shape = np.array(search_grid.shape)
         self.box_grid = self.fine.box_grid
         self.frames = 0

@@ -511,10 +511,15 @@ class OccupancyFusion:
     lookup : VoxelLookup, optional
         A table already computed for these cameras and grid (it is the expensive part of the
         construction: about a second per million voxels and camera).
+    props : occ_fusion.props.Props, optional
+        Static props: voxels inside one hold 0, and with ``props.in_background`` a camera whose
+        line of sight to a voxel crosses a prop carries no evidence about it (beyond the paper;
+        :mod:`occ_fusion.props`).
     """
 
     def __init__(self, cameras: list[CameraModel], grid: GridSpec,
-                 params: FusionParams | None = None, lookup: VoxelLookup | None = None):
+                 params: FusionParams | None = None, lookup: VoxelLookup | None = None,
+                 props=None):
         self.params = params if params is not None else FusionParams()
         self.grid = grid
         self.cameras = list(cameras)
@@ -522,6 +527,18 @@ class OccupancyFusion:
                                    or len(lookup.cameras) != len(self.cameras)):
             raise ValueError('the lookup table was computed for another grid or rig')
         self.lookup = lookup if lookup is not None else VoxelLookup(self.cameras, grid)
+        self.props = props if props is not None and len(props) else None
+        self._flat_index = self.lookup.flat_index
+        self._inside = None
+        if self.props is not None:
+            self.props.check_cameras([c.center_in_world for c in self.cameras],
+                                     [c.name or f'camera {i}' for i, c in enumerate(self.cameras)])
+            centres = grid.centers()
+            self._inside = self.props.inside(centres)
+            if self.props.in_background:
+                self._flat_index = self._flat_index.copy()   # the lookup may be shared
+                for i, cam in enumerate(self.cameras):
+                    self._flat_index[self.props.hidden(cam.center_in_world, centres), i] = -1
         self._f1, self._f0 = silhouette_formation(self.params)
         self._logit_prior = float(np.log(self.params.prior) - np.log1p(-self.params.prior))
         self._backgrounds: list[BackgroundModel | None] = [None] * len(self.cameras)
@@ -680,12 +697,15 @@ class OccupancyFusion:
         return out
 
     def _fuse_buffer(self, active: np.ndarray, shadow: bool = False) -> np.ndarray:
-        return _sigmoid_in_place(self._fuse_log_odds(active, shadow)).reshape(self.grid.shape)
+        p = _sigmoid_in_place(self._fuse_log_odds(active, shadow))
+        if self._inside is not None:
+            p[self._inside] = 0.0     # inside a prop: not the person
+        return p.reshape(self.grid.shape)
 
     def _fuse_log_odds(self, active: np.ndarray, shadow: bool = False) -> np.ndarray:
         out = np.empty(self.grid.num_voxels, dtype=np.float32)
         nx, ny, nz = self.grid.shape
-        _gather_sum(self.lookup.flat_index, self._buffer, active, np.float32(self._logit_prior),
+        _gather_sum(self._flat_index, self._buffer, active, np.float32(self._logit_prior),
                     nx, ny, nz, self.shadow_layers if shadow else 0,
                     self.lookup.buffer_size, out)
         return out

@@ -82,6 +82,7 @@ from occ_fusion.fusion import (
 )
 from occ_fusion.grid import GridSpec
 from occ_fusion.project import LOW_BIT, RigArrays, pitch_shift, project_lattice
+from occ_fusion.props import Props
 from occ_msgs_py.camera import CameraModel
 
 #: Tiles of 2**TILE_ROW_SHIFT rows x 2**TILE_COL_SHIFT columns: the unit in which pixel terms
@@ -690,6 +691,10 @@ class CoarseFineFusion:
         The first :meth:`set_box` (default the whole lattice).
     min_cameras : int
         Cells whose centre fewer cameras see are never fused either (0: no such limit).
+    props : Props, optional
+        Static props (:mod:`occ_fusion.props`): fine voxels inside one hold 0, and with
+        ``props.in_background`` a camera whose line of sight to a cell or voxel crosses a prop
+        carries no evidence about it.
 
     Attributes
     ----------
@@ -704,7 +709,7 @@ class CoarseFineFusion:
     def __init__(self, cameras: list[CameraModel], grid: GridSpec,
                  params: FusionParams | None = None, factor: int = 2,
                  refine_threshold: float = 0.5, mask=None, pixels: PixelTerms | None = None,
-                 box=None, min_cameras: int = 0):
+                 box=None, min_cameras: int = 0, props: Props | None = None):
         self.params = params if params is not None else FusionParams()
         if not (isinstance(factor, (int, np.integer)) and factor >= 2):
             raise ValueError(f'coarse factor must be an integer >= 2, got {factor!r}')
@@ -742,6 +747,16 @@ class CoarseFineFusion:
         if min_cameras > 0:
             seen = np.count_nonzero(self._cell_keys >= 0, axis=0) >= min_cameras
             self._mask = seen if self._mask is None else self._mask & seen
+        # props after min_cameras: a cell a prop hides from some cameras is still fused
+        self.props = props if props is not None and len(props) else None
+        self._cell_inside = None
+        self._fine_inside = np.zeros((0, self.factor ** 3), dtype=bool)
+        if self.props is not None:
+            self.props.check_cameras([c.center_in_world for c in self.cameras],
+                                     [c.name or f'camera {i}' for i, c in enumerate(self.cameras)])
+            centres = self.cell_grid.centers()
+            self._cell_inside = self.props.inside(centres)
+            self._hide(self._cell_keys, centres)
         self._order = camera_order(self.cameras)
         # fine keys of refined cells, computed the first time a cell is refined and kept
         self._slot_of = np.full(self.num_cells, -1, dtype=np.int32)
@@ -864,6 +879,14 @@ class CoarseFineFusion:
                 n_alive = _coarse_camera_pass(self._cell_keys[i], alive, n_alive, acc, rem,
                                               d_max, t, shift, frame, pxa, sxa, px.consts,
                                               alpha_lo, alpha_hi)
+        if self._cell_inside is not None and n_alive:
+            # a cell whose centre is inside a prop is not the person (its fine voxels outside
+            # the prop are still refined as a neighbour of the person's cells)
+            keep = ~self._cell_inside[alive[:n_alive]]
+            n_alive = int(np.count_nonzero(keep))
+            alive[:n_alive] = alive[:keep.size][keep]
+            acc[:n_alive] = acc[:keep.size][keep]
+            rem[:n_alive] = rem[:keep.size][keep]
         self.coarse_cells = n_alive
         self._n_alive = n_alive
         return alive[:n_alive]
@@ -910,6 +933,8 @@ class CoarseFineFusion:
             _fine_camera_pass(slots, n_cells, self._fine_keys[i], facc, shift, frame, pxa, sxa,
                               px.consts, alpha_lo, alpha_hi)
         _sigmoid_in_place(facc)
+        if self.props is not None:
+            facc[self._fine_inside[slots]] = 0.0
         out = self._out
         _clear(self._cells, self._cells.size, self.cell_shape, self.factor, self.fine_lo,
                self.fine_shape, self._grid_hi, out)
@@ -939,12 +964,38 @@ class CoarseFineFusion:
             cells = np.empty(cap, dtype=np.int64)
             cells[:s0] = self._slot_cells[:s0]
             self._slot_cells = cells
+            inside = np.zeros((cap, self.factor ** 3), dtype=bool)
+            inside[:s0] = self._fine_inside[:s0]
+            self._fine_inside = inside
         project_lattice(*self._rig.args(), self.grid.min_xyz, self.grid.voxel_size, new_cells,
                         self.cell_shape, self.factor, self.fine_low_layers,
                         self._fine_keys[:, s0:need])
+        if self.props is not None:
+            centres = self._fine_centres(new_cells)
+            self._fine_inside[s0:need] = self.props.inside(centres).reshape(new_cells.size, -1)
+            self._hide(self._fine_keys[:, s0:need], centres)
         self._slot_of[new_cells] = np.arange(s0, need, dtype=np.int32)
         self._slot_cells[s0:need] = new_cells
         self._slots_used = need
+
+    def _fine_centres(self, cells: np.ndarray) -> np.ndarray:
+        """Centres (len(cells) * factor**3, 3) of the fine voxels of ``cells``, in the order of
+        their fine keys (C order within each cell)."""
+        f = self.factor
+        cxyz = np.stack(np.unravel_index(cells, tuple(int(v) for v in self.cell_shape)), axis=1)
+        d = np.stack(np.unravel_index(np.arange(f ** 3), (f, f, f)), axis=1)
+        idx = (cxyz[:, None, :] * f + d[None, :, :]).reshape(-1, 3)
+        return self.grid.min_xyz + (idx + 0.5) * self.grid.voxel_size
+
+    def _hide(self, keys: np.ndarray, centres: np.ndarray) -> None:
+        """With props in the background: camera ``i``'s key of a point is set to -1 (no
+        evidence) where its line of sight to the point crosses a prop; ``keys`` (cameras, ...)
+        holds the keys of ``centres`` (n, 3) in C order after its first axis."""
+        if self.props is None or not self.props.in_background:
+            return
+        for i, cam in enumerate(self.cameras):
+            hid = self.props.hidden(cam.center_in_world, centres)
+            keys[i][hid.reshape(keys.shape[1:])] = -1
 
     def occupied(self, threshold: float) -> np.ndarray:
         """Flat indices (C order of :attr:`box_grid`) of the fine voxels of the last frame

@@ -160,6 +160,7 @@ from occ_fusion.params import (
     follow_params,
 )
 from occ_fusion.project import RigArrays, count_views
+from occ_fusion.props import Props
 from occ_fusion.sync import StampSynchronizer, seconds_to_ns
 from occ_msgs_py import tf, topics
 from occ_msgs_py.camera import CalibrationError
@@ -283,6 +284,12 @@ class FusionNode(Node):
         self._info_p = [None] * n
         if cfg.rig_file:
             self._models = self._models_from_rig(cfg.rig_file)
+        self.props = None
+        if cfg.props_file:
+            try:
+                self.props = Props.load(cfg.props_file, cfg.props_in_background)
+            except ValueError as exc:
+                raise ValueError(f'parameter props_file: {exc}') from None
         self._backgrounds: list[BackgroundModel | None] = [None] * n
         self._bg_frames: list[list] = [[] for _ in range(n)]
         self._learn_background = not self._silhouettes and not cfg.background_file
@@ -532,13 +539,14 @@ class FusionNode(Node):
         models = [self._models[i] for i in used]
         if self._follow:
             self.get_logger().info('finding the capture volume and its coarse tables')
-            return FollowingFusion(models, self.fusion_params, follow_params(cfg))
+            return FollowingFusion(models, self.fusion_params, follow_params(cfg),
+                                   props=self.props)
         self.get_logger().info(f'building the voxel lookup: {self.grid.num_voxels} voxels x '
                                f'{len(models)} cameras')
         if cfg.coarse_factor == 1:
-            return OccupancyFusion(models, self.grid, self.fusion_params)
+            return OccupancyFusion(models, self.grid, self.fusion_params, props=self.props)
         return CoarseFineFusion(models, self.grid, self.fusion_params, cfg.coarse_factor,
-                                cfg.refine_threshold)
+                                cfg.refine_threshold, props=self.props)
 
     def _report_waiting(self) -> None:
         if self.ready:

@@ -43,6 +43,7 @@ from occ_fusion.follow import FollowingFusion
 from occ_fusion.fusion import OccupancyFusion
 from occ_fusion.grid import GridSpec
 from occ_fusion.multires import CoarseFineFusion
+from occ_fusion.props import Props
 from occ_msgs_py.fileio import save_figure_atomic
 from occ_msgs_py.topics import KEYPOINT_NAMES
 from occ_tools.keypoint_smoothing import DEFAULT_WINDOW, smooth_centred
@@ -56,13 +57,13 @@ CACHE_THRESHOLD = 0.05
 FUSIONS = ('full', 'coarse', 'follow')
 
 
-def _make_fusion(kind: str, cameras, grid: GridSpec):
+def _make_fusion(kind: str, cameras, grid: GridSpec, props: Props | None = None):
     if kind == 'full':
-        return OccupancyFusion(cameras, grid)
+        return OccupancyFusion(cameras, grid, props=props)
     if kind == 'coarse':
-        return CoarseFineFusion(cameras, grid)
+        return CoarseFineFusion(cameras, grid, props=props)
     if kind == 'follow':
-        return FollowingFusion(cameras)
+        return FollowingFusion(cameras, props=props)
     raise ValueError(f'fusion must be one of {FUSIONS}, got {kind!r}')
 
 
@@ -82,18 +83,22 @@ def _occupied(fusion, occ) -> tuple[np.ndarray, np.ndarray]:
 
 def fused_frames(seq_dir, grid: GridSpec = DEFAULT_GRID, drop_camera: int | None = None,
                  cache_dir='/tmp/blob_tracker_cache', frames: int | None = None,
-                 silhouettes: bool = False, progress=None, fusion_kind: str = 'full'):
+                 silhouettes: bool = False, progress=None, fusion_kind: str = 'full',
+                 props: Props | None = None):
     """Per frame ``(points (N, 3), weights (N,))`` of the fused grid (voxels above 0.05).
 
     Colour images are fused against background models learned from the sequence's empty-scene
     frames (``silhouettes=False``), or the sequence's silhouettes are fused. ``fusion_kind``:
-    one of :data:`FUSIONS` (module docstring; ``grid`` is unused by ``follow``).
+    one of :data:`FUSIONS` (module docstring; ``grid`` is unused by ``follow``). ``props``:
+    static props the fusion knows (:mod:`occ_fusion.props`).
     """
     seq = open_sequence(seq_dir)
     n = seq.num_frames if frames is None else min(frames, seq.num_frames)
     spec = [str(Path(seq_dir).resolve()), grid.to_dict(), drop_camera, silhouettes]
     if fusion_kind != 'full':   # (the cache keys of the full grid stay as they were)
         spec.append(fusion_kind)
+    if props is not None and len(props):
+        spec.append({**props.to_dict(), 'in_background': props.in_background})
     key = hashlib.sha1(json.dumps(spec).encode()).hexdigest()[:12]
     cache = Path(cache_dir) / f'{Path(seq_dir).name}_{key}'
     cache.mkdir(parents=True, exist_ok=True)
@@ -106,7 +111,7 @@ def fused_frames(seq_dir, grid: GridSpec = DEFAULT_GRID, drop_camera: int | None
                 out.append((d['points'], d['weights']))
             continue
         if fusion is None:
-            fusion = _make_fusion(fusion_kind, list(seq.cameras), grid)
+            fusion = _make_fusion(fusion_kind, list(seq.cameras), grid, props)
             if not silhouettes:
                 for i in range(seq.num_cameras):
                     bg = BackgroundModel.from_frames(
@@ -283,6 +288,12 @@ def main(argv=None) -> int:
                     metavar=('X', 'Y', 'Z'), help='box min corner, m (default %(default)s)')
     ap.add_argument('--grid-max', type=float, nargs=3, default=tuple(DEFAULT_GRID.max_xyz),
                     metavar=('X', 'Y', 'Z'), help='box max corner, m (default %(default)s)')
+    ap.add_argument('--props', type=Path, default=None, metavar='YAML',
+                    help='static props the fusion knows (occ_fusion.props: boxes, world m); '
+                         'occ-synth --set chair=true writes SEQ/props.yaml')
+    ap.add_argument('--props-in-background', action='store_true',
+                    help='the background images show the props (occ-synth --set '
+                         'chair_in_background=true): a prop hides what is behind it')
     ap.add_argument('--cache', default='/tmp/blob_tracker_cache')
     ap.add_argument('--json', action='store_true')
     ap.add_argument('--plot', type=Path, default=None, help='write the error plot (PNG) here')
@@ -294,13 +305,20 @@ def main(argv=None) -> int:
         ap.error(f'--seeds must be >= 1, got {args.seeds}')
     params = TrackerParams.from_dict(_parse_set(args.set))
     grid = GridSpec(args.grid_min, args.grid_max, DEFAULT_GRID.voxel_size)
+    if args.props_in_background and args.props is None:
+        ap.error('--props-in-background needs --props')
+    try:
+        props = (Props.load(args.props, args.props_in_background)
+                 if args.props is not None else None)
+    except ValueError as e:
+        ap.error(str(e))
     t0 = time.perf_counter()
     frames, seq = fused_frames(args.seq_dir, grid=grid, drop_camera=args.drop_camera,
                                cache_dir=args.cache, frames=args.frames,
                                silhouettes=args.silhouettes,
                                progress=None if args.json else
                                lambda m: print(m, file=sys.stderr, end='\r'),
-                               fusion_kind=args.fusion)
+                               fusion_kind=args.fusion, props=props)
     t_fuse = time.perf_counter() - t0
     truth = read_trc(seq.ground_truth_path).in_metres()[:len(frames)]
     kps, results, tracker = run_tracker(frames, params, seq.fps or 25.0)

@@ -96,6 +96,20 @@ class Chair:
                 return b
         raise KeyError(name)
 
+    def props(self) -> dict:
+        """The chair as a user measures it for the fusion (:mod:`occ_fusion.props`, the
+        ``props.yaml`` form): the seat as one block from the floor to its top (legs and the
+        space between them included) and the back rest; yaw about z from ``forward``."""
+        yaw = float(np.arctan2(self.forward[1], self.forward[0]))
+        seat, back = self.box('seat'), self.box('back_rest')
+        block = seat.centre.copy()
+        block[2] = 0.5 * self.seat_top
+        entries = [('seat', block, [seat.size[0], seat.size[1], self.seat_top]),
+                   ('back_rest', back.centre, back.size)]
+        return {'props': [{'name': n, 'centre_m': [round(float(x), 6) for x in c],
+                           'size_m': [round(float(x), 6) for x in sz],
+                           'yaw_rad': round(yaw, 6)} for n, c, sz in entries]}
+
     def to_dict(self) -> dict:
         """For ``sequence.yaml``: every box in world metres."""
         return {'placed_from': 'the body at frame 0 (thighs, pelvis, torso)',

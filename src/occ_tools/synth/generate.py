@@ -267,6 +267,11 @@ def _write_all(root: Path, config, options, body, offset, src_fps, cameras, seq,
     (root / 'sequence.yaml').write_text(
         '# occ-synth sequence description (metres, seconds)\n'
         + yaml.safe_dump(meta, sort_keys=False))
+    if chair is not None:
+        (root / 'props.yaml').write_text(
+            '# the chair as the fusion takes it (occ_fusion.props; world frame, metres):\n'
+            '# fusion node props_file, occ-mocap devloop --props\n'
+            + yaml.safe_dump(chair.props(), sort_keys=False))
     progress(f'occ-synth: wrote {F} x {N} images in {time.monotonic() - t0:.1f} s')
 
 
