@@ -7,6 +7,7 @@ import cv2
 import numpy as np
 import pytest
 
+from occ_fusion.props import Props
 from occ_msgs_py import topics
 from occ_msgs_py.camera import intrinsics, look_at
 from occ_msgs_py.conversions import model_to_camera_info, numpy_to_image
@@ -149,3 +150,29 @@ def test_overlay_png_grid_video_and_single_camera(run, tmp_path, capsys):
     assert mocap_main(['overlay', str(out), str(bag), '--frames', '2:9']) == 2
     assert 'the bag has 3 frames' in capsys.readouterr().err
     assert not list(tmp_path.rglob('*.part*'))
+
+
+def test_overlay_draws_the_props_edges(run, tmp_path, capsys):
+    out, bag, _ = run
+    props = tmp_path / 'props.yaml'
+    props.write_text('props:\n- {name: stool, centre_m: [0.6, 0.5, 0.25], '
+                     'size_m: [0.3, 0.3, 0.5]}\n')
+    assert mocap_main(['overlay', str(out), str(bag), '--frame', '0', '--camera', '0', '--png',
+                       str(tmp_path / 'p.png'), '--props', str(props)]) == 0
+    img = cv2.imread(str(tmp_path / 'p.png'))
+    # green where the line is (anti-aliased: blended with the background at its edges)
+    g = img.astype(int)
+    green = (g[..., 1] - np.maximum(g[..., 0], g[..., 2]) > 60)
+    cam = _cameras()[0]
+    corners = Props.load(props).corners(0)
+    px = np.rint(cam.project(corners)[0]).astype(int)
+    assert all(green[v - 2:v + 3, u - 2:u + 3].any() for u, v in px)
+    # nowhere far from the box's projection
+    rows, cols = np.nonzero(green)
+    assert cols.min() >= px[:, 0].min() - 3 and cols.max() <= px[:, 0].max() + 3
+    assert rows.min() >= px[:, 1].min() - 3 and rows.max() <= px[:, 1].max() + 3
+    props.write_text('props: 1\n')
+    assert mocap_main(['overlay', str(out), str(bag), '--frame', '0', '--props',
+                       str(props)]) == 2
+    assert f'props file {props}' in capsys.readouterr().err
+

@@ -139,6 +139,22 @@ class Props:
                           for n, c, s, y in zip(self.names, self.centres, self.sizes, self.yaws,
                                                 strict=True)]}
 
+    def corners(self, k: int) -> np.ndarray:
+        """Box ``k``'s 8 corners, shape (8, 3), world m; corner ``i`` has the signs of the bits
+        of ``i`` (x: 4, y: 2, z: 1) along the box's axes."""
+        signs = np.array([[(i >> 2) & 1, (i >> 1) & 1, i & 1] for i in range(8)]) * 2.0 - 1.0
+        local = signs * (0.5 * self.sizes[k])
+        c, s = math.cos(self.yaws[k]), math.sin(self.yaws[k])
+        rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        return self.centres[k] + local @ rot.T
+
+    def edges(self) -> np.ndarray:
+        """Every box's 12 edges as segments, shape (12 * n, 2, 3), world m (to draw them)."""
+        pairs = [(a, b) for a in range(8) for b in range(a + 1, 8)
+                 if bin(a ^ b).count('1') == 1]
+        return np.array([[self.corners(k)[a], self.corners(k)[b]]
+                         for k in range(len(self)) for a, b in pairs]).reshape(-1, 2, 3)
+
     def _local(self, k: int, points: np.ndarray) -> np.ndarray:
         """``points`` (n, 3) in box ``k``'s frame (its centre at 0, axes along its edges)."""
         c, s = math.cos(self.yaws[k]), math.sin(self.yaws[k])

@@ -1,15 +1,16 @@
 """``occ-mocap overlay OUT BAG``: the tracked skeleton drawn over the camera images.
 
 ``occ-mocap overlay OUT BAG [--camera N] [--frames START:END] [--stride N] [--voxels]
-[--scale F] [--video OUT.mp4 | --png DIR_OR_FILE.png]``
+[--props FILE] [--scale F] [--video OUT.mp4 | --png DIR_OR_FILE.png]``
 
 For every chosen capture frame of ``BAG`` (the bag ``OUT`` was made from), the images of all its
 cameras are tiled into one grid (or only camera ``N``), each with the skeleton of ``OUT``
 projected into it through the camera's model (lens distortion included, bones drawn as curves
 of projected samples): the trunk and head white, the left limbs orange, the right limbs cyan,
 keypoints as dots, the tracker's state in the corner. ``--voxels`` adds the occupied voxels of
-``OUT/output.mcap`` (``/occupancy/points``) as translucent magenta dots. Frames without a pose
-show the images and say so.
+``OUT/output.mcap`` (``/occupancy/points``) as translucent magenta dots; ``--props FILE`` the
+edges of the static props the fusion was given (:mod:`occ_fusion.props`) in green, to check a
+props file against the images. Frames without a pose show the images and say so.
 
 Output: ``--video OUT.mp4`` (OpenCV's ``mp4v``, at the bag's frame rate), otherwise one PNG per
 frame into ``--png DIR`` (``frame_NNNNNN.png``, default ``OUT/overlay/``) or, for one frame,
@@ -26,12 +27,14 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from occ_fusion.props import Props
 from occ_msgs_py import topics
 from occ_tools.runio import BONES, BagFrames, bone_samples, run_keypoints, run_states, run_voxels
 from occ_tools.videoseq import FrameRange
 
-#: BGR colours: trunk and head, left limbs, right limbs, voxels.
+#: BGR colours: trunk and head, left limbs, right limbs, voxels, props.
 TRUNK, LEFT, RIGHT, VOXEL = (255, 255, 255), (0, 140, 255), (255, 220, 0), (255, 0, 255)
+PROP = (60, 220, 60)
 SAMPLES = 9
 
 
@@ -44,10 +47,21 @@ def _bone_colour(name: str):
     return TRUNK
 
 
-def draw_camera(rgb, camera, keypoints=None, voxels=None, label: str = '') -> np.ndarray:
-    """One camera's image (RGB in, BGR out) with the skeleton (and voxels) drawn on it."""
+def draw_camera(rgb, camera, keypoints=None, voxels=None, label: str = '',
+                prop_edges=None) -> np.ndarray:
+    """One camera's image (RGB in, BGR out) with the skeleton (and voxels, and the props'
+    edges: segments (n, 2, 3), :meth:`occ_fusion.props.Props.edges`) drawn on it."""
     img = cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2BGR)
     lw = max(2, int(round(img.shape[1] / 320)))
+    if prop_edges is not None and len(prop_edges):
+        t = np.linspace(0.0, 1.0, SAMPLES)[None, :, None]
+        e = np.asarray(prop_edges, dtype=np.float64)
+        px, _ = camera.project((e[:, :1] + t * (e[:, 1:2] - e[:, :1])).reshape(-1, 3))
+        for line in px.reshape(len(e), SAMPLES, 2):
+            good = np.all(np.isfinite(line), axis=1)
+            if good.sum() >= 2:
+                pts = np.rint(line[good] * 16).astype(np.int32).reshape(-1, 1, 2)
+                cv2.polylines(img, [pts], False, PROP, max(1, lw - 1), cv2.LINE_AA, shift=4)
     if voxels is not None and len(voxels):
         px, _ = camera.project(voxels)
         ok = camera.in_image(px)
@@ -103,7 +117,8 @@ def _write_png(path: Path, img) -> None:
 
 def overlay(out_dir, bag_dir, camera: int | None = None, frames: FrameRange | None = None,
             stride: int = 1, voxels: bool = False, scale: float | None = None,
-            video: Path | None = None, png: Path | None = None) -> list[Path]:
+            video: Path | None = None, png: Path | None = None,
+            props: Path | None = None) -> list[Path]:
     """Draw the run over its bag (module docstring); returns the files written."""
     if stride < 1:
         raise ValueError(f'--stride must be >= 1, got {stride}')
@@ -128,6 +143,7 @@ def overlay(out_dir, bag_dir, camera: int | None = None, frames: FrameRange | No
     chosen = list(range(r.start, stop, stride))
     stamps = [bag.stamps[i] for i in chosen]
     vox = run_voxels(out_dir, stamps) if voxels else {}
+    edges = Props.load(props).edges() if props is not None else None
     if video is None:
         png = Path(png) if png is not None else out_dir / 'overlay'
         single = png.suffix.lower() == '.png'
@@ -145,7 +161,7 @@ def overlay(out_dir, bag_dir, camera: int | None = None, frames: FrameRange | No
             kp = keypoints.get(stamp)
             state = states.get(stamp, 'no pose' if kp is None else '')
             tiles = [draw_camera(images[c], bag.cameras[c], kp, vox.get(stamp),
-                                 f'{bag.cameras[c].name}  frame {i}  {state}'.rstrip())
+                                 f'{bag.cameras[c].name}  frame {i}  {state}'.rstrip(), edges)
                      for c in cams]
             grid = tile(tiles, scale)
             if video is not None:
@@ -184,6 +200,8 @@ def main(argv=None) -> int:
     p.add_argument('--frame', type=int, default=None, metavar='I', help='one frame: I:I+1')
     p.add_argument('--stride', type=int, default=1, metavar='N', help='every Nth frame')
     p.add_argument('--voxels', action='store_true', help='draw the occupied voxels too')
+    p.add_argument('--props', type=Path, default=None, metavar='FILE',
+                   help="draw the edges of a props file's boxes (the fusion's props_file)")
     p.add_argument('--scale', type=float, default=None,
                    help='size of each tile (default 0.5 for a grid, 1 for one camera)')
     out = p.add_mutually_exclusive_group()
@@ -199,7 +217,7 @@ def main(argv=None) -> int:
                   else FrameRange.parse(args.frames) if args.frames else None)
         written = overlay(args.out_dir, args.bag_dir, camera=args.camera, frames=frames,
                           stride=args.stride, voxels=args.voxels, scale=args.scale,
-                          video=args.video, png=args.png)
+                          video=args.video, png=args.png, props=args.props)
     except (ValueError, FileNotFoundError) as exc:
         print(f'occ-mocap overlay: {exc}', file=sys.stderr)
         return 2
