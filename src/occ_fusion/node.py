@@ -528,7 +528,11 @@ class FusionNode(Node):
                  else f'{self.grid.shape} voxels')
         self.get_logger().info(
             f'ready after {time.perf_counter() - t0:.1f} s of set-up: fusing {n} cameras into '
-            f'{where}; publishing {self.points_pub.topic_name}'
+            f'{where}'
+            + (f' with {len(self.props)} props ({", ".join(self.props.names)}; '
+               + ('in the background: they hide what is behind them' if self.props.in_background
+                  else 'not in the background') + ')' if self.props is not None else '')
+            + f'; publishing {self.points_pub.topic_name}'
             + (f' and {self.grid_pub.topic_name}' if self.grid_pub else '')
             + (f' and {self.coarse_pub.topic_name}' if self.coarse_pub else ''))
 
