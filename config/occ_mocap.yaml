@@ -28,7 +28,6 @@ occ_fusion:
     background_save_dir: ''        # '' = do not save the learned models
     rig_file: ''                   # '' = cameras from CameraInfo (extrinsics in P)
     props_file: ''                 # '' = none; a chair, a stool: boxes in world m (occ_fusion.props)
-    props_in_background: false     # true: the background images show the props (they hide what is behind)
     # follow: the capture volume (floor to follow_height, seen by follow_min_cameras cameras),
     # voxel_size voxels only in a box that follows the person; fixed: the box grid_min..grid_max.
     grid_mode: follow

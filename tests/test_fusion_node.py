@@ -79,8 +79,6 @@ def test_config_checks_name_the_parameter(tmp_path):
         check_config(FusionNodeConfig(background_file=str(tmp_path / '{name}.npz')))
     with pytest.raises(ValueError, match='rig_file'):
         check_config(FusionNodeConfig(rig_file=str(tmp_path / 'rig.yaml')))
-    with pytest.raises(ValueError, match='props_in_background=true needs props_file'):
-        check_config(FusionNodeConfig(props_in_background=True))
     with pytest.raises(ValueError, match='props_file=.*no such file'):
         check_config(FusionNodeConfig(props_file=str(tmp_path / 'props.yaml')))
     cams, _ = check_config(FusionNodeConfig(image_topics=('/left/image_raw', '/image_raw'),

@@ -13,20 +13,20 @@ from occ_fusion.props import Props
 from occ_msgs_py.camera import intrinsics, look_at
 
 
-def _props(boxes, in_background=False):
+def _props(boxes):
     return Props.from_dict({'props': [{'centre_m': list(c), 'size_m': list(s), 'yaw_rad': y}
-                                      for c, s, y in boxes]}, in_background=in_background)
+                                      for c, s, y in boxes]})
 
 
 def test_a_props_file_round_trips_and_bad_files_name_the_file_and_entry(tmp_path):
     p = _props([((0.1, -0.2, 0.3), (0.4, 0.5, 0.6), 0.7)])
     path = tmp_path / 'props.yaml'
     path.write_text(yaml.safe_dump(p.to_dict()))
-    q = Props.load(path, in_background=True)
+    q = Props.load(path)
     np.testing.assert_allclose(q.centres, p.centres)
     np.testing.assert_allclose(q.sizes, p.sizes)
     np.testing.assert_allclose(q.yaws, p.yaws)
-    assert q.in_background and q.names == ('prop0',)
+    assert q.names == ('prop0',)
     cases = [
         ('props: 3', 'a list under "props"'),
         ('props:\n- {centre_m: [0, 0], size_m: [1, 1, 1]}', r'props\[0\]: centre_m must be three'),
@@ -129,7 +129,7 @@ def test_a_prop_in_the_background_hides_the_person_behind_it_only_with_the_props
     cams = _rig()
     sil = _silhouettes(cams, prop_is_foreground=False)
     plain, _ = _fractions(OccupancyFusion(cams, GRID).fuse_silhouettes(sil))
-    props = _props([PROP], in_background=True)
+    props = _props([PROP])
     full = OccupancyFusion(cams, GRID, props=props).fuse_silhouettes(sil)
     known, occ = _fractions(full)
     # without the props the cameras behind the board carve the person away

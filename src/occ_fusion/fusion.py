@@ -512,9 +512,8 @@ class OccupancyFusion:
         A table already computed for these cameras and grid (it is the expensive part of the
         construction: about a second per million voxels and camera).
     props : occ_fusion.props.Props, optional
-        Static props: voxels inside one hold 0, and with ``props.in_background`` a camera whose
-        line of sight to a voxel crosses a prop carries no evidence about it (beyond the paper;
-        :mod:`occ_fusion.props`).
+        Static props: voxels inside one hold 0, and a camera whose line of sight to a voxel
+        crosses a prop carries no evidence about it (beyond the paper; :mod:`occ_fusion.props`).
     """
 
     def __init__(self, cameras: list[CameraModel], grid: GridSpec,
@@ -535,10 +534,9 @@ class OccupancyFusion:
                                      [c.name or f'camera {i}' for i, c in enumerate(self.cameras)])
             centres = grid.centers()
             self._inside = self.props.inside(centres)
-            if self.props.in_background:
-                self._flat_index = self._flat_index.copy()   # the lookup may be shared
-                for i, cam in enumerate(self.cameras):
-                    self._flat_index[self.props.hidden(cam.center_in_world, centres), i] = -1
+            self._flat_index = self._flat_index.copy()   # the lookup may be shared
+            for i, cam in enumerate(self.cameras):
+                self._flat_index[self.props.hidden(cam.center_in_world, centres), i] = -1
         self._f1, self._f0 = silhouette_formation(self.params)
         self._logit_prior = float(np.log(self.params.prior) - np.log1p(-self.params.prior))
         self._backgrounds: list[BackgroundModel | None] = [None] * len(self.cameras)

@@ -692,9 +692,8 @@ class CoarseFineFusion:
     min_cameras : int
         Cells whose centre fewer cameras see are never fused either (0: no such limit).
     props : Props, optional
-        Static props (:mod:`occ_fusion.props`): fine voxels inside one hold 0, and with
-        ``props.in_background`` a camera whose line of sight to a cell or voxel crosses a prop
-        carries no evidence about it.
+        Static props (:mod:`occ_fusion.props`): fine voxels inside one hold 0, and a camera whose
+        line of sight to a cell or voxel crosses a prop carries no evidence about it.
 
     Attributes
     ----------
@@ -988,10 +987,10 @@ class CoarseFineFusion:
         return self.grid.min_xyz + (idx + 0.5) * self.grid.voxel_size
 
     def _hide(self, keys: np.ndarray, centres: np.ndarray) -> None:
-        """With props in the background: camera ``i``'s key of a point is set to -1 (no
-        evidence) where its line of sight to the point crosses a prop; ``keys`` (cameras, ...)
-        holds the keys of ``centres`` (n, 3) in C order after its first axis."""
-        if self.props is None or not self.props.in_background:
+        """Camera ``i``'s key of a point is set to -1 (no evidence) where its line of sight to
+        the point crosses a prop; ``keys`` (cameras, ...) holds the keys of ``centres`` (n, 3)
+        in C order after its first axis."""
+        if self.props is None:
             return
         for i, cam in enumerate(self.cameras):
             hid = self.props.hidden(cam.center_in_world, centres)

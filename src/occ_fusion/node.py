@@ -287,7 +287,7 @@ class FusionNode(Node):
         self.props = None
         if cfg.props_file:
             try:
-                self.props = Props.load(cfg.props_file, cfg.props_in_background)
+                self.props = Props.load(cfg.props_file)
             except ValueError as exc:
                 raise ValueError(f'parameter props_file: {exc}') from None
         self._backgrounds: list[BackgroundModel | None] = [None] * n
@@ -529,9 +529,8 @@ class FusionNode(Node):
         self.get_logger().info(
             f'ready after {time.perf_counter() - t0:.1f} s of set-up: fusing {n} cameras into '
             f'{where}'
-            + (f' with {len(self.props)} props ({", ".join(self.props.names)}; '
-               + ('in the background: they hide what is behind them' if self.props.in_background
-                  else 'not in the background') + ')' if self.props is not None else '')
+            + (f' with {len(self.props)} props ({", ".join(self.props.names)}: not the person, '
+               'and hiding what is behind them)' if self.props is not None else '')
             + f'; publishing {self.points_pub.topic_name}'
             + (f' and {self.grid_pub.topic_name}' if self.grid_pub else '')
             + (f' and {self.coarse_pub.topic_name}' if self.coarse_pub else ''))

@@ -112,11 +112,8 @@ class FusionNodeConfig:
                         'then not needed')
     props_file: str = param_field(
         '', description="'' = none; else a YAML file of static props (a chair, a stool: boxes "
-                        'in world m, occ_fusion.props): voxels inside one are not the person')
-    props_in_background: bool = param_field(
-        False, description='the background images show the props (taken with the furniture in '
-                           'place): a prop then hides what is behind it from a camera, which '
-                           'carries no evidence there (occ_fusion.props)')
+                        'in world m, occ_fusion.props): voxels inside one are not the person, '
+                        'and a prop hides what is behind it (a camera carries no evidence there)')
     grid_mode: str = param_field(
         'follow', description='follow: the capture volume, fine only in a box that follows the '
                               'person (occ_fusion.follow); fixed: the box grid_min..grid_max',
@@ -369,8 +366,6 @@ def check_config(config: FusionNodeConfig) -> tuple[list[CameraTopics], GridSpec
         if config.follow_min_cameras > len(cameras):
             raise ValueError(f'parameter follow_min_cameras={config.follow_min_cameras} exceeds '
                              f'the {len(cameras)} cameras')
-    if config.props_in_background and not config.props_file:
-        raise ValueError('parameter props_in_background=true needs props_file')
     if config.props_file and not os.path.isfile(config.props_file):
         raise ValueError(f'parameter props_file={config.props_file!r}: no such file')
     if config.rig_file and not os.path.isfile(config.rig_file):

@@ -2,24 +2,27 @@
 
 Why
 ---
-A chair is foreground in every image when the background was taken of the empty room, and its
-visual hull merges with the seated person's: the tracker's blobs take it for hips and a back. A
+A seated person's chair is in the scene. If the background images were taken with it in place,
+its pixels look like background, and every camera that sees the chair in front of the person
+carves the person away there. If they were taken of the empty room, the chair is foreground and
+its visual hull merges with the person's: the tracker's blobs take it for hips and a back. A
 user can say where the props stand, as boxes in the world frame (metres, z up), and the fusion
-then uses them in two ways:
+then uses them in two ways, whichever background was taken:
 
 1. **A voxel inside a prop is not the person**: its occupancy is 0, whatever the images say.
-2. **A prop hides what is behind it** (``in_background``: the background images were taken with
-   the props in place, so a prop's pixels look like background). A camera whose line of sight
-   to a voxel crosses a prop sees the prop there, not the voxel: it carries no evidence about the
-   voxel, exactly as a camera that does not see the voxel at all (eq. 1 sums the cameras that
-   see it). Without this a background of the furnished room carves away the person wherever a
-   camera sees the chair in front of them. This is the static-occluder reasoning of Guan, Franco
-   and Pollefeys (3D Occlusion Inference from Silhouette Cues, CVPR 2007) with the occluder
-   given rather than inferred. Beyond both papers this project follows.
+2. **A prop hides what is behind it.** A camera whose line of sight to a voxel crosses a prop
+   sees the prop there, not the voxel, whether the prop's pixel reads as background (a
+   furnished background) or as foreground (an empty-room background): it carries no evidence
+   about the voxel, exactly as a camera that does not see the voxel at all (eq. 1 sums the
+   cameras that see it). This is the static-occluder reasoning of Guan, Franco and Pollefeys
+   (3D Occlusion Inference from Silhouette Cues, CVPR 2007) with the occluder given rather than
+   inferred. Beyond both papers this project follows.
 
-When the props are not in the background images (the default), point 2 does not apply: a
-prop's pixels are foreground, and they say "occupied" along the whole line of sight whether the
-person is in front of the prop or not; only point 1 helps then.
+What the props cannot mend: with an empty-room background a prop's pixel is foreground whether
+the person is in front of the prop or not, so voxels in front of a prop keep its support (the
+hull the chair and the person make together). Taking those pixels as no evidence too was
+measured and dropped: it also takes away the thighs seen against the seat. Take the background
+with the furniture in place.
 
 A file (``props_file`` of the fusion node, ``--props`` of the devloop)::
 
@@ -62,15 +65,12 @@ class Props:
         Edge lengths along the box's own axes.
     yaws : ndarray, shape (n,)
         rad: the box's x axis is ``(cos yaw, sin yaw, 0)``.
-    in_background : bool
-        Whether the background images show the props (module docstring, point 2).
     """
 
     names: tuple
     centres: np.ndarray
     sizes: np.ndarray
     yaws: np.ndarray
-    in_background: bool = False
 
     def __post_init__(self):
         n = len(self.names)
@@ -87,7 +87,7 @@ class Props:
         return len(self.names)
 
     @classmethod
-    def from_dict(cls, data, source='props', in_background: bool = False) -> Props:
+    def from_dict(cls, data, source='props') -> Props:
         """From ``{'props': [{name?, centre_m, size_m, yaw_rad?}, ...]}`` (the file's form);
         ValueError naming ``source`` and the entry."""
         if not isinstance(data, dict) or not isinstance(data.get('props'), list):
@@ -118,10 +118,10 @@ class Props:
             yaws.append(float(yaw))
         return cls(tuple(names), np.array(centres, dtype=np.float64).reshape(-1, 3),
                    np.array(sizes, dtype=np.float64).reshape(-1, 3),
-                   np.array(yaws, dtype=np.float64), bool(in_background))
+                   np.array(yaws, dtype=np.float64))
 
     @classmethod
-    def load(cls, path: os.PathLike | str, in_background: bool = False) -> Props:
+    def load(cls, path: os.PathLike | str) -> Props:
         """Read a props file (module docstring); ValueError naming the file."""
         p = Path(path)
         try:
@@ -130,7 +130,7 @@ class Props:
             raise ValueError(f'props file {p}: cannot be read ({e.strerror or e})') from None
         except yaml.YAMLError as e:
             raise ValueError(f'props file {p}: not YAML ({e})') from None
-        return cls.from_dict(data, f'props file {p}', in_background)
+        return cls.from_dict(data, f'props file {p}')
 
     def to_dict(self) -> dict:
         return {'props': [{'name': n, 'centre_m': [round(float(x), 6) for x in c],

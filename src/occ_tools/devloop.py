@@ -98,7 +98,7 @@ def fused_frames(seq_dir, grid: GridSpec = DEFAULT_GRID, drop_camera: int | None
     if fusion_kind != 'full':   # (the cache keys of the full grid stay as they were)
         spec.append(fusion_kind)
     if props is not None and len(props):
-        spec.append({**props.to_dict(), 'in_background': props.in_background})
+        spec.append({**props.to_dict(), 'hide': True})
     key = hashlib.sha1(json.dumps(spec).encode()).hexdigest()[:12]
     cache = Path(cache_dir) / f'{Path(seq_dir).name}_{key}'
     cache.mkdir(parents=True, exist_ok=True)
@@ -291,9 +291,6 @@ def main(argv=None) -> int:
     ap.add_argument('--props', type=Path, default=None, metavar='YAML',
                     help='static props the fusion knows (occ_fusion.props: boxes, world m); '
                          'occ-synth --set chair=true writes SEQ/props.yaml')
-    ap.add_argument('--props-in-background', action='store_true',
-                    help='the background images show the props (occ-synth --set '
-                         'chair_in_background=true): a prop hides what is behind it')
     ap.add_argument('--cache', default='/tmp/blob_tracker_cache')
     ap.add_argument('--json', action='store_true')
     ap.add_argument('--plot', type=Path, default=None, help='write the error plot (PNG) here')
@@ -305,11 +302,8 @@ def main(argv=None) -> int:
         ap.error(f'--seeds must be >= 1, got {args.seeds}')
     params = TrackerParams.from_dict(_parse_set(args.set))
     grid = GridSpec(args.grid_min, args.grid_max, DEFAULT_GRID.voxel_size)
-    if args.props_in_background and args.props is None:
-        ap.error('--props-in-background needs --props')
     try:
-        props = (Props.load(args.props, args.props_in_background)
-                 if args.props is not None else None)
+        props = Props.load(args.props) if args.props is not None else None
     except ValueError as e:
         ap.error(str(e))
     t0 = time.perf_counter()
