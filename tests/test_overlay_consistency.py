@@ -176,3 +176,33 @@ def test_overlay_draws_the_props_edges(run, tmp_path, capsys):
                        str(props)]) == 2
     assert f'props file {props}' in capsys.readouterr().err
 
+
+
+def test_prop_background_writes_a_model_per_camera_and_refuses_bad_input(run, tmp_path, capsys):
+    from occ_fusion.background import BackgroundModel
+    out, bag, _ = run
+    props = tmp_path / 'props.yaml'
+    props.write_text('props:\n- {name: stool, centre_m: [0.6, 0.5, 0.25], '
+                     'size_m: [0.3, 0.3, 0.5]}\n')
+    dest = tmp_path / 'bg'
+    args = ['prop-background', str(out), str(bag), '--props', str(props), '--out', str(dest)]
+    assert mocap_main(args) == 0
+    assert 'prop pixels' in capsys.readouterr().err
+    models = sorted(dest.iterdir())
+    assert [m.name for m in models] == ['cam0.npz', 'cam1.npz']
+    assert BackgroundModel.load(models[0]).mean.shape[:2] == (H, W)
+    assert mocap_main(args) == 2
+    assert 'exists and is not empty' in capsys.readouterr().err
+    assert mocap_main(args + ['--force']) == 0
+    assert not list(tmp_path.glob('*.part'))
+    props.write_text('props: 1\n')
+    assert mocap_main(args + ['--force']) == 2
+    assert f'props file {props}' in capsys.readouterr().err
+    props.write_text('props:\n- {centre_m: [0.6, 0.5, 0.25], size_m: [0.3, 0.3, 0.5]}\n')
+    empty = tmp_path / 'empty_run'
+    empty.mkdir()
+    assert mocap_main(['prop-background', str(empty), str(bag), '--props', str(props),
+                       '--out', str(tmp_path / 'bg2')]) == 2
+    err = capsys.readouterr().err
+    assert str(empty) in err and 'occ-mocap run output' in err
+    assert not (tmp_path / 'bg2').exists()

@@ -157,3 +157,68 @@ def test_voxels_inside_a_foreground_prop_are_zero():
         assert np.all(prob[inside] == 0.0)
         person, _ = _fractions(prob)
         assert person > 0.97
+
+
+# -- prop-background: the props learned into the background ----------------------------------
+def test_pixel_rays_go_back_through_their_pixels_with_distortion():
+    from occ_tools.prop_background import pixel_rays
+    K = intrinsics(300.0, 300.0, 79.5, 59.5)
+    cam = look_at([2.0, -1.0, 1.5], [0.0, 0.0, 0.8], K, 160, 120, name='c')
+    import dataclasses
+    cam = dataclasses.replace(cam, dist=np.array([-0.2, 0.05, 0.001, -0.001, 0.0]))
+    rays = pixel_rays(cam)
+    pts = cam.center_in_world + 3.0 * rays.reshape(-1, 3)
+    px, _ = cam.project(pts)
+    v, u = np.mgrid[0:120, 0:160]
+    np.testing.assert_allclose(px, np.stack([u.ravel(), v.ravel()], axis=1), atol=0.05)
+
+
+def _seated_scene():
+    """One camera, a box prop (brown) and keypoints of a figure that covers its left half."""
+    from occ_msgs_py.topics import KEYPOINT_NAMES
+    K = intrinsics(200.0, 200.0, 79.5, 59.5)
+    cam = look_at([3.0, 0.0, 1.0], [0.0, 0.0, 0.5], K, 160, 120, name='c')
+    props = _props([((0.0, 0.0, 0.5), (0.3, 0.8, 1.0), 0.0)])
+    kp = np.zeros((len(KEYPOINT_NAMES), 3))
+    kp[:, 1] = -0.3          # every keypoint on a vertical line at y = -0.3, in front
+    kp[:, 0] = 0.4
+    kp[:, 2] = np.linspace(0.1, 0.9, len(KEYPOINT_NAMES))
+    return cam, props, kp
+
+
+def test_the_learner_takes_the_props_pixels_the_body_leaves_free():
+    from occ_tools.prop_background import PropLearner, body_pixels
+    cam, props, kp = _seated_scene()
+    learner = PropLearner(cam, props, margin=0.0)
+    assert 0.1 < learner.mask.mean() < 0.6
+    room, chair, person = (40, 120, 60), (140, 90, 50), (200, 180, 170)
+    body = body_pixels(cam, kp, 0.0)
+    assert body.any() and not body.all()
+    assert body_pixels(cam, np.full_like(kp, np.nan)).all()   # no pose: nothing is free
+    rng = np.random.default_rng(0)
+    for k in range(9):
+        img = np.empty((cam.height, cam.width, 3), np.uint8)
+        img[:] = room
+        img[learner.mask] = chair
+        img[body] = person
+        if k < 3:      # the pose misses the person for a third of the frames: the median holds
+            wrong = np.roll(body, 7, axis=1) & learner.mask
+            img[wrong] = person
+        img = np.clip(img + rng.normal(0, 1.0, img.shape), 0, 255).astype(np.uint8)
+        learner.add(img, kp)
+    rows, cols, rgb = learner.learned(3)
+    covered = body[rows, cols]
+    assert not covered.any()                                  # never a pixel of the body
+    assert rows.size == np.count_nonzero(learner.mask & ~body)
+    assert np.abs(rgb.astype(int) - chair).max() <= 3
+    plates = [np.full((cam.height, cam.width, 3), room, np.uint8)] * 4
+    model = learner.model(plates)
+    from occ_fusion.background import BackgroundModel
+    as_chair = BackgroundModel.from_frames([np.full_like(plates[0], chair)]).mean
+    as_room = BackgroundModel.from_frames(plates).mean
+    np.testing.assert_allclose(model.mean[rows, cols], as_chair[rows, cols], atol=4.0)
+    hidden = learner.mask & body                              # the chair behind the person
+    np.testing.assert_allclose(model.mean[hidden], as_room[hidden], atol=1e-3)
+    assert learner.learned(10)[0].size == 0                   # 9 frames: none free 10 times
+    with pytest.raises(ValueError, match='image 80x60'):
+        learner.add(np.zeros((60, 80, 3), np.uint8), kp)
