@@ -72,8 +72,12 @@ def test_hidden_agrees_with_sampling_the_segment():
 
 def test_a_camera_inside_a_prop_is_an_error_naming_it():
     p = _props([((0.0, 0.0, 1.0), (1.0, 1.0, 1.0), 0.0)])
+    K = intrinsics(100.0, 100.0, 40.0, 30.0)
+    cams = [look_at([3.0, 0.0, 1.0], [0, 0, 1], K, 80, 60, name='cam1'),
+            look_at([0.1, 0.0, 1.2], [1, 0, 1], K, 80, 60, name='cam2')]
+    p.check_cameras(cams[:1])
     with pytest.raises(ValueError, match='cam2 inside a prop'):
-        p.check_cameras([[3.0, 0.0, 1.0], [0.1, 0.0, 1.2]], ['cam1', 'cam2'])
+        p.check_cameras(cams)
 
 
 # -- the fusion -------------------------------------------------------------------------------

@@ -530,8 +530,7 @@ class OccupancyFusion:
         self._flat_index = self.lookup.flat_index
         self._inside = None
         if self.props is not None:
-            self.props.check_cameras([c.center_in_world for c in self.cameras],
-                                     [c.name or f'camera {i}' for i, c in enumerate(self.cameras)])
+            self.props.check_cameras(self.cameras)
             centres = grid.centers()
             self._inside = self.props.inside(centres)
             self._flat_index = self._flat_index.copy()   # the lookup may be shared

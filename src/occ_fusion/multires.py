@@ -751,8 +751,7 @@ class CoarseFineFusion:
         self._cell_inside = None
         self._fine_inside = np.zeros((0, self.factor ** 3), dtype=bool)
         if self.props is not None:
-            self.props.check_cameras([c.center_in_world for c in self.cameras],
-                                     [c.name or f'camera {i}' for i, c in enumerate(self.cameras)])
+            self.props.check_cameras(self.cameras)
             centres = self.cell_grid.centers()
             self._cell_inside = self.props.inside(centres)
             self._hide(self._cell_keys, centres)

@@ -53,7 +53,7 @@ import yaml
 _CHUNK = 1 << 17
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, eq=False)
 class Props:
     """Oriented boxes (yaw about the world's z axis), world frame, metres.
 
@@ -226,11 +226,13 @@ class Props:
         # the segment is t in [0, 1]; the point itself (t = 1) does not hide itself
         return (t_enter <= t_exit) & (t_exit >= 0.0) & (t_enter < 1.0 - 1e-9)
 
-    def check_cameras(self, centres, names) -> None:
-        """ValueError when a camera's centre is inside a prop (a rig or props file is wrong)."""
-        inside = self.inside(np.asarray(centres, dtype=np.float64).reshape(-1, 3))
+    def check_cameras(self, cameras) -> None:
+        """ValueError when a camera's centre (:class:`~occ_msgs_py.camera.CameraModel`) is
+        inside a prop: the rig or the props file is wrong."""
+        inside = self.inside(np.array([c.center_in_world for c in cameras]).reshape(-1, 3))
         if np.any(inside):
-            bad = [n for n, i in zip(names, inside, strict=True) if i]
+            bad = [c.name or f'camera {k}' for k, (c, i) in enumerate(zip(cameras, inside,
+                                                                           strict=True)) if i]
             raise ValueError(f'props: camera(s) {", ".join(bad)} inside a prop box; the props '
                              'file is in another frame or unit than the rig?')
 

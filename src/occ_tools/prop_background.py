@@ -170,7 +170,7 @@ def prop_background(out_dir, bag_dir, props_path, dest, margin: float = DEFAULT_
     bag = BagFrames(bag_dir)
     if not bag.has_backgrounds:
         raise ValueError(f'{bag_dir}: no background topics (/camN/background/image_raw)')
-    props.check_cameras([c.center_in_world for c in bag.cameras], [c.name for c in bag.cameras])
+    props.check_cameras(bag.cameras)
     learners = [PropLearner(c, props, margin) for c in bag.cameras]
     missing = np.full((len(KEYPOINT_NAMES), 3), np.nan)
     n = len(bag.stamps)
