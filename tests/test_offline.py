@@ -196,6 +196,22 @@ def test_a_params_file_for_another_rig_is_named_with_both_camera_counts(tiny_bag
     (tmp_path / 'p.yaml').write_text(yaml.safe_dump(data))
     with pytest.raises(RunError, match=r'no background frames on /cam3/bg_elsewhere$'):
         learn_backgrounds(bag, tmp_path / 'p.yaml', tmp_path / 'out')
+    # a background directory given to the run: nothing is learned from the bag
+    assert learn_backgrounds(bag, small_params(tmp_path / 'p2.yaml'), tmp_path / 'out2',
+                             background_file=tmp_path)[0] is None
+    assert not (tmp_path / 'out2').exists()
+
+
+def test_run_checks_props_and_background_file_before_starting(tiny_bag, tmp_path, capsys):
+    _seq, bag = tiny_bag
+    bad = tmp_path / 'props.yaml'
+    bad.write_text('props: [1]\n')
+    assert run_main([str(bag), '--out', str(tmp_path / 'o'), '--props', str(bad)]) == 1
+    assert f'--props: props file {bad}: props[0]' in capsys.readouterr().err
+    assert run_main([str(bag), '--out', str(tmp_path / 'o'), '--background-file',
+                     str(tmp_path / 'nope')]) == 1
+    assert 'no such directory' in capsys.readouterr().err
+    assert not (tmp_path / 'o').exists() and not list(tmp_path.glob('o.part-*'))
 
 
 @pytest.mark.ros

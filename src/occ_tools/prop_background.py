@@ -24,8 +24,8 @@ How
    them) with the learned pixels put in become a :class:`~occ_fusion.background.BackgroundModel`
    per camera: ``DIR/<camera>.npz``, the fusion node's ``background_file: DIR``.
 
-The second pass is then ``occ-mocap run BAG`` with ``props_file`` and ``background_file: DIR``
-in its params file. Measured on synthetic seated sequences (README, "A seated person with ground
+The second pass is then ``occ-mocap run BAG --props FILE --background-file DIR`` (or those
+two parameters of the fusion node in a params file). Measured on synthetic seated sequences (README, "A seated person with ground
 truth"). The radii and the margin were set once from body proportions, not tuned.
 """
 

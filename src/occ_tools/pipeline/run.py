@@ -1,7 +1,7 @@
 """``occ-mocap run``: the whole pipeline (fusion and tracker nodes) on a bag.
 
 ``occ-mocap run BAG_DIR --out OUT_DIR [--params FILE] [--timeout S] [--pace-timeout S]
-[--trc-axes zup|yup] [--live [--rate R]]``
+[--trc-axes zup|yup] [--live [--rate R]] [--props FILE] [--background-file DIR]``
     1. starts ``occ-fusion`` and ``blob-tracker`` as processes through their console scripts
        (beside this Python), both with ``--ros-args --params-file FILE`` (default: the
        repository's ``config/occ_mocap.yaml`` when there is one), their logs in
@@ -70,6 +70,7 @@ Latency
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import shutil
@@ -254,7 +255,8 @@ def node_command(name: str, params_file: Path | None, overrides=()) -> list[str]
 
 
 # -- backgrounds ----------------------------------------------------------------------------------
-def learn_backgrounds(bag_dir, params_file, out_dir) -> tuple[Path | None, list[str]]:
+def learn_backgrounds(bag_dir, params_file, out_dir, background_file=None
+                      ) -> tuple[Path | None, list[str]]:
     """Learn the fusion node's background models from the bag, before the run.
 
     The fusion node learns them from the background topics, which it reads best effort; the
@@ -266,8 +268,8 @@ def learn_backgrounds(bag_dir, params_file, out_dir) -> tuple[Path | None, list[
     that directory as ``background_file``.
 
     Returns the directory (None when the node does not learn a background: silhouette input, a
-    ``background_file`` already set, or no background topics in the bag) and the background
-    topics of the bag.
+    ``background_file`` already set, in the params or as ``background_file`` here, or no
+    background topics in the bag) and the background topics of the bag.
     """
     import yaml
 
@@ -287,6 +289,8 @@ def learn_backgrounds(bag_dir, params_file, out_dir) -> tuple[Path | None, list[
         cameras = resolve_cameras(config)
     except (TypeError, ValueError) as exc:
         raise RunError(f'{params_file}: section {FUSION_NODE}: {exc}') from None
+    if background_file is not None:
+        config = dataclasses.replace(config, background_file=str(background_file))
     in_bag = {t.name for t in bag_info(bag_dir).topics}
     # the node's names are relative (they resolve in its namespace); the run's nodes are in the
     # root namespace, where the bag's absolute names are theirs
@@ -340,7 +344,7 @@ def _spin_until(executor, predicate, timeout: float, watch=(), period: float = 0
 def run(bag_dir, out_dir, params_file=None, timeout: float = 3600.0, pace_timeout: float = 30.0,
         pace_window: int = 2, start_timeout: float = 60.0, record_grid: bool = False,
         dds_profile: bool = True, force: bool = False, trc_axes: str = 'zup',
-        live_rate: float | None = None) -> dict:
+        live_rate: float | None = None, props_file=None, background_file=None) -> dict:
     """The offline run (module docstring). Returns the summary; raises RunError.
 
     Everything is written into ``OUT_DIR.part-<pid>`` beside ``out_dir``, renamed to ``out_dir``
@@ -354,6 +358,10 @@ def run(bag_dir, out_dir, params_file=None, timeout: float = 3600.0, pace_timeou
     ``live_rate``: play as a live rig would deliver (``--live``): at ``live_rate`` times real
     time, best effort, not paced; the nodes work on the newest frame set and count what they
     skip, and the summary's ``live`` says where every frame went (:func:`live_accounting`).
+
+    ``props_file`` / ``background_file``: the fusion node's parameters of those names (over the
+    params file's): static props (:mod:`occ_fusion.props`), and background models to use instead
+    of learning them from the bag (``occ-mocap prop-background`` writes such a directory).
     """
     if live_rate is not None and not live_rate > 0:
         raise RunError(f'--rate must be > 0, got {live_rate}')
@@ -369,6 +377,18 @@ def run(bag_dir, out_dir, params_file=None, timeout: float = 3600.0, pace_timeou
         stamps, image_topic = bag_frame_stamps(bag_dir)
     except (FileNotFoundError, ValueError) as exc:
         raise RunError(str(exc)) from None
+    if props_file is not None:
+        from occ_fusion.props import Props
+        props_file = Path(props_file).resolve()
+        try:
+            Props.load(props_file)
+        except ValueError as exc:
+            raise RunError(f'--props: {exc}') from None
+    if background_file is not None:
+        background_file = Path(background_file).resolve()
+        if not background_file.is_dir():
+            raise RunError(f'--background-file {background_file}: no such directory (of '
+                           '<camera>.npz models)')
     if params_file is not None:
         params_file = Path(params_file)
         if not params_file.is_file():
@@ -408,7 +428,8 @@ def run(bag_dir, out_dir, params_file=None, timeout: float = 3600.0, pace_timeou
     player = None
     ok = False
     try:
-        background_dir, bg_topics = learn_backgrounds(bag_dir, params_file, out_dir)
+        background_dir, bg_topics = learn_backgrounds(bag_dir, params_file, out_dir,
+                                                      background_file)
         # The player waits for a subscriber on every image topic of the bag, background topics
         # included: listen to those here, since the fusion node loads the learned models.
         recorder = OutputRecorder(node, mcap, {**OUTPUT_TOPICS,
@@ -420,8 +441,10 @@ def run(bag_dir, out_dir, params_file=None, timeout: float = 3600.0, pace_timeou
         # node's thread instead of pushing out an older one
         keep = [('skip_stale', 'false')] if live_rate is None else []
         lossless = keep + [('reliable_images', 'true')] if live_rate is None else []
-        overrides = {'occ-fusion': sim_time + lossless + ([('background_file', background_dir)]
-                                                          if background_dir else []),
+        given = [(k, v) for k, v in (('props_file', props_file),
+                                     ('background_file', background_file)) if v is not None]
+        overrides = {'occ-fusion': sim_time + lossless + given
+                     + ([('background_file', background_dir)] if background_dir else []),
                      'blob-tracker': sim_time + keep}
         for name in NODE_COMMANDS:
             nodes.append(ManagedProcess(name, node_command(name, params_file,
@@ -622,6 +645,12 @@ def build_run_parser() -> argparse.ArgumentParser:
                    help='with --live: playback speed factor (default 1.0: real time)')
     p.add_argument('--record-grid', action='store_true',
                    help=f'also record {topics.OCCUPANCY_GRID_TOPIC} (large)')
+    p.add_argument('--props', type=Path, default=None, metavar='FILE',
+                   help="static props (a chair: boxes, occ_fusion.props): the fusion's "
+                        'props_file')
+    p.add_argument('--background-file', type=Path, default=None, metavar='DIR',
+                   help='background models to use instead of learning them from the bag (the '
+                        "fusion's background_file; occ-mocap prop-background writes one)")
     return p
 
 
@@ -636,7 +665,8 @@ def run_main(argv=None) -> int:
                 start_timeout=args.start_timeout,
                 record_grid=args.record_grid, dds_profile=not args.no_dds_profile,
                 force=args.force, trc_axes=args.trc_axes,
-                live_rate=args.rate if args.live else None)
+                live_rate=args.rate if args.live else None, props_file=args.props,
+                background_file=args.background_file)
     except RunError as exc:
         print(f'occ-mocap run: error: {exc}', file=sys.stderr)
         return 1
