@@ -206,3 +206,22 @@ def test_prop_background_writes_a_model_per_camera_and_refuses_bad_input(run, tm
     err = capsys.readouterr().err
     assert str(empty) in err and 'occ-mocap run output' in err
     assert not (tmp_path / 'bg2').exists()
+
+
+def test_consistency_counts_the_skeleton_inside_the_props(run, tmp_path, capsys):
+    out, bag, kp = run
+    props = tmp_path / 'props.yaml'
+    # a box around the lower legs (knees at z 0.5, ankles at 0.08): the shanks are inside
+    props.write_text('props:\n- {name: block, centre_m: [0.0, 0.0, 0.25], '
+                     'size_m: [0.6, 0.4, 0.5]}\n')
+    assert mocap_main(['consistency', str(out), str(bag), '--json', '--props', str(props)]) == 0
+    r = json.loads(capsys.readouterr().out)
+    shanks = r['bones_in_props']
+    assert shanks['l_knee-l_ankle'] > 0.9 and shanks['r_knee-r_ankle'] > 0.9
+    assert shanks['pelvis-neck'] == 0.0
+    assert 0.05 < r['in_props_fraction'] < 0.3
+    props.write_text('props:\n- {centre_m: [2.0, 2.0, 0.25], size_m: [0.6, 0.4, 0.5]}\n')
+    assert mocap_main(['consistency', str(out), str(bag), '--props', str(props)]) == 0
+    assert 'in_props_fraction: 0.0 of the bone samples' in capsys.readouterr().out
+    assert mocap_main(['consistency', str(out), str(bag), '--json']) == 0
+    assert 'in_props_fraction' not in json.loads(capsys.readouterr().out)

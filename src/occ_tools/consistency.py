@@ -1,5 +1,5 @@
-"""``occ-mocap consistency OUT BAG [--json] [--stride N] [--background-frames N]``: does the
-tracked skeleton lie on the person in every camera?
+"""``occ-mocap consistency OUT BAG [--json] [--stride N] [--background-frames N] [--props FILE]``:
+does the tracked skeleton lie on the person in every camera?
 
 Real recordings come without ground truth. What can be checked is that the skeleton is where the
 cameras see something: every bone (:data:`occ_tools.runio.BONES`, 14 between the 15 keypoints)
@@ -19,6 +19,11 @@ What it does not say: a skeleton can be inside every silhouette and still be wro
 folded into the chair, both arms in the trunk); and whatever else the cameras see as foreground
 (a chair that is not in the background) counts as inside. It is a necessary condition of a good
 track, the one a real recording allows.
+
+``--props FILE`` (the fusion's props file, :mod:`occ_fusion.props`) adds the other side: a
+skeleton has no business inside the chair. ``in_props_fraction`` is the share of the bone samples
+of the posed frames that lie inside a prop box (3D), overall and per bone (``bones_in_props``):
+a leg folded into the chair's seat shows there, whatever the silhouettes say.
 """
 
 from __future__ import annotations
@@ -31,6 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from occ_fusion.background import LOG_UNIFORM_YUV, BackgroundModel, rgb_to_yuv
+from occ_fusion.props import Props
 from occ_tools.runio import BONES, BagFrames, bone_samples, run_keypoints
 
 DEFAULT_SAMPLES = 11
@@ -63,10 +69,11 @@ def sample_hits(cameras, masks, keypoints, per_bone: int = DEFAULT_SAMPLES):
 
 
 def consistency(out_dir, bag_dir, stride: int = 1, per_bone: int = DEFAULT_SAMPLES,
-                background_frames: int = DEFAULT_BACKGROUND_FRAMES) -> dict:
+                background_frames: int = DEFAULT_BACKGROUND_FRAMES, props_path=None) -> dict:
     """The measurement of the module docstring; a JSON-ready dict."""
     if stride < 1 or per_bone < 2 or background_frames < 1:
         raise ValueError('--stride and --background-frames must be >= 1, --samples >= 2')
+    props = Props.load(props_path) if props_path is not None else None
     keypoints = run_keypoints(out_dir)
     bag = BagFrames(bag_dir)
     stamps = bag.stamps[::stride]
@@ -95,6 +102,17 @@ def consistency(out_dir, bag_dir, stride: int = 1, per_bone: int = DEFAULT_SAMPL
     def frac(a, b):
         return round(float(a) / float(b), 4) if b else None
 
+    extra = {}
+    if props is not None:
+        in_props = np.zeros(len(BONES), dtype=np.int64)
+        for stamp in posed:
+            samples = bone_samples(keypoints[stamp], per_bone)
+            in_props += props.inside(samples.reshape(-1, 3)).reshape(len(BONES), -1).sum(axis=1)
+        total = len(posed) * per_bone
+        extra = {'in_props_fraction': frac(in_props.sum(), total * len(BONES)),
+                 'bones_in_props': {name: frac(in_props[b], total)
+                                    for b, (name, _i, _j) in enumerate(BONES)},
+                 'props': str(props_path)}
     return {
         'inside_fraction': frac(inside.sum(), in_img.sum()),
         'cameras': {cam.name: {'inside_fraction': frac(inside[c].sum(), in_img[c].sum()),
@@ -104,7 +122,7 @@ def consistency(out_dir, bag_dir, stride: int = 1, per_bone: int = DEFAULT_SAMPL
                   for b, (name, _i, _j) in enumerate(BONES)},
         'frames': len(stamps), 'frames_with_pose': len(posed),
         'frames_without_pose': len(stamps) - len(posed), 'stride': stride,
-        'samples_per_bone': per_bone, 'foreground': source,
+        'samples_per_bone': per_bone, 'foreground': source, **extra,
     }
 
 
@@ -116,6 +134,11 @@ def format_report(r: dict) -> str:
               for n, c in r['cameras'].items()]
     worst = sorted(((v, k) for k, v in r['bones'].items() if v is not None))[:4]
     lines.append('least inside bones: ' + ', '.join(f'{k} {v}' for v, k in worst))
+    if 'in_props_fraction' in r:
+        most = sorted(((v, k) for k, v in r['bones_in_props'].items() if v), reverse=True)[:4]
+        lines.append(f'in_props_fraction: {r["in_props_fraction"]} of the bone samples inside '
+                     f'the props ({r["props"]})'
+                     + (': ' + ', '.join(f'{k} {v}' for v, k in most) if most else ''))
     return '\n'.join(lines)
 
 
@@ -130,10 +153,12 @@ def main(argv=None) -> int:
                    help=f'samples per bone, ends included (default {DEFAULT_SAMPLES})')
     p.add_argument('--background-frames', type=int, default=DEFAULT_BACKGROUND_FRAMES,
                    metavar='N', help='background frames the model learns from (default 20)')
+    p.add_argument('--props', type=Path, default=None, metavar='FILE',
+                   help='also the share of the skeleton inside these props (in_props_fraction)')
     args = p.parse_args(argv)
     try:
         r = consistency(args.out_dir, args.bag_dir, stride=args.stride, per_bone=args.samples,
-                        background_frames=args.background_frames)
+                        background_frames=args.background_frames, props_path=args.props)
     except (ValueError, FileNotFoundError) as exc:
         print(f'occ-mocap consistency: {exc}', file=sys.stderr)
         return 2

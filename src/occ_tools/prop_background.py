@@ -25,8 +25,9 @@ How
    per camera: ``DIR/<camera>.npz``, the fusion node's ``background_file: DIR``.
 
 The second pass is then ``occ-mocap run BAG --props FILE --background-file DIR`` (or those
-two parameters of the fusion node in a params file). Measured on synthetic seated sequences (README, "A seated person with ground
-truth"). The radii and the margin were set once from body proportions, not tuned.
+two parameters of the fusion node in a params file). Measured on synthetic seated sequences
+(README, "A seated person with ground truth"). The radii and the margin were set once from body
+proportions, not tuned.
 """
 
 from __future__ import annotations
