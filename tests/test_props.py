@@ -226,3 +226,12 @@ def test_the_learner_takes_the_props_pixels_the_body_leaves_free():
     assert learner.learned(10)[0].size == 0                   # 9 frames: none free 10 times
     with pytest.raises(ValueError, match='image 80x60'):
         learner.add(np.zeros((60, 80, 3), np.uint8), kp)
+
+
+def test_the_shipped_props_files_load():
+    from pathlib import Path
+    files = sorted((Path(__file__).resolve().parents[1] / 'config' / 'props').glob('*.yaml'))
+    assert files
+    for path in files:
+        p = Props.load(path)
+        assert len(p) >= 1 and np.all(p.centres[:, 2] - p.sizes[:, 2] / 2 >= -1e-9), path
