@@ -9,6 +9,7 @@ Usage::
     occ-mocap devloop SEQ_DIR [--drop-camera I] [--set NAME=VALUE ...] [--json]
                                [--plot PNG] [--fusion full|coarse|follow]
                                [--grid-min X Y Z --grid-max X Y Z] [--seeds N]
+                               [--props YAML]
 
 prints MPJPE (mm) per keypoint and overall, PCK at 50 and 100 mm, lost frames, the metrics of
 :mod:`occ_tools.pose_metrics` (PA-MPJPE, bone-length error, jitter against the truth's, lag, the
@@ -22,6 +23,8 @@ little, another seed moves a sequence by several millimetres. ``--plot`` writes 
 ``--grid-min`` .. ``--grid-max`` (default, the synthetic capture space), that box coarse to
 fine (the fusion node's ``grid_mode: fixed``), or the grid that follows the person through the
 capture volume (the node's default ``grid_mode: follow``, its default parameters).
+``--props``: static props the fusion knows (:mod:`occ_fusion.props`; ``occ-synth --set
+chair=true`` writes ``SEQ/props.yaml``).
 """
 
 from __future__ import annotations
