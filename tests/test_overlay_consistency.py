@@ -193,8 +193,11 @@ def test_prop_background_writes_a_model_per_camera_and_refuses_bad_input(run, tm
     assert BackgroundModel.load(models[0]).mean.shape[:2] == (H, W)
     assert mocap_main(args) == 2
     assert 'exists and is not empty' in capsys.readouterr().err
-    assert mocap_main(args + ['--force']) == 0
+    assert mocap_main(args + ['--force', '--sigma-floor', '6', '4', '4']) == 0
     assert not list(tmp_path.glob('*.part'))
+    np.testing.assert_allclose(BackgroundModel.load(models[0]).sigma_floor, [6.0, 4.0, 4.0])
+    assert mocap_main(args + ['--force', '--sigma-floor', '0']) == 2
+    assert '--sigma-floor' in capsys.readouterr().err
     props.write_text('props: 1\n')
     assert mocap_main(args + ['--force']) == 2
     assert f'props file {props}' in capsys.readouterr().err

@@ -41,7 +41,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from occ_fusion.background import DEFAULT_SIGMA_FLOOR, BackgroundModel
+from occ_fusion.background import DEFAULT_SIGMA_FLOOR, BackgroundModel, check_sigma_floor
 from occ_fusion.props import Props
 from occ_msgs_py.camera import CameraModel
 from occ_msgs_py.topics import KEYPOINT_NAMES
@@ -138,10 +138,11 @@ class PropLearner:
                 np.clip(np.rint(median), 0, 255).astype(np.uint8))
 
     def model(self, background_frames, min_frames: int = DEFAULT_MIN_FRAMES,
-              sigma_floor=DEFAULT_SIGMA_FLOOR) -> BackgroundModel:
+              sigma_floor=DEFAULT_SIGMA_FLOOR, learned=None) -> BackgroundModel:
         """The background model of ``background_frames`` (RGB, the empty room) with the
-        learned prop pixels put into every frame."""
-        rows, cols, rgb = self.learned(min_frames)
+        learned prop pixels (``learned``: :meth:`learned`'s result, computed here when None) put
+        into every frame."""
+        rows, cols, rgb = self.learned(min_frames) if learned is None else learned
         frames = []
         for bg in background_frames:
             bg = np.array(bg, copy=True)
@@ -153,13 +154,17 @@ class PropLearner:
 def prop_background(out_dir, bag_dir, props_path, dest, margin: float = DEFAULT_MARGIN,
                     min_frames: int = DEFAULT_MIN_FRAMES,
                     background_frames: int = DEFAULT_BACKGROUND_FRAMES, force: bool = False,
-                    log=print) -> list[Path]:
+                    log=print, sigma_floor=DEFAULT_SIGMA_FLOOR) -> list[Path]:
     """Learn every camera's model (module docstring) and write ``dest/<camera>.npz``; returns
     the files. ``dest`` is written whole or not at all (a temporary directory, renamed)."""
     if margin < 0:
         raise ValueError(f'--margin must be >= 0 (m), got {margin}')
     if min_frames < 1:
         raise ValueError(f'--min-frames must be >= 1, got {min_frames}')
+    try:
+        sigma_floor = check_sigma_floor(sigma_floor)
+    except ValueError as exc:
+        raise ValueError(f'--sigma-floor: {exc}') from None
     dest = Path(dest)
     if dest.exists() and any(dest.iterdir()) and not force:
         raise ValueError(f'{dest} exists and is not empty (--force replaces it)')
@@ -190,8 +195,10 @@ def prop_background(out_dir, bag_dir, props_path, dest, margin: float = DEFAULT_
         for learner, frames in zip(learners, plates, strict=True):
             if not frames:
                 raise ValueError(f'{bag_dir}: no background frame of {learner.camera.name}')
-            rows, _, _ = learner.learned(min_frames)
-            learner.model(frames, min_frames).save(tmp / f'{learner.camera.name}.npz')
+            learned = learner.learned(min_frames)
+            learner.model(frames, sigma_floor=sigma_floor, learned=learned).save(
+                tmp / f'{learner.camera.name}.npz')
+            rows = learned[0]
             names.append(learner.camera.name)
             log(f'prop-background: {learner.camera.name}: {int(learner.mask.sum())} prop pixels, '
                 f'{rows.size} learned from the capture frames')
@@ -221,13 +228,17 @@ def main(argv=None) -> int:
     p.add_argument('--background-frames', type=int, default=DEFAULT_BACKGROUND_FRAMES,
                    help="the bag's background frames per camera (default %(default)s, as the "
                         'fusion node)')
+    p.add_argument('--sigma-floor', type=float, nargs='+', default=list(DEFAULT_SIGMA_FLOOR),
+                   metavar='S', help="lower bound of the models' sigma, Y U V: the fusion "
+                                     "node's background_sigma_floor (default %(default)s)")
     p.add_argument('--force', action='store_true', help='replace a non-empty --out')
     args = p.parse_args(argv)
     try:
         files = prop_background(args.out_dir, args.bag_dir, args.props, args.out,
                                 margin=args.margin, min_frames=args.min_frames,
                                 background_frames=args.background_frames, force=args.force,
-                                log=lambda m: print(m, file=sys.stderr))
+                                log=lambda m: print(m, file=sys.stderr),
+                                sigma_floor=args.sigma_floor)
     except (ValueError, FileNotFoundError) as exc:
         print(f'occ-mocap prop-background: {exc}', file=sys.stderr)
         return 2
