@@ -534,8 +534,7 @@ class OccupancyFusion:
             centres = grid.centers()
             self._inside = self.props.inside(centres)
             self._flat_index = self._flat_index.copy()   # the lookup may be shared
-            for i, cam in enumerate(self.cameras):
-                self._flat_index[self.props.hidden(cam.center_in_world, centres), i] = -1
+            self._flat_index[self.props.hidden_from(self.cameras, centres).T] = -1
         self._f1, self._f0 = silhouette_formation(self.params)
         self._logit_prior = float(np.log(self.params.prior) - np.log1p(-self.params.prior))
         self._backgrounds: list[BackgroundModel | None] = [None] * len(self.cameras)

@@ -150,10 +150,10 @@ class Props:
 
     def edges(self) -> np.ndarray:
         """Every box's 12 edges as segments, shape (12 * n, 2, 3), world m (to draw them)."""
-        pairs = [(a, b) for a in range(8) for b in range(a + 1, 8)
-                 if bin(a ^ b).count('1') == 1]
-        return np.array([[self.corners(k)[a], self.corners(k)[b]]
-                         for k in range(len(self)) for a, b in pairs]).reshape(-1, 2, 3)
+        a, b = np.array([(a, b) for a in range(8) for b in range(a + 1, 8)
+                         if bin(a ^ b).count('1') == 1]).T
+        corners = [self.corners(k) for k in range(len(self))]
+        return np.array([np.stack([c[a], c[b]], axis=1) for c in corners]).reshape(-1, 2, 3)
 
     def _local(self, k: int, points: np.ndarray) -> np.ndarray:
         """``points`` (n, 3) in box ``k``'s frame (its centre at 0, axes along its edges)."""
@@ -196,7 +196,7 @@ class Props:
                 reach = float(np.linalg.norm(axis))
                 radius = 0.5 * float(np.linalg.norm(self.sizes[k]))
                 if reach <= radius:
-                    cand = np.flatnonzero(dist >= 0.0)
+                    cand = np.arange(len(chunk))
                 else:
                     cos_cone = math.sqrt(max(0.0, 1.0 - (radius / reach) ** 2))
                     cand = np.flatnonzero((rel @ (axis / reach) >= cos_cone * dist - 1e-12)
@@ -225,6 +225,12 @@ class Props:
         t_exit = tf.min(axis=1)
         # the segment is t in [0, 1]; the point itself (t = 1) does not hide itself
         return (t_enter <= t_exit) & (t_exit >= 0.0) & (t_enter < 1.0 - 1e-9)
+
+    def hidden_from(self, cameras, points) -> np.ndarray:
+        """:meth:`hidden` from every camera's centre, shape (len(cameras), n) bool."""
+        pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        return np.stack([self.hidden(c.center_in_world, pts) for c in cameras]).reshape(
+            len(cameras), len(pts))
 
     def check_cameras(self, cameras) -> None:
         """ValueError when a camera's centre (:class:`~occ_msgs_py.camera.CameraModel`) is

@@ -47,6 +47,15 @@ def _bone_colour(name: str):
     return TRUNK
 
 
+def _curve(line) -> np.ndarray | None:
+    """A projected polyline (n, 2) as cv2's fixed-point points (``shift=4``), its non-finite
+    samples left out; None when fewer than two remain."""
+    good = np.all(np.isfinite(line), axis=1)
+    if good.sum() < 2:
+        return None
+    return np.rint(line[good] * 16).astype(np.int32).reshape(-1, 1, 2)
+
+
 def draw_camera(rgb, camera, keypoints=None, voxels=None, label: str = '',
                 prop_edges=None) -> np.ndarray:
     """One camera's image (RGB in, BGR out) with the skeleton (and voxels, and the props'
@@ -58,9 +67,8 @@ def draw_camera(rgb, camera, keypoints=None, voxels=None, label: str = '',
         e = np.asarray(prop_edges, dtype=np.float64)
         px, _ = camera.project((e[:, :1] + t * (e[:, 1:2] - e[:, :1])).reshape(-1, 3))
         for line in px.reshape(len(e), SAMPLES, 2):
-            good = np.all(np.isfinite(line), axis=1)
-            if good.sum() >= 2:
-                pts = np.rint(line[good] * 16).astype(np.int32).reshape(-1, 1, 2)
+            pts = _curve(line)
+            if pts is not None:
                 cv2.polylines(img, [pts], False, PROP, max(1, lw - 1), cv2.LINE_AA, shift=4)
     if voxels is not None and len(voxels):
         px, _ = camera.project(voxels)
@@ -73,9 +81,8 @@ def draw_camera(rgb, camera, keypoints=None, voxels=None, label: str = '',
         samples = bone_samples(keypoints, SAMPLES)
         px, _ = camera.project(samples)
         for (name, _a, _b), line in zip(BONES, px, strict=True):
-            good = np.all(np.isfinite(line), axis=1)
-            if good.sum() >= 2:
-                pts = np.rint(line[good] * 16).astype(np.int32).reshape(-1, 1, 2)
+            pts = _curve(line)
+            if pts is not None:
                 cv2.polylines(img, [pts], False, (0, 0, 0), lw + 2, cv2.LINE_AA, shift=4)
                 cv2.polylines(img, [pts], False, _bone_colour(name), lw, cv2.LINE_AA, shift=4)
         kp_px, _ = camera.project(np.asarray(keypoints, dtype=np.float64))
