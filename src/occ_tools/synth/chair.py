@@ -34,6 +34,7 @@ import dataclasses
 
 import numpy as np
 
+from occ_fusion.props import Props
 from occ_msgs_py.camera import CameraModel
 from occ_msgs_py.topics import KEYPOINT_NAMES
 from occ_tools.synth.scene import SceneView, _fractal
@@ -104,11 +105,9 @@ class Chair:
         seat, back = self.box('seat'), self.box('back_rest')
         block = seat.centre.copy()
         block[2] = 0.5 * self.seat_top
-        entries = [('seat', block, [seat.size[0], seat.size[1], self.seat_top]),
-                   ('back_rest', back.centre, back.size)]
-        return {'props': [{'name': n, 'centre_m': [round(float(x), 6) for x in c],
-                           'size_m': [round(float(x), 6) for x in sz],
-                           'yaw_rad': round(yaw, 6)} for n, c, sz in entries]}
+        return Props(('seat', 'back_rest'), np.array([block, back.centre]),
+                     np.array([[seat.size[0], seat.size[1], self.seat_top], back.size]),
+                     np.array([yaw, yaw])).to_dict()
 
     def to_dict(self) -> dict:
         """For ``sequence.yaml``: every box in world metres."""
