@@ -962,9 +962,10 @@ class CoarseFineFusion:
             cells = np.empty(cap, dtype=np.int64)
             cells[:s0] = self._slot_cells[:s0]
             self._slot_cells = cells
-            inside = np.zeros((cap, self.factor ** 3), dtype=bool)
-            inside[:s0] = self._fine_inside[:s0]
-            self._fine_inside = inside
+            if self.props is not None:
+                inside = np.zeros((cap, self.factor ** 3), dtype=bool)
+                inside[:s0] = self._fine_inside[:s0]
+                self._fine_inside = inside
         project_lattice(*self._rig.args(), self.grid.min_xyz, self.grid.voxel_size, new_cells,
                         self.cell_shape, self.factor, self.fine_low_layers,
                         self._fine_keys[:, s0:need])
