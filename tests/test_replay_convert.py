@@ -77,14 +77,15 @@ def test_cli_refuses_overwrite(small_sequence, tmp_path):
 
 
 def test_every_compression_holds_the_same_messages(small_sequence, tmp_path):
-    """zstd (default), lz4 and none: the same messages, in chunks of that compression."""
+    """lz4 (the default), zstd and none: the same messages, in chunks of that compression."""
     from mcap.reader import make_reader
 
-    bags = {c: tmp_path / c for c in ('zstd', 'lz4', 'none')}
+    bags = {c: tmp_path / c for c in ('zstd', 'lz4', 'none', 'default')}
     for compression, bag in bags.items():
         subprocess.run([str(VENV_BIN / 'occ-replay'), 'convert', str(small_sequence), str(bag),
-                        '--quiet', '--compression', compression], check=True,
-                       capture_output=True)
+                        '--quiet'] + (['--compression', compression]
+                                      if compression != 'default' else []),
+                       check=True, capture_output=True)
 
     def content(bag):
         return [(topic, t, bytes(conv.image_to_rgb(msg)) if hasattr(msg, 'encoding') else None)
@@ -99,6 +100,7 @@ def test_every_compression_holds_the_same_messages(small_sequence, tmp_path):
     assert chunk_compressions(bags['zstd']) == {'zstd'}
     assert chunk_compressions(bags['lz4']) == {'lz4'}
     assert chunk_compressions(bags['none']) == {''}
+    assert chunk_compressions(bags['default']) == {'lz4'}
     from occ_tools.bagio import AtomicBagWriter
 
     with pytest.raises(ValueError, match=r"compression must be one of \('zstd', 'lz4', 'none'\)"):

@@ -10,7 +10,8 @@ Subcommands
     ``SEQ_DIR`` is an image sequence (:mod:`occ_tools.seq4d`) or a video recording in the
     ``camN/video.<ext>`` layout (:mod:`occ_tools.videoseq`, which also defines the video
     options).
-    A rosbag2 directory with one zstd chunk-compressed MCAP file holding, per camera ``N``:
+    A rosbag2 directory with one lz4 chunk-compressed MCAP file (``--compression``) holding, per
+    camera ``N``:
     ``/camN/image_raw`` (sensor_msgs/Image, rgb8) for every capture frame, every camera of a frame
     sharing one stamp; ``/camN/camera_info`` (sensor_msgs/CameraInfo, extrinsics in ``P``, see
     :mod:`occ_msgs_py.topics`) once before the background frames and again with every frame;
@@ -218,13 +219,14 @@ def _image_sets(seq, with_silh: bool, pool):
 
 def convert(seq_dir, bag_dir, force: bool = False, silhouettes: str = 'auto',
             fps: float | None = None, quiet: bool = False, video: VideoOptions | None = None,
-            log=None, compression: str = 'zstd') -> dict:
+            log=None, compression: str = 'lz4') -> dict:
     """Convert a sequence (images or videos, :func:`open_source`) to a bag; returns a summary
     (frames, cameras, bytes, seconds, notes). ``log`` (default: stderr) receives the notes of
     the video reader, only its warnings when ``quiet``. ``compression`` (MCAP chunks,
-    :data:`occ_tools.bagio.COMPRESSIONS`): ``zstd`` the smallest; ``lz4`` about 1.6 times that
-    and read in less than half the CPU; ``none`` twice zstd's size, read at the cost of a copy
-    (live playback on a small machine)."""
+    :data:`occ_tools.bagio.COMPRESSIONS`): ``lz4`` (the default) read back in about half of
+    zstd's CPU, written in half its time, 1.6 times its size; ``zstd`` the smallest (to keep or
+    send a recording); ``none`` twice zstd's size, read at the cost of a copy. The player
+    shares the machine with the nodes, so the bag that plays cheapest is the default."""
     t_start = time.monotonic()
     seq = open_source(seq_dir, video)
     notes = list(getattr(seq, 'notes', []))
@@ -265,7 +267,8 @@ def convert(seq_dir, bag_dir, force: bool = False, silhouettes: str = 'auto',
             info.header.stamp = ns_to_stamp(START_NS - period_ns // 2)
             bag.write(topics.camera_info_topic(c), info, START_NS - period_ns // 2)
         # Decoding (cv2 releases the GIL) runs in threads one frame set ahead, while this
-        # thread serialises and compresses: decoding and zstd each take about half the time.
+        # thread serialises and compresses (with zstd, decoding and compressing each take about
+        # half the time).
         if isinstance(seq, VideoSequence):
             background_sets, frame_sets = seq.iter_backgrounds(), seq.iter_frames()
         else:
@@ -764,11 +767,12 @@ sits still becomes background).""",
                    help='the recording (left out with --video)')
     c.add_argument('bag_dir', type=Path, help='the bag directory to write')
     c.add_argument('--force', action='store_true', help='overwrite an existing bag')
-    c.add_argument('--compression', choices=COMPRESSIONS, default='zstd',
-                   help='MCAP chunk compression: zstd (default, the smallest: about half the '
-                        "raw images), lz4 (about 1.6 times zstd's size, read back in less "
-                        "than half its CPU) or none (twice zstd's size; read at the cost of a "
-                        'copy: live playback at full rate on a small machine)')
+    c.add_argument('--compression', choices=COMPRESSIONS, default='lz4',
+                   help='MCAP chunk compression: lz4 (default: played back in about half the '
+                        "CPU of zstd, which the nodes on the same machine need; 1.6 times "
+                        "zstd's size), zstd (the smallest, about half the raw images: to keep "
+                        "or send a recording) or none (twice zstd's size; read at the cost of "
+                        'a copy)')
     c.add_argument('--silhouettes', choices=('auto', 'yes', 'no'), default='auto',
                    help='write /camN/silhouette (auto: when the sequence has no background)')
     c.add_argument('--fps', type=float, default=None,
