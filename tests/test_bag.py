@@ -533,3 +533,32 @@ def test_zstd_chunks_are_read_in_one_call_with_the_same_bytes_and_checks(tmp_pat
     data.write_bytes(bytes(raw))
     with pytest.raises(bagio.BagReadError, match=str(bag)):
         list(bagio.read_raw(bag))
+
+
+def test_the_player_reads_a_stamps_messages_before_handing_on_the_first():
+    """The player waits for the nodes before it sends a frame set: the whole set is read (and
+    decompressed) before its first message is handed on, and nothing is lost, reordered or
+    held beyond the caps."""
+    from occ_tools import replay
+
+    read = []
+
+    def source():
+        for t in (1, 1, 1, 2, 3, 3):
+            read.append(t)
+            yield (f'/t{len(read)}', 'x/msg/Y', t, b'ab')
+
+    it = replay._read_ahead(source())
+    assert next(it)[2] == 1 and read == [1, 1, 1, 2]        # all of stamp 1, and one more
+    rest = list(it)
+    assert [m[2] for m in rest] == [1, 1, 2, 3, 3]
+    assert [m[0] for m in rest] == ['/t2', '/t3', '/t4', '/t5', '/t6']
+
+    many = [('/a', 'x/msg/Y', 5, b'') for _ in range(replay.READ_AHEAD_MESSAGES + 3)]
+    read.clear()
+    counted = (read.append(1) or m for m in many)
+    it = replay._read_ahead(counted)
+    next(it)
+    assert len(read) == replay.READ_AHEAD_MESSAGES + 1     # a cap on one stamp's messages
+    assert len(list(it)) == len(many) - 1
+    assert list(replay._read_ahead(iter([]))) == []

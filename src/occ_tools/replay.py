@@ -338,6 +338,28 @@ def format_info(bag_dir) -> str:
 
 
 # -- play -----------------------------------------------------------------------------------------
+#: :func:`_read_ahead` holds at most this many messages or bytes of one stamp
+READ_AHEAD_MESSAGES = 64
+READ_AHEAD_BYTES = 64 * 1024 * 1024
+
+
+def _read_ahead(messages):
+    """``(topic, msgtype, t_ns, data)`` as ``messages`` gives them, each stamp's messages read
+    (decompressed) before the first of them is handed on, up to :data:`READ_AHEAD_MESSAGES` /
+    :data:`READ_AHEAD_BYTES`. The player waits for the nodes' output before it sends a frame
+    set: reading the set before that wait, not between its images, takes the decompression
+    out of the frame's latency."""
+    group, size = [], 0
+    for item in messages:
+        if group and (item[2] != group[0][2] or len(group) >= READ_AHEAD_MESSAGES
+                      or size >= READ_AHEAD_BYTES):
+            yield from group
+            group, size = [], 0
+        group.append(item)
+        size += len(item[3])
+    yield from group
+
+
 class Player:
     """Publishes a bag's messages on their topics, with ``/clock``, from an rclpy node.
 
@@ -546,7 +568,7 @@ class Player:
         current_frame = None
         in_flight = deque()  # frame stamps sent whose output has not been waited for
         first_pass = not shift_ns
-        for topic, msgtype, t_ns, data in read_raw(self.bag_dir):
+        for topic, msgtype, t_ns, data in _read_ahead(read_raw(self.bag_dir)):
             if not rclpy.ok():
                 return False
             # the first message of the first capture frame (its camera_info comes before its
