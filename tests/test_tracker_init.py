@@ -110,7 +110,8 @@ def test_params_round_trip_and_errors():
 def test_calibration_rescales_arms_and_thighs_once():
     body = walk_body()
     # the body is voxelised exactly (no fused visual hull fattening the limbs)
-    params = TrackerParams(voxel_size_m=0.02, init_raised_arms=False, calibration_frames=3)
+    params = TrackerParams(voxel_size_m=0.02, init_raised_arms=False, calibration_frames=3,
+                           calibration_spread=False)   # re-scaled on the third frame
     tracker = Tracker(params)
     frames = [voxelise(body, f, voxel_m=0.02) for f in range(5)]
     tracker.update(frames[0], np.ones(len(frames[0])), 0)
@@ -191,7 +192,8 @@ def test_calibration_measures_a_too_long_arm_within_ten_percent():
     truth = float(np.mean([np.linalg.norm(kp[:8, a] - kp[:8, b], axis=1).mean()
                            + np.linalg.norm(kp[:8, b] - kp[:8, c], axis=1).mean()
                            for a, b, c in ((3, 4, 5), (6, 7, 8))]))
-    params = TrackerParams(**{**PARAMS.to_dict(), 'voxel_size_m': 0.02, 'calibration_frames': 3})
+    params = TrackerParams(**{**PARAMS.to_dict(), 'voxel_size_m': 0.02, 'calibration_frames': 3,
+                              'calibration_spread': False})   # re-scaled on the third frame
     tracker = Tracker(params, model=longer)
     for f in range(5):
         pts = voxelise(body, f, voxel_m=0.02)
@@ -319,7 +321,7 @@ def test_the_calibration_splits_the_arm_where_the_elbows_bend_and_only_when_aske
     arms = {}
     for on in (False, True):
         tracker = Tracker(TrackerParams(voxel_size_m=0.02, calibration_frames=3,
-                                        calibration_elbows=on))
+                                        calibration_elbows=on, calibration_spread=False))
         for f, pts in enumerate(frames):
             assert tracker.update(pts, np.ones(len(pts)), f).state == 'tracking'
         assert tracker._calibration is None          # calibrated

@@ -162,8 +162,9 @@ class TrackerParams:
         'upper arm reaches from the shoulder to where the upper-arm and forearm blob axes meet; '
         "the forearm keeps the arm search's ratio.")
     calibration_spread: bool = param_field(
-        False, description="Run the calibration's arm search one arm scale per frame (about "
-        '30 ms each) instead of all on one frame (a 0.3-0.9 s stall): for live capture.')
+        True, description="Run the calibration's arm search one arm scale per frame over nine "
+        'frames (15-30 ms each) instead of all on one frame (a 0.1-0.9 s stall, dropped '
+        'frames live); false suits offline runs (docs/tracker_parameters.md).')
     # -- automatic initialisation ------------------------------------------------------------
     init_repeats: int = param_field(
         30, description='Steps ii-iv run on the initialisation frame (integer >= 1).')
