@@ -346,9 +346,11 @@ READ_AHEAD_BYTES = 64 * 1024 * 1024
 def _read_ahead(messages):
     """``(topic, msgtype, t_ns, data)`` as ``messages`` gives them, each stamp's messages read
     (decompressed) before the first of them is handed on, up to :data:`READ_AHEAD_MESSAGES` /
-    :data:`READ_AHEAD_BYTES`. The player waits for the nodes' output before it sends a frame
-    set: reading the set before that wait, not between its images, takes the decompression
-    out of the frame's latency."""
+    :data:`READ_AHEAD_BYTES`. A paced player waits for the nodes' output before it sends a
+    frame set: reading the set before that wait, not between its images, takes the
+    decompression out of the frame's latency. Unpaced (live) the images keep their spacing: in
+    one of six live runs that read ahead, the lagging best-effort fusion lost 9 images, which
+    no run without it had shown (the cause not established, the risk not taken)."""
     group, size = [], 0
     for item in messages:
         if group and (item[2] != group[0][2] or len(group) >= READ_AHEAD_MESSAGES
@@ -568,7 +570,10 @@ class Player:
         current_frame = None
         in_flight = deque()  # frame stamps sent whose output has not been waited for
         first_pass = not shift_ns
-        for topic, msgtype, t_ns, data in _read_ahead(read_raw(self.bag_dir)):
+        messages = read_raw(self.bag_dir)
+        if self.pace_topic:     # paced: the set is read while the player waits for the nodes
+            messages = _read_ahead(messages)
+        for topic, msgtype, t_ns, data in messages:
             if not rclpy.ok():
                 return False
             # the first message of the first capture frame (its camera_info comes before its
