@@ -92,8 +92,26 @@ def _host(name: str, cmd: list[str], env: dict) -> subprocess.Popen:
              f'ip addr add {addr} dev {dev} && ip link set {dev} up && ip link set lo up && '
              f'ip route add 224.0.0.0/4 dev {dev} && '
              f'while ! ip link show {dev} | grep -q LOWER_UP; do sleep 0.05; done; exec "$@"')
+    # a session of its own: the cleanup kills the nodes with the shell (an orphaned node would
+    # hold the output pipe open, and reading the host's output would never end)
     return subprocess.Popen(['unshare', '-n', 'bash', '-c', setup, name, *cmd], env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            start_new_session=True)
+
+
+def _kill_host(p: subprocess.Popen, read: bool = True) -> str:
+    """Kill a host's shell and everything it started; the rest of its output (``read``; else
+    another thread reads it)."""
+    import signal
+
+    try:
+        os.killpg(p.pid, signal.SIGKILL)
+    except ProcessLookupError:
+        pass
+    if not read:
+        p.wait(timeout=30)
+        return ''
+    return p.communicate(timeout=30)[0] or ''
 
 
 @pytest.mark.ros
@@ -175,7 +193,11 @@ def _exchange(tmp_path, bag, params, env):
         reader.start()
         ready.wait(120)        # the probe on host B listens to the nodes: play (or give up)
         go.touch()
-        host_b.wait(timeout=200)
+        try:        # the probe gives up after 90 s without the nodes and 150 s without poses
+            host_b.wait(timeout=300)
+        except subprocess.TimeoutExpired:
+            _kill_host(host_b, read=False)
+            lines_b.append('host B did not finish within 300 s: killed\n')
         reader.join(timeout=10)
         out_b = ''.join(lines_b)
         lines_a = []
@@ -184,13 +206,11 @@ def _exchange(tmp_path, bag, params, env):
             lines_a.append(line)
             if line.startswith('player exit') or time.monotonic() > deadline:
                 break
-        host_a.kill()
-        out_a = ''.join(lines_a) + host_a.communicate(timeout=30)[0]
+        out_a = ''.join(lines_a) + _kill_host(host_a)
     finally:
         for p in (host_a, host_b):
             if p.poll() is None:
-                p.kill()
-                p.communicate()
+                _kill_host(p, read=p is host_a)
 
     lines = [line for line in out_b.splitlines() if line.startswith('{')]
     return (json.loads(lines[-1]) if lines else None), out_a, out_b
