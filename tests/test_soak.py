@@ -74,8 +74,17 @@ def test_the_graph_survives_a_looping_flood_and_a_fusion_restart(tmp_path, ros_d
         else:
             empty[0] += 1
 
+    # the probe and the tracker each match the restarted fusion's publishers in their own time:
+    # the newest stamp the probe had from the old fusion, the first it has from the new one
+    restart_gap = [None, None]
+
+    def heard_fusion(stamp):
+        if restart_window[0] is not None and restart_gap[1] is None:
+            restart_gap[1] = stamp
+
     def on_fusion_diag(msg):
         values = {kv.key: kv.value for kv in msg.status[0].values}
+        heard_fusion(stamp_to_ns(msg.header.stamp))
         if values.get('state') == 'running' and values.get('cameras_fused'):
             fused_with[stamp_to_ns(msg.header.stamp)] = len(values['cameras_fused'].split(','))
             last_fused[0] = values['cameras_fused']
@@ -85,6 +94,7 @@ def test_the_graph_survives_a_looping_flood_and_a_fusion_restart(tmp_path, ros_d
 
     def on_cloud(msg):
         clouds[0] += 1
+        heard_fusion(stamp_to_ns(msg.header.stamp))
         views = pointcloud2_to_array(msg)['cameras']
         if views.size:
             cloud_views[stamp_to_ns(msg.header.stamp)] = int(views.max())
@@ -139,6 +149,8 @@ def test_the_graph_survives_a_looping_flood_and_a_fusion_restart(tmp_path, ros_d
             if not restarted and time.monotonic() - t0 > SOAK_S / 2:
                 procs['occ-fusion'].send_signal(2)
                 codes['occ-fusion (killed)'] = procs['occ-fusion'].wait(timeout=20)
+                spin_for(0.5)            # what the old fusion sent before it ended
+                restart_gap[0] = max([*fused_with, *cloud_views], default=0)
                 restart_window[0] = clouds[0]
                 start('occ-fusion', node_cmd('occ-fusion'))
                 restarted = True
@@ -196,7 +208,13 @@ def test_the_graph_survives_a_looping_flood_and_a_fusion_restart(tmp_path, ros_d
     thin = [s for s in poses if s in cloud_views and cloud_views[s] < min_cameras]
     assert not thin, (thin[:5], figures)
     unknown = [s for s in poses if s not in fused_with and s not in cloud_views]
-    assert not unknown, (unknown[:5], figures)
+    # the tracker may have matched the restarted fusion before this probe did: the poses of
+    # the frames between the old fusion's last message here and the new one's first cannot be
+    # judged here (counted); every other pose must be
+    unjudged = [s for s in unknown if None not in restart_gap
+                and restart_gap[0] < s < restart_gap[1]]
+    figures['poses_before_the_probe_heard_the_restarted_fusion'] = len(unjudged)
+    assert not set(unknown) - set(unjudged), (unknown[:5], restart_gap, figures)
     # the unplugged camera was seen gone, and was fused again once back
     assert f'cam{unplug[0]}' in absent_seen, figures
     assert f'cam{unplug[0]}' in last_fused[0].split(','), (last_fused, figures)
@@ -207,13 +225,12 @@ def test_the_graph_survives_a_looping_flood_and_a_fusion_restart(tmp_path, ros_d
     refused = int(float(tracker_counts['grids_too_few_cameras']))
     assert frames + refused == len(poses) + empty[0]
     # The probe may hear the restarted fusion's first clouds before the tracker has matched
-    # the new publisher (volatile: those are never sent to it): the tracker may account for
-    # fewer clouds than the probe got, by no more than the probe got in the 5 s after the
-    # restart; never for more.
+    # the new publisher (volatile: those are never sent to it), or the tracker before the
+    # probe: the two counts may differ, either way, by no more than the probe got in the 5 s
+    # after the restart.
     accounted = frames + refused + skipped
-    assert accounted <= clouds[0], figures
     if restart_window[1] is not None:
-        assert clouds[0] - accounted <= restart_window[1] - restart_window[0], figures
+        assert abs(clouds[0] - accounted) <= restart_window[1] - restart_window[0], figures
     else:
         assert accounted == clouds[0], figures
     # memory flat after the warm-up: a leak of a frame's data per frame would be far more
