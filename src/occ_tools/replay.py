@@ -349,7 +349,7 @@ def _read_ahead(messages):
     :data:`READ_AHEAD_BYTES`. A paced player waits for the nodes' output before it sends a
     frame set: reading the set before that wait, not between its images, takes the
     decompression out of the frame's latency. Unpaced (live) the images keep their spacing: in
-    one of six live runs that read ahead, the lagging best-effort fusion lost 9 images, which
+    one of five live runs that read ahead, the lagging best-effort fusion lost 9 images, which
     no run without it had shown (the cause not established, the risk not taken)."""
     group, size = [], 0
     for item in messages:
