@@ -16,6 +16,7 @@ before its readers had matched them: volatile, never sent again), which kept thi
 import json
 import os
 import shutil
+import signal
 import subprocess
 import sys
 import textwrap
@@ -102,8 +103,6 @@ def _host(name: str, cmd: list[str], env: dict) -> subprocess.Popen:
 def _kill_host(p: subprocess.Popen, read: bool = True) -> str:
     """Kill a host's shell and everything it started; the rest of its output (``read``; else
     another thread reads it)."""
-    import signal
-
     try:
         os.killpg(p.pid, signal.SIGKILL)
     except ProcessLookupError:

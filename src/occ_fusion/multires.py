@@ -989,9 +989,8 @@ class CoarseFineFusion:
     def _hide(self, keys: np.ndarray, centres: np.ndarray) -> None:
         """Camera ``i``'s key of a point is set to -1 (no evidence) where its line of sight to
         the point crosses a prop; ``keys`` (cameras, ...) holds the keys of ``centres`` (n, 3)
-        in C order after its first axis."""
-        if self.props is not None:
-            keys[self.props.hidden_from(self.cameras, centres).reshape(keys.shape)] = -1
+        in C order after its first axis (callers: only with props)."""
+        keys[self.props.hidden_from(self.cameras, centres).reshape(keys.shape)] = -1
 
     def occupied(self, threshold: float) -> np.ndarray:
         """Flat indices (C order of :attr:`box_grid`) of the fine voxels of the last frame
