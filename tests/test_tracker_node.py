@@ -152,6 +152,7 @@ def test_cloud_to_points_weights_and_errors():
 def test_warm_start_tracks_a_synthetic_person_and_keeps_nothing():
     """The node's warm start: a throwaway tracker finds the synthetic person standing on the
     floor, tracks it through the limb calibration, and the node's own tracker is untouched."""
+    from blob_tracker.calibration import ARM_SCALES
     from blob_tracker.tracker import Tracker, TrackerParams
     from blob_tracker.warm import synthetic_person, warm_start
     from skeleton_ik.model import load_model
@@ -165,7 +166,10 @@ def test_warm_start_tracks_a_synthetic_person_and_keeps_nothing():
     node_tracker = Tracker(params, model=model)
     result = warm_start(params, model)
     assert result['state'] == 'tracking'
-    assert result['frames'] == params.calibration_frames + 4
+    # through the calibration's end, its arm search one scale a frame (the default)
+    assert params.calibration_spread
+    assert result['frames'] == params.calibration_frames + 4 + len(ARM_SCALES)
+    assert not result['calibrating']
     assert node_tracker.state == 'searching' and node_tracker.model is None
 
 

@@ -57,7 +57,9 @@ def synthetic_person(model: SkeletonModel, voxel_m: float, pose: Pose | None = N
 
 def warm_start(params, model: SkeletonModel | None = None, frames: int | None = None) -> dict:
     """Run a throwaway tracker over a synthetic person walking along x for ``frames`` frames
-    (default: through the limb calibration); returns ``{'seconds', 'state', 'frames'}``."""
+    (default: through the limb calibration, its arm search spread over frames included);
+    returns ``{'seconds', 'state', 'frames', 'calibrating'}``."""
+    from blob_tracker.calibration import ARM_SCALES
     from blob_tracker.tracker import Tracker
 
     t0 = time.perf_counter()
@@ -65,6 +67,8 @@ def warm_start(params, model: SkeletonModel | None = None, frames: int | None = 
     model = tracker.base_model
     if frames is None:
         frames = int(getattr(params, 'calibration_frames', 0)) + 4
+        if getattr(params, 'calibration_spread', False):
+            frames += len(ARM_SCALES)           # one arm scale a frame after the measuring
     person = synthetic_person(model, float(params.voxel_size_m))
     weights = np.ones(len(person))
     state = 'none'
@@ -72,4 +76,5 @@ def warm_start(params, model: SkeletonModel | None = None, frames: int | None = 
         points = person + np.array([0.01 * f, 0.0, 0.0])         # walking 25 cm/s
         result = tracker.update(points, weights, 1_000_000_000 + f * 40_000_000)
         state = result.state
-    return {'seconds': time.perf_counter() - t0, 'state': state, 'frames': frames}
+    return {'seconds': time.perf_counter() - t0, 'state': state, 'frames': frames,
+            'calibrating': tracker.calibrating}
