@@ -77,7 +77,7 @@ def test_cli_refuses_overwrite(small_sequence, tmp_path):
 
 
 def test_every_compression_holds_the_same_messages(small_sequence, tmp_path):
-    """lz4 (the default), zstd and none: the same messages, in chunks of that compression."""
+    """none (the default), lz4 and zstd: the same messages, in chunks of that compression."""
     from mcap.reader import make_reader
 
     bags = {c: tmp_path / c for c in ('zstd', 'lz4', 'none', 'default')}
@@ -100,7 +100,7 @@ def test_every_compression_holds_the_same_messages(small_sequence, tmp_path):
     assert chunk_compressions(bags['zstd']) == {'zstd'}
     assert chunk_compressions(bags['lz4']) == {'lz4'}
     assert chunk_compressions(bags['none']) == {''}
-    assert chunk_compressions(bags['default']) == {'lz4'}
+    assert chunk_compressions(bags['default']) == {''}
     from occ_tools.bagio import AtomicBagWriter
 
     with pytest.raises(ValueError, match=r"compression must be one of \('zstd', 'lz4', 'none'\)"):

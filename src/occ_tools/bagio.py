@@ -176,7 +176,8 @@ class BagExistsError(FileExistsError):
 
 #: MCAP chunk compressions the writers offer. Read back per 8-camera 780x582 frame set on the
 #: 2-core machine: zstd 20.5 ms, lz4 8.7 ms (1.26 GB/s), none a copy; sizes 0.48, 0.79 and 1 of
-#: the raw images (``occ-replay convert --compression``).
+#: the raw images. Reading a whole 208-frame bag with rosbags (CRC checks included): none 1.2 s,
+#: lz4 2.15 s, zstd 3.66 s of CPU (``occ-replay convert --compression``, default none).
 COMPRESSIONS = ('zstd', 'lz4', 'none')
 
 

@@ -10,7 +10,7 @@ Subcommands
     ``SEQ_DIR`` is an image sequence (:mod:`occ_tools.seq4d`) or a video recording in the
     ``camN/video.<ext>`` layout (:mod:`occ_tools.videoseq`, which also defines the video
     options).
-    A rosbag2 directory with one lz4 chunk-compressed MCAP file (``--compression``) holding, per
+    A rosbag2 directory with one chunked MCAP file (uncompressed by default, ``--compression``) holding, per
     camera ``N``:
     ``/camN/image_raw`` (sensor_msgs/Image, rgb8) for every capture frame, every camera of a frame
     sharing one stamp; ``/camN/camera_info`` (sensor_msgs/CameraInfo, extrinsics in ``P``, see
@@ -219,14 +219,15 @@ def _image_sets(seq, with_silh: bool, pool):
 
 def convert(seq_dir, bag_dir, force: bool = False, silhouettes: str = 'auto',
             fps: float | None = None, quiet: bool = False, video: VideoOptions | None = None,
-            log=None, compression: str = 'lz4') -> dict:
+            log=None, compression: str = 'none') -> dict:
     """Convert a sequence (images or videos, :func:`open_source`) to a bag; returns a summary
     (frames, cameras, bytes, seconds, notes). ``log`` (default: stderr) receives the notes of
     the video reader, only its warnings when ``quiet``. ``compression`` (MCAP chunks,
-    :data:`occ_tools.bagio.COMPRESSIONS`): ``lz4`` (the default) read back in about half of
-    zstd's CPU, written in half its time, 1.6 times its size; ``zstd`` the smallest (to keep or
-    send a recording); ``none`` twice zstd's size, read at the cost of a copy. The player
-    shares the machine with the nodes, so the bag that plays cheapest is the default."""
+    :data:`occ_tools.bagio.COMPRESSIONS`): ``none`` (the default, as ``ros2 bag record``'s)
+    read back at the cost of a copy; ``lz4`` 0.8 of its size, read in about twice its CPU (the
+    decompression); ``zstd`` the smallest, half of it (to keep or send a recording), read in
+    three times its CPU. The player shares the machine with the nodes, so the bag that plays
+    cheapest is the default."""
     t_start = time.monotonic()
     seq = open_source(seq_dir, video)
     notes = list(getattr(seq, 'notes', []))
@@ -794,12 +795,11 @@ sits still becomes background).""",
                    help='the recording (left out with --video)')
     c.add_argument('bag_dir', type=Path, help='the bag directory to write')
     c.add_argument('--force', action='store_true', help='overwrite an existing bag')
-    c.add_argument('--compression', choices=COMPRESSIONS, default='lz4',
-                   help='MCAP chunk compression: lz4 (default: played back in about half the '
-                        "CPU of zstd, which the nodes on the same machine need; 1.6 times "
-                        "zstd's size), zstd (the smallest, about half the raw images: to keep "
-                        "or send a recording) or none (twice zstd's size; read at the cost of "
-                        'a copy)')
+    c.add_argument('--compression', choices=COMPRESSIONS, default='none',
+                   help="MCAP chunk compression: none (default, as ros2 bag record's: played "
+                        'back at the cost of a copy, leaving the CPU to the nodes on the same '
+                        'machine), lz4 (0.8 of the size, about twice the CPU to play) or zstd '
+                        '(half the size: to keep or send a recording; three times the CPU)')
     c.add_argument('--silhouettes', choices=('auto', 'yes', 'no'), default='auto',
                    help='write /camN/silhouette (auto: when the sequence has no background)')
     c.add_argument('--fps', type=float, default=None,
