@@ -10,8 +10,8 @@ Subcommands
     ``SEQ_DIR`` is an image sequence (:mod:`occ_tools.seq4d`) or a video recording in the
     ``camN/video.<ext>`` layout (:mod:`occ_tools.videoseq`, which also defines the video
     options).
-    A rosbag2 directory with one chunked MCAP file (uncompressed by default, ``--compression``) holding, per
-    camera ``N``:
+    A rosbag2 directory with one chunked MCAP file (uncompressed by default, ``--compression``)
+    holding, per camera ``N``:
     ``/camN/image_raw`` (sensor_msgs/Image, rgb8) for every capture frame, every camera of a frame
     sharing one stamp; ``/camN/camera_info`` (sensor_msgs/CameraInfo, extrinsics in ``P``, see
     :mod:`occ_msgs_py.topics`) once before the background frames and again with every frame;
