@@ -92,7 +92,7 @@ def test_run_writes_every_output_for_every_frame(tiny_bag, tmp_path, ros_domain_
     out = tmp_path / 'out'
     params = small_params(tmp_path / 'params.yaml')
     assert run_main([str(bag), '--out', str(out), '--params', str(params),
-                     '--timeout', '120']) == 0
+                     '--timeout', '120', '--smooth', '3']) == 0
     printed = capsys.readouterr()
     summary = json.loads((out / 'summary.json').read_text())
     for key in ('frames_in', 'frames_out', 'fps', 'latency_ms_p50', 'latency_ms_p95',
@@ -158,8 +158,13 @@ def test_run_writes_every_output_for_every_frame(tiny_bag, tmp_path, ros_domain_
     # the run then says so)
     if any(r.split(',')[5] == '1' for r in rows[1:]):
         assert (out / 'skeleton.bvh').is_file()
+        assert (out / 'skeleton_smoothed.bvh').is_file()     # --smooth
     else:
         assert 'skeleton.bvh not written' in printed.err
+        assert 'skeleton_smoothed.bvh not written' in printed.err
+    smoothed = read_trc(out / 'keypoints_smoothed.trc')       # --smooth: beside the originals
+    assert smoothed.positions.shape == trc.positions.shape
+    assert (out / 'keypoints_smoothed.csv').is_file() and (out / 'keypoints_smoothed.c3d').is_file()
     assert not list(out.glob('*.part'))
     # where the frames came from, for occ-mocap eval; no work folder left behind
     assert summary['source']['bag'] == str(bag.resolve())
@@ -177,6 +182,9 @@ def test_run_errors_are_clear(tmp_path, capsys):
     (tmp_path / 'empty').mkdir()
     assert run_main([str(tmp_path / 'empty'), '--out', str(tmp_path / 'o')]) == 1
     assert 'not a rosbag2 directory' in capsys.readouterr().err
+    with pytest.raises(SystemExit):     # checked before anything starts
+        run_main([str(tmp_path / 'empty'), '--out', str(tmp_path / 'o'), '--smooth', '4'])
+    assert '--smooth must be an odd number of frames' in capsys.readouterr().err
 
 
 def test_a_params_file_for_another_rig_is_named_with_both_camera_counts(tiny_bag, tmp_path):

@@ -10,7 +10,7 @@ import argparse
 import sys
 
 from occ_msgs_py import __version__
-from occ_tools import consistency, demo, devloop, evaluate, overlay, prop_background, warmup
+from occ_tools import consistency, demo, devloop, evaluate, overlay, prop_background, smooth, warmup
 from occ_tools.bench import fusion as bench_fusion
 from occ_tools.bench import ik as bench_ik
 from occ_tools.pipeline import run
@@ -27,6 +27,8 @@ SUBCOMMANDS = {
     'consistency': (consistency.main, "share of the skeleton inside every camera's foreground"),
     'prop-background': (prop_background.main,
                         "learn the props into each camera's background from a tracked run"),
+    'smooth': (smooth.main, "zero-lag smoothed copies of a finished run's motion files (TRC, "
+                            'CSV, C3D, BVH)'),
     'warm-up': (warmup.main, 'compile every numba kernel into the cache (make install runs it)'),
 }
 

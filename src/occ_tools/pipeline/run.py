@@ -344,8 +344,12 @@ def _spin_until(executor, predicate, timeout: float, watch=(), period: float = 0
 def run(bag_dir, out_dir, params_file=None, timeout: float = 3600.0, pace_timeout: float = 30.0,
         pace_window: int = 2, start_timeout: float = 60.0, record_grid: bool = False,
         dds_profile: bool = True, force: bool = False, trc_axes: str = 'zup',
-        live_rate: float | None = None, props_file=None, background_file=None) -> dict:
+        live_rate: float | None = None, props_file=None, background_file=None,
+        smooth: int = 0) -> dict:
     """The offline run (module docstring). Returns the summary; raises RunError.
+
+    ``smooth`` (an odd number of frames > 1) also writes the zero-lag smoothed copies of the
+    motion files (:func:`occ_tools.smooth.smooth_run`) before the folder is moved into place.
 
     Everything is written into ``OUT_DIR.part-<pid>`` beside ``out_dir``, renamed to ``out_dir``
     once the run is complete: an interrupted or failed run never leaves outputs that look
@@ -530,6 +534,13 @@ def run(bag_dir, out_dir, params_file=None, timeout: float = 3600.0, pace_timeou
             cost['live'] = {'rate': live_rate, **live_accounting(stamps, recorder)}
         summary = write_outputs(out_dir, stamps, recorder, time.monotonic() - t_start, pace,
                                 source, trc_axes=trc_axes, extra=cost)
+        if smooth > 1:
+            from occ_tools.smooth import smooth_run
+
+            try:
+                smooth_run(out_dir, smooth, log=log)
+            except ValueError as exc:    # the run's own outputs stand; say why these are not
+                log(f'--smooth: {exc}; the smoothed files are not written')
         _move_into_place(out_dir, final_dir)
         return summary
     finally:
@@ -637,6 +648,10 @@ def build_run_parser() -> argparse.ArgumentParser:
                    help='axes of keypoints.trc: zup (the world, default) or yup (OpenSim: X <- '
                         'y, Y <- z, Z <- x, as Pose2Sim converts); keypoints.csv and .c3d stay '
                         'z up')
+    p.add_argument('--smooth', type=int, default=0, metavar='FRAMES',
+                   help='also write keypoints_smoothed.trc/.csv/.c3d and skeleton_smoothed.bvh, '
+                        'a zero-lag centred mean over this odd number of frames (5 suits 25-30 '
+                        'fps; offline only: it looks ahead; occ-mocap smooth does it later)')
     p.add_argument('--live', action='store_true',
                    help='play as a live rig delivers: at --rate times real time, best effort, '
                         'not paced; the nodes fuse and track the newest frame and count what '
@@ -655,7 +670,10 @@ def build_run_parser() -> argparse.ArgumentParser:
 
 
 def run_main(argv=None) -> int:
-    args = build_run_parser().parse_args(argv)
+    parser = build_run_parser()
+    args = parser.parse_args(argv)
+    if args.smooth and (args.smooth < 1 or args.smooth % 2 == 0):
+        parser.error(f'--smooth must be an odd number of frames >= 1, got {args.smooth}')
     params = args.params
     if params is None and REPO_CONFIG.is_file():
         params = REPO_CONFIG
@@ -666,7 +684,7 @@ def run_main(argv=None) -> int:
                 record_grid=args.record_grid, dds_profile=not args.no_dds_profile,
                 force=args.force, trc_axes=args.trc_axes,
                 live_rate=args.rate if args.live else None, props_file=args.props,
-                background_file=args.background_file)
+                background_file=args.background_file, smooth=args.smooth)
     except RunError as exc:
         print(f'occ-mocap run: error: {exc}', file=sys.stderr)
         return 1
