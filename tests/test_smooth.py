@@ -78,6 +78,9 @@ def test_a_frame_without_a_pose_ends_a_run_and_the_window_shrinks_there():
     for bad in (4, 0, 2.5, True):
         with pytest.raises(ValueError, match='odd number of frames'):
             smooth_poses(jump, bad)
+    other = Pose(poses[0].root_translation, poses[0].root_rotation, poses[0].angles[:-1])
+    with pytest.raises(ValueError, match='different skeletons'):
+        smooth_poses([poses[0], other], 3)
 
 
 def fake_run(out_dir, poses, axes='zup'):

@@ -81,9 +81,9 @@ def smooth_poses(poses, window: int = DEFAULT_WINDOW) -> list:
         return out
     for a, b in _runs(np.array([p is not None for p in poses], dtype=bool)):
         run = poses[a:b + 1]
-        angles = np.stack([np.asarray(p.angles, dtype=np.float64) for p in run])
-        if len({angles.shape[1]} | {len(p.angles) for p in run}) != 1:
+        if len({len(p.angles) for p in run}) != 1:
             raise ValueError('poses of different skeletons cannot be smoothed together')
+        angles = np.stack([np.asarray(p.angles, dtype=np.float64) for p in run])
         trans = np.stack([np.asarray(p.root_translation, dtype=np.float64) for p in run])
         rots = Rotation.from_matrix(np.stack([p.root_rotation for p in run]))
         for i in range(a, b + 1):

@@ -539,7 +539,7 @@ def run(bag_dir, out_dir, params_file=None, timeout: float = 3600.0, pace_timeou
 
             try:
                 smooth_run(out_dir, smooth, log=log)
-            except ValueError as exc:    # the run's own outputs stand; say why these are not
+            except (ValueError, OSError) as exc:   # the run's outputs stand; say why these do not
                 log(f'--smooth: {exc}; the smoothed files are not written')
         _move_into_place(out_dir, final_dir)
         return summary
