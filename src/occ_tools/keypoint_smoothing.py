@@ -39,7 +39,7 @@ def smooth_centred(keypoints, window: int = DEFAULT_WINDOW) -> np.ndarray:
     -------
     ndarray, shape (F, K, 3)
     """
-    half = _half_window(window)
+    half = check_window(window) // 2
     kp = np.asarray(keypoints, dtype=np.float64)
     out = kp.copy()
     ok = np.all(np.isfinite(kp), axis=(1, 2))
@@ -74,7 +74,7 @@ def smooth_poses(poses, window: int = DEFAULT_WINDOW) -> list:
 
     from skeleton_ik.pose import Pose
 
-    half = _half_window(window)
+    half = check_window(window) // 2
     poses = list(poses)
     out = list(poses)
     if half == 0:
@@ -94,11 +94,12 @@ def smooth_poses(poses, window: int = DEFAULT_WINDOW) -> list:
     return out
 
 
-def _half_window(window) -> int:
+def check_window(window, what: str = 'the smoothing window') -> int:
+    """``window`` as an int; ``ValueError`` naming ``what`` (a flag, say) unless it is an odd
+    number of frames >= 1."""
     if isinstance(window, bool) or int(window) != window or window < 1 or window % 2 == 0:
-        raise ValueError(f'the smoothing window must be an odd number of frames >= 1, got '
-                         f'{window!r}')
-    return int(window) // 2
+        raise ValueError(f'{what} must be an odd number of frames >= 1, got {window!r}')
+    return int(window)
 
 
 def _runs(ok) -> list[tuple[int, int]]:

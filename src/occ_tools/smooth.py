@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from occ_msgs_py import topics
-from occ_tools.keypoint_smoothing import DEFAULT_WINDOW, smooth_centred, smooth_poses
+from occ_tools.keypoint_smoothing import DEFAULT_WINDOW, check_window, smooth_centred, smooth_poses
 
 #: The files :func:`smooth_run` writes, in ``OUT_DIR``.
 SMOOTHED_FILES = ('keypoints_smoothed.trc', 'keypoints_smoothed.csv', 'keypoints_smoothed.c3d',
@@ -98,14 +98,13 @@ def smooth_run(out_dir, window: int = DEFAULT_WINDOW, log=None) -> dict:
     'frames', 'frames_with_pose', 'files'}`` (the paths written). ``ValueError`` naming the
     file or the window for bad input, before anything is written."""
     from occ_tools.evaluate import trc_axes
-    from occ_tools.pipeline.outputs import write_c3d, write_keypoints_csv
+    from occ_tools.pipeline.outputs import frame_period_s, write_c3d, write_keypoints_csv
     from occ_tools.runio import run_keypoints
     from occ_tools.trc import write_trc, zup_to_yup
     from skeleton_ik.bvh_export import write_skeleton_bvh
 
     out_dir = Path(out_dir)
-    if isinstance(window, bool) or int(window) != window or window < 1 or window % 2 == 0:
-        raise ValueError(f'--window must be an odd number of frames >= 1, got {window!r}')
+    window = check_window(window, '--window')
     rows = _frames(out_dir)
     stamps = [r['stamp_ns'] for r in rows]
     by_stamp = run_keypoints(out_dir)
@@ -117,8 +116,7 @@ def smooth_run(out_dir, window: int = DEFAULT_WINDOW, log=None) -> dict:
     model, poses = _poses(out_dir, stamps)
     smoothed = smooth_centred(positions, window)
     smoothed_poses = smooth_poses(poses, window) if poses is not None else None
-    period = float(np.median(np.diff(stamps))) / 1e9 if len(stamps) > 1 else 1.0 / 25
-    rate = 1.0 / period
+    rate = 1.0 / frame_period_s(stamps)
     written = []
     path = out_dir / 'keypoints_smoothed.trc'
     write_trc(path, zup_to_yup(smoothed) if trc_axes(out_dir) == 'yup' else smoothed,
@@ -136,7 +134,7 @@ def smooth_run(out_dir, window: int = DEFAULT_WINDOW, log=None) -> dict:
     elif log is not None:
         log(f'no pose or no skeleton model in {out_dir / "output.mcap"}: '
             'skeleton_smoothed.bvh not written')
-    return {'window': int(window), 'frames': len(rows),
+    return {'window': window, 'frames': len(rows),
             'frames_with_pose': int(np.all(np.isfinite(positions), axis=(1, 2)).sum()),
             'files': [str(p) for p in written]}
 

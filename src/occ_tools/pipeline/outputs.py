@@ -242,6 +242,12 @@ def write_c3d(path: Path, positions, names, rate: float) -> Path:
     return path
 
 
+def frame_period_s(stamps) -> float:
+    """The frame period of a run, s: the median step of its stamps (ns); 1/25 s for one
+    frame."""
+    return float(np.median(np.diff(stamps))) / 1e9 if len(stamps) > 1 else 1.0 / 25
+
+
 def write_outputs(out_dir: Path, stamps, recorder, wall_s: float, pace,
                   source: dict | None = None, trc_axes: str = 'zup',
                   extra: dict | None = None) -> dict:
@@ -251,7 +257,7 @@ def write_outputs(out_dir: Path, stamps, recorder, wall_s: float, pace,
         raise ValueError(f'--trc-axes must be one of {", ".join(TRC_AXES)}, got {trc_axes!r}')
     rows = frame_table(stamps, recorder)
     positions = np.stack([r['keypoints'] for r in rows]) if rows else np.zeros((0, 15, 3))
-    period = float(np.median(np.diff(stamps))) / 1e9 if len(stamps) > 1 else 1.0 / 25
+    period = frame_period_s(stamps)
     write_trc(out_dir / 'keypoints.trc',
               zup_to_yup(positions) if trc_axes == 'yup' else positions,
               topics.KEYPOINT_NAMES, data_rate=1.0 / period, times=[r['time_s'] for r in rows])

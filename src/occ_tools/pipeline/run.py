@@ -672,8 +672,13 @@ def build_run_parser() -> argparse.ArgumentParser:
 def run_main(argv=None) -> int:
     parser = build_run_parser()
     args = parser.parse_args(argv)
-    if args.smooth and (args.smooth < 1 or args.smooth % 2 == 0):
-        parser.error(f'--smooth must be an odd number of frames >= 1, got {args.smooth}')
+    if args.smooth:
+        from occ_tools.keypoint_smoothing import check_window
+
+        try:
+            check_window(args.smooth, '--smooth')
+        except ValueError as exc:
+            parser.error(str(exc))
     params = args.params
     if params is None and REPO_CONFIG.is_file():
         params = REPO_CONFIG
