@@ -53,6 +53,7 @@ occ_fusion:
     min_cameras: 0                 # fuse a frame set only with this many cameras; 0 = half, rounded up
     watch_calibration: false       # keep camera_info subscriptions after calibrating, to warn on a change
     start_grace: 10.0              # s of capture images before a camera without camera_info/background is left out
+    warm_start: true               # fuse a toy scene at start: kernels loaded before the first frame set
     publish_threshold: 0.5         # /occupancy/points holds the voxels above this
     publish_grid: true             # /occupancy/grid (grid_mode fixed): every voxel, 4 bytes each
     publish_tf: true               # /tf_static: the cameras' optical frames in world (needs tf2_msgs)

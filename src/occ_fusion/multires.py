@@ -966,9 +966,12 @@ class CoarseFineFusion:
                 inside = np.zeros((cap, self.factor ** 3), dtype=bool)
                 inside[:s0] = self._fine_inside[:s0]
                 self._fine_inside = inside
+        # into a C-contiguous array, then copied: a slice of _fine_keys is contiguous or not
+        # with the slots' count, and each layout is a kernel of its own to load (occ_fusion.warm)
+        keys = np.empty((self.num_cameras, new_cells.size, self.factor ** 3), dtype=np.int32)
         project_lattice(*self._rig.args(), self.grid.min_xyz, self.grid.voxel_size, new_cells,
-                        self.cell_shape, self.factor, self.fine_low_layers,
-                        self._fine_keys[:, s0:need])
+                        self.cell_shape, self.factor, self.fine_low_layers, keys)
+        self._fine_keys[:, s0:need] = keys
         if self.props is not None:
             centres = self._fine_centres(new_cells)
             self._fine_inside[s0:need] = self.props.inside(centres).reshape(new_cells.size, -1)

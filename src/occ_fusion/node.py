@@ -31,7 +31,10 @@ Inputs
   warning. With ``reliable_images`` every image subscription is reliable (offline runs with
   ``occ-replay play --reliable``: nothing dropped, but best-effort publishers do not match).
 
-The node waits, and says what it waits for every few seconds (log and diagnostics), until it has
+At start, before it subscribes, the node fuses a toy scene with a throwaway fusion of its kind
+(``warm_start``, :mod:`occ_fusion.warm`): the first real frame set then finds the compiled
+kernels loaded. The node waits, and says what it waits for every few seconds (log and
+diagnostics), until it has
 every camera's calibration and background; ``start_grace`` seconds after the first capture
 images it starts without the cameras that still have no usable calibration or no background
 frame at all (each named in a warning and in ``cameras_excluded``), provided ``min_cameras``
@@ -157,11 +160,11 @@ from occ_fusion.params import (
     FusionNodeConfig,
     background_paths,
     check_config,
-    follow_params,
 )
 from occ_fusion.project import RigArrays, count_views
 from occ_fusion.props import Props
 from occ_fusion.sync import StampSynchronizer, seconds_to_ns
+from occ_fusion.warm import make_fusion, warm_start
 from occ_msgs_py import tf, topics
 from occ_msgs_py.camera import CalibrationError
 from occ_msgs_py.conversions import (
@@ -278,6 +281,13 @@ class FusionNode(Node):
             self.get_logger().warning(line)
         self.cameras, self.grid = check_config(self.config)
         cfg = self.config
+        if cfg.warm_start:
+            # before the subscriptions: the camera_info and background publishers are latched
+            # and a player waits for this node, so nothing is missed meanwhile
+            with PARALLEL_LOCK:
+                warm = warm_start(cfg, self.fusion_params)
+            self.get_logger().info(f'warm start: kernels loaded, a toy scene fused in '
+                                   f'{warm["seconds"]:.2f} s')
         n = len(self.cameras)
         self._silhouettes = cfg.input_mode == 'silhouettes'
         self._models = [None] * n
@@ -542,14 +552,10 @@ class FusionNode(Node):
         models = [self._models[i] for i in used]
         if self._follow:
             self.get_logger().info('finding the capture volume and its coarse tables')
-            return FollowingFusion(models, self.fusion_params, follow_params(cfg),
-                                   props=self.props)
-        self.get_logger().info(f'building the voxel lookup: {self.grid.num_voxels} voxels x '
-                               f'{len(models)} cameras')
-        if cfg.coarse_factor == 1:
-            return OccupancyFusion(models, self.grid, self.fusion_params, props=self.props)
-        return CoarseFineFusion(models, self.grid, self.fusion_params, cfg.coarse_factor,
-                                cfg.refine_threshold, props=self.props)
+        else:
+            self.get_logger().info(f'building the voxel lookup: {self.grid.num_voxels} voxels x '
+                                   f'{len(models)} cameras')
+        return make_fusion(cfg, self.fusion_params, models, self.grid, props=self.props)
 
     def _report_waiting(self) -> None:
         if self.ready:

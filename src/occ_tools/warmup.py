@@ -69,18 +69,18 @@ def _sequence(root: Path, preset: str, frames: int) -> Path:
 
 
 def _fusions(cameras, config, fusion_params):
-    """The fusions the node builds (:meth:`occ_fusion.node.FusionNode._build_fusion`)."""
-    from occ_fusion.follow import FollowingFusion
-    from occ_fusion.fusion import OccupancyFusion
-    from occ_fusion.multires import CoarseFineFusion
-    from occ_fusion.params import follow_params, grid_spec
+    """The fusions the node builds (:func:`occ_fusion.warm.make_fusion`) in its three modes."""
+    from occ_fusion.params import grid_spec
+    from occ_fusion.warm import make_fusion
 
-    grid = grid_spec(dataclasses.replace(config, grid_mode='fixed'))
+    fixed = dataclasses.replace(config, grid_mode='fixed')
+    grid = grid_spec(fixed)
     return {
-        'follow': FollowingFusion(cameras, fusion_params, follow_params(config)),
-        'fixed': CoarseFineFusion(cameras, grid, fusion_params, config.coarse_factor,
-                                  config.refine_threshold),
-        'full': OccupancyFusion(cameras, grid, fusion_params),
+        'follow': make_fusion(dataclasses.replace(config, grid_mode='follow'), fusion_params,
+                              cameras, grid),
+        'fixed': make_fusion(fixed, fusion_params, cameras, grid),
+        'full': make_fusion(dataclasses.replace(fixed, coarse_factor=1), fusion_params,
+                            cameras, grid),
     }
 
 
