@@ -333,3 +333,42 @@ def test_the_calibration_splits_the_arm_where_the_elbows_bend_and_only_when_aske
     assert arms[True][0] != arms[False][0]
     assert arms[True][1] == pytest.approx(arms[False][1])
     assert abs(arms[True][0] - true_upper) < 0.05 * true_upper
+
+
+def test_the_pelvis_keypoint_follows_the_lower_trunk_not_the_roots_tilt():
+    """The voxels fix the root's forward tilt plus the lumbar flexion, not how they share it:
+    a root tilted forward under a lumbar joint bent back as far leaves every bone where it was,
+    and the reported pelvis keypoint stays too (attached to the root it swung 3.6 cm)."""
+    import dataclasses
+
+    from scipy.spatial.transform import Rotation
+
+    from blob_tracker.init import PELVIS_KEYPOINT_JOINT, subject_model
+
+    base = load_model()
+    model = subject_model(base, 1.6, 0.07, 0.02)
+    pelvis = model.keypoint_index('pelvis')
+    assert model.joint_names[model.keypoint_frames[pelvis]] == PELVIS_KEYPOINT_JOINT
+    rest = forward_kinematics(model, Pose.for_model(model, model.zero_angles()))
+    # at rest: 0.07 of the height above the hip mid-point (the root), 0.02 of it behind
+    np.testing.assert_allclose(rest.keypoints()[pelvis] - rest.joint_positions[0],
+                               [-0.032, 0.0, 0.112], atol=1e-12)
+    lumbar = model.joint_index(PELVIS_KEYPOINT_JOINT)
+    angles = model.zero_angles()
+    angles[lumbar] = -0.3
+    tilted = Pose.for_model(model, angles,
+                            root_rotation=Rotation.from_rotvec([0.0, 0.3, 0.0]).as_matrix())
+    fk = forward_kinematics(model, tilted)
+    np.testing.assert_allclose(fk.joint_positions[lumbar + 1:lumbar + 3],
+                               rest.joint_positions[lumbar + 1:lumbar + 3], atol=1e-12)
+    np.testing.assert_allclose(fk.keypoints()[pelvis], rest.keypoints()[pelvis], atol=1e-12)
+    # the whole trunk tilted (the lumbar joint straight): the keypoint tilts with it
+    whole = forward_kinematics(model, tilted.replace(angles=model.zero_angles()))
+    swung = np.linalg.norm(whole.keypoints()[pelvis] - rest.keypoints()[pelvis])
+    assert 0.03 < swung < 0.04
+    # a model without that joint keeps the keypoint on the root
+    other = dataclasses.replace(base, joint_names=tuple(
+        'lumbar' if n == PELVIS_KEYPOINT_JOINT else n for n in base.joint_names))
+    plain = subject_model(other, 1.6, 0.07, 0.02)
+    assert plain.keypoint_frames[pelvis] == -1
+    np.testing.assert_allclose(plain.keypoint_offsets[pelvis], [-0.032, 0.0, 0.112])

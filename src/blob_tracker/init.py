@@ -41,9 +41,13 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import ndimage
 
+from skeleton_ik.fk import forward_kinematics
 from skeleton_ik.model import SkeletonModel
 from skeleton_ik.pose import Pose
 
+#: The joint the reported pelvis keypoint is attached to (:func:`subject_model`): the lumbar
+#: joint at the base of the trunk, whose frame follows the trunk's voxels.
+PELVIS_KEYPOINT_JOINT = 'spine_1'
 #: Height of the ankle joint centre above the soles, as a fraction of the standing height
 #: (anthropometric): where the start puts the ankles, and the top of the feet band.
 ANKLE_HEIGHT_RATIO = 0.045
@@ -265,8 +269,6 @@ def _seated_angles(model: SkeletonModel, arm_abduction=(0.25, 0.25),
 
 def _keypoint_z(model: SkeletonModel, angles, name: str) -> float:
     """Height of keypoint ``name`` above the root in the upright pose with ``angles``."""
-    from skeleton_ik.fk import forward_kinematics
-
     pose = Pose.for_model(model, angles=angles, root_translation=np.zeros(3),
                           root_rotation=np.eye(3))
     return float(forward_kinematics(model, pose).keypoints()[model.keypoint_index(name)][2])
@@ -317,14 +319,36 @@ def subject_model(base: SkeletonModel, height_m: float, pelvis_keypoint_height: 
     further back: the reported ``pelvis`` keypoint sits ``pelvis_keypoint_height`` times the
     height above the hip line and ``pelvis_keypoint_back`` times it behind (root frame: x
     forward, y left, z up at the start pose). Only the keypoint moves; the fit is unchanged.
+
+    It is attached to the lower trunk (:data:`PELVIS_KEYPOINT_JOINT`, where the model has it),
+    not to the root: the voxels fix the sum of the root's forward tilt and the lumbar flexion
+    above it (and of the root's tilt and the hips' flexion below), not how the two share it,
+    so the root's own tilt wanders from frame to frame, and a keypoint fixed to the root swings
+    with it (sd 13-33 mm on the tuning sequences). On the lower trunk it follows the direction
+    that the trunk's voxels give (``docs/tracker_parameters.md``, ``pelvis_keypoint_height``).
     """
     model = base.scaled(height_m)
     if 'pelvis' in model.keypoint_names and (pelvis_keypoint_height > 0
                                              or pelvis_keypoint_back > 0):
         k = model.keypoint_index('pelvis')
-        offsets = np.array(model.keypoint_offsets)
         if model.keypoint_frames[k] == -1:
-            offsets[k] = [-pelvis_keypoint_back * height_m, 0.0,
-                          pelvis_keypoint_height * height_m]
-            model = dataclasses.replace(model, keypoint_offsets=offsets)
+            at_rest = np.array([-pelvis_keypoint_back * height_m, 0.0,
+                                pelvis_keypoint_height * height_m])
+            model = _keypoint_on_joint(model, k, at_rest, PELVIS_KEYPOINT_JOINT)
     return model
+
+
+def _keypoint_on_joint(model: SkeletonModel, k: int, at_rest, joint: str) -> SkeletonModel:
+    """``model`` with keypoint ``k`` at ``at_rest`` (root frame, m) in the rest pose (all angles
+    zero), attached to ``joint``'s frame; to the root where the model has no such joint."""
+    offsets = np.array(model.keypoint_offsets)
+    frames = np.array(model.keypoint_frames)
+    if joint not in model.joint_names:
+        offsets[k] = at_rest
+    else:
+        j = model.joint_index(joint)
+        fk = forward_kinematics(model, Pose.for_model(model, model.zero_angles()))
+        R, end = fk.joint_rotations[j + 1], fk.joint_positions[j + 1]
+        offsets[k] = R.T @ (fk.joint_positions[0] + at_rest - end)
+        frames[k] = j
+    return dataclasses.replace(model, keypoint_offsets=offsets, keypoint_frames=frames)
