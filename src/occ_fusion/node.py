@@ -31,17 +31,17 @@ Inputs
   warning. With ``reliable_images`` every image subscription is reliable (offline runs with
   ``occ-replay play --reliable``: nothing dropped, but best-effort publishers do not match).
 
-At start, before it subscribes, the node fuses a toy scene with a throwaway fusion of its kind
-(``warm_start``, :mod:`occ_fusion.warm`): the first real frame set then finds the compiled
-kernels loaded. The node waits, and says what it waits for every few seconds (log and
-diagnostics), until it has
-every camera's calibration and background; ``start_grace`` seconds after the first capture
-images it starts without the cameras that still have no usable calibration or no background
-frame at all (each named in a warning and in ``cameras_excluded``), provided ``min_cameras``
-are left; the newest ``sync_queue_size`` images per camera that
-arrive meanwhile are kept and fused once it is ready (an executor may serve the image topic before
-background frames still queued on another). Then it synchronises the images by stamp
-(:class:`occ_fusion.sync.StampSynchronizer`, exact or within ``sync_slop``) and fuses each set.
+At start the node's fusion thread first fuses a toy scene with a throwaway fusion of its kind
+(``warm_start``, :mod:`occ_fusion.warm`), and builds the real fusion after it: the first real
+frame set finds the compiled kernels loaded. The node waits, and says what it waits for every
+few seconds (log and diagnostics), until it has every camera's calibration and background;
+``start_grace`` seconds after the first capture images it starts without the cameras that
+still have no usable calibration or no background frame at all (each named in a warning and
+in ``cameras_excluded``), provided ``min_cameras`` are left; the newest ``sync_queue_size``
+images per camera that arrive meanwhile are kept and fused once it is ready (an executor may
+serve the image topic before background frames still queued on another). Then it synchronises
+the images by stamp (:class:`occ_fusion.sync.StampSynchronizer`, exact or within
+``sync_slop``) and fuses each set.
 
 Live: the newest frame set, the others counted
 ----------------------------------------------
@@ -281,13 +281,6 @@ class FusionNode(Node):
             self.get_logger().warning(line)
         self.cameras, self.grid = check_config(self.config)
         cfg = self.config
-        if cfg.warm_start:
-            # before the subscriptions: the camera_info and background publishers are latched
-            # and a player waits for this node, so nothing is missed meanwhile
-            with PARALLEL_LOCK:
-                warm = warm_start(cfg, self.fusion_params)
-            self.get_logger().info(f'warm start: kernels loaded, a toy scene fused in '
-                                   f'{warm["seconds"]:.2f} s')
         n = len(self.cameras)
         self._silhouettes = cfg.input_mode == 'silhouettes'
         self._models = [None] * n
@@ -355,6 +348,10 @@ class FusionNode(Node):
                                 gate=self._consumer_ready if cfg.pace_topic else None,
                                 gate_timeout=cfg.pace_timeout)
         self._block = not cfg.skip_stale
+        if cfg.warm_start:
+            # the first work item, on the thread every fusion kernel runs on; the fusion is
+            # built after it, so the node is ready with its kernels loaded
+            self._work.put(self._warm_start, block=True)
         self._building = False
         self._replay_due = False
         # the fusion thread wakes the executor through this once the fusion is built: the
@@ -491,6 +488,11 @@ class FusionNode(Node):
         used = [c.index for c in self.cameras if c.index not in self._excluded]
         self._building = True
         self._work.put(lambda: self._build(used), block=True)
+
+    def _warm_start(self) -> None:
+        warm = warm_start(self.config, self.fusion_params)
+        self.get_logger().info(f'warm start: kernels loaded, a toy scene fused in '
+                               f'{warm["seconds"]:.2f} s')
 
     def _build(self, used: list[int]) -> None:
         try:

@@ -198,10 +198,10 @@ class FusionNodeConfig:
                           'without a usable camera_info or any background frame is left out '
                           '(named in a warning) and the others start', range=(0.1, 3600.0))
     warm_start: bool = param_field(
-        True, description='at start, before subscribing, fuse a toy scene with a throwaway '
-                          'fusion of this grid_mode and input_mode (about 0.5 s), so that the '
-                          'first frame set does not wait for the compiled kernels to load '
-                          '(occ_fusion.warm)')
+        True, description='at start, on the fusion thread before the fusion is built, fuse a toy '
+                          'scene with a throwaway fusion of this grid_mode and input_mode (about '
+                          '0.5 s), so that the first frame set does not wait for the compiled '
+                          'kernels to load (occ_fusion.warm)')
     publish_threshold: float = param_field(
         0.5, description='voxels with probability above this go to /occupancy/points',
         range=(0.0, 1.0))
