@@ -1,4 +1,5 @@
-"""Synthetic frames for the tracker tests: the procedural walk's volumetric body, voxelised exactly.
+"""Synthetic frames for the tracker tests: the procedural walk's volumetric body, voxelised exactly;
+and tiny synthetic sequences of it (:func:`walk_sequence`).
 """
 
 from __future__ import annotations
@@ -33,6 +34,20 @@ def sit_body(tmp_root: str = '/tmp') -> Body:
         bvh = read_bvh(write_sit_bvh(f'{d}/sit.bvh', seconds=1.0, fps=25.0, facing_deg=30.0))
         body = Body.from_joints(canonical_positions(bvh), bvh.fps)
     return body.translated([0.0, 0.0, -float(body.lowest_point().min())])
+
+
+def walk_sequence(root, **config):
+    """A sequence (4D Repository layout, ground truth) of the procedural walk (1 s at 25 fps)
+    synthesised into ``root/seq``; ``config``: :class:`occ_tools.synth.generate.SynthConfig`
+    fields (cameras, frames, width, height, ...)."""
+    from pathlib import Path
+
+    from occ_tools.synth.generate import SynthConfig, generate
+
+    root = Path(root)
+    motion = write_walk_bvh(root / 'walk.bvh', seconds=1.0, fps=25.0)
+    return generate(root / 'seq', SynthConfig(motion=motion, **config),
+                    progress=lambda msg: None)
 
 
 def voxelise(body: Body, frame: int, voxel_m: float = VOXEL_M, offset=(0.0, 0.0, 0.0)):

@@ -63,14 +63,10 @@ print(json.dumps({'before': before, 'after_warm': after_warm, 'after_frame': aft
 
 @pytest.fixture(scope='module')
 def sequence(tmp_path_factory) -> Path:
-    from occ_tools.synth.generate import SynthConfig, generate
-    from occ_tools.synth.procedural_motion import write_walk_bvh
+    from _tracker_scenes import walk_sequence
 
-    root = tmp_path_factory.mktemp('warm')
-    motion = write_walk_bvh(root / 'walk.bvh', seconds=1.0, fps=25.0)
-    config = SynthConfig(motion=motion, cameras=6, frames=1, width=200, height=150,
-                         background_frames=3, seed=5)
-    return generate(root / 'seq', config, progress=lambda msg: None)
+    return walk_sequence(tmp_path_factory.mktemp('warm'), cameras=6, frames=1, width=200,
+                         height=150, background_frames=3, seed=5)
 
 
 @pytest.mark.parametrize('config', [

@@ -70,14 +70,10 @@ rclpy.try_shutdown(context=ctx)
 
 @pytest.fixture(scope='module')
 def sequence(tmp_path_factory) -> Path:
-    from occ_tools.synth.generate import SynthConfig, generate
-    from occ_tools.synth.procedural_motion import write_walk_bvh
+    from _tracker_scenes import walk_sequence
 
-    root = tmp_path_factory.mktemp('jit')
-    motion = write_walk_bvh(root / 'walk.bvh', seconds=1.0, fps=25.0)
-    config = SynthConfig(motion=motion, cameras=8, frames=2, width=160, height=120,
-                         background_frames=3, seed=4)
-    return generate(root / 'seq', config, progress=lambda msg: None)
+    return walk_sequence(tmp_path_factory.mktemp('jit'), cameras=8, frames=2, width=160,
+                         height=120, background_frames=3, seed=4)
 
 
 @pytest.mark.ros
