@@ -279,6 +279,28 @@ def test_node_fuses_a_set_and_publishes_it_with_the_images_stamp(harness):
 
 
 @pytest.mark.ros
+def test_a_failed_warm_start_is_said_and_the_node_still_fuses(context, scene, monkeypatch,
+                                                               capfd):
+    """The warm start only saves the first frame set's kernel loading: when it fails, a warning
+    names the error and the node builds its fusion and fuses as without it."""
+    import occ_fusion.node
+
+    def broken(config, params):
+        raise RuntimeError('no toy today')
+
+    monkeypatch.setattr(occ_fusion.node, 'warm_start', broken)
+    h = Harness(context, scene)
+    try:
+        h.start()
+        h.publish_frame(0)
+        h.wait(lambda: h.points, what='a cloud')
+    finally:
+        h.close()
+    err = capfd.readouterr().err
+    assert 'warm start failed (RuntimeError: no toy today)' in err, err[-2000:]
+
+
+@pytest.mark.ros
 @pytest.mark.parametrize('watch', [False, True])
 def test_a_calibrated_camera_stops_taking_camera_info_unless_watched(context, scene, watch,
                                                                      capfd):

@@ -490,7 +490,12 @@ class FusionNode(Node):
         self._work.put(lambda: self._build(used), block=True)
 
     def _warm_start(self) -> None:
-        warm = warm_start(self.config, self.fusion_params)
+        try:
+            warm = warm_start(self.config, self.fusion_params)
+        except Exception as exc:  # noqa: BLE001 -- said; only the first set's time depends on it
+            self.get_logger().warning(f'warm start failed ({type(exc).__name__}: {exc}): the '
+                                      'first frame set will load the compiled kernels')
+            return
         self.get_logger().info(f'warm start: kernels loaded, a toy scene fused in '
                                f'{warm["seconds"]:.2f} s')
 

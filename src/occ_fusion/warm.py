@@ -7,8 +7,9 @@ of them: 70 ms for that set in ``grid_mode: follow`` (CMU walk, 8 x 780x582, one
 queued behind. :func:`warm_start` fuses two frames of a toy scene
 (:func:`occ_fusion.toy_scene.make_toy_scene`: four 160x120 cameras on a ring, two spheres for a
 person) with a throwaway fusion of the node's kind and parameters (:func:`make_fusion`), so
-that the node's own fusion finds every kernel loaded. The node does it before it subscribes
-(parameter ``warm_start``); nothing of the throwaway fusion is kept. A kernel is compiled or
+that the node's own fusion finds every kernel loaded. The node does it on its fusion thread,
+before it builds its own fusion (parameter ``warm_start``); nothing of the throwaway fusion is
+kept. A kernel is compiled or
 loaded once per type signature (array dtypes, dimensions, layout), not per rig, so the toy's
 small images load what the real ones need.
 """
@@ -59,11 +60,13 @@ def _occupied_centres(fusion, prob: np.ndarray, threshold: float) -> np.ndarray:
 def warm_start(config: FusionNodeConfig, params: FusionParams, frames: int = 2) -> dict:
     """Fuse ``frames`` frames of the toy scene with a throwaway fusion of ``config``'s kind,
     input mode and ``params``, and count the views of its occupied voxels (the node's cloud
-    does); returns ``{'seconds', 'voxels'}`` (the last frame's voxels above
-    ``config.publish_threshold``: 0 would mean the kernels of the fine pass never ran)."""
+    does); returns ``{'seconds', 'voxels'}`` (the last frame's voxels above 0.5: 0 would mean
+    the kernels of the fine pass never ran)."""
     t0 = time.perf_counter()
     rng = np.random.default_rng(0)
-    scene = make_toy_scene(rng, num_cameras=4, width=160, height=120, spheres=TOY_PERSON)
+    # as many cameras as the capture volume asks to see each cell (follow_min_cameras)
+    scene = make_toy_scene(rng, num_cameras=max(4, config.follow_min_cameras), width=160,
+                           height=120, spheres=TOY_PERSON)
     grid = GridSpec(TOY_GRID[0], TOY_GRID[1], config.voxel_size)
     fusion = make_fusion(config, params, scene.cameras, grid)
     silhouettes = config.input_mode == 'silhouettes'
@@ -83,6 +86,8 @@ def warm_start(config: FusionNodeConfig, params: FusionParams, frames: int = 2) 
         else:
             prob = fusion.fuse([image_to_rgb(numpy_to_image(im, 'rgb8'))
                                 for im in scene.render(rng)])
-    centres = _occupied_centres(fusion, prob, config.publish_threshold)
+    # 0.5, not publish_threshold: the count is the check that the fine pass ran, and the
+    # kernels are the same whatever the threshold
+    centres = _occupied_centres(fusion, prob, 0.5)
     count_views(RigArrays(scene.cameras), range(len(scene.cameras)), centres)
     return {'seconds': time.perf_counter() - t0, 'voxels': int(centres.shape[0])}
