@@ -87,7 +87,7 @@ import traceback
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from sensor_msgs.msg import JointState, PointCloud2
 from std_msgs.msg import String
@@ -353,6 +353,11 @@ def main(args=None) -> int:
         print(f'blob-tracker: {exc}', file=sys.stderr)
         return 2
     try:
+        # the executor before the node, not rclpy.spin's global one made on its first call: a
+        # SIGINT just after the node's start-up line (tests/test_ros_workspace.py) could land
+        # inside that executor's construction and leave it half-built (its destructors failed
+        # at exit; now and then the process died of SIGSEGV there)
+        executor = SingleThreadedExecutor()
         node = BlobTrackerNode()
     except BaseException as exc:  # nothing to spin: shut down, then say why
         rclpy.try_shutdown()
@@ -364,7 +369,7 @@ def main(args=None) -> int:
             return 2
         raise
     try:
-        rclpy.spin(node)
+        rclpy.spin(node, executor)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

@@ -144,7 +144,7 @@ from geometry_msgs.msg import Pose
 from nav_msgs.msg import MapMetaData
 from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image, PointCloud2
 
@@ -1086,8 +1086,10 @@ def main(args=None):
         return 1
     node = None
     try:
+        # the executor before the node (blob_tracker.node.main says why)
+        executor = SingleThreadedExecutor()
         node = FusionNode()
-        rclpy.spin(node)
+        rclpy.spin(node, executor)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except (ValueError, ParameterException) as exc:
