@@ -373,7 +373,7 @@ def main(args=None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        finish(node)
+        finish(node, executor)
     return 0
 
 

@@ -1084,7 +1084,7 @@ def main(args=None):
     except ValueError as exc:
         print(f'occ-fusion: {exc}', file=sys.stderr)
         return 1
-    node = None
+    node = executor = None
     try:
         # the executor before the node (blob_tracker.node.main says why)
         executor = SingleThreadedExecutor()
@@ -1097,7 +1097,7 @@ def main(args=None):
         print(f'occ-fusion: {exc}', file=sys.stderr)
         return 1
     finally:
-        finish(node)
+        finish(node, executor)
     return 0
 
 

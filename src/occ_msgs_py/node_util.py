@@ -328,9 +328,11 @@ def wait_for(predicate: Callable[[], bool], timeout: float, executor=None,
     return True
 
 
-def finish(node) -> None:
-    """``node.destroy_node()`` (when there is a node) and ``rclpy.try_shutdown()`` at the end of
-    a node's ``main()``, proof against the SIGINT that ended its spin.
+def finish(node, executor=None) -> None:
+    """``node.destroy_node()`` (when there is a node), ``rclpy.try_shutdown()`` and
+    ``executor.shutdown()`` (when there is one: the nodes build theirs before the node, and
+    this does for it what the context's shutdown does for rclpy's global executor) at the end
+    of a node's ``main()``, proof against the SIGINT that ended its spin.
 
     On SIGINT rclpy's handler shuts the context down (``rclpy.spin`` returns through
     ``ExternalShutdownException``) and also hands the signal on to Python's handler, whose
@@ -356,3 +358,5 @@ def finish(node) -> None:
     if node is not None:
         node.destroy_node()
     rclpy.try_shutdown()
+    if executor is not None:
+        executor.shutdown()
