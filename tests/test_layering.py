@@ -22,7 +22,8 @@ ALLOWED = {
 #: Modules that must not import rclpy (the algorithm is kept apart from ROS).
 PURE = ('occ_fusion/fusion.py', 'occ_fusion/background.py', 'occ_fusion/sync.py',
         'blob_tracker/tracker.py', 'blob_tracker/em.py', 'blob_tracker/goals.py',
-        'blob_tracker/init.py', 'skeleton_ik/ccd.py', 'skeleton_ik/fk.py')
+        'blob_tracker/init.py', 'blob_tracker/silhouette.py', 'skeleton_ik/ccd.py',
+        'skeleton_ik/fk.py')
 
 
 def imported_packages(path: Path) -> set[str]:

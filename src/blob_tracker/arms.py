@@ -34,6 +34,7 @@ import numpy as np
 
 from blob_tracker.blobs import BlobLayout, squared_distances_to_segment
 from blob_tracker.em import _LOG_2PI_3
+from blob_tracker.silhouette import REST_BODY_DILATION, SilhouetteTerm, arm_gains, body_segments
 from skeleton_ik.fk import forward_kinematics, forward_kinematics_batch
 from skeleton_ik.model import SkeletonModel
 from skeleton_ik.pose import Pose
@@ -57,7 +58,8 @@ FOREARM_SAMPLES = np.linspace(0.3, 1.0, 8)
 
 
 def best_arms(model: SkeletonModel, layout: BlobLayout, points, weights, pose: Pose,
-              gate: float, trunk_clearance_m: float = 0.0) -> Pose:
+              gate: float, trunk_clearance_m: float = 0.0,
+              silhouette: SilhouetteTerm | None = None) -> Pose:
     """``pose`` with each arm at its best-scoring angles (see the module docstring).
 
     Parameters
@@ -77,6 +79,9 @@ def best_arms(model: SkeletonModel, layout: BlobLayout, points, weights, pose: P
         ``TrackerParams.arm_trunk_clearance_m`` (0: no test): a forearm nearer than this (for
         a 1.75 m subject; scaled with the height) to the trunk's axis is inside the trunk
         (module docstring).
+    silhouette : SilhouetteTerm, optional
+        The frame's silhouettes: each arm pose's silhouette gain
+        (:func:`blob_tracker.silhouette.arm_gains`), times its weight, is added to its score.
 
     Returns
     -------
@@ -131,6 +136,9 @@ def best_arms(model: SkeletonModel, layout: BlobLayout, points, weights, pose: P
         hyp = slice(s * h_count, (s + 1) * h_count)
         _arm_scores(points, weights, shoulder, reach * reach, means[0], inv0[0], setup.logdets,
                     setup.moving[s], h_means[hyp], h_inv[hyp], log_c, scores)
+        if silhouette is not None and silhouette.weight > 0.0:
+            scores += silhouette.weight * _silhouette_gains(model, setup, s, fk0, batch, hyp,
+                                                            silhouette)
         if check:
             # a forearm inside the trunk is no pose: the start loses to any hypothesis that is
             # not inside, and no hypothesis inside wins
@@ -146,6 +154,18 @@ def best_arms(model: SkeletonModel, layout: BlobLayout, points, weights, pose: P
             angles[idx] = hypotheses[choice]
     return Pose._trusted(pose.root_translation, pose.root_rotation, model.clamp(angles),
                          pose.joint_names)
+
+
+def _silhouette_gains(model, setup, s, fk0, batch, hyp, silhouette) -> np.ndarray:
+    """(H + 1,) silhouette gains of arm ``s``: the start's, then each hypothesis's (the rest of
+    the body as the start has it)."""
+    rows = setup.arm_rows[s]
+    rest = body_segments(model, fk0.joint_positions, fk0.pivot_positions, setup.rest_rows[s],
+                         REST_BODY_DILATION)
+    cands = [body_segments(model, fk0.joint_positions, fk0.pivot_positions, rows)]
+    cands += [body_segments(model, batch.joint_positions[b], batch.pivot_positions[b], rows)
+              for b in range(hyp.start, hyp.stop)]
+    return arm_gains(silhouette.views, silhouette.masks, rest, np.stack(cands))
 
 
 def _forearm_in_trunk(elbows, wrists, trunk, clearance) -> np.ndarray:
@@ -164,6 +184,8 @@ class _Setup:
     arms: tuple            # each arm's joints of ARM_JOINTS
     forearms: tuple        # each arm's FK row of its forearm (elbow_flexion)
     trunk: np.ndarray      # FK rows of the trunk's axis: root, spine_1, spine_2, spine_3
+    arm_rows: tuple        # each arm's FK rows (its joints' subtree)
+    rest_rows: tuple       # each arm's complement: the FK rows of the rest of the body
     scale: float           # the subject's height over 1.75 m
     reach: tuple           # each arm's reach from the shoulder, m
     moving: tuple          # (K,) bool per arm: the blobs its joints move
@@ -186,7 +208,12 @@ def _setup(model: SkeletonModel, layout: BlobLayout) -> _Setup:
     logdets = np.sum(np.log(layout.sigmas ** 2), axis=1)
     forearms = tuple(model.joint_index(f'{side}_elbow_flexion') + 1 for side in 'lr')
     trunk = np.array([0] + [model.joint_index(n) + 1 for n in ('spine_1', 'spine_2', 'spine_3')])
-    return _Setup(arms=arms, forearms=forearms, trunk=trunk, scale=scale, reach=reach,
+    subtrees = [set(np.concatenate([model.subtree(j) for j in idx]).tolist()) for idx in arms]
+    arm_rows = tuple([j + 1 for j in range(model.num_joints) if j in sub] for sub in subtrees)
+    rest_rows = tuple([j + 1 for j in range(model.num_joints) if j not in sub]
+                      for sub in subtrees)
+    return _Setup(arms=arms, forearms=forearms, trunk=trunk, arm_rows=arm_rows,
+                  rest_rows=rest_rows, scale=scale, reach=reach,
                   moving=moving,
                   frames=np.ascontiguousarray(layout.joints + 1, dtype=np.int64),
                   inv_sig2=np.ascontiguousarray(layout.sigmas ** -2.0),

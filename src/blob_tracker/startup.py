@@ -47,6 +47,7 @@ from blob_tracker.init import (
     start_pose,
     subject_model,
 )
+from blob_tracker.silhouette import SilhouetteTerm, Views
 from blob_tracker.tracker_params import TrackerParams
 from skeleton_ik.model import SkeletonModel
 from skeleton_ik.pose import Pose
@@ -214,7 +215,7 @@ def measured_layout(layout: BlobLayout, fit: FitResult) -> BlobLayout:
 
 
 def automatic_start(params: TrackerParams, base_model: SkeletonModel, points,
-                    weights) -> AutomaticStart | None:
+                    weights, views: Views | None = None) -> AutomaticStart | None:
     """Fit the first skeleton to a frame (module docstring); None when no person is found.
 
     Parameters
@@ -226,6 +227,8 @@ def automatic_start(params: TrackerParams, base_model: SkeletonModel, points,
         The frame's voxels, world, m.
     weights : ndarray, shape (N,)
         Their occupancy weights.
+    views : Views, optional
+        The cameras, for the final arm check's silhouette term (``arm_silhouette_weight``).
     """
     p = params
     # a cell larger than a voxel holds a voxel centre wherever the voxels are dense; one no
@@ -261,8 +264,11 @@ def automatic_start(params: TrackerParams, base_model: SkeletonModel, points,
         fitter = fitter.resized(layout)
     pose = best.fit.pose
     if p.arm_hypotheses:
+        silhouette = (SilhouetteTerm.for_frame(views, points, p.voxel_size_m,
+                                               p.arm_silhouette_weight)
+                      if views is not None and p.arm_silhouette_weight > 0.0 else None)
         pose = best_arms(model, layout, voxels.em_points, voxels.em_weights, pose, p.gate,
-                         p.arm_trunk_clearance_m)
+                         p.arm_trunk_clearance_m, silhouette)
     # the start frame reports no EM shares (the tracker publishes zeros on it)
     fit = fitter.fit(voxels, pose, max(1, p.init_repeats - trials.repeats),
                      fixed_goals=trials.ankle_goals(best.forward, best.swapped),

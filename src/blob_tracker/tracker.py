@@ -19,7 +19,9 @@ Beyond the paper (each switchable in :class:`TrackerParams`, all off with ``meth
   and bounds every blob's axes by a multiple of its layout size (``max_sigma_scale``);
 - before each frame's fit, each arm is scored against a few stock arm poses and starts from the
   best (``arm_hypotheses``, classification log-likelihood of the realigned blobs); a forearm
-  inside the trunk never wins (``arm_trunk_clearance_m``);
+  inside the trunk never wins (``arm_trunk_clearance_m``); given the cameras
+  (:meth:`Tracker.set_cameras`), each arm pose's score also counts the silhouette pixels it
+  explains (``arm_silhouette_weight``, :mod:`blob_tracker.silhouette`);
 - the first ``calibration_frames`` frames after a start measure the arm (and where an elbow
   bends, its upper arm: ``calibration_elbows``) and the thighs, and the model is re-scaled once
   (subject dimensions, :mod:`blob_tracker.calibration`);
@@ -54,6 +56,7 @@ from blob_tracker.em import explained_share
 from blob_tracker.fit import FitResult, Fitter, FrameVoxels, StageTimer
 from blob_tracker.init import subject_model
 from blob_tracker.motion import ConstantVelocity
+from blob_tracker.silhouette import SilhouetteTerm, Views
 from blob_tracker.smoothing import PoseFilter
 from blob_tracker.startup import automatic_start
 from blob_tracker.tracker_params import TrackerParams
@@ -148,6 +151,9 @@ class Tracker:
         self._bad_frames = 0
         self._loaded = False
         self._floor_z = 0.0
+        #: The cameras' views for the arm check's silhouette term (:meth:`set_cameras`; None:
+        #: the term is off).
+        self.views: Views | None = None
         #: How the track last started: ``'standing'`` or ``'seated'`` (the automatic start's
         #: winning trials, ``init_seated``), ``'loaded'`` (``load_initial``), '' before any.
         self.start_kind = ''
@@ -158,6 +164,14 @@ class Tracker:
         return self._calibration is not None
 
     # --- set-up -----------------------------------------------------------------------------
+    def set_cameras(self, cameras) -> None:
+        """The cameras whose images the grid was fused from (``CameraModel``-like, see
+        :mod:`blob_tracker.silhouette`), for the arm check's silhouette term
+        (``arm_silhouette_weight``); empty or None turns it off. ValueError names a camera
+        that cannot be rendered."""
+        cameras = list(cameras or [])
+        self.views = Views.from_cameras(cameras) if cameras else None
+
     def _install(self, model: SkeletonModel, layout: BlobLayout, pose: Pose,
                  fitter: Fitter | None = None, calibrate: bool = True,
                  keep_filter: bool = False) -> None:
@@ -240,7 +254,7 @@ class Tracker:
     def _start(self, points, weights, timer: StageTimer) -> FitResult | None:
         """Automatic initialisation (mechanism (b), :mod:`blob_tracker.startup`); its fit."""
         t = time.perf_counter()
-        start = automatic_start(self.params, self.base_model, points, weights)
+        start = automatic_start(self.params, self.base_model, points, weights, self.views)
         if start is not None:
             self._floor_z = start.floor_z
             self.start_kind = 'seated' if start.seated else 'standing'
@@ -336,8 +350,14 @@ class Tracker:
         voxels = FrameVoxels.prepare(crop_p, crop_w, p)
         t = timer.add('bin', t)
         if p.arm_hypotheses:
+            silhouette = None
+            views = self.views    # read once: a node may set it from another thread
+            if views is not None and p.arm_silhouette_weight > 0.0:
+                # the whole frame's voxels (the crop could cut a silhouette short)
+                silhouette = SilhouetteTerm.for_frame(views, points, p.voxel_size_m,
+                                                      p.arm_silhouette_weight)
             start = best_arms(self.model, self.layout, voxels.em_points, voxels.em_weights,
-                              start, p.gate, p.arm_trunk_clearance_m)
+                              start, p.gate, p.arm_trunk_clearance_m, silhouette)
             timer.add('arms', t)
         fit = self._fitter.fit(voxels, start, p.repeats, timer)
         self.pose = fit.pose

@@ -119,6 +119,10 @@ class TrackerParams:
         0.08, description='The arm check never keeps a forearm that passes nearer than this to '
         "the trunk's axis (the spine bones), m for a 1.75 m subject, scaled with the height "
         '(>= 0; 0: no test). Needs arm_hypotheses.')
+    arm_silhouette_weight: float = param_field(
+        3.0, description='Arm check: weight (nats per render pixel) of the silhouette pixels '
+        'an arm pose explains, in the cameras of occupancy/cameras (blob_tracker.silhouette; '
+        '>= 0; 0: off).')
     motion_model: bool = param_field(
         True, description='Start each frame from the damped constant-velocity prediction '
         '(of the root translation alone unless motion_angles) instead of the last pose.')
@@ -238,7 +242,7 @@ class TrackerParams:
             raise ValueError('TrackerParams.occupancy_threshold must be in [0, 1), got '
                              f'{self.occupancy_threshold!r}')
         for name in ('crop_margin_m', 'end_goal_weight', 'init_ankle_goal_weight',
-                     'arm_trunk_clearance_m',
+                     'arm_trunk_clearance_m', 'arm_silhouette_weight',
                      'pelvis_keypoint_height', 'pelvis_keypoint_back', 'em_cell_m',
                      'max_sigma_scale', 'quality_floor_m'):
             value = getattr(self, name)

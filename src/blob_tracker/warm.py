@@ -6,8 +6,9 @@ top of the automatic start's own work, and every frame queued behind it (``occ-m
 8-camera bag: the first frame's latency about 1 s). :func:`warm_start` runs a throwaway
 :class:`~blob_tracker.tracker.Tracker` with the node's parameters on a synthetic person
 (:func:`synthetic_person`: the model standing, its bones thickened to their radius hints and
-voxelised) through the automatic start, tracking and the limb calibration, so that the node's
-own tracker finds every kernel loaded. The node does it before it subscribes (parameter
+voxelised, seen by :func:`toy_cameras` for the arm check's silhouettes) through the automatic
+start, tracking and the limb calibration, so that the node's own tracker finds every kernel
+loaded. The node does it before it subscribes (parameter
 ``warm_start``); nothing of the throwaway tracker is kept.
 """
 
@@ -55,6 +56,17 @@ def synthetic_person(model: SkeletonModel, voxel_m: float, pose: Pose | None = N
     return points + np.array([x_offset_m, 0.0, 0.0])
 
 
+def toy_cameras(count: int = 4):
+    """``count`` 780x582 cameras (focal length 485 px) on a 4 m circle around the synthetic
+    person, 1.5 m up, looking at its middle."""
+    from occ_msgs_py.camera import intrinsics, look_at
+
+    K = intrinsics(485.0, 485.0, 390.0, 291.0)
+    return [look_at([4.0 * np.cos(a), 4.0 * np.sin(a), 1.5], [0.0, 0.0, 1.0], K, 780, 582,
+                    name=f'cam{i}')
+            for i, a in enumerate(np.linspace(0.0, 2.0 * np.pi, count, endpoint=False))]
+
+
 def warm_start(params, model: SkeletonModel | None = None, frames: int | None = None) -> dict:
     """Run a throwaway tracker over a synthetic person walking along x for ``frames`` frames
     (default: through the limb calibration, its arm search spread over frames included);
@@ -64,6 +76,7 @@ def warm_start(params, model: SkeletonModel | None = None, frames: int | None = 
 
     t0 = time.perf_counter()
     tracker = Tracker(params, model=model)
+    tracker.set_cameras(toy_cameras())      # the arm check's silhouette kernels too
     model = tracker.base_model
     if frames is None:
         frames = int(getattr(params, 'calibration_frames', 0)) + 4

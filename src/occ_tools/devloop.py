@@ -165,9 +165,12 @@ def smoothed_table(pred, truth, window: int = DEFAULT_WINDOW) -> dict:
         'debiased_mpjpe_mm')}}
 
 
-def run_tracker(frames, params: TrackerParams, fps: float):
-    """Track every frame; returns (keypoints (F, 15, 3) with NaN where not tracking, results)."""
+def run_tracker(frames, params: TrackerParams, fps: float, cameras=None):
+    """Track every frame; returns (keypoints (F, 15, 3) with NaN where not tracking, results).
+    ``cameras``: those the frames were fused from, for the arm check's silhouettes
+    (:meth:`blob_tracker.tracker.Tracker.set_cameras`; None: without them)."""
     tracker = Tracker(params)
+    tracker.set_cameras(cameras)
     kps = np.full((len(frames), len(KEYPOINT_NAMES), 3), np.nan)
     results = []
     for f, (p, w) in enumerate(frames):
@@ -179,7 +182,7 @@ def run_tracker(frames, params: TrackerParams, fps: float):
 
 
 def seed_spread(frames, truth, params: TrackerParams, fps: float, count: int,
-                first: dict) -> dict:
+                first: dict, cameras=None) -> dict:
     """The MPJPE over the CCD seeds ``params.ccd_seed`` (already tracked: ``first``, its
     :func:`mpjpe_table`) and the next ``count - 1``: how much of a figure the solver's restart
     kicks decide (``--seeds``).
@@ -192,7 +195,7 @@ def seed_spread(frames, truth, params: TrackerParams, fps: float, count: int,
     seeds = [params.ccd_seed + k for k in range(count)]
     values, lost = [first['mpjpe_mm']], [first['lost_frames']]
     for seed in seeds[1:]:
-        kps, _, _ = run_tracker(frames, dataclasses.replace(params, ccd_seed=seed), fps)
+        kps, _, _ = run_tracker(frames, dataclasses.replace(params, ccd_seed=seed), fps, cameras)
         t = mpjpe_table(kps, truth)
         values.append(t['mpjpe_mm'])
         lost.append(t['lost_frames'])
@@ -318,7 +321,9 @@ def main(argv=None) -> int:
                                fusion_kind=args.fusion, props=props)
     t_fuse = time.perf_counter() - t0
     truth = read_trc(seq.ground_truth_path).in_metres()[:len(frames)]
-    kps, results, tracker = run_tracker(frames, params, seq.fps or 25.0)
+    # the cameras the grid was fused from: the tracker renders their silhouettes
+    cameras = [c for i, c in enumerate(seq.cameras) if i != args.drop_camera]
+    kps, results, tracker = run_tracker(frames, params, seq.fps or 25.0, cameras)
     table = mpjpe_table(kps, truth)
     table['smoothed'] = smoothed_table(kps, truth)
     table.update(arm_chain_table(tracker, truth))
@@ -327,7 +332,8 @@ def main(argv=None) -> int:
     table['fit_quality_min'] = float(min(r.fit_quality for r in results))
     table['fuse_or_cache_s'] = t_fuse
     if args.seeds > 1:
-        table['seeds'] = seed_spread(frames, truth, params, seq.fps or 25.0, args.seeds, table)
+        table['seeds'] = seed_spread(frames, truth, params, seq.fps or 25.0, args.seeds, table,
+                                     cameras)
     if args.plot is not None:
         plot_errors(table, results, args.plot, title=Path(args.seq_dir).name)
     if args.json:

@@ -151,6 +151,7 @@ def warm_up(frames: int = 4, progress=print) -> dict:
                                 cams)
         progress('warm-up: the tracker on the fused frames')
         tracker = Tracker(TrackerParams())   # the node's defaults
+        tracker.set_cameras(cams)            # as the node's, from occupancy/cameras
         fusion = _fusions(cams, config, FusionParams())['follow']
         for i, bg in enumerate(backgrounds):
             fusion.set_background(i, bg)
