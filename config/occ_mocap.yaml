@@ -77,6 +77,7 @@ occ_fusion:
 blob_tracker:
   ros__parameters:
     input_topic: occupancy/points  # PointCloud2 x, y, z (+ probability) of occupied voxels
+    cameras_topic: occupancy/cameras  # the fused cameras (rig YAML, latched): the arm check's silhouettes
     input_reliable: true           # reliable (offline: no drop); false = best effort (live)
     queue_depth: 10                # subscription queue (messages)
     skip_stale: true               # live: track the newest cloud, count the skipped; false: every cloud (paced, lossless)
@@ -117,6 +118,7 @@ blob_tracker:
       end_goal_weight: 0.5         # weight of the wrist goals from the hand blobs (0: none)
       arm_hypotheses: true         # per-arm check against stock arm poses every frame
       arm_trunk_clearance_m: 0.08  # the check keeps no forearm this near the trunk's axis (0: off)
+      arm_silhouette_weight: 3.0   # the check also counts the silhouette pixels an arm explains (0: off)
       motion_model: true           # damped constant-velocity prediction
       motion_damping: 1.0          # share of the last velocity carried over
       motion_angles: false         # predict the root translation alone (true: the angles too)

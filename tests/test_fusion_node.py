@@ -365,6 +365,29 @@ def test_the_cameras_go_out_on_tf_static_once_set_up(harness):
 
 
 @pytest.mark.ros
+def test_the_fused_cameras_go_out_as_a_rig_once_set_up(harness):
+    """/occupancy/cameras (latched): the rig file's YAML of the fused cameras, in the fusion's
+    order, for the tracker's silhouettes; a subscriber that comes later still gets it."""
+    from std_msgs.msg import String
+
+    from occ_msgs_py import topics
+    from occ_msgs_py.node_util import latched_qos
+    from occ_msgs_py.rig import rig_from_dict
+
+    got = []
+    harness.start()
+    harness.feeder.create_subscription(String, topics.OCCUPANCY_CAMERAS_TOPIC, got.append,
+                                       latched_qos())
+    harness.wait(lambda: got, what=topics.OCCUPANCY_CAMERAS_TOPIC)
+    (msg,) = got
+    cameras = rig_from_dict(yaml.safe_load(msg.data))
+    assert [c.name for c in cameras] == [c.name for c in harness.scene.cameras]
+    for back, cam in zip(cameras, harness.scene.cameras, strict=True):
+        np.testing.assert_allclose(back.projection_matrix, cam.projection_matrix, atol=1e-9)
+        assert (back.width, back.height) == (cam.width, cam.height)
+
+
+@pytest.mark.ros
 @pytest.mark.parametrize('harness', [{'work_queue_size': 1}], indirect=True)
 def test_a_slow_fusion_skips_the_older_sets_fuses_the_newest_and_counts_every_frame(harness):
     import threading

@@ -39,6 +39,8 @@ fusion = FusionNode(context=ctx, parameter_overrides=[
 tracker = BlobTrackerNode(context=ctx)
 clouds = []
 fusion.points_pub.publish = clouds.append
+rigs = []
+fusion.cameras_pub.publish = rigs.append
 period = 40_000_000
 for i, cam in enumerate(seq.cameras):
     fusion._on_camera_info(i, model_to_camera_info(cam, stamp=0))
@@ -55,6 +57,8 @@ for f in range(seq.num_frames):
     for i in range(n):
         fusion._on_image(i, numpy_to_image(seq.read_image(i, f), 'rgb8', start + f * period))
     assert fusion.wait_idle(60)   # the set is fused on the node's fusion thread
+tracker._on_cameras(rigs[-1])   # as occupancy/cameras brings it: the arm check's silhouettes
+assert tracker.tracker.views is not None
 for cloud in clouds:
     tracker.on_points(cloud)
 misses, hits = compile_counts()

@@ -557,6 +557,46 @@ def test_each_posed_frame_goes_out_on_tf_as_the_urdfs_links(ros_domain_id):
 
 
 @pytest.mark.ros
+def test_the_fused_cameras_from_their_topic_reach_the_arm_check(ros_domain_id, caplog):
+    """A rig on occupancy/cameras (latched, published before or after the node starts) gives
+    the tracker its views and the diagnostics their count; one that is no rig is an error
+    that names the topic and keeps the cameras in use."""
+    from rclpy.executors import SingleThreadedExecutor
+    from std_msgs.msg import String
+
+    from occ_msgs_py.camera import intrinsics, look_at
+    from occ_msgs_py.node_util import latched_qos, wait_for
+    from occ_msgs_py.rig import rig_to_dict
+
+    K = intrinsics(485.0, 485.0, 390.0, 291.0)
+    cams = [look_at([4 * np.cos(a), 4 * np.sin(a), 1.5], [0.0, 0.0, 1.0], K, 780, 582,
+                    name=f'cam{i}') for i, a in enumerate(np.linspace(0, 6.28, 3, endpoint=False))]
+    with tracker_node(ros_domain_id, work_queue_size=0) as node:
+        assert node.tracker.views is None
+        assert node.cameras_subscription.qos_profile.durability == latched_qos().durability
+        pub = node.create_publisher(String, topics.OCCUPANCY_CAMERAS_TOPIC, latched_qos())
+        pub.publish(String(data=yaml.safe_dump(rig_to_dict(cams))))
+        executor = SingleThreadedExecutor(context=node.context)
+        executor.add_node(node)
+        try:
+            assert wait_for(lambda: node.tracker.views is not None, 10.0, executor)
+            assert node.tracker.views.names == ('cam0', 'cam1', 'cam2')
+            _, _, diags = _record_outputs(node)
+            node.on_points(conv.array_to_pointcloud2(_blob_of_points(), 1_000_000_000))
+            values = {kv.key: kv.value for kv in diags[-1].status[0].values}
+            assert values['silhouette_cameras'] == '3'
+            errors = []
+            node.get_logger().error = errors.append
+            node._on_cameras(String(data='cameras: [{name: x}]'))
+            assert len(errors) == 1 and '/occupancy/cameras' in errors[0]
+            assert 'lacks' in errors[0] and 'keeps the 3 cameras' in errors[0]
+            assert node.tracker.views.count == 3
+        finally:
+            executor.shutdown()
+            node.destroy_publisher(pub)
+
+
+@pytest.mark.ros
 def test_node_qos(ros_domain_id):
     """Outputs reliable keep last ``queue_depth``, the model latched, the input reliable or,
     with ``input_reliable: false``, best effort volatile (as the node built them by hand)."""

@@ -22,6 +22,12 @@ Subscribes
     throttled warning): live, the tracker works on the newest grid, never behind a queue.
     Every cloud received is tracked (``frames``) or skipped. With ``skip_stale: false``
     (lossless, a paced player) the callback waits for room instead: every cloud, in order.
+``/occupancy/cameras`` (``cameras_topic``; std_msgs/String, reliable, transient local)
+    The cameras the grid was fused from, as a rig file's YAML (the fusion node publishes it
+    once set up): from the next cloud on, the arm check renders the grid's silhouettes in them
+    (``tracker.arm_silhouette_weight``, :mod:`blob_tracker.silhouette`); ``silhouette_cameras``
+    in the diagnostics counts them. Until it comes (or with ``cameras_topic`` empty) the arm
+    check goes without; a message that is no rig is logged as an error and changes nothing.
 
 Publishes (one message of each per input cloud, in this order)
 --------------------------------------------------------------
@@ -85,6 +91,7 @@ import time
 import traceback
 
 import rclpy
+import yaml
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
@@ -109,9 +116,11 @@ from blob_tracker.params import (
     tracker_params_from_values,
 )
 from blob_tracker.robot_model import link_poses, model_to_urdf
+from blob_tracker.silhouette import Views
 from blob_tracker.tracker import Tracker, TrackerParams
 from blob_tracker.warm import warm_start
 from occ_msgs_py import tf, topics
+from occ_msgs_py.camera import CalibrationError
 from occ_msgs_py.conversions import stamp_to_ns
 from occ_msgs_py.node_util import (
     LogThrottle,
@@ -126,6 +135,7 @@ from occ_msgs_py.node_util import (
     subscription_events,
     unknown_parameters,
 )
+from occ_msgs_py.rig import rig_from_dict
 from occ_msgs_py.worker import NewestWork
 from skeleton_ik.model import load_model
 
@@ -182,7 +192,8 @@ class BlobTrackerNode(Node):
                                                      latched_qos(), **ev)
         self.throttle = LogThrottle(5.0)
         self.counters = {'frames': 0, 'frames_lost': 0, 'reinitialisations': 0,
-                         'bad_inputs': 0, 'grids_too_few_cameras': 0, 'grid_cameras': 'none'}
+                         'bad_inputs': 0, 'grids_too_few_cameras': 0, 'grid_cameras': 'none',
+                         'silhouette_cameras': 0}
         # Tracking runs on a thread of its own: the callback only hands the cloud over, so the
         # next cloud the tracker works on is the newest (a full queue skips its oldest, counted).
         self._work = NewestWork(self.on_points, size=cfg.work_queue_size, name='blob_tracker',
@@ -191,6 +202,10 @@ class BlobTrackerNode(Node):
         self.subscription = self.create_subscription(
             PointCloud2, cfg.input_topic, self._take, input_qos,
             event_callbacks=subscription_events(self, cfg.input_topic))
+        self.cameras_subscription = (self.create_subscription(
+            String, cfg.cameras_topic, self._on_cameras, latched_qos(),
+            event_callbacks=subscription_events(self, cfg.cameras_topic))
+            if cfg.cameras_topic else None)
         self._markers_shown = False
         self._published_model = None
         self._last_state = None
@@ -223,6 +238,24 @@ class BlobTrackerNode(Node):
         self.model_pub.publish(String(data=model_yaml(model)))
         self.description_pub.publish(String(data=model_to_urdf(model)))
         self._published_model = model
+
+    def _on_cameras(self, msg: String) -> None:
+        """The fused cameras (a rig file's YAML): the arm check renders the grid's silhouettes
+        in them from the next frame on. A message that is no rig is said, and the cameras in
+        use (or none) are kept."""
+        topic = self.cameras_subscription.topic_name
+        try:
+            views = Views.from_cameras(rig_from_dict(yaml.safe_load(msg.data), source=topic))
+        except (yaml.YAMLError, CalibrationError, ValueError) as exc:
+            self.get_logger().error(f'{topic}: {exc}; the arm check keeps '
+                                    + (f'the {self.tracker.views.count} cameras it had'
+                                       if self.tracker.views is not None else 'going without'))
+            return
+        # one attribute, read once per frame by the tracking thread
+        self.tracker.views = views
+        self.counters['silhouette_cameras'] = views.count
+        self.get_logger().info(f'{topic}: the arm check renders the silhouettes of '
+                               f'{views.count} cameras ({", ".join(views.names)})')
 
     def _take(self, msg: PointCloud2) -> None:
         before = self._work.skipped

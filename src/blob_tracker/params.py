@@ -14,7 +14,12 @@ from __future__ import annotations
 import dataclasses
 
 from occ_msgs_py.node_util import ParamMeta, dataclass_parameters, param_field
-from occ_msgs_py.topics import OCCUPANCY_POINTS_TOPIC, WORLD_FRAME, relative
+from occ_msgs_py.topics import (
+    OCCUPANCY_CAMERAS_TOPIC,
+    OCCUPANCY_POINTS_TOPIC,
+    WORLD_FRAME,
+    relative,
+)
 
 NODE_NAME = 'blob_tracker'
 TRACKER_PREFIX = 'tracker'
@@ -28,6 +33,12 @@ class TrackerNodeConfig:
         relative(OCCUPANCY_POINTS_TOPIC),
         description='sensor_msgs/PointCloud2 of occupied voxel centres (x, y, z float32, world '
                     'frame, m) with an optional "probability" field in [0, 1] used as weight')
+    cameras_topic: str = param_field(
+        relative(OCCUPANCY_CAMERAS_TOPIC),
+        description='std_msgs/String (reliable, transient local) holding the rig YAML of the '
+                    "cameras the grid was fused from (the fusion node's): the arm check "
+                    'renders their silhouettes of the grid (tracker.arm_silhouette_weight); '
+                    'until it comes, or empty, the arm check goes without them')
     input_reliable: bool = param_field(
         True, description='subscribe reliable (offline runs: no drop) instead of best effort '
                           '(live: never block the fusion node; matches any publisher)')

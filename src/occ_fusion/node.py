@@ -96,6 +96,10 @@ Outputs (frame ``world``, stamped with the set's stamp: the newest image stamp i
   significant digits), ``width`` = nx, ``height`` = ny, ``origin.position`` = the grid's min
   *corner* (not a voxel centre), identity orientation; ``nz = grid.width / (nx * ny)``.
   :func:`grid_from_messages` decodes the pair.
+- ``/occupancy/cameras`` (std_msgs/String, reliable + transient local), once set up: the
+  fused cameras as a rig file's YAML (:mod:`occ_msgs_py.rig`; K, world2cam_R/t, size, name),
+  in the fusion's camera order. The tracker renders the grid's silhouettes in them (its arm
+  check, ``tracker.arm_silhouette_weight``).
 - ``/tf_static`` (tf2_msgs/TFMessage, reliable + transient local; ``publish_tf``, when
   tf2_msgs imports), once set up: the optical frame ``camN_optical`` (x right, y down, z
   forward) in ``world`` of every fused camera that the rig file or ``P`` placed (one placed by
@@ -138,6 +142,7 @@ from pathlib import Path
 
 import numpy as np
 import rclpy
+import yaml
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Pose
@@ -147,6 +152,7 @@ from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image, PointCloud2
+from std_msgs.msg import String
 
 from occ_fusion.background import BackgroundModel
 from occ_fusion.follow import FollowingFusion
@@ -190,7 +196,7 @@ from occ_msgs_py.node_util import (
     subscription_events,
     unknown_parameters,
 )
-from occ_msgs_py.rig import load_rig
+from occ_msgs_py.rig import load_rig, rig_to_dict
 from occ_msgs_py.worker import NewestWork
 
 #: Topic of the grid geometry (the consumer's key to /occupancy/grid).
@@ -383,6 +389,8 @@ class FusionNode(Node):
         self.diag_pub = self.create_publisher(
             DiagnosticArray, rel(topics.FUSION_DIAGNOSTICS_TOPIC), reliable_qos(10),
             event_callbacks=pub_events)
+        self.cameras_pub = self.create_publisher(String, rel(topics.OCCUPANCY_CAMERAS_TOPIC),
+                                                 latched_qos(), event_callbacks=pub_events)
         self.tf_static_pub = None
         if cfg.publish_tf and tf.TFMessage is not None:
             self.tf_static_pub = self.create_publisher(tf.TFMessage, tf.TF_STATIC_TOPIC,
@@ -532,6 +540,9 @@ class FusionNode(Node):
         self.fusion = fusion     # last: the image callbacks now replay the pending images
         self._ready_guard.trigger()
         self._say_ready()
+        self.cameras_pub.publish(String(data=yaml.safe_dump(
+            rig_to_dict([self._models[i] for i in used]), sort_keys=False,
+            default_flow_style=None)))
         # the cameras placed by the rig file or by P (those placed by /tf_static are on it)
         ours = {i: self._models[i] for i in used if i not in self._pose_from_tf}
         if self.tf_static_pub is not None and ours:

@@ -49,6 +49,10 @@ OCCUPANCY_COARSE_POINTS_TOPIC = '/occupancy/coarse_points'
 OCCUPANCY_GRID_TOPIC = '/occupancy/grid'
 OCCUPANCY_GRID_INFO_TOPIC = '/occupancy/grid_info'
 FUSION_DIAGNOSTICS_TOPIC = '/occupancy/diagnostics'
+# The cameras the fusion node fuses (std_msgs/String holding a rig file's YAML,
+# occ_msgs_py.rig), reliable + transient local, published once it is set up: the tracker
+# renders their silhouettes of the grid for its arm check.
+OCCUPANCY_CAMERAS_TOPIC = '/occupancy/cameras'
 
 # Outputs of the tracker node.
 JOINT_STATES_TOPIC = '/joint_states'
