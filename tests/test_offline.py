@@ -83,6 +83,25 @@ def test_steady_cpu_counts_only_the_frames_after_the_first_fifth():
 
 
 @pytest.mark.ros
+def test_a_stopped_process_still_shows_its_last_log_lines(tmp_path):
+    """stop() closes the log; the run then reads its tail for a node that exited badly (it
+    raised ValueError on the closed file, and the whole run with it)."""
+    import os
+    import time
+
+    from occ_tools.pipeline.run import ManagedProcess
+
+    script = 'import time; print("up", flush=True); time.sleep(60)'
+    p = ManagedProcess('sleeper', [sys.executable, '-c', script], tmp_path / 'sleeper.log',
+                       dict(os.environ))
+    for _ in range(100):
+        if 'up' in (tmp_path / 'sleeper.log').read_text():
+            break
+        time.sleep(0.05)
+    assert p.stop(timeout=5) not in (None, 0)
+    assert p.tail().splitlines()[0] == 'up' and 'KeyboardInterrupt' in p.tail()
+
+
 def test_run_writes_every_output_for_every_frame(tiny_bag, tmp_path, ros_domain_id, capsys):
     from mcap.reader import make_reader
 

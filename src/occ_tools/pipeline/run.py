@@ -209,7 +209,8 @@ class ManagedProcess:
         return self.cpu_s
 
     def tail(self, lines: int = LOG_TAIL_LINES) -> str:
-        self._log.flush()
+        if not self._log.closed:      # stop() closes it; the file is still there to read
+            self._log.flush()
         try:
             text = self.log_path.read_text(errors='replace').splitlines()
         except OSError:
