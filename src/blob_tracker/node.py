@@ -132,6 +132,7 @@ from occ_msgs_py.node_util import (
     read_dataclass,
     reliable_qos,
     sensor_qos,
+    spin,
     subscription_events,
     unknown_parameters,
 )
@@ -402,7 +403,7 @@ def main(args=None) -> int:
             return 2
         raise
     try:
-        rclpy.spin(node, executor)
+        spin(node, executor)   # wakes to see a SIGINT (node_util.spin)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

@@ -141,7 +141,6 @@ from collections import deque
 from pathlib import Path
 
 import numpy as np
-import rclpy
 import yaml
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -193,6 +192,7 @@ from occ_msgs_py.node_util import (
     read_dataclass,
     reliable_qos,
     sensor_qos,
+    spin,
     subscription_events,
     unknown_parameters,
 )
@@ -1100,7 +1100,7 @@ def main(args=None):
         # the executor before the node (blob_tracker.node.main says why)
         executor = SingleThreadedExecutor()
         node = FusionNode()
-        rclpy.spin(node, executor)
+        spin(node, executor)   # wakes to see a SIGINT (node_util.spin)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except (ValueError, ParameterException) as exc:

@@ -328,6 +328,36 @@ def wait_for(predicate: Callable[[], bool], timeout: float, executor=None,
     return True
 
 
+#: How often (s, steady clock) :func:`spin` wakes the executor to look for a SIGINT.
+SPIN_WAKE_S = 0.25
+
+
+def spin(node, executor) -> None:
+    """``rclpy.spin(node, executor)``, but the executor wakes every :data:`SPIN_WAKE_S` of
+    steady time (a no-op timer), so that a SIGINT always ends it.
+
+    rclpy ends a spin on SIGINT by waking the executor from its C handler. Now and then (about
+    one ``occ-mocap run`` in three on the Utrecht recording, before this) a node's SIGINT did
+    not wake it: the process sat in ``rcl_wait`` with the signal noted only by Python's own
+    handler, whose ``KeyboardInterrupt`` is raised once the main thread runs Python again,
+    and it stopped only on the SIGTERM after it. With Python's handler in place of rclpy's the
+    same happens every time (``tests/test_node_util.py``). The timer runs Python on the main
+    thread four times a second, which raises the pending ``KeyboardInterrupt``; a context shut
+    down meanwhile ends the loop. Steady time: a sim-time timer stops with the ``/clock``.
+    """
+    from rclpy.clock import Clock, ClockType
+
+    timer = node.create_timer(SPIN_WAKE_S, lambda: None,
+                              clock=Clock(clock_type=ClockType.STEADY_TIME))
+    try:
+        executor.add_node(node)
+        while executor.context.ok():
+            executor.spin_once()
+    finally:
+        executor.remove_node(node)
+        node.destroy_timer(timer)
+
+
 def finish(node, executor=None) -> None:
     """``node.destroy_node()`` (when there is a node), ``rclpy.try_shutdown()`` and
     ``executor.shutdown()`` (when there is one: the nodes build theirs before the node, and
