@@ -112,6 +112,35 @@ def test_the_ccd_seed_seeds_the_solver():
         TrackerParams(ccd_seed=-1)
 
 
+def test_with_the_cameras_the_arm_check_also_scores_their_silhouettes(tracked):
+    """The same walk tracked with the sequence's cameras (the silhouette term on): it tracks
+    as well (measured: 34.5 mm, as without; this walk's arms are never merged), and the arm
+    check does the term's work."""
+    from occ_tools.seq4d import open_sequence
+
+    seq_dir, frames, _, plain, truth = tracked
+    cameras = list(open_sequence(seq_dir).cameras)
+    kps, results, tracker = run_tracker(frames, TrackerParams(voxel_size_m=VOXEL), 25.0,
+                                        cameras)
+    assert tracker.views is not None and tracker.views.count == 8
+    table = mpjpe_table(kps, truth)
+    assert table['lost_frames'] == 0 and table['mpjpe_mm'] < 38.0, table['mpjpe_mm']
+    arms = [np.median([r.timings_ms['arms'] for r in rs[1:]]) for rs in (plain, results)]
+    assert arms[1] > arms[0], arms
+
+
+def test_devloop_says_how_many_cameras_the_silhouettes_have(tracked, tmp_path, capsys):
+    import json
+
+    from occ_tools.devloop import main
+
+    seq_dir = tracked[0]
+    for extra, count in (([], 8), (['--drop-camera', '3'], 7)):
+        assert main([str(seq_dir), '--json', '--frames', '3', '--cache', str(tmp_path),
+                     '--grid-min', '-1', '-1', '0', '--grid-max', '1', '1', '2', *extra]) == 0
+        assert json.loads(capsys.readouterr().out)['silhouette_cameras'] == count
+
+
 def test_devloop_refuses_fewer_than_one_seed(capsys):
     from occ_tools.devloop import main
     with pytest.raises(SystemExit) as exc:

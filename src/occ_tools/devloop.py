@@ -330,6 +330,7 @@ def main(argv=None) -> int:
     table['timing'] = timing_table(results)
     table['reinitialisations'] = int(sum(r.reinitialised for r in results))
     table['fit_quality_min'] = float(min(r.fit_quality for r in results))
+    table['silhouette_cameras'] = len(cameras)    # the arm check's (arm_silhouette_weight)
     table['fuse_or_cache_s'] = t_fuse
     if args.seeds > 1:
         table['seeds'] = seed_spread(frames, truth, params, seq.fps or 25.0, args.seeds, table,
