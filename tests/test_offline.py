@@ -91,7 +91,9 @@ def test_a_stopped_process_still_shows_its_last_log_lines(tmp_path):
 
     from occ_tools.pipeline.run import ManagedProcess
 
-    script = 'import time; print("up", flush=True); time.sleep(60)'
+    # Python's SIGINT handler even where the test runs with SIGINT ignored (a background job)
+    script = ('import signal, time; signal.signal(signal.SIGINT, signal.default_int_handler); '
+              'print("up", flush=True); time.sleep(60)')
     p = ManagedProcess('sleeper', [sys.executable, '-c', script], tmp_path / 'sleeper.log',
                        dict(os.environ))
     for _ in range(100):
