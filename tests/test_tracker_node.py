@@ -557,20 +557,18 @@ def test_each_posed_frame_goes_out_on_tf_as_the_urdfs_links(ros_domain_id):
 
 
 @pytest.mark.ros
-def test_the_fused_cameras_from_their_topic_reach_the_arm_check(ros_domain_id, caplog):
+def test_the_fused_cameras_from_their_topic_reach_the_arm_check(ros_domain_id):
     """A rig on occupancy/cameras (latched, published before or after the node starts) gives
     the tracker its views and the diagnostics their count; one that is no rig is an error
     that names the topic and keeps the cameras in use."""
     from rclpy.executors import SingleThreadedExecutor
     from std_msgs.msg import String
 
-    from occ_msgs_py.camera import intrinsics, look_at
+    from blob_tracker.warm import toy_cameras
     from occ_msgs_py.node_util import latched_qos, wait_for
     from occ_msgs_py.rig import rig_to_dict
 
-    K = intrinsics(485.0, 485.0, 390.0, 291.0)
-    cams = [look_at([4 * np.cos(a), 4 * np.sin(a), 1.5], [0.0, 0.0, 1.0], K, 780, 582,
-                    name=f'cam{i}') for i, a in enumerate(np.linspace(0, 6.28, 3, endpoint=False))]
+    cams = toy_cameras(3)
     with tracker_node(ros_domain_id, work_queue_size=0) as node:
         assert node.tracker.views is None
         assert node.cameras_subscription.qos_profile.durability == latched_qos().durability

@@ -16,24 +16,15 @@ from blob_tracker.silhouette import (
 )
 from blob_tracker.startup import automatic_start
 from blob_tracker.tracker import Tracker, TrackerParams
-from occ_msgs_py.camera import intrinsics, look_at
+from blob_tracker.warm import toy_cameras
 from skeleton_ik.fk import forward_kinematics
 from skeleton_ik.model import load_model
 
 PARAMS = TrackerParams(voxel_size_m=VOXEL_M, init_raised_arms=False)
 
 
-def ring(count=8, radius=4.0, target=(0.0, 0.0, 1.0), f=485.0):
-    """``count`` 780x582 cameras on a circle around ``target``, 1.5 m up, looking at it."""
-    K = intrinsics(f, f, 390.0, 291.0)
-    t = np.asarray(target, dtype=float)
-    return [look_at(t + [radius * np.cos(a), radius * np.sin(a), 0.5], t, K, 780, 582,
-                    name=f'cam{i}')
-            for i, a in enumerate(np.linspace(0.0, 2 * np.pi, count, endpoint=False))]
-
-
 def test_views_render_every_rig_at_one_angular_resolution():
-    views = Views.from_cameras(ring(2) + ring(1, f=100.0))
+    views = Views.from_cameras(toy_cameras(2) + toy_cameras(1, focal_px=100.0))
     # scaled to RENDER_FOCAL_PX, never above a camera's own resolution
     np.testing.assert_allclose(views.focal, [RENDER_FOCAL_PX, RENDER_FOCAL_PX, 100.0])
     s = RENDER_FOCAL_PX / 485.0
@@ -45,7 +36,7 @@ def test_views_render_every_rig_at_one_angular_resolution():
 
 
 def test_hull_masks_draw_each_cell_as_its_projected_square():
-    cam = ring(1)[0]
+    cam = toy_cameras(1)[0]
     views = Views.from_cameras([cam])
     centre = np.array([0.0, 0.0, 1.0])
     behind = 2 * cam.center_in_world - centre          # behind the camera: not drawn
@@ -63,7 +54,7 @@ def test_hull_masks_draw_each_cell_as_its_projected_square():
 
 
 def test_arm_gains_count_free_silhouette_pixels_less_those_outside_once_each():
-    views = Views.from_cameras(ring(4))
+    views = Views.from_cameras(toy_cameras(4))
     # the silhouette: a vertical rod (the trunk) and a horizontal one (an arm) at its side
     z = np.arange(0.6, 1.6, 0.01)
     trunk = np.stack([np.zeros_like(z), np.zeros_like(z), z], axis=1)
@@ -127,7 +118,7 @@ def test_the_silhouettes_raise_an_arm_the_voxels_given_to_the_check_lack():
     for a, b in ((shoulder, elbow), (elbow, wrist)):
         seen.append(a + np.linspace(0, 1, 40)[:, None] * (b - a))
     seen = np.concatenate(seen)
-    term = SilhouetteTerm.for_frame(Views.from_cameras(ring()), seen, VOXEL_M, 3.0)
+    term = SilhouetteTerm.for_frame(Views.from_cameras(toy_cameras(8)), seen, VOXEL_M, 3.0)
     scored = pts[~near_hanging]        # the check's voxels: no arm at all
     without = best_arms(model, layout, scored, np.ones(len(scored)), pose, PARAMS.gate)
     assert tuple(without.angles[left]) != tuple(raised.angles[left])
@@ -144,7 +135,7 @@ def test_tracker_takes_the_cameras_and_tracks_with_them():
     body = walk_body()
     tracker = Tracker(PARAMS)
     assert tracker.views is None
-    tracker.set_cameras(ring())
+    tracker.set_cameras(toy_cameras(8))
     assert tracker.views.count == 8
     results = []
     for f in range(3):

@@ -56,12 +56,12 @@ def synthetic_person(model: SkeletonModel, voxel_m: float, pose: Pose | None = N
     return points + np.array([x_offset_m, 0.0, 0.0])
 
 
-def toy_cameras(count: int = 4):
-    """``count`` 780x582 cameras (focal length 485 px) on a 4 m circle around the synthetic
-    person, 1.5 m up, looking at its middle."""
+def toy_cameras(count: int = 4, focal_px: float = 485.0):
+    """``count`` 780x582 cameras (focal length ``focal_px``) on a 4 m circle around the
+    synthetic person, 1.5 m up, looking at its middle (0, 0, 1) m."""
     from occ_msgs_py.camera import intrinsics, look_at
 
-    K = intrinsics(485.0, 485.0, 390.0, 291.0)
+    K = intrinsics(focal_px, focal_px, 390.0, 291.0)
     return [look_at([4.0 * np.cos(a), 4.0 * np.sin(a), 1.5], [0.0, 0.0, 1.0], K, 780, 582,
                     name=f'cam{i}')
             for i, a in enumerate(np.linspace(0.0, 2.0 * np.pi, count, endpoint=False))]
