@@ -566,14 +566,14 @@ def test_the_fused_cameras_from_their_topic_reach_the_arm_check(ros_domain_id):
 
     from blob_tracker.warm import toy_cameras
     from occ_msgs_py.node_util import latched_qos, wait_for
-    from occ_msgs_py.rig import rig_to_dict
+    from occ_msgs_py.rig import rig_to_yaml
 
     cams = toy_cameras(3)
     with tracker_node(ros_domain_id, work_queue_size=0) as node:
         assert node.tracker.views is None
         assert node.cameras_subscription.qos_profile.durability == latched_qos().durability
         pub = node.create_publisher(String, topics.OCCUPANCY_CAMERAS_TOPIC, latched_qos())
-        pub.publish(String(data=yaml.safe_dump(rig_to_dict(cams))))
+        pub.publish(String(data=rig_to_yaml(cams)))
         executor = SingleThreadedExecutor(context=node.context)
         executor.add_node(node)
         try:

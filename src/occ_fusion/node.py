@@ -141,7 +141,6 @@ from collections import deque
 from pathlib import Path
 
 import numpy as np
-import yaml
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Pose
@@ -196,7 +195,7 @@ from occ_msgs_py.node_util import (
     subscription_events,
     unknown_parameters,
 )
-from occ_msgs_py.rig import load_rig, rig_to_dict
+from occ_msgs_py.rig import load_rig, rig_to_yaml
 from occ_msgs_py.worker import NewestWork
 
 #: Topic of the grid geometry (the consumer's key to /occupancy/grid).
@@ -540,9 +539,7 @@ class FusionNode(Node):
         self.fusion = fusion     # last: the image callbacks now replay the pending images
         self._ready_guard.trigger()
         self._say_ready()
-        self.cameras_pub.publish(String(data=yaml.safe_dump(
-            rig_to_dict([self._models[i] for i in used]), sort_keys=False,
-            default_flow_style=None)))
+        self.cameras_pub.publish(String(data=rig_to_yaml([self._models[i] for i in used])))
         # the cameras placed by the rig file or by P (those placed by /tf_static are on it)
         ours = {i: self._models[i] for i in used if i not in self._pose_from_tf}
         if self.tf_static_pub is not None and ours:

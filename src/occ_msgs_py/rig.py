@@ -33,13 +33,18 @@ def rig_to_dict(cameras: list[CameraModel]) -> dict:
     return {'frame_id': WORLD_FRAME, 'cameras': [c.to_dict() for c in cameras]}
 
 
+def rig_to_yaml(cameras: list[CameraModel]) -> str:
+    """The rig file's YAML, without its comment header (the fusion node's
+    ``/occupancy/cameras``; :func:`rig_from_dict` of ``yaml.safe_load`` reads it back)."""
+    return yaml.safe_dump(rig_to_dict(cameras), sort_keys=False, default_flow_style=None)
+
+
 def save_rig(path: os.PathLike | str, cameras: list[CameraModel]) -> None:
     """Write the rig file (atomically: a temporary name, then a rename)."""
     header = ('# occ_mocap camera rig. Metres, radians; world2cam_R/t map world points into the\n'
               '# camera optical frame (x right, y down, z forward). K in pixels, dist = OpenCV\n'
               '# plumb-bob k1 k2 p1 p2 k3.\n')
-    write_text_atomic(path, header + yaml.safe_dump(rig_to_dict(cameras), sort_keys=False,
-                                                    default_flow_style=None))
+    write_text_atomic(path, header + rig_to_yaml(cameras))
 
 
 def rig_from_dict(data, source='rig') -> list[CameraModel]:
