@@ -203,15 +203,15 @@ def _setup(model: SkeletonModel, layout: BlobLayout) -> _Setup:
     scale = model.height_m / 1.75
     reach = tuple(float(model.lengths[idx[2]] + model.lengths[idx[3]]) + 0.25 * scale
                   for idx in arms)
-    moving = tuple(np.isin(layout.joints, np.concatenate([model.subtree(j) for j in idx]))
-                   for idx in arms)
+    # each arm's joints and all below them: the blobs they move, the bones they draw
+    subtrees = [np.concatenate([model.subtree(j) for j in idx]) for idx in arms]
+    moving = tuple(np.isin(layout.joints, sub) for sub in subtrees)
     logdets = np.sum(np.log(layout.sigmas ** 2), axis=1)
     forearms = tuple(model.joint_index(f'{side}_elbow_flexion') + 1 for side in 'lr')
     trunk = np.array([0] + [model.joint_index(n) + 1 for n in ('spine_1', 'spine_2', 'spine_3')])
-    subtrees = [set(np.concatenate([model.subtree(j) for j in idx]).tolist()) for idx in arms]
-    arm_rows = tuple([j + 1 for j in range(model.num_joints) if j in sub] for sub in subtrees)
-    rest_rows = tuple([j + 1 for j in range(model.num_joints) if j not in sub]
-                      for sub in subtrees)
+    inside = [np.isin(np.arange(model.num_joints), sub) for sub in subtrees]
+    arm_rows = tuple((np.flatnonzero(m) + 1).tolist() for m in inside)
+    rest_rows = tuple((np.flatnonzero(~m) + 1).tolist() for m in inside)
     return _Setup(arms=arms, forearms=forearms, trunk=trunk, arm_rows=arm_rows,
                   rest_rows=rest_rows, scale=scale, reach=reach,
                   moving=moving,

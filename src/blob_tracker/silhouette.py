@@ -132,9 +132,25 @@ class SilhouetteTerm:
     weight: float
 
     @classmethod
-    def for_frame(cls, views: Views, points, cell_m: float, weight: float) -> SilhouetteTerm:
-        """The silhouettes of the occupied cells ``points`` (edge ``cell_m``)."""
+    def for_frame(cls, views: Views | None, points, cell_m: float,
+                  weight: float) -> SilhouetteTerm | None:
+        """The silhouettes of the occupied cells ``points`` (edge ``cell_m``); None without
+        views or with a weight of 0 (the term off)."""
+        if views is None or not weight > 0.0:
+            return None
         return cls(views=views, masks=hull_masks(views, points, cell_m), weight=float(weight))
+
+
+@numba.njit(cache=True)
+def _pixel(P, c, x, y, z):
+    """The render pixel (u, v) of the world point (x, y, z) in camera ``c`` (nearest pixel
+    centre) and its depth ``d``; (0, 0, d) when ``d <= 1e-6`` (behind the camera)."""
+    d = P[c, 2, 0] * x + P[c, 2, 1] * y + P[c, 2, 2] * z + P[c, 2, 3]
+    if d <= 1e-6:
+        return 0, 0, d
+    u = int(np.floor((P[c, 0, 0] * x + P[c, 0, 1] * y + P[c, 0, 2] * z + P[c, 0, 3]) / d + 0.5))
+    v = int(np.floor((P[c, 1, 0] * x + P[c, 1, 1] * y + P[c, 1, 2] * z + P[c, 1, 3]) / d + 0.5))
+    return u, v, d
 
 
 @numba.njit(cache=True)
@@ -147,13 +163,9 @@ def _hull_masks(P, focal, shapes, points, half_m, out):
             x = points[i, 0]
             y = points[i, 1]
             z = points[i, 2]
-            d = P[c, 2, 0] * x + P[c, 2, 1] * y + P[c, 2, 2] * z + P[c, 2, 3]
+            u, v, d = _pixel(P, c, x, y, z)
             if d <= 1e-6:
                 continue
-            u = int(np.floor((P[c, 0, 0] * x + P[c, 0, 1] * y + P[c, 0, 2] * z + P[c, 0, 3])
-                             / d + 0.5))
-            v = int(np.floor((P[c, 1, 0] * x + P[c, 1, 1] * y + P[c, 1, 2] * z + P[c, 1, 3])
-                             / d + 0.5))
             r = max(1, int(np.floor(f * half_m / d + 0.5)))
             if r == 1:      # the usual case, a voxel about a pixel: a fixed 3 x 3 (3x faster)
                 for dv in range(-1, 2):
@@ -187,13 +199,9 @@ def _draw(P, c, f, h, w, seg, mark, stamp, body, mask, counting):
         x = seg[0] + t * dx
         y = seg[1] + t * dy
         z = seg[2] + t * dz
-        d = P[c, 2, 0] * x + P[c, 2, 1] * y + P[c, 2, 2] * z + P[c, 2, 3]
+        u, v, d = _pixel(P, c, x, y, z)
         if d <= 1e-6:
             continue
-        u = int(np.floor((P[c, 0, 0] * x + P[c, 0, 1] * y + P[c, 0, 2] * z + P[c, 0, 3]) / d
-                         + 0.5))
-        v = int(np.floor((P[c, 1, 0] * x + P[c, 1, 1] * y + P[c, 1, 2] * z + P[c, 1, 3]) / d
-                         + 0.5))
         r = max(1, int(np.floor(f * seg[6] / d + 0.5)))
         r2 = r * r
         for vv in range(max(0, v - r), min(h, v + r + 1)):

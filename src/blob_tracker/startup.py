@@ -264,9 +264,8 @@ def automatic_start(params: TrackerParams, base_model: SkeletonModel, points,
         fitter = fitter.resized(layout)
     pose = best.fit.pose
     if p.arm_hypotheses:
-        silhouette = (SilhouetteTerm.for_frame(views, points, p.voxel_size_m,
-                                               p.arm_silhouette_weight)
-                      if views is not None and p.arm_silhouette_weight > 0.0 else None)
+        silhouette = SilhouetteTerm.for_frame(views, points, p.voxel_size_m,
+                                              p.arm_silhouette_weight)
         pose = best_arms(model, layout, voxels.em_points, voxels.em_weights, pose, p.gate,
                          p.arm_trunk_clearance_m, silhouette)
     # the start frame reports no EM shares (the tracker publishes zeros on it)

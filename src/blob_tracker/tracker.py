@@ -350,12 +350,10 @@ class Tracker:
         voxels = FrameVoxels.prepare(crop_p, crop_w, p)
         t = timer.add('bin', t)
         if p.arm_hypotheses:
-            silhouette = None
-            views = self.views    # read once: a node may set it from another thread
-            if views is not None and p.arm_silhouette_weight > 0.0:
-                # the whole frame's voxels (the crop could cut a silhouette short)
-                silhouette = SilhouetteTerm.for_frame(views, points, p.voxel_size_m,
-                                                      p.arm_silhouette_weight)
+            # the whole frame's voxels (the crop could cut a silhouette short); self.views read
+            # once: a node may set it from another thread
+            silhouette = SilhouetteTerm.for_frame(self.views, points, p.voxel_size_m,
+                                                  p.arm_silhouette_weight)
             start = best_arms(self.model, self.layout, voxels.em_points, voxels.em_weights,
                               start, p.gate, p.arm_trunk_clearance_m, silhouette)
             timer.add('arms', t)
