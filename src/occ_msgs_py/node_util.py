@@ -343,28 +343,31 @@ def spin(node, executor) -> None:
     and it stopped only on the SIGTERM after it. With Python's handler in place of rclpy's the
     same happens every time (``tests/test_node_util.py``). The timer runs Python on the main
     thread four times a second, which raises the pending ``KeyboardInterrupt``; a context shut
-    down meanwhile ends the loop, and so does the error of a wait set built while rclpy shut it
-    down. Steady time: a sim-time timer stops with the ``/clock``.
+    down meanwhile ends the loop, and so does the error of a wait set or the timer made while
+    rclpy shut it down. Steady time: a sim-time timer stops with the ``/clock``.
     """
     from rclpy.clock import Clock, ClockType
 
-    timer = node.create_timer(SPIN_WAKE_S, lambda: None,
-                              clock=Clock(clock_type=ClockType.STEADY_TIME))
+    timer = None
     try:
         executor.add_node(node)
         while executor.context.ok():
             try:
+                if timer is None:   # here: a SIGINT may shut the context down before it
+                    timer = node.create_timer(SPIN_WAKE_S, lambda: None,
+                                              clock=Clock(clock_type=ClockType.STEADY_TIME))
                 executor.spin_once()
             except Exception as exc:
                 # rclpy's SIGINT handler shuts the context down on a thread of its own: a wait
-                # set built just then fails (RCLError: the context is not valid). That is the
-                # end of the spin, not an error (seen with SIGINT ignored by Python, as in a
-                # background job: no KeyboardInterrupt comes first)
+                # set (or the timer) made just then fails (RCLError: the context is not
+                # valid). That is the end of the spin, not an error (seen with SIGINT ignored
+                # by Python, as in a background job: no KeyboardInterrupt comes first)
                 if executor.context.ok() or type(exc).__name__ != 'RCLError':
                     raise
     finally:
         executor.remove_node(node)
-        node.destroy_timer(timer)
+        if timer is not None:
+            node.destroy_timer(timer)
 
 
 def finish(node, executor=None) -> None:
