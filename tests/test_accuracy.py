@@ -91,7 +91,14 @@ def test_the_spread_over_ccd_seeds_starts_from_the_tracked_seed(tracked):
     assert spread['sd_mm'] == pytest.approx(np.std(spread['mpjpe_mm'], ddof=1))
     # each seed's figure is the tracker's with that seed, and the same seed repeats it
     again, _, _ = run_tracker(frames, dataclasses.replace(params, ccd_seed=2), 25.0)
-    assert mpjpe_table(again, truth)['mpjpe_mm'] == spread['mpjpe_mm'][2]
+    third = mpjpe_table(again, truth)
+    assert third['mpjpe_mm'] == spread['mpjpe_mm'][2]
+    # each keypoint's figure is the mean over the seeds
+    second, _, _ = run_tracker(frames, dataclasses.replace(params, ccd_seed=1), 25.0)
+    per = [first, mpjpe_table(second, truth), third]
+    assert list(spread['per_keypoint_mm']) == list(first['per_keypoint_mm'])
+    for k, v in spread['per_keypoint_mm'].items():
+        assert v == pytest.approx(np.mean([t['per_keypoint_mm'][k] for t in per]))
     with pytest.raises(ValueError, match='seeds'):
         seed_spread(frames, truth, params, 25.0, 0, first)
 

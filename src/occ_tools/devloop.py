@@ -17,8 +17,8 @@ bias of each keypoint in the body frame), the same after the offline zero-lag sm
 (``smoothed``, :mod:`occ_tools.keypoint_smoothing`) and the tracker's time per frame (mean,
 median, 95th percentile, and per stage). ``--seeds N`` also tracks with the N-1 CCD seeds
 after ``tracker.ccd_seed`` (seeds 0 .. N-1 by default) and reports the MPJPE's mean, sd and
-range over the N (``seeds`` in the JSON; every other figure is of the first seed): one run says
-little, another seed moves a sequence by several millimetres. ``--plot`` writes the error per frame
+range over the N and each keypoint's mean (``seeds`` in the JSON; every other figure is of the
+first seed): one run says little, another seed moves a sequence by several millimetres. ``--plot`` writes the error per frame
 (re-initialisations marked) and per keypoint as a PNG. ``--fusion``: the full grid of the box
 ``--grid-min`` .. ``--grid-max`` (default, the synthetic capture space), that box coarse to
 fine (the fusion node's ``grid_mode: fixed``), or the grid that follows the person through the
@@ -188,21 +188,26 @@ def seed_spread(frames, truth, params: TrackerParams, fps: float, count: int,
     kicks decide (``--seeds``).
 
     Returns ``{'count', 'ccd_seeds', 'mpjpe_mm' (one per seed), 'mean_mm', 'sd_mm' (sample
-    standard deviation), 'min_mm', 'max_mm', 'lost_frames' (one per seed)}``.
+    standard deviation), 'min_mm', 'max_mm', 'lost_frames' (one per seed),
+    'per_keypoint_mm' (each keypoint's MPJPE, the mean over the seeds)}``.
     """
     if count < 1:
         raise ValueError(f'--seeds must be >= 1, got {count}')
     seeds = [params.ccd_seed + k for k in range(count)]
     values, lost = [first['mpjpe_mm']], [first['lost_frames']]
+    keypoints = [first['per_keypoint_mm']]
     for seed in seeds[1:]:
         kps, _, _ = run_tracker(frames, dataclasses.replace(params, ccd_seed=seed), fps, cameras)
         t = mpjpe_table(kps, truth)
         values.append(t['mpjpe_mm'])
         lost.append(t['lost_frames'])
+        keypoints.append(t['per_keypoint_mm'])
     v = np.array(values)
     return {'count': count, 'ccd_seeds': seeds, 'mpjpe_mm': [float(x) for x in v],
             'mean_mm': float(v.mean()), 'sd_mm': float(v.std(ddof=1)) if count > 1 else 0.0,
-            'min_mm': float(v.min()), 'max_mm': float(v.max()), 'lost_frames': lost}
+            'min_mm': float(v.min()), 'max_mm': float(v.max()), 'lost_frames': lost,
+            'per_keypoint_mm': {k: float(np.mean([kp[k] for kp in keypoints]))
+                                for k in first['per_keypoint_mm']}}
 
 
 def arm_chain_table(tracker, truth) -> dict:
