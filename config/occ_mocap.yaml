@@ -131,6 +131,7 @@ blob_tracker:
       calibration_frames: 10       # frames measuring arm and thigh lengths after a start
       calibration_shoulders: false # also measure the shoulder centres on the hull
       calibration_elbows: true     # also split the arm where the blob axes meet at the elbow
+      calibration_shanks: true     # also measure the shanks where a foot stands on the floor
       calibration_spread: true     # the arm search one scale per frame (false: on one frame)
       init_repeats: 30             # steps ii-iv on the initialisation frame
       min_person_height_m: 0.8     # m, smaller clusters are not a person

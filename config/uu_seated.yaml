@@ -105,6 +105,7 @@ blob_tracker:
       quality_floor_m: 0.1         # m above the floor the fit quality ignores (shadows)
       calibration_frames: 10       # frames measuring arm and thigh lengths after a start
       calibration_elbows: true     # also split the arm where the blob axes meet at the elbow
+      calibration_shanks: true     # also measure the shanks where a foot stands on the floor
       calibration_spread: false    # offline: the arm search on one frame (default true: live)
       init_repeats: 30             # steps ii-iv on the initialisation frame
       min_person_height_m: 0.8     # m, smaller clusters are not a person

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from _tracker_scenes import VOXEL_M, voxelise, walk_body
+from _tracker_scenes import VOXEL_M, sit_body, voxelise, walk_body
 from blob_tracker.blobs import default_layout
 from blob_tracker.init import estimate_person
 from blob_tracker.joint_state import ROOT_JOINT_NAMES, joint_state_to_pose, pose_to_joint_state
@@ -313,7 +313,6 @@ def test_the_measured_upper_arm_splits_the_searched_arm():
 
 
 def test_the_calibration_splits_the_arm_where_the_elbows_bend_and_only_when_asked():
-    from _tracker_scenes import sit_body
     body = sit_body()                        # the seated motion bends the elbows
     frames = [voxelise(body, f, voxel_m=0.02) for f in range(8)]
     true_upper = float(np.median(np.linalg.norm(body.keypoints[:, 3] - body.keypoints[:, 4],
@@ -333,6 +332,76 @@ def test_the_calibration_splits_the_arm_where_the_elbows_bend_and_only_when_aske
     assert arms[True][0] != arms[False][0]
     assert arms[True][1] == pytest.approx(arms[False][1])
     assert abs(arms[True][0] - true_upper) < 0.05 * true_upper
+
+
+def test_the_ankle_is_an_ankle_height_up_the_shanks_column_where_the_foot_stands():
+    from blob_tracker.calibration import ankle_on_column
+    from blob_tracker.init import ANKLE_HEIGHT_RATIO
+    model = load_model().scaled(1.75)
+    fk = forward_kinematics(model, Pose.for_model(model, model.zero_angles()))
+    knee = fk.pivot_positions[model.joint_index('l_knee_flexion') + 1]   # the shank hangs
+    v = 0.02
+    floor = -0.88                                 # the sole under the heel, 9 cm past the bone
+    lattice = np.stack(np.meshgrid(np.arange(-0.1, 0.1, v) + v / 2,
+                                   np.arange(-0.1, 0.1, v) + v / 2,
+                                   np.arange(floor, knee[2], v) + v / 2, indexing='ij'),
+                       axis=-1).reshape(-1, 3) + [knee[0], knee[1], 0.0]
+    column = lattice[np.linalg.norm(lattice[:, :2] - knee[:2], axis=1) < 0.045]
+    ankle = ankle_on_column(model, fk, column, 'l', v)
+    np.testing.assert_allclose(ankle, [knee[0], knee[1], floor + ANKLE_HEIGHT_RATIO * 1.75],
+                               atol=1e-9)
+    # a foot in the air (the lowest voxel is another's), a bent knee, too few voxels: nothing
+    assert ankle_on_column(model, fk, np.vstack([column, [[0.3, -0.1, floor - 0.05]]]), 'l',
+                           v) is None
+    angles = model.zero_angles()
+    angles[model.joint_index('l_knee_flexion')] = 0.8
+    bent = forward_kinematics(model, Pose.for_model(model, angles))
+    assert ankle_on_column(model, bent, column, 'l', v) is None
+    assert ankle_on_column(model, fk, column[column[:, 2] < floor + v][:9], 'l', v) is None
+
+
+def test_the_shank_is_the_median_measure_less_the_knees_move_with_the_thigh():
+    from blob_tracker.calibration import SHANK_MIN_MEASURES, SubjectCalibration
+    model = load_model().scaled(1.75)
+    calibration = SubjectCalibration(TrackerParams(), model, default_layout(model))
+    thigh = float(model.lengths[model.joint_index('l_hip_rotation')])
+    shank = float(model.lengths[model.joint_index('l_knee_flexion')])
+    calibration._shanks = [1.1 * shank] * (SHANK_MIN_MEASURES - 1)
+    assert calibration._shank_ratio(1.0) is None
+    calibration._shanks += [1.1 * shank, 5.0]          # the median ignores an outlier
+    assert calibration._shank_ratio(1.0) == pytest.approx(1.1)
+    # a thigh re-scaled by 1.05 lowers the knee by 0.05 thighs: the shank is that much shorter
+    assert calibration._shank_ratio(1.05) == pytest.approx(1.1 - 0.05 * thigh / shank)
+    calibration._shanks = [3.0 * shank] * SHANK_MIN_MEASURES
+    assert calibration._shank_ratio(1.0) == 1.25
+
+
+def test_the_calibration_measures_the_shanks_of_feet_on_the_floor_and_only_when_asked():
+    from occ_msgs_py.topics import KEYPOINT_NAMES
+    knee, ankle = KEYPOINT_NAMES.index('l_knee'), KEYPOINT_NAMES.index('l_ankle')
+    shanks = {}
+    for name, body in (('sit', sit_body()), ('walk', walk_body())):
+        true = float(np.median(np.linalg.norm(body.keypoints[:, knee] - body.keypoints[:, ankle],
+                                              axis=1)))
+        for on in (False, True):
+            tracker = Tracker(TrackerParams(voxel_size_m=0.02, calibration_frames=3,
+                                            calibration_shanks=on, calibration_spread=False))
+            for f in range(8):
+                pts = voxelise(body, f, voxel_m=0.02)
+                assert tracker.update(pts, np.ones(len(pts)), f).state == 'tracking'
+                if f == 0:
+                    assert tracker.subject is None       # measuring
+            assert tracker._calibration is None          # calibrated
+            assert ('shank' in tracker.subject.ratios) == (on and name == 'sit')
+            m = tracker.model
+            shanks[name, on] = float(m.lengths[m.joint_index('l_knee_flexion')])
+        shanks[name, 'truth'] = true
+    # seated, the shanks stand on the feet: measured within 2 % of the truth (434 mm against
+    # 430), where the height-scaled model's is 450
+    assert abs(shanks['sit', True] - shanks['sit', 'truth']) < 0.02 * shanks['sit', 'truth']
+    assert abs(shanks['sit', False] - shanks['sit', 'truth']) > 0.03 * shanks['sit', 'truth']
+    # the procedural walker walks on its toes: no heel on the floor, the model's shank is kept
+    assert shanks['walk', True] == shanks['walk', False]
 
 
 def test_the_pelvis_keypoint_follows_the_lower_trunk_not_the_roots_tilt():

@@ -36,6 +36,18 @@ its blobs are re-scaled once (:class:`SubjectCalibration`):
   (Giving the forearm the rest of the searched chain instead measured worse:
   ``docs/tracker_parameters.md``.)
 
+- **shanks** (with ``calibration_shanks``, default on; both sides alike): the model has no
+  foot, and the shank blob cannot say where the ankle is in the voxel column that runs on
+  through the heel. But where a foot stands on the floor, the column along the shank's line
+  ends under the heel, and the ankle joint centre is an ankle height
+  (:data:`blob_tracker.init.ANKLE_HEIGHT_RATIO` of the subject's height) above that
+  (:func:`ankle_on_column`). In every calibration frame where a shank points within 32 deg
+  of straight down and its column's lowest voxel is within :data:`FOOT_ON_FLOOR_M` of the
+  frame's lowest, the shank is the distance from the fitted knee to that ankle, less what the
+  knee moves down when the thigh is re-scaled (exact for a straight leg). With at least
+  :data:`SHANK_MIN_MEASURES` measurements the median is the shank. A foot in the air is not
+  measured: a pointed foot runs on along the shank's line.
+
 Every ratio is clipped to [0.75, 1.25]. The search costs 0.3-0.9 s on the frame that ends the
 calibration, or one scale per frame over the next frames (``calibration_spread``).
 """
@@ -50,6 +62,7 @@ from blob_tracker.blobs import BlobLayout
 from blob_tracker.em import classification_log_likelihood, outlier_log_density
 from blob_tracker.fit import FitResult, Fitter, FrameVoxels
 from blob_tracker.goals import corner_from_axes
+from blob_tracker.init import ANKLE_HEIGHT_RATIO
 from blob_tracker.tracker_params import TrackerParams
 from skeleton_ik.model import SkeletonModel
 from skeleton_ik.pose import Pose
@@ -68,9 +81,20 @@ LIMBS = (
 #: Every re-scaled limb: key to the joints re-scaled per side (the split of the arm into its
 #: two bones replaces ``'arm'`` where it is measured).
 SCALED_JOINTS = {key: joints for key, _blob, _joint, joints in LIMBS} | {
-    'upper_arm': ('shoulder_rotation',), 'forearm': ('elbow_flexion',)}
+    'upper_arm': ('shoulder_rotation',), 'forearm': ('elbow_flexion',),
+    'shank': ('knee_flexion',)}
 #: Fewest measurements (frames x sides) for the arm's split to be measured.
 ELBOW_MIN_MEASURES = 4
+#: A shank is measured when its bone points within 32 deg of straight down (the cosine).
+SHANK_DOWN_COS = float(np.cos(np.radians(32.0)))
+#: The shank's voxel column: the voxels within this many of its radius hints of its line, past
+#: the middle of the bone.
+SHANK_COLUMN_RADII = 1.6
+#: The foot stands on the floor when its column's lowest voxel is within this of the frame's
+#: lowest voxel, m.
+FOOT_ON_FLOOR_M = 0.03
+#: Fewest measurements (frames x sides) for the shanks to be re-scaled.
+SHANK_MIN_MEASURES = 4
 #: Bounds of every measured ratio.
 RATIO_RANGE = (0.75, 1.25)
 #: An upper arm hangs when its bone points within about 37 deg of the chest frame's down axis
@@ -96,7 +120,8 @@ class CalibratedSubject:
         Its blobs (the bone blobs stretched with their bones).
     ratios : dict of str to float
         The applied ratio of each limb (``'arm'`` or, where the elbows were measured,
-        ``'upper_arm'`` and ``'forearm'``; ``'thigh'``), clipped to :data:`RATIO_RANGE`.
+        ``'upper_arm'`` and ``'forearm'``; ``'thigh'``; ``'shank'`` where the shanks were
+        measured), clipped to :data:`RATIO_RANGE`.
     shoulder : ndarray, shape (3,) or None
         The left shoulder's measured offset in the chest frame (the right one mirrors it), m;
         None when too few frames showed a hanging arm (the model's are kept).
@@ -157,6 +182,49 @@ def shoulder_centre(model: SkeletonModel, fk, points, side: str,
     near = (np.abs(lateral - y) < SHOULDER_SLAB_M) & (np.abs(local[:, 0] - x) < SHOULDER_SLAB_M)
     z = float(np.median(local[near, 2])) if np.count_nonzero(near) >= 5 else float(prior[2])
     return np.array([x, sign * y, z])
+
+
+def ankle_on_column(model: SkeletonModel, fk, points, side: str,
+                    voxel_size_m: float) -> np.ndarray | None:
+    r"""One side's ankle joint centre on the shank's voxel column, world, m (module docstring).
+
+    Parameters
+    ----------
+    model : SkeletonModel
+    fk : FKResult
+        The frame's fit.
+    points : ndarray, shape (N, 3)
+        The frame's occupied voxel centres, world, m (the lowest stands for the floor).
+    side : str
+        ``'l'`` or ``'r'``.
+    voxel_size_m : float
+        Voxel edge, m (centres lie half a voxel inside the hull's surface).
+
+    Returns
+    -------
+    ndarray, shape (3,) or None
+        The point of the fitted shank's line an ankle height short of its column's end; None
+        when the shank does not point down, its column holds fewer than 10 voxels, or its foot
+        is off the floor.
+
+    .. math:: A = K + (\max_{i \in C} (p_i - K) \cdot d + v / 2 - h_{ankle})\, d
+    """
+    j = model.joint_index(f'{side}_knee_flexion')
+    knee, d = fk.pivot_positions[j + 1], fk.joint_rotations[j + 1][:, 0]
+    if d[2] > -SHANK_DOWN_COS:
+        return None
+    pts = np.asarray(points, dtype=float)
+    rel = pts - knee
+    t = rel @ d
+    across = np.linalg.norm(rel - t[:, None] * d, axis=1)
+    column = (across < SHANK_COLUMN_RADII * float(model.radii[j])) \
+        & (t > 0.5 * float(model.lengths[j]))
+    if np.count_nonzero(column) < 10:
+        return None
+    if pts[column, 2].min() > pts[:, 2].min() + FOOT_ON_FLOOR_M:
+        return None
+    end = float(t[column].max()) + 0.5 * voxel_size_m
+    return knee + (end - ANKLE_HEIGHT_RATIO * model.height_m) * d
 
 
 def with_shoulders(model: SkeletonModel, left_offset) -> SkeletonModel:
@@ -265,6 +333,7 @@ class SubjectCalibration:
         self.layout = layout
         self._measured: dict[str, list[float]] = {key: [] for key, *_ in LIMBS}
         self._upper_arms: list[float] = []       # measured by the blob axes, m
+        self._shanks: list[float] = []           # fitted knee to the column's ankle, m
         self._frames: list[tuple[FrameVoxels, Pose]] = []
         self._shoulders: list[np.ndarray] = []      # left-side offsets (right ones mirrored)
         self._search = None
@@ -309,6 +378,11 @@ class SubjectCalibration:
                     j = model.joint_index(f'{side}_shoulder_rotation')
                     self._upper_arms.append(
                         float(np.linalg.norm(elbow - fit.fk.pivot_positions[j + 1])))
+        for side in ('lr' if self.params.calibration_shanks else ''):
+            ankle = ankle_on_column(model, fit.fk, voxels.points, side, self.params.voxel_size_m)
+            if ankle is not None:
+                knee = fit.fk.pivot_positions[model.joint_index(f'{side}_knee_flexion') + 1]
+                self._shanks.append(float(np.linalg.norm(ankle - knee)))
         for side in ('lr' if self.params.calibration_shoulders else ''):
             centre = shoulder_centre(model, fit.fk, voxels.points, side,
                                      self.params.voxel_size_m)
@@ -333,6 +407,9 @@ class SubjectCalibration:
     def _finish(self, arm: float) -> CalibratedSubject:
         ratios = {key: float(np.clip(v, *RATIO_RANGE))
                   for key, v in (('arm', arm), ('thigh', self._thigh))}
+        shank = self._shank_ratio(ratios['thigh'])
+        if shank is not None:
+            ratios['shank'] = shank
         split = self._arm_split(ratios['arm'])
         if split is not None:
             del ratios['arm']
@@ -350,3 +427,15 @@ class SubjectCalibration:
         upper = float(self.model.lengths[self.model.joint_index('l_shoulder_rotation')])
         return {'upper_arm': float(np.clip(np.median(self._upper_arms) / upper, *RATIO_RANGE)),
                 'forearm': float(np.clip(arm_ratio, *RATIO_RANGE))}
+
+    def _shank_ratio(self, thigh_ratio: float) -> float | None:
+        """The measured shank over the model's (module docstring), clipped to
+        :data:`RATIO_RANGE`: the median knee-to-ankle distance less what the knee moves down
+        with ``thigh_ratio``; None with fewer than :data:`SHANK_MIN_MEASURES` measurements."""
+        if len(self._shanks) < SHANK_MIN_MEASURES:
+            return None
+        lengths = self.model.lengths
+        thigh = float(lengths[self.model.joint_index('l_hip_rotation')])
+        shank = float(np.median(self._shanks)) - (thigh_ratio - 1.0) * thigh
+        return float(np.clip(shank / float(lengths[self.model.joint_index('l_knee_flexion')]),
+                             *RATIO_RANGE))

@@ -210,6 +210,7 @@ class BlobTrackerNode(Node):
         self._markers_shown = False
         self._published_model = None
         self._last_state = None
+        self._logged_subject = None         # the calibrated subject last logged
         self._publish_model()
         self.get_logger().info(
             f'tracking {self.subscription.topic_name} -> {self.joint_pub.topic_name}, '
@@ -357,6 +358,14 @@ class BlobTrackerNode(Node):
                 self.get_logger().info(
                     f'start ({self.tracker.start_kind}): a subject {model.height_m:.2f} m tall, '
                     f'at {stamp_to_ns(stamp) / 1e9:.3f} s')
+        subject = self.tracker.subject
+        if subject is not None and subject is not self._logged_subject:
+            self._logged_subject = subject
+            self.get_logger().info(
+                f'subject calibrated at {stamp_to_ns(stamp) / 1e9:.3f} s: '
+                + ', '.join(f'{limb.replace("_", " ")} x{ratio:.2f}'
+                            for limb, ratio in subject.ratios.items())
+                + ' (against the height-scaled model)')
         if result.state != self._last_state:
             self.get_logger().info(f'state {self._last_state} -> {result.state} at '
                                    f'{stamp_to_ns(stamp) / 1e9:.3f} s')

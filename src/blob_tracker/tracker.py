@@ -23,8 +23,9 @@ Beyond the paper (each switchable in :class:`TrackerParams`, all off with ``meth
   (:meth:`Tracker.set_cameras`), each arm pose's score also counts the silhouette pixels it
   explains (``arm_silhouette_weight``, :mod:`blob_tracker.silhouette`);
 - the first ``calibration_frames`` frames after a start measure the arm (and where an elbow
-  bends, its upper arm: ``calibration_elbows``) and the thighs, and the model is re-scaled once
-  (subject dimensions, :mod:`blob_tracker.calibration`);
+  bends, its upper arm: ``calibration_elbows``), the thighs and, where a foot stands on the
+  floor, the shanks (``calibration_shanks``), and the model is re-scaled once (subject
+  dimensions, :mod:`blob_tracker.calibration`; :attr:`Tracker.subject`);
 - the start of a frame is the damped constant-velocity prediction (``motion_model``);
 - the published pose is the fitted poses' causal alpha-beta filter (``pose_filter``,
   :mod:`blob_tracker.smoothing`); the fit goes on from the fit;
@@ -51,7 +52,7 @@ import yaml
 
 from blob_tracker.arms import ARM_HYPOTHESES, best_arms
 from blob_tracker.blobs import Blob, BlobLayout, check_points, default_layout, in_box
-from blob_tracker.calibration import ARM_SCALES, SubjectCalibration
+from blob_tracker.calibration import ARM_SCALES, CalibratedSubject, SubjectCalibration
 from blob_tracker.em import explained_share
 from blob_tracker.fit import FitResult, Fitter, FrameVoxels, StageTimer
 from blob_tracker.init import subject_model
@@ -157,6 +158,9 @@ class Tracker:
         #: How the track last started: ``'standing'`` or ``'seated'`` (the automatic start's
         #: winning trials, ``init_seated``), ``'loaded'`` (``load_initial``), '' before any.
         self.start_kind = ''
+        #: The last calibration's re-scaled subject (its ``ratios``: each measured limb against
+        #: the height-scaled model); None before the calibration of this track ends.
+        self.subject: CalibratedSubject | None = None
 
     @property
     def calibrating(self) -> bool:
@@ -191,6 +195,8 @@ class Tracker:
             self._filter = PoseFilter(model, p.filter_alpha, p.filter_beta)
             self._published = self._filter.update(pose)
         self._bad_frames = 0
+        if calibrate:
+            self.subject = None
         self._calibration = (SubjectCalibration(p, model, layout)
                              if calibrate and p.calibration_frames > 0 else None)
 
@@ -367,6 +373,7 @@ class Tracker:
             if subject is not None:
                 self._install(subject.model, subject.layout, self.pose, calibrate=False,
                               keep_filter=True)
+                self.subject = subject
             timer.add('calib', t)
         return fit, crop_p, crop_w
 

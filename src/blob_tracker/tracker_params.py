@@ -165,6 +165,10 @@ class TrackerParams:
         True, description='The calibration also splits the arm: where an elbow is bent, the '
         'upper arm reaches from the shoulder to where the upper-arm and forearm blob axes meet; '
         "the forearm keeps the arm search's ratio.")
+    calibration_shanks: bool = param_field(
+        True, description='The calibration also measures the shanks: where a foot stands on the '
+        "floor under a shank pointing down, the ankle is an ankle height up the shank's line "
+        'from the end of its voxel column.')
     calibration_spread: bool = param_field(
         True, description="Run the calibration's arm search one arm scale per frame over nine "
         'frames (15-30 ms each) instead of all on one frame (a 0.1-0.9 s stall, dropped '
@@ -250,7 +254,7 @@ class TrackerParams:
                 raise ValueError(f'TrackerParams.{name} must be a number >= 0, got {value!r}')
         for name in ('motion_model', 'motion_angles', 'arm_hypotheses', 'calibration_spread',
                      'pose_filter',
-                     'calibration_shoulders', 'calibration_elbows',
+                     'calibration_shoulders', 'calibration_elbows', 'calibration_shanks',
                      'estimate_blob_sizes', 'init_facings', 'init_swap_legs', 'init_raised_arms',
                      'init_seated'):
             if not isinstance(getattr(self, name), bool):
