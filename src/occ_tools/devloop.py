@@ -18,11 +18,12 @@ bias of each keypoint in the body frame), the same after the offline zero-lag sm
 median, 95th percentile, and per stage). ``--seeds N`` also tracks with the N-1 CCD seeds
 after ``tracker.ccd_seed`` (seeds 0 .. N-1 by default) and reports the MPJPE's mean, sd and
 range over the N and each keypoint's mean (``seeds`` in the JSON; every other figure is of the
-first seed): one run says little, another seed moves a sequence by several millimetres. ``--plot`` writes the error per frame
-(re-initialisations marked) and per keypoint as a PNG. ``--fusion``: the full grid of the box
-``--grid-min`` .. ``--grid-max`` (default, the synthetic capture space), that box coarse to
-fine (the fusion node's ``grid_mode: fixed``), or the grid that follows the person through the
-capture volume (the node's default ``grid_mode: follow``, its default parameters).
+first seed): one run says little, another seed moves a sequence by several millimetres.
+``--plot`` writes the error per frame (re-initialisations marked) and per keypoint as a PNG.
+``--fusion``: the full grid of the box ``--grid-min`` .. ``--grid-max`` (default, the synthetic
+capture space), that box coarse to fine (the fusion node's ``grid_mode: fixed``), or the grid
+that follows the person through the capture volume (the node's default ``grid_mode: follow``,
+its default parameters).
 ``--props``: static props the fusion knows (:mod:`occ_fusion.props`; ``occ-synth --set
 chair=true`` writes ``SEQ/props.yaml``).
 """
