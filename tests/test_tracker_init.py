@@ -341,7 +341,7 @@ def test_the_ankle_is_an_ankle_height_up_the_shanks_column_where_the_foot_stands
     fk = forward_kinematics(model, Pose.for_model(model, model.zero_angles()))
     knee = fk.pivot_positions[model.joint_index('l_knee_flexion') + 1]   # the shank hangs
     v = 0.02
-    floor = -0.88                                 # the sole under the heel, 9 cm past the bone
+    floor = -0.88                     # the sole under the heel, 2 cm past the bone's end
     lattice = np.stack(np.meshgrid(np.arange(-0.1, 0.1, v) + v / 2,
                                    np.arange(-0.1, 0.1, v) + v / 2,
                                    np.arange(floor, knee[2], v) + v / 2, indexing='ij'),
