@@ -199,7 +199,7 @@ def test_solver_defaults_are_the_documented_ones(model):
     assert defaults == {'eta': 0.3, 'weighting': 'inverse_joints', 'tol_m': 1e-3,
                         'max_iterations': 200, 'stall_iterations': 40,
                         'min_improvement_m': 1e-5, 'restarts': 3, 'restart_kick_rad': 0.5,
-                        'root_eta': 1.0, 'seed': None}
+                        'root_eta': 1.0, 'seed': None, 'residual_power': 0.0}
 
 
 def test_solver_uses_the_documented_defaults_when_none_are_given(model):
@@ -589,7 +589,8 @@ def _kernels_as_plain_python(monkeypatch):
     instead of corrupting memory unseen (the compiled kernels check none)."""
     from skeleton_ik import _kernels
 
-    for name in ('fk_matrix', 'ccd_solve', 'ccd_descend', '_goal_points', '_max_residual'):
+    for name in ('fk_matrix', 'ccd_solve', 'ccd_descend', '_goal_points', '_max_residual',
+                 '_residual'):
         monkeypatch.setattr(_kernels, name, getattr(_kernels, name).py_func)
 
 
@@ -606,7 +607,9 @@ def test_a_solve_with_the_kernels_bounds_checked_equals_the_compiled_one(monkeyp
     def solve():
         solver = CCDSolver(chain, max_iterations=25, stall_iterations=3, restarts=2,
                            tol_m=1e-6, seed=5)
-        return solver.solve(start, goals, solve_root=True), solver.solve(start, goals)
+        worst = solver.solve(start, goals, solve_root=True), solver.solve(start, goals)
+        solver.residual_power = 4.0
+        return worst + (solver.solve(start, goals, solve_root=True),)
 
     with monkeypatch.context() as patch:
         _kernels_as_plain_python(patch)
@@ -637,3 +640,82 @@ def test_residuals_of_every_joint_with_the_kernel_bounds_checked(monkeypatch):
     points = np.concatenate([fk.joint_positions[1:], fk.keypoint_positions(),
                              fk.joint_positions[:1]])
     np.testing.assert_allclose(got, np.linalg.norm(goals - points, axis=1), rtol=1e-12)
+
+
+def test_residual_is_the_worst_goal_or_the_weighted_power_mean():
+    """_residual: power 0 the worst goal's distance, p > 0 (sum w d^p / sum w)^(1/p); goals of
+    weight 0 count in neither."""
+    from skeleton_ik import _kernels
+
+    points = np.zeros((4, 3))
+    goals = np.array([[0.1, 0.0, 0.0], [0.0, 0.2, 0.0], [0.0, 0.0, 0.4], [5.0, 0.0, 0.0]])
+    w = np.array([1.0, 1.0, 2.0, 0.0])
+    d = np.array([0.1, 0.2, 0.4])
+    assert _kernels._residual(points, goals, w, 0.0) == pytest.approx(0.4)
+    for p in (1.0, 2.0, 3.0, 4.0):
+        want = (np.sum(w[:3] * d ** p) / np.sum(w[:3])) ** (1.0 / p)
+        assert _kernels._residual(points, goals, w, p) == pytest.approx(want, rel=1e-12)
+        assert _kernels._residual.py_func(points, goals, w, p) == pytest.approx(want, rel=1e-12)
+    assert _kernels._residual(points, goals, np.zeros(4), 2.0) == 0.0
+
+
+def test_residual_power_must_be_a_finite_number_not_below_zero(model):
+    for bad in (-1.0, math.inf, math.nan, 'two'):
+        with pytest.raises(ValueError, match='residual_power'):
+            CCDSolver(model, residual_power=bad)
+    solver = CCDSolver(model)
+    with pytest.raises(ValueError, match='residual_power'):
+        solver.residual_power = -0.5
+    solver.residual_power = 2
+    assert solver.residual_power == 2.0
+
+
+def test_the_residual_power_decides_which_pose_of_the_descent_is_kept():
+    """Goals that cannot all be met: one planar link, its tip pulled by three goals on one side
+    and by one on the other. From angle 0 the descent turns towards the mean of the goals'
+    angles (eq. 16, equal weights). On the way the worst goal's distance grows, so the worst
+    criterion keeps the start; the root-mean-square shrinks, so power 2 keeps the last pose.
+    ``residual_m`` is the worst goal's distance either way."""
+    chain = chain_model(axes=[[0, 0, 1]], lengths=[1.0], limits=[[-3.0, 3.0]])
+    start = Pose.for_model(chain, [0.0])
+    keys = ('j1', 'j1', 'j1', 'j1')
+    goal_angles = np.array([0.5, 0.55, 0.6, -1.2])
+    goals = np.stack([np.cos(goal_angles), np.sin(goal_angles), np.zeros(4)], axis=1)
+
+    def dist(angle):
+        return np.linalg.norm([np.cos(angle), np.sin(angle), 0.0] - goals, axis=1)
+
+    got = {}
+    for power in (0.0, 2.0):
+        solver = CCDSolver(chain, restarts=0, max_iterations=200, stall_iterations=20,
+                           residual_power=power)
+        result = solver.solve_arrays(start, keys, goals)
+        assert result.iterations > 0 and not result.success
+        assert result.residual_m == pytest.approx(dist(result.angles[0]).max(), rel=1e-9)
+        got[power] = result.angles[0]
+    assert got[0.0] == 0.0
+    assert got[2.0] == pytest.approx(goal_angles.mean(), abs=1e-3)
+    rms = [np.sqrt(np.mean(dist(a) ** 2)) for a in (0.0, got[2.0])]
+    assert rms[1] < rms[0] - 0.01
+    assert dist(got[2.0]).max() > dist(0.0).max() + 0.05
+
+
+def test_the_first_descent_is_not_reused_across_residual_powers(model):
+    """The record of the last solve's first descent (reused when the tracker's repeat asks the
+    same again) belongs to its residual power: asked the same with another power, the solver
+    descends again."""
+    rng = np.random.default_rng(3)
+    start = Pose.for_model(model, model.clamp(rng.uniform(-0.3, 0.3, model.num_joints)),
+                           root_translation=[0.0, 0.0, 1.0])
+    targets = forward_kinematics(model, Pose.for_model(model, model.clamp(
+        rng.uniform(-0.6, 0.6, model.num_joints)), root_translation=[0.05, 0.0, 1.0])
+    ).keypoint_positions() + rng.normal(0.0, 0.03, (len(KEYPOINT_NAMES), 3))
+    goals = dict(zip(KEYPOINT_NAMES, targets, strict=True))
+    a = CCDSolver(model, restarts=0, seed=1)
+    a.solve(start, goals, solve_root=True)
+    a.residual_power = 2.0
+    again = a.solve(start, goals, solve_root=True)
+    fresh = CCDSolver(model, restarts=0, seed=1, residual_power=2.0).solve(
+        start, goals, solve_root=True)
+    np.testing.assert_array_equal(again.angles, fresh.angles)
+    assert again.iterations == fresh.iterations

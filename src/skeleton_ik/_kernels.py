@@ -241,6 +241,34 @@ def _max_residual(points, goals, weights):
     return worst
 
 
+@njit(cache=True)
+def _residual(points, goals, weights, power):
+    """The residual a descent minimises: the worst goal's distance (``power`` 0, the paper's
+    stopping test) or the weighted power mean of the goal distances,
+    ``(sum w d^p / sum w)^(1/p)`` (``power`` p > 0; 2 the weighted root-mean-square). Goals of
+    weight 0 do not count."""
+    if power <= 0.0:
+        return _max_residual(points, goals, weights)
+    acc = 0.0
+    total = 0.0
+    for g in range(points.shape[0]):
+        w = weights[g]
+        if w <= 0.0:
+            continue
+        d2 = ((points[g, 0] - goals[g, 0]) ** 2 + (points[g, 1] - goals[g, 1]) ** 2
+              + (points[g, 2] - goals[g, 2]) ** 2)
+        if power == 2.0:
+            acc += w * d2
+        elif power == 4.0:
+            acc += w * d2 * d2
+        else:
+            acc += w * d2 ** (0.5 * power)
+        total += w
+    if total <= 0.0:
+        return 0.0
+    return (acc / total) ** (1.0 / power)
+
+
 @njit(cache=True, inline='always')
 def jacobi_eigen(A, V):
     """Cyclic Jacobi rotations of the symmetric n x n ``A`` until it is diagonal to round-off
@@ -420,7 +448,7 @@ def ccd_solve(parents, order, axes, lengths, offsets, rests, has_rest, limits, d
               sub_ptr, sub_idx, goal_frames, goal_offsets, goals, weights, goal_ptr, goal_idx,
               root_weights, root_t, root_R, angles, eta, root_eta, inverse_joints, tol_m,
               max_iterations, min_improvement_m, stall_iterations, solve_root, best_angles,
-              best_root_t, best_root_R):
+              best_root_t, best_root_R, power):
     """Cyclic-Coordinate Descent (section III-C step iii, eqs. 14-16) in place on ``angles``.
 
     One iteration sweeps the joints from the leaves to the root (reverse topological order).
@@ -435,8 +463,12 @@ def ccd_solve(parents, order, axes, lengths, offsets, rests, has_rest, limits, d
     least-squares step last (weights ``root_weights``, attenuation ``root_eta``), which moves
     the cached frames rigidly as well.
 
+    The residual the descent tracks (its best pose, its progress and its convergence against
+    ``tol_m``) is :func:`_residual` with ``power``: the worst goal's distance (0) or the
+    weighted power mean of the goal distances.
+
     Returns ``(iterations, best_residual, status)`` with status 0 converged, 1 iteration cap,
-    2 stalled. The best pose seen (smallest worst-goal residual) is left in ``best_*``.
+    2 stalled. The best pose seen (smallest residual) is left in ``best_*``.
     """
     n = angles.shape[0]
     m = goals.shape[0]
@@ -448,7 +480,7 @@ def ccd_solve(parents, order, axes, lengths, offsets, rests, has_rest, limits, d
     fk_matrix(parents, order, axes, lengths, offsets, rests, has_rest, root_t, root_R, angles,
               pos, rot, piv)
     _goal_points(goal_frames, goal_offsets, pos, rot, pts)
-    best = _max_residual(pts, goals, weights)
+    best = _residual(pts, goals, weights, power)
     best_angles[:] = angles
     best_root_t[:] = root_t
     best_root_R[:, :] = root_R
@@ -541,7 +573,7 @@ def ccd_solve(parents, order, axes, lengths, offsets, rests, has_rest, limits, d
             _goal_points(goal_frames, goal_offsets, pos, rot, pts)
             _root_step(pts, goals, root_weights, root_t, root_R, root_eta, pos, rot, piv)
         _goal_points(goal_frames, goal_offsets, pos, rot, pts)
-        res = _max_residual(pts, goals, weights)
+        res = _residual(pts, goals, weights, power)
         if res < best:
             best = res
             best_angles[:] = angles
@@ -564,16 +596,16 @@ def ccd_descend(parents, order, axes, lengths, offsets, rests, has_rest, limits,
                 sub_ptr, sub_idx, goal_frames, goal_offsets, goals, weights, goal_ptr, goal_idx,
                 root_weights, root_t, root_R, angles, eta, root_eta, inverse_joints, tol_m,
                 max_iterations, min_improvement_m, stall_iterations, solve_root, kicks,
-                best_angles, best_root_t, best_root_R, residuals, first, first_angles,
+                best_angles, best_root_t, best_root_R, residuals, power, first, first_angles,
                 first_root_t, first_root_R, first_given):
     """:func:`ccd_solve` with the restarts of :meth:`skeleton_ik.ccd.CCDSolver.solve`.
 
     When a descent stalls above ``tol_m``, the joints that move an unmet goal (its joint and
     every ancestor) are kicked by the next row of ``kicks`` (``(restarts, n)``, rad) from the
     best pose so far, clamped to the limits, and the descent goes on from there; all sweeps
-    count against ``max_iterations``. The best pose over all attempts (smallest worst-goal
-    residual), clamped, is left in ``best_*`` and the distance of each goal from its point in
-    that pose in ``residuals``.
+    count against ``max_iterations``. The best pose over all attempts (smallest residual, as
+    :func:`ccd_solve` measures it with ``power``), clamped, is left in ``best_*`` and the
+    distance of each goal from its point in that pose in ``residuals``.
 
     The first descent (from the start pose, before any kick) is recorded in ``first``
     ``(sweeps, residual, status)`` and ``first_*`` (its best pose); with ``first_given`` it is
@@ -613,7 +645,7 @@ def ccd_descend(parents, order, axes, lengths, offsets, rests, has_rest, limits,
                                          goal_idx, root_weights, cur_t, cur_R, cur, eta,
                                          root_eta, inverse_joints, tol_m, remaining,
                                          min_improvement_m, stall_iterations, solve_root,
-                                         run_angles, run_t, run_R)
+                                         run_angles, run_t, run_R, power)
             if done == 0:
                 first[0] = its
                 first[1] = res

@@ -53,7 +53,8 @@ WEIGHTINGS = ('inverse_joints', 'uniform')
 
 
 def _same_inputs(a: tuple, b: tuple) -> bool:
-    """Whether two solves' ``(keys, solve_root, arrays...)`` are the same, exactly."""
+    """Whether two solves' ``(keys, (solve_root, residual_power), arrays...)`` are the same,
+    exactly."""
     return (a[0] == b[0] and a[1] == b[1]
             and all(np.array_equal(x, y) for x, y in zip(a[2:], b[2:], strict=True)))
 
@@ -65,8 +66,8 @@ class IKResult:
     Attributes
     ----------
     pose : Pose
-        The best pose found (smallest worst-goal residual); the start pose if the input was
-        unusable.
+        The best pose found (smallest residual: the worst goal's distance, or the solver's
+        ``residual_power`` mean); the start pose if the input was unusable.
     success : bool
         Whether every goal is within ``tol_m`` of its point.
     iterations : int
@@ -74,7 +75,8 @@ class IKResult:
     residual_m : float
         Largest distance between a goal and its point on the skeleton, m (NaN if unusable input).
     reason : str
-        ``'converged'``, ``'max_iterations'``, ``'stalled'`` (no progress for
+        ``'converged'``, ``'converged in the mean'`` (a ``residual_power`` mean within
+        ``tol_m``, some goal not), ``'max_iterations'``, ``'stalled'`` (no progress for
         ``stall_iterations`` sweeps), ``'no goals'`` or a description of the unusable input.
     residuals_m : ndarray, shape (m,)
         Distance per goal, in the order the goals were given, m.
@@ -135,12 +137,23 @@ class CCDSolver:
     seed : int or None
         Seed of the solver's private generator (restart kicks and :meth:`random_pose`).
         Without restarts the solve is deterministic.
+    residual_power : float
+        What a descent minimises, keeps its best pose by, measures its progress with and
+        chooses among its restarts by: 0 (default) the worst goal's distance, the paper's
+        stopping test; p > 0 the weighted power mean of the goal distances,
+        ``(sum w d^p / sum w)^(1/p)`` (2 the weighted root-mean-square; beyond the paper).
+        Where the goals cannot all be met, as the tracker's blob goals never are, the worst
+        goal is often one noisy goal, and a restart that moves the whole body to bring it a
+        millimetre nearer wins; a mean keeps the pose that fits the goals best together.
+        ``tol_m``, ``success`` and ``IKResult.residual_m`` stay the worst goal's either way.
+        An attribute: it may change between solves.
     """
 
     def __init__(self, model: SkeletonModel, eta: float = 0.3, weighting: str = 'inverse_joints',
                  tol_m: float = 1e-3, max_iterations: int = 200, stall_iterations: int = 40,
                  min_improvement_m: float = 1e-5, restarts: int = 3,
-                 restart_kick_rad: float = 0.5, root_eta: float = 1.0, seed: int | None = None):
+                 restart_kick_rad: float = 0.5, root_eta: float = 1.0, seed: int | None = None,
+                 residual_power: float = 0.0):
         eta = float(eta)
         if not (0.0 < eta <= 1.0):
             raise ValueError(f'eta must be in (0, 1], got {eta}')
@@ -172,6 +185,7 @@ class CCDSolver:
             raise ValueError(f'restart_kick_rad must be >= 0, got {restart_kick_rad}')
         self.restarts = int(restarts)
         self.restart_kick_rad = float(restart_kick_rad)
+        self.residual_power = residual_power
         self.rng = np.random.default_rng(seed)
         self._k = kernel_arrays(model)
         n = model.num_joints
@@ -181,6 +195,22 @@ class CCDSolver:
         self._sub_idx = (np.concatenate(subtrees) if n else np.zeros(0)).astype(np.int64)
         self._goal_sets: dict = {}
         self._first = None      # (inputs, record) of the last solve's first descent
+
+    @property
+    def residual_power(self) -> float:
+        """0 (the worst goal) or the exponent of the goal distances' power mean (class
+        docstring)."""
+        return self._residual_power
+
+    @residual_power.setter
+    def residual_power(self, value: float) -> None:
+        try:
+            power = float(value)
+        except (TypeError, ValueError):
+            power = math.nan
+        if not (math.isfinite(power) and power >= 0.0):
+            raise ValueError(f'residual_power must be a finite number >= 0, got {value!r}')
+        self._residual_power = power
 
     # --- goals ------------------------------------------------------------------------------
     def _resolve(self, key) -> tuple[int, np.ndarray]:
@@ -301,8 +331,9 @@ class CCDSolver:
         residuals = np.empty(len(keys))
         # the first descent (no kick yet) is deterministic: for the same start, goals and
         # weights as the last solve (the tracker's repeat from an unmoved pose) it is reused
-        inputs = (keys, solve_root, start.root_translation, start.root_rotation, start.angles,
-                  goal_pos, w)
+        power = self._residual_power
+        inputs = (keys, (solve_root, power), start.root_translation, start.root_rotation,
+                  start.angles, goal_pos, w)
         last = self._first
         given = last is not None and _same_inputs(last[0], inputs)
         if given:
@@ -317,9 +348,9 @@ class CCDSolver:
             np.array(start.root_rotation, dtype=float), np.array(start.angles, dtype=float),
             self.eta, self.root_eta, self.weighting == 'inverse_joints', self.tol_m,
             self.max_iterations, self.min_improvement_m, self.stall_iterations, solve_root,
-            kicks, best_angles, best_t, best_R, residuals, *first, given)
+            kicks, best_angles, best_t, best_R, residuals, power, *first, given)
         if not given:
-            self._first = ((keys, solve_root) + tuple(np.array(a) for a in inputs[2:]), first)
+            self._first = (inputs[:2] + tuple(np.array(a) for a in inputs[2:]), first)
         if state is not None and restarts_done < self.restarts:
             self.rng.bit_generator.state = state
             if restarts_done:
@@ -327,9 +358,15 @@ class CCDSolver:
                                  (restarts_done, n))
         remaining = self.max_iterations - total
         pose = Pose._trusted(best_t, best_R, best_angles, self.model.joint_names)
+        converged = residual <= self.tol_m
+        if power > 0.0:
+            # the descent tracked the power mean; success and residual_m stay the worst goal's
+            residual = float(np.max(residuals[w > 0.0]))
         success = residual <= self.tol_m
         if success:
             reason = 'converged'
+        elif converged:
+            reason = 'converged in the mean'
         elif remaining <= 0:
             reason = 'max_iterations'
         else:
