@@ -215,3 +215,43 @@ def test_the_motion_model_extrapolates_the_root_translation_alone_by_default():
     assert q.angles[knee] == pytest.approx(0.65)
     np.testing.assert_allclose(q.root_rotation, rotation_about_axis([0, 0, 1], 0.15),
                                atol=1e-12)
+
+
+def test_tracked_frames_minimise_the_goals_power_mean_after_the_first_ones(monkeypatch):
+    """The inverse kinematics of the automatic start and of the first WORST_GOAL_FRAMES tracked
+    frames after it minimises the worst goal's distance; later frames the power mean of
+    ``ccd_residual_power``; a new start counts again; ``method: paper`` keeps the worst goal."""
+    from blob_tracker import fit as fit_module
+    from blob_tracker.tracker import WORST_GOAL_FRAMES
+
+    powers = []
+    real = fit_module.Fitter.fit
+
+    def spy(self, *args, **kwargs):
+        result = real(self, *args, **kwargs)
+        powers.append((kwargs.get('residual_power', 0.0), self.solver.residual_power))
+        return result
+
+    monkeypatch.setattr(fit_module.Fitter, 'fit', spy)
+    body = walk_body()
+    for params, later in ((TrackerParams(voxel_size_m=VOXEL_M, calibration_frames=0,
+                                         ccd_residual_power=3.0), 3.0),
+                          (TrackerParams(voxel_size_m=VOXEL_M, method='paper'), 0.0)):
+        tracker = Tracker(params)
+        for _start in range(2):
+            tracked = []
+            for f in range(WORST_GOAL_FRAMES + 3):
+                pts = voxelise(body, f)
+                powers.clear()
+                r = tracker.update(pts, np.ones(len(pts)), f)
+                assert r.state == 'tracking'
+                if not r.reinitialised:
+                    # the frame's fit is the tracker's last one; the solver ran with its power
+                    asked, used = powers[-1]
+                    assert asked == used
+                    tracked.append(asked)
+                else:
+                    # the start's fits (trials and final) all minimise the worst goal
+                    assert {p for p, _ in powers} == {0.0}
+            assert tracked == [0.0] * WORST_GOAL_FRAMES + [later] * 2, tracked
+            tracker.reset()

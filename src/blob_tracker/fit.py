@@ -176,7 +176,7 @@ class Fitter:
 
     def fit(self, voxels: FrameVoxels, pose: Pose, repeats: int,
             timer: StageTimer | None = None, fixed_goals=None,
-            final_estep: bool = True) -> FitResult:
+            final_estep: bool = True, residual_power: float = 0.0) -> FitResult:
         """Steps ii-iv ``repeats`` times from ``pose``.
 
         Parameters
@@ -196,6 +196,10 @@ class Fitter:
             False: the last repeat's EM leaves out its last E-step too (``FitResult.em``'s
             shares, counts, labels and criterion are then those before its last M-step; the
             blobs and the pose are the same), for callers that use the fitted blobs only.
+        residual_power : float
+            What the inverse kinematics minimises (``CCDSolver.residual_power``): 0 the worst
+            goal's distance (the automatic start, the calibration's refits and the first
+            tracked frames), else the goals' power mean (``TrackerParams.ccd_residual_power``).
 
         Returns
         -------
@@ -208,6 +212,7 @@ class Fitter:
         t = timer.add('realign', t)
         em = goals = None
         moved = True
+        self.solver.residual_power = residual_power
         for r in range(repeats):
             last = r == repeats - 1
             if moved:

@@ -70,6 +70,12 @@ __all__ = ['ARM_HYPOTHESES', 'ARM_SCALES', 'STATES', 'TrackResult', 'Tracker', '
            'subject_model']
 
 STATES = ('searching', 'tracking', 'lost')
+#: Tracked frames after each start whose inverse kinematics minimises the worst goal's distance
+#: whatever ``ccd_residual_power`` says. A mean of the goal distances holds a pose where it is:
+#: it steadies the track, and it also keeps a start that is wrong (the body turned a quarter,
+#: a leg swapped) where the worst goal would have pulled it out within a few frames (measured
+#: in docs/tracker_parameters.md, ``ccd_residual_power``).
+WORST_GOAL_FRAMES = 10
 
 
 @dataclass(frozen=True, eq=False)
@@ -150,6 +156,7 @@ class Tracker:
         self._filter: PoseFilter | None = None
         self._published: Pose | None = None
         self._bad_frames = 0
+        self._tracked = 0           # frames tracked since the last start (WORST_GOAL_FRAMES)
         self._loaded = False
         self._floor_z = 0.0
         #: The cameras' views for the arm check's silhouette term (:meth:`set_cameras`; None:
@@ -197,6 +204,7 @@ class Tracker:
         self._bad_frames = 0
         if calibrate:
             self.subject = None
+            self._tracked = 0
         self._calibration = (SubjectCalibration(p, model, layout)
                              if calibrate and p.calibration_frames > 0 else None)
 
@@ -363,7 +371,9 @@ class Tracker:
             start = best_arms(self.model, self.layout, voxels.em_points, voxels.em_weights,
                               start, p.gate, p.arm_trunk_clearance_m, silhouette)
             timer.add('arms', t)
-        fit = self._fitter.fit(voxels, start, p.repeats, timer)
+        self._tracked += 1
+        power = p.ccd_residual_power if self._tracked > WORST_GOAL_FRAMES else 0.0
+        fit = self._fitter.fit(voxels, start, p.repeats, timer, residual_power=power)
         self.pose = fit.pose
         self._motion.observe(fit.pose)
         self._published = self._filter.update(fit.pose)

@@ -32,7 +32,7 @@ METHODS = ('default', 'paper')
 PAPER_CHOICES = {
     'e_step': 'mahalanobis', 'em_cell_m': 0.0, 'max_sigma_scale': 0.0, 'ccd_restarts': 0,
     'end_goal_weight': 0.0, 'arm_hypotheses': False, 'motion_model': False,
-    'calibration_frames': 0, 'pose_filter': False,
+    'calibration_frames': 0, 'pose_filter': False, 'ccd_residual_power': 0.0,
 }
 
 
@@ -72,6 +72,12 @@ class TrackerParams:
         0, description="Seed of the CCD solver's restart kicks (integer >= 0): the same seed, "
         'the same output; another seed shows how much a result owes to them '
         '(occ-mocap devloop --seeds).')
+    ccd_residual_power: float = param_field(
+        4.0, description='What the CCD solves of a tracked frame minimise and choose among '
+        'their restarts by: the weighted power mean of the goal distances with this exponent '
+        "(>= 0; 2 the root-mean-square), or 0 the worst goal's distance (the paper's). The "
+        'first frames after each start keep 0 (blob_tracker.tracker.WORST_GOAL_FRAMES); '
+        'lower exponents give a steadier pose.')
     # -- the blobs and the voxels ------------------------------------------------------------
     min_voxels: int = param_field(
         15, description='A blob with fewer voxels keeps its previous estimate in EM (voxels, '
@@ -248,7 +254,7 @@ class TrackerParams:
         for name in ('crop_margin_m', 'end_goal_weight', 'init_ankle_goal_weight',
                      'arm_trunk_clearance_m', 'arm_silhouette_weight',
                      'pelvis_keypoint_height', 'pelvis_keypoint_back', 'em_cell_m',
-                     'max_sigma_scale', 'quality_floor_m'):
+                     'max_sigma_scale', 'quality_floor_m', 'ccd_residual_power'):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
                 raise ValueError(f'TrackerParams.{name} must be a number >= 0, got {value!r}')
