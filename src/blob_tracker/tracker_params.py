@@ -73,11 +73,9 @@ class TrackerParams:
         'the same output; another seed shows how much a result owes to them '
         '(occ-mocap devloop --seeds).')
     ccd_residual_power: float = param_field(
-        4.0, description='What the CCD solves of a tracked frame minimise and choose among '
-        'their restarts by: the weighted power mean of the goal distances with this exponent '
-        "(>= 0; 2 the root-mean-square), or 0 the worst goal's distance (the paper's). The "
-        'first frames after each start keep 0 (blob_tracker.tracker.WORST_GOAL_FRAMES); '
-        'lower exponents give a steadier pose.')
+        4.0, description="Exponent of the goal distances' power mean that a tracked frame's "
+        "CCD minimises (>= 0; 2 the RMS; 0 the worst goal, the paper's, as in the first 10 "
+        'frames after a start); lower, a steadier pose.')
     # -- the blobs and the voxels ------------------------------------------------------------
     min_voxels: int = param_field(
         15, description='A blob with fewer voxels keeps its previous estimate in EM (voxels, '
