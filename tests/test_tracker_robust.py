@@ -217,10 +217,12 @@ def test_the_motion_model_extrapolates_the_root_translation_alone_by_default():
                                atol=1e-12)
 
 
-def test_tracked_frames_minimise_the_goals_power_mean_after_the_first_ones(monkeypatch):
+def test_tracked_frames_minimise_the_goals_power_mean_after_the_first_ones(monkeypatch,
+                                                                          tmp_path):
     """The inverse kinematics of the automatic start and of the first WORST_GOAL_FRAMES tracked
     frames after it minimises the worst goal's distance; later frames the power mean of
-    ``ccd_residual_power``; a new start counts again; ``method: paper`` keeps the worst goal."""
+    ``ccd_residual_power``; a new start (automatic or a loaded pose with its measured subject)
+    counts again; ``method: paper`` keeps the worst goal."""
     from blob_tracker import fit as fit_module
     from blob_tracker.tracker import WORST_GOAL_FRAMES
 
@@ -255,3 +257,20 @@ def test_tracked_frames_minimise_the_goals_power_mean_after_the_first_ones(monke
                     assert {p for p, _ in powers} == {0.0}
             assert tracked == [0.0] * WORST_GOAL_FRAMES + [later] * 2, tracked
             tracker.reset()
+    # a saved pose and blob file (no calibration to come) start the count again as well
+    tracker = Tracker(TrackerParams(voxel_size_m=VOXEL_M, calibration_frames=0,
+                                    ccd_residual_power=3.0))
+    for f in range(WORST_GOAL_FRAMES + 2):
+        pts = voxelise(body, f)
+        tracker.update(pts, np.ones(len(pts)), f)
+    tracker.save_initial(tmp_path / 'pose.yaml', tmp_path / 'blobs.yaml')
+    tracker.load_initial(tmp_path / 'pose.yaml', tmp_path / 'blobs.yaml')
+    tracked = []
+    for f in range(WORST_GOAL_FRAMES + 2, 2 * WORST_GOAL_FRAMES + 4):
+        pts = voxelise(body, f)
+        powers.clear()
+        r = tracker.update(pts, np.ones(len(pts)), f)
+        # the first frame from a loaded pose reports the (re)start, and tracks from it
+        assert r.state == 'tracking' and r.reinitialised == (not tracked)
+        tracked.append(powers[-1][1])
+    assert tracked == [0.0] * WORST_GOAL_FRAMES + [3.0] * 2, tracked

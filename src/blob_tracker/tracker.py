@@ -201,10 +201,10 @@ class Tracker:
         else:
             self._filter = PoseFilter(model, p.filter_alpha, p.filter_beta)
             self._published = self._filter.update(pose)
+            self._tracked = 0       # a new start (the automatic one or a loaded pose)
         self._bad_frames = 0
         if calibrate:
             self.subject = None
-            self._tracked = 0
         self._calibration = (SubjectCalibration(p, model, layout)
                              if calibrate and p.calibration_frames > 0 else None)
 
