@@ -199,7 +199,8 @@ def test_solver_defaults_are_the_documented_ones(model):
     assert defaults == {'eta': 0.3, 'weighting': 'inverse_joints', 'tol_m': 1e-3,
                         'max_iterations': 200, 'stall_iterations': 40,
                         'min_improvement_m': 1e-5, 'restarts': 3, 'restart_kick_rad': 0.5,
-                        'root_eta': 1.0, 'seed': None, 'residual_power': 0.0}
+                        'root_eta': 1.0, 'seed': None, 'residual_power': 0.0,
+                        'stiffness': None}
 
 
 def test_solver_uses_the_documented_defaults_when_none_are_given(model):
@@ -716,6 +717,79 @@ def test_the_first_descent_is_not_reused_across_residual_powers(model):
     a.residual_power = 2.0
     again = a.solve(start, goals, solve_root=True)
     fresh = CCDSolver(model, restarts=0, seed=1, residual_power=2.0).solve(
+        start, goals, solve_root=True)
+    np.testing.assert_array_equal(again.angles, fresh.angles)
+    assert again.iterations == fresh.iterations
+
+
+def test_stiffness_must_be_one_finite_number_not_below_zero_per_joint(model):
+    n = model.num_joints
+    with pytest.raises(ValueError, match=rf'shape \({n},\)'):
+        CCDSolver(model, stiffness=np.zeros(n - 1))
+    solver = CCDSolver(model)
+    np.testing.assert_array_equal(solver.stiffness, np.zeros(n))
+    for bad in (-1.0, math.inf, math.nan):
+        values = np.zeros(n)
+        values[2] = bad
+        with pytest.raises(ValueError, match=f'joint "{model.joint_names[2]}"'):
+            solver.stiffness = values
+    with pytest.raises(ValueError, match='stiffness'):
+        solver.stiffness = ['stiff'] * n
+    solver.stiffness = [0.5] * n
+    np.testing.assert_array_equal(solver.stiffness, np.full(n, 0.5))
+
+
+@pytest.mark.parametrize('stiffness', [0.0, 0.5, 1.0, 3.0])
+def test_a_stiff_joint_comes_to_rest_where_its_goal_pulls_as_hard_as_its_stiffness(stiffness):
+    """One planar link, one goal at angle theta_g: each step turns the link by
+    ``eta (theta_g - theta - s theta) / (1 + s)``, so it comes to rest at
+    ``theta_g / (1 + s)`` (0: on the goal, the paper's CCD)."""
+    chain = chain_model(axes=[[0, 0, 1]], lengths=[1.0], limits=[[-3.0, 3.0]])
+    goal_angle = 0.9
+    goal = np.array([[np.cos(goal_angle), np.sin(goal_angle), 0.0]])
+    solver = CCDSolver(chain, restarts=0, max_iterations=400, stall_iterations=50,
+                       min_improvement_m=0.0, tol_m=1e-9, stiffness=[stiffness])
+    result = solver.solve_arrays(Pose.for_model(chain, [0.0]), ('j1',), goal)
+    assert result.angles[0] == pytest.approx(goal_angle / (1.0 + stiffness), abs=1e-6)
+    assert result.success == (stiffness == 0.0)
+
+
+def test_stiffness_pulls_only_the_joints_it_names(model):
+    """Goals from a pose with the spine bent: a stiff spine_2 comes out nearer upright than a
+    free one, and a solve with zero stiffness is the solve without any."""
+    rng = np.random.default_rng(7)
+    angles = model.clamp(rng.uniform(-0.3, 0.3, model.num_joints))
+    lateral = model.joint_index('spine_2')
+    angles[lateral] = 0.5
+    truth = Pose.for_model(model, angles, root_translation=[0.0, 0.0, 1.0])
+    goals = dict(zip(KEYPOINT_NAMES, forward_kinematics(model, truth).keypoint_positions(),
+                     strict=True))
+    start = Pose.for_model(model, model.zero_angles(), root_translation=[0.0, 0.0, 1.0])
+    free = CCDSolver(model, restarts=0).solve(start, goals, solve_root=True)
+    zero = CCDSolver(model, restarts=0, stiffness=np.zeros(model.num_joints)).solve(
+        start, goals, solve_root=True)
+    np.testing.assert_array_equal(free.angles, zero.angles)
+    stiff = np.zeros(model.num_joints)
+    stiff[lateral] = 2.0
+    held = CCDSolver(model, restarts=0, stiffness=stiff).solve(start, goals, solve_root=True)
+    assert abs(held.angles[lateral]) < abs(free.angles[lateral]) - 0.1
+
+
+def test_the_first_descent_is_not_reused_across_stiffnesses(model):
+    """Like the residual power, the stiffness belongs to the record of the first descent."""
+    rng = np.random.default_rng(5)
+    start = Pose.for_model(model, model.clamp(rng.uniform(-0.3, 0.3, model.num_joints)),
+                           root_translation=[0.0, 0.0, 1.0])
+    targets = forward_kinematics(model, Pose.for_model(model, model.clamp(
+        rng.uniform(-0.6, 0.6, model.num_joints)), root_translation=[0.05, 0.0, 1.0])
+    ).keypoint_positions()
+    goals = dict(zip(KEYPOINT_NAMES, targets, strict=True))
+    stiff = np.full(model.num_joints, 1.0)
+    a = CCDSolver(model, restarts=0, seed=1)
+    a.solve(start, goals, solve_root=True)
+    a.stiffness = stiff
+    again = a.solve(start, goals, solve_root=True)
+    fresh = CCDSolver(model, restarts=0, seed=1, stiffness=stiff).solve(
         start, goals, solve_root=True)
     np.testing.assert_array_equal(again.angles, fresh.angles)
     assert again.iterations == fresh.iterations

@@ -217,6 +217,44 @@ def test_the_motion_model_extrapolates_the_root_translation_alone_by_default():
                                atol=1e-12)
 
 
+def test_tracked_frames_stiffen_the_spine_and_the_start_does_not(monkeypatch):
+    """``ccd_spine_stiffness`` pulls the three spine joints (and no other) of a tracked frame's
+    inverse kinematics toward upright, from its first frame on and after the calibration's
+    re-scaled model; the automatic start's fits have none; 0 and ``method: paper`` none."""
+    from blob_tracker import fit as fit_module
+    from blob_tracker.tracker import SPINE_JOINTS
+
+    calls = []
+    real = fit_module.Fitter.fit
+
+    def spy(self, *args, **kwargs):
+        result = real(self, *args, **kwargs)
+        calls.append(np.array(self.solver.stiffness))
+        return result
+
+    monkeypatch.setattr(fit_module.Fitter, 'fit', spy)
+    body = walk_body()
+    for params, value in ((TrackerParams(voxel_size_m=VOXEL_M, ccd_spine_stiffness=0.7), 0.7),
+                          (TrackerParams(voxel_size_m=VOXEL_M, ccd_spine_stiffness=0.0), 0.0),
+                          (TrackerParams(voxel_size_m=VOXEL_M, method='paper'), 0.0)):
+        tracker = Tracker(params)
+        for f in range(params.calibration_frames + 12):   # the search spreads over 9
+            pts = voxelise(body, f)
+            calls.clear()
+            r = tracker.update(pts, np.ones(len(pts)), f)
+            assert r.state == 'tracking'
+            if r.reinitialised:
+                assert calls and all(not c.any() for c in calls)
+                continue
+            model = tracker.model
+            expected = np.zeros(model.num_joints)
+            expected[[model.joint_index(j) for j in SPINE_JOINTS]] = value
+            # the frame's own fit; the calibration's refits (on the frames of its search) none
+            np.testing.assert_array_equal(calls[0], expected)
+            assert all(not c.any() for c in calls[1:])
+        assert tracker.params.calibration_frames == 0 or tracker.subject is not None
+
+
 def test_tracked_frames_minimise_the_goals_power_mean_after_the_first_ones(monkeypatch,
                                                                           tmp_path):
     """The inverse kinematics of the automatic start and of the first WORST_GOAL_FRAMES tracked

@@ -144,6 +144,7 @@ class Fitter:
         self.solver = CCDSolver(model, eta=params.eta, max_iterations=params.ccd_iterations,
                                 stall_iterations=max(5, params.ccd_iterations // 4),
                                 restarts=params.ccd_restarts, seed=params.ccd_seed)
+        self._no_stiffness = np.zeros(model.num_joints)
         self._bones = bone_table(model, layout)
         sig = layout.sigmas
         self._axis_blobs = sig[:, 0] >= 1.2 * np.max(sig[:, 1:], axis=1)
@@ -176,7 +177,8 @@ class Fitter:
 
     def fit(self, voxels: FrameVoxels, pose: Pose, repeats: int,
             timer: StageTimer | None = None, fixed_goals=None,
-            final_estep: bool = True, residual_power: float = 0.0) -> FitResult:
+            final_estep: bool = True, residual_power: float = 0.0,
+            stiffness=None) -> FitResult:
         """Steps ii-iv ``repeats`` times from ``pose``.
 
         Parameters
@@ -200,6 +202,11 @@ class Fitter:
             What the inverse kinematics minimises (``CCDSolver.residual_power``): 0 the worst
             goal's distance (the automatic start, the calibration's refits and the first
             tracked frames), else the goals' power mean (``TrackerParams.ccd_residual_power``).
+        stiffness : ndarray, shape (n,), optional
+            Each joint's pull toward its zero angle in the inverse kinematics
+            (``CCDSolver.stiffness``): the tracker's spine in a tracked frame
+            (``TrackerParams.ccd_spine_stiffness``); default none (the automatic start, the
+            calibration's refits).
 
         Returns
         -------
@@ -213,6 +220,7 @@ class Fitter:
         em = goals = None
         moved = True
         self.solver.residual_power = residual_power
+        self.solver.stiffness = self._no_stiffness if stiffness is None else stiffness
         for r in range(repeats):
             last = r == repeats - 1
             if moved:

@@ -76,6 +76,14 @@ STATES = ('searching', 'tracking', 'lost')
 #: a leg swapped) where the worst goal would have pulled it out within a few frames (measured
 #: in docs/tracker_parameters.md, ``ccd_residual_power``).
 WORST_GOAL_FRAMES = 10
+#: The joints ``ccd_spine_stiffness`` pulls toward upright in a tracked frame: the lumbar
+#: flexion, the lateral bend and the axial twist. The root's roll, pitch and yaw and these three
+#: are nearly interchangeable for the blobs (a pelvis rolled 20 deg with the spine bent back the
+#: other way fits the grid about as well as an upright one), so without a pull the pelvis drifts
+#: where the blob competition at the hips pushes it (docs/tracker_parameters.md,
+#: ``ccd_spine_stiffness``). Not in the automatic start, whose choice among its trial poses it
+#: upset (flipped starts), nor in the calibration's refits.
+SPINE_JOINTS = ('spine_1', 'spine_2', 'spine_3')
 
 
 @dataclass(frozen=True, eq=False)
@@ -157,6 +165,7 @@ class Tracker:
         self._published: Pose | None = None
         self._bad_frames = 0
         self._tracked = 0           # frames tracked since the last start (WORST_GOAL_FRAMES)
+        self._stiffness: np.ndarray | None = None     # per joint, set by _install
         self._loaded = False
         self._floor_z = 0.0
         #: The cameras' views for the arm check's silhouette term (:meth:`set_cameras`; None:
@@ -194,6 +203,9 @@ class Tracker:
         self.layout = layout
         self.pose = pose
         self._fitter = fitter if fitter is not None else Fitter(p, model, layout)
+        self._stiffness = np.zeros(model.num_joints)
+        if p.ccd_spine_stiffness > 0.0:
+            self._stiffness[[model.joint_index(j) for j in SPINE_JOINTS]] = p.ccd_spine_stiffness
         self._motion = ConstantVelocity(model, p.motion_damping, p.motion_angles)
         self._motion.observe(pose)
         if keep_filter and self._filter is not None:
@@ -373,7 +385,8 @@ class Tracker:
             timer.add('arms', t)
         self._tracked += 1
         power = p.ccd_residual_power if self._tracked > WORST_GOAL_FRAMES else 0.0
-        fit = self._fitter.fit(voxels, start, p.repeats, timer, residual_power=power)
+        fit = self._fitter.fit(voxels, start, p.repeats, timer, residual_power=power,
+                               stiffness=self._stiffness)
         self.pose = fit.pose
         self._motion.observe(fit.pose)
         self._published = self._filter.update(fit.pose)

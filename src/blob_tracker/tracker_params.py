@@ -33,6 +33,7 @@ PAPER_CHOICES = {
     'e_step': 'mahalanobis', 'em_cell_m': 0.0, 'max_sigma_scale': 0.0, 'ccd_restarts': 0,
     'end_goal_weight': 0.0, 'arm_hypotheses': False, 'motion_model': False,
     'calibration_frames': 0, 'pose_filter': False, 'ccd_residual_power': 0.0,
+    'ccd_spine_stiffness': 0.0,
 }
 
 
@@ -76,6 +77,10 @@ class TrackerParams:
         4.0, description="Exponent of the goal distances' power mean that a tracked frame's "
         "CCD minimises (>= 0; 2 the RMS; 0 the worst goal, the paper's, as in the first 10 "
         'frames after a start); lower, a steadier pose.')
+    ccd_spine_stiffness: float = param_field(
+        1.0, description="Pull of the spine's three joints toward upright in a tracked "
+        "frame's CCD, against the goals' (>= 0, dimensionless; 0 none, the paper's): keeps the "
+        'pelvis from rolling and pitching where the blobs hardly say.')
     # -- the blobs and the voxels ------------------------------------------------------------
     min_voxels: int = param_field(
         15, description='A blob with fewer voxels keeps its previous estimate in EM (voxels, '
@@ -252,7 +257,8 @@ class TrackerParams:
         for name in ('crop_margin_m', 'end_goal_weight', 'init_ankle_goal_weight',
                      'arm_trunk_clearance_m', 'arm_silhouette_weight',
                      'pelvis_keypoint_height', 'pelvis_keypoint_back', 'em_cell_m',
-                     'max_sigma_scale', 'quality_floor_m', 'ccd_residual_power'):
+                     'max_sigma_scale', 'quality_floor_m', 'ccd_residual_power',
+                     'ccd_spine_stiffness'):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
                 raise ValueError(f'TrackerParams.{name} must be a number >= 0, got {value!r}')

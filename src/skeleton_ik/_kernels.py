@@ -448,7 +448,7 @@ def ccd_solve(parents, order, axes, lengths, offsets, rests, has_rest, limits, d
               sub_ptr, sub_idx, goal_frames, goal_offsets, goals, weights, goal_ptr, goal_idx,
               root_weights, root_t, root_R, angles, eta, root_eta, inverse_joints, tol_m,
               max_iterations, min_improvement_m, stall_iterations, solve_root, best_angles,
-              best_root_t, best_root_R, power):
+              best_root_t, best_root_R, power, stiffness):
     """Cyclic-Coordinate Descent (section III-C step iii, eqs. 14-16) in place on ``angles``.
 
     One iteration sweeps the joints from the leaves to the root (reverse topological order).
@@ -465,7 +465,9 @@ def ccd_solve(parents, order, axes, lengths, offsets, rests, has_rest, limits, d
 
     The residual the descent tracks (its best pose, its progress and its convergence against
     ``tol_m``) is :func:`_residual` with ``power``: the worst goal's distance (0) or the
-    weighted power mean of the goal distances.
+    weighted power mean of the goal distances. ``stiffness`` (n,) pulls each joint toward its
+    zero angle: its averaged step becomes ``(step - s theta) / (1 + s)`` before eq. 15's
+    attenuation (``CCDSolver``'s ``stiffness``; zeros: the paper's step).
 
     Returns ``(iterations, best_residual, status)`` with status 0 converged, 1 iteration cap,
     2 stalled. The best pose seen (smallest residual) is left in ``best_*``.
@@ -542,7 +544,12 @@ def ccd_solve(parents, order, axes, lengths, offsets, rests, has_rest, limits, d
                 den += lam
             if den <= 0.0:
                 continue
-            new = angles[i] + eta * num / den      # eq. 15
+            if stiffness[i] > 0.0:
+                # the pull toward the zero angle, beyond the paper (CCDSolver's stiffness)
+                step = (num / den - stiffness[i] * angles[i]) / (1.0 + stiffness[i])
+                new = angles[i] + eta * step
+            else:
+                new = angles[i] + eta * num / den      # eq. 15
             if new < limits[i, 0]:
                 new = limits[i, 0]
             elif new > limits[i, 1]:
@@ -596,8 +603,8 @@ def ccd_descend(parents, order, axes, lengths, offsets, rests, has_rest, limits,
                 sub_ptr, sub_idx, goal_frames, goal_offsets, goals, weights, goal_ptr, goal_idx,
                 root_weights, root_t, root_R, angles, eta, root_eta, inverse_joints, tol_m,
                 max_iterations, min_improvement_m, stall_iterations, solve_root, kicks,
-                best_angles, best_root_t, best_root_R, residuals, power, first, first_angles,
-                first_root_t, first_root_R, first_given):
+                best_angles, best_root_t, best_root_R, residuals, power, stiffness, first,
+                first_angles, first_root_t, first_root_R, first_given):
     """:func:`ccd_solve` with the restarts of :meth:`skeleton_ik.ccd.CCDSolver.solve`.
 
     When a descent stalls above ``tol_m``, the joints that move an unmet goal (its joint and
@@ -645,7 +652,7 @@ def ccd_descend(parents, order, axes, lengths, offsets, rests, has_rest, limits,
                                          goal_idx, root_weights, cur_t, cur_R, cur, eta,
                                          root_eta, inverse_joints, tol_m, remaining,
                                          min_improvement_m, stall_iterations, solve_root,
-                                         run_angles, run_t, run_R, power)
+                                         run_angles, run_t, run_R, power, stiffness)
             if done == 0:
                 first[0] = its
                 first[1] = res

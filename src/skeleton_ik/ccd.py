@@ -53,8 +53,8 @@ WEIGHTINGS = ('inverse_joints', 'uniform')
 
 
 def _same_inputs(a: tuple, b: tuple) -> bool:
-    """Whether two solves' ``(keys, (solve_root, residual_power), arrays...)`` are the same,
-    exactly."""
+    """Whether two solves' ``(keys, (solve_root, residual_power, stiffness bytes), arrays...)``
+    are the same, exactly."""
     return (a[0] == b[0] and a[1] == b[1]
             and all(np.array_equal(x, y) for x, y in zip(a[2:], b[2:], strict=True)))
 
@@ -147,13 +147,23 @@ class CCDSolver:
         millimetre nearer wins; a mean keeps the pose that fits the goals best together.
         ``tol_m``, ``success`` and ``IKResult.residual_m`` stay the worst goal's either way.
         An attribute: it may change between solves.
+    stiffness : array-like, shape (n,), optional
+        A pull of each joint toward its zero angle (the model's upright rest pose),
+        dimensionless, >= 0; default none. Joint ``i``'s step of eq. 15 becomes
+        ``eta (mean_g dtheta_g - s_i theta_i) / (1 + s_i)``, with ``mean_g dtheta_g`` the
+        weighted mean of eq. 16: the joint comes to rest where its goals' pull equals ``s_i``
+        times its angle (a single goal at angle ``theta_g``: ``theta_g / (1 + s_i)``), so a
+        joint the goals hardly constrain stays near rest instead of drifting. Beyond the paper
+        (a prior, as in damped CCD); the tracker stiffens the spine
+        (``TrackerParams.ccd_spine_stiffness``). The descent still keeps its best pose by the
+        goal distances alone. An attribute: it may change between solves.
     """
 
     def __init__(self, model: SkeletonModel, eta: float = 0.3, weighting: str = 'inverse_joints',
                  tol_m: float = 1e-3, max_iterations: int = 200, stall_iterations: int = 40,
                  min_improvement_m: float = 1e-5, restarts: int = 3,
                  restart_kick_rad: float = 0.5, root_eta: float = 1.0, seed: int | None = None,
-                 residual_power: float = 0.0):
+                 residual_power: float = 0.0, stiffness=None):
         eta = float(eta)
         if not (0.0 < eta <= 1.0):
             raise ValueError(f'eta must be in (0, 1], got {eta}')
@@ -186,6 +196,7 @@ class CCDSolver:
         self.restarts = int(restarts)
         self.restart_kick_rad = float(restart_kick_rad)
         self.residual_power = residual_power
+        self.stiffness = np.zeros(model.num_joints) if stiffness is None else stiffness
         self.rng = np.random.default_rng(seed)
         self._k = kernel_arrays(model)
         n = model.num_joints
@@ -211,6 +222,28 @@ class CCDSolver:
         if not (math.isfinite(power) and power >= 0.0):
             raise ValueError(f'residual_power must be a finite number >= 0, got {value!r}')
         self._residual_power = power
+
+    @property
+    def stiffness(self) -> np.ndarray:
+        """Each joint's pull toward its zero angle, shape (n,) (class docstring)."""
+        return self._stiffness
+
+    @stiffness.setter
+    def stiffness(self, value) -> None:
+        n = self.model.num_joints
+        try:
+            s = np.array(value, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise ValueError(f'stiffness must be {n} numbers, one per joint, got {value!r}'
+                             ) from None
+        if s.shape != (n,):
+            raise ValueError(f'stiffness must have shape ({n},), one value per joint of model '
+                             f'"{self.model.name}", got shape {s.shape}')
+        bad = np.flatnonzero(~(np.isfinite(s) & (s >= 0.0)))
+        if bad.size:
+            raise ValueError(f'stiffness of joint "{self.model.joint_names[bad[0]]}" must be a '
+                             f'finite number >= 0, got {s[bad[0]]!r}')
+        self._stiffness = s
 
     # --- goals ------------------------------------------------------------------------------
     def _resolve(self, key) -> tuple[int, np.ndarray]:
@@ -332,8 +365,8 @@ class CCDSolver:
         # the first descent (no kick yet) is deterministic: for the same start, goals and
         # weights as the last solve (the tracker's repeat from an unmoved pose) it is reused
         power = self._residual_power
-        inputs = (keys, (solve_root, power), start.root_translation, start.root_rotation,
-                  start.angles, goal_pos, w)
+        inputs = (keys, (solve_root, power, self._stiffness.tobytes()), start.root_translation,
+                  start.root_rotation, start.angles, goal_pos, w)
         last = self._first
         given = last is not None and _same_inputs(last[0], inputs)
         if given:
@@ -348,7 +381,8 @@ class CCDSolver:
             np.array(start.root_rotation, dtype=float), np.array(start.angles, dtype=float),
             self.eta, self.root_eta, self.weighting == 'inverse_joints', self.tol_m,
             self.max_iterations, self.min_improvement_m, self.stall_iterations, solve_root,
-            kicks, best_angles, best_t, best_R, residuals, power, *first, given)
+            kicks, best_angles, best_t, best_R, residuals, power, self._stiffness, *first,
+            given)
         if not given:
             self._first = (inputs[:2] + tuple(np.array(a) for a in inputs[2:]), first)
         if state is not None and restarts_done < self.restarts:
