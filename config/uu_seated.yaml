@@ -82,7 +82,7 @@ blob_tracker:
       ccd_iterations: 60           # CCD sweeps per solve, at most
       ccd_restarts: 3              # seeded random restarts of a stalled CCD solve
       ccd_seed: 0                  # their seed: the same seed, the same output
-      ccd_residual_power: 4.0      # CCD minimises the goals' power mean (0: the worst goal)
+      ccd_residual_power: 2.0      # CCD minimises the goals' power mean (0: the worst goal)
       ccd_spine_stiffness: 1.0     # pull of the spine toward upright in tracked frames (0: none)
       min_voxels: 15               # a blob with fewer keeps its previous estimate
       min_sigma_m: 0.012           # m, smallest blob axis

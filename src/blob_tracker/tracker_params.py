@@ -74,7 +74,7 @@ class TrackerParams:
         'the same output; another seed shows how much a result owes to them '
         '(occ-mocap devloop --seeds).')
     ccd_residual_power: float = param_field(
-        4.0, description="Exponent of the goal distances' power mean that a tracked frame's "
+        2.0, description="Exponent of the goal distances' power mean that a tracked frame's "
         "CCD minimises (>= 0; 2 the RMS; 0 the worst goal, the paper's, as in the first 10 "
         'frames after a start); lower, a steadier pose.')
     ccd_spine_stiffness: float = param_field(
