@@ -7,13 +7,13 @@ import numpy as np
 import pytest
 
 from _tracker_scenes import VOXEL_M, sit_body, voxelise, walk_body
-from blob_tracker.arms import ARM_HYPOTHESES, ARM_JOINTS, best_arms
+from blob_tracker.arms import ARM_HYPOTHESES, ARM_JOINTS, best_arms, check_arms
 from blob_tracker.blobs import BlobLayout, default_layout, realign
 from blob_tracker.calibration import rescaled_limbs
 from blob_tracker.fit import Fitter, FrameVoxels
 from blob_tracker.init import seated_height_ratio
 from blob_tracker.startup import automatic_start
-from blob_tracker.tracker import Tracker, TrackerParams
+from blob_tracker.tracker import STRAIGHT_KNEE_RAD, Tracker, TrackerParams, straight_leg_probes
 from skeleton_ik.fk import forward_kinematics
 from skeleton_ik.model import load_model, model_from_dict
 from skeleton_ik.pose import Pose
@@ -164,6 +164,106 @@ def test_best_arms_never_keeps_a_forearm_inside_the_trunk():
                       PARAMS.arm_trunk_clearance_m)
     assert not inside(fixed)
     assert tuple(fixed.angles[left]) in _stock_arms(model, folded, left)
+
+
+def test_check_arms_names_each_arms_runner_up():
+    body = walk_body()
+    pts = voxelise(body, 0)
+    start = automatic_start(PARAMS, load_model(), pts, np.ones(len(pts)))
+    model, layout, pose = start.model, start.layout, start.fit.pose
+    left = [model.joint_index(f'l_{j}') for j in ARM_JOINTS]
+    angles = np.array(pose.angles)
+    angles[left] = (0.3, -0.3, 0.0, 2.5)                 # folded against the chest
+    folded = pose.replace(angles=model.clamp(angles))
+    check = check_arms(model, layout, pts, np.ones(len(pts)), folded, PARAMS.gate,
+                       PARAMS.arm_trunk_clearance_m)
+    # the same pose as best_arms, and a runner-up per arm
+    np.testing.assert_array_equal(check.pose.angles,
+                                  best_arms(model, layout, pts, np.ones(len(pts)), folded,
+                                            PARAMS.gate, PARAMS.arm_trunk_clearance_m).angles)
+    assert len(check.runners_up) == 2 and all(r is not None for r in check.runners_up)
+    # the left arm's winner is a stock pose; its runner-up is another stock pose or the start
+    won = tuple(check.pose.angles[left])
+    second = tuple(model.clamp(_with(folded, left, check.runners_up[0]))[left])
+    assert won in _stock_arms(model, folded, left) and second != won
+    assert second in _stock_arms(model, folded, left) + [tuple(folded.angles[left])]
+    # as the limb probes take them: each arm's joints and angles
+    probes = check.probes(model)
+    assert [list(j) for j, _ in probes] == [left, [model.joint_index(f'r_{j}')
+                                                  for j in ARM_JOINTS]]
+    np.testing.assert_array_equal(probes[0][1], check.runners_up[0])
+    # no voxels: the start, and nothing to probe
+    empty = check_arms(model, layout, np.zeros((0, 3)), np.zeros(0), folded, PARAMS.gate)
+    assert empty.pose is folded and empty.runners_up == (None, None)
+    assert empty.probes(model) == []
+
+
+def _with(pose, joints, values):
+    angles = np.array(pose.angles)
+    angles[joints] = values
+    return angles
+
+
+def test_a_leg_probe_unfolds_a_knee_the_plain_fit_keeps_folded():
+    body = walk_body()
+    pts = voxelise(body, 10)
+    start = automatic_start(PARAMS, load_model(), pts, np.ones(len(pts)))
+    model, layout, pose = start.model, start.layout, start.fit.pose
+    voxels = FrameVoxels.prepare(pts, np.ones(len(pts)), PARAMS)
+    knee = model.joint_index('l_knee_flexion')
+    folded = pose.replace(angles=model.clamp(_with(pose, [knee], [2.0])))
+    probes = straight_leg_probes(model, folded)
+    # each leg's hip angles as the start has them, the knee straight
+    for (joints, angles), side in zip(probes, 'lr', strict=True):
+        assert [model.joint_names[j] for j in joints] == [
+            f'{side}_hip_flexion', f'{side}_hip_abduction', f'{side}_hip_rotation',
+            f'{side}_knee_flexion']
+        np.testing.assert_array_equal(angles[:3], folded.angles[joints[:3]])
+        assert angles[3] == STRAIGHT_KNEE_RAD
+    ankle = 11                                       # l_ankle in KEYPOINT_NAMES
+
+    def ankle_error(fit):
+        return float(np.linalg.norm(fit.fk.keypoints()[ankle] - body.keypoints[10, ankle]))
+
+    plain = Fitter(PARAMS, model, layout).fit(voxels, folded, PARAMS.repeats)
+    probed, winner = Fitter(PARAMS, model, layout).fit_probes(
+        voxels, folded, probes, PARAMS.repeats, PARAMS.probe_repeats)
+    assert ankle_error(plain) > 0.3                  # the fold stays: the foot up behind
+    assert winner == 0 and ankle_error(probed) < 0.08, (ankle_error(probed), winner)
+
+
+def test_fit_probes_is_the_plain_fit_without_probes_and_the_winners_fit_with():
+    # no restart kicks: two fitters given the same starts give the same fits
+    params = dataclasses.replace(PARAMS, ccd_restarts=0)
+    body = walk_body()
+    pts = voxelise(body, 10)
+    start = automatic_start(params, load_model(), pts, np.ones(len(pts)))
+    model, layout, pose = start.model, start.layout, start.fit.pose
+    voxels = FrameVoxels.prepare(pts, np.ones(len(pts)), params)
+    knee = model.joint_index('l_knee_flexion')
+    folded = pose.replace(angles=model.clamp(_with(pose, [knee], [2.0])))
+    probes = straight_leg_probes(model, folded)
+    plain = Fitter(params, model, layout).fit(voxels, folded, 4)
+    for k, listed in ((0, probes), (2, [])):
+        fit, winner = Fitter(params, model, layout).fit_probes(voxels, folded, listed, 4, k)
+        assert winner == -1
+        np.testing.assert_array_equal(fit.pose.angles, plain.pose.angles)
+    # two repeats from each start, then the rest from the winner's: the same as fitting the
+    # winner's start alone (the first two repeats, then two more)
+    fit, winner = Fitter(params, model, layout).fit_probes(voxels, folded, probes, 4, 2)
+    assert winner == 0
+    joints, angles = probes[0]
+    alone = Fitter(params, model, layout)
+    half = alone.fit(voxels, folded.replace(angles=model.clamp(_with(folded, joints, angles))),
+                     2)
+    rest = alone.fit(voxels, half.pose, 2)
+    np.testing.assert_array_equal(fit.pose.angles, rest.pose.angles)
+    np.testing.assert_array_equal(fit.pose.root_translation, rest.pose.root_translation)
+    # a probe count above the repeats compares the finished fits
+    whole, _ = Fitter(params, model, layout).fit_probes(voxels, folded, probes, 4, 9)
+    np.testing.assert_array_equal(whole.pose.angles, Fitter(params, model, layout).fit(
+        voxels, folded.replace(angles=model.clamp(_with(folded, joints, angles))),
+        4).pose.angles)
 
 
 def test_rescaled_limbs_stretch_the_bone_blobs_and_move_the_hands():

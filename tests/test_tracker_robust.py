@@ -224,15 +224,25 @@ def test_tracked_frames_stiffen_the_spine_and_the_start_does_not(monkeypatch):
     from blob_tracker import fit as fit_module
     from blob_tracker.tracker import SPINE_JOINTS
 
-    calls = []
+    calls = []          # the stiffness of each fit, and whether the frame's own fit ran it
     real = fit_module.Fitter.fit
+    real_probes = fit_module.Fitter.fit_probes
+    in_frame = [False]
 
     def spy(self, *args, **kwargs):
         result = real(self, *args, **kwargs)
-        calls.append(np.array(self.solver.stiffness))
+        calls.append((np.array(self.solver.stiffness), in_frame[0]))
         return result
 
+    def spy_probes(self, *args, **kwargs):
+        in_frame[0] = True
+        try:
+            return real_probes(self, *args, **kwargs)
+        finally:
+            in_frame[0] = False
+
     monkeypatch.setattr(fit_module.Fitter, 'fit', spy)
+    monkeypatch.setattr(fit_module.Fitter, 'fit_probes', spy_probes)
     body = walk_body()
     for params, value in ((TrackerParams(voxel_size_m=VOXEL_M, ccd_spine_stiffness=0.7), 0.7),
                           (TrackerParams(voxel_size_m=VOXEL_M, ccd_spine_stiffness=0.0), 0.0),
@@ -244,14 +254,18 @@ def test_tracked_frames_stiffen_the_spine_and_the_start_does_not(monkeypatch):
             r = tracker.update(pts, np.ones(len(pts)), f)
             assert r.state == 'tracking'
             if r.reinitialised:
-                assert calls and all(not c.any() for c in calls)
+                assert calls and all(not c.any() for c, _ in calls)
                 continue
             model = tracker.model
             expected = np.zeros(model.num_joints)
             expected[[model.joint_index(j) for j in SPINE_JOINTS]] = value
-            # the frame's own fit; the calibration's refits (on the frames of its search) none
-            np.testing.assert_array_equal(calls[0], expected)
-            assert all(not c.any() for c in calls[1:])
+            # the frame's own fits (the limb probes' too); the calibration's refits (on the
+            # frames of its search) none
+            own = [c for c, frame in calls if frame]
+            assert calls[0][1] and own
+            for c in own:
+                np.testing.assert_array_equal(c, expected)
+            assert all(not c.any() for c, frame in calls if not frame)
         assert tracker.params.calibration_frames == 0 or tracker.subject is not None
 
 
@@ -312,3 +326,45 @@ def test_tracked_frames_minimise_the_goals_power_mean_after_the_first_ones(monke
         assert r.state == 'tracking' and r.reinitialised == (not tracked)
         tracked.append(powers[-1][1])
     assert tracked == [0.0] * WORST_GOAL_FRAMES + [3.0] * 2, tracked
+
+
+def test_tracked_frames_fit_each_limb_probe_and_go_on_from_the_best(monkeypatch):
+    """``probe_repeats``: each tracked frame is fitted from the arm check's pose and from each
+    arm's runner-up (with ``probe_legs`` each leg straightened too) for that many repeats, then
+    one fit goes on for the rest; 0 and ``method: paper`` fit once, ``repeats`` repeats."""
+    from blob_tracker import fit as fit_module
+
+    frame_fits = []
+    real = fit_module.Fitter.fit_probes
+
+    def spy(self, voxels, pose, probes, repeats, probe_repeats, *args, **kwargs):
+        inner = []
+        fit = fit_module.Fitter.fit
+
+        def counting(this, v, start, count, *a, **k):
+            inner.append(count)
+            return fit(this, v, start, count, *a, **k)
+
+        monkeypatch.setattr(fit_module.Fitter, 'fit', counting)
+        try:
+            return real(self, voxels, pose, probes, repeats, probe_repeats, *args, **kwargs)
+        finally:
+            monkeypatch.setattr(fit_module.Fitter, 'fit', fit)
+            frame_fits.append((len(probes), inner))
+
+    monkeypatch.setattr(fit_module.Fitter, 'fit_probes', spy)
+    body = walk_body()
+    cases = ((TrackerParams(voxel_size_m=VOXEL_M), 2, [2, 2, 2, 2]),
+             (TrackerParams(voxel_size_m=VOXEL_M, probe_legs=True), 4, [2] * 6),
+             (TrackerParams(voxel_size_m=VOXEL_M, probe_repeats=3, repeats=3), 2, [3, 3, 3]),
+             (TrackerParams(voxel_size_m=VOXEL_M, probe_repeats=0), 2, [4]),
+             (TrackerParams(voxel_size_m=VOXEL_M, method='paper'), 0, [4]))
+    for params, probes, fits in cases:
+        tracker = Tracker(params)
+        frame_fits.clear()
+        for f in range(4):
+            pts = voxelise(body, f)
+            assert tracker.update(pts, np.ones(len(pts)), f).state == 'tracking'
+        assert len(frame_fits) == 3                 # frame 0 is the automatic start
+        for count, inner in frame_fits:
+            assert count == probes and inner == fits, (params, count, inner)

@@ -22,6 +22,11 @@ the wrist, :data:`FOREARM_SAMPLES`) never wins, and a start whose forearm does l
 best hypothesis that does not. (In the ground truth of the synthetic walks a forearm stays
 0.13-0.23 m from that axis, 5th percentile; where the tracked wrist was more than 15 cm off,
 the tracked forearm's median distance was 0.09-0.11 m.)
+
+The check scores poses before any fit, and an arm far from every stock pose loses to a wrong
+start that its blobs already explain; after a fit the same score tells them apart. So
+:func:`check_arms` also returns each arm's runner-up (the pose that scored second), which the
+tracker fits too (``probe_repeats``, :meth:`blob_tracker.fit.Fitter.fit_probes`).
 """
 
 from __future__ import annotations
@@ -57,10 +62,45 @@ ARM_JOINTS = ('shoulder_flexion', 'shoulder_abduction', 'shoulder_rotation', 'el
 FOREARM_SAMPLES = np.linspace(0.3, 1.0, 8)
 
 
+@dataclass(frozen=True, eq=False)
+class ArmCheck:
+    """Outcome of :func:`check_arms`.
+
+    Attributes
+    ----------
+    pose : Pose
+        The start pose with each arm at its best-scoring angles.
+    runners_up : tuple of (ndarray (4,) or None)
+        Per arm (left, right), the :data:`ARM_JOINTS` angles of the pose that scored second
+        (the start's own, when a hypothesis won), for the tracker's arm probes
+        (``arm_probe_repeats``); None where no other pose qualified (no voxels, or every other
+        pose's forearm inside the trunk).
+    """
+
+    pose: Pose
+    runners_up: tuple
+
+    def probes(self, model: SkeletonModel) -> list:
+        """The runners-up as :meth:`blob_tracker.fit.Fitter.fit_probes` takes them: ``(joint
+        indices (4,), angles (4,))`` per arm that has one."""
+        return [(np.array([model.joint_index(f'{side}_{j}') for j in ARM_JOINTS]), angles)
+                for side, angles in zip('lr', self.runners_up, strict=True)
+                if angles is not None]
+
+
 def best_arms(model: SkeletonModel, layout: BlobLayout, points, weights, pose: Pose,
               gate: float, trunk_clearance_m: float = 0.0,
               silhouette: SilhouetteTerm | None = None) -> Pose:
-    """``pose`` with each arm at its best-scoring angles (see the module docstring).
+    """``pose`` with each arm at its best-scoring angles (see the module docstring):
+    :func:`check_arms`'s pose."""
+    return check_arms(model, layout, points, weights, pose, gate, trunk_clearance_m,
+                      silhouette).pose
+
+
+def check_arms(model: SkeletonModel, layout: BlobLayout, points, weights, pose: Pose,
+               gate: float, trunk_clearance_m: float = 0.0,
+               silhouette: SilhouetteTerm | None = None) -> ArmCheck:
+    """Each arm at its best-scoring angles, and the pose that scored second (module docstring).
 
     Parameters
     ----------
@@ -85,12 +125,12 @@ def best_arms(model: SkeletonModel, layout: BlobLayout, points, weights, pose: P
 
     Returns
     -------
-    Pose
-        ``pose`` itself when there are no voxels; else ``pose`` with each arm's four angles
-        replaced by the hypothesis that scores better than the start, if one does.
+    ArmCheck
+        Its pose is ``pose`` itself when there are no voxels; else ``pose`` with each arm's
+        four angles replaced by the hypothesis that scores better than the start, if one does.
     """
     if points.shape[0] == 0:
-        return pose
+        return ArmCheck(pose, (None, None))
     points = np.ascontiguousarray(points, dtype=np.float64)
     weights = np.ascontiguousarray(weights, dtype=np.float64)
     setup = _setup(model, layout)
@@ -128,6 +168,7 @@ def best_arms(model: SkeletonModel, layout: BlobLayout, points, weights, pose: P
                                   trunk_clearance_m * setup.scale)
         inside0 = flags[:2]
         inside = (flags[2:2 + h_count], flags[2 + h_count:])
+    runners_up = []
     for s, idx in enumerate(setup.arms):
         # only the voxels within the arm's reach (plus a hand and a margin) can change
         # their blob between the hypotheses: score on them alone (about 3x fewer)
@@ -150,10 +191,19 @@ def best_arms(model: SkeletonModel, layout: BlobLayout, points, weights, pose: P
         for h in range(h_count):
             if scores[h + 1] > best:
                 best, choice = scores[h + 1], h
+        # the runner-up: the best-scoring pose other than the winner (row 0 is the start)
+        rest = scores.copy()
+        rest[0 if choice is None else choice + 1] = -np.inf
+        second = int(np.argmax(rest))
+        if np.isfinite(rest[second]):
+            runners_up.append(np.array(pose.angles)[idx] if second == 0
+                              else hypotheses[second - 1].copy())
+        else:
+            runners_up.append(None)
         if choice is not None:
             angles[idx] = hypotheses[choice]
-    return Pose._trusted(pose.root_translation, pose.root_rotation, model.clamp(angles),
-                         pose.joint_names)
+    return ArmCheck(Pose._trusted(pose.root_translation, pose.root_rotation, model.clamp(angles),
+                                  pose.joint_names), tuple(runners_up))
 
 
 def _silhouette_gains(model, setup, s, fk0, batch, hyp, silhouette) -> np.ndarray:

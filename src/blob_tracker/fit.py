@@ -22,7 +22,10 @@ Beyond the paper:
 - the hand blobs propose wrist goals (``end_goal_weight``): the hand's EM mean less its offset
   from the wrist, merged with the forearm's proposal by Algorithm 2 step 4;
 - the CCD solver's restart kicks come from a seeded generator, which lives as long as the
-  :class:`Fitter`: the same input gives the same output.
+  :class:`Fitter`: the same input gives the same output;
+- :meth:`Fitter.fit_probes` fits from a start and from the same start with one limb elsewhere
+  (the tracker's limb probes, ``probe_repeats``), and the fit whose blobs explain the voxels
+  best goes on.
 
 The tracker keeps one :class:`Fitter` per subject model; the automatic start and the arm-scale
 search of the calibration build their own for the models they try.
@@ -37,7 +40,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from blob_tracker.blobs import BlobLayout, realign
-from blob_tracker.em import EMResult, bin_points, finish_em, run_em
+from blob_tracker.em import (
+    _LOG_2PI_3,
+    EMResult,
+    bin_points,
+    classification_log_likelihood,
+    finish_em,
+    run_em,
+)
 from blob_tracker.goals import bone_table, compute_goals
 from blob_tracker.tracker_params import TrackerParams
 from skeleton_ik.ccd import CCDSolver
@@ -253,6 +263,71 @@ class Fitter:
                 fk, means, covs = self.realigned(pose)
             t = timer.add('realign', t)
         return FitResult(pose=pose, fk=fk, means=means, covs=covs, em=em)
+
+    def fit_probes(self, voxels: FrameVoxels, pose: Pose, probes, repeats: int,
+                   probe_repeats: int, timer: StageTimer | None = None,
+                   **fit_args) -> tuple[FitResult, int]:
+        """:meth:`fit` from ``pose``, or from ``pose`` with one limb at other angles if that
+        fit explains the voxels better (the tracker's limb probes, ``arm_probe_repeats``).
+
+        The fit from ``pose`` and the fit from each probe (``pose`` with the probe's joints at
+        its angles) run ``min(probe_repeats, repeats)`` repeats; the one whose blobs score
+        best goes on for the rest of the ``repeats``. The score is the arm check's
+        (:mod:`blob_tracker.arms`): the classification log-likelihood of the fitted blobs over
+        the frame's EM points (:func:`blob_tracker.em.classification_log_likelihood`, the
+        outlier class at the gate of the layout's median blob).
+
+        Parameters
+        ----------
+        voxels : FrameVoxels
+        pose : Pose
+            The frame's start.
+        probes : sequence of (ndarray (m,) of int, ndarray (m,))
+            Joint indices and their angles, rad, per probe.
+        repeats : int
+            Steps ii-iv of the frame, >= 1.
+        probe_repeats : int
+            Repeats before the fits are compared; 0 (or no probes): :meth:`fit` alone.
+        timer : StageTimer, optional
+            Also receives ``'probes'`` (the scoring).
+        **fit_args
+            Passed to every :meth:`fit` (``residual_power``, ``stiffness``).
+
+        Returns
+        -------
+        (FitResult, int)
+            The fit, and the probe it went on from (-1: ``pose``).
+        """
+        probes = list(probes)
+        if probe_repeats <= 0 or not probes or voxels.em_points.shape[0] == 0:
+            return self.fit(voxels, pose, repeats, timer, **fit_args), -1
+        timer = timer if timer is not None else StageTimer()
+        first = min(probe_repeats, repeats)
+        last = first == repeats
+        # the arm check's outlier class (blob_tracker.arms): the gate of the median blob
+        median_logdet = float(np.median(np.sum(np.log(self.layout.sigmas ** 2), axis=1)))
+        log_c = float(-0.5 * (self.params.gate ** 2 + median_logdet + _LOG_2PI_3))
+
+        def probe(start: Pose) -> tuple[FitResult, float]:
+            fit = self.fit(voxels, start, first, timer, final_estep=last, **fit_args)
+            t = time.perf_counter()
+            score = classification_log_likelihood(voxels.em_points, voxels.em_weights,
+                                                  fit.means, fit.covs, log_c)
+            timer.add('probes', t)
+            return fit, score
+
+        best, best_score = probe(pose)
+        winner = -1
+        for k, (joints, values) in enumerate(probes):
+            angles = np.array(pose.angles)
+            angles[np.asarray(joints)] = values
+            fit, score = probe(Pose._trusted(pose.root_translation, pose.root_rotation,
+                                             self.model.clamp(angles), pose.joint_names))
+            if score > best_score:
+                best, best_score, winner = fit, score, k
+        if not last:
+            best = self.fit(voxels, best.pose, repeats - first, timer, **fit_args)
+        return best, winner
 
     def _em(self, voxels: FrameVoxels, means, covs, final_estep: bool = True) -> EMResult:
         p = self.params

@@ -5,6 +5,7 @@ Per frame (:meth:`Tracker.update`)::
     start pose  = motion-model prediction (or the last pose)
     arms        = each arm's best stock pose, if it explains the voxels better (blob_tracker.arms)
     fit         = steps ii-iv `repeats` times                   (blob_tracker.fit)
+                  (and from each limb probe: the best fit goes on, Fitter.fit_probes)
         blobs realigned to the start pose                       (eqs. 17, 18)
         ii   EM of the blobs on the voxels near the skeleton    (blob_tracker.em)
         iii  goals from the blobs (Algorithm 2)                 (blob_tracker.goals)
@@ -22,6 +23,10 @@ Beyond the paper (each switchable in :class:`TrackerParams`, all off with ``meth
   inside the trunk never wins (``arm_trunk_clearance_m``); given the cameras
   (:meth:`Tracker.set_cameras`), each arm pose's score also counts the silhouette pixels it
   explains (``arm_silhouette_weight``, :mod:`blob_tracker.silhouette`);
+- limb probes: the frame is also fitted from each arm's runner-up of that check (and with
+  ``probe_legs`` from each leg with its knee straight), and the fit whose blobs explain the
+  voxels best goes on
+  (``probe_repeats``, ``probe_legs``, :meth:`blob_tracker.fit.Fitter.fit_probes`);
 - the first ``calibration_frames`` frames after a start measure the arm (and where an elbow
   bends, its upper arm: ``calibration_elbows``), the thighs and, where a foot stands on the
   floor, the shanks (``calibration_shanks``), and the model is re-scaled once (subject
@@ -50,7 +55,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from blob_tracker.arms import ARM_HYPOTHESES, best_arms
+from blob_tracker.arms import ARM_HYPOTHESES, ArmCheck, check_arms
 from blob_tracker.blobs import Blob, BlobLayout, check_points, default_layout, in_box
 from blob_tracker.calibration import ARM_SCALES, CalibratedSubject, SubjectCalibration
 from blob_tracker.em import explained_share
@@ -84,6 +89,12 @@ WORST_GOAL_FRAMES = 10
 #: ``ccd_spine_stiffness``). Not in the automatic start, whose choice among its trial poses it
 #: upset (flipped starts), nor in the calibration's refits.
 SPINE_JOINTS = ('spine_1', 'spine_2', 'spine_3')
+#: The joints of one leg a leg probe sets (``probe_legs``), and the knee flexion it sets, rad:
+#: the start's hip angles with the knee straight (a flexed knee the fit cannot leave is the
+#: legs' lock-in: on CMU 131_01 a knee folded 90 deg after a kick, the foot at hip height, for
+#: the last 50 frames, whatever the seed).
+LEG_JOINTS = ('hip_flexion', 'hip_abduction', 'hip_rotation', 'knee_flexion')
+STRAIGHT_KNEE_RAD = 0.05
 
 
 @dataclass(frozen=True, eq=False)
@@ -113,7 +124,8 @@ class TrackResult:
         True on a frame where the model was (re)initialised.
     timings_ms : dict of str to float
         ``'em'``, ``'goals'``, ``'ik'``, ``'realign'``, ``'init'``, ``'quality'``, ``'total'``
-        and, on frames where they ran, ``'bin'``, ``'arms'``, ``'calib'``, ms.
+        and, on frames where they ran, ``'bin'``, ``'arms'``, ``'probes'`` (the limb probes'
+        scoring; their fits are in ``'em'``, ``'goals'`` and ``'ik'``), ``'calib'``, ms.
     """
 
     stamp_ns: int
@@ -126,6 +138,18 @@ class TrackResult:
     fit_quality: float = 0.0
     reinitialised: bool = False
     timings_ms: dict = field(default_factory=dict)
+
+
+def straight_leg_probes(model: SkeletonModel, pose: Pose) -> list:
+    """Each leg of ``pose`` with its knee straight (:data:`STRAIGHT_KNEE_RAD`), as
+    :meth:`blob_tracker.fit.Fitter.fit_probes` takes its probes."""
+    probes = []
+    for side in 'lr':
+        joints = np.array([model.joint_index(f'{side}_{j}') for j in LEG_JOINTS])
+        angles = np.array(pose.angles)[joints]
+        angles[-1] = STRAIGHT_KNEE_RAD
+        probes.append((joints, angles))
+    return probes
 
 
 class Tracker:
@@ -380,13 +404,19 @@ class Tracker:
             # once: a node may set it from another thread
             silhouette = SilhouetteTerm.for_frame(self.views, points, p.voxel_size_m,
                                                   p.arm_silhouette_weight)
-            start = best_arms(self.model, self.layout, voxels.em_points, voxels.em_weights,
-                              start, p.gate, p.arm_trunk_clearance_m, silhouette)
+            check = check_arms(self.model, self.layout, voxels.em_points, voxels.em_weights,
+                               start, p.gate, p.arm_trunk_clearance_m, silhouette)
             timer.add('arms', t)
+        else:
+            check = ArmCheck(start, (None, None))
         self._tracked += 1
         power = p.ccd_residual_power if self._tracked > WORST_GOAL_FRAMES else 0.0
-        fit = self._fitter.fit(voxels, start, p.repeats, timer, residual_power=power,
-                               stiffness=self._stiffness)
+        probes = check.probes(self.model)
+        if p.probe_legs:
+            probes += straight_leg_probes(self.model, check.pose)
+        fit, _ = self._fitter.fit_probes(voxels, check.pose, probes, p.repeats,
+                                         p.probe_repeats, timer, residual_power=power,
+                                         stiffness=self._stiffness)
         self.pose = fit.pose
         self._motion.observe(fit.pose)
         self._published = self._filter.update(fit.pose)

@@ -33,7 +33,7 @@ PAPER_CHOICES = {
     'e_step': 'mahalanobis', 'em_cell_m': 0.0, 'max_sigma_scale': 0.0, 'ccd_restarts': 0,
     'end_goal_weight': 0.0, 'arm_hypotheses': False, 'motion_model': False,
     'calibration_frames': 0, 'pose_filter': False, 'ccd_residual_power': 0.0,
-    'ccd_spine_stiffness': 0.0,
+    'ccd_spine_stiffness': 0.0, 'probe_repeats': 0,
 }
 
 
@@ -132,6 +132,14 @@ class TrackerParams:
         3.0, description='Arm check: weight (nats per render pixel) of the silhouette pixels '
         'an arm pose explains, in the cameras of occupancy/cameras (blob_tracker.silhouette; '
         '>= 0; 0: off).')
+    probe_repeats: int = param_field(
+        2, description="Limb probes: also fit from each arm's runner-up of the arm check (and "
+        'each leg straightened: probe_legs) for this many repeats; the fit that explains the '
+        'voxels best goes on (integer >= 0; 0: off).')
+    probe_legs: bool = param_field(
+        False, description="Limb probes also fit from each leg with its knee straight (the "
+        "start's hip angles): a folded knee is unfolded, at 1.4 times the probes' cost. Needs "
+        'probe_repeats > 0.')
     motion_model: bool = param_field(
         True, description='Start each frame from the damped constant-velocity prediction '
         '(of the root translation alone unless motion_angles) instead of the last pose.')
@@ -229,7 +237,8 @@ class TrackerParams:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
                 raise ValueError(f'TrackerParams.{name} must be an integer >= 1, got {value!r}')
-        for name in ('min_voxels', 'calibration_frames', 'ccd_restarts', 'ccd_seed'):
+        for name in ('min_voxels', 'calibration_frames', 'ccd_restarts', 'ccd_seed',
+                     'probe_repeats'):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
                 raise ValueError(f'TrackerParams.{name} must be an integer >= 0, got {value!r}')
@@ -263,7 +272,7 @@ class TrackerParams:
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
                 raise ValueError(f'TrackerParams.{name} must be a number >= 0, got {value!r}')
         for name in ('motion_model', 'motion_angles', 'arm_hypotheses', 'calibration_spread',
-                     'pose_filter',
+                     'pose_filter', 'probe_legs',
                      'calibration_shoulders', 'calibration_elbows', 'calibration_shanks',
                      'estimate_blob_sizes', 'init_facings', 'init_swap_legs', 'init_raised_arms',
                      'init_seated'):
