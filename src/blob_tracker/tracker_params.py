@@ -135,7 +135,7 @@ class TrackerParams:
     probe_repeats: int = param_field(
         2, description="Limb probes: also fit from each arm's runner-up of the arm check (and "
         'each leg straightened: probe_legs) for this many repeats; the fit that explains the '
-        'voxels best goes on (integer >= 0; 0: off).')
+        'voxels best goes on (integer >= 0; 0: off; about 1.5x the tracker time).')
     probe_legs: bool = param_field(
         False, description="Limb probes also fit from each leg with its knee straight (the "
         "start's hip angles): a folded knee is unfolded, at 1.4 times the probes' cost. Needs "
