@@ -166,11 +166,17 @@ def test_best_arms_never_keeps_a_forearm_inside_the_trunk():
     assert tuple(fixed.angles[left]) in _stock_arms(model, folded, left)
 
 
-def test_check_arms_names_each_arms_runner_up():
+def _started(frame: int, params: TrackerParams = PARAMS):
+    """The walk's voxels at ``frame`` and the automatic start on them: ``(body, points, model,
+    layout, pose)``."""
     body = walk_body()
-    pts = voxelise(body, 0)
-    start = automatic_start(PARAMS, load_model(), pts, np.ones(len(pts)))
-    model, layout, pose = start.model, start.layout, start.fit.pose
+    pts = voxelise(body, frame)
+    start = automatic_start(params, load_model(), pts, np.ones(len(pts)))
+    return body, pts, start.model, start.layout, start.fit.pose
+
+
+def test_check_arms_names_each_arms_runner_up():
+    body, pts, model, layout, pose = _started(0)
     left = [model.joint_index(f'l_{j}') for j in ARM_JOINTS]
     angles = np.array(pose.angles)
     angles[left] = (0.3, -0.3, 0.0, 2.5)                 # folded against the chest
@@ -205,10 +211,7 @@ def _with(pose, joints, values):
 
 
 def test_a_leg_probe_unfolds_a_knee_the_plain_fit_keeps_folded():
-    body = walk_body()
-    pts = voxelise(body, 10)
-    start = automatic_start(PARAMS, load_model(), pts, np.ones(len(pts)))
-    model, layout, pose = start.model, start.layout, start.fit.pose
+    body, pts, model, layout, pose = _started(10)
     voxels = FrameVoxels.prepare(pts, np.ones(len(pts)), PARAMS)
     knee = model.joint_index('l_knee_flexion')
     folded = pose.replace(angles=model.clamp(_with(pose, [knee], [2.0])))
@@ -235,10 +238,7 @@ def test_a_leg_probe_unfolds_a_knee_the_plain_fit_keeps_folded():
 def test_fit_probes_is_the_plain_fit_without_probes_and_the_winners_fit_with():
     # no restart kicks: two fitters given the same starts give the same fits
     params = dataclasses.replace(PARAMS, ccd_restarts=0)
-    body = walk_body()
-    pts = voxelise(body, 10)
-    start = automatic_start(params, load_model(), pts, np.ones(len(pts)))
-    model, layout, pose = start.model, start.layout, start.fit.pose
+    _, pts, model, layout, pose = _started(10, params)
     voxels = FrameVoxels.prepare(pts, np.ones(len(pts)), params)
     knee = model.joint_index('l_knee_flexion')
     folded = pose.replace(angles=model.clamp(_with(pose, [knee], [2.0])))
