@@ -122,7 +122,7 @@ blob_tracker:
       arm_trunk_clearance_m: 0.08  # the check keeps no forearm this near the trunk's axis (0: off)
       arm_silhouette_weight: 3.0   # the check also counts the silhouette pixels an arm explains (0: off)
       probe_repeats: 2             # limb probes: also fit from each arm's runner-up, compare after this many repeats (0: off)
-      probe_legs: false            # limb probes: also from each leg with its knee straight (costs 1.4x)
+      probe_legs: false            # limb probes: also from each leg with its knee straight (1.3x the tracker time)
       motion_model: true           # damped constant-velocity prediction
       motion_damping: 1.0          # share of the last velocity carried over
       motion_angles: false         # predict the root translation alone (true: the angles too)

@@ -138,8 +138,8 @@ class TrackerParams:
         'voxels best goes on (integer >= 0; 0: off; about 1.5x the tracker time).')
     probe_legs: bool = param_field(
         False, description="Limb probes also fit from each leg with its knee straight (the "
-        "start's hip angles): a folded knee is unfolded, at 1.4 times the probes' cost. Needs "
-        'probe_repeats > 0.')
+        "start's hip angles): a folded knee is unfolded, for 1.3x the tracker time of arm "
+        'probes alone. Needs probe_repeats > 0.')
     motion_model: bool = param_field(
         True, description='Start each frame from the damped constant-velocity prediction '
         '(of the root translation alone unless motion_angles) instead of the last pose.')
