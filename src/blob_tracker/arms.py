@@ -73,7 +73,7 @@ class ArmCheck:
     runners_up : tuple of (ndarray (4,) or None)
         Per arm (left, right), the :data:`ARM_JOINTS` angles of the pose that scored second
         (the start's own, when a hypothesis won), for the tracker's arm probes
-        (``arm_probe_repeats``); None where no other pose qualified (no voxels, or every other
+        (``probe_repeats``); None where no other pose qualified (no voxels, or every other
         pose's forearm inside the trunk).
     """
 

@@ -268,7 +268,7 @@ class Fitter:
                    probe_repeats: int, timer: StageTimer | None = None,
                    **fit_args) -> tuple[FitResult, int]:
         """:meth:`fit` from ``pose``, or from ``pose`` with one limb at other angles if that
-        fit explains the voxels better (the tracker's limb probes, ``arm_probe_repeats``).
+        fit explains the voxels better (the tracker's limb probes, ``probe_repeats``).
 
         The fit from ``pose`` and the fit from each probe (``pose`` with the probe's joints at
         its angles) run ``min(probe_repeats, repeats)`` repeats; the one whose blobs score
