@@ -479,7 +479,10 @@ def test_follow_mode_publishes_the_box_around_the_person_and_the_search_cells(ha
     box_min = np.array(values['box_min'].split(','), dtype=float)
     box_max = np.array(values['box_max'].split(','), dtype=float)
     np.testing.assert_allclose(box_max[:2] - box_min[:2], 1.0, atol=0.11)
-    assert np.all(box_min[:2] < -0.3) and np.all(box_max[:2] > 0.3)   # the box holds the sphere
+    # the box holds the sphere (radius 0.3 m at the origin), its edge included: the box snaps to
+    # whole 0.1 m coarse cells, and where the noise puts the person's centre decides whether an
+    # edge lands on the sphere's (a clean clone gave box_min -0.3, -0.8)
+    assert np.all(box_min[:2] <= -0.3 + 1e-6) and np.all(box_max[:2] >= 0.3 - 1e-6)
     assert int(values['refined_cells']) > 0
     # search frames (0 and 2): 0.2 m cells over the capture volume, at least the sphere's
     coarse = pointcloud2_to_array(harness.coarse_points[-1])
