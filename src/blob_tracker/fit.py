@@ -41,11 +41,11 @@ import numpy as np
 
 from blob_tracker.blobs import BlobLayout, realign
 from blob_tracker.em import (
-    _LOG_2PI_3,
     EMResult,
     bin_points,
     classification_log_likelihood,
     finish_em,
+    outlier_log_density,
     run_em,
 )
 from blob_tracker.goals import bone_table, compute_goals
@@ -304,13 +304,16 @@ class Fitter:
         timer = timer if timer is not None else StageTimer()
         first = min(probe_repeats, repeats)
         last = first == repeats
-        # the arm check's outlier class (blob_tracker.arms): the gate of the median blob
-        median_logdet = float(np.median(np.sum(np.log(self.layout.sigmas ** 2), axis=1)))
-        log_c = float(-0.5 * (self.params.gate ** 2 + median_logdet + _LOG_2PI_3))
+        log_c = None
 
         def probe(start: Pose) -> tuple[FitResult, float]:
+            nonlocal log_c
             fit = self.fit(voxels, start, first, timer, final_estep=last, **fit_args)
             t = time.perf_counter()
+            if log_c is None:
+                # the arm check's outlier class: the gate of the median blob (the realigned
+                # blobs' determinants are the layout's, whatever the pose)
+                log_c = outlier_log_density(fit.covs, self.params.gate)
             score = classification_log_likelihood(voxels.em_points, voxels.em_weights,
                                                   fit.means, fit.covs, log_c)
             timer.add('probes', t)
