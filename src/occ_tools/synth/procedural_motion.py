@@ -1,4 +1,5 @@
-"""Procedural motions written as BVH: the demo's walk (the embedded default) and a seated person.
+"""Procedural motions written as BVH: the demo's walk (the embedded default), a seated person
+and a dancer.
 
 The real motion capture in ../shared/data/motions belongs to others and must not be copied into
 the repository, yet ``make demo`` has to run on a machine without it. This module writes small
@@ -19,10 +20,16 @@ real files.
     gestures out to the side with a waving forearm, the right goes to the face; the poses are
     blended with smoothsteps and small sinusoids ride on top. Render it with
     ``occ-synth ... --set chair=true`` for the chair (:mod:`occ_tools.synth.chair`).
+``dance`` (:func:`dance_angles`, :func:`write_dance_bvh`)
+    A dancer travelling round a small circle (:data:`DANCE_PERIOD_S` cycle): front kicks, side
+    extensions, arabesques, a passe and pirouette, a leaping split, the arms through low,
+    rounded, side, overhead and forward poses. Its hips go beyond a walker's range (abduction
+    72 deg, extension 58 deg), which the CMU 05_16 dance does too: a sequence of our own for
+    choosing the tracker's joint range without the test's dance.
 
 Command line::
 
-    python -m occ_tools.synth.procedural_motion OUT.bvh [--motion walk|sit] [--seconds 8]
+    python -m occ_tools.synth.procedural_motion OUT.bvh [--motion walk|sit|dance] [--seconds 8]
         [--fps 60] [--facing DEG]
 
 These are kinematic sketches, not biomechanical models (the walk's feet slide a little), which
@@ -171,11 +178,12 @@ def _smoothstep(x):
     return x * x * (3.0 - 2.0 * x)
 
 
-def _blend_schedule(t, schedule, values):
-    """Per time ``t`` (F,), the smoothstep blend of ``values[pose]`` (C,) along ``schedule``."""
+def _blend_schedule(t, schedule, values, period: float = SIT_PERIOD_S):
+    """Per time ``t`` (F,), the smoothstep blend of ``values[pose]`` (C,) along ``schedule``,
+    which repeats every ``period`` seconds (its last time is ``period``)."""
     times = np.array([k for k, _ in schedule])
     table = np.array([values[name] for _, name in schedule], dtype=np.float64)   # (K, C)
-    tc = np.mod(t, SIT_PERIOD_S)
+    tc = np.mod(t, period)
     i = np.clip(np.searchsorted(times, tc, side='right') - 1, 0, len(times) - 2)
     w = _smoothstep((tc - times[i]) / (times[i + 1] - times[i]))[:, None]
     return (1.0 - w) * table[i] + w * table[i + 1]
@@ -244,6 +252,153 @@ def sit_angles(num_frames: int, fps: float, facing_deg: float = 0.0):
     add('Head', 'X', 6.0 * np.sin(2 * np.pi * t / 5.0 + 1.0))
     return root, ang
 
+
+# -- the dancer ---------------------------------------------------------------------------------
+#: The dance's choreography repeats after this many seconds.
+DANCE_PERIOD_S = 10.0
+
+# Leg poses of the LEFT leg: hip (Z, X, Y), knee X, ankle X rotations in degrees (BVH frame as
+# above; +Z on the left hip lifts the leg out to the left, +Y turns the knee out). The right
+# leg mirrors them (Z and Y negated). A dancer's range, beyond a walker's: the side extension
+# (72 deg of abduction, turned out 40 deg), the arabesque (58 deg of hip extension) and the
+# passe (the foot at the other knee) go past the joint limits of a skeleton made for walking.
+# No hip flexion reaches 90 deg: ZXY Euler angles there are gimbal-locked (SIT_HIP_FLEXION).
+_LEG_POSES = {
+    'stand': ((0.0, 0.0, 0.0), 4.0, 0.0),
+    'front': ((4.0, -84.0, 0.0), 6.0, 25.0),       # front kick, the leg straight
+    'side': ((72.0, -12.0, 40.0), 6.0, 25.0),      # extension to the side, turned out
+    'back': ((6.0, 58.0, 10.0), 10.0, 25.0),       # arabesque, the trunk leaning forward
+    'retire': ((30.0, -80.0, 45.0), 120.0, 30.0),  # passe: the foot at the other knee
+    'plie': ((8.0, -35.0, 20.0), 70.0, -25.0),     # knees bent, before and after the jump
+    'jete_f': ((0.0, -70.0, 0.0), 8.0, 25.0),      # the leaping split: the front leg
+    'jete_b': ((0.0, 50.0, 0.0), 25.0, 25.0),      # and the back leg
+}
+# What a raised LEFT leg does to the rest of the body: the root's shift toward the standing
+# leg along the body's left (m), the chest's lean forward (X) and to the right (Z), deg.
+_LEG_BODY = {
+    'stand': (0.0, 0.0, 0.0), 'front': (-0.07, -8.0, 0.0), 'side': (-0.07, 0.0, 14.0),
+    'back': (-0.07, 30.0, 0.0), 'retire': (-0.06, 0.0, 0.0), 'plie': (0.0, 5.0, 0.0),
+    'jete_f': (0.0, 6.0, 0.0), 'jete_b': (0.0, 6.0, 0.0),
+}
+_LEG_SCHEDULE = {
+    'Left': ((0.0, 'stand'), (0.4, 'stand'), (1.0, 'front'), (1.4, 'front'), (1.9, 'stand'),
+             (2.2, 'side'), (2.6, 'side'), (3.1, 'stand'), (3.4, 'back'), (3.8, 'back'),
+             (4.3, 'stand'), (4.5, 'retire'), (4.8, 'retire'), (5.1, 'stand'), (8.6, 'stand'),
+             (8.9, 'plie'), (9.1, 'jete_f'), (9.35, 'jete_f'), (9.6, 'plie'), (9.9, 'stand'),
+             (10.0, 'stand')),
+    'Right': ((0.0, 'stand'), (5.6, 'stand'), (6.0, 'front'), (6.3, 'front'), (6.7, 'stand'),
+              (6.9, 'side'), (7.2, 'side'), (7.6, 'stand'), (7.8, 'back'), (8.1, 'back'),
+              (8.5, 'stand'), (8.6, 'stand'), (8.9, 'plie'), (9.1, 'jete_b'), (9.35, 'jete_b'),
+              (9.6, 'plie'), (9.9, 'stand'), (10.0, 'stand')),
+}
+# The root's height change over the jump (m); both legs plie at once, so it rides on a
+# schedule of its own.
+_JUMP = {'ground': (0.0,), 'plie': (-0.14,), 'air': (0.28,)}
+_JUMP_SCHEDULE = ((0.0, 'ground'), (8.6, 'ground'), (8.9, 'plie'), (9.1, 'air'), (9.35, 'air'),
+                  (9.6, 'plie'), (9.9, 'ground'), (10.0, 'ground'))
+# Arm poses of the LEFT arm: shoulder (Z, X, Y), elbow X, deg (the right arm mirrors them).
+_DANCE_ARMS = {
+    'low': ((12.0, -8.0, 0.0), -12.0),
+    'side': ((85.0, -5.0, 0.0), -8.0),             # out to the side, horizontal
+    'up': ((160.0, -10.0, 0.0), -12.0),            # overhead
+    'front': ((8.0, -80.0, 0.0), -15.0),           # forward at shoulder height
+    'round': ((55.0, -45.0, -20.0), -70.0),        # rounded in front of the chest
+}
+_DANCE_ARM_SCHEDULE = {
+    'Left': ((0.0, 'low'), (0.6, 'round'), (1.0, 'side'), (2.0, 'side'), (2.5, 'up'),
+             (3.4, 'up'), (3.9, 'front'), (4.6, 'front'), (5.0, 'side'), (6.2, 'side'),
+             (6.6, 'round'), (7.4, 'round'), (7.9, 'up'), (8.6, 'up'), (8.9, 'round'),
+             (9.2, 'side'), (9.5, 'up'), (9.9, 'low'), (10.0, 'low')),
+    'Right': ((0.0, 'low'), (0.8, 'side'), (1.8, 'up'), (2.6, 'up'), (3.0, 'side'),
+              (4.2, 'side'), (4.6, 'round'), (5.6, 'round'), (6.0, 'up'), (6.8, 'up'),
+              (7.3, 'front'), (8.0, 'front'), (8.6, 'round'), (9.2, 'up'), (9.5, 'side'),
+              (9.9, 'low'), (10.0, 'low')),
+}
+
+
+def _standing_root_height(knee_deg: float) -> float:
+    """Height of the Hips joint (m) that puts the sole on the floor with the leg straight
+    down but for ``knee_deg`` of knee flexion (the rendered foot as in
+    :func:`_seated_root_height`)."""
+    off = {name: np.asarray(o) for name, _, o in _JOINTS}
+    thigh, shin = -off['LeftKnee'][1], -off['LeftAnkle'][1]
+    leg = float(np.linalg.norm([thigh + shin * np.cos(np.radians(knee_deg)),
+                                shin * np.sin(np.radians(knee_deg))]))
+    scale = float(np.clip((thigh + shin) / REFERENCE_LEG_LENGTH, 0.6, 1.5))
+    foot_radius = dict((c[0], c[3]) for c in CAPSULES)['l_foot']
+    return float(-off['LeftHip'][1] + leg + (HEEL_DROP + foot_radius) * scale)
+
+
+#: Height of the dancer's Hips joint standing (the standing leg's knee flexed as in 'stand').
+DANCE_ROOT_HEIGHT = _standing_root_height(_LEG_POSES['stand'][1])
+#: The dancer's turn on the spot (a pirouette on the left leg's passe): start, end (s), deg.
+DANCE_SPIN = (4.9, 5.8, 360.0)
+
+
+def dance_angles(num_frames: int, fps: float, radius: float = 0.45):
+    """Root position (F, 3) m and per-joint Z, X, Y Euler angles (F, J, 3) degrees of a dancer:
+    over each :data:`DANCE_PERIOD_S` the left leg kicks to the front, extends to the side and
+    back (arabesque) and lifts to a passe, the dancer turns a pirouette, the right leg does
+    the front, side and back, and a leaping split (jete) ends the cycle; the arms move
+    through low, rounded, side, overhead and forward poses, and the dancer travels round a
+    circle of ``radius`` m, turning once per cycle."""
+    if not (np.isfinite(radius) and radius >= 0.0):
+        raise ValueError(f'radius must be >= 0, got {radius}')
+    t = np.arange(num_frames) / fps
+    n = len(_JOINTS)
+    ang = np.zeros((num_frames, n, 3))           # columns: Z, X, Y rotation (deg)
+    idx = {name: i for i, (name, _, _) in enumerate(_JOINTS)}
+
+    def put(name, axis, values):
+        ang[:, idx[name], 'ZXY'.index(axis)] = values
+
+    period = DANCE_PERIOD_S
+    shift = np.zeros(num_frames)
+    lean = np.zeros(num_frames)
+    roll = np.zeros(num_frames)
+    for side, sign in (('Left', 1.0), ('Right', -1.0)):
+        values = {name: np.array([*hip, knee, ankle, *_LEG_BODY[name]])
+                  for name, (hip, knee, ankle) in _LEG_POSES.items()}
+        b = _blend_schedule(t, _LEG_SCHEDULE[side], values, period)
+        put(f'{side}Hip', 'Z', sign * b[:, 0])
+        put(f'{side}Hip', 'X', b[:, 1])
+        put(f'{side}Hip', 'Y', sign * b[:, 2])
+        put(f'{side}Knee', 'X', b[:, 3])
+        put(f'{side}Ankle', 'X', b[:, 4])
+        shift += sign * b[:, 5]
+        lean += b[:, 6]
+        roll += sign * b[:, 7]
+    for side, sign, phase in (('Left', 1.0, 0.0), ('Right', -1.0, 1.3)):
+        values = {name: np.array([*shoulder, elbow])
+                  for name, (shoulder, elbow) in _DANCE_ARMS.items()}
+        b = _blend_schedule(t, _DANCE_ARM_SCHEDULE[side], values, period)
+        put(f'{side}Shoulder', 'Z', sign * (b[:, 0] + 4.0 * np.sin(2 * np.pi * 0.7 * t + phase)))
+        put(f'{side}Shoulder', 'X', b[:, 1])
+        put(f'{side}Shoulder', 'Y', sign * b[:, 2])
+        put(f'{side}Elbow', 'X', np.minimum(b[:, 3] + 6.0 * np.sin(2 * np.pi * 0.9 * t + phase),
+                                            -3.0))
+    put('Chest', 'X', lean + 2.0 * np.sin(2 * np.pi * t / 4.0))
+    put('Chest', 'Z', roll)
+    put('Neck', 'X', np.full(num_frames, 4.0))
+    put('Neck', 'Y', 20.0 * np.sin(2 * np.pi * t / 6.0 + 0.5))
+
+    # The root travels round the circle and turns once per cycle, plus the pirouette.
+    jump = _blend_schedule(t, _JUMP_SCHEDULE, {k: np.array(v) for k, v in _JUMP.items()},
+                           period)
+    cycle = 2.0 * np.pi * t / period
+    s0, s1, turn = DANCE_SPIN
+    spin = turn * _smoothstep((np.mod(t, period) - s0) / (s1 - s0))
+    heading = np.degrees(cycle) + turn * np.floor(t / period) + spin
+    h = np.radians(heading)
+    x = radius * np.sin(cycle)
+    z = radius * np.cos(cycle) - radius
+    # the body's left (+X) in the world after the root's yaw
+    left = np.stack([np.cos(h), np.zeros_like(h), -np.sin(h)], axis=1)
+    root = np.stack([x, DANCE_ROOT_HEIGHT + jump[:, 0], z], axis=1) + shift[:, None] * left
+    put('Hips', 'Y', heading)
+    return root, ang
+
+
 def write_walk_bvh(path, seconds: float = 8.0, fps: float = 60.0, **walk) -> Path:
     """Write the procedural walk to ``path`` (atomically) and return the path."""
     num_frames = _num_frames(seconds, fps)
@@ -255,6 +410,13 @@ def write_sit_bvh(path, seconds: float = 8.0, fps: float = 60.0, **sit) -> Path:
     """Write the procedural seated motion (:func:`sit_angles`) to ``path`` and return the path."""
     num_frames = _num_frames(seconds, fps)
     root, ang = sit_angles(num_frames, fps, **sit)
+    return _write_bvh(path, root, ang, fps)
+
+
+def write_dance_bvh(path, seconds: float = 10.0, fps: float = 60.0, **dance) -> Path:
+    """Write the procedural dance (:func:`dance_angles`) to ``path`` and return the path."""
+    num_frames = _num_frames(seconds, fps)
+    root, ang = dance_angles(num_frames, fps, **dance)
     return _write_bvh(path, root, ang, fps)
 
 
@@ -314,13 +476,14 @@ def _write_bvh(path, root, ang, fps: float) -> Path:
     return write_text_atomic(path, '\n'.join(lines) + '\n')
 
 
-MOTIONS = ('walk', 'sit')
+MOTIONS = ('walk', 'sit', 'dance')
 
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(
-        description='Write a procedural motion as BVH: the walk on a circle (default) or a '
-                    'person seated on a chair (render it with occ-synth --set chair=true).')
+        description='Write a procedural motion as BVH: the walk on a circle (default), a '
+                    'person seated on a chair (render it with occ-synth --set chair=true) or a '
+                    'dancer (kicks, side and back extensions, a pirouette, a leap).')
     parser.add_argument('out', type=Path)
     parser.add_argument('--motion', choices=MOTIONS, default='walk')
     parser.add_argument('--seconds', type=float, default=8.0)
@@ -335,6 +498,8 @@ def main(argv=None) -> int:
             write_sit_bvh(args.out, args.seconds, args.fps, facing_deg=facing)
         elif args.facing is not None:
             parser.error('--facing applies to --motion sit only')
+        elif args.motion == 'dance':
+            write_dance_bvh(args.out, args.seconds, args.fps)
         else:
             write_walk_bvh(args.out, args.seconds, args.fps)
     except ValueError as exc:
