@@ -793,3 +793,23 @@ def test_the_first_descent_is_not_reused_across_stiffnesses(model):
         start, goals, solve_root=True)
     np.testing.assert_array_equal(again.angles, fresh.angles)
     assert again.iterations == fresh.iterations
+
+
+def test_a_solver_with_other_limits_reaches_what_they_allow_and_shares_its_generator():
+    # one joint limited to [-0.3, 0.3]: a goal at 1.0 rad is out of reach until it is widened
+    chain = chain_model(axes=[[0, 0, 1]], lengths=[1.0], limits=[[-0.3, 0.3]])
+    goal = {'j1': [math.cos(1.0), math.sin(1.0), 0.0]}
+    narrow = CCDSolver(chain, max_iterations=200, restarts=2, seed=3)
+    start = Pose.for_model(chain, [0.0])
+    assert abs(narrow.solve(start, goal).angles[0] - 0.3) < 1e-9
+    wide = narrow.with_limits([[-1.5, 1.5]])
+    np.testing.assert_array_equal(wide.model.limits, [[-1.5, 1.5]])
+    np.testing.assert_array_equal(narrow.model.limits, [[-0.3, 0.3]])   # unchanged
+    result = wide.solve(start, goal)
+    assert result.success and abs(result.angles[0] - 1.0) < 1e-3
+    # the same settings, and the one generator goes on for both
+    assert (wide.eta, wide.restarts, wide.max_iterations) == (narrow.eta, 2, 200)
+    assert wide.rng is narrow.rng
+    # the first descent of the narrow solve is not reused with the other limits
+    assert abs(narrow.solve(start, goal).angles[0] - 0.3) < 1e-9
+    assert abs(wide.solve(start, goal).angles[0] - 1.0) < 1e-3

@@ -93,6 +93,12 @@ def test_sign_conventions(model, joint, keypoint, axis, sign):
     (('length: 0.3', 'length: abc'), r'joint "b".*length must be a number'),
     (('{joint: b}', '{joint: c}'), r'keypoint "tip".*unknown joint "c"'),
     (('axis: [0, 1, 0], ', ''), r'joint "b".*missing axis'),
+    (('limits: [-1.0, 1.0]}\n  - {name: b', 'limits: [-1.0, 1.0], start_limits: [-1.5, 0.5]}'
+      '\n  - {name: b'), r'joint "a".*start_limits \[-1.5, 0.5\] are not within its limits'),
+    (('limits: [-1.0, 1.0]}\n  - {name: b', 'limits: [-1.0, 1.0], start_limits: [0.5, -0.5]}'
+      '\n  - {name: b'), r'joint "a".*start_limits \[0.5, -0.5\] have theta- > theta\+'),
+    (('limits: [-1.0, 1.0]}\n  - {name: b', 'limits: [-1.0, 1.0], start_limits: [0.5]}'
+      '\n  - {name: b'), r'joint "a".*start_limits must be \[theta-, theta\+\]'),
 ])
 def test_malformed_model_names_file_and_joint(tmp_path, change, message):
     path = write(tmp_path, GOOD.replace(*change))
@@ -176,7 +182,24 @@ def test_save_and_reload_model(tmp_path, model):
     assert again.joint_names == fitted.joint_names
     assert again.keypoint_names == fitted.keypoint_names
     for attr in ('parents', 'axes', 'lengths', 'offsets', 'rest_rotations', 'limits', 'radii',
-                 'keypoint_frames', 'keypoint_offsets'):
+                 'keypoint_frames', 'keypoint_offsets', 'start_limits'):
         np.testing.assert_allclose(getattr(again, attr), getattr(fitted, attr), atol=1e-12,
                                    err_msg=attr)
     assert not (tmp_path / 'fitted.yaml.part').exists()
+
+
+def test_start_limits_default_to_the_limits_and_narrow_the_start_range(tmp_path):
+    tiny = load_model(write(tmp_path, GOOD))
+    np.testing.assert_array_equal(tiny.start_limits, tiny.limits)
+    assert 'start_limits' not in str(tiny.to_dict())
+    narrow = load_model(write(tmp_path, GOOD.replace(
+        'limits: [-1.0, 1.0]}\n  - {name: b', 'limits: [-1.0, 1.0], start_limits: [-0.2, 0.4]}'
+        '\n  - {name: b'), 'narrow.yaml'))
+    np.testing.assert_array_equal(narrow.start_limits, [[-0.2, 0.4], [-1.0, 1.0]])
+    start = narrow.start_range()
+    np.testing.assert_array_equal(start.limits, start.start_limits)
+    np.testing.assert_array_equal(start.clamp([0.9, 0.9]), [0.4, 0.9])
+    # back to the whole range; limits narrower than the start range are an error
+    np.testing.assert_array_equal(start.with_limits(narrow.limits).limits, narrow.limits)
+    with pytest.raises(ValueError, match=r'joint "a".*not within its limits'):
+        narrow.with_limits([[-0.1, 0.4], [-1.0, 1.0]])

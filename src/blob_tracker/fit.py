@@ -179,6 +179,15 @@ class Fitter:
         other.layout = layout
         return other
 
+    def with_limits(self, limits) -> Fitter:
+        """This fitter with the joint limits ``limits`` (n, 2), rad: the same subject, blobs
+        and settings, and the solver goes on with its generator (the tracker's
+        ``full_range``)."""
+        other = copy.copy(self)
+        other.solver = self.solver.with_limits(limits)
+        other.model = other.solver.model
+        return other
+
     def realigned(self, pose: Pose) -> tuple[FKResult, np.ndarray, np.ndarray]:
         """``(fk, means (K, 3), covs (K, 3, 3))`` of ``pose``: step iv (eqs. 17, 18)."""
         fk = forward_kinematics(self.model, pose)

@@ -39,6 +39,7 @@ attenuated by ``root_eta`` (default 1).
 
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import dataclass
 
@@ -206,6 +207,16 @@ class CCDSolver:
         self._sub_idx = (np.concatenate(subtrees) if n else np.zeros(0)).astype(np.int64)
         self._goal_sets: dict = {}
         self._first = None      # (inputs, record) of the last solve's first descent
+
+    def with_limits(self, limits) -> CCDSolver:
+        """This solver with the joint limits ``limits`` (n, 2), rad (its model's
+        :meth:`~skeleton_ik.model.SkeletonModel.with_limits`): the same settings, and it goes
+        on with this solver's generator (the two share it)."""
+        other = copy.copy(self)
+        other.model = self.model.with_limits(limits)
+        other._k = kernel_arrays(other.model)
+        other._first = None      # a descent's result depends on the limits
+        return other
 
     @property
     def residual_power(self) -> float:

@@ -41,7 +41,8 @@ from occ_msgs_py.topics import KEYPOINT_NAMES
 ROOT_NAME = 'root'
 DEFAULT_MODEL_PATH = Path(__file__).resolve().parent / 'models' / 'default_adult.yaml'
 
-_JOINT_KEYS = {'name', 'parent', 'axis', 'length', 'limits', 'offset', 'rest_rotation', 'radius'}
+_JOINT_KEYS = {'name', 'parent', 'axis', 'length', 'limits', 'start_limits', 'offset',
+               'rest_rotation', 'radius'}
 _AXIS_MIN_NORM = 1e-9
 
 
@@ -137,6 +138,12 @@ class SkeletonModel:
         Offset of each keypoint from its frame's end point, in that frame, m.
     source : str
         Where the model came from (file path), for messages.
+    start_limits : ndarray, shape (n, 2)
+        The range of each joint a tracker's automatic start keeps to, within ``limits``, rad
+        (the file's optional ``start_limits``; default: ``limits``). The default model's hips
+        reach a dancer's range, but a start that may use it finds wrong poses that explain
+        the voxels well (a leg turned out and folded), so it starts in a walker's
+        (``blob_tracker``'s ``full_range``).
     """
 
     name: str
@@ -153,6 +160,7 @@ class SkeletonModel:
     keypoint_frames: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     keypoint_offsets: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     source: str = '<memory>'
+    start_limits: np.ndarray | None = None
 
     def __post_init__(self):
         n = len(self.joint_names)
@@ -166,6 +174,9 @@ class SkeletonModel:
             'limits': (np.asarray(self.limits, dtype=float), (n, 2)),
             'radii': (np.asarray(self.radii, dtype=float), (n,)),
         }
+        if self.start_limits is None:
+            object.__setattr__(self, 'start_limits', arrays['limits'][0])
+        arrays['start_limits'] = (np.asarray(self.start_limits, dtype=float), (n, 2))
         k = len(self.keypoint_names)
         arrays['keypoint_frames'] = (np.asarray(self.keypoint_frames, dtype=np.int64), (k,))
         arrays['keypoint_offsets'] = (np.asarray(self.keypoint_offsets, dtype=float), (k, 3))
@@ -185,6 +196,7 @@ class SkeletonModel:
         for i, jname in enumerate(self.joint_names):
             _check_joint(source, jname, self.axes[i], self.lengths[i], self.limits[i],
                          self.radii[i], self.rest_rotations[i])
+            _check_start_limits(source, jname, self.limits[i], self.start_limits[i])
         if not (self.height_m > 0.0):
             raise ValueError(f'{source}: height_m must be > 0, got {self.height_m}')
         order, depth = _topological_order(source, self.joint_names, self.parents)
@@ -256,6 +268,15 @@ class SkeletonModel:
         angles = np.asarray(angles, dtype=float)
         return np.clip(angles, self.limits[:, 0], self.limits[:, 1])
 
+    def start_range(self) -> SkeletonModel:
+        """This model with its ``limits`` narrowed to ``start_limits`` (which it keeps)."""
+        return self._replace(limits=self.start_limits)
+
+    def with_limits(self, limits) -> SkeletonModel:
+        """This model with the joint limits ``limits`` (n, 2), rad; ``ValueError`` where its
+        ``start_limits`` are not within them."""
+        return self._replace(limits=np.asarray(limits, dtype=float))
+
     def check_angles(self, angles, name: str = 'angles') -> np.ndarray:
         """Coerce to float64 shape (n,) or raise ``ValueError`` naming the problem."""
         angles = np.asarray(angles, dtype=float)
@@ -316,7 +337,8 @@ class SkeletonModel:
             parents=self.parents, axes=self.axes, lengths=self.lengths, offsets=self.offsets,
             rest_rotations=self.rest_rotations, limits=self.limits, radii=self.radii,
             keypoint_names=self.keypoint_names, keypoint_frames=self.keypoint_frames,
-            keypoint_offsets=self.keypoint_offsets, source=self.source)
+            keypoint_offsets=self.keypoint_offsets, source=self.source,
+            start_limits=self.start_limits)
         fields.update(changes)
         return SkeletonModel(**fields)
 
@@ -332,6 +354,8 @@ class SkeletonModel:
                 'length': float(self.lengths[i]),
                 'limits': [float(v) for v in self.limits[i]],
             }
+            if np.any(self.start_limits[i] != self.limits[i]):
+                entry['start_limits'] = [float(v) for v in self.start_limits[i]]
             if np.any(self.offsets[i] != 0.0):
                 entry['offset'] = [float(v) for v in self.offsets[i]]
             rotvec = _rotation_to_vector(self.rest_rotations[i])
@@ -384,6 +408,16 @@ def _check_joint(source, jname, axis, length, limits, radius, rest) -> None:
     if not radius >= 0.0:
         raise ValueError(f'{where}: radius must be >= 0, got {radius}')
     check_rotation_matrix(rest, name=f'{where}: rest_rotation')
+
+
+def _check_start_limits(source, jname, limits, start) -> None:
+    lo, hi = start
+    if lo > hi:
+        raise ValueError(f'{source}: joint "{jname}": start_limits [{lo}, {hi}] have '
+                         'theta- > theta+')
+    if lo < limits[0] or hi > limits[1]:
+        raise ValueError(f'{source}: joint "{jname}": start_limits [{lo}, {hi}] are not within '
+                         f'its limits [{limits[0]}, {limits[1]}]')
 
 
 def _topological_order(source, names, parents) -> tuple[np.ndarray, np.ndarray]:
@@ -461,6 +495,7 @@ def model_from_dict(data, source: str = '<dict>') -> SkeletonModel:
     offsets = np.zeros((n, 3))
     rests = np.empty((n, 3, 3))
     limits = np.empty((n, 2))
+    start_limits = np.empty((n, 2))
     radii = np.zeros(n)
     for i, entry in enumerate(entries):
         where = f'joint "{names[i]}"'
@@ -487,6 +522,13 @@ def model_from_dict(data, source: str = '<dict>') -> SkeletonModel:
         if not isinstance(lim, (list, tuple)) or len(lim) != 2:
             raise ValueError(f'{source}: {where}: limits must be [theta-, theta+], got {lim!r}')
         limits[i] = [_number(source, where, v, 'limits') for v in lim]
+        start_limits[i] = limits[i]
+        if 'start_limits' in entry:
+            lim = entry['start_limits']
+            if not isinstance(lim, (list, tuple)) or len(lim) != 2:
+                raise ValueError(f'{source}: {where}: start_limits must be [theta-, theta+], '
+                                 f'got {lim!r}')
+            start_limits[i] = [_number(source, where, v, 'start_limits') for v in lim]
         if 'offset' in entry:
             offsets[i] = _vector3(source, where, entry['offset'], 'offset')
         rests[i] = rotation_from_vector(
@@ -519,7 +561,8 @@ def model_from_dict(data, source: str = '<dict>') -> SkeletonModel:
         joint_names=tuple(names), parents=parents, axes=axes, lengths=lengths, offsets=offsets,
         rest_rotations=rests, limits=limits, radii=radii, keypoint_names=tuple(kp_names),
         keypoint_frames=np.array(kp_frames, dtype=np.int64),
-        keypoint_offsets=np.array(kp_offsets, dtype=float).reshape(-1, 3), source=str(source))
+        keypoint_offsets=np.array(kp_offsets, dtype=float).reshape(-1, 3), source=str(source),
+        start_limits=start_limits)
 
 
 def load_model(path: os.PathLike | str | None = None) -> SkeletonModel:
