@@ -1,5 +1,6 @@
-"""Synthetic frames for the tracker tests: the procedural walk's volumetric body, voxelised exactly;
-and tiny synthetic sequences of it (:func:`walk_sequence`).
+"""Synthetic frames for the tracker tests: the procedural walk's (or seated person's, or dancer's)
+volumetric body, voxelised exactly; and tiny synthetic sequences of the walk
+(:func:`walk_sequence`).
 """
 
 from __future__ import annotations
@@ -10,7 +11,7 @@ import numpy as np
 
 from occ_tools.bvh import canonical_positions, read_bvh
 from occ_tools.synth.body import Body
-from occ_tools.synth.procedural_motion import write_sit_bvh, write_walk_bvh
+from occ_tools.synth.procedural_motion import write_dance_bvh, write_sit_bvh, write_walk_bvh
 
 VOXEL_M = 0.03
 
@@ -32,6 +33,17 @@ def sit_body(tmp_root: str = '/tmp') -> Body:
     import tempfile
     with tempfile.TemporaryDirectory(dir=tmp_root) as d:
         bvh = read_bvh(write_sit_bvh(f'{d}/sit.bvh', seconds=1.0, fps=25.0, facing_deg=30.0))
+        body = Body.from_joints(canonical_positions(bvh), bvh.fps)
+    return body.translated([0.0, 0.0, -float(body.lowest_point().min())])
+
+
+@lru_cache(maxsize=1)
+def dance_body(tmp_root: str = '/tmp') -> Body:
+    """The procedural dance's first 3 s at 25 fps (the left leg's front kick and side
+    extension), feet on the floor."""
+    import tempfile
+    with tempfile.TemporaryDirectory(dir=tmp_root) as d:
+        bvh = read_bvh(write_dance_bvh(f'{d}/dance.bvh', seconds=3.0, fps=25.0))
         body = Body.from_joints(canonical_positions(bvh), bvh.fps)
     return body.translated([0.0, 0.0, -float(body.lowest_point().min())])
 

@@ -214,13 +214,10 @@ def test_spread_calibration_measures_the_same_arm_one_scale_per_frame():
         params = TrackerParams(**{**PARAMS.to_dict(), 'calibration_frames': 3,
                                   'calibration_spread': spread, 'init_raised_arms': False})
         tracker = Tracker(params)
-        start = None
         for f, pts in enumerate(frames):
             tracker.update(pts, np.ones(len(pts)), f)
-            if start is None:
-                start = tracker.model
-            elif tracker.model is not start and spread not in swapped_at:
-                swapped_at[spread] = f
+            if tracker.subject is not None and spread not in swapped_at:
+                swapped_at[spread] = f      # the re-scaled subject installed on this frame
         assert not tracker.calibrating
         lengths[spread] = np.array(tracker.model.lengths)
     # the same stored frames and the same candidates: the same measured arm

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from _tracker_scenes import VOXEL_M, voxelise, walk_body
+from _tracker_scenes import VOXEL_M, dance_body, voxelise, walk_body
 from blob_tracker.tracker import Tracker, TrackerParams
 
 PARAMS = TrackerParams(voxel_size_m=VOXEL_M, init_raised_arms=False)
@@ -368,3 +368,87 @@ def test_tracked_frames_fit_each_limb_probe_and_go_on_from_the_best(monkeypatch)
         assert len(frame_fits) == 3                 # frame 0 is the automatic start
         for count, inner in frame_fits:
             assert count == probes and inner == fits, (params, count, inner)
+
+
+def test_the_hips_open_to_their_whole_range_after_the_first_tracked_frames(monkeypatch,
+                                                                          tmp_path):
+    """full_range: the automatic start and the first FULL_RANGE_FRAMES tracked frames fit in
+    the model's start_limits, later frames in its whole limits (the calibration's re-scaled
+    model too); a new start counts again; full_range false and method paper never open; a
+    loaded pose opens at once."""
+    from blob_tracker import fit as fit_module
+    from blob_tracker.tracker import FULL_RANGE_FRAMES
+    from skeleton_ik.model import load_model
+
+    model = load_model()
+    j = model.joint_index('l_hip_abduction')
+    narrow, whole = float(model.start_limits[j, 1]), float(model.limits[j, 1])
+    assert narrow < whole
+    ranges = []
+    real = fit_module.Fitter.fit
+
+    def spy(self, *args, **kwargs):
+        ranges.append(float(self.solver.model.limits[j, 1]))
+        return real(self, *args, **kwargs)
+
+    monkeypatch.setattr(fit_module.Fitter, 'fit', spy)
+    body = walk_body()
+
+    def track(tracker, frames):
+        """Per tracked frame the upper limit its fit had; the starts' fits checked."""
+        seen = []
+        for f in frames:
+            pts = voxelise(body, f)
+            ranges.clear()
+            r = tracker.update(pts, np.ones(len(pts)), f)
+            assert r.state == 'tracking'
+            if r.reinitialised and not tracker.start_kind == 'loaded':
+                assert set(ranges) == {narrow}          # the start's trials and final fit
+            else:
+                seen.append(ranges[0])      # the frame's own fit (the calibration's come after)
+        return seen
+
+    later = 6
+    params = TrackerParams(voxel_size_m=VOXEL_M, init_raised_arms=False, calibration_frames=3)
+    tracker = Tracker(params)
+    assert track(tracker, range(FULL_RANGE_FRAMES + later + 1)) == (
+        [narrow] * FULL_RANGE_FRAMES + [whole] * later)
+    assert tracker.subject is not None                  # the calibration ended ...
+    assert tracker.model.limits[j, 1] == whole          # ... and kept the whole range
+    np.testing.assert_array_equal(tracker.model.start_limits, model.start_limits)
+    tracker.reset()
+    assert track(tracker, range(FULL_RANGE_FRAMES + 3)) == (
+        [narrow] * FULL_RANGE_FRAMES + [whole] * 2)
+    for other in (dict(full_range=False), dict(method='paper')):
+        tracker = Tracker(TrackerParams(voxel_size_m=VOXEL_M, init_raised_arms=False, **other))
+        assert track(tracker, range(FULL_RANGE_FRAMES + 3)) == [narrow] * (FULL_RANGE_FRAMES + 2)
+        assert tracker.model.limits[j, 1] == narrow
+    # a saved pose and blob file: no automatic start to guard against, the whole range at once
+    tracker = Tracker(params)
+    track(tracker, range(FULL_RANGE_FRAMES + 2))
+    tracker.save_initial(tmp_path / 'pose.yaml', tmp_path / 'blobs.yaml')
+    tracker.load_initial(tmp_path / 'pose.yaml', tmp_path / 'blobs.yaml')
+    assert track(tracker, range(FULL_RANGE_FRAMES + 2, FULL_RANGE_FRAMES + 5)) == [whole] * 3
+
+
+def test_a_dancers_side_extension_is_followed_past_a_walkers_hip_range():
+    """The procedural dance's left leg out to the side (72 deg of abduction, frames 55-65):
+    in the start range the thigh stops at 0.8 rad; full_range follows it."""
+    body = dance_body()
+    errors, abduction = {}, {}
+    for full in (True, False):
+        tracker = Tracker(TrackerParams(voxel_size_m=VOXEL_M, init_raised_arms=False,
+                                        full_range=full))
+        j = tracker.base_model.joint_index('l_hip_abduction')
+        err, ab = [], []
+        for f in range(65):
+            pts = voxelise(body, f)
+            r = tracker.update(pts, np.ones(len(pts)), f)
+            assert r.state == 'tracking'
+            if f >= 58:
+                err.append(np.linalg.norm(r.keypoints - body.keypoints[f], axis=1).mean())
+                ab.append(tracker.pose.angles[j])
+        errors[full], abduction[full] = 1e3 * np.mean(err), np.array(ab)
+    assert np.all(abduction[False] <= 0.8 + 1e-9)
+    assert np.all(abduction[True] > 0.9), abduction[True]
+    assert errors[True] < errors[False] - 5.0, errors

@@ -81,6 +81,13 @@ STATES = ('searching', 'tracking', 'lost')
 #: a leg swapped) where the worst goal would have pulled it out within a few frames (measured
 #: in docs/tracker_parameters.md, ``ccd_residual_power``).
 WORST_GOAL_FRAMES = 10
+#: Tracked frames after an automatic start that keep to the model's ``start_limits`` (a
+#: walker's hips) before ``full_range`` lets the joints use their whole ``limits`` (a dancer's).
+#: As with the worst goal, the narrower range makes a wrong start fit badly, so that it is
+#: declared lost and started again; in the whole range a wrong start (a leg turned out and
+#: folded) explains the voxels well enough to be kept (docs/tracker_parameters.md,
+#: ``full_range``).
+FULL_RANGE_FRAMES = WORST_GOAL_FRAMES
 #: The joints ``ccd_spine_stiffness`` pulls toward upright in a tracked frame: the lumbar
 #: flexion, the lateral bend and the axial twist. The root's roll, pitch and yaw and these three
 #: are nearly interchangeable for the blobs (a pelvis rolled 20 deg with the spine bent back the
@@ -189,6 +196,7 @@ class Tracker:
         self._published: Pose | None = None
         self._bad_frames = 0
         self._tracked = 0           # frames tracked since the last start (WORST_GOAL_FRAMES)
+        self._open = False          # whether the joints have their whole range (full_range)
         self._stiffness: np.ndarray | None = None     # per joint, set by _install
         self._loaded = False
         self._floor_z = 0.0
@@ -218,11 +226,20 @@ class Tracker:
 
     def _install(self, model: SkeletonModel, layout: BlobLayout, pose: Pose,
                  fitter: Fitter | None = None, calibrate: bool = True,
-                 keep_filter: bool = False) -> None:
+                 keep_filter: bool = False, open_range: bool = False) -> None:
         """Track ``model`` and ``layout`` from ``pose`` (a new fitter unless one is given); the
         published pose starts again from ``pose`` unless ``keep_filter`` (the calibration's
-        re-scaled model of the same subject)."""
+        re-scaled model of the same subject). A new start keeps to the model's
+        ``start_limits`` until :meth:`_open_range`, or opens the range at once with
+        ``open_range`` (and ``full_range``); the calibration's model gets the range the track
+        has."""
         p = self.params
+        if not keep_filter:
+            self._open = open_range and p.full_range
+        limits = self.base_model.limits if self._open else model.start_limits
+        model = model.with_limits(limits)
+        if fitter is not None and not np.array_equal(fitter.model.limits, limits):
+            fitter = fitter.with_limits(limits)
         self.model = model
         self.layout = layout
         self.pose = pose
@@ -271,12 +288,15 @@ class Tracker:
             model = subject_model(model, model.height_m, self.params.pelvis_keypoint_height,
                                   self.params.pelvis_keypoint_back)
             layout = BlobLayout.from_dict(data, model, source=str(path))
+        if not self.params.full_range:
+            model = model.start_range()     # the pose is checked against the range tracked in
         pose = load_pose(pose_file, model)
         measured = blob_file is not None and 'lengths' in data
         if layout is None:
             layout = default_layout(model)
-        # a blob file with bone lengths holds the subject's dimensions: no calibration
-        self._install(model, layout, pose, calibrate=not measured)
+        # a blob file with bone lengths holds the subject's dimensions: no calibration; a given
+        # pose needs no start range (full_range)
+        self._install(model, layout, pose, calibrate=not measured, open_range=True)
         self.state = 'tracking'
         self._loaded = True
         self.start_kind = 'loaded'
@@ -304,13 +324,26 @@ class Tracker:
     def _start(self, points, weights, timer: StageTimer) -> FitResult | None:
         """Automatic initialisation (mechanism (b), :mod:`blob_tracker.startup`); its fit."""
         t = time.perf_counter()
-        start = automatic_start(self.params, self.base_model, points, weights, self.views)
+        start = automatic_start(self.params, self.base_model.start_range(), points, weights,
+                                self.views)
         if start is not None:
             self._floor_z = start.floor_z
             self.start_kind = 'seated' if start.seated else 'standing'
             self._install(start.model, start.layout, start.fit.pose, start.fitter)
         timer.add('init', t)
         return None if start is None else start.fit
+
+    def _open_range(self) -> None:
+        """Let the joints use the model's whole range (``full_range``, after
+        :data:`FULL_RANGE_FRAMES`): the same subject, fitter and solver generator."""
+        limits = self.base_model.limits
+        self._open = True
+        self.model = self.model.with_limits(limits)
+        self._fitter = self._fitter.with_limits(limits)
+        self._motion.model = self.model
+        self._filter.model = self.model
+        if self._calibration is not None:
+            self._calibration.model = self._calibration.model.with_limits(limits)
 
     def _crop(self, points, weights, fk: FKResult):
         """The voxels within ``crop_margin_m`` of the box around ``fk``'s skeleton."""
@@ -390,6 +423,8 @@ class Tracker:
     def _track(self, points, weights, timer: StageTimer):
         """One tracked frame: ``(fit, cropped points, their weights)`` (module docstring)."""
         p = self.params
+        if p.full_range and not self._open and self._tracked >= FULL_RANGE_FRAMES:
+            self._open_range()
         start = self.pose
         if p.motion_model:
             predicted = self._motion.predict()

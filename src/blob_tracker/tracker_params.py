@@ -33,7 +33,7 @@ PAPER_CHOICES = {
     'e_step': 'mahalanobis', 'em_cell_m': 0.0, 'max_sigma_scale': 0.0, 'ccd_restarts': 0,
     'end_goal_weight': 0.0, 'arm_hypotheses': False, 'motion_model': False,
     'calibration_frames': 0, 'pose_filter': False, 'ccd_residual_power': 0.0,
-    'ccd_spine_stiffness': 0.0, 'probe_repeats': 0,
+    'ccd_spine_stiffness': 0.0, 'probe_repeats': 0, 'full_range': False,
 }
 
 
@@ -140,6 +140,10 @@ class TrackerParams:
         False, description="Limb probes also fit from each leg with its knee straight (the "
         "start's hip angles): a folded knee is unfolded, for 1.3x the tracker time of arm "
         'probes alone. Needs probe_repeats > 0.')
+    full_range: bool = param_field(
+        True, description="After a start's first 10 tracked frames the joints may use the "
+        "model's whole range (limits: a dancer's hips); the automatic start and those frames "
+        "keep to its start_limits. false: start_limits throughout.")
     motion_model: bool = param_field(
         True, description='Start each frame from the damped constant-velocity prediction '
         '(of the root translation alone unless motion_angles) instead of the last pose.')
@@ -272,7 +276,7 @@ class TrackerParams:
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
                 raise ValueError(f'TrackerParams.{name} must be a number >= 0, got {value!r}')
         for name in ('motion_model', 'motion_angles', 'arm_hypotheses', 'calibration_spread',
-                     'pose_filter', 'probe_legs',
+                     'pose_filter', 'probe_legs', 'full_range',
                      'calibration_shoulders', 'calibration_elbows', 'calibration_shanks',
                      'estimate_blob_sizes', 'init_facings', 'init_swap_legs', 'init_raised_arms',
                      'init_seated'):

@@ -21,6 +21,11 @@
 # each elbow 1, each hip 3, each knee 1. Hands and feet are leaves (not modelled).
 # `radius` is a hint (m) for the size of the body segment around the bone: the initial size of
 # the Gaussian blob the tracker attaches to it. Zero-length joints have no bone and no radius.
+# `limits` are each joint's range, rad; `start_limits` (optional, within `limits`, default
+# `limits`) the range the tracker's automatic start and a track's first frames keep to. The
+# hips reach a dancer's range (hip extension 0.9 rad, abduction 1.3: the CMU 05_16 dance's
+# kicks and arabesques); a start in that range finds wrong poses that explain the voxels
+# well, so it starts in a walker's (blob_tracker tracker.full_range).
 
 name: default_adult
 height_m: 1.75
@@ -118,12 +123,14 @@ joints:
     axis: [0, -1, 0]
     rest_rotation: [0, 1.5707963267948966, 0]    # x down the leg, y left, z forward
     length: 0.0
-    limits: [-0.50, 2.10]
+    limits: [-0.90, 2.10]           # a dancer's arabesque (a walker's: start_limits)
+    start_limits: [-0.50, 2.10]
   - name: l_hip_abduction
     parent: l_hip_flexion
     axis: [0, 0, 1]
     length: 0.0
-    limits: [-0.50, 0.80]
+    limits: [-0.50, 1.30]           # a dancer's side extension
+    start_limits: [-0.50, 0.80]
   - name: l_hip_rotation         # the bone is the thigh, hip to knee
     parent: l_hip_abduction
     axis: [1, 0, 0]
@@ -144,12 +151,14 @@ joints:
     axis: [0, -1, 0]
     rest_rotation: [0, 1.5707963267948966, 0]
     length: 0.0
-    limits: [-0.50, 2.10]
+    limits: [-0.90, 2.10]           # a dancer's arabesque (a walker's: start_limits)
+    start_limits: [-0.50, 2.10]
   - name: r_hip_abduction
     parent: r_hip_flexion
     axis: [0, 0, -1]
     length: 0.0
-    limits: [-0.50, 0.80]
+    limits: [-0.50, 1.30]           # a dancer's side extension
+    start_limits: [-0.50, 0.80]
   - name: r_hip_rotation
     parent: r_hip_abduction
     axis: [-1, 0, 0]
