@@ -203,3 +203,15 @@ def test_start_limits_default_to_the_limits_and_narrow_the_start_range(tmp_path)
     np.testing.assert_array_equal(start.with_limits(narrow.limits).limits, narrow.limits)
     with pytest.raises(ValueError, match=r'joint "a".*not within its limits'):
         narrow.with_limits([[-0.1, 0.4], [-1.0, 1.0]])
+
+
+def test_the_default_models_hips_reach_a_dancers_range_and_start_in_a_walkers(model):
+    for side in 'lr':
+        for joint, start_range, whole in (('hip_flexion', (-0.5, 2.1), (-0.9, 2.1)),
+                                          ('hip_abduction', (-0.5, 0.8), (-0.5, 1.3))):
+            j = model.joint_index(f'{side}_{joint}')
+            np.testing.assert_allclose(model.start_limits[j], start_range)
+            np.testing.assert_allclose(model.limits[j], whole)
+    others = [j for j, n in enumerate(model.joint_names) if 'hip_flexion' not in n
+              and 'hip_abduction' not in n]
+    np.testing.assert_array_equal(model.start_limits[others], model.limits[others])
