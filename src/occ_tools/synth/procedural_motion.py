@@ -80,18 +80,28 @@ _END_SITES = {'LeftToe': (0.0, 0.0, 0.06), 'RightToe': (0.0, 0.0, 0.06),
 _ROTATION_ORDER = 'Zrotation Xrotation Yrotation'
 
 
+def _angle_table(num_frames: int):
+    """Zeroed Z, X, Y Euler angles (F, J, 3) of :data:`_JOINTS`, deg, and the setters
+    ``put(joint, axis, values)`` and ``add(joint, axis, values)`` of one of their columns."""
+    ang = np.zeros((num_frames, len(_JOINTS), 3))    # columns: Z, X, Y rotation (deg)
+    idx = {name: i for i, (name, _, _) in enumerate(_JOINTS)}
+
+    def put(name, axis, values):
+        ang[:, idx[name], 'ZXY'.index(axis)] = values
+
+    def add(name, axis, values):
+        ang[:, idx[name], 'ZXY'.index(axis)] += values
+
+    return ang, put, add
+
+
 def walk_angles(num_frames: int, fps: float, radius: float = 0.8, speed: float = 0.9,
                 cadence_hz: float = 0.9):
     """Root position (F, 3) m and per-joint Z, X, Y Euler angles (F, J, 3) degrees."""
     t = np.arange(num_frames) / fps
     phase = 2 * np.pi * cadence_hz * t           # one gait cycle = two steps
     heading = speed * t / radius                 # angle travelled along the circle (rad)
-    n = len(_JOINTS)
-    ang = np.zeros((num_frames, n, 3))           # columns: Z, X, Y rotation (deg)
-    idx = {name: i for i, (name, _, _) in enumerate(_JOINTS)}
-
-    def put(name, axis, values):
-        ang[:, idx[name], 'ZXY'.index(axis)] = values
+    ang, put, _ = _angle_table(num_frames)
 
     # Root: along the circle, facing the direction of travel (BVH yaw about +Y).
     x = radius * np.sin(heading)
@@ -195,15 +205,7 @@ def sit_angles(num_frames: int, fps: float, facing_deg: float = 0.0):
     if not np.isfinite(facing_deg):
         raise ValueError(f'facing must be finite, got {facing_deg}')
     t = np.arange(num_frames) / fps
-    n = len(_JOINTS)
-    ang = np.zeros((num_frames, n, 3))           # columns: Z, X, Y rotation (deg)
-    idx = {name: i for i, (name, _, _) in enumerate(_JOINTS)}
-
-    def put(name, axis, values):
-        ang[:, idx[name], 'ZXY'.index(axis)] = values
-
-    def add(name, axis, values):
-        ang[:, idx[name], 'ZXY'.index(axis)] += values
+    ang, put, add = _angle_table(num_frames)
 
     # The root stays put; its rotation turns the whole person (legs included), so the trunk's
     # sway is on the Chest joints and the pelvis keeps still on the seat.
@@ -345,13 +347,7 @@ def dance_angles(num_frames: int, fps: float, radius: float = 0.45):
     if not (np.isfinite(radius) and radius >= 0.0):
         raise ValueError(f'radius must be >= 0, got {radius}')
     t = np.arange(num_frames) / fps
-    n = len(_JOINTS)
-    ang = np.zeros((num_frames, n, 3))           # columns: Z, X, Y rotation (deg)
-    idx = {name: i for i, (name, _, _) in enumerate(_JOINTS)}
-
-    def put(name, axis, values):
-        ang[:, idx[name], 'ZXY'.index(axis)] = values
-
+    ang, put, _ = _angle_table(num_frames)
     period = DANCE_PERIOD_S
     shift = np.zeros(num_frames)
     lean = np.zeros(num_frames)
