@@ -140,13 +140,21 @@ def _seated_root_height() -> float:
     the leg length over ``REFERENCE_LEG_LENGTH``; with the ankle at
     :data:`SIT_ANKLE_FLEXION` the toe tip is as low as the heel, so the sole is flat.
     """
-    off = {name: np.asarray(o) for name, _, o in _JOINTS}
-    hip_drop = -off['LeftHip'][1]
-    thigh, shin = -off['LeftKnee'][1], -off['LeftAnkle'][1]
+    hip_drop, thigh, shin, sole = _leg_geometry()
     knee_drop = thigh * np.cos(np.radians(SIT_HIP_FLEXION))
+    return float(hip_drop + knee_drop + shin + sole)
+
+
+def _leg_geometry() -> tuple[float, float, float, float]:
+    """``(hip_drop, thigh, shin, sole)`` of :data:`_JOINTS`' left leg, m: the hip joint below
+    the root, the bone lengths, and the rendered sole below the ankle (the foot capsule from
+    the heel, ``HEEL_DROP * s`` below the ankle, of radius ``r_foot * s``, the body scale ``s``
+    the leg length over ``REFERENCE_LEG_LENGTH``)."""
+    off = {name: np.asarray(o) for name, _, o in _JOINTS}
+    thigh, shin = -off['LeftKnee'][1], -off['LeftAnkle'][1]
     scale = float(np.clip((thigh + shin) / REFERENCE_LEG_LENGTH, 0.6, 1.5))
     foot_radius = dict((c[0], c[3]) for c in CAPSULES)['l_foot']
-    return float(hip_drop + knee_drop + shin + (HEEL_DROP + foot_radius) * scale)
+    return -off['LeftHip'][1], thigh, shin, (HEEL_DROP + foot_radius) * scale
 
 
 #: Hip flexion of the seated pose (deg); the knee flexes as much, so the shin is vertical. Not
@@ -320,15 +328,11 @@ _DANCE_ARM_SCHEDULE = {
 
 def _standing_root_height(knee_deg: float) -> float:
     """Height of the Hips joint (m) that puts the sole on the floor with the leg straight
-    down but for ``knee_deg`` of knee flexion (the rendered foot as in
-    :func:`_seated_root_height`)."""
-    off = {name: np.asarray(o) for name, _, o in _JOINTS}
-    thigh, shin = -off['LeftKnee'][1], -off['LeftAnkle'][1]
+    down but for ``knee_deg`` of knee flexion (:func:`_leg_geometry`)."""
+    hip_drop, thigh, shin, sole = _leg_geometry()
     leg = float(np.linalg.norm([thigh + shin * np.cos(np.radians(knee_deg)),
                                 shin * np.sin(np.radians(knee_deg))]))
-    scale = float(np.clip((thigh + shin) / REFERENCE_LEG_LENGTH, 0.6, 1.5))
-    foot_radius = dict((c[0], c[3]) for c in CAPSULES)['l_foot']
-    return float(-off['LeftHip'][1] + leg + (HEEL_DROP + foot_radius) * scale)
+    return float(hip_drop + leg + sole)
 
 
 #: Height of the dancer's Hips joint standing (the standing leg's knee flexed as in 'stand').
@@ -352,10 +356,10 @@ def dance_angles(num_frames: int, fps: float, radius: float = 0.45):
     shift = np.zeros(num_frames)
     lean = np.zeros(num_frames)
     roll = np.zeros(num_frames)
+    legs = {name: np.array([*hip, knee, ankle, *_LEG_BODY[name]])
+            for name, (hip, knee, ankle) in _LEG_POSES.items()}
     for side, sign in (('Left', 1.0), ('Right', -1.0)):
-        values = {name: np.array([*hip, knee, ankle, *_LEG_BODY[name]])
-                  for name, (hip, knee, ankle) in _LEG_POSES.items()}
-        b = _blend_schedule(t, _LEG_SCHEDULE[side], values, period)
+        b = _blend_schedule(t, _LEG_SCHEDULE[side], legs, period)
         put(f'{side}Hip', 'Z', sign * b[:, 0])
         put(f'{side}Hip', 'X', b[:, 1])
         put(f'{side}Hip', 'Y', sign * b[:, 2])
@@ -364,10 +368,9 @@ def dance_angles(num_frames: int, fps: float, radius: float = 0.45):
         shift += sign * b[:, 5]
         lean += b[:, 6]
         roll += sign * b[:, 7]
+    arms = {name: np.array([*shoulder, elbow]) for name, (shoulder, elbow) in _DANCE_ARMS.items()}
     for side, sign, phase in (('Left', 1.0, 0.0), ('Right', -1.0, 1.3)):
-        values = {name: np.array([*shoulder, elbow])
-                  for name, (shoulder, elbow) in _DANCE_ARMS.items()}
-        b = _blend_schedule(t, _DANCE_ARM_SCHEDULE[side], values, period)
+        b = _blend_schedule(t, _DANCE_ARM_SCHEDULE[side], arms, period)
         put(f'{side}Shoulder', 'Z', sign * (b[:, 0] + 4.0 * np.sin(2 * np.pi * 0.7 * t + phase)))
         put(f'{side}Shoulder', 'X', b[:, 1])
         put(f'{side}Shoulder', 'Y', sign * b[:, 2])
