@@ -36,6 +36,7 @@ import hashlib
 import json
 import sys
 import time
+import uuid
 from pathlib import Path
 
 import numpy as np
@@ -129,7 +130,9 @@ def fused_frames(seq_dir, grid: GridSpec = DEFAULT_GRID, drop_camera: int | None
             occ = fusion.fuse([None if i == drop_camera else seq.read_image(i, f) for i in cams])
         centres, probs = _occupied(fusion, occ)
         pts, w = centres.astype(np.float64), probs.astype(np.float64)
-        tmp = cache / f'{f:06d}.part.npz'
+        # a name of this writer's own: two runs fusing the same sequence at once each write
+        # their file whole and the last rename wins (the same voxels)
+        tmp = cache / f'{f:06d}.part{uuid.uuid4().hex}.npz'
         np.savez(tmp, points=pts.astype(np.float32), weights=w.astype(np.float32))
         tmp.replace(path)
         out.append((pts, w))
