@@ -467,6 +467,14 @@ def _number(source, where, value, key) -> float:
     return v
 
 
+def _limit_pair(source, where, entry, key) -> list[float]:
+    """``entry[key]`` as ``[theta-, theta+]`` (two numbers), or ``ValueError`` naming it."""
+    lim = entry[key]
+    if not isinstance(lim, (list, tuple)) or len(lim) != 2:
+        raise ValueError(f'{source}: {where}: {key} must be [theta-, theta+], got {lim!r}')
+    return [_number(source, where, v, key) for v in lim]
+
+
 def model_from_dict(data, source: str = '<dict>') -> SkeletonModel:
     """Build a :class:`SkeletonModel` from parsed file data; ``ValueError`` names source + joint.
 
@@ -518,17 +526,9 @@ def model_from_dict(data, source: str = '<dict>') -> SkeletonModel:
             raise ValueError(f'{source}: {where}: axis {list(entry["axis"])} is zero')
         axes[i] = axis / norm
         lengths[i] = _number(source, where, entry['length'], 'length')
-        lim = entry['limits']
-        if not isinstance(lim, (list, tuple)) or len(lim) != 2:
-            raise ValueError(f'{source}: {where}: limits must be [theta-, theta+], got {lim!r}')
-        limits[i] = [_number(source, where, v, 'limits') for v in lim]
-        start_limits[i] = limits[i]
-        if 'start_limits' in entry:
-            lim = entry['start_limits']
-            if not isinstance(lim, (list, tuple)) or len(lim) != 2:
-                raise ValueError(f'{source}: {where}: start_limits must be [theta-, theta+], '
-                                 f'got {lim!r}')
-            start_limits[i] = [_number(source, where, v, 'start_limits') for v in lim]
+        limits[i] = _limit_pair(source, where, entry, 'limits')
+        start_limits[i] = (_limit_pair(source, where, entry, 'start_limits')
+                           if 'start_limits' in entry else limits[i])
         if 'offset' in entry:
             offsets[i] = _vector3(source, where, entry['offset'], 'offset')
         rests[i] = rotation_from_vector(
