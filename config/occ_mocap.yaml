@@ -135,6 +135,7 @@ blob_tracker:
       quality_floor_m: 0.1         # m above the floor the fit quality ignores (shadows)
       calibration_frames: 10       # frames measuring arm and thigh lengths after a start
       calibration_shoulders: false # also measure the shoulder centres on the hull
+      calibration_shoulder_axes: true  # also move the shoulders' height and depth to the arm blob axes
       calibration_elbows: true     # also split the arm where the blob axes meet at the elbow
       calibration_shanks: true     # also measure the shanks where a foot stands on the floor
       calibration_spread: true     # the arm search one scale per frame (false: on one frame)

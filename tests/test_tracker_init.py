@@ -254,6 +254,72 @@ def test_shoulder_centres_measured_on_the_hull_are_nearer_the_truth():
     assert np.mean(errors['hull']) < 0.7 * np.mean(errors['model']), errors
 
 
+def test_the_point_nearest_to_lines_is_where_they_meet_and_the_prior_where_they_say_nothing():
+    from blob_tracker.calibration import nearest_point_to_lines
+    centre = np.array([-0.05, 0.19, -0.03])
+    rng = np.random.default_rng(3)
+    dirs = rng.normal(size=(6, 3))
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    points = centre + rng.uniform(0.05, 0.2, size=(6, 1)) * dirs   # points along each line
+    # lines through one point: that point, with the prior there or the pull made negligible
+    np.testing.assert_allclose(nearest_point_to_lines(points, dirs, centre, 1.0), centre,
+                               atol=1e-12)
+    far = nearest_point_to_lines(points, dirs, np.zeros(3), 1e-9)
+    np.testing.assert_allclose(far, centre, atol=1e-8)
+    # parallel lines (arms hanging straight down, chest x): across them the mean of the
+    # lines, along them the prior's coordinate pulled by nothing else
+    down = np.tile([1.0, 0.0, 0.0], (4, 1))
+    pts = np.array([[0.3, 0.18, -0.02], [0.1, 0.20, -0.02], [0.2, 0.18, -0.04],
+                    [0.0, 0.20, -0.04]])
+    prior = np.array([-0.02, 0.1, 0.0])
+    got = nearest_point_to_lines(pts, down, prior, 1.0)
+    assert got[0] == pytest.approx(prior[0])
+    # across: (w * prior + sum of the lines) / (w + n)
+    np.testing.assert_allclose(got[1:], (prior[1:] + pts[:, 1:].sum(axis=0)) / 5.0)
+    with pytest.raises(ValueError, match='3 points but 4 directions'):
+        nearest_point_to_lines(pts[:3], down, prior, 1.0)
+    with pytest.raises(ValueError, match='prior_weight'):
+        nearest_point_to_lines(pts, down, prior, 0.0)
+
+
+def test_the_calibration_moves_a_shoulder_put_too_far_forward_back_to_the_arm_axes():
+    # the model's shoulders 4 cm in front of the default's (the walker's are at its depth):
+    # the upper-arm blob axes pull the depth at least 40 % of the way back and the shoulder
+    # keypoints' error falls by a third (30 -> 16 mm); off, the offsets stay as they were
+    from blob_tracker.calibration import with_shoulders
+    from occ_msgs_py.topics import KEYPOINT_NAMES
+    base = load_model()
+    j = base.joint_index('l_shoulder_flexion')
+    forward = with_shoulders(base, base.offsets[j] + np.array([0.0, 0.0, -0.04]))
+    body = walk_body()
+    frames = [voxelise(body, f, voxel_m=0.02) for f in range(16)]
+    kp = [KEYPOINT_NAMES.index('l_shoulder'), KEYPOINT_NAMES.index('r_shoulder')]
+    errors, depth = {}, {}
+    for on in (False, True):
+        tracker = Tracker(TrackerParams(voxel_size_m=0.02, calibration_frames=3,
+                                        calibration_spread=False,
+                                        calibration_shoulder_axes=on), model=forward)
+        err = []
+        for f, pts in enumerate(frames):
+            r = tracker.update(pts, np.ones(len(pts)), f)
+            assert r.state == 'tracking'
+            if f >= 12:                              # calibrated on frame 3
+                err.append(np.linalg.norm(r.keypoints[kp] - body.keypoints[f, kp], axis=1))
+        assert tracker.subject is not None
+        errors[on] = float(np.mean(err))
+        offsets = tracker.model.offsets
+        depth[on] = offsets[j, 2]
+        # both sides alike, the width the model's
+        np.testing.assert_allclose(offsets[base.joint_index('r_shoulder_flexion')],
+                                   offsets[j] * [1.0, -1.0, 1.0])
+        assert offsets[j, 1] == pytest.approx(forward.offsets[j, 1] * tracker.model.height_m
+                                              / forward.height_m)
+    scale = tracker.model.height_m / forward.height_m
+    assert depth[False] == pytest.approx(forward.offsets[j, 2] * scale)
+    assert depth[True] > depth[False] + 0.4 * 0.04 * scale, depth
+    assert errors[True] < 0.7 * errors[False], errors
+
+
 def test_automatic_initialisation_on_a_coarse_4_cm_grid():
     """At 4 cm voxels the person-finding cells (cluster_cell_m, 4 cm) were the voxels
     themselves: float32 centres on cell edges fell two to a cell and left gaps, the person

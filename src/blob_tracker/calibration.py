@@ -25,6 +25,20 @@ its blobs are re-scaled once (:class:`SubjectCalibration`):
   and the sides replaces the model's shoulder offsets before the arm search (the arm's length
   depends on where it hangs).
 
+- **the shoulders' height and depth** (with ``calibration_shoulder_axes``, default on; the
+  joint centres, both sides alike): a bone blob lies along its bone (the paper's Section III-C:
+  the biggest axis of the blob, eq. 10, gives the bone's orientation), so the main axis of an
+  upper-arm blob's EM estimate is a line through the shoulder joint centre. In the
+  chest frame, over the calibration frames and both sides (the right mirrored), the point
+  nearest to every such line in the least-squares sense, pulled toward the model's shoulder
+  with the weight of one line in every direction (:func:`nearest_point_to_lines`), gives the
+  shoulder's height and depth; its width stays the model's (or the hull's, with
+  ``calibration_shoulders``), for the blob axes put it 15-40 mm inside the true one: the hull
+  fills the gap between a hanging arm and the trunk, and the blob's axis leans in with it. The
+  subjects' shoulders differ most in height and depth (CMU 05 sits 50 mm below the base of the
+  neck and 25 mm in front of it, CMU 131 15 mm and 5 mm; the model's, 18 mm and 0), and a
+  wrong shoulder takes the elbow with it (``docs/tracker_parameters.md``).
+
 - **the split of the arm** (with ``calibration_elbows``, default on; both sides alike): the
   search scales the upper arm and the forearm together, and the fitted elbow sits where the
   model's split of the arm puts it. Where the elbow is bent, the hull shows it: the main axes
@@ -106,6 +120,12 @@ SHOULDER_SLAB_M = 0.03
 SHOULDER_DEPTH_M = 0.09
 #: Fewest measurements (frames x sides) for the shoulders to be moved.
 SHOULDER_MIN_MEASURES = 4
+#: Fewest upper-arm blob axes (frames x sides) for the shoulders' height and depth to be moved
+#: (``calibration_shoulder_axes``).
+SHOULDER_AXES_MIN_LINES = 4
+#: The pull of the model's shoulder on the point nearest to the upper-arm axes: the weight of
+#: one line in every direction (:func:`nearest_point_to_lines`; 0.3 and 3 measured the same).
+SHOULDER_AXES_PRIOR_WEIGHT = 1.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -124,7 +144,8 @@ class CalibratedSubject:
         measured), clipped to :data:`RATIO_RANGE`.
     shoulder : ndarray, shape (3,) or None
         The left shoulder's measured offset in the chest frame (the right one mirrors it), m;
-        None when too few frames showed a hanging arm (the model's are kept).
+        None when neither measure of the shoulders ran (too few upper-arm blob axes, too few
+        frames with a hanging arm, or both off: the model's are kept).
     """
 
     model: SkeletonModel
@@ -225,6 +246,54 @@ def ankle_on_column(model: SkeletonModel, fk, points, side: str,
         return None
     end = float(t[column].max()) + 0.5 * voxel_size_m
     return knee + (end - ANKLE_HEIGHT_RATIO * model.height_m) * d
+
+
+def nearest_point_to_lines(points, directions, prior, prior_weight: float) -> np.ndarray:
+    r"""The point nearest to a set of lines in the least-squares sense, pulled toward ``prior``.
+
+    Parameters
+    ----------
+    points : ndarray, shape (n, 3)
+        A point on each line.
+    directions : ndarray, shape (n, 3)
+        Each line's direction (unit vectors).
+    prior : ndarray, shape (3,)
+        Where the point stays along directions the lines do not fix (lines all parallel).
+    prior_weight : float
+        The pull of ``prior``, as many lines' worth in every direction (> 0).
+
+    Returns
+    -------
+    ndarray, shape (3,)
+
+    .. math:: c = \Big(w I + \sum_i (I - d_i d_i^T)\Big)^{-1}
+              \Big(w\, c_0 + \sum_i (I - d_i d_i^T)\, p_i\Big)
+    """
+    p = np.asarray(points, dtype=float).reshape(-1, 3)
+    d = np.asarray(directions, dtype=float).reshape(-1, 3)
+    if p.shape != d.shape:
+        raise ValueError(f'nearest_point_to_lines: {len(p)} points but {len(d)} directions')
+    if not prior_weight > 0:
+        raise ValueError(f'nearest_point_to_lines: prior_weight must be > 0, got {prior_weight}')
+    prior = np.asarray(prior, dtype=float)
+    projectors = np.eye(3) - d[:, :, None] * d[:, None, :]          # (n, 3, 3)
+    a = prior_weight * np.eye(3) + projectors.sum(axis=0)
+    b = prior_weight * prior + np.einsum('nij,nj->i', projectors, p)
+    return np.linalg.solve(a, b)
+
+
+def upper_arm_axis(model: SkeletonModel, fk, em, layout: BlobLayout, side: str):
+    """``(point, direction)`` of one side's upper-arm blob's main axis in the chest frame
+    (``spine_3``'s), the right side mirrored onto the left; None where EM did not update the
+    blob (module docstring, ``calibration_shoulder_axes``)."""
+    k = layout.names.index(f'{side}_upper_arm')
+    if not em.updated[k]:
+        return None
+    chest = model.joint_index('spine_3') + 1
+    R, P = fk.joint_rotations[chest], fk.joint_positions[chest]
+    mirror = np.array([1.0, 1.0 if side == 'l' else -1.0, 1.0])
+    _, vectors = np.linalg.eigh(R.T @ em.covs[k] @ R)
+    return (R.T @ (em.means[k] - P)) * mirror, vectors[:, 2] * mirror
 
 
 def with_shoulders(model: SkeletonModel, left_offset) -> SkeletonModel:
@@ -336,6 +405,7 @@ class SubjectCalibration:
         self._shanks: list[float] = []           # fitted knee to the column's ankle, m
         self._frames: list[tuple[FrameVoxels, Pose]] = []
         self._shoulders: list[np.ndarray] = []      # left-side offsets (right ones mirrored)
+        self._arm_axes: list[tuple] = []            # (point, direction), left side, chest frame
         self._search = None
         self._thigh: float | None = None
         self._shoulder: np.ndarray | None = None
@@ -389,6 +459,10 @@ class SubjectCalibration:
             if centre is not None:
                 self._shoulders.append(centre * np.array([1.0, 1.0 if side == 'l' else -1.0,
                                                           1.0]))
+        for side in ('lr' if self.params.calibration_shoulder_axes else ''):
+            axis = upper_arm_axis(model, fit.fk, em, layout, side)
+            if axis is not None:
+                self._arm_axes.append(axis)
         self._frames.append((voxels, fit.pose))
         # the arms' blob means are not the arms' measure, but the search waits for as many
         # frames with the upper-arm blobs seen as with the thigh blobs
@@ -397,6 +471,14 @@ class SubjectCalibration:
         self._thigh = float(np.median(self._measured['thigh']))
         if len(self._shoulders) >= SHOULDER_MIN_MEASURES:
             self._shoulder = np.median(self._shoulders, axis=0)
+            self.model = model = with_shoulders(model, self._shoulder)
+        if len(self._arm_axes) >= SHOULDER_AXES_MIN_LINES:
+            prior = np.array(model.offsets[model.joint_index('l_shoulder_flexion')])
+            axes = np.array(self._arm_axes)                  # (n, 2, 3): point, direction
+            nearest = nearest_point_to_lines(axes[:, 0], axes[:, 1], prior,
+                                             SHOULDER_AXES_PRIOR_WEIGHT)
+            # the height (chest x) and depth (chest z); the width stays (module docstring)
+            self._shoulder = np.array([nearest[0], prior[1], nearest[2]])
             self.model = model = with_shoulders(model, self._shoulder)
         search = arm_scale_search(self.params, model, layout, self._frames)
         if self.params.calibration_spread:

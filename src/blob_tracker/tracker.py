@@ -29,8 +29,9 @@ Beyond the paper (each switchable in :class:`TrackerParams`, all off with ``meth
   (``probe_repeats``, ``probe_legs``, :meth:`blob_tracker.fit.Fitter.fit_probes`);
 - the first ``calibration_frames`` frames after a start measure the arm (and where an elbow
   bends, its upper arm: ``calibration_elbows``), the thighs and, where a foot stands on the
-  floor, the shanks (``calibration_shanks``), and the model is re-scaled once (subject
-  dimensions, :mod:`blob_tracker.calibration`; :attr:`Tracker.subject`);
+  floor, the shanks (``calibration_shanks``), and the shoulders' height and depth where the
+  upper-arm blob axes meet (``calibration_shoulder_axes``), and the model is re-scaled once
+  (subject dimensions, :mod:`blob_tracker.calibration`; :attr:`Tracker.subject`);
 - the start of a frame is the damped constant-velocity prediction (``motion_model``);
 - the published pose is the fitted poses' causal alpha-beta filter (``pose_filter``,
   :mod:`blob_tracker.smoothing`); the fit goes on from the fit;

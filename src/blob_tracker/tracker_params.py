@@ -182,6 +182,10 @@ class TrackerParams:
     calibration_shoulders: bool = param_field(
         False, description='The calibration also measures the shoulder joint centres on the hull '
         '(one upper-arm radius inside its outer surface, in frames where an arm hangs).')
+    calibration_shoulder_axes: bool = param_field(
+        True, description="The calibration also moves the shoulder joint centres' height and "
+        'depth to the point nearest the upper-arm blob axes (chest frame, least squares); the '
+        "width stays the model's.")
     calibration_elbows: bool = param_field(
         True, description='The calibration also splits the arm: where an elbow is bent, the '
         'upper arm reaches from the shoulder to where the upper-arm and forearm blob axes meet; '
@@ -277,7 +281,8 @@ class TrackerParams:
                 raise ValueError(f'TrackerParams.{name} must be a number >= 0, got {value!r}')
         for name in ('motion_model', 'motion_angles', 'arm_hypotheses', 'calibration_spread',
                      'pose_filter', 'probe_legs', 'full_range',
-                     'calibration_shoulders', 'calibration_elbows', 'calibration_shanks',
+                     'calibration_shoulders', 'calibration_shoulder_axes',
+                     'calibration_elbows', 'calibration_shanks',
                      'estimate_blob_sizes', 'init_facings', 'init_swap_legs', 'init_raised_arms',
                      'init_seated'):
             if not isinstance(getattr(self, name), bool):
