@@ -285,7 +285,7 @@ def test_the_point_nearest_to_lines_is_where_they_meet_and_the_prior_where_they_
 def test_the_calibration_moves_a_shoulder_put_too_far_forward_back_to_the_arm_axes():
     # the model's shoulders 4 cm in front of the default's (the walker's are at its depth):
     # the upper-arm blob axes pull the depth at least 40 % of the way back and the shoulder
-    # keypoints' error falls by a third (30 -> 16 mm); off, the offsets stay as they were
+    # keypoints' error falls below 0.7 of the model's (30 -> 16 mm); off, the offsets stay
     from blob_tracker.calibration import with_shoulders
     from occ_msgs_py.topics import KEYPOINT_NAMES
     base = load_model()

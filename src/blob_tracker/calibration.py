@@ -33,7 +33,7 @@ its blobs are re-scaled once (:class:`SubjectCalibration`):
   nearest to every such line in the least-squares sense, pulled toward the model's shoulder
   with the weight of one line in every direction (:func:`nearest_point_to_lines`), gives the
   shoulder's height and depth; its width stays the model's (or the hull's, with
-  ``calibration_shoulders``), for the blob axes put it 15-40 mm inside the true one: the hull
+  ``calibration_shoulders``), for the blob axes put it 9-45 mm inside the true one: the hull
   fills the gap between a hanging arm and the trunk, and the blob's axis leans in with it. The
   subjects' shoulders differ most in height and depth (CMU 05 sits 50 mm below the base of the
   neck and 25 mm in front of it, CMU 131 15 mm and 5 mm; the model's, 18 mm and 0), and a
