@@ -248,6 +248,12 @@ def ankle_on_column(model: SkeletonModel, fk, points, side: str,
     return knee + (end - ANKLE_HEIGHT_RATIO * model.height_m) * d
 
 
+def side_mirror(side: str) -> np.ndarray:
+    """The chest-frame reflection (x up, y left, z back) between ``side`` and the left side:
+    ones for ``'l'``, the lateral axis flipped for ``'r'`` (its own inverse)."""
+    return np.array([1.0, 1.0 if side == 'l' else -1.0, 1.0])
+
+
 def nearest_point_to_lines(points, directions, prior, prior_weight: float) -> np.ndarray:
     r"""The point nearest to a set of lines in the least-squares sense, pulled toward ``prior``.
 
@@ -291,7 +297,7 @@ def upper_arm_axis(model: SkeletonModel, fk, em, layout: BlobLayout, side: str):
         return None
     chest = model.joint_index('spine_3') + 1
     R, P = fk.joint_rotations[chest], fk.joint_positions[chest]
-    mirror = np.array([1.0, 1.0 if side == 'l' else -1.0, 1.0])
+    mirror = side_mirror(side)
     _, vectors = np.linalg.eigh(R.T @ em.covs[k] @ R)
     return (R.T @ (em.means[k] - P)) * mirror, vectors[:, 2] * mirror
 
@@ -301,7 +307,7 @@ def with_shoulders(model: SkeletonModel, left_offset) -> SkeletonModel:
     offsets = np.array(model.offsets)
     left = np.asarray(left_offset, dtype=float)
     offsets[model.joint_index('l_shoulder_flexion')] = left
-    offsets[model.joint_index('r_shoulder_flexion')] = left * np.array([1.0, -1.0, 1.0])
+    offsets[model.joint_index('r_shoulder_flexion')] = left * side_mirror('r')
     return model._replace(offsets=offsets)
 
 
@@ -457,8 +463,7 @@ class SubjectCalibration:
             centre = shoulder_centre(model, fit.fk, voxels.points, side,
                                      self.params.voxel_size_m)
             if centre is not None:
-                self._shoulders.append(centre * np.array([1.0, 1.0 if side == 'l' else -1.0,
-                                                          1.0]))
+                self._shoulders.append(centre * side_mirror(side))
         for side in ('lr' if self.params.calibration_shoulder_axes else ''):
             axis = upper_arm_axis(model, fit.fk, em, layout, side)
             if axis is not None:
