@@ -73,6 +73,20 @@ def test_bad_pose_files(tmp_path, model):
         load_pose(tmp_path / 'absent.yaml', model)
 
 
+@pytest.mark.parametrize('rotvec', ['[.inf, 0, 0]', '[0, .nan, 0]', '[-.inf, .inf, 1]'])
+def test_non_finite_root_rotation_fails_clearly(tmp_path, model, rotvec):
+    # an infinite rotation vector once divided inf by inf (a RuntimeWarning) before the matrix
+    # check refused the NaNs; the file and the vector are named, and numpy stays silent
+    path = tmp_path / 'p.yaml'
+    save_pose(path, Pose.for_model(model))
+    data = yaml.safe_load(path.read_text())
+    data['root_rotation_vector'] = yaml.safe_load(rotvec)
+    path.write_text(yaml.safe_dump(data))
+    with np.errstate(all='raise'):
+        with pytest.raises(ValueError, match=f'{path}: a rotation vector must be 3 finite'):
+            load_pose(path, model)
+
+
 def test_save_needs_joint_names(tmp_path, model):
     with pytest.raises(ValueError, match='needs joint names'):
         save_pose(tmp_path / 'p.yaml', Pose(np.zeros(3), np.eye(3), np.zeros(21)))

@@ -74,8 +74,16 @@ def rotation_about_axis(axis, angle: float) -> np.ndarray:
 
 
 def rotation_from_vector(rotvec) -> np.ndarray:
-    """Rotation matrix of a rotation vector (axis times angle, rad), shape (3,) -> (3, 3)."""
+    """Rotation matrix of a rotation vector (axis times angle, rad), shape (3,) -> (3, 3).
+
+    Raises
+    ------
+    ValueError
+        ``rotvec`` is not 3 finite numbers.
+    """
     rotvec = np.asarray(rotvec, dtype=float)
+    if rotvec.shape != (3,) or not np.all(np.isfinite(rotvec)):
+        raise ValueError(f'a rotation vector must be 3 finite numbers, got {rotvec.tolist()}')
     angle = float(np.linalg.norm(rotvec))
     if angle < 1e-15:
         return np.eye(3)
