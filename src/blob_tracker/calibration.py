@@ -75,7 +75,7 @@ import numpy as np
 from blob_tracker.blobs import BlobLayout
 from blob_tracker.em import classification_log_likelihood, outlier_log_density
 from blob_tracker.fit import FitResult, Fitter, FrameVoxels
-from blob_tracker.goals import corner_from_axes
+from blob_tracker.goals import corner_from_axes, main_axes
 from blob_tracker.init import ANKLE_HEIGHT_RATIO
 from blob_tracker.tracker_params import TrackerParams
 from skeleton_ik.model import SkeletonModel
@@ -298,8 +298,8 @@ def upper_arm_axis(model: SkeletonModel, fk, em, layout: BlobLayout, side: str):
     chest = model.joint_index('spine_3') + 1
     R, P = fk.joint_rotations[chest], fk.joint_positions[chest]
     mirror = side_mirror(side)
-    _, vectors = np.linalg.eigh(R.T @ em.covs[k] @ R)
-    return (R.T @ (em.means[k] - P)) * mirror, vectors[:, 2] * mirror
+    (axis,), _ = main_axes(em.covs[k][None])
+    return (R.T @ (em.means[k] - P)) * mirror, (R.T @ axis) * mirror
 
 
 def with_shoulders(model: SkeletonModel, left_offset) -> SkeletonModel:
