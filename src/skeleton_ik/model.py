@@ -37,6 +37,7 @@ import yaml
 
 from occ_msgs_py.fileio import read_yaml, write_text_atomic
 from occ_msgs_py.topics import KEYPOINT_NAMES
+from skeleton_ik.rotations import matrix_from_rotvec
 
 ROOT_NAME = 'root'
 DEFAULT_MODEL_PATH = Path(__file__).resolve().parent / 'models' / 'default_adult.yaml'
@@ -74,7 +75,8 @@ def rotation_about_axis(axis, angle: float) -> np.ndarray:
 
 
 def rotation_from_vector(rotvec) -> np.ndarray:
-    """Rotation matrix of a rotation vector (axis times angle, rad), shape (3,) -> (3, 3).
+    """Rotation matrix of a rotation vector (axis times angle, rad), shape (3,) -> (3, 3): the
+    checked entry of :func:`skeleton_ik.rotations.matrix_from_rotvec` for files and callers.
 
     Raises
     ------
@@ -84,10 +86,7 @@ def rotation_from_vector(rotvec) -> np.ndarray:
     rotvec = np.asarray(rotvec, dtype=float)
     if rotvec.shape != (3,) or not np.all(np.isfinite(rotvec)):
         raise ValueError(f'a rotation vector must be 3 finite numbers, got {rotvec.tolist()}')
-    angle = float(np.linalg.norm(rotvec))
-    if angle < 1e-15:
-        return np.eye(3)
-    return rotation_about_axis(rotvec / angle, angle)
+    return matrix_from_rotvec(rotvec)
 
 
 def check_rotation_matrix(R, name: str = 'rotation', tol: float = 1e-6) -> np.ndarray:
