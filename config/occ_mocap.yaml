@@ -128,6 +128,7 @@ blob_tracker:
       motion_damping: 1.0          # share of the last velocity carried over
       motion_angles: false         # predict the root translation alone (true: the angles too)
       pose_filter: true            # publish the alpha-beta filtered pose (blob_tracker.smoothing)
+      filter_space: keypoints      # filter the keypoints, the fit moved onto them (joints: each angle, the previous version)
       filter_alpha: 0.8            # pose filter position gain (1: the fit itself)
       filter_beta: 0.4             # pose filter velocity gain per frame
       lost_threshold: 0.9          # fit quality below this is a bad frame

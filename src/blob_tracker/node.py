@@ -58,7 +58,8 @@ Publishes (one message of each per input cloud, in this order)
     The root as six virtual joints ``root_x``, ``root_y``, ``root_z`` (m, world) and
     ``root_roll``, ``root_pitch``, ``root_yaw`` (rad, fixed-axis XYZ, REP 103), then the model's
     joint angles (rad), through the tracker's causal pose filter (``tracker.pose_filter``,
-    :mod:`blob_tracker.smoothing`; the keypoints and bones are those of this pose):
+    ``tracker.filter_space``, :mod:`blob_tracker.smoothing`; the keypoints and bones are those
+    of this pose):
     :func:`blob_tracker.joint_state.joint_state_to_pose` rebuilds the full pose from this one
     message (with the model of ``/skeleton/model``). With no pose, a
     JointState with empty ``name`` and ``position`` says "frame processed, no person" --

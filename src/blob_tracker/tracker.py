@@ -33,8 +33,9 @@ Beyond the paper (each switchable in :class:`TrackerParams`, all off with ``meth
   upper-arm blob axes meet (``calibration_shoulder_axes``), and the model is re-scaled once
   (subject dimensions, :mod:`blob_tracker.calibration`; :attr:`Tracker.subject`);
 - the start of a frame is the damped constant-velocity prediction (``motion_model``);
-- the published pose is the fitted poses' causal alpha-beta filter (``pose_filter``,
-  :mod:`blob_tracker.smoothing`); the fit goes on from the fit;
+- the published pose is the fitted poses' causal alpha-beta filter, of their keypoints
+  (``pose_filter``, ``filter_space``, :mod:`blob_tracker.smoothing`); the fit goes on from the
+  fit;
 - the fit quality ignores a floor layer where shadows fuse into occupancy (``quality_floor_m``);
 - the CCD solver's restart kicks come from a seeded generator: same input, same output.
 
@@ -64,7 +65,7 @@ from blob_tracker.fit import FitResult, Fitter, FrameVoxels, StageTimer
 from blob_tracker.init import subject_model
 from blob_tracker.motion import ConstantVelocity
 from blob_tracker.silhouette import SilhouetteTerm, Views
-from blob_tracker.smoothing import PoseFilter
+from blob_tracker.smoothing import KeypointFilter, PoseFilter, make_filter
 from blob_tracker.startup import automatic_start
 from blob_tracker.tracker_params import TrackerParams
 from occ_msgs_py.fileio import read_yaml, write_text_atomic
@@ -193,7 +194,7 @@ class Tracker:
         self._fitter: Fitter | None = None
         self._motion: ConstantVelocity | None = None
         self._calibration: SubjectCalibration | None = None
-        self._filter: PoseFilter | None = None
+        self._filter: KeypointFilter | PoseFilter | None = None
         self._published: Pose | None = None
         self._bad_frames = 0
         self._tracked = 0           # frames tracked since the last start (WORST_GOAL_FRAMES)
@@ -253,7 +254,7 @@ class Tracker:
         if keep_filter and self._filter is not None:
             self._filter.model = model
         else:
-            self._filter = PoseFilter(model, p.filter_alpha, p.filter_beta)
+            self._filter = make_filter(p.filter_space, model, p.filter_alpha, p.filter_beta)
             self._published = self._filter.update(pose)
             self._tracked = 0       # a new start (the automatic one or a loaded pose)
         self._bad_frames = 0

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from blob_tracker.em import E_STEPS
+from blob_tracker.smoothing import FILTER_SPACES
 from occ_msgs_py.node_util import param_field
 
 _UNIT = (0.0, 1.0)
@@ -159,6 +160,11 @@ class TrackerParams:
         True, description='Publish the pose through a causal constant-velocity (alpha-beta) '
         "filter of the fitted poses instead of each frame's fit (the fit itself, and the next "
         "frame's start, are unchanged).")
+    filter_space: str = param_field(
+        'keypoints', description="What the pose filter smooths: 'keypoints' (the fit's "
+        "keypoints in the world, the fit then moved onto them by CCD) or 'joints' (the root "
+        "and each joint angle on its own: the previous version).",
+        constraints='one of keypoints, joints')
     filter_alpha: float = param_field(
         0.8, description='Position gain of the pose filter, in (0, 1] (1: the fit itself).',
         range=_UNIT)
@@ -240,6 +246,9 @@ class TrackerParams:
         if self.e_step not in E_STEPS:
             raise ValueError(f'TrackerParams.e_step must be one of {E_STEPS}, got '
                              f'{self.e_step!r}')
+        if self.filter_space not in FILTER_SPACES:
+            raise ValueError(f'TrackerParams.filter_space must be one of {FILTER_SPACES}, got '
+                             f'{self.filter_space!r}')
         for name in ('em_iterations', 'repeats', 'ccd_iterations', 'goal_iterations',
                      'lost_frames', 'init_repeats'):
             value = getattr(self, name)
