@@ -123,6 +123,7 @@ blob_tracker:
       arm_silhouette_weight: 3.0   # the check also counts the silhouette pixels an arm explains (0: off)
       probe_repeats: 2             # limb probes: also fit from each arm's runner-up, compare after this many repeats (0: off)
       probe_legs: false            # limb probes: also from each leg with its knee straight (1.3x the tracker time)
+      probe_crossed_legs: true     # limb probes: where both hips adduct past 0.35 rad, also from both uncrossed
       full_range: true             # after a start's first 10 frames the hips may reach a dancer's range (the model's limits)
       motion_model: true           # damped constant-velocity prediction
       motion_damping: 1.0          # share of the last velocity carried over

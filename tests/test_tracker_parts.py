@@ -13,7 +13,14 @@ from blob_tracker.calibration import rescaled_limbs
 from blob_tracker.fit import Fitter, FrameVoxels
 from blob_tracker.init import seated_height_ratio
 from blob_tracker.startup import automatic_start
-from blob_tracker.tracker import STRAIGHT_KNEE_RAD, Tracker, TrackerParams, straight_leg_probes
+from blob_tracker.tracker import (
+    CROSSED_ADDUCTION_RAD,
+    STRAIGHT_KNEE_RAD,
+    Tracker,
+    TrackerParams,
+    crossed_leg_probes,
+    straight_leg_probes,
+)
 from skeleton_ik.fk import forward_kinematics
 from skeleton_ik.model import load_model, model_from_dict
 from skeleton_ik.pose import Pose
@@ -233,6 +240,37 @@ def test_a_leg_probe_unfolds_a_knee_the_plain_fit_keeps_folded():
         voxels, folded, probes, PARAMS.repeats, PARAMS.probe_repeats)
     assert ankle_error(plain) > 0.3                  # the fold stays: the foot up behind
     assert winner == 0 and ankle_error(probed) < 0.08, (ankle_error(probed), winner)
+
+
+def test_crossed_legs_are_probed_uncrossed():
+    body, pts, model, layout, pose = _started(10)
+    voxels = FrameVoxels.prepare(pts, np.ones(len(pts)), PARAMS)
+    joints = [model.joint_index(f'{side}_{n}') for side in 'lr'
+              for n in ('hip_abduction', 'hip_rotation', 'knee_flexion')]
+    # a wrong start's legs: both hips adducted to the limit, turned in, the knees bent
+    crossed = pose.replace(angles=model.clamp(_with(pose, joints, [-0.5, 0.6, 0.8] * 2)))
+    assert crossed_leg_probes(model, pose) == []                # the start's legs do not cross
+    one = pose.replace(angles=model.clamp(_with(pose, joints[:1], [-0.5])))
+    assert crossed_leg_probes(model, one) == []                 # one adducted hip is no cross
+    (probe,) = crossed_leg_probes(model, crossed)
+    assert [model.joint_names[j] for j in probe[0]] == [
+        'l_hip_abduction', 'l_hip_rotation', 'r_hip_abduction', 'r_hip_rotation']
+    np.testing.assert_array_equal(probe[1], 0.0)
+    assert CROSSED_ADDUCTION_RAD < 0.5
+    knees = [10, 13]                                 # l_knee, r_knee in KEYPOINT_NAMES
+
+    def knee_error(fit):
+        return float(np.linalg.norm(fit.fk.keypoints()[knees] - body.keypoints[10, knees],
+                                    axis=1).max())
+
+    plain = Fitter(PARAMS, model, layout).fit(voxels, crossed, PARAMS.repeats)
+    probed, winner = Fitter(PARAMS, model, layout).fit_probes(
+        voxels, crossed, [probe], PARAMS.repeats, PARAMS.probe_repeats)
+    # on these clean voxels the plain fit uncrosses the legs in part (knees 58 mm off); the
+    # probe's fit, uncrossed from the start, wins and lands within 30 mm
+    assert winner == 0, winner
+    assert knee_error(probed) < 0.75 * knee_error(plain), (knee_error(probed), knee_error(plain))
+    assert knee_error(probed) < 0.04
 
 
 def test_fit_probes_is_the_plain_fit_without_probes_and_the_winners_fit_with():

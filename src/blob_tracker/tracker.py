@@ -24,8 +24,8 @@ Beyond the paper (each switchable in :class:`TrackerParams`, all off with ``meth
   (:meth:`Tracker.set_cameras`), each arm pose's score also counts the silhouette pixels it
   explains (``arm_silhouette_weight``, :mod:`blob_tracker.silhouette`);
 - limb probes: the frame is also fitted from each arm's runner-up of that check (and with
-  ``probe_legs`` from each leg with its knee straight), and the fit whose blobs explain the
-  voxels best goes on
+  ``probe_legs`` from each leg with its knee straight; where the legs cross, both uncrossed:
+  ``probe_crossed_legs``), and the fit whose blobs explain the voxels best goes on
   (``probe_repeats``, ``probe_legs``, :meth:`blob_tracker.fit.Fitter.fit_probes`);
 - the first ``calibration_frames`` frames after a start measure the arm (and where an elbow
   bends, its upper arm: ``calibration_elbows``), the thighs and, where a foot stands on the
@@ -159,6 +159,28 @@ def straight_leg_probes(model: SkeletonModel, pose: Pose) -> list:
         angles[-1] = STRAIGHT_KNEE_RAD
         probes.append((joints, angles))
     return probes
+
+
+#: Both hips adducted beyond this, rad (toward the other leg: each thigh crosses under the
+#: body), are crossed legs (``probe_crossed_legs``). A walker's hips adduct 5-10 deg; the wrong
+#: starts that kept both legs 300-500 mm off for a whole sequence had both at their limit (0.5).
+CROSSED_ADDUCTION_RAD = 0.35
+#: The hip joints the crossed legs' probe sets to zero on both sides.
+UNCROSSED_JOINTS = ('hip_abduction', 'hip_rotation')
+
+
+def crossed_leg_probes(model: SkeletonModel, pose: Pose) -> list:
+    """Where both legs of ``pose`` cross (both hips adducted beyond
+    :data:`CROSSED_ADDUCTION_RAD`), one probe with both hips' abduction and rotation at zero
+    (their flexion and the knees as they are), as :meth:`blob_tracker.fit.Fitter.fit_probes`
+    takes its probes; else none."""
+    angles = np.asarray(pose.angles)
+    if not all(angles[model.joint_index(f'{side}_hip_abduction')] < -CROSSED_ADDUCTION_RAD
+               for side in 'lr'):
+        return []
+    joints = np.array([model.joint_index(f'{side}_{j}') for side in 'lr'
+                       for j in UNCROSSED_JOINTS])
+    return [(joints, np.zeros(joints.size))]
 
 
 class Tracker:
@@ -451,6 +473,8 @@ class Tracker:
         probes = check.probes(self.model)
         if p.probe_legs:
             probes += straight_leg_probes(self.model, check.pose)
+        if p.probe_crossed_legs:
+            probes += crossed_leg_probes(self.model, check.pose)
         fit, _ = self._fitter.fit_probes(voxels, check.pose, probes, p.repeats,
                                          p.probe_repeats, timer, residual_power=power,
                                          stiffness=self._stiffness)

@@ -34,7 +34,8 @@ PAPER_CHOICES = {
     'e_step': 'mahalanobis', 'em_cell_m': 0.0, 'max_sigma_scale': 0.0, 'ccd_restarts': 0,
     'end_goal_weight': 0.0, 'arm_hypotheses': False, 'motion_model': False,
     'calibration_frames': 0, 'pose_filter': False, 'ccd_residual_power': 0.0,
-    'ccd_spine_stiffness': 0.0, 'probe_repeats': 0, 'full_range': False,
+    'ccd_spine_stiffness': 0.0, 'probe_repeats': 0, 'probe_crossed_legs': False,
+    'full_range': False,
 }
 
 
@@ -141,6 +142,10 @@ class TrackerParams:
         False, description="Limb probes also fit from each leg with its knee straight (the "
         "start's hip angles): a folded knee is unfolded, for 1.3x the tracker time of arm "
         'probes alone. Needs probe_repeats > 0.')
+    probe_crossed_legs: bool = param_field(
+        True, description='Limb probes also fit, where both hips are adducted beyond 0.35 rad '
+        "(the legs crossed: a wrong start), the pose with both hips' abduction and rotation at "
+        'zero. Needs probe_repeats > 0.')
     full_range: bool = param_field(
         True, description="After a start's first 10 tracked frames the joints may use the "
         "model's whole range (limits: a dancer's hips); the automatic start and those frames "
@@ -289,7 +294,7 @@ class TrackerParams:
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
                 raise ValueError(f'TrackerParams.{name} must be a number >= 0, got {value!r}')
         for name in ('motion_model', 'motion_angles', 'arm_hypotheses', 'calibration_spread',
-                     'pose_filter', 'probe_legs', 'full_range',
+                     'pose_filter', 'probe_legs', 'probe_crossed_legs', 'full_range',
                      'calibration_shoulders', 'calibration_shoulder_axes',
                      'calibration_elbows', 'calibration_shanks',
                      'estimate_blob_sizes', 'init_facings', 'init_swap_legs', 'init_raised_arms',
