@@ -254,8 +254,9 @@ def test_crossed_legs_are_probed_uncrossed():
     assert crossed_leg_probes(model, one) == []                 # one adducted hip is no cross
     (probe,) = crossed_leg_probes(model, crossed)
     assert [model.joint_names[j] for j in probe[0]] == [
-        'l_hip_abduction', 'l_hip_rotation', 'r_hip_abduction', 'r_hip_rotation']
-    np.testing.assert_array_equal(probe[1], 0.0)
+        'l_hip_abduction', 'l_hip_rotation', 'l_knee_flexion',
+        'r_hip_abduction', 'r_hip_rotation', 'r_knee_flexion']
+    np.testing.assert_array_equal(probe[1], [0.0, 0.0, STRAIGHT_KNEE_RAD] * 2)
     assert CROSSED_ADDUCTION_RAD < 0.5
     knees = [10, 13]                                 # l_knee, r_knee in KEYPOINT_NAMES
 

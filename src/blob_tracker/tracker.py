@@ -165,22 +165,24 @@ def straight_leg_probes(model: SkeletonModel, pose: Pose) -> list:
 #: body), are crossed legs (``probe_crossed_legs``). A walker's hips adduct 5-10 deg; the wrong
 #: starts that kept both legs 300-500 mm off for a whole sequence had both at their limit (0.5).
 CROSSED_ADDUCTION_RAD = 0.35
-#: The hip joints the crossed legs' probe sets to zero on both sides.
-UNCROSSED_JOINTS = ('hip_abduction', 'hip_rotation')
+#: The joints of each leg the crossed legs' probe sets, and their angles, rad: the hip's
+#: abduction and rotation at zero, the knee straight (the hip's flexion stays). With the knees
+#: as they were, one of the three wrong starts stayed wrong (``td2`` seed 9: its legs bent).
+UNCROSSED_LEG = (('hip_abduction', 0.0), ('hip_rotation', 0.0),
+                 ('knee_flexion', STRAIGHT_KNEE_RAD))
 
 
 def crossed_leg_probes(model: SkeletonModel, pose: Pose) -> list:
     """Where both legs of ``pose`` cross (both hips adducted beyond
-    :data:`CROSSED_ADDUCTION_RAD`), one probe with both hips' abduction and rotation at zero
-    (their flexion and the knees as they are), as :meth:`blob_tracker.fit.Fitter.fit_probes`
-    takes its probes; else none."""
+    :data:`CROSSED_ADDUCTION_RAD`), one probe with both legs uncrossed (:data:`UNCROSSED_LEG`),
+    as :meth:`blob_tracker.fit.Fitter.fit_probes` takes its probes; else none."""
     angles = np.asarray(pose.angles)
     if not all(angles[model.joint_index(f'{side}_hip_abduction')] < -CROSSED_ADDUCTION_RAD
                for side in 'lr'):
         return []
     joints = np.array([model.joint_index(f'{side}_{j}') for side in 'lr'
-                       for j in UNCROSSED_JOINTS])
-    return [(joints, np.zeros(joints.size))]
+                       for j, _ in UNCROSSED_LEG])
+    return [(joints, np.array([a for _side in 'lr' for _, a in UNCROSSED_LEG]))]
 
 
 class Tracker:

@@ -145,7 +145,7 @@ class TrackerParams:
     probe_crossed_legs: bool = param_field(
         True, description='Limb probes also fit, where both hips are adducted beyond 0.35 rad '
         "(the legs crossed: a wrong start), the pose with both hips' abduction and rotation at "
-        'zero. Needs probe_repeats > 0.')
+        'zero and the knees straight. Needs probe_repeats > 0.')
     full_range: bool = param_field(
         True, description="After a start's first 10 tracked frames the joints may use the "
         "model's whole range (limits: a dancer's hips); the automatic start and those frames "
