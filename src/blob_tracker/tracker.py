@@ -26,7 +26,7 @@ Beyond the paper (each switchable in :class:`TrackerParams`, all off with ``meth
 - limb probes: the frame is also fitted from each arm's runner-up of that check (and with
   ``probe_legs`` from each leg with its knee straight; where the legs cross, both uncrossed:
   ``probe_crossed_legs``), and the fit whose blobs explain the voxels best goes on
-  (``probe_repeats``, ``probe_legs``, :meth:`blob_tracker.fit.Fitter.fit_probes`);
+  (``probe_repeats``, :meth:`blob_tracker.fit.Fitter.fit_probes`);
 - the first ``calibration_frames`` frames after a start measure the arm (and where an elbow
   bends, its upper arm: ``calibration_elbows``), the thighs and, where a foot stands on the
   floor, the shanks (``calibration_shanks``), and the shoulders' height and depth where the
